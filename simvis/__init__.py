@@ -1,0 +1,1 @@
+"""simvis: occlusion-aware perception for driving simulation."""

@@ -1,0 +1,198 @@
+"""The one box convention of simvis, and everything derived from it.
+
+A box is a row ``[x, y, z, dx, dy, dz, heading]`` (OpenPCDet's convention):
+
+* ``x, y, z`` -- the centre of the box (z is the *centre*, not the bottom), metres;
+* ``dx, dy, dz`` -- full sizes: ``dx`` along the heading, ``dy`` across it, ``dz`` vertical, metres;
+* ``heading`` -- rotation about +z, radians, counter-clockwise seen from above, 0 along +x.
+
+Boxes are expressed in the ego frame: origin on the ground below the sensor, x forward, y left, z up.
+Corners, faces, edges and validation live here and nowhere else.
+
+Corner order (``box_corners``): bottom ring counter-clockwise seen from above, then the top ring above it::
+
+        7 -------- 6          z
+       /|         /|          |  y
+      4 -------- 5 |          | /
+      | 3 -------|-2          |/____ x (heading)
+      |/         |/
+      0 -------- 1
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+BOX_DIM = 7
+"""Number of columns of a box row."""
+
+BOX_COLUMNS = ("x", "y", "z", "dx", "dy", "dz", "heading")
+
+#: Corner signs in units of the half sizes, in the corner order documented above.
+CORNER_SIGNS = np.array(
+    [
+        [-1, -1, -1],
+        [1, -1, -1],
+        [1, 1, -1],
+        [-1, 1, -1],
+        [-1, -1, 1],
+        [1, -1, 1],
+        [1, 1, 1],
+        [-1, 1, 1],
+    ],
+    dtype=np.float64,
+)
+
+#: Faces as corner indices, counter-clockwise seen from outside (right-hand rule gives the outward normal).
+#: Order: -x (back), +x (front), -y (right), +y (left), -z (bottom), +z (top).
+FACES = np.array(
+    [
+        [3, 0, 4, 7],
+        [1, 2, 6, 5],
+        [0, 1, 5, 4],
+        [2, 3, 7, 6],
+        [0, 3, 2, 1],
+        [4, 5, 6, 7],
+    ],
+    dtype=np.intp,
+)
+
+#: Outward face normals in the box's local frame, same order as ``FACES``.
+FACE_NORMALS_LOCAL = np.array(
+    [[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], dtype=np.float64
+)
+
+#: The 12 edges as corner index pairs, and the two faces (indices into ``FACES``) that share each edge.
+EDGES = np.array(
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]],
+    dtype=np.intp,
+)
+EDGE_FACES = np.array(
+    [[2, 4], [1, 4], [3, 4], [0, 4], [2, 5], [1, 5], [3, 5], [0, 5], [0, 2], [1, 2], [1, 3], [0, 3]],
+    dtype=np.intp,
+)
+
+
+def validate_boxes(boxes: ArrayLike, name: str = "boxes") -> NDArray[np.float64]:
+    """Check and convert boxes to a float64 array of shape (N, 7).
+
+    Raises ``ValueError`` naming the offending row and column for a wrong shape, a NaN or infinite value, or
+    a size that is not strictly positive. An empty input (``[]`` or shape (0, 7)) gives a (0, 7) array.
+    """
+    try:
+        arr = np.asarray(boxes, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+    if arr.size == 0:
+        if arr.ndim == 2 and arr.shape[1] not in (0, BOX_DIM):
+            raise ValueError(f"{name}: expected shape (N, {BOX_DIM}), got {arr.shape}")
+        return np.zeros((0, BOX_DIM))
+    if arr.ndim == 1 and arr.shape[0] == BOX_DIM:
+        raise ValueError(
+            f"{name}: expected shape (N, {BOX_DIM}), got a single row of shape {arr.shape}; "
+            "wrap it as [box]"
+        )
+    if arr.ndim != 2 or arr.shape[1] != BOX_DIM:
+        raise ValueError(
+            f"{name}: expected shape (N, {BOX_DIM}) with columns {list(BOX_COLUMNS)}, got {arr.shape}"
+        )
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise ValueError(
+            f"{name} row {row}: column {BOX_COLUMNS[col]!r} is {arr[row, col]} (must be finite)"
+        )
+    sizes = arr[:, 3:6]
+    if (sizes <= 0).any():
+        row, col = np.argwhere(sizes <= 0)[0]
+        raise ValueError(
+            f"{name} row {row}: size {BOX_COLUMNS[3 + col]!r} is {sizes[row, col]} (must be > 0)"
+        )
+    return arr
+
+
+def validate_origin(origin: ArrayLike) -> NDArray[np.float64]:
+    """Check a sensor position: three finite numbers (metres, ego frame)."""
+    o = np.asarray(origin, dtype=np.float64)
+    if o.shape != (3,):
+        raise ValueError(f"origin: expected 3 coordinates (x, y, z), got shape {o.shape}")
+    if not np.isfinite(o).all():
+        raise ValueError(f"origin: {o.tolist()} must be finite")
+    return o
+
+
+def rotation_z(heading: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrices about +z, shape (..., 3, 3); columns are the box's local x, y, z axes."""
+    h = np.asarray(heading, dtype=np.float64)
+    c, s = np.cos(h), np.sin(h)
+    zero, one = np.zeros_like(h), np.ones_like(h)
+    return np.stack(
+        [np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2
+    )
+
+
+def box_axes(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit local axes of each box as rows, shape (N, 3, 3): ``[:, 0]`` heading, ``[:, 1]`` left, ``[:, 2]`` up."""
+    return np.swapaxes(rotation_z(boxes[:, 6]), -1, -2)
+
+
+def box_corners(boxes: ArrayLike) -> NDArray[np.float64]:
+    """Corners of each box, shape (N, 8, 3), in the order documented in the module docstring."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM)
+    local = CORNER_SIGNS[None] * (0.5 * b[:, None, 3:6])
+    return np.einsum("nij,nkj->nki", rotation_z(b[:, 6]), local) + b[:, None, :3]
+
+
+def bev_corners(boxes: ArrayLike) -> NDArray[np.float64]:
+    """Footprint corners in the xy plane, shape (N, 4, 2), counter-clockwise seen from above."""
+    return box_corners(boxes)[:, :4, :2]
+
+
+def face_normals(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Outward unit normals of the 6 faces, shape (N, 6, 3), in ``FACES`` order."""
+    return np.einsum("nij,fj->nfi", rotation_z(boxes[:, 6]), FACE_NORMALS_LOCAL)
+
+
+def front_faces(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which faces face the origin, shape (N, 6): the origin lies strictly outside the face's plane."""
+    normals = face_normals(boxes)
+    # distance of the origin beyond each face plane = n . (o - c) - half size along n
+    half = np.repeat(0.5 * boxes[:, 3:6], 2, axis=1)  # (N, 6): dx/2, dx/2, dy/2, dy/2, dz/2, dz/2
+    beyond = np.einsum("nfi,ni->nf", normals, origin[None] - boxes[:, :3]) - half
+    return beyond > 0
+
+
+def to_local(points: ArrayLike, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Points expressed in each box's local frame (centre at 0, axes along the box), shape (N, ..., 3).
+
+    ``points`` has shape (..., 3); the result has one leading axis per box.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    rel = p[None] - boxes.reshape((-1,) + (1,) * (p.ndim - 1) + (BOX_DIM,))[..., :3]
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    shape = (-1,) + (1,) * (p.ndim - 1)
+    c, s = c.reshape(shape), s.reshape(shape)
+    x = c * rel[..., 0] + s * rel[..., 1]
+    y = -s * rel[..., 0] + c * rel[..., 1]
+    return np.stack([x, y, rel[..., 2]], -1)
+
+
+def points_in_boxes(points: ArrayLike, boxes: ArrayLike) -> NDArray[np.bool_]:
+    """Whether each point lies inside (or on) each box, shape (N_boxes, N_points)."""
+    b = validate_boxes(boxes)
+    local = to_local(np.asarray(points, dtype=np.float64).reshape(-1, 3), b)
+    return (np.abs(local) <= 0.5 * b[:, None, 3:6]).all(-1)
+
+
+def check_origin_outside(boxes: NDArray[np.float64], origin: NDArray[np.float64], name: str = "boxes") -> None:
+    """Raise ``ValueError`` naming the first box that contains the origin (its cone would be the whole sphere)."""
+    if len(boxes) == 0:
+        return
+    inside = points_in_boxes(origin[None], boxes)[:, 0]
+    if inside.any():
+        row = int(np.flatnonzero(inside)[0])
+        raise ValueError(
+            f"{name} row {row}: the origin {origin.tolist()} lies inside this box; leave the ego's own box "
+            "out of the scene (exclude it by identity)"
+        )
