@@ -1,1 +1,17 @@
-"""simvis: occlusion-aware perception for driving simulation."""
+"""simvis: occlusion-aware perception for driving simulation.
+
+The core API:
+
+* ``simvis.solid_angle(boxes, origin)`` -- exact solid angle of 3D boxes (steradians).
+* ``simvis.visibility(boxes, origin, ...)`` -- exact spherical visibility (share of solid angle not covered).
+* ``simvis.visibility_level(v)`` -- nuScenes' visibility bins 1..4.
+
+Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, y, z, dx, dy, dz, heading]``.
+"""
+
+from .boxes import BOX_DIM, box_corners, validate_boxes
+from .spherical import solid_angle
+from .visibility import visibility, visibility_level
+
+__all__ = ["BOX_DIM", "box_corners", "solid_angle", "validate_boxes", "visibility", "visibility_level"]
+__version__ = "0.1.0"

@@ -1,0 +1,104 @@
+"""Benchmark of simvis.visibility on random highway scenes.
+
+For N = 5, 20, 50, 100, 200 boxes: median milliseconds per scene (single thread) of the exact method with
+depth and centre ordering and of the raster method at 0.1 and 0.05 degrees, with raster's mean and max absolute
+error against exact. Prints a table and writes ``results/bench_visibility.json``.
+
+    python scripts/bench_visibility.py [--scenes 20] [--sizes 5 20 50 100 200] [--raster-scenes 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import shapely  # noqa: E402
+
+import simvis  # noqa: E402
+from simvis.io import write_json_atomic  # noqa: E402
+from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
+
+
+def _time(fn, repeat: int) -> tuple[float, np.ndarray]:
+    best = []
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best.append(time.perf_counter() - t0)
+    return float(np.median(best)), out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50, 100, 200])
+    ap.add_argument("--scenes", type=int, default=20, help="scenes per size for the exact methods")
+    ap.add_argument("--raster-scenes", type=int, default=3, help="scenes per size for the raster methods")
+    ap.add_argument("--repeat", type=int, default=3, help="timed repetitions per scene (median taken)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-raster", action="store_true")
+    ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"))
+    args = ap.parse_args(argv)
+
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for n in args.sizes:
+        scenes = [random_highway_scene(rng, n) for _ in range(args.scenes)]
+        row = {"N": n, "scenes": len(scenes)}
+        for name, kw in (("exact_depth", {"ordering": "depth"}), ("exact_center", {"ordering": "center"})):
+            simvis.visibility(scenes[0], DEFAULT_SENSOR, **kw)  # warm-up
+            times = [_time(lambda s=s, kw=kw: simvis.visibility(s, DEFAULT_SENSOR, **kw), args.repeat)[0] for s in scenes]
+            row[f"{name}_ms"] = 1e3 * float(np.median(times))
+        if not args.no_raster:
+            for res in (0.1, 0.05):
+                times, errs = [], []
+                for s in scenes[: args.raster_scenes]:
+                    exact = simvis.visibility(s, DEFAULT_SENSOR)
+                    t, r = _time(lambda s=s, res=res: simvis.visibility(s, DEFAULT_SENSOR, method="raster", resolution_deg=res), 1)
+                    times.append(t)
+                    errs.append(np.abs(r - exact))
+                e = np.concatenate(errs)
+                row[f"raster_{res}_ms"] = 1e3 * float(np.median(times))
+                row[f"raster_{res}_mean_err"] = float(e.mean())
+                row[f"raster_{res}_max_err"] = float(e.max())
+        rows.append(row)
+        print(_format([row], header=len(rows) == 1), flush=True)
+
+    result = {
+        "benchmark": "visibility",
+        "sensor": list(DEFAULT_SENSOR),
+        "threads": 1,
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
+                    "numpy": np.__version__, "shapely": shapely.__version__},
+        "rows": rows,
+    }
+    write_json_atomic(args.out, result)
+    print(f"wrote {args.out}")
+    return result
+
+
+def _format(rows: list[dict], header: bool = True) -> str:
+    cols = [("N", "N", "{:d}"), ("exact_depth_ms", "exact depth ms", "{:.2f}"),
+            ("exact_center_ms", "exact centre ms", "{:.2f}"), ("raster_0.1_ms", "raster 0.1 ms", "{:.0f}"),
+            ("raster_0.1_mean_err", "err mean", "{:.4f}"), ("raster_0.1_max_err", "err max", "{:.3f}"),
+            ("raster_0.05_ms", "raster 0.05 ms", "{:.0f}"), ("raster_0.05_mean_err", "err mean", "{:.4f}"),
+            ("raster_0.05_max_err", "err max", "{:.3f}")]
+    cols = [c for c in cols if c[0] in rows[0]]
+    lines = []
+    if header:
+        lines.append("| " + " | ".join(c[1] for c in cols) + " |")
+        lines.append("|" + "---|" * len(cols))
+    for r in rows:
+        lines.append("| " + " | ".join(f.format(r[k]) for k, _, f in cols) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,234 @@
+"""Geometry on the unit sphere around the sensor: solid angles and gnomonic cube-face charts.
+
+The sphere of directions is tiled by the 6 faces of a cube. On face ``f`` a direction is written
+``d = u * e_a + v * e_b + e_f`` with ``|u|, |v| <= 1`` (gnomonic, i.e. central, projection). Great circles are
+straight lines in such a chart, so the cone of directions towards a convex box is a convex polygon on every face
+it touches, and boolean operations can be done with planar polygons (shapely). Areas are *never* taken in the
+chart (the chart's area element varies by up to x5.2): ring vertices are lifted back to 3D directions and their
+solid angle is summed exactly with Van Oosterom & Strackee's triangle formula.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from .boxes import (
+    EDGE_FACES,
+    EDGES,
+    FACES,
+    box_corners,
+    check_origin_outside,
+    front_faces,
+    validate_boxes,
+    validate_origin,
+)
+
+# Right-handed chart frames (e_a, e_b, e_f) with e_a x e_b = e_f, one per cube face: +x, -x, +y, -y, +z, -z.
+FACE_FRAMES = np.array(
+    [
+        [[0, 1, 0], [0, 0, 1], [1, 0, 0]],
+        [[0, -1, 0], [0, 0, 1], [-1, 0, 0]],
+        [[-1, 0, 0], [0, 0, 1], [0, 1, 0]],
+        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
+        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        [[0, 1, 0], [1, 0, 0], [0, 0, -1]],
+    ],
+    dtype=np.float64,
+)
+N_FACES = 6
+
+# Inward normals of the 4 planes through the origin that bound each face's pyramid: d . n >= 0 inside.
+_PYRAMID_PLANES = np.stack(
+    [
+        np.stack([fr[2] - fr[0], fr[2] + fr[0], fr[2] - fr[1], fr[2] + fr[1]]) / np.sqrt(2.0)
+        for fr in FACE_FRAMES
+    ]
+)  # (6, 4, 3)
+
+_TOL = 1e-9
+
+
+def triangle_solid_angle(a: ArrayLike, b: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
+    """Signed solid angle (sr) of the spherical triangles with vertex directions ``a, b, c``, shape (..., 3).
+
+    Van Oosterom & Strackee (1983); positive when ``a, b, c`` run counter-clockwise seen from the origin
+    looking outwards along ``a x b . c > 0``. The vectors need not be unit length.
+    """
+    a, b, c = (np.asarray(x, dtype=np.float64) for x in (a, b, c))
+    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+    num = np.einsum("...i,...i->...", a, np.cross(b, c))
+    den = (
+        la * lb * lc
+        + np.einsum("...i,...i->...", a, b) * lc
+        + np.einsum("...i,...i->...", a, c) * lb
+        + np.einsum("...i,...i->...", b, c) * la
+    )
+    return 2.0 * np.arctan2(num, den)
+
+
+def solid_angle(boxes: ArrayLike, origin: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
+    """Exact solid angle (steradians) that each box subtends at ``origin``, shape (N,).
+
+    A ray that hits a convex box enters through exactly one front-facing face, so the box's solid angle is the
+    sum of its front faces' solid angles (two triangles each); no boolean operation is needed.
+
+    Args:
+        boxes: (N, 7) rows ``[x, y, z, dx, dy, dz, heading]`` (see ``simvis.boxes``).
+        origin: sensor position (3,), metres, same frame as the boxes.
+
+    Raises:
+        ValueError: bad rows (named), or the origin inside a box.
+    """
+    b = validate_boxes(boxes)
+    o = validate_origin(origin)
+    check_origin_outside(b, o)
+    if len(b) == 0:
+        return np.zeros(0)
+    corners = box_corners(b) - o  # (N, 8, 3)
+    quads = corners[:, FACES]  # (N, 6, 4, 3)
+    tri1 = triangle_solid_angle(quads[..., 0, :], quads[..., 1, :], quads[..., 2, :])
+    tri2 = triangle_solid_angle(quads[..., 0, :], quads[..., 2, :], quads[..., 3, :])
+    per_face = np.abs(tri1 + tri2)
+    return np.where(front_faces(b, o), per_face, 0.0).sum(axis=1)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Cones of boxes as polygons on the cube-face charts
+# --------------------------------------------------------------------------------------------------------------
+
+
+def direction_faces(d: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Cube face index (0..5, order +x, -x, +y, -y, +z, -z) of each direction, shape (...,)."""
+    axis = np.argmax(np.abs(d), axis=-1)
+    negative = np.take_along_axis(d, axis[..., None], -1)[..., 0] < 0
+    return 2 * axis + negative
+
+
+def to_chart(d: NDArray[np.float64], face: NDArray[np.intp] | int) -> NDArray[np.float64]:
+    """Gnomonic chart coordinates ``(u, v)`` of directions ``d`` (..., 3) on cube faces ``face`` (...,)."""
+    fr = FACE_FRAMES[face]  # (..., 3, 3)
+    comp = np.einsum("...ij,...j->...i", fr, d)
+    return comp[..., :2] / comp[..., 2:3]
+
+
+def from_chart(uv: NDArray[np.float64], face: NDArray[np.intp] | int) -> NDArray[np.float64]:
+    """Directions ``u e_a + v e_b + e_f`` (..., 3) of chart points ``uv`` (..., 2) on faces ``face``."""
+    fr = FACE_FRAMES[face]
+    return uv[..., 0:1] * fr[..., 0, :] + uv[..., 1:2] * fr[..., 1, :] + fr[..., 2, :]
+
+
+def silhouette_planes(corners: NDArray[np.float64], front: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Unit normals (N, 12, 3) of the planes through the origin that bound each box's cone; zero rows are unused.
+
+    ``corners`` are relative to the origin. A box's cone is bounded by the planes through the origin and its
+    silhouette edges (edges between a front and a back face); the normals point into the cone.
+    """
+    sil = front[:, EDGE_FACES[:, 0]] != front[:, EDGE_FACES[:, 1]]  # (N, 12)
+    n = np.cross(corners[:, EDGES[:, 0]], corners[:, EDGES[:, 1]])  # (N, 12, 3)
+    centre = corners.mean(axis=1)  # (N, 3)
+    side = np.einsum("nei,ni->ne", n, centre)
+    n = n * np.sign(side)[..., None]
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    ok = sil & (norm[..., 0] > 1e-12 * np.linalg.norm(centre, axis=-1)[:, None] ** 2)
+    return np.where(ok[..., None], n / np.where(norm > 0, norm, 1.0), 0.0)
+
+
+def cone_polygons(planes: NDArray[np.float64], face: int) -> NDArray[np.object_]:
+    """Chart polygons on ``face`` of convex cones ``{d : planes . d >= 0}``, one per row of ``planes`` (B, L, 3).
+
+    Zero plane rows are ignored. The polygon is the convex hull of the cone's extreme rays inside the face's
+    pyramid, found among the pairwise intersections of all bounding planes (the cone's and the pyramid's).
+    Rows whose cone misses the face give ``None``.
+    """
+    b = planes.shape[0]
+    allp = np.concatenate([planes, np.broadcast_to(_PYRAMID_PLANES[face], (b, 4, 3))], axis=1)  # (B, L+4, 3)
+    n_pl = allp.shape[1]
+    ii, jj = np.triu_indices(n_pl, 1)
+    rays = np.cross(allp[:, ii], allp[:, jj])  # (B, P, 3)
+    ef = FACE_FRAMES[face, 2]
+    rays = rays * np.sign(rays @ ef)[..., None]
+    norm = np.linalg.norm(rays, axis=-1)
+    valid = norm > 1e-12
+    rays = rays / np.where(valid, norm, 1.0)[..., None]
+    inside = (np.einsum("bpi,bli->bpl", rays, allp) >= -_TOL).all(-1) & valid & (rays @ ef > 1e-12)
+    out = np.full(b, None, dtype=object)
+    rows, cols = np.nonzero(inside)
+    if len(rows) == 0:
+        return out
+    uv = to_chart(rays[rows, cols], face)
+    present, dense = np.unique(rows, return_inverse=True)  # multipoints wants indices 0..K-1
+    hulls = shapely.convex_hull(shapely.multipoints(uv, indices=dense))
+    polys = np.where(shapely.get_type_id(hulls) == 3, hulls, None)
+    out[present] = polys
+    return out
+
+
+def box_chart_polygons(
+    boxes: NDArray[np.float64], origin: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.object_]]:
+    """Every box's cone as chart polygons: ``(box_index, face, polygon)`` arrays, one entry per touched face.
+
+    Boxes whose 8 corners fall on one face (the common case) take the convex hull of the projected corners;
+    the others are clipped against each face's pyramid exactly (``cone_polygons``).
+    """
+    corners = box_corners(boxes) - origin  # (N, 8, 3)
+    cf = direction_faces(corners)  # (N, 8)
+    single = (cf == cf[:, :1]).all(axis=1)
+    idx_s = np.flatnonzero(single)
+    box_idx, faces, polys = [], [], []
+    if len(idx_s):
+        f_s = cf[idx_s, 0]
+        uv = to_chart(corners[idx_s], np.repeat(f_s[:, None], 8, axis=1))  # (S, 8, 2)
+        rows = np.repeat(np.arange(len(idx_s)), 8)
+        hulls = shapely.convex_hull(shapely.multipoints(uv.reshape(-1, 2), indices=rows))
+        box_idx.append(idx_s)
+        faces.append(f_s)
+        polys.append(hulls)
+    idx_m = np.flatnonzero(~single)
+    if len(idx_m):
+        planes = silhouette_planes(corners[idx_m], front_faces(boxes[idx_m], origin))
+        for f in range(N_FACES):
+            p = cone_polygons(planes, f)
+            keep = np.flatnonzero(p != None)  # noqa: E711 (elementwise on an object array)
+            box_idx.append(idx_m[keep])
+            faces.append(np.full(len(keep), f))
+            polys.append(p[keep])
+    box_idx = np.concatenate(box_idx).astype(np.intp)
+    faces = np.concatenate(faces).astype(np.intp)
+    polys = np.concatenate(polys)
+    ok = shapely.get_type_id(polys) == 3  # Polygon; degenerate hulls (lines, points) have no area
+    return box_idx[ok], faces[ok], polys[ok]
+
+
+def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Exact solid angle (sr) of chart geometries (polygons, multipolygons, collections) on their faces.
+
+    Each ring is lifted to 3D directions and summed as a signed triangle fan (exact for non-convex rings and
+    holes, since every face lies in an open hemisphere); lines and points in a collection count zero.
+    """
+    geoms = np.asarray(geoms, dtype=object)
+    out = np.zeros(len(geoms))
+    if len(geoms) == 0:
+        return out
+    parts, part_of = shapely.get_parts(geoms, return_index=True)
+    is_poly = shapely.get_type_id(parts) == 3
+    parts, part_of = parts[is_poly], part_of[is_poly]
+    if len(parts) == 0:
+        return out
+    rings, ring_of = shapely.get_rings(parts, return_index=True)
+    # exterior rings come first within each polygon: +1 for them, -1 for holes
+    first = np.ones(len(rings), dtype=bool)
+    first[1:] = ring_of[1:] != ring_of[:-1]
+    coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
+    face_of_coord = faces[part_of[ring_of[coord_ring]]]
+    d = from_chart(coords, face_of_coord)
+    start = np.flatnonzero(np.r_[True, coord_ring[1:] != coord_ring[:-1]])
+    apex = d[start][coord_ring]  # first vertex of each coordinate's ring
+    same = coord_ring[1:] == coord_ring[:-1]
+    tri = triangle_solid_angle(apex[:-1][same], d[:-1][same], d[1:][same])
+    ring_area = np.abs(np.bincount(coord_ring[:-1][same], weights=tri, minlength=len(rings)))
+    signed = np.where(first, ring_area, -ring_area)
+    part_area = np.bincount(ring_of, weights=signed, minlength=len(parts))
+    return np.bincount(part_of, weights=part_area, minlength=len(geoms))

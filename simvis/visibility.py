@@ -1,0 +1,263 @@
+"""Spherical visibility of 3D boxes: the share of each box's solid angle that nothing nearer covers.
+
+``visibility`` is the one entry point. Its exact method works on the gnomonic cube-face charts of
+``simvis.spherical``: each box's cone becomes a convex polygon per face, a broad phase on the polygons' bounds
+keeps only overlapping pairs, each pair is ordered (which box is first along the rays they share), and per face
+the union of a target's occluders is removed from it with shapely. Areas go back on the sphere exactly.
+
+Two orderings:
+
+* ``"depth"`` (default) -- the physical one. Two disjoint convex boxes have a separating plane; a ray from the
+  origin crosses it once, so the box on the origin's side is first along every ray they share. For boxes that
+  rotate about z only, the separating axes to try are z and the 4 horizontal face normals of the pair.
+  Interpenetrating boxes (crashes) have no separating plane; their overlap is split exactly along the great
+  circles where the two entry depths are equal, so every ray keeps its own answer (the nearer entry wins).
+* ``"center"`` -- the paper's rule: ``j`` occludes ``i`` where their projections overlap if ``j``'s centre is
+  nearer the origin. It is wrong where a long box is near the ego: a car beside a 12 m truck in the adjacent
+  lane can be 80 % hidden by the truck although the truck's centre is farther away, and the rule reports it as
+  fully visible (errors of up to 0.8 on highway scenes). It is kept for comparison with the paper.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from .boxes import (
+    FACES,
+    box_corners,
+    check_origin_outside,
+    face_normals,
+    front_faces,
+    validate_boxes,
+    validate_origin,
+)
+from .spherical import N_FACES, box_chart_polygons, chart_area, cone_polygons
+
+Ordering = Literal["depth", "center"]
+Method = Literal["exact", "raster"]
+
+# nuScenes visibility levels: upper bounds of the bins 1..4
+_LEVEL_EDGES = np.array([0.4, 0.6, 0.8])
+
+
+def visibility_level(v: ArrayLike) -> NDArray[np.int64]:
+    """nuScenes visibility level of visibilities ``v`` in [0, 1]: 1 (0-40 %), 2 (40-60 %), 3 (60-80 %), 4 (80-100 %).
+
+    Bin edges belong to the upper bin (0.4 -> 2), as in nuScenes' ``v0-40``, ``v40-60``, ... tokens.
+    """
+    a = np.asarray(v, dtype=np.float64)
+    if not np.isfinite(a).all() or (a < 0).any() or (a > 1).any():
+        bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0) & (a <= 1)).ravel())[0]
+        raise ValueError(f"visibility_level: value {a.ravel()[bad]} at index {bad} is not in [0, 1]")
+    return (np.searchsorted(_LEVEL_EDGES, a, side="right") + 1).astype(np.int64)
+
+
+def visibility(
+    boxes: ArrayLike,
+    origin: ArrayLike = (0.0, 0.0, 0.0),
+    *,
+    ordering: Ordering = "depth",
+    method: Method = "exact",
+    occluders: ArrayLike | None = None,
+    resolution_deg: float = 0.1,
+) -> NDArray[np.float64]:
+    """Visibility of each box from ``origin``: the unoccluded share of its solid angle, shape (N,), in [0, 1].
+
+    Args:
+        boxes: (N, 7) boxes to score, rows ``[x, y, z, dx, dy, dz, heading]`` (metres, radians; see
+            ``simvis.boxes``), in the same frame as ``origin``. Leave the ego's own box out.
+        origin: sensor position (3,), metres.
+        ordering: ``"depth"`` (physical, default) or ``"center"`` (the paper's rule); see the module docs.
+        method: ``"exact"`` (polygon booleans on the cube-face charts, exact to rounding) or ``"raster"``
+            (a z-buffer over an azimuth x elevation grid with exact per-pixel solid angles; a cross-check).
+        occluders: (M, 7) boxes that block sight but are not scored (buildings, parked vehicles).
+        resolution_deg: pixel size of ``method="raster"``, degrees.
+
+    Returns:
+        float64 array (N,). A box that nothing covers has visibility exactly 1.
+
+    Raises:
+        ValueError: a bad row (named, with its problem), the origin inside a box, or a bad option.
+    """
+    b = validate_boxes(boxes, "boxes")
+    o = validate_origin(origin)
+    occ = validate_boxes([] if occluders is None else occluders, "occluders")
+    if ordering not in ("depth", "center"):
+        raise ValueError(f"ordering: {ordering!r} is not one of 'depth', 'center'")
+    if method not in ("exact", "raster"):
+        raise ValueError(f"method: {method!r} is not one of 'exact', 'raster'")
+    check_origin_outside(b, o, "boxes")
+    check_origin_outside(occ, o, "occluders")
+    if len(b) == 0:
+        return np.zeros(0)
+    allb = np.concatenate([b, occ]) if len(occ) else b
+    if method == "raster":
+        from .raster import raster_visibility
+
+        if not (np.isfinite(resolution_deg) and 0 < resolution_deg <= 10):
+            raise ValueError(f"resolution_deg: {resolution_deg} must be in (0, 10]")
+        return raster_visibility(allb, o, len(b), ordering=ordering, resolution_deg=resolution_deg)
+    return _exact_visibility(allb, o, len(b), ordering)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# exact method
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _candidate_pairs(
+    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Pairs (target polygon, other polygon) on the same face whose chart bounds overlap."""
+    rows, cols = [], []
+    order = np.argsort(poly_face, kind="stable")
+    face_sorted = poly_face[order]
+    starts = np.searchsorted(face_sorted, np.arange(N_FACES + 1))
+    for f in range(N_FACES):
+        idx = order[starts[f] : starts[f + 1]]
+        if len(idx) < 2:
+            continue
+        tgt = idx[poly_box[idx] < n_targets]
+        if len(tgt) == 0:
+            continue
+        bt, bo = bounds[tgt], bounds[idx]
+        ov = (
+            (bt[:, None, 0] < bo[None, :, 2])
+            & (bo[None, :, 0] < bt[:, None, 2])
+            & (bt[:, None, 1] < bo[None, :, 3])
+            & (bo[None, :, 1] < bt[:, None, 3])
+        )
+        ov &= tgt[:, None] != idx[None, :]
+        r, c = np.nonzero(ov)
+        rows.append(tgt[r])
+        cols.append(idx[c])
+    if not rows:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
+    """Depth order of box pairs: +1 if ``j`` is first along shared rays, -1 if ``i`` is, 0 if they intersect.
+
+    ``rel_*`` are the centres relative to the origin. Separating axis test on z and the 4 horizontal face
+    normals (complete for boxes that rotate about z only). Touching boxes (gap 0) count as separated.
+    """
+    hi, hj = bi[:, 6], bj[:, 6]
+    zeros = np.zeros_like(hi)
+    axes = np.stack(
+        [
+            np.stack([zeros, zeros, zeros + 1], -1),
+            np.stack([np.cos(hi), np.sin(hi), zeros], -1),
+            np.stack([-np.sin(hi), np.cos(hi), zeros], -1),
+            np.stack([np.cos(hj), np.sin(hj), zeros], -1),
+            np.stack([-np.sin(hj), np.cos(hj), zeros], -1),
+        ],
+        1,
+    )  # (P, 5, 3)
+
+    def extent(box, heading):
+        ax = np.cos(heading)[:, None] * axes[..., 0] + np.sin(heading)[:, None] * axes[..., 1]
+        ay = -np.sin(heading)[:, None] * axes[..., 0] + np.cos(heading)[:, None] * axes[..., 1]
+        return 0.5 * (np.abs(ax) * box[:, 3:4] + np.abs(ay) * box[:, 4:5] + np.abs(axes[..., 2]) * box[:, 5:6])
+
+    ci = np.einsum("pai,pi->pa", axes, rel_i)
+    cj = np.einsum("pai,pi->pa", axes, rel_j)
+    ei, ej = extent(bi, hi), extent(bj, hj)
+    gap = np.abs(cj - ci) - (ei + ej)
+    sep = gap >= -1e-12 * (1.0 + np.abs(ci) + np.abs(cj))
+    has = sep.any(axis=1)
+    k = np.argmax(sep, axis=1)
+    rows = np.arange(len(bi))
+    s = np.sign(cj - ci)[rows, k]  # axis oriented from i to j
+    near_side_j = s * cj[rows, k] - ej[rows, k]  # j's near end along the oriented axis; origin projects to 0
+    j_first = near_side_j <= 0
+    return np.where(has, np.where(j_first, 1, -1), 0).astype(np.int8)
+
+
+def _interpenetration_pieces(
+    bi: NDArray[np.float64], bj: NDArray[np.float64], origin: NDArray[np.float64], face: int
+) -> list:
+    """Chart polygons on ``face`` of the directions where box ``j`` is entered before box ``i`` (both hit).
+
+    Over each pair of front faces (one of each box) the entry depths are ``h / (n . d)``; ``t_j < t_i`` is the
+    half-space ``(h_i n_j - h_j n_i) . d > 0``: a plane through the origin. Each piece is the cone of face
+    ``fi`` intersected with the cone of face ``fj`` and that half-space, so the split is exact.
+    """
+    pair = np.stack([bi, bj])
+    corners = box_corners(pair) - origin  # (2, 8, 3)
+    normals = face_normals(pair)  # (2, 6, 3)
+    front = front_faces(pair, origin)
+    planes = []
+    for fi in np.flatnonzero(front[0]):
+        for fj in np.flatnonzero(front[1]):
+            rows = []
+            for box, f in ((0, fi), (1, fj)):
+                quad = corners[box, FACES[f]]
+                edge_n = np.cross(quad, np.roll(quad, -1, axis=0))  # edges' planes through the origin
+                centre = quad.mean(axis=0)
+                edge_n *= np.sign(edge_n @ centre)[:, None]
+                rows.append(edge_n)
+            ni, nj = normals[0, fi], normals[1, fj]
+            h_i, h_j = ni @ corners[0, FACES[fi][0]], nj @ corners[1, FACES[fj][0]]
+            rows.append((h_i * nj - h_j * ni)[None])
+            p = np.concatenate(rows)
+            p /= np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-300)
+            planes.append(p)
+    if not planes:
+        return []
+    polys = cone_polygons(np.stack(planes), face)
+    return [p for p in polys if p is not None]
+
+
+def _exact_visibility(
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+) -> NDArray[np.float64]:
+    poly_box, poly_face, polys = box_chart_polygons(allb, origin)
+    poly_area = chart_area(polys, poly_face)
+    is_tgt_poly = poly_box < n_targets
+    total = np.bincount(poly_box[is_tgt_poly], weights=poly_area[is_tgt_poly], minlength=n_targets)
+
+    bounds = shapely.bounds(polys)
+    tp, op = _candidate_pairs(poly_box, poly_face, bounds, n_targets)
+    vis = np.ones(n_targets)
+    if len(tp) == 0:
+        return vis
+    i, j = poly_box[tp], poly_box[op]
+    rel = allb[:, :3] - origin
+    if ordering == "depth":
+        order = _separation(allb[i], allb[j], rel[i], rel[j])
+    else:
+        di, dj = np.linalg.norm(rel[i], axis=1), np.linalg.norm(rel[j], axis=1)
+        order = np.where(dj < di, 1, np.where(dj > di, -1, np.where(j < i, 1, -1))).astype(np.int8)
+
+    # occluder geometries for each target polygon: the whole polygon of a box in front, or, for an
+    # interpenetrating pair, the exact pieces where the other box is entered first
+    occ_tp = [tp[order == 1]]
+    occ_geom = [polys[op[order == 1]]]
+    for k in np.flatnonzero(order == 0):
+        pieces = _interpenetration_pieces(allb[i[k]], allb[j[k]], origin, int(poly_face[tp[k]]))
+        if pieces:
+            occ_tp.append(np.full(len(pieces), tp[k]))
+            occ_geom.append(np.array(pieces + [None], dtype=object)[:-1])
+    occ_tp = np.concatenate(occ_tp)
+    occ_geom = np.concatenate(occ_geom)
+    if len(occ_tp) == 0:
+        return vis
+
+    srt = np.argsort(occ_tp, kind="stable")
+    occ_tp, occ_geom = occ_tp[srt], occ_geom[srt]
+    uniq, start, count = np.unique(occ_tp, return_index=True, return_counts=True)
+    col = np.arange(len(occ_tp)) - np.repeat(start, count)
+    grid = np.full((len(uniq), count.max()), None, dtype=object)
+    grid[np.repeat(np.arange(len(uniq)), count), col] = occ_geom
+    covered = shapely.union_all(grid, axis=1) if grid.shape[1] > 1 else grid[:, 0]
+    visible = shapely.difference(polys[uniq], covered)
+    lost = poly_area[uniq] - chart_area(visible, poly_face[uniq])
+    occluded = np.bincount(poly_box[uniq], weights=lost, minlength=n_targets)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vis = np.where(total > 0, 1.0 - occluded / np.where(total > 0, total, 1.0), 1.0)
+    return np.clip(vis, 0.0, 1.0)

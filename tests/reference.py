@@ -1,0 +1,77 @@
+"""Independent references for the visibility tests: Monte Carlo ray casting with its own slab test.
+
+Nothing here imports simvis's geometry (only the box convention is restated, deliberately, as the thing
+under test must agree with it): directions are sampled uniformly in each box's bounding cap, the first box
+hit along each ray is found by a slab test, and a box's visibility is the share of its own hits where it is
+hit first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def slab_entry(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(M, R) entry distances of rays ``origin + t dirs`` into boxes; inf where missed."""
+    out = np.full((len(boxes), len(dirs)), np.inf)
+    for m, (x, y, z, dx, dy, dz, h) in enumerate(boxes):
+        c, s = np.cos(h), np.sin(h)
+        rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> local
+        o = rot @ (origin - np.array([x, y, z]))
+        d = dirs @ rot.T
+        half = np.array([dx, dy, dz]) / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-half - o) / d
+            t2 = (half - o) / d
+        lo = np.where(d == 0, np.where(np.abs(o) <= half, -np.inf, np.inf), np.minimum(t1, t2))
+        hi = np.where(d == 0, np.where(np.abs(o) <= half, np.inf, -np.inf), np.maximum(t1, t2))
+        tmin = np.maximum(lo.max(axis=1), 0.0)
+        tmax = hi.min(axis=1)
+        out[m] = np.where(tmin <= tmax, tmin, np.inf)
+    return out
+
+
+def sample_cap(axis: np.ndarray, half_angle: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Directions uniform in solid angle within ``half_angle`` of ``axis``."""
+    cos_t = rng.uniform(np.cos(half_angle), 1.0, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    sin_t = np.sqrt(1 - cos_t**2)
+    a = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0, 0]) if abs(a[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(a, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    return (cos_t[:, None] * a + sin_t[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+
+
+def monte_carlo_visibility(
+    boxes: np.ndarray,
+    origin=(0.0, 0.0, 0.0),
+    occluders: np.ndarray | None = None,
+    n: int = 100_000,
+    seed: int = 0,
+    ordering: str = "depth",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-ray visibility estimate and the number of own hits, for each of ``boxes``."""
+    rng = np.random.default_rng(seed)
+    origin = np.asarray(origin, dtype=float)
+    allb = boxes if occluders is None or len(occluders) == 0 else np.concatenate([boxes, occluders])
+    vis = np.ones(len(boxes))
+    hits = np.zeros(len(boxes), dtype=int)
+    dist = np.linalg.norm(allb[:, :3] - origin, axis=1)
+    for i in range(len(boxes)):
+        rel = boxes[i, :3] - origin
+        r = np.linalg.norm(boxes[i, 3:6]) / 2
+        d = np.linalg.norm(rel)
+        half = np.arcsin(min(r / d, 1.0)) if d > r else np.pi
+        dirs = sample_cap(rel, half, n, rng)
+        t = slab_entry(origin, dirs, allb)
+        own = np.isfinite(t[i])
+        if ordering == "depth":
+            first = own & (t[i] <= t.min(axis=0))
+        else:
+            nearer = dist < dist[i]
+            first = own & ~np.isfinite(t[nearer]).any(axis=0)
+        hits[i] = own.sum()
+        vis[i] = first.sum() / max(own.sum(), 1)
+    return vis, hits
