@@ -1,0 +1,179 @@
+"""Each safety metric against hand-computed episodes (straight road along x, 5 x 2 m vehicles)."""
+
+import numpy as np
+import pytest
+
+from agents import metrics
+from agents.metrics import EpisodeLog
+
+
+def make_log(t, ego_x, ego_v, others, ego_y=0.0, dt=0.1, crashed=None, partner=None, rewards=(0.0,), arrived=False):
+    """others: list of dicts with x (T,), y, v (T,) along x, heading, visibility (T,), hidden (T,), id."""
+    n_t = len(t)
+    n_m = len(others)
+    xy = np.zeros((n_t, n_m, 2))
+    vxy = np.zeros((n_t, n_m, 2))
+    heading = np.zeros((n_t, n_m))
+    vis = np.ones((n_t, n_m))
+    hid = np.zeros((n_t, n_m), bool)
+    for m, o in enumerate(others):
+        xy[:, m, 0] = o["x"]
+        xy[:, m, 1] = o.get("y", 0.0)
+        h = o.get("heading", 0.0)
+        heading[:, m] = h
+        vxy[:, m, 0] = np.asarray(o["v"]) * np.cos(h)
+        vxy[:, m, 1] = np.asarray(o["v"]) * np.sin(h)
+        vis[:, m] = o.get("visibility", 1.0)
+        hid[:, m] = o.get("hidden", False)
+    ego_xy = np.stack([np.broadcast_to(ego_x, (n_t,)), np.full(n_t, ego_y)], -1)
+    ego_v = np.broadcast_to(np.asarray(ego_v, float), (n_t,))
+    same = np.abs(xy[..., 1] - ego_y) < 2.0
+    return EpisodeLog(
+        dt=dt, ego_xy=ego_xy, ego_vxy=np.stack([ego_v, np.zeros(n_t)], -1), ego_heading=np.zeros(n_t),
+        ego_speed=ego_v, ego_vs=ego_v, ego_size=[5.0, 2.0], ids=[o.get("id", m) for m, o in enumerate(others)],
+        present=np.ones((n_t, n_m), bool), xy=xy, vxy=vxy, heading=heading, size=np.tile([5.0, 2.0], (n_m, 1)),
+        same_lane=same, s=xy[..., 0] - ego_xy[:, None, 0], vs=vxy[..., 0], visibility=vis, hidden=hid,
+        crashed=np.zeros(n_t, bool) if crashed is None else crashed, partner=partner, rewards=rewards,
+        arrived=arrived,
+    )
+
+
+def rear_end(leader_vis=1.0, leader_hidden=False):
+    """Ego at 20 m/s closes on a leader 25 m ahead (bumper gap) at 10 m/s: contact at t = 2.5 s exactly."""
+    t = np.round(np.arange(31) * 0.1, 10)  # 0 .. 3.0 s
+    ego_x = 20 * t
+    lead_x = 30 + 10 * t
+    crashed = t >= 2.5 - 1e-9
+    return make_log(
+        t, ego_x, 20.0, [{"x": lead_x, "v": 10.0, "visibility": leader_vis, "hidden": leader_hidden, "id": 7}],
+        crashed=crashed, partner=7, rewards=[1.0, 0.5, -1.0],
+    )
+
+
+def test_rear_end_collision_time_and_ttc():
+    log = rear_end()
+    col = metrics.collision(log)
+    assert col["collided"] and col["partner"] == 7
+    assert col["collision_time"] == pytest.approx(2.5)
+    ttc = metrics.ttc_longitudinal(log)
+    t = log.t
+    expected = np.where(t < 2.5 - 1e-9, 2.5 - t, 0.0)
+    np.testing.assert_allclose(ttc, expected, atol=1e-9)
+    np.testing.assert_allclose(metrics.ttc_2d(log), expected, atol=1e-9)
+    assert metrics.min_ttc(log, "longitudinal") == 0.0
+    # TTC < 1.5 s exactly when t > 1.0 s: frames t = 1.1 .. 3.0, i.e. 20 of 31.
+    assert metrics.share_ttc_below(log, 1.5) == pytest.approx(20 / 31)
+    assert metrics.share_ttc_below(log, 1.5, "2d") == pytest.approx(20 / 31)
+    assert metrics.episode_return(log) == pytest.approx(0.5)
+    assert metrics.arrival(log) is False
+
+
+def test_partner_visibility_window():
+    t = np.round(np.arange(31) * 0.1, 10)
+    # Low visibility only at t = 0.3 s: outside the 2 s window [0.5, 2.5] before the contact at 2.5 s.
+    vis = np.where(np.isclose(t, 0.3), 0.2, 0.9)
+    col = metrics.collision(rear_end(leader_vis=vis))
+    assert col["partner_low_visibility"] is False and col["partner_hidden"] is False
+    assert col["partner_min_visibility"] == pytest.approx(0.9)
+    # Inside the window (t = 0.5 s): counts.
+    vis = np.where(np.isclose(t, 0.5), 0.35, 0.9)
+    col = metrics.collision(rear_end(leader_vis=vis))
+    assert col["partner_low_visibility"] is True and col["partner_min_visibility"] == pytest.approx(0.35)
+    # Hidden at one frame of the window, visibility otherwise high.
+    col = metrics.collision(rear_end(leader_hidden=np.isclose(t, 2.0)))
+    assert col["partner_hidden"] is True and col["partner_low_visibility"] is True
+
+
+def test_no_collision_fields():
+    t = np.arange(10) * 0.1
+    log = make_log(t, 25 * t, 25.0, [{"x": 25 + 35 + 25 * t, "v": 25.0}])
+    col = metrics.collision(log)
+    assert col == {
+        "collided": False, "collision_time": None, "partner": None, "partner_hidden": None,
+        "partner_min_visibility": None, "partner_low_visibility": None,
+    }
+
+
+def test_crossing_ttc_2d():
+    """Ego along +x at 10 m/s from the origin; the other from (20, -20) along +y at 10 m/s: overlap from 1.65 s."""
+    t = np.array([0.0])
+    log = make_log(t, 0.0, 10.0, [{"x": 20.0, "y": -20.0, "v": 10.0, "heading": np.pi / 2}])
+    assert metrics.ttc_2d(log)[0] == pytest.approx(1.65)
+    assert metrics.ttc_longitudinal(log)[0] == metrics.MAX_TTC  # not in the ego's lane
+    # Shift the crossing 1 s later for the other: its footprint spans y in [-32.5, -27.5] -> it passes behind.
+    log = make_log(t, 0.0, 10.0, [{"x": 20.0, "y": -30.0, "v": 10.0, "heading": np.pi / 2}])
+    assert metrics.ttc_2d(log)[0] == metrics.MAX_TTC
+
+
+def test_adjacent_lane_never_conflicts():
+    t = np.arange(20) * 0.1
+    log = make_log(t, 20 * t, 20.0, [{"x": 10 + 10 * t, "y": 4.0, "v": 10.0}])
+    assert metrics.min_ttc(log, "longitudinal") == metrics.MAX_TTC
+    assert metrics.min_ttc(log, "2d") == metrics.MAX_TTC
+    assert metrics.share_headway_below(log) == 0.0
+
+
+def test_follower_closing_in_counts():
+    """A follower 20 m behind (bumper gap 15 m) at 25 m/s on an ego at 20 m/s: TTC = 15 / 5 = 3 s."""
+    log = make_log(np.array([0.0]), 0.0, 20.0, [{"x": -20.0, "v": 25.0}])
+    assert metrics.ttc_longitudinal(log)[0] == pytest.approx(3.0)
+    assert metrics.ttc_2d(log)[0] == pytest.approx(3.0)
+    assert np.isinf(metrics.time_headway(log)[0])  # a follower is no leader
+
+
+@pytest.mark.parametrize(("centre_gap", "headway", "share"), [(25.0, 0.8, 1.0), (35.0, 1.2, 0.0)])
+def test_constant_gap_headway(centre_gap, headway, share):
+    t = np.arange(50) * 0.1
+    log = make_log(t, 25 * t, 25.0, [{"x": centre_gap + 25 * t, "v": 25.0}])
+    np.testing.assert_allclose(metrics.time_headway(log), headway)
+    assert metrics.share_headway_below(log, 1.0) == share
+    assert metrics.min_ttc(log) == metrics.MAX_TTC  # equal speeds never close in
+
+
+def test_hard_braking_and_mean_speed():
+    dt = 0.1
+    # 1 s at 30, 1 s braking at 5 m/s^2, 1 s at 25, 1 s braking at 3 m/s^2 (not hard), then 22.
+    v = np.concatenate([np.full(10, 30.0), 30 - 5 * dt * np.arange(1, 11), np.full(10, 25.0),
+                        25 - 3 * dt * np.arange(1, 11), [22.0]])
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)])
+    log = make_log(np.arange(v.size) * dt, x, v, [])
+    brk = metrics.hard_braking(log, 4.0)
+    assert brk["events"] == 1
+    assert brk["max_deceleration"] == pytest.approx(5.0)
+    assert brk["share"] == pytest.approx(10 / (v.size - 1))
+    assert metrics.mean_speed(log) == pytest.approx(v.mean())
+    assert metrics.min_ttc(log, "2d") == metrics.MAX_TTC  # nobody else on the road
+
+
+def test_arrival_requires_no_crash():
+    t = np.arange(5) * 0.1
+    assert metrics.arrival(make_log(t, 0.0, 0.0, [], arrived=True)) is True
+    crashed = np.array([0, 0, 0, 1, 1], bool)
+    assert metrics.arrival(make_log(t, 0.0, 0.0, [], arrived=True, crashed=crashed)) is False
+
+
+def test_episode_metrics_row():
+    row = metrics.episode_metrics(rear_end())
+    assert row["collided"] is True and row["min_ttc_long"] == 0.0
+    assert row["duration"] == pytest.approx(3.1)
+    assert all(isinstance(v, (bool, int, float, type(None))) for v in row.values())
+
+
+def test_bad_input_names_the_field():
+    log = rear_end()
+    xy = log.xy.copy()
+    xy[3, 0, 1] = np.nan
+    with pytest.raises(ValueError, match=r"xy\[3, 0, 1\]"):
+        EpisodeLog(**{**log.__dict__, "xy": xy})
+    # A NaN in a padded (absent) entry is ignored.
+    present = log.present.copy()
+    present[3, 0] = False
+    EpisodeLog(**{**log.__dict__, "xy": xy, "present": present})
+    with pytest.raises(ValueError, match="visibility"):
+        EpisodeLog(**{**log.__dict__, "visibility": log.visibility + 1.0})
+    with pytest.raises(ValueError, match="ego_speed"):
+        EpisodeLog(**{**log.__dict__, "ego_speed": log.ego_speed[:-1]})
+    with pytest.raises(ValueError, match="partner"):
+        EpisodeLog(**{**log.__dict__, "partner": 99})
+    with pytest.raises(ValueError, match="kind"):
+        metrics.min_ttc(log, "3d")

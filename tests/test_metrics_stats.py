@@ -1,0 +1,88 @@
+"""Aggregation and paired tests against known values."""
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from agents import stats
+
+
+def test_wilson_known_values():
+    # Newcombe (1998), Stat. Med. 17:857, table I: 81/263 -> 0.2553, 0.3662; 0/10 -> 0, 0.2775.
+    lo, hi = stats.wilson_interval(81, 263)
+    assert (lo, hi) == pytest.approx((0.2553, 0.3662), abs=5e-5)
+    lo, hi = stats.wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=5e-5)
+    lo, hi = stats.wilson_interval(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=5e-5)
+    # 0 events in n: upper bound z^2 / (n + z^2), about 3.84 / n.
+    assert stats.wilson_interval(0, 1000)[1] == pytest.approx(1.959964**2 / (1000 + 1.959964**2), rel=1e-6)
+
+
+def test_wilson_bad_input():
+    with pytest.raises(ValueError, match="successes"):
+        stats.wilson_interval(11, 10)
+    with pytest.raises(ValueError, match="n must"):
+        stats.wilson_interval(0, 0)
+    r = stats.rate([True, False, False, False])
+    assert r["rate"] == 0.25 and r["k"] == 1 and r["n"] == 4
+
+
+def test_bootstrap_matches_normal_theory():
+    x = np.random.default_rng(1).normal(3.0, 2.0, 400)
+    b = stats.bootstrap_mean(x, n_resamples=4000)
+    half = 1.959964 * x.std(ddof=1) / np.sqrt(x.size)
+    assert b["mean"] == pytest.approx(x.mean())
+    assert b["lo"] == pytest.approx(x.mean() - half, abs=0.15 * half)
+    assert b["hi"] == pytest.approx(x.mean() + half, abs=0.15 * half)
+
+
+def test_bootstrap_degenerate_and_bad():
+    assert stats.bootstrap_mean([2.0, 2.0, 2.0]) == {"mean": 2.0, "lo": 2.0, "hi": 2.0, "n": 3}
+    with pytest.raises(ValueError, match=r"x\[1\]"):
+        stats.bootstrap_mean([1.0, np.nan])
+    with pytest.raises(ValueError, match="empty"):
+        stats.bootstrap_mean([])
+
+
+def test_hierarchical_bootstrap_group_level():
+    # Constant within groups: only the group draw matters; percentile interval of means of 5 draws from 0..4.
+    groups = [[float(g)] * 4 for g in range(5)]
+    h = stats.hierarchical_bootstrap_mean(groups, n_resamples=4000, seed=3)
+    assert h["mean"] == 2.0 and h["n_groups"] == 5 and h["n"] == 20
+    sd = np.std(np.arange(5.0)) / np.sqrt(5)  # bootstrap SE of the mean of 5 values
+    assert h["lo"] == pytest.approx(2.0 - 1.96 * sd, abs=0.35)
+    assert h["hi"] == pytest.approx(2.0 + 1.96 * sd, abs=0.35)
+
+
+def test_mcnemar_exact():
+    a = [True] * 10 + [False] * 2 + [True] * 5 + [False] * 20
+    b = [False] * 10 + [True] * 2 + [True] * 5 + [False] * 20
+    r = stats.mcnemar(a, b)
+    assert r["a_only"] == 10 and r["b_only"] == 2
+    assert r["p"] == pytest.approx(2 * (1 + 12 + 66) / 4096)  # 2 P(X <= 2), X ~ Bin(12, 1/2)
+    assert stats.mcnemar([True, False], [True, False])["p"] == 1.0
+    with pytest.raises(ValueError, match="equal lengths"):
+        stats.mcnemar([True], [True, False])
+
+
+def test_wilcoxon_exact_and_ties():
+    a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]
+    b = [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 7.0]  # six positive distinct differences, one zero
+    r = stats.wilcoxon(a, b)
+    assert r["n_nonzero"] == 6
+    assert r["p"] == pytest.approx(2 / 64)  # exact: both extreme rank sums out of 2^6
+    assert stats.wilcoxon([1.0, 2.0], [1.0, 2.0])["p"] == 1.0
+
+
+def test_holm():
+    assert stats.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert stats.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+    with pytest.raises(ValueError, match=r"pvalues\[0\]"):
+        stats.holm([1.5])
+
+
+def test_scipy_reference_for_wilcoxon_sample():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=30), rng.normal(0.5, size=30)
+    assert stats.wilcoxon(a, b)["p"] == pytest.approx(sps.wilcoxon(a, b).pvalue)
