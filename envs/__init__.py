@@ -1,0 +1,58 @@
+"""simvis envs: highway-env traffic as 3D boxes, visibility as an observation feature, occlusion-aware perception.
+
+``import envs`` registers with gymnasium (docs/envs.md has every config key and its default):
+
+* ``simvis/highway-v0``      -- highway-env's ``highway-v0``
+* ``simvis/highway-fast-v0`` -- highway-env's ``highway-fast-v0``
+* ``simvis/merge-v0``        -- highway-env's ``merge-v0``
+* ``simvis/intersection-v0`` -- highway-env's ``intersection-v0`` (corner buildings on by default)
+
+Public helpers: :func:`scene_boxes` (the scene as simvis boxes in the ego frame), :func:`sensor_origin`,
+:func:`register_perception` (plug in a perception mode).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gymnasium 1.x)
+
+from .perception import Perception, PerceptionContext, available_perceptions, register_perception
+from .scene import Scene, scene_boxes, scene_objects, sensor_origin, world_to_ego
+
+ENV_IDS = {
+    "simvis/highway-v0": "envs.core:SimvisHighwayEnv",
+    "simvis/highway-fast-v0": "envs.core:SimvisHighwayEnvFast",
+    "simvis/merge-v0": "envs.core:SimvisMergeEnv",
+    "simvis/intersection-v0": "envs.core:SimvisIntersectionEnv",
+}
+
+#: The bare highway-env id each simvis id wraps.
+BARE_IDS = {
+    "simvis/highway-v0": "highway-v0",
+    "simvis/highway-fast-v0": "highway-fast-v0",
+    "simvis/merge-v0": "merge-v0",
+    "simvis/intersection-v0": "intersection-v0",
+}
+
+
+def _register() -> None:
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point)
+
+
+_register()
+
+__all__ = [
+    "BARE_IDS",
+    "ENV_IDS",
+    "Perception",
+    "PerceptionContext",
+    "Scene",
+    "available_perceptions",
+    "register_perception",
+    "scene_boxes",
+    "scene_objects",
+    "sensor_origin",
+    "world_to_ego",
+]

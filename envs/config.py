@@ -1,0 +1,265 @@
+"""simvis's config keys, their defaults, and the make-time validation of every key (highway-env's too).
+
+Rules (applied in ``configure``, i.e. at ``gym.make`` and at ``reset(options={"config": ...})``):
+
+* a key that is neither highway-env's (for that env) nor simvis's -> ``ValueError`` naming it;
+* a highway-env key must have the type of its default (bool, number, integer count, str, list, dict; ``None``
+  defaults take anything) -> else ``ValueError`` naming key, value and expected type;
+* ``observation`` is merged over the current observation dict when its ``type`` is unchanged (highway-env's
+  ``configure`` would replace it whole); for ``Kinematics`` its keys and features are checked too;
+* simvis keys are checked in full (see ``SIMVIS_DOC`` / docs/envs.md).
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+
+import numpy as np
+from highway_env.envs.common.observation import KinematicObservation
+
+from .occluders import DEFAULT_OCCLUDERS, parse_occluders
+from .perception import get_perception, resolve_perception_config
+from .vehicles import DEFAULT_VEHICLE_MIX, parse_vehicle_mix
+
+#: simvis's own keys and their defaults (``occluders`` defaults differ per env, see ``simvis_defaults``).
+SIMVIS_DEFAULTS: dict[str, object] = {
+    "vehicle_mix": DEFAULT_VEHICLE_MIX,
+    "sensor_height": 1.8,
+    "perception": "occluded",
+    "min_visibility": 0.1,
+    "perception_range": 200.0,
+    "perception_config": {},
+    "visibility_feature": True,
+    "visibility_method": "exact",
+    "visibility_resolution_deg": 0.1,
+    "occluders": DEFAULT_OCCLUDERS,
+}
+
+SIMVIS_DOC: dict[str, str] = {
+    "vehicle_mix": "dict class -> {share, length, width, height} (metres, number or [low, high]); None = "
+    "highway-env's 5 x 2 m cars (height 1.5 m)",
+    "sensor_height": "sensor height above the ground, on the ego's centre, metres (> 0)",
+    "perception": "registered perception mode: 'oracle', 'occluded', or one added by register_perception",
+    "min_visibility": "'occluded' lists objects with visibility >= this, in [0, 1]",
+    "perception_range": "objects farther than this (centre distance, metres) get visibility 0 and are not "
+    "reported by 'occluded'",
+    "perception_config": "keys of the perception mode (merged over its registered defaults)",
+    "visibility_feature": "True (last observation column = visibility), 'constant' (column of 1), False (none)",
+    "visibility_method": "simvis.visibility method: 'exact' or 'raster'",
+    "visibility_resolution_deg": "pixel size of the 'raster' method, degrees (> 0)",
+    "occluders": "dict {buildings: bool, parked_truck_spacing: metres (0 = none), boxes: world-frame (M, 7)} "
+    "merged over the env's defaults, or None",
+}
+
+#: highway-env keys that must be integers (their defaults are ints and a fraction makes no sense).
+INTEGER_KEYS = {
+    "lanes_count",
+    "vehicles_count",
+    "controlled_vehicles",
+    "simulation_frequency",
+    "policy_frequency",
+    "screen_width",
+    "screen_height",
+    "initial_vehicle_count",
+}
+POSITIVE_KEYS = {"simulation_frequency", "policy_frequency", "screen_width", "screen_height", "lanes_count"}
+
+#: Keys of a Kinematics observation dict (constructor arguments, its ``type``, and highway-env's ``flatten``).
+KINEMATICS_KEYS = (
+    set(inspect.signature(KinematicObservation.__init__).parameters) - {"self", "env", "kwargs"}
+) | {"type", "flatten"}
+KINEMATICS_FEATURES = {
+    "presence", "x", "y", "vx", "vy", "heading", "cos_h", "sin_h", "cos_d", "sin_d",
+    "long_off", "lat_off", "ang_off",
+}
+
+
+def simvis_defaults(kind: str) -> dict[str, object]:
+    """simvis's defaults for one env kind ('highway', 'merge', 'intersection'), deep-copied."""
+    cfg = copy.deepcopy(SIMVIS_DEFAULTS)
+    cfg["occluders"] = {**DEFAULT_OCCLUDERS, "buildings": kind == "intersection"}
+    return cfg
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _type_name(default: object) -> str:
+    if isinstance(default, bool):
+        return "a bool"
+    if _is_number(default):
+        return "a number"
+    if isinstance(default, str):
+        return "a string"
+    if isinstance(default, (list, tuple)):
+        return "a list"
+    if isinstance(default, dict):
+        return "a dict"
+    return type(default).__name__
+
+
+def _check_highway_key(key: str, value: object, default: object) -> None:
+    if default is None:
+        if key == "initial_lane_id" and value is not None and not _is_int(value):
+            raise ValueError(f"config key {key!r}: expected an integer lane id or None, got {value!r}")
+        return
+    if key in INTEGER_KEYS:
+        ok = _is_int(value) and (value > 0 if key in POSITIVE_KEYS else value >= 0)
+        if not ok:
+            sign = "> 0" if key in POSITIVE_KEYS else ">= 0"
+            raise ValueError(f"config key {key!r}: expected an integer {sign}, got {value!r}")
+        return
+    if isinstance(default, bool):
+        ok = isinstance(value, (bool, np.bool_))
+    elif _is_number(default):
+        ok = _is_number(value) and bool(np.isfinite(value))
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    elif isinstance(default, (list, tuple)):
+        ok = isinstance(value, (list, tuple, np.ndarray))
+    elif isinstance(default, dict):
+        ok = isinstance(value, dict)
+    else:
+        ok = isinstance(value, type(default))
+    if not ok:
+        raise ValueError(f"config key {key!r}: expected {_type_name(default)} (like {default!r}), got {value!r}")
+
+
+def _check_kinematics(obs: dict) -> None:
+    unknown = sorted(set(obs) - KINEMATICS_KEYS)
+    if unknown:
+        raise ValueError(
+            f"config key 'observation': unknown Kinematics key(s) {unknown}; known: {sorted(KINEMATICS_KEYS)}"
+        )
+    feats = obs.get("features")
+    if feats is not None:
+        if not isinstance(feats, (list, tuple)) or not feats or not all(isinstance(f, str) for f in feats):
+            raise ValueError(f"config key 'observation', field 'features': expected a list of names, got {feats!r}")
+        if "visibility" in feats:
+            raise ValueError(
+                "config key 'observation', field 'features': 'visibility' is added by visibility_feature, "
+                "do not list it"
+            )
+        bad = [f for f in feats if f not in KINEMATICS_FEATURES]
+        if bad:
+            raise ValueError(
+                f"config key 'observation', field 'features': unknown feature(s) {bad}; "
+                f"known: {sorted(KINEMATICS_FEATURES)}"
+            )
+    count = obs.get("vehicles_count", 5)
+    if not _is_int(count) or count < 1:
+        raise ValueError(f"config key 'observation', field 'vehicles_count': expected an integer >= 1, got {count!r}")
+    order = obs.get("order", "sorted")
+    if order not in ("sorted", "shuffled"):
+        raise ValueError(f"config key 'observation', field 'order': expected 'sorted' or 'shuffled', got {order!r}")
+    fr = obs.get("features_range")
+    if fr is not None:
+        if not isinstance(fr, dict):
+            raise ValueError(f"config key 'observation', field 'features_range': expected a dict, got {fr!r}")
+        for name, rng in fr.items():
+            ok = isinstance(rng, (list, tuple)) and len(rng) == 2 and all(_is_number(r) for r in rng)
+            if not ok or not rng[0] < rng[1]:
+                raise ValueError(
+                    f"config key 'observation', field 'features_range', feature {name!r}: expected [low, high] "
+                    f"with low < high, got {rng!r}"
+                )
+    for flag in ("absolute", "normalize", "clip", "see_behind", "observe_intentions", "include_obstacles"):
+        if flag in obs and not isinstance(obs[flag], (bool, np.bool_)):
+            raise ValueError(f"config key 'observation', field {flag!r}: expected a bool, got {obs[flag]!r}")
+
+
+def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
+    """Check a config update against the env's current config; return the update to apply (observation merged).
+
+    Raises ``ValueError`` naming the first bad key.
+    """
+    if not update:
+        return {}
+    if not isinstance(update, dict):
+        raise ValueError(f"{env_name}: config must be a dict, got {type(update).__name__}")
+    out = dict(update)
+    for key, value in update.items():
+        if not isinstance(key, str):
+            raise ValueError(f"{env_name}: config keys must be strings, got {key!r}")
+        if key not in current:
+            raise ValueError(
+                f"{env_name}: unknown config key {key!r}; known keys: {sorted(current)}"
+            )
+        if key in SIMVIS_DEFAULTS:
+            continue  # checked below on the merged config
+        if key == "observation":
+            if not isinstance(value, dict) or not isinstance(value.get("type", current[key].get("type")), str):
+                raise ValueError(f"config key 'observation': expected a dict with a 'type' string, got {value!r}")
+            cur = current["observation"]
+            if value.get("type", cur.get("type")) == cur.get("type"):
+                value = {**cur, **value}
+            out[key] = value
+            continue
+        if key == "action":
+            if not isinstance(value, dict) or not isinstance(value.get("type"), str):
+                raise ValueError(f"config key 'action': expected a dict with a 'type' string, got {value!r}")
+            continue
+        if key == "other_vehicles_type":
+            _check_vehicle_type(value)
+            continue
+        _check_highway_key(key, value, current[key])
+    merged = {**current, **out}
+    check_simvis(merged)
+    return out
+
+
+def _check_vehicle_type(path: object) -> None:
+    from highway_env import utils
+    from highway_env.vehicle.kinematics import Vehicle
+
+    if not isinstance(path, str) or "." not in path:
+        raise ValueError(f"config key 'other_vehicles_type': expected a dotted class path, got {path!r}")
+    try:
+        cls = utils.class_from_path(path)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise ValueError(f"config key 'other_vehicles_type': cannot import {path!r} ({exc})") from None
+    if not (isinstance(cls, type) and issubclass(cls, Vehicle)):
+        raise ValueError(f"config key 'other_vehicles_type': {path!r} is not a highway-env Vehicle class")
+
+
+def check_simvis(cfg: dict) -> None:
+    """Check simvis's keys in a full config (raises ``ValueError`` naming the key)."""
+    parse_vehicle_mix(cfg["vehicle_mix"])
+    for key in ("sensor_height", "perception_range", "visibility_resolution_deg"):
+        v = cfg[key]
+        if not _is_number(v) or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"config key {key!r}: expected a finite number > 0, got {v!r}")
+    mv = cfg["min_visibility"]
+    if not _is_number(mv) or not 0 <= mv <= 1:
+        raise ValueError(f"config key 'min_visibility': expected a number in [0, 1], got {mv!r}")
+    if not isinstance(cfg["perception"], str):
+        raise ValueError(f"config key 'perception': expected a mode name, got {cfg['perception']!r}")
+    get_perception(cfg["perception"])
+    resolve_perception_config(cfg["perception"], cfg["perception_config"])
+    vf = cfg["visibility_feature"]
+    if vf is not True and vf is not False and vf != "constant":
+        raise ValueError(f"config key 'visibility_feature': expected True, 'constant' or False, got {vf!r}")
+    if cfg["visibility_method"] not in ("exact", "raster"):
+        raise ValueError(
+            f"config key 'visibility_method': expected 'exact' or 'raster', got {cfg['visibility_method']!r}"
+        )
+    obs = cfg["observation"]
+    if obs.get("type") == "Kinematics":
+        _check_kinematics(obs)
+    elif vf is not False or cfg["perception"] != "oracle":
+        raise ValueError(
+            f"config key 'observation': type {obs.get('type')!r} is not 'Kinematics'; the visibility feature and "
+            "non-oracle perception need Kinematics (set visibility_feature=False and perception='oracle' to use "
+            "another observation)"
+        )
+
+
+def parse_occluder_spec(cfg: dict, kind: str) -> dict:
+    """The env's validated occluder spec (``envs.occluders.parse_occluders`` over the env's defaults)."""
+    return parse_occluders(cfg["occluders"], simvis_defaults(kind)["occluders"], kind)

@@ -1,0 +1,111 @@
+"""highway-env's Kinematics observation, filtered by a perception mode, with an optional visibility column.
+
+Rows are exactly highway-env's (ego first, then the nearest objects within ``PERCEPTION_DISTANCE`` sorted by
+lane distance, normalised and clipped the same way) except that objects the perception mode does not list are
+skipped (the next listed one moves up), and:
+
+* ``vehicles_count=1`` gives the ego row only (highway-env returns every vehicle there);
+* road obstacles' missing columns (``heading``, ``long_off``, ...) are the obstacle's heading and 0, not NaN.
+
+With ``visibility_feature`` the last column is ``visibility``: 1 for the ego row, the perceived visibility
+(``True``) or 1 (``"constant"``) for listed objects, 0 on padding rows (which are all zeros, as in highway-env).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from highway_env import utils
+from highway_env.envs.common.observation import KinematicObservation
+from highway_env.road.lane import AbstractLane
+from highway_env.vehicle.kinematics import Vehicle
+
+
+class SimvisKinematicObservation(KinematicObservation):
+    """Kinematics rows of the listed objects plus an optional last column ``visibility``."""
+
+    def __init__(self, env, visibility_feature: bool | str = True, flatten: bool = False, **kwargs) -> None:
+        super().__init__(env, **kwargs)
+        self.visibility_feature = visibility_feature
+        #: Objects of the last observation's rows 1.. (after the ego), in row order.
+        self.last_rows: list = []
+
+    @property
+    def n_columns(self) -> int:
+        return len(self.features) + (0 if self.visibility_feature is False else 1)
+
+    def space(self) -> spaces.Space:
+        shape = (self.vehicles_count, self.n_columns)
+        low = np.full(shape, -np.inf, dtype=np.float32)
+        high = np.full(shape, np.inf, dtype=np.float32)
+        if self.visibility_feature is not False:
+            low[:, -1], high[:, -1] = 0.0, 1.0
+        return spaces.Box(low=low, high=high, shape=shape, dtype=np.float32)
+
+    def _default_ranges(self) -> dict:
+        side_lanes = self.env.road.network.all_side_lanes(self.observer_vehicle.lane_index)
+        return {
+            "x": [-5.0 * Vehicle.MAX_SPEED, 5.0 * Vehicle.MAX_SPEED],
+            "y": [-AbstractLane.DEFAULT_WIDTH * len(side_lanes), AbstractLane.DEFAULT_WIDTH * len(side_lanes)],
+            "vx": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
+            "vy": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
+        }
+
+    def _row(self, obj, d: dict) -> list[float]:
+        out = []
+        for f in self.features:
+            if f in d:
+                out.append(float(d[f]))
+            elif f == "heading":
+                out.append(float(obj.heading))
+            else:
+                out.append(0.0)
+        return out
+
+    def observe(self) -> np.ndarray:
+        shape = (self.vehicles_count, self.n_columns)
+        if not self.env.road:
+            return np.zeros(shape, dtype=np.float32)
+        state = self.env.simvis_state()
+        ego = self.observer_vehicle
+        candidates = self.env.road.close_objects_to(
+            ego,
+            self.env.PERCEPTION_DISTANCE,
+            count=None,
+            see_behind=self.see_behind,
+            sort=self.order == "sorted",
+            vehicles_only=not self.include_obstacles,
+        )
+        rows = [o for o in candidates if state.is_listed(o)][: self.vehicles_count - 1]
+        self.last_rows = rows
+        origin = ego if not self.absolute else None
+        data = [self._row(ego, ego.to_dict())]
+        data += [self._row(o, o.to_dict(origin, observe_intentions=self.observe_intentions)) for o in rows]
+        feats = np.array(data, dtype=np.float64)
+        if self.normalize:
+            if not self.features_range:
+                self.features_range = self._default_ranges()
+            for feature, f_range in self.features_range.items():
+                if feature in self.features:
+                    j = self.features.index(feature)
+                    feats[:, j] = utils.lmap(feats[:, j], [f_range[0], f_range[1]], [-1, 1])
+                    if self.clip:
+                        feats[:, j] = np.clip(feats[:, j], -1, 1)
+        obs = np.zeros(shape, dtype=np.float64)
+        obs[: len(data), : len(self.features)] = feats
+        if self.visibility_feature is not False:
+            obs[0, -1] = 1.0
+            if self.visibility_feature is True:
+                obs[1 : len(data), -1] = [state.observed_visibility(o) for o in rows]
+            else:
+                obs[1 : len(data), -1] = 1.0
+        if self.order == "shuffled":
+            perm = np.arange(self.vehicles_count - 1)
+            self.env.np_random.shuffle(perm)
+            obs[1:] = obs[1:][perm]
+            padded = rows + [None] * (self.vehicles_count - 1 - len(rows))
+            self.last_rows = [padded[i] for i in perm if padded[i] is not None]
+            self.last_row_index = {id(padded[i]): k + 1 for k, i in enumerate(perm) if padded[i] is not None}
+        else:
+            self.last_row_index = {id(o): k + 1 for k, o in enumerate(rows)}
+        return obs.astype(np.float32)
