@@ -1,0 +1,501 @@
+"""A simulated rotating multi-beam lidar against the 3D boxes of a scene, with a flat ground.
+
+Rays come from one origin (the sensor, ego frame). Column ``j`` of a pattern looks at the azimuth
+``azimuth_offset + j * 2 pi / azimuth_steps`` (counter-clockwise from +x), beam ``i`` at the elevation
+``elevations[i]``. Every ray returns the nearest of: the ground plane ``z = 0``, a box, an occluder, within
+``max_range``; then Gaussian range noise and random drop are applied.
+
+How it is fast. A ray is parametrised by its horizontal distance ``rho`` (its range is ``rho / cos(elev)``).
+Boxes rotate only about z, so the slab test of a ray against a box splits into an interval over ``rho`` that
+depends on the column only (the footprint) and one that depends on the beam only (the height:
+``z = z0 + rho * tan(elev)``). Per box, only the columns inside its azimuth span and the beams inside its
+elevation span (both conservative bounds) are tested, and the 2D work is one max, one min and a compare over
+that block. The reference every-ray-every-box test is ``scan_reference`` (``simvis.raycast.ray_box_entry``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from simvis.boxes import bev_corners, check_origin_outside, validate_boxes, validate_origin
+from simvis.raycast import ray_box_entry
+
+__all__ = [
+    "BeamPattern",
+    "HDL64E",
+    "HDL64E_2083",
+    "VLP16",
+    "PATTERNS",
+    "LidarScan",
+    "scan",
+    "scan_reference",
+    "SURFACE_GROUND",
+    "SURFACE_BOX",
+    "SURFACE_OCCLUDER",
+]
+
+SURFACE_GROUND = 0
+SURFACE_BOX = 1
+SURFACE_OCCLUDER = 2
+
+
+@dataclass(frozen=True)
+class BeamPattern:
+    """A rotating lidar's beams.
+
+    Parameters
+    ----------
+    elevations_deg : beam elevations in degrees, each in (-90, 90), any order (ring ``i`` is entry ``i``).
+    azimuth_steps : columns per revolution (360 deg / azimuth resolution).
+    max_range : metres; returns farther than this are lost.
+    noise_std : default Gaussian range noise, metres (standard deviation along the ray).
+    drop_prob : default probability that a return is lost, in [0, 1).
+    azimuth_offset_deg : azimuth of column 0, degrees counter-clockwise from +x.
+    name : a label.
+    """
+
+    elevations_deg: tuple[float, ...]
+    azimuth_steps: int
+    max_range: float
+    noise_std: float = 0.0
+    drop_prob: float = 0.0
+    azimuth_offset_deg: float = 0.0
+    name: str = "custom"
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        try:
+            elev = tuple(float(e) for e in np.asarray(self.elevations_deg, dtype=np.float64).reshape(-1))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"BeamPattern.elevations_deg: not a list of numbers ({exc})") from None
+        if not elev:
+            raise ValueError("BeamPattern.elevations_deg: needs at least one beam")
+        for i, e in enumerate(elev):
+            if not np.isfinite(e) or not -90.0 < e < 90.0:
+                raise ValueError(
+                    f"BeamPattern.elevations_deg[{i}] = {e}: must be finite, in (-90, 90) degrees"
+                )
+        object.__setattr__(self, "elevations_deg", elev)
+        steps = self.azimuth_steps
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"BeamPattern.azimuth_steps = {steps!r}: must be an integer >= 1")
+        object.__setattr__(self, "azimuth_steps", int(steps))
+        for key, lo in (("max_range", 0.0), ("noise_std", None), ("azimuth_offset_deg", None)):
+            v = getattr(self, key)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float | np.floating | np.integer)
+                or not np.isfinite(v)
+            ):
+                raise ValueError(f"BeamPattern.{key} = {v!r}: must be a finite number")
+            if lo is not None and v <= lo:
+                raise ValueError(f"BeamPattern.{key} = {v!r}: must be > {lo}")
+        if self.noise_std < 0:
+            raise ValueError(f"BeamPattern.noise_std = {self.noise_std!r}: must be >= 0")
+        if not (isinstance(self.drop_prob, int | float | np.floating) and 0.0 <= self.drop_prob < 1.0):
+            raise ValueError(f"BeamPattern.drop_prob = {self.drop_prob!r}: must be in [0, 1)")
+
+    @property
+    def num_beams(self) -> int:
+        return len(self.elevations_deg)
+
+    @property
+    def num_rays(self) -> int:
+        return self.num_beams * self.azimuth_steps
+
+    @cached_property
+    def elevations(self) -> NDArray[np.float64]:
+        """Beam elevations in radians, shape (E,), in ring order."""
+        return np.radians(np.asarray(self.elevations_deg, dtype=np.float64))
+
+    @cached_property
+    def azimuths(self) -> NDArray[np.float64]:
+        """Column azimuths in radians, shape (A,)."""
+        return np.radians(self.azimuth_offset_deg) + np.arange(self.azimuth_steps) * (
+            2 * np.pi / self.azimuth_steps
+        )
+
+    def directions(self) -> NDArray[np.float64]:
+        """Unit ray directions, shape (E, A, 3), ring-major."""
+        e, a = self.elevations[:, None], self.azimuths[None, :]
+        return np.stack(
+            [np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.broadcast_to(np.sin(e), (len(e), a.shape[1]))],
+            -1,
+        )
+
+
+def _upper_lower(
+    n_up: int, up: tuple[float, float], n_low: int, low: tuple[float, float]
+) -> tuple[float, ...]:
+    return tuple(np.concatenate([np.linspace(*up, n_up), np.linspace(*low, n_low)]).round(4).tolist())
+
+
+HDL64E = BeamPattern(
+    elevations_deg=_upper_lower(32, (2.0, -8.33), 32, (-8.83, -24.9)),
+    azimuth_steps=1800,
+    max_range=120.0,
+    noise_std=0.02,
+    drop_prob=0.05,
+    name="HDL-64E",
+)
+"""Velodyne HDL-64E-like: 64 beams from +2 to -24.9 deg (upper block 1/3 deg, lower ~1/2 deg), 0.2 deg
+azimuth (1800 columns), 120 m, 2 cm noise, 5 % drop."""
+
+HDL64E_2083 = BeamPattern(
+    elevations_deg=HDL64E.elevations_deg,
+    azimuth_steps=2083,
+    max_range=120.0,
+    noise_std=0.02,
+    drop_prob=0.05,
+    name="HDL-64E-2083",
+)
+"""HDL-64E with KITTI's ~0.173 deg azimuth resolution (2083 columns)."""
+
+VLP16 = BeamPattern(
+    elevations_deg=tuple(np.linspace(-15.0, 15.0, 16).tolist()),
+    azimuth_steps=1800,
+    max_range=100.0,
+    noise_std=0.03,
+    drop_prob=0.05,
+    name="VLP-16",
+)
+"""Velodyne VLP-16-like: 16 beams, +-15 deg, 2 deg spacing, 0.2 deg azimuth, 100 m, 3 cm noise, 5 % drop."""
+
+PATTERNS = {"hdl64e": HDL64E, "hdl64e-2083": HDL64E_2083, "vlp16": VLP16}
+
+
+@dataclass
+class LidarScan:
+    """One lidar sweep; all arrays have one row per returned point, ordered by (elevation, column).
+
+    points : (P, 3) float32, ego frame, metres (noise included).
+    box_index : (P,) int32, row of ``boxes`` hit, -1 for the ground or an occluder.
+    surface : (P,) int8, ``SURFACE_GROUND`` (0), ``SURFACE_BOX`` (1) or ``SURFACE_OCCLUDER`` (2).
+    intensity : (P,) float32 in [0, 1]: reflectivity x |cos(incidence angle)|.
+    ring : (P,) int16, beam index into the pattern's ``elevations_deg``.
+    column : (P,) int32, azimuth column.
+    ranges : (P,) float32, measured range along the ray (noise included), metres.
+    occluder_index : (P,) int32, row of ``occluders`` hit, -1 otherwise.
+    """
+
+    points: NDArray[np.float32]
+    box_index: NDArray[np.int32]
+    surface: NDArray[np.int8]
+    intensity: NDArray[np.float32]
+    ring: NDArray[np.int16]
+    column: NDArray[np.int32]
+    ranges: NDArray[np.float32]
+    occluder_index: NDArray[np.int32]
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+class _Prepared:
+    """Per-pattern arrays in ascending-elevation order, and (E, A) grids for gathering points (cached)."""
+
+    def __init__(self, pattern: BeamPattern) -> None:
+        elev = pattern.elevations
+        order = np.argsort(elev, kind="stable")  # sorted beam -> ring
+        e = elev[order]
+        self.tan, self.cos, self.sin = np.tan(e), np.cos(e), np.sin(e)
+        self.abs_sin = np.abs(self.sin)
+        az = pattern.azimuths
+        self.ca, self.sa = np.cos(az), np.sin(az)
+        self.step = 2 * np.pi / pattern.azimuth_steps
+        self.offset = np.radians(pattern.azimuth_offset_deg)
+        # a ray's return counts if its range rho / cos(elev) is within max_range: rho <= rho_limit, (E, 1)
+        self.rho_limit = (pattern.max_range * self.cos)[:, None]
+        E, A = len(e), pattern.azimuth_steps
+        f32 = np.float32
+        self.ca_grid = np.broadcast_to(self.ca.astype(f32), (E, A)).copy()
+        self.sa_grid = np.broadcast_to(self.sa.astype(f32), (E, A)).copy()
+        self.tan_grid = np.broadcast_to(self.tan.astype(f32)[:, None], (E, A)).copy()
+        self.cos_grid = np.broadcast_to(self.cos.astype(f32)[:, None], (E, A)).copy()
+        self.ring_grid = np.broadcast_to(order.astype(np.int16)[:, None], (E, A)).copy()
+        self.col_grid = np.broadcast_to(np.arange(A, dtype=np.int32), (E, A)).copy()
+
+
+def _prepared(pattern: BeamPattern) -> _Prepared:
+    prep = pattern._cache.get("prepared")
+    if prep is None:
+        prep = pattern._cache["prepared"] = _Prepared(pattern)
+    return prep
+
+
+def _check_inputs(boxes, origin, occluders, pattern):
+    if not isinstance(pattern, BeamPattern):
+        raise ValueError(
+            f"pattern: expected a BeamPattern (e.g. simvis.lidar.HDL64E), got {type(pattern).__name__}"
+        )
+    b = validate_boxes(boxes, "boxes")
+    occ = validate_boxes([] if occluders is None else occluders, "occluders")
+    o = validate_origin(origin)
+    if not o[2] > 0:
+        raise ValueError(f"origin: z = {o[2]} must be above the ground plane z = 0")
+    check_origin_outside(b, o, "boxes")
+    check_origin_outside(occ, o, "occluders")
+    return b, occ, o
+
+
+def _number(value, name: str, lo: float, hi: float | None = None, hi_open: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} = {value!r}: must be a number")
+    v = float(value)
+    if not np.isfinite(v) or v < lo or (hi is not None and (v >= hi if hi_open else v > hi)):
+        rng = f"[{lo}, {hi})" if hi is not None else f">= {lo}"
+        raise ValueError(f"{name} = {value!r}: must be in {rng}")
+    return v
+
+
+def _reflectivity(reflectivity, n: int) -> NDArray[np.float64]:
+    if reflectivity is None:
+        return np.full(n, 0.6)
+    try:
+        r = np.asarray(reflectivity, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"reflectivity: not numbers ({exc})") from None
+    if r.ndim == 0:
+        r = np.full(n, float(r))
+    if r.shape != (n,):
+        raise ValueError(f"reflectivity: expected a number or shape ({n},) (one per box), got {r.shape}")
+    bad = ~(np.isfinite(r) & (r >= 0) & (r <= 1))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"reflectivity[{i}] = {r[i]}: must be in [0, 1]")
+    return r
+
+
+def _cast(all_boxes, refl, ground_refl, o, pattern, prep):
+    """Nearest hit per ray, (E, A) grids in ascending-elevation order: horizontal distance ``rho`` (inf: no
+    return), hit id (-1 ground, else row of ``all_boxes``) and intensity."""
+    E, A = len(prep.tan), pattern.azimuth_steps
+    with np.errstate(divide="ignore"):
+        rho_ground = np.where(prep.tan < 0, o[2] / -prep.tan, np.inf)
+    rho = np.repeat(rho_ground[:, None], A, axis=1)
+    ids = np.full((E, A), -1, dtype=np.int32)
+    inten = np.repeat((prep.abs_sin * ground_refl).astype(np.float32)[:, None], A, axis=1)
+    M = len(all_boxes)
+    if M == 0:
+        return rho, ids, inten
+    b = all_boxes
+    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+    rx, ry = o[0] - b[:, 0], o[1] - b[:, 1]
+    ox, oy = c * rx + s * ry, -s * rx + c * ry  # origin in each box's frame (horizontal)
+    hx, hy = 0.5 * b[:, 3], 0.5 * b[:, 4]
+    zlo, zhi = b[:, 2] - 0.5 * b[:, 5] - o[2], b[:, 2] + 0.5 * b[:, 5] - o[2]  # relative to the sensor
+    rho_min = np.hypot(np.maximum(np.abs(ox) - hx, 0.0), np.maximum(np.abs(oy) - hy, 0.0))
+    rho_max = np.hypot(np.abs(ox) + hx, np.abs(oy) + hy)
+    # azimuth span: the footprint is convex and (if rho_min > 0) does not contain the origin, so it lies in
+    # a wedge narrower than pi around its centre's azimuth; the corners give the wedge's edges exactly
+    corners = bev_corners(b)  # (M, 4, 2)
+    a_c = np.arctan2(b[:, 1] - o[1], b[:, 0] - o[0])
+    a_k = np.arctan2(corners[..., 1] - o[1], corners[..., 0] - o[0])
+    rel = (a_k - a_c[:, None] + np.pi) % (2 * np.pi) - np.pi
+    j0 = np.floor((a_c + rel.min(1) - prep.offset) / prep.step).astype(np.int64) - 1
+    j1 = np.ceil((a_c + rel.max(1) - prep.offset) / prep.step).astype(np.int64) + 1
+    full = (rho_min <= 1e-9) | (j1 - j0 + 1 >= A)
+    # elevation span (as tan), conservative: the highest point is on the top face at the nearest horizontal
+    # distance if the top is above the sensor (else at the farthest), the lowest likewise on the bottom
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hi = np.where(zhi > 0, zhi / rho_min, zhi / rho_max)
+        t_lo = np.where(zlo < 0, zlo / rho_min, zlo / rho_max)
+    b0 = np.maximum(np.searchsorted(prep.tan, t_lo, "left") - 1, 0)
+    b1 = np.minimum(np.searchsorted(prep.tan, t_hi, "right") + 1, E)
+    live = (rho_min <= pattern.max_range) & (b1 > b0)
+    all_cols = np.arange(A)
+    ca, sa = prep.ca, prep.sa
+    for m in np.flatnonzero(live):
+        cols = all_cols if full[m] else np.arange(j0[m], j1[m] + 1) % A
+        u = ca[cols] * c[m] + sa[cols] * s[m]  # horizontal ray direction in the box frame
+        v = sa[cols] * c[m] - ca[cols] * s[m]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx1, tx2 = (-hx[m] - ox[m]) / u, (hx[m] - ox[m]) / u
+            ty1, ty2 = (-hy[m] - oy[m]) / v, (hy[m] - oy[m]) / v
+        lx, ly = np.fmin(tx1, tx2), np.fmin(ty1, ty2)
+        lo = np.fmax(lx, ly)  # footprint interval in horizontal distance, per column
+        hi = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
+        keep = (lo <= hi) & (hi >= 0)
+        if not keep.any():
+            continue
+        cols, lo, hi = cols[keep], lo[keep], hi[keep]
+        hcos = np.where(lx[keep] >= ly[keep], np.abs(u[keep]), np.abs(v[keep]))  # entering a side face
+        tb = prep.tan[b0[m] : b1[m]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g1, g2 = zlo[m] / tb, zhi[m] / tb
+        glo, ghi = np.fmin(g1, g2), np.fmax(g1, g2)  # height interval in horizontal distance, per beam
+        kb = np.flatnonzero((glo <= ghi) & (ghi >= 0))
+        if len(kb) == 0:
+            continue
+        e0, e1 = b0[m] + kb[0], b0[m] + kb[-1] + 1
+        glo, ghi = glo[kb[0] : kb[-1] + 1, None], ghi[kb[0] : kb[-1] + 1, None]
+        rows = slice(e0, e1)
+        entry = np.maximum(glo, lo[None, :])
+        exit_ = np.minimum(ghi, hi[None, :])
+        cur = rho[rows, cols]
+        better = (entry <= exit_) & (exit_ >= 0) & (entry < cur)
+        if not better.any():
+            continue
+        rho[rows, cols] = np.where(better, np.maximum(entry, 0.0), cur)
+        sub = ids[rows, cols]
+        sub[better] = m
+        ids[rows, cols] = sub
+        cos_inc = np.where(glo > lo[None, :], prep.abs_sin[rows, None], prep.cos[rows, None] * hcos[None, :])
+        sub = inten[rows, cols]
+        sub[better] = (refl[m] * cos_inc)[better]
+        inten[rows, cols] = sub
+    return rho, ids, inten
+
+
+def _reference_cast(all_boxes, refl, ground_refl, o, pattern, prep):
+    """Same output as ``_cast`` from the every-ray-every-box 3D slab test (slow); the intensity from the face
+    on which the 3D hit point lies (its outermost local coordinate)."""
+    E, A = len(prep.tan), pattern.azimuth_steps
+    d = np.stack(
+        [
+            prep.cos[:, None] * prep.ca[None],
+            prep.cos[:, None] * prep.sa[None],
+            np.repeat(prep.sin[:, None], A, 1),
+        ],
+        -1,
+    ).reshape(-1, 3)
+    with np.errstate(divide="ignore"):
+        t_ground = np.where(d[:, 2] < 0, o[2] / -d[:, 2], np.inf)
+    t_all = np.concatenate([t_ground[:, None], ray_box_entry(o, d, all_boxes)], axis=1)
+    k = np.argmin(t_all, axis=1)
+    t = t_all[np.arange(len(d)), k]
+    ids = k - 1
+    inten = ground_refl * np.abs(d[:, 2])
+    on = np.flatnonzero((ids >= 0) & np.isfinite(t))
+    if len(on):
+        bx = all_boxes[ids[on]]
+        c, s = np.cos(bx[:, 6]), np.sin(bx[:, 6])
+        p = o + t[on, None] * d[on] - bx[:, :3]
+        local = np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]], -1)
+        dl = np.stack([c * d[on, 0] + s * d[on, 1], -s * d[on, 0] + c * d[on, 1], d[on, 2]], -1)
+        face = np.argmax(np.abs(local) / (0.5 * bx[:, 3:6]), axis=1)
+        inten[on] = refl[ids[on]] * np.abs(dl[np.arange(len(on)), face])
+    rho = (t * np.repeat(prep.cos, A)).reshape(E, A)  # horizontal distance
+    return rho, ids.reshape(E, A).astype(np.int32), inten.reshape(E, A).astype(np.float32)
+
+
+def _finish(rho, ids, inten, n_boxes, o, pattern, prep, rng, noise_std, drop_prob) -> LidarScan:
+    """Turn the nearest hits into points: range limit, drop, noise; compresses precomputed grids (fast)."""
+    within = rho <= prep.rho_limit
+    gen = np.random.default_rng(rng) if (noise_std > 0 or drop_prob > 0) else None
+    if drop_prob > 0:
+        within &= gen.random(rho.shape, dtype=np.float32) >= np.float32(drop_prob)
+    r = rho[within].astype(np.float32)  # horizontal distance
+    hit = ids[within]
+    cos_e = prep.cos_grid[within]
+    if noise_std > 0:  # Gaussian noise along the ray; in horizontal distance it is scaled by cos(elevation)
+        noise = gen.standard_normal(len(r), dtype=np.float32)
+        noise *= np.float32(noise_std)
+        noise *= cos_e
+        r += noise
+        del noise
+        np.maximum(r, 0.0, out=r)
+    points = np.empty((len(r), 3), dtype=np.float32)
+    np.multiply(r, prep.ca_grid[within], out=points[:, 0])
+    np.multiply(r, prep.sa_grid[within], out=points[:, 1])
+    np.multiply(r, prep.tan_grid[within], out=points[:, 2])
+    for axis in range(3):
+        if o[axis] != 0:
+            points[:, axis] += np.float32(o[axis])
+    r /= cos_e  # now the range along the ray
+    on_occ = hit >= n_boxes
+    surface = (hit >= 0).astype(np.int8)
+    surface += on_occ
+    return LidarScan(
+        points=points,
+        box_index=np.where(on_occ, -1, hit),
+        surface=surface,
+        intensity=np.clip(inten[within], 0.0, 1.0),
+        ring=prep.ring_grid[within],
+        column=prep.col_grid[within],
+        ranges=r,
+        occluder_index=np.where(on_occ, hit - n_boxes, -1),
+    )
+
+
+def _check_rng(rng):
+    if rng is None or isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, int | np.integer) and not isinstance(rng, bool) and rng >= 0:
+        return int(rng)
+    raise ValueError(f"rng: expected None, a non-negative int seed or a numpy.random.Generator, got {rng!r}")
+
+
+def scan(
+    boxes: ArrayLike,
+    origin: ArrayLike,
+    *,
+    occluders: ArrayLike | None = None,
+    pattern: BeamPattern = HDL64E,
+    rng: np.random.Generator | int | None = None,
+    noise_std: float | None = None,
+    drop_prob: float | None = None,
+    reflectivity: ArrayLike | float | None = None,
+    ground_reflectivity: float = 0.3,
+    occluder_reflectivity: float = 0.4,
+) -> LidarScan:
+    """Simulate one lidar sweep of a scene of boxes over a flat ground.
+
+    Parameters
+    ----------
+    boxes : (N, 7) boxes ``[x, y, z, dx, dy, dz, heading]`` in the ego frame (metres, radians).
+    origin : (3,) sensor position in the ego frame, normally ``(0, 0, sensor_height)``; z > 0 (the ground is
+        the plane z = 0) and outside every box and occluder.
+    occluders : (M, 7) static boxes that block rays; their points have ``box_index = -1``.
+    pattern : the beams (``HDL64E`` default, ``VLP16``, or a ``BeamPattern``).
+    rng : seed or Generator for the noise and the drop; ``None`` draws fresh entropy.
+    noise_std : Gaussian range noise in metres (``None``: ``pattern.noise_std``).
+    drop_prob : probability that a return is lost (``None``: ``pattern.drop_prob``).
+    reflectivity : per box (N,) or one number in [0, 1] (default 0.6); ground and occluders have their own.
+
+    Returns
+    -------
+    LidarScan with ``points`` (P, 3), ``box_index`` (P,), ``surface``, ``intensity``, ``ring``, ``column``,
+    ``ranges``, ``occluder_index``.
+    """
+    b, occ, o = _check_inputs(boxes, origin, occluders, pattern)
+    noise = pattern.noise_std if noise_std is None else _number(noise_std, "noise_std", 0.0)
+    drop = pattern.drop_prob if drop_prob is None else _number(drop_prob, "drop_prob", 0.0, 1.0)
+    refl = _reflectivity(reflectivity, len(b))
+    gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
+    orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
+    rng = _check_rng(rng)
+    prep = _prepared(pattern)
+    all_boxes = np.concatenate([b, occ]) if len(occ) else b
+    refl_all = np.concatenate([refl, np.full(len(occ), orf)])
+    rho, ids, inten = _cast(all_boxes, refl_all, gr, o, pattern, prep)
+    return _finish(rho, ids, inten, len(b), o, pattern, prep, rng, noise, drop)
+
+
+def scan_reference(
+    boxes: ArrayLike,
+    origin: ArrayLike,
+    *,
+    occluders: ArrayLike | None = None,
+    pattern: BeamPattern = HDL64E,
+    reflectivity: ArrayLike | float | None = None,
+    ground_reflectivity: float = 0.3,
+    occluder_reflectivity: float = 0.4,
+) -> LidarScan:
+    """The exact (noise-free, no drop) sweep by the brute-force 3D slab test of every ray against every box.
+
+    Slow (about a second for 64 x 1800 rays and 50 boxes); the reference for tests and benchmarks of ``scan``.
+    """
+    b, occ, o = _check_inputs(boxes, origin, occluders, pattern)
+    refl = _reflectivity(reflectivity, len(b))
+    gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
+    orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
+    prep = _prepared(pattern)
+    all_boxes = np.concatenate([b, occ]) if len(occ) else b
+    refl_all = np.concatenate([refl, np.full(len(occ), orf)])
+    rho, ids, inten = _reference_cast(all_boxes, refl_all, gr, o, pattern, prep)
+    return _finish(rho, ids, inten, len(b), o, pattern, prep, None, 0.0, 0.0)
