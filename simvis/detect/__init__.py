@@ -1,0 +1,22 @@
+"""Pillar detector with a visibility head (PointPillars encoder -> BEV CNN -> CenterPoint heads), plain torch.
+
+Parts (all built from one :class:`DetectorConfig`): :class:`PillarEncoder`, :class:`BEVBackbone`,
+:class:`CenterHead`, assembled in :class:`PillarNet`; targets and loss in ``simvis.detect.targets``; decoding in
+``simvis.detect.decode``; evaluation (rotated IoU, AP|R40, visibility error) in ``simvis.detect.evaluation``;
+the user-facing :class:`Detector` (load / save / predict).
+"""
+
+from .config import DetectorConfig
+from .detector import Detector, validate_points
+from .network import BEVBackbone, CenterHead, PillarNet
+from .pillars import PillarEncoder
+
+__all__ = [
+    "BEVBackbone",
+    "CenterHead",
+    "Detector",
+    "DetectorConfig",
+    "PillarEncoder",
+    "PillarNet",
+    "validate_points",
+]

@@ -1,0 +1,86 @@
+"""Decoding the head maps into boxes: 3x3 max-pool peaks, top-K, score threshold, optional circle NMS."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import Tensor
+
+from .config import DetectorConfig
+from .targets import SIGMOID_HEADS
+
+#: Per head: how its gathered values (K, C) become output columns. ``center`` and ``center_z`` make the box
+#: position, ``dim`` the sizes, ``rot`` the heading; any other head is returned under its own name (``vis`` ->
+#: ``visibility``).
+OUTPUT_NAMES: dict[str, str] = {"vis": "visibility"}
+
+
+def _boxes_from(values: Mapping[str, Tensor], xs: Tensor, ys: Tensor, config: DetectorConfig) -> Tensor:
+    s = config.out_stride
+    vx, vy = config.pillar_size[0] * s, config.pillar_size[1] * s
+    x0, y0 = config.point_range[0], config.point_range[1]
+    off = values["center"]
+    x = (xs.to(off.dtype) + off[:, 0]) * vx + x0
+    y = (ys.to(off.dtype) + off[:, 1]) * vy + y0
+    z = values["center_z"][:, 0]
+    dims = values["dim"].clamp(max=5.0).exp()
+    heading = torch.atan2(values["rot"][:, 0], values["rot"][:, 1])
+    return torch.stack([x, y, z, dims[:, 0], dims[:, 1], dims[:, 2], heading], 1)
+
+
+def circle_nms(centres: NDArray, scores: NDArray, labels: NDArray, distance: float) -> NDArray[np.intp]:
+    """Greedy per-class suppression by BEV centre distance; returns kept indices, by decreasing score."""
+    order = np.argsort(-scores, kind="stable")
+    if distance <= 0 or len(order) == 0:
+        return order
+    c = centres[order]
+    d2 = ((c[:, None, :] - c[None, :, :]) ** 2).sum(-1)
+    same = labels[order][:, None] == labels[order][None, :]
+    close = (d2 < distance**2) & same
+    keep = np.ones(len(order), bool)
+    for i in range(len(order)):
+        if keep[i]:
+            close_i = close[i].copy()
+            close_i[: i + 1] = False
+            keep[close_i] = False
+    return order[keep]
+
+
+@torch.no_grad()
+def decode(preds: Mapping[str, Tensor], config: DetectorConfig) -> list[dict[str, NDArray]]:
+    """Per frame a dict of ``boxes`` (K, 7) float64, ``labels`` (K,) int64, ``scores`` (K,) float64, and one
+    array (K,) per extra head (``visibility`` for the vis head), sorted by decreasing score."""
+    hm = torch.sigmoid(preds["hm"])
+    peaks = F.max_pool2d(hm, 3, stride=1, padding=1)
+    hm = hm * (peaks == hm)
+    b, ncls, ny, nx = hm.shape
+    k = min(config.top_k, ncls * ny * nx)
+    scores, idx = hm.view(b, -1).topk(k)
+    labels = idx // (ny * nx)
+    cell = idx % (ny * nx)
+    ys, xs = cell // nx, cell % nx
+    out = []
+    extra = [n for n in preds if n not in ("hm", "center", "center_z", "dim", "rot")]
+    for i in range(b):
+        keep = scores[i] > config.score_threshold
+        ci = cell[i][keep]
+        vals = {}
+        for name, p in preds.items():
+            if name == "hm":
+                continue
+            v = p[i].reshape(p.shape[1], -1)[:, ci].T
+            vals[name] = torch.sigmoid(v) if name in SIGMOID_HEADS else v
+        boxes = _boxes_from(vals, xs[i][keep], ys[i][keep], config).double().numpy()
+        sc = scores[i][keep].double().numpy()
+        lab = labels[i][keep].numpy().astype(np.int64)
+        order = circle_nms(boxes[:, :2], sc, lab, config.nms_distance)
+        frame = {"boxes": boxes[order], "labels": lab[order], "scores": sc[order]}
+        for name in extra:
+            v = vals[name].double().numpy()[order]
+            frame[OUTPUT_NAMES.get(name, name)] = v[:, 0] if v.shape[1] == 1 else v
+        out.append(frame)
+    return out

@@ -1,0 +1,94 @@
+"""BEV backbone and CenterPoint-style heads, and the whole network built from one config."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .config import DetectorConfig
+from .pillars import PillarEncoder
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
+    return [
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
+        nn.BatchNorm2d(cout, eps=1e-3, momentum=0.01),
+        nn.ReLU(inplace=True),
+    ]
+
+
+class BEVBackbone(nn.Module):
+    """Strided 3x3 conv blocks; each block's output is resampled to ``out_stride`` and all are concatenated.
+
+    Input (B, vfe_channels, ny, nx); output (B, sum(upsample_channels), ny / out_stride, nx / out_stride).
+    """
+
+    def __init__(self, config: DetectorConfig) -> None:
+        super().__init__()
+        cin = config.vfe_channels
+        self.blocks = nn.ModuleList()
+        self.ups = nn.ModuleList()
+        total = 1
+        for n, s, c, cu in zip(
+            config.backbone_layers, config.backbone_strides, config.backbone_channels, config.upsample_channels
+        ):
+            layers = _conv_bn_relu(cin, c, s)
+            for _ in range(n - 1):
+                layers += _conv_bn_relu(c, c)
+            self.blocks.append(nn.Sequential(*layers))
+            total *= s
+            k = total // config.out_stride
+            up: nn.Module = (
+                nn.ConvTranspose2d(c, cu, k, stride=k, bias=False) if k > 1 else nn.Conv2d(c, cu, 1, bias=False)
+            )
+            self.ups.append(nn.Sequential(up, nn.BatchNorm2d(cu, eps=1e-3, momentum=0.01), nn.ReLU(inplace=True)))
+            cin = c
+        self.out_channels = sum(config.upsample_channels)
+
+    def forward(self, x: Tensor) -> Tensor:
+        outs = []
+        for block, up in zip(self.blocks, self.ups):
+            x = block(x)
+            outs.append(up(x))
+        return torch.cat(outs, 1)
+
+
+class CenterHead(nn.Module):
+    """A shared 3x3 conv, then the class heatmap and one small per-cell MLP (1x1 -> ReLU -> 1x1) per regression head.
+
+    The heads come from ``config.all_heads`` (name -> channels): a new head is one more entry there plus a
+    target encoder. The heatmap's last bias starts at ``heatmap_bias`` (-2.19: prior 0.1).
+    Outputs are raw (logits for ``hm``; ``vis`` is a logit too, the sigmoid is applied in the loss and decode).
+    """
+
+    def __init__(self, config: DetectorConfig, in_channels: int) -> None:
+        super().__init__()
+        c, h = config.head_channels, config.head_hidden
+        self.shared = nn.Sequential(*_conv_bn_relu(in_channels, c))
+        self.heads = nn.ModuleDict()
+        for name, ch in {"hm": len(config.classes), **config.all_heads}.items():
+            mlp = nn.Sequential(nn.Conv2d(c, h, 1), nn.ReLU(inplace=True), nn.Conv2d(h, ch, 1))
+            if name == "hm":
+                nn.init.constant_(mlp[-1].bias, config.heatmap_bias)
+            self.heads[name] = mlp
+
+    def forward(self, x: Tensor, skip: Sequence[str] = ()) -> dict[str, Tensor]:
+        x = self.shared(x)
+        return {name: head(x) for name, head in self.heads.items() if name not in skip}
+
+
+class PillarNet(nn.Module):
+    """Points -> per-head maps: PillarEncoder -> BEVBackbone -> CenterHead, all from one ``DetectorConfig``."""
+
+    def __init__(self, config: DetectorConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = PillarEncoder(config)
+        self.backbone = BEVBackbone(config)
+        self.head = CenterHead(config, self.backbone.out_channels)
+
+    def forward(self, points: Sequence[Tensor], skip: Sequence[str] = ()) -> dict[str, Tensor]:
+        """``points``: per frame (P_i, 3) float32. Returns name -> (B, C, ny/out_stride, nx/out_stride)."""
+        return self.head(self.backbone(self.encoder(points)), skip)
