@@ -10,8 +10,8 @@ Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, 
 """
 
 from .boxes import BOX_DIM, box_corners, validate_boxes
+from .occlusion import visibility, visibility_level
 from .spherical import solid_angle
-from .visibility import visibility, visibility_level
 
 __all__ = ["BOX_DIM", "box_corners", "solid_angle", "validate_boxes", "visibility", "visibility_level"]
 __version__ = "0.1.0"

@@ -135,34 +135,40 @@ def silhouette_planes(corners: NDArray[np.float64], front: NDArray[np.bool_]) ->
     return np.where(ok[..., None], n / np.where(norm > 0, norm, 1.0), 0.0)
 
 
-def cone_polygons(planes: NDArray[np.float64], face: int) -> NDArray[np.object_]:
-    """Chart polygons on ``face`` of convex cones ``{d : planes . d >= 0}``, one per row of ``planes`` (B, L, 3).
+def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) -> NDArray[np.object_]:
+    """Chart polygons of convex cones ``{d : planes . d >= 0}`` (one per row of ``planes``, (B, L, 3)) on
+    cube faces ``faces`` (B,) (or one face for all rows).
 
     Zero plane rows are ignored. The polygon is the convex hull of the cone's extreme rays inside the face's
     pyramid, found among the pairwise intersections of all bounding planes (the cone's and the pyramid's).
     Rows whose cone misses the face give ``None``.
     """
     b = planes.shape[0]
-    allp = np.concatenate([planes, np.broadcast_to(_PYRAMID_PLANES[face], (b, 4, 3))], axis=1)  # (B, L+4, 3)
+    faces = np.broadcast_to(np.asarray(faces, dtype=np.intp), (b,))
+    allp = np.concatenate([planes, _PYRAMID_PLANES[faces]], axis=1)  # (B, L+4, 3)
     n_pl = allp.shape[1]
     ii, jj = np.triu_indices(n_pl, 1)
     rays = np.cross(allp[:, ii], allp[:, jj])  # (B, P, 3)
-    ef = FACE_FRAMES[face, 2]
-    rays = rays * np.sign(rays @ ef)[..., None]
+    ef = FACE_FRAMES[faces, 2]  # (B, 3)
+    along = np.einsum("bpi,bi->bp", rays, ef)
+    rays = rays * np.sign(along)[..., None]
     norm = np.linalg.norm(rays, axis=-1)
     valid = norm > 1e-12
     rays = rays / np.where(valid, norm, 1.0)[..., None]
-    inside = (np.einsum("bpi,bli->bpl", rays, allp) >= -_TOL).all(-1) & valid & (rays @ ef > 1e-12)
+    inside = (np.einsum("bpi,bli->bpl", rays, allp) >= -_TOL).all(-1) & valid & (np.abs(along) > 1e-12 * norm)
     out = np.full(b, None, dtype=object)
     rows, cols = np.nonzero(inside)
     if len(rows) == 0:
         return out
-    uv = to_chart(rays[rows, cols], face)
+    uv = to_chart(rays[rows, cols], faces[rows])
     present, dense = np.unique(rows, return_inverse=True)  # multipoints wants indices 0..K-1
     hulls = shapely.convex_hull(shapely.multipoints(uv, indices=dense))
-    polys = np.where(shapely.get_type_id(hulls) == 3, hulls, None)
-    out[present] = polys
+    out[present] = np.where(shapely.get_type_id(hulls) == 3, hulls, None)
     return out
+
+
+# half-angle of the cap around a face's centre direction that contains the face's whole pyramid
+_FACE_CAP = np.arccos(1.0 / np.sqrt(3.0))
 
 
 def box_chart_polygons(
@@ -171,30 +177,33 @@ def box_chart_polygons(
     """Every box's cone as chart polygons: ``(box_index, face, polygon)`` arrays, one entry per touched face.
 
     Boxes whose 8 corners fall on one face (the common case) take the convex hull of the projected corners;
-    the others are clipped against each face's pyramid exactly (``cone_polygons``).
+    the others are clipped exactly against the pyramid of each face their bounding cap may reach.
     """
     corners = box_corners(boxes) - origin  # (N, 8, 3)
     cf = direction_faces(corners)  # (N, 8)
     single = (cf == cf[:, :1]).all(axis=1)
     idx_s = np.flatnonzero(single)
-    box_idx, faces, polys = [], [], []
-    if len(idx_s):
-        f_s = cf[idx_s, 0]
-        uv = to_chart(corners[idx_s], np.repeat(f_s[:, None], 8, axis=1))  # (S, 8, 2)
-        rows = np.repeat(np.arange(len(idx_s)), 8)
-        hulls = shapely.convex_hull(shapely.multipoints(uv.reshape(-1, 2), indices=rows))
-        box_idx.append(idx_s)
-        faces.append(f_s)
-        polys.append(hulls)
+    f_s = cf[idx_s, 0]
+    uv = to_chart(corners[idx_s], np.repeat(f_s[:, None], 8, axis=1))  # (S, 8, 2)
+    rows = np.repeat(np.arange(len(idx_s)), 8)
+    box_idx, faces = [idx_s], [f_s]
+    polys = [shapely.convex_hull(shapely.multipoints(uv.reshape(-1, 2), indices=rows)) if len(idx_s) else
+             np.zeros(0, dtype=object)]
     idx_m = np.flatnonzero(~single)
     if len(idx_m):
         planes = silhouette_planes(corners[idx_m], front_faces(boxes[idx_m], origin))
-        for f in range(N_FACES):
-            p = cone_polygons(planes, f)
-            keep = np.flatnonzero(p != None)  # noqa: E711 (elementwise on an object array)
-            box_idx.append(idx_m[keep])
-            faces.append(np.full(len(keep), f))
-            polys.append(p[keep])
+        # faces whose pyramid the box's bounding cap can reach
+        centre = boxes[idx_m, :3] - origin
+        dist = np.linalg.norm(centre, axis=1)
+        radius = 0.5 * np.linalg.norm(boxes[idx_m, 3:6], axis=1)
+        half = np.arcsin(np.clip(radius / dist, 0.0, 1.0))
+        ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (M, 6)
+        rr, ff = np.nonzero(ang <= half[:, None] + _FACE_CAP + 1e-9)
+        p = cone_polygons(planes[rr], ff)
+        keep = np.flatnonzero(p != None)  # noqa: E711 (elementwise on an object array)
+        box_idx.append(idx_m[rr[keep]])
+        faces.append(ff[keep])
+        polys.append(p[keep])
     box_idx = np.concatenate(box_idx).astype(np.intp)
     faces = np.concatenate(faces).astype(np.intp)
     polys = np.concatenate(polys)
@@ -222,6 +231,8 @@ def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[n
     first = np.ones(len(rings), dtype=bool)
     first[1:] = ring_of[1:] != ring_of[:-1]
     coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
+    if len(coords) == 0:
+        return out
     face_of_coord = faces[part_of[ring_of[coord_ring]]]
     d = from_chart(coords, face_of_coord)
     start = np.flatnonzero(np.r_[True, coord_ring[1:] != coord_ring[:-1]])

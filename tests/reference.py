@@ -44,34 +44,54 @@ def sample_cap(axis: np.ndarray, half_angle: float, n: int, rng: np.random.Gener
     return (cos_t[:, None] * a + sin_t[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
 
 
+def _cap(box: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, float]:
+    rel = box[:3] - origin
+    r = np.linalg.norm(box[3:6]) / 2
+    d = np.linalg.norm(rel)
+    return rel / d, (np.arcsin(min(r / d, 1.0)) if d > r else np.pi)
+
+
 def monte_carlo_visibility(
     boxes: np.ndarray,
     origin=(0.0, 0.0, 0.0),
     occluders: np.ndarray | None = None,
-    n: int = 100_000,
+    hits_wanted: int = 40_000,
     seed: int = 0,
     ordering: str = "depth",
+    batch: int = 40_000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-ray visibility estimate and the number of own hits, for each of ``boxes``."""
+    """Per-ray visibility estimate and the number of own hits, for each of ``boxes``.
+
+    Rays are drawn in batches in each box's bounding cap until ``hits_wanted`` of them hit the box; only boxes
+    whose bounding caps overlap can be hit by those rays, so only they are tested.
+    """
     rng = np.random.default_rng(seed)
     origin = np.asarray(origin, dtype=float)
     allb = boxes if occluders is None or len(occluders) == 0 else np.concatenate([boxes, occluders])
+    caps = [_cap(b, origin) for b in allb]
+    axes = np.array([c[0] for c in caps])
+    halves = np.array([c[1] for c in caps])
+    dist = np.linalg.norm(allb[:, :3] - origin, axis=1)
     vis = np.ones(len(boxes))
     hits = np.zeros(len(boxes), dtype=int)
-    dist = np.linalg.norm(allb[:, :3] - origin, axis=1)
     for i in range(len(boxes)):
-        rel = boxes[i, :3] - origin
-        r = np.linalg.norm(boxes[i, 3:6]) / 2
-        d = np.linalg.norm(rel)
-        half = np.arcsin(min(r / d, 1.0)) if d > r else np.pi
-        dirs = sample_cap(rel, half, n, rng)
-        t = slab_entry(origin, dirs, allb)
-        own = np.isfinite(t[i])
-        if ordering == "depth":
-            first = own & (t[i] <= t.min(axis=0))
-        else:
-            nearer = dist < dist[i]
-            first = own & ~np.isfinite(t[nearer]).any(axis=0)
-        hits[i] = own.sum()
-        vis[i] = first.sum() / max(own.sum(), 1)
+        ang = np.arccos(np.clip(axes @ axes[i], -1, 1))
+        cand = np.flatnonzero(ang <= halves + halves[i] + 1e-9)
+        me = int(np.flatnonzero(cand == i)[0])
+        own_total = first_total = 0
+        for _ in range(50):
+            dirs = sample_cap(axes[i], halves[i], batch, rng)
+            t = slab_entry(origin, dirs, allb[cand])
+            own = np.isfinite(t[me])
+            if ordering == "depth":
+                first = own & (t[me] <= t.min(axis=0))
+            else:
+                nearer = dist[cand] < dist[i]
+                first = own & ~np.isfinite(t[nearer]).any(axis=0)
+            own_total += int(own.sum())
+            first_total += int(first.sum())
+            if own_total >= hits_wanted:
+                break
+        hits[i] = own_total
+        vis[i] = first_total / max(own_total, 1)
     return vis, hits

@@ -203,7 +203,10 @@ def _interpenetration_pieces(
                 rows.append(edge_n)
             ni, nj = normals[0, fi], normals[1, fj]
             h_i, h_j = ni @ corners[0, FACES[fi][0]], nj @ corners[1, FACES[fj][0]]
-            rows.append((h_i * nj - h_j * ni)[None])
+            w = h_i * nj - h_j * ni
+            if np.linalg.norm(w) <= 1e-9 * (abs(h_i) + abs(h_j)):
+                continue  # the same plane: equal depth on every shared ray, a tie leaves both visible
+            rows.append(w[None])
             p = np.concatenate(rows)
             p /= np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-300)
             planes.append(p)
@@ -234,30 +237,78 @@ def _exact_visibility(
         di, dj = np.linalg.norm(rel[i], axis=1), np.linalg.norm(rel[j], axis=1)
         order = np.where(dj < di, 1, np.where(dj > di, -1, np.where(j < i, 1, -1))).astype(np.int8)
 
-    # occluder geometries for each target polygon: the whole polygon of a box in front, or, for an
-    # interpenetrating pair, the exact pieces where the other box is entered first
-    occ_tp = [tp[order == 1]]
-    occ_geom = [polys[op[order == 1]]]
+    # occluder geometries for each target polygon: the whole polygon of a box in front (``occ_src`` is its
+    # polygon index), or, for an interpenetrating pair, the exact pieces where the other box is entered first
+    front = order == 1
+    occ_tp, occ_src, occ_geom = [tp[front]], [op[front]], [polys[op[front]]]
     for k in np.flatnonzero(order == 0):
         pieces = _interpenetration_pieces(allb[i[k]], allb[j[k]], origin, int(poly_face[tp[k]]))
         if pieces:
             occ_tp.append(np.full(len(pieces), tp[k]))
+            occ_src.append(np.full(len(pieces), -1))
             occ_geom.append(np.array(pieces + [None], dtype=object)[:-1])
-    occ_tp = np.concatenate(occ_tp)
-    occ_geom = np.concatenate(occ_geom)
+    occ_tp, occ_src, occ_geom = (np.concatenate(x) for x in (occ_tp, occ_src, occ_geom))
     if len(occ_tp) == 0:
         return vis
 
-    srt = np.argsort(occ_tp, kind="stable")
+    shapely.prepare(occ_geom)
+    covering = shapely.covers(occ_geom, polys[occ_tp])  # this occluder alone hides the target polygon
+    keep = _drop_redundant(occ_tp, occ_src, covering, poly_area)
+    hidden = np.zeros(len(polys), dtype=bool)
+    hidden[occ_tp[covering]] = True
+    keep &= ~hidden[occ_tp]
+    occ_tp, occ_geom = occ_tp[keep], occ_geom[keep]
+
+    # the rest subtract their occluders one at a time, vectorized across targets, largest (nearest) first:
+    # about twice as fast as a union of the occluders followed by one difference
+    srt = np.lexsort((-shapely.area(occ_geom), occ_tp))
     occ_tp, occ_geom = occ_tp[srt], occ_geom[srt]
     uniq, start, count = np.unique(occ_tp, return_index=True, return_counts=True)
-    col = np.arange(len(occ_tp)) - np.repeat(start, count)
-    grid = np.full((len(uniq), count.max()), None, dtype=object)
-    grid[np.repeat(np.arange(len(uniq)), count), col] = occ_geom
-    covered = shapely.union_all(grid, axis=1) if grid.shape[1] > 1 else grid[:, 0]
-    visible = shapely.difference(polys[uniq], covered)
-    lost = poly_area[uniq] - chart_area(visible, poly_face[uniq])
-    occluded = np.bincount(poly_box[uniq], weights=lost, minlength=n_targets)
+    visible = polys[uniq].copy()
+    alive = np.ones(len(uniq), dtype=bool)
+    for step in range(int(count.max(initial=0))):
+        rows = np.flatnonzero(alive & (count > step))
+        if len(rows) == 0:
+            break
+        visible[rows] = shapely.difference(visible[rows], occ_geom[start[rows] + step])
+        alive[rows] = ~shapely.is_empty(visible[rows])
+    tgt_polys = np.flatnonzero(hidden | np.isin(np.arange(len(polys)), uniq))
+    lost = np.zeros(len(polys))
+    lost[hidden] = poly_area[hidden]
+    lost[uniq] = poly_area[uniq] - chart_area(visible, poly_face[uniq])
+    occluded = np.bincount(poly_box[tgt_polys], weights=lost[tgt_polys], minlength=n_targets)
     with np.errstate(invalid="ignore", divide="ignore"):
         vis = np.where(total > 0, 1.0 - occluded / np.where(total > 0, total, 1.0), 1.0)
     return np.clip(vis, 0.0, 1.0)
+
+
+def _drop_redundant(
+    occ_tp: NDArray[np.intp], occ_src: NDArray[np.intp], covering: NDArray[np.bool_], area: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Mask of occluder entries worth subtracting: an occluder polygon ``p`` of target ``t`` is redundant when
+    another occluder ``q`` of ``t`` covers ``p`` on its own (the union is unchanged without ``p``).
+
+    ``covering[e]`` says that entry ``e``'s geometry covers its target polygon; where that target is itself a
+    full polygon ``p`` that also occludes other targets, the pair (p covered by q) is reused for them.
+    """
+    keep = np.ones(len(occ_tp), dtype=bool)
+    n_polys = len(area)
+    full = np.flatnonzero(occ_src >= 0)
+    t_full, p_full = occ_tp[full], occ_src[full]
+    # q covers p; with equal areas the polygons are equal and only the lower index may drop the other
+    larger = (area[p_full] > area[t_full]) | ((area[p_full] == area[t_full]) & (p_full < t_full))
+    cov = covering[full] & larger
+    if not cov.any():
+        return keep
+    covered, coverer = t_full[cov], p_full[cov]  # polygon `covered` lies inside polygon `coverer`
+    # every target t that has `coverer` among its occluders: (t, covered) is then redundant
+    by_src = np.argsort(p_full, kind="stable")
+    lo = np.searchsorted(p_full[by_src], coverer, side="left")
+    hi = np.searchsorted(p_full[by_src], coverer, side="right")
+    n = hi - lo
+    if n.sum() == 0:
+        return keep
+    pick = by_src[np.repeat(lo, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))]
+    redundant_keys = t_full[pick] * n_polys + np.repeat(covered, n)
+    keep[full[np.isin(t_full * n_polys + p_full, redundant_keys)]] = False
+    return keep

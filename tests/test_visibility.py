@@ -1,0 +1,277 @@
+"""Exact solid angle and spherical visibility against independent references and properties."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from reference import monte_carlo_visibility
+
+import simvis
+from simvis.scenes import DEFAULT_SENSOR, random_highway_scene
+
+SENSOR = np.array(DEFAULT_SENSOR)
+
+
+def random_3d_scene(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Boxes with any heading anywhere around the origin (they may interpenetrate), plus a box across the
+    -x axis (the azimuth seam of azimuth/elevation maps) and one above the sensor."""
+    out = []
+    while len(out) < n:
+        c = rng.uniform(-12, 12, 3)
+        s = rng.uniform(0.5, 5, 3)
+        if np.all(np.abs(c) < s / 2 + 0.3):
+            continue
+        out.append([*c, *s, rng.uniform(-np.pi, np.pi)])
+    out.append([-9.0, 0.0, 0.2, 3.0, 4.0, 2.0, 0.3])  # straddles azimuth +-180 deg
+    out.append([0.4, -0.3, 6.0, 3.0, 3.0, 1.0, 0.7])  # overhead
+    return np.array(out)
+
+
+# ---------------------------------------------------------------------------------------------- solid angle
+
+
+@pytest.mark.parametrize("a,d", [(0.5, 1.0), (1.0, 1.0), (2.0, 7.5), (10.0, 0.5)])
+def test_solid_angle_face_on_square(a, d):
+    thin = 1e-9 * d
+    box = [[d + thin / 2, 0.0, 0.0, thin, 2 * a, 2 * a, 0.0]]
+    expected = 4 * np.arcsin(a**2 / (a**2 + d**2))
+    assert simvis.solid_angle(box)[0] == pytest.approx(expected, rel=1e-9)
+
+
+def test_solid_angle_cube_from_centre_direction_and_rotation():
+    # a unit cube seen along its axis: only the near face counts
+    box = [[3.5, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0]]
+    a, d = 0.5, 3.0
+    assert simvis.solid_angle(box)[0] == pytest.approx(4 * np.arcsin(a**2 / (a**2 + d**2)), rel=1e-12)
+    # six thin plates on the faces of a cube around the origin each subtend a sixth of the sphere, at any heading
+    t = 1e-9
+    plates = np.array(
+        [[1 + t / 2, 0, 0, t, 2, 2, 0], [-1 - t / 2, 0, 0, t, 2, 2, 0], [0, 1 + t / 2, 0, 2, t, 2, 0],
+         [0, -1 - t / 2, 0, 2, t, 2, 0], [0, 0, 1 + t / 2, 2, 2, t, 0], [0, 0, -1 - t / 2, 2, 2, t, 0]]
+    )
+    assert simvis.solid_angle(plates) == pytest.approx(np.full(6, 4 * np.pi / 6), rel=1e-7)
+    turned = plates.copy()
+    turned[:, :2] = plates[:, :2] @ np.array([[np.cos(0.7), np.sin(0.7)], [-np.sin(0.7), np.cos(0.7)]])
+    turned[:, 6] = 0.7
+    assert simvis.solid_angle(turned) == pytest.approx(np.full(6, 4 * np.pi / 6), rel=1e-7)
+
+
+def test_solid_angle_matches_monte_carlo_hit_fraction():
+    rng = np.random.default_rng(3)
+    boxes = random_3d_scene(rng, 4)
+    from reference import sample_cap, slab_entry
+
+    for b in boxes:
+        rel = b[:3]
+        r = np.linalg.norm(b[3:6]) / 2
+        d = np.linalg.norm(rel)
+        half = np.arcsin(min(r / d, 1.0)) if d > r else np.pi
+        dirs = sample_cap(rel, half, 200_000, rng)
+        frac = np.isfinite(slab_entry(np.zeros(3), dirs, b[None])[0]).mean()
+        cap = 2 * np.pi * (1 - np.cos(half))
+        assert simvis.solid_angle(b[None])[0] == pytest.approx(frac * cap, rel=0.02)
+
+
+# ---------------------------------------------------------------------------------------------- Monte Carlo
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("ordering", ["depth", "center"])
+def test_exact_matches_monte_carlo_on_highway_scenes(seed, ordering):
+    rng = np.random.default_rng(seed)
+    boxes = random_highway_scene(rng, 14, extent=45.0)
+    exact = simvis.visibility(boxes, SENSOR, ordering=ordering)
+    mc, hits = monte_carlo_visibility(boxes, SENSOR, seed=seed, ordering=ordering)
+    assert hits.min() >= 40_000
+    np.testing.assert_allclose(exact, mc, atol=0.01)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exact_matches_monte_carlo_on_random_3d_scenes(seed):
+    rng = np.random.default_rng(100 + seed)
+    boxes = random_3d_scene(rng, 8)
+    exact = simvis.visibility(boxes, (0, 0, 0))
+    mc, hits = monte_carlo_visibility(boxes, (0, 0, 0), seed=seed)
+    assert hits.min() >= 40_000
+    np.testing.assert_allclose(exact, mc, atol=0.01)
+
+
+def test_occluders_block_but_are_not_scored_monte_carlo():
+    rng = np.random.default_rng(7)
+    boxes = random_highway_scene(rng, 8, extent=40.0)
+    walls = np.array([[20.0, 9.0, 4.0, 30.0, 1.0, 8.0, 0.0], [-25.0, -8.0, 3.0, 10.0, 6.0, 6.0, 0.4]])
+    exact = simvis.visibility(boxes, SENSOR, occluders=walls)
+    mc, _ = monte_carlo_visibility(boxes, SENSOR, occluders=walls, seed=7)
+    assert exact.shape == (len(boxes),)
+    np.testing.assert_allclose(exact, mc, atol=0.01)
+
+
+def test_interpenetrating_boxes_keep_the_per_ray_answer():
+    # a crash: two cars overlapping by 1.5 m, and a truck driven into a car's side
+    boxes = np.array(
+        [
+            [12.0, 1.0, 0.75, 4.5, 1.9, 1.5, 0.0],
+            [15.0, 1.6, 0.75, 4.5, 1.9, 1.5, 0.4],
+            [9.0, -5.0, 1.9, 12.0, 2.5, 3.8, 0.2],
+            [10.0, -7.0, 0.75, 4.5, 1.9, 1.5, 1.3],
+            [30.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0],
+        ]
+    )
+    exact = simvis.visibility(boxes, SENSOR)
+    mc, _ = monte_carlo_visibility(boxes, SENSOR, hits_wanted=60_000, seed=1)
+    np.testing.assert_allclose(exact, mc, atol=0.01)
+    assert np.all((exact >= 0) & (exact <= 1))
+
+
+def test_centre_rule_fails_beside_a_long_truck_and_depth_does_not():
+    # a car two lanes over, behind a 12 m truck in the adjacent lane whose centre is farther away
+    truck = [9.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0]
+    car = [5.0, 8.0, 0.8, 4.6, 1.9, 1.6, 0.0]
+    boxes = np.array([car, truck])
+    assert np.linalg.norm(np.array(truck[:3]) - SENSOR) > np.linalg.norm(np.array(car[:3]) - SENSOR)
+    depth = simvis.visibility(boxes, SENSOR)
+    centre = simvis.visibility(boxes, SENSOR, ordering="center")
+    mc, _ = monte_carlo_visibility(boxes, SENSOR, hits_wanted=60_000, seed=2)
+    assert centre[0] == 1.0
+    assert depth[0] == pytest.approx(mc[0], abs=0.01)
+    assert depth[0] < 0.6
+
+
+# ---------------------------------------------------------------------------------------------- raster
+
+
+def test_raster_converges_to_exact():
+    rng = np.random.default_rng(11)
+    boxes = random_highway_scene(rng, 10, extent=35.0)
+    exact = simvis.visibility(boxes, SENSOR)
+    errs = []
+    for res in (0.8, 0.4, 0.2):
+        r = simvis.visibility(boxes, SENSOR, method="raster", resolution_deg=res)
+        errs.append(np.abs(r - exact).mean())
+    assert errs[2] < errs[0]
+    assert errs[2] < 0.01
+    assert np.abs(r - exact).max() < 0.1
+
+
+def test_raster_handles_the_seam_and_the_pole():
+    boxes = np.array([[-9.0, 0.0, 0.2, 3.0, 4.0, 2.0, 0.3], [0.4, -0.3, 6.0, 3.0, 3.0, 1.0, 0.7], [-15, 0.5, 0, 2, 2, 2, 0]])
+    exact = simvis.visibility(boxes, (0, 0, 0))
+    r = simvis.visibility(boxes, (0, 0, 0), method="raster", resolution_deg=0.25)
+    np.testing.assert_allclose(r, exact, atol=0.01)
+
+
+# ---------------------------------------------------------------------------------------------- properties
+
+coord = st.floats(-15, 15, allow_nan=False)
+size = st.floats(0.3, 6, allow_nan=False)
+box_st = st.tuples(coord, coord, st.floats(-3, 5), size, size, size, st.floats(-np.pi, np.pi))
+
+
+def _scene(raw) -> np.ndarray:
+    b = np.array(raw, dtype=float).reshape(-1, 7)
+    inside = np.all(np.abs(simvis.boxes.to_local(np.zeros((1, 3)), b)[:, 0]) <= b[:, 3:6] / 2 + 0.05, axis=1)
+    return b[~inside]
+
+
+PROP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=9))
+def test_values_in_unit_interval_and_lone_box_is_one(raw):
+    b = _scene(raw)
+    v = simvis.visibility(b)
+    assert v.shape == (len(b),) and v.dtype == np.float64
+    assert np.all((v >= 0) & (v <= 1))
+    for row in b[:3]:
+        assert simvis.visibility(row[None])[0] == 1.0
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=8), box_st)
+def test_adding_a_box_never_raises_visibility(raw, extra):
+    b = _scene(raw)
+    more = _scene(list(raw) + [extra])
+    if len(more) == len(b):  # the extra box was kept
+        assert np.all(simvis.visibility(more)[: len(b)] <= simvis.visibility(b) + 1e-7)
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=8), st.floats(-np.pi, np.pi))
+def test_rotation_about_the_vertical_axis_changes_nothing(raw, angle):
+    b = _scene(raw)
+    c, s = np.cos(angle), np.sin(angle)
+    r = b.copy()
+    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
+    r[:, 6] = b[:, 6] + angle
+    np.testing.assert_allclose(simvis.visibility(r), simvis.visibility(b), atol=1e-7)
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=8), st.randoms(use_true_random=False))
+def test_permuting_rows_permutes_results(raw, rnd):
+    b = _scene(raw)
+    perm = list(range(len(b)))
+    rnd.shuffle(perm)
+    np.testing.assert_allclose(simvis.visibility(b[perm]), simvis.visibility(b)[perm], atol=1e-9)
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=6), st.lists(box_st, min_size=0, max_size=4))
+def test_occluders_equal_scoring_them_and_dropping_their_rows(raw, raw_occ):
+    b, x = _scene(raw), _scene(raw_occ)
+    with_occ = simvis.visibility(b, occluders=x)
+    together = simvis.visibility(np.concatenate([b, x]))[: len(b)]
+    np.testing.assert_allclose(with_occ, together, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------- errors
+
+
+def test_zero_boxes_give_an_empty_array():
+    assert simvis.visibility(np.zeros((0, 7))).shape == (0,)
+    assert simvis.visibility([]).shape == (0,)
+    assert simvis.solid_angle([]).shape == (0,)
+
+
+@pytest.mark.parametrize(
+    "boxes,match",
+    [
+        (np.zeros((3, 6)), r"expected shape \(N, 7\)"),
+        ([1, 2, 3, 4, 5, 6, 7], "single row"),
+        ([[5, 0, 0, 1, 1, 1, 0], [5, np.nan, 0, 1, 1, 1, 0]], r"boxes row 1: column 'y' is nan"),
+        ([[5, 0, 0, 1, 1, 1, np.inf]], r"boxes row 0: column 'heading' is inf"),
+        ([[5, 0, 0, 1, 1, 1, 0], [9, 0, 0, 1, 0, 1, 0]], r"boxes row 1: size 'dy' is 0.0"),
+        ([[5, 0, 0, 1, 1, -2, 0]], r"boxes row 0: size 'dz' is -2.0"),
+        ([[5, 0, 0, 1, 1, 1, 0], [0.5, 0, 0, 4, 2, 2, 0]], r"boxes row 1: the origin .* inside"),
+        ([["a", 0, 0, 1, 1, 1, 0]], "cannot be read"),
+    ],
+)
+def test_bad_input_names_the_row(boxes, match):
+    with pytest.raises(ValueError, match=match):
+        simvis.visibility(boxes)
+
+
+def test_bad_occluders_origin_and_options():
+    ok = [[5, 0, 0, 1, 1, 1, 0]]
+    with pytest.raises(ValueError, match=r"occluders row 0: the origin"):
+        simvis.visibility(ok, occluders=[[0, 0, 0, 2, 2, 2, 0]])
+    with pytest.raises(ValueError, match="origin"):
+        simvis.visibility(ok, origin=(0, np.nan, 0))
+    with pytest.raises(ValueError, match="origin"):
+        simvis.visibility(ok, origin=(0, 0))
+    with pytest.raises(ValueError, match="ordering"):
+        simvis.visibility(ok, ordering="nearest")
+    with pytest.raises(ValueError, match="method"):
+        simvis.visibility(ok, method="fast")
+    with pytest.raises(ValueError, match="resolution_deg"):
+        simvis.visibility(ok, method="raster", resolution_deg=0)
+
+
+def test_visibility_level_bins():
+    v = [0.0, 0.39, 0.4, 0.59, 0.6, 0.8, 1.0]
+    np.testing.assert_array_equal(simvis.visibility_level(v), [1, 1, 2, 2, 3, 4, 4])
+    with pytest.raises(ValueError, match="index 1"):
+        simvis.visibility_level([0.5, 1.2])
