@@ -16,7 +16,13 @@ from __future__ import annotations
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gymnasium 1.x)
 
-from .perception import Perception, PerceptionContext, available_perceptions, register_perception
+from .perception import (
+    Perception,
+    PerceptionContext,
+    available_perceptions,
+    register_perception,
+    unregister_perception,
+)
 from .scene import Scene, scene_boxes, scene_objects, sensor_origin, world_to_ego
 
 ENV_IDS = {
@@ -53,6 +59,7 @@ __all__ = [
     "register_perception",
     "scene_boxes",
     "scene_objects",
+    "unregister_perception",
     "sensor_origin",
     "world_to_ego",
 ]

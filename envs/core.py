@@ -18,7 +18,7 @@ from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.objects import Obstacle
+from shapely.geometry import Polygon
 
 import simvis
 from simvis.boxes import points_in_boxes
@@ -74,6 +74,7 @@ class SimvisEnvMixin:
         self._simvis_tick = 0
         self._simvis_cache: SimvisState | None = None
         self._simvis_hidden_ids: set = set()
+        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         self.simvis_occluders_world = np.zeros((0, 7))
         super().__init__(config, render_mode)
 
@@ -116,6 +117,7 @@ class SimvisEnvMixin:
             self._simvis_rng = np.random.default_rng()
         self._simvis_next_id = 1
         self._simvis_hidden_ids = set()
+        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         return super().reset(seed=seed, options=options)
 
     def _reset(self) -> None:
@@ -128,8 +130,10 @@ class SimvisEnvMixin:
 
     def _simulate(self, action=None) -> None:
         self._simvis_adopt()
+        crashed_before = self._crashed_now()
         super()._simulate(action)
         self._simvis_tick += 1
+        self._find_collision(crashed_before)
 
     def _simvis_adopt(self, at_reset: bool = False) -> None:
         """Give every new road object an id, a class and a 3D size (ego: 5 x 2 x 1.5 m 'car', id 0)."""
@@ -142,10 +146,20 @@ class SimvisEnvMixin:
                 v.simvis_class, v.simvis_height = "car", DEFAULT_HEIGHT
                 continue
             v.simvis_id = self._new_id()
-            self._simvis_size(v, at_reset)
+            if not hasattr(v, "simvis_class"):  # sized by hand (envs.vehicles.set_size): keep it
+                self._simvis_size(v, at_reset)
         for o in self.road.objects:
             if not hasattr(o, "simvis_id"):
                 o.simvis_id = self._new_id()
+
+    def simvis_refresh(self) -> None:
+        """After editing the road by hand (adding, moving vehicles): adopt new objects, drop the cached state.
+
+        A vehicle added with a size already set by :func:`envs.vehicles.set_size` keeps it; others get one drawn
+        from ``vehicle_mix``.
+        """
+        self._simvis_adopt()
+        self._simvis_tick += 1
 
     def _new_id(self) -> int:
         i = self._simvis_next_id
@@ -265,29 +279,35 @@ class SimvisEnvMixin:
             "position": np.array(ego.position, dtype=np.float64),
             "heading": float(ego.heading),
         }
-        ids, was_hidden = self._collision_partners()
-        info["collision_ids"] = ids
-        info["collision_hidden"] = was_hidden
+        ids, was_hidden = self._simvis_collision
+        info["collision_ids"] = ids  # (0,) or (1,): the object the ego hit in this step
+        info["collision_hidden"] = was_hidden  # whether it was hidden from the previous observation
         self._simvis_hidden_ids = set(st.scene.ids[rows][hidden].tolist())
         return info
 
-    def _collision_partners(self) -> tuple[np.ndarray, np.ndarray]:
-        """Ids of the objects the crashed ego touches, and whether each was hidden in the previous step."""
+    def _crashed_now(self) -> set:
+        return {id(o) for o in list(self.road.vehicles) + list(self.road.objects) if getattr(o, "crashed", False)}
+
+    def _find_collision(self, crashed_before: set) -> None:
+        """After a step in which the ego crashed: its partner is the nearest object that crashed in that step."""
         ego = self.vehicle
-        if not ego.crashed:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
-        ids = []
-        for o in list(self.road.vehicles) + list(self.road.objects):
-            if o is ego or not getattr(o, "solid", True):
-                continue
-            if np.linalg.norm(o.position - ego.position) > 0.5 * (o.diagonal + ego.diagonal) + 1.0:
-                continue
-            touching, _, _ = utils.are_polygons_intersecting(ego.polygon(), o.polygon(), np.zeros(2), np.zeros(2))
-            gap_ok = touching or np.linalg.norm(o.position - ego.position) < 0.5 * (o.diagonal + ego.diagonal)
-            if gap_ok and (o.crashed or isinstance(o, Obstacle)):
-                ids.append(int(getattr(o, "simvis_id", -1)))
-        ids_arr = np.array(ids, dtype=np.int64)
-        return ids_arr, np.array([i in self._simvis_hidden_ids for i in ids], dtype=bool)
+        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        if not ego.crashed or id(ego) in crashed_before:
+            return
+        new = [
+            o
+            for o in list(self.road.vehicles) + list(self.road.objects)
+            if o is not ego and getattr(o, "crashed", False) and id(o) not in crashed_before
+        ]
+        if not new:
+            return
+        ego_poly = Polygon(ego.polygon())
+        partner = min(new, key=lambda o: ego_poly.distance(Polygon(o.polygon())))
+        pid = int(getattr(partner, "simvis_id", -1))
+        self._simvis_collision = (
+            np.array([pid], dtype=np.int64),
+            np.array([pid in self._simvis_hidden_ids], dtype=bool),
+        )
 
     # ---------------------------------------------------------------- render
     def render(self):

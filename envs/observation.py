@@ -29,6 +29,8 @@ class SimvisKinematicObservation(KinematicObservation):
         self.visibility_feature = visibility_feature
         #: Objects of the last observation's rows 1.. (after the ego), in row order.
         self.last_rows: list = []
+        #: ``id(object) -> row`` of the last observation (rows 1..; the ego is row 0).
+        self.last_row_index: dict = {}
 
     @property
     def n_columns(self) -> int:

@@ -103,6 +103,15 @@ def register_perception(
     _REGISTRY[name] = _Entry(fn, MappingProxyType(dict(defaults or {})))
 
 
+def unregister_perception(name: str) -> None:
+    """Remove a registered mode (the built-in ``oracle`` and ``occluded`` stay)."""
+    if name in ("oracle", "occluded"):
+        raise ValueError(f"perception {name!r} is built in and cannot be removed")
+    if name not in _REGISTRY:
+        raise ValueError(f"perception {name!r} is not registered; registered: {available_perceptions()}")
+    del _REGISTRY[name]
+
+
 def available_perceptions() -> list[str]:
     """Names of the registered perception modes."""
     return sorted(_REGISTRY)

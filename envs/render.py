@@ -1,0 +1,138 @@
+"""Rendering: highway-env's top view with visibility.
+
+* vehicles listed by the perception mode are filled with a colour from red (visibility 0) to blue (1);
+* vehicles within range that the perception mode hides are drawn as outlines in that colour;
+* vehicles beyond ``perception_range`` are grey; the ego keeps highway-env's green;
+* static occluders are brown blocks;
+* the occluded area is shaded: the ground-level 2D shadow of every object within range and every occluder, seen
+  from the sensor. It is an illustration (it ignores heights); the numbers come from the 3D visibility.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pygame
+from highway_env.envs.common.graphics import EnvViewer
+from highway_env.road.graphics import RoadGraphics
+from highway_env.vehicle.graphics import VehicleGraphics
+
+from simvis.boxes import bev_corners
+
+OCCLUDER_COLOR = (120, 90, 70)
+OUT_OF_RANGE_COLOR = (150, 150, 150)
+SHADOW_COLOR = (20, 20, 30)
+SHADOW_ALPHA = 110
+
+
+def visibility_color(v: float) -> tuple[int, int, int]:
+    """Colour of a visibility in [0, 1]: red (0) to blue (1), linear in RGB."""
+    v = float(np.clip(v, 0.0, 1.0))
+    lo, hi = np.array([230, 50, 50]), np.array([60, 140, 255])
+    c = lo + v * (hi - lo)
+    return int(c[0]), int(c[1]), int(c[2])
+
+
+def shadow_polygons(origin: np.ndarray, footprints: np.ndarray, reach: float) -> list[np.ndarray]:
+    """2D shadows of footprints (K, 4, 2) seen from ``origin`` (2,), each a convex polygon out to ``reach`` m.
+
+    Each shadow is the convex hull of the footprint and its corners pushed away from the origin to distance
+    ``reach``. Footprints containing the origin cast none.
+    """
+    out = []
+    for fp in footprints:
+        d = fp - origin
+        r = np.linalg.norm(d, axis=1)
+        if (r < 1e-6).any():
+            continue
+        # origin inside the footprint: skip (winding test on the convex quad)
+        e, w = np.roll(fp, -1, axis=0) - fp, origin - fp
+        cross = e[:, 0] * w[:, 1] - e[:, 1] * w[:, 0]
+        if (cross > 0).all() or (cross < 0).all():
+            continue
+        far = origin + d / r[:, None] * max(reach, float(r.max()) + 1.0)
+        out.append(_convex_hull(np.concatenate([fp, far])))
+    return out
+
+
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    pts = sorted(map(tuple, points))
+
+    def half(seq):
+        h: list = []
+        for p in seq:
+            while len(h) >= 2 and _cross(h[-2], h[-1], p) <= 0:
+                h.pop()
+            h.append(p)
+        return h
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
+class SimvisViewer(EnvViewer):
+    """highway-env's viewer drawing visibility colours, hidden outlines, occluders and shadows."""
+
+    def display(self) -> None:
+        if not self.enabled:
+            return
+        env = self.env
+        surf = self.sim_surface
+        surf.move_display_window_to(self.window_position())
+        RoadGraphics.display(env.road, surf)
+        st = env.simvis_state()
+        ego = env.vehicle
+        occ_world = np.asarray(env.simvis_occluders_world).reshape(-1, 7)
+
+        # shadows of everything within range, and of the occluders
+        casters = [st.objects[i] for i in np.flatnonzero(st.in_range)]
+        fps = [np.array(o.polygon()[:4]) for o in casters]
+        if len(occ_world):
+            fps += list(bev_corners(occ_world))
+        if fps:
+            reach = max(surf.get_width(), surf.get_height()) / surf.scaling * 1.5
+            overlay = pygame.Surface(surf.get_size())
+            overlay.set_colorkey((0, 0, 0))
+            for poly in shadow_polygons(np.asarray(ego.position), np.array(fps), reach):
+                pygame.draw.polygon(overlay, SHADOW_COLOR, [surf.vec2pix(p) for p in poly])
+            overlay.set_alpha(SHADOW_ALPHA)
+            surf.blit(overlay, (0, 0))
+
+        for fp in bev_corners(occ_world) if len(occ_world) else []:
+            pts = [surf.vec2pix(p) for p in fp]
+            pygame.draw.polygon(surf, OCCLUDER_COLOR, pts)
+            pygame.draw.polygon(surf, VehicleGraphics.BLACK, pts, 1)
+
+        RoadGraphics.display_road_objects(env.road, surf, offscreen=self.offscreen)
+
+        for v in env.road.vehicles:
+            if v is ego:
+                VehicleGraphics.display(v, surf, offscreen=self.offscreen)
+                continue
+            r = st.row(v)
+            if r < 0 or not st.in_range[r]:
+                self._display_colored(v, OUT_OF_RANGE_COLOR)
+            elif st.listed[r]:
+                self._display_colored(v, visibility_color(st.visibility[r]))
+            else:
+                pts = [surf.vec2pix(p) for p in v.polygon()[:4]]
+                pygame.draw.polygon(surf, visibility_color(st.visibility[r]), pts, 2)
+
+        if not self.offscreen:
+            self.screen.blit(surf, (0, 0))
+            pygame.display.flip()
+
+    def _display_colored(self, v, color) -> None:
+        had = "color" in v.__dict__
+        old = v.__dict__.get("color")
+        v.color = color
+        try:
+            VehicleGraphics.display(v, self.sim_surface, offscreen=self.offscreen)
+        finally:
+            if had:
+                v.color = old
+            else:
+                del v.color
