@@ -254,7 +254,7 @@ class SimvisEnvMixin:
         hidden = ~st.listed[rows]
         info["vehicles"] = {
             "id": st.scene.ids[rows],
-            "class": st.scene.classes[rows],
+            "class": st.scene.classes[rows].astype(object),  # object dtype: gymnasium's checker compares it
             "visibility": st.visibility[rows],
             "hidden": hidden,
             "obs_row": np.array([row_index.get(id(o), -1) for o in objs], dtype=np.int64),
