@@ -219,8 +219,7 @@ def _interpenetration_pieces(
 def _exact_visibility(
     allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
 ) -> NDArray[np.float64]:
-    poly_box, poly_face, polys = box_chart_polygons(allb, origin)
-    poly_area = chart_area(polys, poly_face)
+    poly_box, poly_face, polys, poly_area = box_chart_polygons(allb, origin)
     is_tgt_poly = poly_box < n_targets
     total = np.bincount(poly_box[is_tgt_poly], weights=poly_area[is_tgt_poly], minlength=n_targets)
 

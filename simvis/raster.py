@@ -11,38 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .boxes import to_local
+from .raycast import ray_box_entry
 
 _CHUNK = 1 << 20
-
-
-def ray_box_entry(origin: NDArray[np.float64], dirs: NDArray[np.float64], boxes: NDArray[np.float64]) -> NDArray:
-    """Entry distance along each ray into each box by the slab test, shape (M, R); ``inf`` where it misses.
-
-    ``dirs`` (R, 3) need not be unit length (the distance is then in units of ``|dir|``).
-    """
-    o_local = to_local(origin[None], boxes)[:, 0]  # (M, 3)
-    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
-    dx = c[:, None] * dirs[None, :, 0] + s[:, None] * dirs[None, :, 1]
-    dy = -s[:, None] * dirs[None, :, 0] + c[:, None] * dirs[None, :, 1]
-    dz = np.broadcast_to(dirs[None, :, 2], dx.shape)
-    tmin = np.zeros(dx.shape)
-    tmax = np.full(dx.shape, np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for axis, d in enumerate((dx, dy, dz)):
-            h = 0.5 * boxes[:, 3 + axis, None]
-            o = o_local[:, axis, None]
-            t1 = (-h - o) / d
-            t2 = (h - o) / d
-            lo, hi = np.fmin(t1, t2), np.fmax(t1, t2)
-            # a ray parallel to the slab: inside it -> no constraint, outside -> miss
-            parallel = d == 0
-            inside = np.abs(o) <= h
-            lo = np.where(parallel, np.where(inside, -np.inf, np.inf), lo)
-            hi = np.where(parallel, np.where(inside, np.inf, -np.inf), hi)
-            tmin = np.maximum(tmin, lo)
-            tmax = np.minimum(tmax, hi)
-    return np.where(tmin <= tmax, tmin, np.inf)
 
 
 def _bounding_cones(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
@@ -106,14 +77,14 @@ def raster_visibility(
             el = -np.pi / 2 + (r + 0.5) * el_step
             az = -np.pi + (c + 0.5) * az_step
             d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
-            t_i = ray_box_entry(origin, d, allb[i : i + 1])[0]
+            t_i = ray_box_entry(origin, d, allb[i : i + 1])[:, 0]
             hit = np.isfinite(t_i)
             if not hit.any():
                 continue
             d, t_i, sa = d[hit], t_i[hit], pix_sa_row[r[hit]]
             blocked = np.zeros(len(d), dtype=bool)
             if len(others):
-                t_o = ray_box_entry(origin, d, allb[others])
+                t_o = ray_box_entry(origin, d, allb[others]).T
                 blocked = (t_o < t_i[None]).any(0) if ordering == "depth" else np.isfinite(t_o).any(0)
             hit_sa += sa.sum()
             vis_sa += sa[~blocked].sum()

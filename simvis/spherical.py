@@ -171,27 +171,65 @@ def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) ->
 _FACE_CAP = np.arccos(1.0 / np.sqrt(3.0))
 
 
+def _silhouette_cycles() -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """For each 6-bit pattern of front faces, the silhouette loop as corner indices, padded to 6.
+
+    A box's outline seen from outside is the loop of edges between its front and back faces; which faces are
+    front fixes that loop, so it is tabulated once (26 valid patterns) instead of taking convex hulls.
+    """
+    table = np.zeros((64, 6), dtype=np.intp)
+    length = np.zeros(64, dtype=np.intp)
+    for mask in range(64):
+        front = np.array([(mask >> f) & 1 for f in range(6)], dtype=bool)
+        if front[0] & front[1] or front[2] & front[3] or front[4] & front[5] or not front.any():
+            continue
+        sil = EDGES[front[EDGE_FACES[:, 0]] != front[EDGE_FACES[:, 1]]]
+        nxt = {}
+        for a, b in sil:
+            nxt.setdefault(a, []).append(b)
+            nxt.setdefault(b, []).append(a)
+        loop = [sil[0][0], sil[0][1]]
+        while len(loop) < len(sil):
+            a, b = nxt[loop[-1]]
+            loop.append(a if a != loop[-2] else b)
+        table[mask] = loop + [loop[-1]] * (6 - len(loop))
+        length[mask] = len(loop)
+    return table, length
+
+
+_SIL_TABLE, _SIL_LEN = _silhouette_cycles()
+
+
 def box_chart_polygons(
     boxes: NDArray[np.float64], origin: NDArray[np.float64]
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.object_]]:
-    """Every box's cone as chart polygons: ``(box_index, face, polygon)`` arrays, one entry per touched face.
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.object_], NDArray[np.float64]]:
+    """Every box's cone as chart polygons: ``(box_index, face, polygon, solid_angle)``, one entry per face it
+    touches (the solid angle, in sr, is that polygon's part of the box's).
 
-    Boxes whose 8 corners fall on one face (the common case) take the convex hull of the projected corners;
-    the others are clipped exactly against the pyramid of each face their bounding cap may reach.
+    A box whose 8 corners fall on one face (the common case) projects to its silhouette loop, tabulated by its
+    pattern of front faces. The others are clipped exactly against the pyramid of each face their bounding
+    cap may reach (``cone_polygons``).
     """
     corners = box_corners(boxes) - origin  # (N, 8, 3)
     cf = direction_faces(corners)  # (N, 8)
+    front = front_faces(boxes, origin)
     single = (cf == cf[:, :1]).all(axis=1)
     idx_s = np.flatnonzero(single)
     f_s = cf[idx_s, 0]
-    uv = to_chart(corners[idx_s], np.repeat(f_s[:, None], 8, axis=1))  # (S, 8, 2)
-    rows = np.repeat(np.arange(len(idx_s)), 8)
-    box_idx, faces = [idx_s], [f_s]
-    polys = [shapely.convex_hull(shapely.multipoints(uv.reshape(-1, 2), indices=rows)) if len(idx_s) else
-             np.zeros(0, dtype=object)]
+    mask = (front[idx_s] * (1 << np.arange(6))).sum(axis=1)
+    loops = corners[idx_s[:, None], _SIL_TABLE[mask]]  # (S, 6, 3), the silhouette in order
+    uv = to_chart(loops, np.repeat(f_s[:, None], 6, axis=1))
+    closed = np.concatenate([uv, uv[:, :1]], axis=1)
+    six = _SIL_LEN[mask] == 6
+    polys_s = np.empty(len(idx_s), dtype=object)
+    polys_s[six] = shapely.polygons(closed[six])
+    polys_s[~six] = shapely.polygons(closed[~six][:, [0, 1, 2, 3, 6]])
+    # exact solid angle of each convex loop: a triangle fan from its first corner (repeats add zero)
+    sa_s = np.abs(triangle_solid_angle(loops[:, :1], loops[:, 1:-1], loops[:, 2:]).sum(axis=1))
+    box_idx, faces, polys, areas = [idx_s], [f_s], [polys_s], [sa_s]
     idx_m = np.flatnonzero(~single)
     if len(idx_m):
-        planes = silhouette_planes(corners[idx_m], front_faces(boxes[idx_m], origin))
+        planes = silhouette_planes(corners[idx_m], front[idx_m])
         # faces whose pyramid the box's bounding cap can reach
         centre = boxes[idx_m, :3] - origin
         dist = np.linalg.norm(centre, axis=1)
@@ -204,11 +242,13 @@ def box_chart_polygons(
         box_idx.append(idx_m[rr[keep]])
         faces.append(ff[keep])
         polys.append(p[keep])
+        areas.append(chart_area(p[keep], ff[keep]))
     box_idx = np.concatenate(box_idx).astype(np.intp)
     faces = np.concatenate(faces).astype(np.intp)
     polys = np.concatenate(polys)
-    ok = shapely.get_type_id(polys) == 3  # Polygon; degenerate hulls (lines, points) have no area
-    return box_idx[ok], faces[ok], polys[ok]
+    areas = np.concatenate(areas)
+    ok = areas > 0
+    return box_idx[ok], faces[ok], polys[ok], areas[ok]
 
 
 def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[np.float64]:
