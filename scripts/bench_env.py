@@ -1,0 +1,167 @@
+"""Benchmark of the simvis envs against bare highway-env, and how much occlusion the default highway has.
+
+1. Step time. For each simvis id (defaults: visibility feature on, ``occluded`` perception, vehicle mix) and the
+   bare highway-env id it wraps, with the same highway-env config, the same episode seeds and the same action
+   sequence, episodes interleaved (simvis, bare, simvis, ...) in one process: the median ``env.step`` wall time,
+   and the ratio. ``vis_ms`` is the median time of the visibility + perception part alone (recomputed once per
+   step outside the timed call). Targets (issue 3): overhead <= 10 % on highway-fast, <= 5 % on highway.
+2. Occlusion share. Default ``simvis/highway-v0``, ``--occlusion-steps`` steps (IDLE ego, seeds 0, 1, ...): the
+   share of vehicles within 100 m whose visibility is under 0.1.
+
+Prints tables and writes ``results/bench_env.json`` (atomically).
+
+    nice -n 10 python scripts/bench_env.py [--episodes 2] [--steps 15] [--occlusion-steps 200] [--ids ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
+
+import envs  # noqa: E402
+from envs.core import INTERSECTION_IDM  # noqa: E402
+from simvis.io import write_json_atomic  # noqa: E402
+
+TARGETS = {"simvis/highway-fast-v0": 0.10, "simvis/highway-v0": 0.05}
+IDLE = 1
+
+
+def _episode(env, seed: int, actions: np.ndarray, vis_times: list | None) -> list[float]:
+    env.reset(seed=seed)
+    times = []
+    u = env.unwrapped
+    for a in actions:
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
+        times.append(time.perf_counter() - t0)
+        if vis_times is not None:
+            u._simvis_tick += 1  # drop the cached state and time one recomputation
+            t0 = time.perf_counter()
+            u.simvis_state()
+            vis_times.append(time.perf_counter() - t0)
+        if term or trunc:
+            break
+    return times
+
+
+def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    bare_id = envs.BARE_IDS[env_id]
+    saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
+    try:
+        sim = gym.make(env_id)
+        bare = gym.make(bare_id)  # bare highway-env: its own defaults = the same highway-env config
+        rng = np.random.default_rng(seed)
+        t_sim, t_bare, t_vis = [], [], []
+        for ep in range(episodes):
+            actions = rng.integers(0, 5, size=steps)
+            t_sim += _episode(sim, seed + ep, actions, t_vis)
+            t_bare += _episode(bare, seed + ep, actions, None)
+    finally:
+        for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
+            setattr(IDMVehicle, k, v)
+    med_sim, med_bare = float(np.median(t_sim)), float(np.median(t_bare))
+    return {
+        "id": env_id,
+        "bare_id": bare_id,
+        "steps_simvis": len(t_sim),
+        "steps_bare": len(t_bare),
+        "simvis_ms": 1e3 * med_sim,
+        "bare_ms": 1e3 * med_bare,
+        "vis_ms": 1e3 * float(np.median(t_vis)),
+        "ratio": med_sim / med_bare,
+        "overhead": med_sim / med_bare - 1.0,
+        "vis_overhead": float(np.median(t_vis)) / med_bare,
+        "target_overhead": TARGETS.get(env_id),
+    }
+
+
+def occlusion_share(steps: int, radius: float = 100.0, threshold: float = 0.1) -> dict:
+    env = gym.make("simvis/highway-v0")
+    vis, cls = [], []
+    seed, done = 0, 0
+    while done < steps:
+        env.reset(seed=seed)
+        for _ in range(steps - done):
+            _, _, term, trunc, info = env.step(IDLE)
+            done += 1
+            v = info["vehicles"]
+            near = v["distance"] <= radius
+            vis += v["visibility"][near].tolist()
+            cls += list(v["class"][near])
+            if term or trunc:
+                break
+        seed += 1
+    vis_a, cls_a = np.array(vis), np.array(cls)
+    per_class = {
+        c: {"n": int((cls_a == c).sum()), "share_below": float((vis_a[cls_a == c] < threshold).mean())}
+        for c in sorted(set(cls))
+    }
+    return {
+        "env": "simvis/highway-v0 (defaults)",
+        "policy": "IDLE",
+        "steps": done,
+        "episodes": seed,
+        "radius_m": radius,
+        "threshold": threshold,
+        "vehicles_seen": len(vis),
+        "share_below_threshold": float((vis_a < threshold).mean()),
+        "share_below_0.5": float((vis_a < 0.5).mean()),
+        "share_fully_visible": float((vis_a >= 1.0 - 1e-12).mean()),
+        "mean_visibility": float(vis_a.mean()),
+        "per_class": per_class,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ids", nargs="+", default=list(envs.ENV_IDS), choices=list(envs.ENV_IDS))
+    ap.add_argument("--episodes", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=15, help="max steps per episode")
+    ap.add_argument("--occlusion-steps", type=int, default=200, help="0 skips the occlusion share")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("results/bench_env.json"))
+    args = ap.parse_args(argv)
+
+    # the bare intersection rewrites IDMVehicle class attributes; run it last regardless of the order given
+    ids = sorted(args.ids, key=lambda i: i == "simvis/intersection-v0")
+    rows = [bench_step(i, args.episodes, args.steps, args.seed) for i in ids]
+    print(f"{'env':<24} {'steps':>6} {'simvis ms':>10} {'bare ms':>9} {'vis ms':>7} {'ratio':>6} {'target':>7}")
+    for r in rows:
+        tgt = f"<={1 + r['target_overhead']:.2f}" if r["target_overhead"] is not None else "-"
+        print(
+            f"{r['id']:<24} {r['steps_simvis']:>6} {r['simvis_ms']:>10.2f} {r['bare_ms']:>9.2f} "
+            f"{r['vis_ms']:>7.2f} {r['ratio']:>6.3f} {tgt:>7}"
+        )
+    result = {
+        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "step": rows,
+    }
+    if args.occlusion_steps > 0:
+        occ = occlusion_share(args.occlusion_steps)
+        result["occlusion"] = occ
+        print(
+            f"\nocclusion, {occ['env']}, {occ['steps']} steps ({occ['episodes']} episodes, IDLE ego): "
+            f"{occ['vehicles_seen']} vehicle observations within {occ['radius_m']:.0f} m"
+        )
+        print(f"  visibility < {occ['threshold']}: {100 * occ['share_below_threshold']:.1f} %   "
+              f"< 0.5: {100 * occ['share_below_0.5']:.1f} %   fully visible: {100 * occ['share_fully_visible']:.1f} %")
+        for c, d in occ["per_class"].items():
+            print(f"  {c:<11} n={d['n']:>5}  visibility < {occ['threshold']}: {100 * d['share_below']:.1f} %")
+    write_json_atomic(args.out, result)
+    print(f"\nwrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
