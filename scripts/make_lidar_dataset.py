@@ -1,0 +1,249 @@
+"""Make the lidar dataset: roll out simvis envs and store lidar frames with boxes, classes and visibility.
+
+Each shard is one episode (one env, one traffic density, one seed) written to
+``<out>/<split>/<env>_d<density>_s<seed>.npz`` (format: docs/lidar.md, reader: ``simvis.dataset``). Train and
+validation differ by seed (train: ``--train-seeds`` from 0, validation: ``--val-seeds`` from 100000), so no
+episode is in both. Per frame: an HDL-64E-like scan (2 cm noise, 5 % drop) from the sensor at
+``sensor_height``, every vehicle within ``--keep-range`` metres with its class (car, truck, motorcycle), and
+its exact visibility (``simvis.visibility``, depth ordering, occluders and road obstacles included).
+
+The ego drives a seeded random policy that mostly keeps its lane (60 % IDLE, 10 % each of left, right, faster,
+slower), slows down when the vehicle ahead is close and changes lane only into a free gap; an episode ends at ``--frames`` frames, a crash or the env's time limit. Resumable: finished shards
+are skipped; shards are written atomically. Default size: 3 densities x (32 train + 6 val) seeds of
+``simvis/highway-fast-v0``, up to 30 frames each (see docs/lidar.md for the measured size and time).
+
+    nice -n 10 python scripts/make_lidar_dataset.py [--out data/lidar] [--workers 2] [--train-seeds 32]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+VAL_SEED_START = 100_000
+#: Action probabilities of the ego's random policy: LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER.
+POLICY = (0.1, 0.6, 0.1, 0.1, 0.1)
+
+
+def cautious_action(boxes: np.ndarray, speed: float, rng: np.random.Generator) -> int:
+    """The ego's policy: a random meta-action, but SLOWER when the lane ahead is close and no lane change
+    into a vehicle beside (highway-env's ego does not brake by itself). ``boxes`` in the ego frame."""
+    x, y = boxes[:, 0], boxes[:, 1]
+    ahead = (x > 0) & (np.abs(y) < 3.0)
+    gap = float((x[ahead] - boxes[ahead, 3] / 2).min()) if ahead.any() else np.inf
+    if gap < 1.5 * max(speed, 5.0) + 5.0:
+        return 4
+    action = int(rng.choice(5, p=POLICY))
+    if action in (0, 2):  # LANE_LEFT is +y in the ego frame, LANE_RIGHT -y
+        side = 4.0 if action == 0 else -4.0
+        beside = (np.abs(x) < 12.0 + boxes[:, 3] / 2) & (np.abs(y - side) < 2.0)
+        if beside.any():
+            action = 1
+    return action
+
+
+def shard_name(env_id: str, density: float, seed: int) -> str:
+    return f"{env_id.split('/')[-1]}_d{density:g}_s{seed}.npz"
+
+
+def episode_config(env_id: str, density: float, seed: int, args) -> dict:
+    """The env config of one episode: traffic density and lane count vary with the job."""
+    cfg: dict = {
+        "perception": "oracle",
+        "visibility_feature": False,
+        "sensor_height": args.sensor_height,
+        # SLOWER must be able to brake below highway-env's default minimum of 20 m/s behind slow trucks
+        "action": {"type": "DiscreteMetaAction", "target_speeds": [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]},
+    }
+    if "highway" in env_id:
+        cfg.update(
+            vehicles_density=float(density),
+            vehicles_count=int(args.vehicles_count),
+            lanes_count=int(3 + seed % 2),
+            duration=int(args.frames * args.every + 1),
+        )
+    return cfg
+
+
+def make_episode(job: tuple) -> dict:
+    """Roll out one episode and write its shard; returns a summary. Runs in a fresh worker process."""
+    split, env_id, density, seed, args = job
+    import gymnasium as gym
+
+    import envs
+    from simvis.dataset import CLASS_NAMES, make_frame, write_shard
+    from simvis.lidar import PATTERNS
+
+    t0 = time.perf_counter()
+    pattern = PATTERNS[args.pattern]
+    path = Path(args.out) / split / shard_name(env_id, density, seed)
+    cfg = episode_config(env_id, density, seed, args)
+    env = gym.make(env_id, config=cfg)
+    policy_rng = np.random.default_rng([seed, 1])
+    env.reset(seed=int(seed))
+    frames, steps = [], []
+    step = 0
+    while True:
+        if step % args.every == 0:
+            scene = envs.scene_boxes(env)
+            known = np.isin(scene.classes, CLASS_NAMES)
+            # road obstacles and other non-vehicle objects block sight like occluders
+            occluders = np.concatenate([scene.occluders.reshape(-1, 7), scene.boxes[~known]])
+            boxes = scene.boxes[known]
+            origin = envs.sensor_origin(env)
+            import simvis
+
+            vis = simvis.visibility(boxes, origin, ordering="depth", occluders=occluders)
+            near = np.hypot(boxes[:, 0], boxes[:, 1]) <= args.keep_range
+            labels = np.array([CLASS_NAMES.index(c) for c in scene.classes[known]], dtype=np.int64)
+            frames.append(
+                make_frame(
+                    boxes[near],
+                    labels[near],
+                    sensor_height=float(origin[2]),
+                    occluders=occluders,
+                    ids=scene.ids[known][near],
+                    pattern=pattern,
+                    rng=np.random.default_rng([seed, step, int(round(density * 1000)), 7]),
+                    visibility=vis[near],
+                )
+            )
+            steps.append(step)
+            if len(frames) >= args.frames:
+                break
+        action = cautious_action(envs.scene_boxes(env).boxes, float(env.unwrapped.vehicle.speed), policy_rng)
+        _, _, terminated, truncated, _ = env.step(action)
+        step += 1
+        if terminated or truncated:
+            break
+    env.close()
+    meta = {
+        "env": env_id,
+        "config": cfg,
+        "seed": int(seed),
+        "density": float(density),
+        "split": split,
+        "sensor_height": float(args.sensor_height),
+        "pattern": {
+            "name": pattern.name,
+            "elevations_deg": list(pattern.elevations_deg),
+            "azimuth_steps": pattern.azimuth_steps,
+            "max_range": pattern.max_range,
+            "noise_std": pattern.noise_std,
+            "drop_prob": pattern.drop_prob,
+        },
+        "keep_range": float(args.keep_range),
+    }
+    write_shard(path, frames, meta, steps=steps, compresslevel=args.compresslevel)
+    return {
+        "shard": str(path),
+        "frames": len(frames),
+        "boxes": int(sum(len(f["labels"]) for f in frames)),
+        "points": int(sum(len(f["points"]) for f in frames)),
+        "seconds": time.perf_counter() - t0,
+        "bytes": path.stat().st_size,
+    }
+
+
+def jobs(args) -> list[tuple]:
+    out = []
+    for split, start, count in (("train", 0, args.train_seeds), ("val", VAL_SEED_START, args.val_seeds)):
+        for env_id in args.envs:
+            for density in args.densities:
+                for seed in range(start, start + count):
+                    out.append((split, env_id, float(density), int(seed), args))
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("data/lidar"))
+    ap.add_argument("--envs", nargs="+", default=["simvis/highway-fast-v0"])
+    ap.add_argument("--densities", type=float, nargs="+", default=[1.0, 1.5, 2.0])
+    ap.add_argument("--train-seeds", type=int, default=32, help="episodes per env and density, seeds 0..")
+    ap.add_argument("--val-seeds", type=int, default=6, help="episodes per env and density, seeds 100000..")
+    ap.add_argument("--frames", type=int, default=30, help="at most this many frames per episode")
+    ap.add_argument("--every", type=int, default=1, help="keep one frame every this many env steps")
+    ap.add_argument("--vehicles-count", type=int, default=30)
+    ap.add_argument("--sensor-height", type=float, default=1.8)
+    ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
+    ap.add_argument("--pattern", default="hdl64e", help="simvis.lidar.PATTERNS key")
+    ap.add_argument("--compresslevel", type=int, default=1, choices=range(0, 10))
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    for key in ("frames", "every", "workers"):
+        if getattr(args, key) < 1:
+            raise SystemExit(f"--{key} must be >= 1, got {getattr(args, key)}")
+    if args.train_seeds < 0 or args.val_seeds < 0:
+        raise SystemExit("--train-seeds and --val-seeds must be >= 0")
+    from simvis.lidar import PATTERNS
+
+    if args.pattern not in PATTERNS:
+        raise SystemExit(f"--pattern {args.pattern!r}: not one of {sorted(PATTERNS)}")
+    import gymnasium as gym
+
+    import envs  # validates --envs early; the forked workers inherit the import
+
+    for env_id in args.envs:
+        if env_id not in gym.registry:
+            raise SystemExit(f"--envs: {env_id!r} is not registered; simvis ids: {sorted(envs.ENV_IDS)}")
+
+    from tqdm import tqdm
+
+    from simvis.io import write_json_atomic
+
+    todo = jobs(args)
+    pending = [j for j in todo if not (args.out / j[0] / shard_name(j[1], j[2], j[3])).exists()]
+    print(
+        f"{len(todo)} shards, {len(todo) - len(pending)} already done, {len(pending)} to make -> {args.out}"
+    )
+    t0 = time.perf_counter()
+    done = []
+    # a fresh forked process per episode: highway-env's intersection env rewrites IDM class attributes for the
+    # whole process, so isolating episodes keeps every shard reproducible whatever ran before it
+    ctx = mp.get_context("fork")
+    with ctx.Pool(args.workers, maxtasksperchild=1) as pool, tqdm(total=len(pending), unit="shard") as bar:
+        for summary in pool.imap_unordered(make_episode, pending):
+            done.append(summary)
+            bar.update(1)
+            bar.set_postfix(frames=sum(d["frames"] for d in done))
+    wall = time.perf_counter() - t0
+    totals = {}
+    for split in ("train", "val"):
+        files = sorted((args.out / split).glob("*.npz")) if (args.out / split).is_dir() else []
+        frames = 0
+        for f in files:
+            with np.load(f) as z:
+                frames += len(z["steps"])
+        totals[split] = {
+            "shards": len(files),
+            "frames": frames,
+            "bytes": int(sum(f.stat().st_size for f in files)),
+        }
+    made_frames = sum(d["frames"] for d in done)
+    info = {
+        "made_now": {
+            "shards": len(done),
+            "frames": made_frames,
+            "wall_seconds": wall,
+            "workers": args.workers,
+        },
+        "totals": totals,
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+    }
+    write_json_atomic(args.out / "info.json", info)
+    print(json.dumps(info["made_now"]), json.dumps(totals))
+    return info
+
+
+if __name__ == "__main__":
+    main()
