@@ -8,7 +8,7 @@
 * ``simvis/intersection-v0`` -- highway-env's ``intersection-v0`` (corner buildings on by default)
 
 Public helpers: :func:`scene_boxes` (the scene as simvis boxes in the ego frame), :func:`sensor_origin`,
-:func:`register_perception` (plug in a perception mode).
+:func:`perceived_objects`, :func:`register_perception` (plug in a perception mode).
 """
 
 from __future__ import annotations
@@ -41,6 +41,13 @@ BARE_IDS = {
 }
 
 
+def perceived_objects(env) -> list:
+    """The highway-env road objects the ego's perception mode lists this step (for planners that drive on
+    highway-env vehicle objects, e.g. an IDM/MOBIL ego restricted to what it can see)."""
+    st = env.unwrapped.simvis_state()
+    return [o for o, listed in zip(st.objects, st.listed) if listed]
+
+
 def _register() -> None:
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
@@ -56,6 +63,7 @@ __all__ = [
     "PerceptionContext",
     "Scene",
     "available_perceptions",
+    "perceived_objects",
     "register_perception",
     "scene_boxes",
     "scene_objects",

@@ -1,10 +1,13 @@
 """Benchmark of the simvis envs against bare highway-env, and how much occlusion the default highway has.
 
-1. Step time. For each simvis id (defaults: visibility feature on, ``occluded`` perception, vehicle mix) and the
-   bare highway-env id it wraps, with the same highway-env config, the same episode seeds and the same action
-   sequence, episodes interleaved (simvis, bare, simvis, ...) in one process: the median ``env.step`` wall time,
-   and the ratio. ``vis_ms`` is the median time of the visibility + perception part alone (recomputed once per
-   step outside the timed call). Targets (issue 3): overhead <= 10 % on highway-fast, <= 5 % on highway.
+1. Step time. For each simvis id and the bare highway-env id it wraps, with the same highway-env config, the same
+   episode seeds and the same action sequence, episodes interleaved in one process: the median ``env.step`` wall
+   time and the ratio to bare. Two simvis variants, both with the visibility feature on and ``occluded``
+   perception: ``same traffic`` (``vehicle_mix=None``: 5 x 2 m cars, so the traffic is bare highway-env's
+   exactly and the ratio is simvis's own overhead) and ``mix`` (the default vehicle mix: trucks and motorcycles
+   change the traffic itself, so that ratio also contains a different simulation). ``vis_ms`` is the median time
+   of the visibility + perception part alone (recomputed once per step outside the timed call, default mix).
+   Targets (issue 3): overhead <= 10 % on highway-fast, <= 5 % on highway.
 2. Occlusion share. Default ``simvis/highway-v0``, ``--occlusion-steps`` steps (IDLE ego, seeds 0, 1, ...): the
    share of vehicles within 100 m whose visibility is under 0.1.
 
@@ -58,29 +61,33 @@ def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
     bare_id = envs.BARE_IDS[env_id]
     saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
     try:
-        sim = gym.make(env_id)
-        bare = gym.make(bare_id)  # bare highway-env: its own defaults = the same highway-env config
+        runs = {
+            "same": gym.make(env_id, config={"vehicle_mix": None}),
+            "mix": gym.make(env_id),
+            "bare": gym.make(bare_id),  # bare highway-env: its own defaults = the same highway-env config
+        }
         rng = np.random.default_rng(seed)
-        t_sim, t_bare, t_vis = [], [], []
+        times: dict[str, list] = {k: [] for k in runs}
+        t_vis: list = []
         for ep in range(episodes):
             actions = rng.integers(0, 5, size=steps)
-            t_sim += _episode(sim, seed + ep, actions, t_vis)
-            t_bare += _episode(bare, seed + ep, actions, None)
+            for k, env in runs.items():
+                times[k] += _episode(env, seed + ep, actions, t_vis if k == "mix" else None)
     finally:
         for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
             setattr(IDMVehicle, k, v)
-    med_sim, med_bare = float(np.median(t_sim)), float(np.median(t_bare))
+    med = {k: float(np.median(v)) for k, v in times.items()}
     return {
         "id": env_id,
         "bare_id": bare_id,
-        "steps_simvis": len(t_sim),
-        "steps_bare": len(t_bare),
-        "simvis_ms": 1e3 * med_sim,
-        "bare_ms": 1e3 * med_bare,
+        "steps": {k: len(v) for k, v in times.items()},
+        "same_traffic_ms": 1e3 * med["same"],
+        "mix_ms": 1e3 * med["mix"],
+        "bare_ms": 1e3 * med["bare"],
         "vis_ms": 1e3 * float(np.median(t_vis)),
-        "ratio": med_sim / med_bare,
-        "overhead": med_sim / med_bare - 1.0,
-        "vis_overhead": float(np.median(t_vis)) / med_bare,
+        "ratio_same_traffic": med["same"] / med["bare"],
+        "ratio_mix": med["mix"] / med["bare"],
+        "vis_share_of_bare_step": float(np.median(t_vis)) / med["bare"],
         "target_overhead": TARGETS.get(env_id),
     }
 
@@ -135,12 +142,17 @@ def main(argv: list[str] | None = None) -> dict:
     # the bare intersection rewrites IDMVehicle class attributes; run it last regardless of the order given
     ids = sorted(args.ids, key=lambda i: i == "simvis/intersection-v0")
     rows = [bench_step(i, args.episodes, args.steps, args.seed) for i in ids]
-    print(f"{'env':<24} {'steps':>6} {'simvis ms':>10} {'bare ms':>9} {'vis ms':>7} {'ratio':>6} {'target':>7}")
+    print("median env.step, ms (ratio to bare highway-env); same = vehicle_mix None (identical traffic)")
+    print(
+        f"{'env':<24} {'steps':>6} {'bare':>8} {'same':>8} {'ratio':>6} {'mix':>8} {'ratio':>6} {'vis':>6} "
+        f"{'target':>7}"
+    )
     for r in rows:
         tgt = f"<={1 + r['target_overhead']:.2f}" if r["target_overhead"] is not None else "-"
         print(
-            f"{r['id']:<24} {r['steps_simvis']:>6} {r['simvis_ms']:>10.2f} {r['bare_ms']:>9.2f} "
-            f"{r['vis_ms']:>7.2f} {r['ratio']:>6.3f} {tgt:>7}"
+            f"{r['id']:<24} {r['steps']['bare']:>6} {r['bare_ms']:>8.2f} {r['same_traffic_ms']:>8.2f} "
+            f"{r['ratio_same_traffic']:>6.3f} {r['mix_ms']:>8.2f} {r['ratio_mix']:>6.3f} {r['vis_ms']:>6.2f} "
+            f"{tgt:>7}"
         )
     result = {
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},

@@ -78,6 +78,7 @@ def test_scripted_truck_hides_car(perception):
         assert obs[2, 0] == 1.0 and obs[2, -1] == pytest.approx(ref[1], abs=1e-6)
     else:
         assert v["hidden"][i_car] and not v["hidden"][i_truck]
+        assert envs.perceived_objects(env) == [truck]
         assert v["obs_row"][i_car] == -1
         np.testing.assert_array_equal(obs[2:], 0.0)  # the car is absent: padding only
 

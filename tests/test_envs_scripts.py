@@ -39,5 +39,6 @@ def test_bench_env_writes_json(tmp_path):
     data = json.loads(out.read_text())
     (row,) = data["step"]
     assert row["id"] == "simvis/highway-fast-v0" and row["bare_id"] == "highway-fast-v0"
-    assert row["steps_simvis"] >= 1
-    assert row["ratio"] == pytest.approx(row["simvis_ms"] / row["bare_ms"])
+    assert min(row["steps"].values()) >= 1
+    assert row["ratio_same_traffic"] == pytest.approx(row["same_traffic_ms"] / row["bare_ms"])
+    assert row["ratio_mix"] == pytest.approx(row["mix_ms"] / row["bare_ms"])
