@@ -140,8 +140,11 @@ def box_axes(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
 def box_corners(boxes: ArrayLike) -> NDArray[np.float64]:
     """Corners of each box, shape (N, 8, 3), in the order documented in the module docstring."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM)
-    local = CORNER_SIGNS[None] * (0.5 * b[:, None, 3:6])
-    return np.einsum("nij,nkj->nki", rotation_z(b[:, 6]), local) + b[:, None, :3]
+    local = CORNER_SIGNS[None] * (0.5 * b[:, None, 3:6])  # (N, 8, 3)
+    c, s = np.cos(b[:, 6:7]), np.sin(b[:, 6:7])
+    x = c * local[..., 0] - s * local[..., 1] + b[:, 0:1]
+    y = s * local[..., 0] + c * local[..., 1] + b[:, 1:2]
+    return np.stack([x, y, local[..., 2] + b[:, 2:3]], axis=-1)
 
 
 def bev_corners(boxes: ArrayLike) -> NDArray[np.float64]:
@@ -155,12 +158,15 @@ def face_normals(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def front_faces(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Which faces face the origin, shape (N, 6): the origin lies strictly outside the face's plane."""
-    normals = face_normals(boxes)
-    # distance of the origin beyond each face plane = n . (o - c) - half size along n
-    half = np.repeat(0.5 * boxes[:, 3:6], 2, axis=1)  # (N, 6): dx/2, dx/2, dy/2, dy/2, dz/2, dz/2
-    beyond = np.einsum("nfi,ni->nf", normals, origin[None] - boxes[:, :3]) - half
-    return beyond > 0
+    """Which faces face the origin, shape (N, 6) in ``FACES`` order: the origin lies strictly outside the
+    face's plane (a face seen edge-on counts as a back face)."""
+    o = to_local(origin[None], boxes)[:, 0]  # (N, 3)
+    half = 0.5 * boxes[:, 3:6]
+    return np.stack(
+        [o[:, 0] < -half[:, 0], o[:, 0] > half[:, 0], o[:, 1] < -half[:, 1], o[:, 1] > half[:, 1],
+         o[:, 2] < -half[:, 2], o[:, 2] > half[:, 2]],
+        axis=1,
+    )
 
 
 def to_local(points: ArrayLike, boxes: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -144,37 +144,27 @@ def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) 
     """Depth order of box pairs: +1 if ``j`` is first along shared rays, -1 if ``i`` is, 0 if they intersect.
 
     ``rel_*`` are the centres relative to the origin. Separating axis test on z and the 4 horizontal face
-    normals (complete for boxes that rotate about z only). Touching boxes (gap 0) count as separated.
+    normals (complete for boxes that rotate about z only). Touching boxes (gap 0) count as separated. The
+    separating plane puts one box on the origin's side; that box is first along every ray the two share.
     """
-    hi, hj = bi[:, 6], bj[:, 6]
-    zeros = np.zeros_like(hi)
-    axes = np.stack(
-        [
-            np.stack([zeros, zeros, zeros + 1], -1),
-            np.stack([np.cos(hi), np.sin(hi), zeros], -1),
-            np.stack([-np.sin(hi), np.cos(hi), zeros], -1),
-            np.stack([np.cos(hj), np.sin(hj), zeros], -1),
-            np.stack([-np.sin(hj), np.cos(hj), zeros], -1),
-        ],
-        1,
-    )  # (P, 5, 3)
-
-    def extent(box, heading):
-        ax = np.cos(heading)[:, None] * axes[..., 0] + np.sin(heading)[:, None] * axes[..., 1]
-        ay = -np.sin(heading)[:, None] * axes[..., 0] + np.cos(heading)[:, None] * axes[..., 1]
-        return 0.5 * (np.abs(ax) * box[:, 3:4] + np.abs(ay) * box[:, 4:5] + np.abs(axes[..., 2]) * box[:, 5:6])
-
-    ci = np.einsum("pai,pi->pa", axes, rel_i)
-    cj = np.einsum("pai,pi->pa", axes, rel_j)
-    ei, ej = extent(bi, hi), extent(bj, hj)
-    gap = np.abs(cj - ci) - (ei + ej)
-    sep = gap >= -1e-12 * (1.0 + np.abs(ci) + np.abs(cj))
+    ci, si, cj, sj = np.cos(bi[:, 6]), np.sin(bi[:, 6]), np.cos(bj[:, 6]), np.sin(bj[:, 6])
+    cd, sd = np.abs(ci * cj + si * sj), np.abs(si * cj - ci * sj)  # |cos|, |sin| of the heading difference
+    hxi, hyi, hzi = 0.5 * bi[:, 3], 0.5 * bi[:, 4], 0.5 * bi[:, 5]
+    hxj, hyj, hzj = 0.5 * bj[:, 3], 0.5 * bj[:, 4], 0.5 * bj[:, 5]
+    # projections of both centres on the axes z, u_i, v_i, u_j, v_j (P, 5), and both half extents
+    pi_ = np.stack([rel_i[:, 2], rel_i[:, 0] * ci + rel_i[:, 1] * si, -rel_i[:, 0] * si + rel_i[:, 1] * ci,
+                    rel_i[:, 0] * cj + rel_i[:, 1] * sj, -rel_i[:, 0] * sj + rel_i[:, 1] * cj], 1)
+    pj_ = np.stack([rel_j[:, 2], rel_j[:, 0] * ci + rel_j[:, 1] * si, -rel_j[:, 0] * si + rel_j[:, 1] * ci,
+                    rel_j[:, 0] * cj + rel_j[:, 1] * sj, -rel_j[:, 0] * sj + rel_j[:, 1] * cj], 1)
+    ei = np.stack([hzi, hxi, hyi, cd * hxi + sd * hyi, sd * hxi + cd * hyi], 1)
+    ej = np.stack([hzj, cd * hxj + sd * hyj, sd * hxj + cd * hyj, hxj, hyj], 1)
+    diff = pj_ - pi_
+    sep = np.abs(diff) - (ei + ej) >= -1e-12 * (1.0 + np.abs(pi_) + np.abs(pj_))
     has = sep.any(axis=1)
-    k = np.argmax(sep, axis=1)
     rows = np.arange(len(bi))
-    s = np.sign(cj - ci)[rows, k]  # axis oriented from i to j
-    near_side_j = s * cj[rows, k] - ej[rows, k]  # j's near end along the oriented axis; origin projects to 0
-    j_first = near_side_j <= 0
+    k = np.argmax(sep, axis=1)
+    # along the separating axis oriented from i to j, the origin (at 0) is on j's side when j's near end <= 0
+    j_first = np.sign(diff[rows, k]) * pj_[rows, k] - ej[rows, k] <= 0
     return np.where(has, np.where(j_first, 1, -1), 0).astype(np.int8)
 
 

@@ -50,21 +50,27 @@ _PYRAMID_PLANES = np.stack(
 _TOL = 1e-9
 
 
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross`` for (..., 3) arrays without its axis bookkeeping (a hot path here)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def triangle_solid_angle(a: ArrayLike, b: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
     """Signed solid angle (sr) of the spherical triangles with vertex directions ``a, b, c``, shape (..., 3).
 
-    Van Oosterom & Strackee (1983); positive when ``a, b, c`` run counter-clockwise seen from the origin
-    looking outwards along ``a x b . c > 0``. The vectors need not be unit length.
+    Van Oosterom & Strackee (1983); positive when ``a . (b x c) > 0`` (counter-clockwise seen from outside
+    the sphere). The vectors need not be unit length.
     """
     a, b, c = (np.asarray(x, dtype=np.float64) for x in (a, b, c))
-    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-    num = np.einsum("...i,...i->...", a, np.cross(b, c))
-    den = (
-        la * lb * lc
-        + np.einsum("...i,...i->...", a, b) * lc
-        + np.einsum("...i,...i->...", a, c) * lb
-        + np.einsum("...i,...i->...", b, c) * la
-    )
+    la, lb, lc = np.sqrt(_dot(a, a)), np.sqrt(_dot(b, b)), np.sqrt(_dot(c, c))
+    num = _dot(a, _cross(b, c))
+    den = la * lb * lc + _dot(a, b) * lc + _dot(a, c) * lb + _dot(b, c) * la
     return 2.0 * np.arctan2(num, den)
 
 
@@ -126,7 +132,7 @@ def silhouette_planes(corners: NDArray[np.float64], front: NDArray[np.bool_]) ->
     silhouette edges (edges between a front and a back face); the normals point into the cone.
     """
     sil = front[:, EDGE_FACES[:, 0]] != front[:, EDGE_FACES[:, 1]]  # (N, 12)
-    n = np.cross(corners[:, EDGES[:, 0]], corners[:, EDGES[:, 1]])  # (N, 12, 3)
+    n = _cross(corners[:, EDGES[:, 0]], corners[:, EDGES[:, 1]])  # (N, 12, 3)
     centre = corners.mean(axis=1)  # (N, 3)
     side = np.einsum("nei,ni->ne", n, centre)
     n = n * np.sign(side)[..., None]
@@ -148,7 +154,7 @@ def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) ->
     allp = np.concatenate([planes, _PYRAMID_PLANES[faces]], axis=1)  # (B, L+4, 3)
     n_pl = allp.shape[1]
     ii, jj = np.triu_indices(n_pl, 1)
-    rays = np.cross(allp[:, ii], allp[:, jj])  # (B, P, 3)
+    rays = _cross(allp[:, ii], allp[:, jj])  # (B, P, 3)
     ef = FACE_FRAMES[faces, 2]  # (B, 3)
     along = np.einsum("bpi,bi->bp", rays, ef)
     rays = rays * np.sign(along)[..., None]
@@ -206,49 +212,63 @@ def box_chart_polygons(
     """Every box's cone as chart polygons: ``(box_index, face, polygon, solid_angle)``, one entry per face it
     touches (the solid angle, in sr, is that polygon's part of the box's).
 
-    A box whose 8 corners fall on one face (the common case) projects to its silhouette loop, tabulated by its
-    pattern of front faces. The others are clipped exactly against the pyramid of each face their bounding
-    cap may reach (``cone_polygons``).
+    A box's outline is its silhouette loop, tabulated by its pattern of front faces. Where all 8 corners lie
+    on one face (the common case) the projected loop is the polygon. On a face whose plane has every corner in
+    front of it, the projected loop is clipped to the chart square; on a face whose plane cuts the box, the
+    cone is clipped exactly against the face's pyramid (``cone_polygons``).
     """
     corners = box_corners(boxes) - origin  # (N, 8, 3)
-    cf = direction_faces(corners)  # (N, 8)
     front = front_faces(boxes, origin)
-    single = (cf == cf[:, :1]).all(axis=1)
-    idx_s = np.flatnonzero(single)
-    f_s = cf[idx_s, 0]
-    mask = (front[idx_s] * (1 << np.arange(6))).sum(axis=1)
-    loops = corners[idx_s[:, None], _SIL_TABLE[mask]]  # (S, 6, 3), the silhouette in order
-    uv = to_chart(loops, np.repeat(f_s[:, None], 6, axis=1))
-    closed = np.concatenate([uv, uv[:, :1]], axis=1)
+    mask = (front * (1 << np.arange(6))).sum(axis=1)
+    loops = corners[np.arange(len(boxes))[:, None], _SIL_TABLE[mask]]  # (N, 6, 3), the silhouette in order
     six = _SIL_LEN[mask] == 6
-    polys_s = np.empty(len(idx_s), dtype=object)
-    polys_s[six] = shapely.polygons(closed[six])
-    polys_s[~six] = shapely.polygons(closed[~six][:, [0, 1, 2, 3, 6]])
-    # exact solid angle of each convex loop: a triangle fan from its first corner (repeats add zero)
-    sa_s = np.abs(triangle_solid_angle(loops[:, :1], loops[:, 1:-1], loops[:, 2:]).sum(axis=1))
-    box_idx, faces, polys, areas = [idx_s], [f_s], [polys_s], [sa_s]
-    idx_m = np.flatnonzero(~single)
-    if len(idx_m):
-        planes = silhouette_planes(corners[idx_m], front[idx_m])
-        # faces whose pyramid the box's bounding cap can reach
-        centre = boxes[idx_m, :3] - origin
-        dist = np.linalg.norm(centre, axis=1)
-        radius = 0.5 * np.linalg.norm(boxes[idx_m, 3:6], axis=1)
-        half = np.arcsin(np.clip(radius / dist, 0.0, 1.0))
-        ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (M, 6)
-        rr, ff = np.nonzero(ang <= half[:, None] + _FACE_CAP + 1e-9)
-        p = cone_polygons(planes[rr], ff)
+    along = corners @ FACE_FRAMES[:, 2].T  # (N, 8, 6): component of each corner along each face's axis
+    ahead = (along > 0).all(axis=1)  # (N, 6): the whole box is in front of that face's plane
+    cut = (along > 0).any(axis=1) & ~ahead  # the face's plane cuts the box
+    cf = direction_faces(corners)
+    single = (cf == cf[:, :1]).all(axis=1)
+
+    rows, faces = np.nonzero(ahead)
+    sel = ~single[rows] | (faces == cf[rows, 0])  # a single-face box is only projected on its own face
+    rows, faces = rows[sel], faces[sel]
+    uv = to_chart(loops[rows], np.repeat(faces[:, None], 6, axis=1))
+    closed = np.concatenate([uv, uv[:, :1]], axis=1)
+    polys = np.empty(len(rows), dtype=object)
+    six_r = six[rows]
+    polys[six_r] = shapely.polygons(closed[six_r])
+    polys[~six_r] = shapely.polygons(closed[~six_r][:, [0, 1, 2, 3, 6]])
+    areas = np.empty(len(rows))
+    whole = single[rows]
+    # exact solid angle of a whole convex loop: a triangle fan from its first corner (repeats add zero)
+    lw = loops[rows[whole]]
+    areas[whole] = np.abs(triangle_solid_angle(lw[:, :1], lw[:, 1:-1], lw[:, 2:]).sum(axis=1))
+    part = np.flatnonzero(~whole)
+    if len(part):
+        polys[part] = shapely.clip_by_rect(polys[part], -1.0, -1.0, 1.0, 1.0)
+        areas[part] = chart_area(polys[part], faces[part])
+    box_idx, face_idx, poly_list, area_list = [rows], [faces], [polys], [areas]
+
+    rc, fc = np.nonzero(cut)
+    if len(rc):
+        # the cone's bounding planes through the origin and consecutive silhouette corners, into the cone
+        lp = loops[rc]
+        planes = _cross(lp, np.roll(lp, -1, axis=1))  # (C, 6, 3); repeated corners give zero rows
+        centre = corners[rc].mean(axis=1)
+        planes *= np.sign(_dot(planes, centre[:, None]))[..., None]
+        norm = np.sqrt(_dot(planes, planes))[..., None]
+        planes = np.where(norm > 1e-12 * _dot(centre, centre)[:, None, None], planes / np.where(norm > 0, norm, 1), 0)
+        p = cone_polygons(planes, fc)
         keep = np.flatnonzero(p != None)  # noqa: E711 (elementwise on an object array)
-        box_idx.append(idx_m[rr[keep]])
-        faces.append(ff[keep])
-        polys.append(p[keep])
-        areas.append(chart_area(p[keep], ff[keep]))
+        box_idx.append(rc[keep])
+        face_idx.append(fc[keep])
+        poly_list.append(p[keep])
+        area_list.append(chart_area(p[keep], fc[keep]))
     box_idx = np.concatenate(box_idx).astype(np.intp)
-    faces = np.concatenate(faces).astype(np.intp)
-    polys = np.concatenate(polys)
-    areas = np.concatenate(areas)
-    ok = areas > 0
-    return box_idx[ok], faces[ok], polys[ok], areas[ok]
+    face_idx = np.concatenate(face_idx).astype(np.intp)
+    polys = np.concatenate(poly_list)
+    areas = np.concatenate(area_list)
+    ok = (areas > 0) & (shapely.get_type_id(polys) == 3)
+    return box_idx[ok], face_idx[ok], polys[ok], areas[ok]
 
 
 def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[np.float64]:

@@ -14,7 +14,7 @@ from .pillars import PillarEncoder
 def _conv_bn_relu(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
     return [
         nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
-        nn.BatchNorm2d(cout, eps=1e-3, momentum=0.01),
+        nn.BatchNorm2d(cout, eps=1e-3, momentum=0.1),
         nn.ReLU(inplace=True),
     ]
 
@@ -43,7 +43,7 @@ class BEVBackbone(nn.Module):
             up: nn.Module = (
                 nn.ConvTranspose2d(c, cu, k, stride=k, bias=False) if k > 1 else nn.Conv2d(c, cu, 1, bias=False)
             )
-            self.ups.append(nn.Sequential(up, nn.BatchNorm2d(cu, eps=1e-3, momentum=0.01), nn.ReLU(inplace=True)))
+            self.ups.append(nn.Sequential(up, nn.BatchNorm2d(cu, eps=1e-3, momentum=0.1), nn.ReLU(inplace=True)))
             cin = c
         self.out_channels = sum(config.upsample_channels)
 

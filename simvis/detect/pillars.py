@@ -74,7 +74,7 @@ class PillarEncoder(nn.Module):
         self.config = config
         c = config.vfe_channels
         self.linear = nn.Linear(N_POINT_FEATURES, c, bias=False)
-        self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.01)
+        self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
 
     def forward(self, points: Sequence[Tensor]) -> Tensor:
         cfg = self.config
