@@ -20,6 +20,7 @@ Two orderings:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -206,18 +207,76 @@ def _interpenetration_pieces(
     return [p for p in polys if p is not None]
 
 
+@dataclass(frozen=True)
+class Regions:
+    """Exact visible regions on the cube-face charts, one entry per (box, face) polygon.
+
+    Attributes:
+        box: (P,) row of the box in ``boxes`` followed by ``occluders``.
+        face: (P,) cube face (``simvis.spherical.FACE_FRAMES`` order) of the chart.
+        outline: (P,) shapely polygons: the box's whole projection on that face (chart coordinates).
+        visible: (P,) shapely geometries: the part of ``outline`` that nothing in front covers.
+        area: (P,) solid angle of ``outline``, sr.
+        visible_area: (P,) solid angle of ``visible``, sr.
+    """
+
+    box: NDArray[np.intp]
+    face: NDArray[np.intp]
+    outline: NDArray[np.object_]
+    visible: NDArray[np.object_]
+    area: NDArray[np.float64]
+    visible_area: NDArray[np.float64]
+
+
+def visible_regions(
+    boxes: ArrayLike,
+    origin: ArrayLike = (0.0, 0.0, 0.0),
+    *,
+    ordering: Ordering = "depth",
+    occluders: ArrayLike | None = None,
+) -> Regions:
+    """The exact method's geometry: every box's projection and its visible part, per cube face (for plots
+    and for users who need more than the ratio). Occluders are scored too here (their rows follow the boxes).
+    Same arguments and errors as ``visibility``."""
+    b = validate_boxes(boxes, "boxes")
+    o = validate_origin(origin)
+    occ = validate_boxes([] if occluders is None else occluders, "occluders")
+    if ordering not in ("depth", "center"):
+        raise ValueError(f"ordering: {ordering!r} is not one of 'depth', 'center'")
+    check_origin_outside(b, o, "boxes")
+    check_origin_outside(occ, o, "occluders")
+    allb = np.concatenate([b, occ]) if len(occ) else b
+    return _exact_regions(allb, o, len(allb), ordering)
+
+
 def _exact_visibility(
     allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
 ) -> NDArray[np.float64]:
-    poly_box, poly_face, polys, poly_area = box_chart_polygons(allb, origin)
-    is_tgt_poly = poly_box < n_targets
-    total = np.bincount(poly_box[is_tgt_poly], weights=poly_area[is_tgt_poly], minlength=n_targets)
+    r = _exact_regions(allb, origin, n_targets, ordering)
+    tgt = r.box < n_targets
+    total = np.bincount(r.box[tgt], weights=r.area[tgt], minlength=n_targets)
+    seen = np.bincount(r.box[tgt], weights=r.visible_area[tgt], minlength=n_targets)
+    # exactly 1 for a box nothing covers: its visible area is its area, term by term
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vis = np.where(total > 0, seen / np.where(total > 0, total, 1.0), 1.0)
+    return np.clip(vis, 0.0, 1.0)
 
-    bounds = shapely.bounds(polys)
-    tp, op = _candidate_pairs(poly_box, poly_face, bounds, n_targets)
-    vis = np.ones(n_targets)
+
+def _exact_regions(
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+) -> Regions:
+    """Visible regions of the first ``n_targets`` boxes of ``allb`` (the rest only occlude)."""
+    if len(allb) == 0:
+        e = np.zeros(0)
+        return Regions(e.astype(np.intp), e.astype(np.intp), e.astype(object), e.astype(object), e, e)
+    poly_box, poly_face, polys, poly_area = box_chart_polygons(allb, origin)
+    visible = polys.copy()
+    visible_area = poly_area.copy()
+    regions = Regions(poly_box, poly_face, polys, visible, poly_area, visible_area)
+
+    tp, op = _candidate_pairs(poly_box, poly_face, shapely.bounds(polys), n_targets)
     if len(tp) == 0:
-        return vis
+        return regions
     i, j = poly_box[tp], poly_box[op]
     rel = allb[:, :3] - origin
     if ordering == "depth":
@@ -238,37 +297,35 @@ def _exact_visibility(
             occ_geom.append(np.array(pieces + [None], dtype=object)[:-1])
     occ_tp, occ_src, occ_geom = (np.concatenate(x) for x in (occ_tp, occ_src, occ_geom))
     if len(occ_tp) == 0:
-        return vis
+        return regions
 
     shapely.prepare(occ_geom)
     covering = shapely.covers(occ_geom, polys[occ_tp])  # this occluder alone hides the target polygon
     keep = _drop_redundant(occ_tp, occ_src, covering, poly_area)
-    hidden = np.zeros(len(polys), dtype=bool)
-    hidden[occ_tp[covering]] = True
-    keep &= ~hidden[occ_tp]
+    hidden = np.unique(occ_tp[covering])
+    visible[hidden] = shapely.Polygon()
+    visible_area[hidden] = 0.0
+    keep &= ~np.isin(occ_tp, hidden)
     occ_tp, occ_geom = occ_tp[keep], occ_geom[keep]
+    if len(occ_tp) == 0:
+        return regions
 
     # the rest subtract their occluders one at a time, vectorized across targets, largest (nearest) first:
     # about twice as fast as a union of the occluders followed by one difference
     srt = np.lexsort((-shapely.area(occ_geom), occ_tp))
     occ_tp, occ_geom = occ_tp[srt], occ_geom[srt]
     uniq, start, count = np.unique(occ_tp, return_index=True, return_counts=True)
-    visible = polys[uniq].copy()
+    vis = polys[uniq].copy()
     alive = np.ones(len(uniq), dtype=bool)
-    for step in range(int(count.max(initial=0))):
+    for step in range(int(count.max())):
         rows = np.flatnonzero(alive & (count > step))
         if len(rows) == 0:
             break
-        visible[rows] = shapely.difference(visible[rows], occ_geom[start[rows] + step])
-        alive[rows] = ~shapely.is_empty(visible[rows])
-    tgt_polys = np.flatnonzero(hidden | np.isin(np.arange(len(polys)), uniq))
-    lost = np.zeros(len(polys))
-    lost[hidden] = poly_area[hidden]
-    lost[uniq] = poly_area[uniq] - chart_area(visible, poly_face[uniq])
-    occluded = np.bincount(poly_box[tgt_polys], weights=lost[tgt_polys], minlength=n_targets)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vis = np.where(total > 0, 1.0 - occluded / np.where(total > 0, total, 1.0), 1.0)
-    return np.clip(vis, 0.0, 1.0)
+        vis[rows] = shapely.difference(vis[rows], occ_geom[start[rows] + step])
+        alive[rows] = ~shapely.is_empty(vis[rows])
+    visible[uniq] = vis
+    visible_area[uniq] = chart_area(vis, poly_face[uniq])
+    return regions
 
 
 def _drop_redundant(

@@ -37,13 +37,13 @@ class DetectorConfig:
     # pillar encoder; a pillar keeps at most ``max_points_per_pillar`` points (a random subset: fresh in
     # training, a fixed-seed one at inference), 0 keeps all
     vfe_channels: int = 32
-    max_points_per_pillar: int = 32
+    max_points_per_pillar: int = 16
     # BEV backbone: one block per entry (strided first conv, then layers-1 convs), each upsampled to
     # ``out_stride`` and concatenated
     backbone_layers: tuple[int, ...] = (2, 3, 3)
     backbone_strides: tuple[int, ...] = (2, 2, 2)
-    backbone_channels: tuple[int, ...] = (48, 96, 128)
-    upsample_channels: tuple[int, ...] = (64, 64, 64)
+    backbone_channels: tuple[int, ...] = (32, 64, 128)
+    upsample_channels: tuple[int, ...] = (32, 32, 32)
     out_stride: int = 2
     # heads: a shared 3x3 conv, then per head a 1x1 -> ReLU -> 1x1 MLP on each cell
     head_channels: int = 64
