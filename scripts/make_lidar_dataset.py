@@ -80,6 +80,8 @@ def make_episode(job: tuple) -> dict:
     import gymnasium as gym
 
     import envs
+    import simvis
+    from simvis.boxes import points_in_boxes
     from simvis.dataset import CLASS_NAMES, make_frame, write_shard
     from simvis.lidar import PATTERNS
 
@@ -98,10 +100,11 @@ def make_episode(job: tuple) -> dict:
             known = np.isin(scene.classes, CLASS_NAMES)
             # road obstacles and other non-vehicle objects block sight like occluders
             occluders = np.concatenate([scene.occluders.reshape(-1, 7), scene.boxes[~known]])
-            boxes = scene.boxes[known]
             origin = envs.sensor_origin(env)
-            import simvis
-
+            # a vehicle touching the sensor (a crash) cannot be seen from inside: left out
+            if len(scene.boxes):
+                known &= ~points_in_boxes(origin[None], scene.boxes)[:, 0]
+            boxes = scene.boxes[known]
             vis = simvis.visibility(boxes, origin, ordering="depth", occluders=occluders)
             near = np.hypot(boxes[:, 0], boxes[:, 1]) <= args.keep_range
             labels = np.array([CLASS_NAMES.index(c) for c in scene.classes[known]], dtype=np.int64)
