@@ -482,3 +482,32 @@ def test_intersection_does_not_change_later_highway_envs():
     assert after == before
     for x, y in zip(first, highway_run()):
         np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("blind", [False, True])
+def test_collision_hidden_tells_whether_the_partner_was_seen(blind):
+    register_perception("test-blind", lambda ctx: Perception(listed=np.zeros(len(ctx.scene.boxes), dtype=bool)),
+                        overwrite=True)
+    try:
+        env = make(FAST, vehicles_count=0, perception="test-blind" if blind else "occluded")
+        env.reset(seed=0)
+        u = env.unwrapped
+        ego = u.vehicle
+        lane = u.road.network.get_lane(ego.lane_index)
+        s0 = lane.local_coordinates(ego.position)[0]
+        truck = LengthAwareIDMVehicle(u.road, lane.position(s0 + 40.0, 0), lane.heading_at(s0), 0.0, target_speed=0.0)
+        set_size(truck, 12.0, 2.5, 3.8, "truck")
+        u.road.vehicles.append(truck)
+        u.simvis_refresh()
+        _, _, term, _, info = env.step(IDLE)  # 40 m ahead, stopped: not yet hit
+        assert not term and len(info["collision_ids"]) == 0
+        assert info["vehicles"]["hidden"].tolist() == [blind]
+        for _ in range(3):
+            _, _, term, _, info = env.step(IDLE)
+            if term:
+                break
+        assert term
+        assert info["collision_ids"].tolist() == [truck.simvis_id]
+        assert info["collision_hidden"].tolist() == [blind]
+    finally:
+        unregister_perception("test-blind")
