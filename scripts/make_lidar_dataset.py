@@ -7,8 +7,9 @@ episode is in both. Per frame: an HDL-64E-like scan (2 cm noise, 5 % drop) from 
 ``sensor_height``, every vehicle within ``--keep-range`` metres with its class (car, truck, motorcycle), and
 its exact visibility (``simvis.visibility``, depth ordering, occluders and road obstacles included).
 
-The ego drives a seeded random policy that mostly keeps its lane (60 % IDLE, 10 % each of left, right, faster,
-slower), slows down when the vehicle ahead is close and changes lane only into a free gap; an episode ends at ``--frames`` frames, a crash or the env's time limit. Resumable: finished shards
+The ego drives a seeded random policy that mostly keeps its lane (70 % IDLE, 10 % each lane change, 5 % each
+of faster and slower), follows the vehicle ahead like a crude cruise control and changes lane only into a free
+gap; an episode ends at ``--frames`` frames, a crash or the env's time limit. Resumable: finished shards
 are skipped; shards are written atomically. Default size: 3 densities x (32 train + 6 val) seeds of
 ``simvis/highway-fast-v0``, up to 30 frames each (see docs/lidar.md for the measured size and time).
 
@@ -31,17 +32,20 @@ import numpy as np  # noqa: E402
 
 VAL_SEED_START = 100_000
 #: Action probabilities of the ego's random policy: LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER.
-POLICY = (0.1, 0.6, 0.1, 0.1, 0.1)
+POLICY = (0.1, 0.7, 0.1, 0.05, 0.05)
 
 
 def cautious_action(boxes: np.ndarray, speed: float, rng: np.random.Generator) -> int:
-    """The ego's policy: a random meta-action, but SLOWER when the lane ahead is close and no lane change
-    into a vehicle beside (highway-env's ego does not brake by itself). ``boxes`` in the ego frame."""
+    """The ego's policy (``boxes`` in the ego frame): follow the lane ahead like a crude cruise control (SLOWER
+    when the gap is short, FASTER when it is long; highway-env's ego does not brake by itself), otherwise a
+    random meta-action from ``POLICY``, with no lane change into a vehicle beside."""
     x, y = boxes[:, 0], boxes[:, 1]
     ahead = (x > 0) & (np.abs(y) < 3.0)
-    gap = float((x[ahead] - boxes[ahead, 3] / 2).min()) if ahead.any() else np.inf
-    if gap < 1.5 * max(speed, 5.0) + 5.0:
+    gap = float((x[ahead] - boxes[ahead, 3] / 2).min()) - 2.5 if ahead.any() else np.inf
+    if gap < 1.0 * speed + 8.0:
         return 4
+    if gap > 2.0 * speed + 15.0 and speed < 29.0 and rng.random() < 0.5:
+        return 3
     action = int(rng.choice(5, p=POLICY))
     if action in (0, 2):  # LANE_LEFT is +y in the ego frame, LANE_RIGHT -y
         side = 4.0 if action == 0 else -4.0
@@ -171,12 +175,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("data/lidar"))
     ap.add_argument("--envs", nargs="+", default=["simvis/highway-fast-v0"])
-    ap.add_argument("--densities", type=float, nargs="+", default=[1.0, 1.5, 2.0])
+    ap.add_argument("--densities", type=float, nargs="+", default=[2.0, 3.0, 4.0])
     ap.add_argument("--train-seeds", type=int, default=32, help="episodes per env and density, seeds 0..")
     ap.add_argument("--val-seeds", type=int, default=6, help="episodes per env and density, seeds 100000..")
     ap.add_argument("--frames", type=int, default=30, help="at most this many frames per episode")
     ap.add_argument("--every", type=int, default=1, help="keep one frame every this many env steps")
-    ap.add_argument("--vehicles-count", type=int, default=30)
+    ap.add_argument("--vehicles-count", type=int, default=40)
     ap.add_argument("--sensor-height", type=float, default=1.8)
     ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
     ap.add_argument("--pattern", default="hdl64e", help="simvis.lidar.PATTERNS key")
