@@ -1,8 +1,8 @@
 """Benchmark of the simvis envs against bare highway-env, and how much occlusion the default highway has.
 
 1. Step time. For each simvis id and the bare highway-env id it wraps, with the same highway-env config, the same
-   episode seeds and the same action sequence, episodes interleaved in one process: the median ``env.step`` wall
-   time and the ratio to bare. Two simvis variants, both with the visibility feature on and ``occluded``
+   episode seeds and the same action sequence, stepped in lockstep in one process: the median ``env.step`` wall
+   time, the ratio of medians to bare, and the median of the per-step paired ratios (robust to a loaded machine). Two simvis variants, both with the visibility feature on and ``occluded``
    perception: ``same traffic`` (``vehicle_mix=None``: 5 x 2 m cars, so the traffic is bare highway-env's
    exactly and the ratio is simvis's own overhead) and ``mix`` (the default vehicle mix: trucks and motorcycles
    change the traffic itself, so that ratio also contains a different simulation). ``vis_ms`` is the median time
@@ -39,25 +39,9 @@ TARGETS = {"simvis/highway-fast-v0": 0.10, "simvis/highway-v0": 0.05}
 IDLE = 1
 
 
-def _episode(env, seed: int, actions: np.ndarray, vis_times: list | None) -> list[float]:
-    env.reset(seed=seed)
-    times = []
-    u = env.unwrapped
-    for a in actions:
-        t0 = time.perf_counter()
-        _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
-        times.append(time.perf_counter() - t0)
-        if vis_times is not None:
-            u._simvis_tick += 1  # drop the cached state and time one recomputation
-            t0 = time.perf_counter()
-            u.simvis_state()
-            vis_times.append(time.perf_counter() - t0)
-        if term or trunc:
-            break
-    return times
-
-
 def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Step the three envs in lockstep (same action, one after the other at every step), so that the load of a
+    shared machine hits them alike; per-step ratios pair a simvis step with the bare step taken right after it."""
     bare_id = envs.BARE_IDS[env_id]
     saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
     try:
@@ -68,11 +52,33 @@ def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
         }
         rng = np.random.default_rng(seed)
         times: dict[str, list] = {k: [] for k in runs}
+        pairs: dict[str, list] = {"same": [], "mix": []}
         t_vis: list = []
         for ep in range(episodes):
-            actions = rng.integers(0, 5, size=steps)
-            for k, env in runs.items():
-                times[k] += _episode(env, seed + ep, actions, t_vis if k == "mix" else None)
+            alive = dict.fromkeys(runs, True)
+            for env in runs.values():
+                env.reset(seed=seed + ep)
+            for a in rng.integers(0, 5, size=steps):
+                now = {}
+                for k, env in runs.items():
+                    if not alive[k]:
+                        continue
+                    t0 = time.perf_counter()
+                    _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
+                    now[k] = time.perf_counter() - t0
+                    times[k].append(now[k])
+                    alive[k] = not (term or trunc)
+                    if k == "mix":  # drop the cached state and time one recomputation, outside the timed step
+                        u = env.unwrapped
+                        u._simvis_tick += 1
+                        t0 = time.perf_counter()
+                        u.simvis_state()
+                        t_vis.append(time.perf_counter() - t0)
+                for k in pairs:
+                    if k in now and "bare" in now:
+                        pairs[k].append(now[k] / now["bare"])
+                if not any(alive.values()):
+                    break
     finally:
         for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
             setattr(IDMVehicle, k, v)
@@ -87,6 +93,8 @@ def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
         "vis_ms": 1e3 * float(np.median(t_vis)),
         "ratio_same_traffic": med["same"] / med["bare"],
         "ratio_mix": med["mix"] / med["bare"],
+        "paired_ratio_same_traffic": float(np.median(pairs["same"])),
+        "paired_ratio_mix": float(np.median(pairs["mix"])),
         "vis_share_of_bare_step": float(np.median(t_vis)) / med["bare"],
         "target_overhead": TARGETS.get(env_id),
     }
@@ -142,17 +150,18 @@ def main(argv: list[str] | None = None) -> dict:
     # the bare intersection rewrites IDMVehicle class attributes; run it last regardless of the order given
     ids = sorted(args.ids, key=lambda i: i == "simvis/intersection-v0")
     rows = [bench_step(i, args.episodes, args.steps, args.seed) for i in ids]
-    print("median env.step, ms (ratio to bare highway-env); same = vehicle_mix None (identical traffic)")
+    print("median env.step in ms; ratio = median / bare median; paired = median of per-step ratios (lockstep)")
+    print("same = simvis with vehicle_mix None (traffic identical to bare); mix = simvis defaults")
     print(
-        f"{'env':<24} {'steps':>6} {'bare':>8} {'same':>8} {'ratio':>6} {'mix':>8} {'ratio':>6} {'vis':>6} "
-        f"{'target':>7}"
+        f"{'env':<24} {'steps':>5} {'bare':>8} {'same':>8} {'ratio':>6} {'paired':>6} {'mix':>8} {'ratio':>6} "
+        f"{'paired':>6} {'vis':>6} {'target':>7}"
     )
     for r in rows:
         tgt = f"<={1 + r['target_overhead']:.2f}" if r["target_overhead"] is not None else "-"
         print(
-            f"{r['id']:<24} {r['steps']['bare']:>6} {r['bare_ms']:>8.2f} {r['same_traffic_ms']:>8.2f} "
-            f"{r['ratio_same_traffic']:>6.3f} {r['mix_ms']:>8.2f} {r['ratio_mix']:>6.3f} {r['vis_ms']:>6.2f} "
-            f"{tgt:>7}"
+            f"{r['id']:<24} {r['steps']['bare']:>5} {r['bare_ms']:>8.2f} {r['same_traffic_ms']:>8.2f} "
+            f"{r['ratio_same_traffic']:>6.3f} {r['paired_ratio_same_traffic']:>6.3f} {r['mix_ms']:>8.2f} "
+            f"{r['ratio_mix']:>6.3f} {r['paired_ratio_mix']:>6.3f} {r['vis_ms']:>6.2f} {tgt:>7}"
         )
     result = {
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
