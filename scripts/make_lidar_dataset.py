@@ -62,8 +62,10 @@ def shard_name(env_id: str, density: float, seed: int) -> str:
 def episode_config(env_id: str, density: float, seed: int, args) -> dict:
     """The env config of one episode: traffic density and lane count vary with the job."""
     cfg: dict = {
+        # the labels are computed here: the env's own visibility (perception range) is switched off for speed
         "perception": "oracle",
         "visibility_feature": False,
+        "perception_range": 1.0,
         "sensor_height": args.sensor_height,
         # SLOWER must be able to brake below highway-env's default minimum of 20 m/s behind slow trucks
         "action": {"type": "DiscreteMetaAction", "target_speeds": [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]},
@@ -180,7 +182,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--val-seeds", type=int, default=6, help="episodes per env and density, seeds 100000..")
     ap.add_argument("--frames", type=int, default=30, help="at most this many frames per episode")
     ap.add_argument("--every", type=int, default=1, help="keep one frame every this many env steps")
-    ap.add_argument("--vehicles-count", type=int, default=40)
+    ap.add_argument("--vehicles-count", type=int, default=25)
     ap.add_argument("--sensor-height", type=float, default=1.8)
     ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
     ap.add_argument("--pattern", default="hdl64e", help="simvis.lidar.PATTERNS key")
