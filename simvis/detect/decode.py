@@ -59,7 +59,7 @@ def decode(preds: Mapping[str, Tensor], config: DetectorConfig) -> list[dict[str
     hm = hm * (peaks == hm)
     b, ncls, ny, nx = hm.shape
     k = min(config.top_k, ncls * ny * nx)
-    scores, idx = hm.view(b, -1).topk(k)
+    scores, idx = hm.reshape(b, -1).topk(k)
     labels = idx // (ny * nx)
     cell = idx % (ny * nx)
     ys, xs = cell // nx, cell % nx

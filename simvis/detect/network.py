@@ -56,10 +56,12 @@ class BEVBackbone(nn.Module):
 
 
 class CenterHead(nn.Module):
-    """A shared 3x3 conv, then the class heatmap and one small per-cell MLP (1x1 -> ReLU -> 1x1) per regression head.
+    """A shared 3x3 conv, then the class heatmap and one small per-cell MLP (Linear -> ReLU -> Linear) per head.
 
     The heads come from ``config.all_heads`` (name -> channels): a new head is one more entry there plus a
-    target encoder. The heatmap's last bias starts at ``heatmap_bias`` (-2.19: prior 0.1).
+    target encoder. The heatmap's last bias starts at ``heatmap_bias`` (-2.19: prior 0.1). The MLPs act on the
+    channels of each cell (a 1x1 convolution, computed as a matrix product on channels-last features, which is
+    several times faster on CPU than torch's 1x1 ``Conv2d`` here).
     Outputs are raw (logits for ``hm``; ``vis`` is a logit too, the sigmoid is applied in the loss and decode).
     """
 
@@ -69,14 +71,14 @@ class CenterHead(nn.Module):
         self.shared = nn.Sequential(*_conv_bn_relu(in_channels, c))
         self.heads = nn.ModuleDict()
         for name, ch in {"hm": len(config.classes), **config.all_heads}.items():
-            mlp = nn.Sequential(nn.Conv2d(c, h, 1), nn.ReLU(inplace=True), nn.Conv2d(h, ch, 1))
+            mlp = nn.Sequential(nn.Linear(c, h), nn.ReLU(inplace=True), nn.Linear(h, ch))
             if name == "hm":
                 nn.init.constant_(mlp[-1].bias, config.heatmap_bias)
             self.heads[name] = mlp
 
     def forward(self, x: Tensor, skip: Sequence[str] = ()) -> dict[str, Tensor]:
-        x = self.shared(x)
-        return {name: head(x) for name, head in self.heads.items() if name not in skip}
+        x = self.shared(x).permute(0, 2, 3, 1)  # (B, H, W, C)
+        return {name: head(x).permute(0, 3, 1, 2) for name, head in self.heads.items() if name not in skip}
 
 
 class PillarNet(nn.Module):

@@ -76,6 +76,12 @@ class PillarEncoder(nn.Module):
         self.linear = nn.Linear(N_POINT_FEATURES, c, bias=False)
         self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
 
+    def _linear(self, feats: Tensor) -> Tensor:
+        # the same product as self.linear(feats), with features and weights zero-padded to 16 columns: MKL's
+        # GEMM with an inner size of 9 took 2-3x longer here (forward and backward)
+        pad = (-feats.shape[1]) % 16
+        return nn.functional.linear(nn.functional.pad(feats, (0, pad)), nn.functional.pad(self.linear.weight, (0, pad)))
+
     def forward(self, points: Sequence[Tensor]) -> Tensor:
         cfg = self.config
         nx, ny = cfg.grid_size
@@ -90,7 +96,7 @@ class PillarEncoder(nn.Module):
                 pts, cells, inverse = pts[keep], cells[keep], inverse[keep]
                 counts = counts.clamp(max=cfg.max_points_per_pillar)
             feats = point_features(pts, inverse, counts, cells, cfg)
-            h = torch.relu(self.norm(self.linear(feats)))
+            h = torch.relu(self.norm(self._linear(feats)))
             pillars = h.new_zeros(len(uniq), c).scatter_reduce(
                 0, inverse[:, None].expand(-1, c), h, reduce="amax", include_self=False
             )

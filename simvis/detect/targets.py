@@ -141,7 +141,7 @@ def focal_loss(logits: Tensor, target: Tensor) -> Tensor:
 def gather(feat: Tensor, ind: Tensor) -> Tensor:
     """Values of ``feat`` (B, C, H, W) at flat cells ``ind`` (B, M) -> (B, M, C)."""
     b, c = feat.shape[:2]
-    flat = feat.view(b, c, -1)
+    flat = feat.reshape(b, c, -1)
     return flat.gather(2, ind[:, None, :].expand(-1, c, -1)).transpose(1, 2)
 
 
