@@ -161,7 +161,7 @@ def tables(metrics: dict) -> str:
                                  f"{fmt(e['random'], 3)} |")
         lines.append("")
     t = metrics["timing"]
-    lines += ["## Inference time (median per frame, %d torch threads)" % t["threads"], "",
+    lines += [f"## Inference time (median per frame, {t['threads']} torch threads)", "",
               "| | ms |", "|---|---|"]
     for k, label in [("without_ms", "model without head"), ("with_ms", "model with head"),
                      ("with_head_skipped_ms", "model with head, head skipped"),
