@@ -63,6 +63,8 @@ INTEGER_KEYS = {
     "screen_height",
     "initial_vehicle_count",
 }
+#: highway-env keys whose ``None`` means "pick for me" although their default is not ``None``.
+NULLABLE_KEYS = {"destination", "initial_lane_id", "offscreen_rendering"}
 POSITIVE_KEYS = {"simulation_frequency", "policy_frequency", "screen_width", "screen_height", "lanes_count"}
 
 #: Keys of a Kinematics observation dict (constructor arguments, its ``type``, and highway-env's ``flatten``).
@@ -71,7 +73,7 @@ KINEMATICS_KEYS = (
 ) | {"type", "flatten"}
 KINEMATICS_FEATURES = {
     "presence", "x", "y", "vx", "vy", "heading", "cos_h", "sin_h", "cos_d", "sin_d",
-    "long_off", "lat_off", "ang_off",
+    "long_off", "lat_off", "ang_off", "length", "width", "height",
 }
 
 
@@ -105,6 +107,8 @@ def _type_name(default: object) -> str:
 
 
 def _check_highway_key(key: str, value: object, default: object) -> None:
+    if value is None and key in NULLABLE_KEYS:
+        return
     if default is None:
         if key == "initial_lane_id" and value is not None and not _is_int(value):
             raise ValueError(f"config key {key!r}: expected an integer lane id or None, got {value!r}")

@@ -193,8 +193,8 @@ class SimvisEnvMixin:
         """The scene, true visibility and perception answer of the current step (computed once per step)."""
         if self._simvis_cache is not None and self._simvis_cache.tick == self._simvis_tick:
             return self._simvis_cache
-        scene = scene_boxes(self)
         objects = scene_objects(self)
+        scene = scene_boxes(self, objects)
         n = len(objects)
         origin = sensor_origin(self)
         dist = np.hypot(scene.boxes[:, 0], scene.boxes[:, 1])

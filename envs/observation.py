@@ -5,7 +5,9 @@ lane distance, normalised and clipped the same way) except that objects the perc
 skipped (the next listed one moves up), and:
 
 * ``vehicles_count=1`` gives the ego row only (highway-env returns every vehicle there);
-* road obstacles' missing columns (``heading``, ``long_off``, ...) are the obstacle's heading and 0, not NaN.
+* road obstacles' missing columns (``heading``, ``long_off``, ...) are the obstacle's heading and 0, not NaN;
+* three extra features may be listed in ``features``: ``length``, ``width``, ``height`` (metres, not normalised
+  unless given a ``features_range``).
 
 With ``visibility_feature`` the last column is ``visibility``: 1 for the ego row, the perceived visibility
 (``True``) or 1 (``"constant"``) for listed objects, 0 on padding rows (which are all zeros, as in highway-env).
@@ -19,6 +21,8 @@ from highway_env import utils
 from highway_env.envs.common.observation import KinematicObservation
 from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
+
+from .scene import object_height
 
 
 class SimvisKinematicObservation(KinematicObservation):
@@ -58,6 +62,10 @@ class SimvisKinematicObservation(KinematicObservation):
         for f in self.features:
             if f in d:
                 out.append(float(d[f]))
+            elif f == "height":
+                out.append(object_height(obj))
+            elif f in ("length", "width"):
+                out.append(float(obj.LENGTH if f == "length" else obj.WIDTH))
             elif f == "heading":
                 out.append(float(obj.heading))
             else:

@@ -74,13 +74,14 @@ def _boxes_of(env, objs: list) -> np.ndarray:
     boxes[:, :2] = xy
     boxes[:, 3] = [o.LENGTH for o in objs]
     boxes[:, 4] = [o.WIDTH for o in objs]
-    boxes[:, 5] = [_height(o) for o in objs]
+    boxes[:, 5] = [object_height(o) for o in objs]
     boxes[:, 2] = boxes[:, 5] / 2
     boxes[:, 6] = h
     return boxes
 
 
-def _height(o) -> float:
+def object_height(o) -> float:
+    """Height of a road object in metres: its ``simvis_height``, else 1 m for obstacles, 1.5 m for vehicles."""
     h = getattr(o, "simvis_height", None)
     if h is not None:
         return h
@@ -104,14 +105,14 @@ def occluders_to_ego(env, world: np.ndarray) -> np.ndarray:
     return out
 
 
-def scene_boxes(env) -> Scene:
+def scene_boxes(env, objects: list | None = None) -> Scene:
     """The scene around the ego of a (possibly wrapped) highway-env env as simvis boxes, ego excluded.
 
     Works on simvis envs (real sizes, classes, occluders) and on bare highway-env envs (5 x 2 x 1.5 m cars,
-    ids = index in ``road.vehicles``, no occluders). Rows follow :func:`scene_objects`.
+    ids = index in ``road.vehicles``, no occluders). Rows follow :func:`scene_objects` (or ``objects`` if given).
     """
     u = env.unwrapped
-    objs = scene_objects(u)
+    objs = scene_objects(u) if objects is None else objects
     boxes = _boxes_of(u, objs)
     ids = np.array(
         [getattr(o, "simvis_id", i + 1) for i, o in enumerate(objs)], dtype=np.int64

@@ -249,6 +249,15 @@ def test_oracle_without_mix_equals_bare_highway_env():
         assert (r1, t1) == (r2, t2)
 
 
+def test_size_features():
+    env, (truck, car) = scripted_scene("oracle", observation={"features": ["presence", "x", "length", "width",
+                                                                           "height"]})
+    obs, *_ = env.step(IDLE)
+    np.testing.assert_allclose(obs[0, 2:5], [5.0, 2.0, 1.5])  # the ego
+    np.testing.assert_allclose(obs[1, 2:5], [12.0, 2.5, 3.8], rtol=1e-6)
+    np.testing.assert_allclose(obs[2, 2:5], [4.5, 1.8, 1.5], rtol=1e-6)
+
+
 def test_vehicles_count_one_is_ego_only():
     env = make(FAST, vehicles_count=10, observation={"vehicles_count": 1})
     obs, _ = env.reset(seed=0)

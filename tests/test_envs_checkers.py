@@ -122,6 +122,13 @@ def test_bad_config_in_reset_options():
         env.reset(seed=0, options={"config": {"min_visibility": -0.1}})
 
 
+def test_nullable_highway_keys():
+    env = gym.make("simvis/intersection-v0", config={"destination": None, "initial_vehicle_count": 3})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="'destination': expected a string"):
+        gym.make("simvis/intersection-v0", config={"destination": 1})
+
+
 def test_observation_update_is_merged_not_replaced():
     env = gym.make("simvis/intersection-v0", config={"observation": {"vehicles_count": 4}})
     u = env.unwrapped
