@@ -219,7 +219,7 @@ def ttc_longitudinal(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.fl
     return np.minimum(ttc.min(axis=1, initial=np.inf), max_ttc)
 
 
-def _footprints(xy: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
+def footprints(xy: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
     """Footprint corners (..., 4, 2) of rectangles, using the one box convention of simvis.boxes."""
     shape = heading.shape
     n = int(np.prod(shape)) if shape else 1
@@ -232,39 +232,55 @@ def _footprints(xy: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.nda
     return bev_corners(boxes).reshape(shape + (4, 2))
 
 
-def ttc_2d(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
-    """2D constant-velocity time-to-collision at each frame, shape (T,) [s], capped at ``max_ttc``.
+def constant_velocity_ttc(
+    ego_xy: NDArray, ego_vxy: NDArray, ego_heading: NDArray, ego_size: NDArray,
+    xy: NDArray, vxy: NDArray, heading: NDArray, size: NDArray,
+) -> NDArray[np.float64]:
+    """First time at which the ego's footprint and each other footprint overlap at constant velocities [s].
 
-    Every user and the ego keep their current velocity vector and heading; the TTC is the first time their
-    rectangular footprints overlap (exact, by the separating-axis theorem on the swept intervals), 0 if they
-    already overlap. Minimum over users.
+    Shapes: ego ``(T, 2)``, ``(T, 2)``, ``(T,)``, ``(2,)`` (length, width); others ``(T, M, 2)``, ``(T, M, 2)``,
+    ``(T, M)``, ``(T, M, 2)`` or ``(M, 2)``. Returns ``(T, M)``: 0 for overlapping footprints, ``inf`` when they
+    never meet. Exact for translating rectangles (separating-axis theorem on the four edge normals, each giving
+    the time interval in which the projections overlap).
     """
-    n_t, n_m = log.present.shape
-    if n_m == 0:
-        return np.full(n_t, float(max_ttc))
-    ego_c = _footprints(log.ego_xy, log.ego_heading, log.ego_size)  # (T, 4, 2)
-    oth_c = _footprints(log.xy, log.heading, log.size[None, :, :])  # (T, M, 4, 2)
-    # Axes: the two edge directions of each rectangle, (T, M, 4, 2).
-    ego_axes = np.stack([np.cos(log.ego_heading), np.sin(log.ego_heading)], -1)
+    n_t, n_m = heading.shape
+    ego_c = footprints(np.asarray(ego_xy, float), np.asarray(ego_heading, float), np.asarray(ego_size, float))
+    size = np.broadcast_to(np.asarray(size, float), (n_t, n_m, 2))
+    oth_c = footprints(np.asarray(xy, float), np.asarray(heading, float), size)  # (T, M, 4, 2)
+    ego_axes = np.stack([np.cos(ego_heading), np.sin(ego_heading)], -1)
     ego_axes = np.stack([ego_axes, ego_axes[..., ::-1] * [-1, 1]], -2)  # (T, 2, 2)
-    oth_axes = np.stack([np.cos(log.heading), np.sin(log.heading)], -1)
+    oth_axes = np.stack([np.cos(heading), np.sin(heading)], -1)
     oth_axes = np.stack([oth_axes, oth_axes[..., ::-1] * [-1, 1]], -2)  # (T, M, 2, 2)
     axes = np.concatenate([np.broadcast_to(ego_axes[:, None], (n_t, n_m, 2, 2)), oth_axes], axis=2)
     pe = np.einsum("tcd,tmad->tmac", ego_c, axes)  # (T, M, 4 axes, 4 corners)
     po = np.einsum("tmcd,tmad->tmac", oth_c, axes)
     e_lo, e_hi = pe.min(-1), pe.max(-1)
     o_lo, o_hi = po.min(-1), po.max(-1)
-    w = np.einsum("tmd,tmad->tma", log.vxy - log.ego_vxy[:, None], axes)  # other relative to ego, per axis
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (e_lo - o_hi) / w
-        t2 = (e_hi - o_lo) / w
+    w = np.einsum("tmd,tmad->tma", np.asarray(vxy, float) - np.asarray(ego_vxy, float)[:, None], axes)
     moving = np.abs(w) > 1e-12
+    safe_w = np.where(moving, w, 1.0)
+    t1 = (e_lo - o_hi) / safe_w
+    t2 = (e_hi - o_lo) / safe_w
     static_overlap = (o_lo < e_hi) & (o_hi > e_lo)
     lo = np.where(moving, np.minimum(t1, t2), np.where(static_overlap, -np.inf, np.inf))
     hi = np.where(moving, np.maximum(t1, t2), np.where(static_overlap, np.inf, -np.inf))
     start = np.maximum(lo.max(-1), 0.0)
     end = hi.min(-1)
-    ttc = np.where(start <= end, start, np.inf)
+    return np.where(start <= end, start, np.inf)
+
+
+def ttc_2d(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
+    """2D constant-velocity time-to-collision at each frame, shape (T,) [s], capped at ``max_ttc``.
+
+    Every user and the ego keep their current velocity vector and heading; the TTC is the first time their
+    rectangular footprints overlap (:func:`constant_velocity_ttc`), 0 if they already overlap. Minimum over users.
+    """
+    n_t, n_m = log.present.shape
+    if n_m == 0:
+        return np.full(n_t, float(max_ttc))
+    ttc = constant_velocity_ttc(
+        log.ego_xy, log.ego_vxy, log.ego_heading, log.ego_size, log.xy, log.vxy, log.heading, log.size[None]
+    )
     ttc = np.where(log.present, ttc, np.inf)
     return np.minimum(ttc.min(axis=1), max_ttc)
 
@@ -311,15 +327,22 @@ def share_headway_below(log: EpisodeLog, threshold: float = 1.0) -> float:
 
 
 def ego_acceleration(log: EpisodeLog) -> NDArray[np.float64]:
-    """Longitudinal acceleration of the ego between consecutive frames, shape (T - 1,) [m/s^2]."""
-    return np.diff(log.ego_speed) / log.dt
+    """Longitudinal acceleration of the ego between consecutive frames up to its collision, [m/s^2].
+
+    Shape (T - 1,) without a collision, (k,) with the first crashed frame ``k``: the speed change of the impact
+    itself (and after) is not braking.
+    """
+    acc = np.diff(log.ego_speed) / log.dt
+    k = collision_frame(log)
+    return acc if k is None else acc[: max(k - 1, 0)]
 
 
 def hard_braking(log: EpisodeLog, threshold: float = 4.0) -> dict:
     """Hard braking: deceleration beyond ``threshold`` m/s^2.
 
     Returns ``events`` (number of separate runs of frames braking harder than the threshold), ``share`` (share of
-    frame intervals doing so) and ``max_deceleration`` (m/s^2, >= 0).
+    frame intervals doing so) and ``max_deceleration`` (m/s^2, >= 0); intervals from the collision on are left
+    out (:func:`ego_acceleration`).
     """
     acc = ego_acceleration(log)
     hard = acc < -threshold

@@ -177,3 +177,13 @@ def test_bad_input_names_the_field():
         EpisodeLog(**{**log.__dict__, "partner": 99})
     with pytest.raises(ValueError, match="kind"):
         metrics.min_ttc(log, "3d")
+
+
+def test_impact_is_not_braking():
+    """An ego at 20 m/s stopped dead by a crash at frame 5: the impact's speed drop is no hard braking."""
+    t = np.arange(10) * 0.1
+    v = np.where(t < 0.45, 20.0, 0.0)
+    crashed = t > 0.45
+    log = make_log(t, np.cumsum(v) * 0.1, v, [{"x": 50.0 + 0 * t, "v": 0.0, "id": 3}], crashed=crashed, partner=3)
+    assert metrics.hard_braking(log)["events"] == 0
+    assert metrics.hard_braking(log)["max_deceleration"] == 0.0

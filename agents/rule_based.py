@@ -1,0 +1,458 @@
+"""Rule-based ego planners that drive from the observation: IDM + MOBIL, and a visibility-aware variant.
+
+Both planners output highway-env's discrete meta-actions (``LANE_LEFT``, ``IDLE``, ``LANE_RIGHT``, ``FASTER``,
+``SLOWER``; on the intersection only the longitudinal three) and work on every simvis id.
+
+What they know:
+
+* the ego's own state (position, velocity, lane, route, target speeds): proprioception;
+* the map: lanes of the road network and the static occluders of the scene (buildings, parked trucks);
+* other road users **only as the observation lists them** (:mod:`agents.observation`). Under
+  ``perception="occluded"`` the env drops hidden vehicles from the observation, so these planners do not know
+  about them -- that is what makes occlusion matter.
+
+:class:`IDMMobilPlanner` (``"idm-mobil"``)
+    1. *Leader*: the nearest listed object ahead whose centre lies within half a lane (+0.5 m) of the ego's lane,
+       or of the next lane on its route.
+    2. *IDM* acceleration to it (bumper gap, highway-env's parameters: a_max 3, b 5 m/s^2, jam gap 5 m, time gap
+       1.5 s, delta 4, desired speed = the ego's highest target speed).
+    3. *Conflict check*: each candidate target speed (one slower, the current one, one faster) is kept only if the
+       ego's footprint, driving straight at that speed, meets no listed object's footprint (constant velocities)
+       within ``conflict_horizon`` seconds -- this is what yields at the intersection and to merging cars.
+    4. *Speed choice*: the candidate nearest to ``v + a_IDM * dt_policy`` among those kept (ties: the slower);
+       if none is kept, ``SLOWER``.
+    5. *MOBIL* (where lane changes exist, not during a lane change):
+       change to the adjacent lane with the best incentive ``a_new - a_old > a_threshold`` (politeness 0) if the
+       new follower would not brake harder than ``b_safe`` (2 m/s^2), the ego would not either, and the longitudinal
+       gaps to the listed objects of that lane are positive.
+
+:class:`VisibilityAwarePlanner` (``"visibility-rule"``) adds, on top of the above:
+    V1. *Larger gap behind partly visible objects*: for a leader with observed visibility ``v``, the IDM time gap
+        is ``T * (1 + gap_gain * (1 - v))`` and the jam gap ``s0 + gap_extra * (1 - v)``.
+    V2. *No lane change into occluded space*: a lane change is refused if a listed object with visibility below
+        ``low_visibility`` lies in the target lane within ``[-lane_check_back, +lane_check_front]`` metres of the
+        ego, or if any point of that stretch of the target lane's centre line lies in the shadow of a listed object
+        or static occluder (2D shadows from the sensor, :func:`shadowed`).
+    V3. *Slow approach to an occluded intersection*: within ``approach_distance`` metres before the intersection,
+        the target speed is capped at ``creep_speed`` (the lowest non-zero target speed) while any point of the last
+        ``approach_check`` metres of another incoming lane is shadowed, or a listed object has visibility below
+        ``low_visibility``.
+    V4. *Phantom behind low-visibility objects*: a listed object with visibility below ``low_visibility`` in the
+        ego's lane ahead is treated as possibly hiding a stopped vehicle right in front of it: the IDM leader gap is
+        measured to that object's rear minus ``phantom_margin`` metres, at the object's speed or less.
+
+V1, V2 (first part) and V4 read the observation's ``visibility`` column: under ``visibility="constant"`` or
+``"off"`` they are inert and only the geometric shadow rules (V2 second part, V3 first part) remain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .metrics import constant_velocity_ttc, footprints
+from .observation import Perceived, decode, kinematics_settings
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """Parameters of the IDM + MOBIL ego (metres, seconds, m/s, m/s^2). Defaults: highway-env's IDMVehicle."""
+
+    a_max: float = 3.0
+    b_comfort: float = 5.0
+    s0: float = 5.0
+    time_gap: float = 1.5
+    delta: float = 4.0
+    b_safe: float = 2.0
+    a_threshold: float = 0.2
+    politeness: float = 0.0
+    conflict_horizon: float = 3.0
+    conflict_margin: float = 1.0
+    lane_margin: float = 0.5
+
+
+@dataclass(frozen=True)
+class VisibilityParams:
+    """Extra parameters of the visibility-aware rules (see the module docstring)."""
+
+    low_visibility: float = 0.4
+    gap_gain: float = 1.0
+    gap_extra: float = 5.0
+    lane_check_back: float = 20.0
+    lane_check_front: float = 25.0
+    approach_distance: float = 30.0
+    approach_check: float = 30.0
+    phantom_margin: float = 2.0
+    sample_step: float = 2.0
+
+
+def idm_acceleration(v: float, v0: float, gap: float, v_lead: float | None, p: IDMParams,
+                     time_gap: float | None = None, s0: float | None = None) -> float:
+    """IDM acceleration [m/s^2] at speed ``v`` with a bumper ``gap`` [m] to a leader at ``v_lead`` (None: free road)."""
+    v0 = max(v0, 0.1)
+    free = p.a_max * (1.0 - (max(v, 0.0) / v0) ** p.delta)
+    if v_lead is None:
+        return free
+    tg = p.time_gap if time_gap is None else time_gap
+    jam = p.s0 if s0 is None else s0
+    dv = v - v_lead
+    s_star = jam + max(0.0, v * tg + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comfort)))
+    return free - p.a_max * (s_star / max(gap, 0.1)) ** 2
+
+
+@dataclass
+class _Scene:
+    ego: object
+    perceived: Perceived
+    s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # longitudinal coordinate on the ego's lane
+
+
+class IDMMobilPlanner:
+    """IDM + MOBIL ego driving from the observation (module docstring, rules 1-5).
+
+    ``env``: the (possibly wrapped) simvis or highway-env env it drives; used for the observation's decoding
+    settings, the ego's own state, the map and the action indices -- never for other vehicles.
+    """
+
+    name = "idm-mobil"
+
+    def __init__(self, env, params: IDMParams | None = None) -> None:
+        self.env = env
+        self.p = params or IDMParams()
+        self._settings = None
+
+    # -- public ---------------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self._settings = None
+
+    def __call__(self, obs) -> int:
+        return self.act(obs)
+
+    def act(self, obs) -> int:
+        """The meta-action index for one observation (the array the env returned)."""
+        u = self.env.unwrapped
+        if self._settings is None:
+            self._settings = kinematics_settings(u)
+        ego = u.vehicle
+        per = decode(obs, self._settings, ego.position, ego.velocity)
+        return self._decide(u, ego, per)
+
+    # -- decision -------------------------------------------------------------------------------------------
+    def _actions(self, u) -> dict:
+        return dict(u.action_type.actions_indexes)
+
+    def _decide(self, u, ego, per: Perceived) -> int:
+        actions = self._actions(u)
+        dt = 1.0 / float(u.config.get("policy_frequency", 1))
+        speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
+        v = float(ego.speed)
+        v0 = float(speeds.max())
+        a_lon = self._lane_acceleration(u, ego, per, ego.lane_index, v, v0)
+        # MOBIL
+        if "LANE_LEFT" in actions and "LANE_RIGHT" in actions and ego.lane_index == ego.target_lane_index:
+            choice = self._mobil(u, ego, per, v, v0, a_lon)
+            if choice is not None:
+                return actions[choice]
+        # Longitudinal: candidate target speeds reachable with one action.
+        idx_now = int(ego.speed_to_index(v)) if hasattr(ego, "speed_to_index") else 0
+        cand = {}
+        if "SLOWER" in actions:
+            cand["SLOWER"] = speeds[max(idx_now - 1, 0)]
+        cand["IDLE"] = speeds[int(getattr(ego, "speed_index", idx_now))] if speeds.size else v
+        if "FASTER" in actions:
+            cand["FASTER"] = speeds[min(idx_now + 1, speeds.size - 1)]
+        cap = self._speed_cap(u, ego, per)
+        safe = {
+            k: s for k, s in cand.items()
+            if (s <= cap + 1e-6 or k == "SLOWER") and self._no_conflict(ego, per, s)
+        }
+        if not safe:
+            return actions["SLOWER"] if "SLOWER" in actions else actions["IDLE"]
+        want = v + a_lon * dt
+        best = min(safe.items(), key=lambda kv: (abs(kv[1] - want), kv[1]))
+        return actions[best[0]]
+
+    def _speed_cap(self, u, ego, per: Perceived) -> float:
+        return np.inf
+
+    def _route_path(self, u, ego, speed: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ego positions (K, 2) and headings (K,) at ``times`` driving its lane / route at constant ``speed``."""
+        lanes = self._lanes_ahead(u, ego, ego.lane_index, depth=3)
+        s0 = lanes[0][0].local_coordinates(ego.position)[0]
+        pos = np.zeros((times.size, 2))
+        head = np.zeros(times.size)
+        for k, t in enumerate(times):
+            s = s0 + speed * t
+            for j, (lane, offset) in enumerate(lanes):
+                last = j == len(lanes) - 1
+                if s - offset <= lane.length or last:
+                    pos[k] = lane.position(s - offset, 0.0)
+                    head[k] = lane.heading_at(s - offset)
+                    break
+        # Start from where the ego really is (it may be off the lane centre during a lane change).
+        pos += np.asarray(ego.position, float) - pos[0]
+        return pos, head
+
+    def _no_conflict(self, ego, per: Perceived, speed: float) -> bool:
+        if len(per) == 0:
+            return True
+        u = self.env.unwrapped
+        # Gap acceptance: starting from (nearly) standstill needs a clear path for twice the horizon.
+        horizon = self.p.conflict_horizon * (2.0 if ego.speed < 1.0 and speed > 0 else 1.0)
+        times = np.arange(0.0, horizon + 1e-9, 0.25)
+        path, head = self._route_path(u, ego, speed, times)
+        oth = per.xy[None] + times[:, None, None] * per.vxy[None]  # (K, N, 2)
+        ego_size = np.array([ego.LENGTH + 2 * self.p.conflict_margin, ego.WIDTH + self.p.conflict_margin])
+        overlap = constant_velocity_ttc(
+            path, np.zeros_like(path), head, ego_size,
+            oth, np.zeros_like(oth), np.broadcast_to(per.heading, (times.size, len(per))),
+            np.stack([per.length, per.width], -1)[None],
+        ) == 0.0  # (K, N): footprints overlap at that time
+        # Vehicles behind the ego in its lane are the followers' business (a rear-end from behind is not avoided
+        # by braking): ignore objects whose centre is behind the ego's rear and within its lane corridor.
+        d = np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        rel = per.xy - ego.position
+        lon = rel @ d
+        lat = rel @ np.array([-d[1], d[0]])
+        behind = (lon < -0.5 * ego.LENGTH) & (np.abs(lat) < 2.0)
+        return not bool(np.any(overlap[:, ~behind]))
+
+    # -- lanes ----------------------------------------------------------------------------------------------
+    def _lanes_ahead(self, u, ego, lane_index, depth: int = 2) -> list:
+        """(lane, offset) pairs: the lane and, on a route, the next ones; offset = s at which that lane starts."""
+        net = u.road.network
+        lane = net.get_lane(lane_index)
+        out = [(lane, 0.0)]
+        route = list(getattr(ego, "route", None) or [])
+        cur, offset = lane_index, float(lane.length)
+        for _ in range(depth - 1):
+            try:
+                nxt = net.next_lane(cur, route=route, position=out[-1][0].position(out[-1][0].length, 0.0))
+            except (KeyError, IndexError, ValueError):
+                break
+            if nxt is None or nxt == cur:
+                break
+            nl = net.get_lane(nxt)
+            out.append((nl, offset))
+            offset += float(nl.length)
+            cur = nxt
+        return out
+
+    def _in_lane(self, lane, xy: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Longitudinal coordinates on ``lane`` and whether each object is within the lane corridor."""
+        if len(xy) == 0:
+            return np.zeros(0), np.zeros(0, bool)
+        sr = np.array([lane.local_coordinates(p) for p in xy], dtype=float)
+        half = 0.5 * float(lane.width_at(0.0)) + self.p.lane_margin
+        inside = (np.abs(sr[:, 1]) <= half) & (sr[:, 0] >= -5.0) & (sr[:, 0] <= lane.length + 5.0)
+        return sr[:, 0], inside
+
+    def _neighbours(self, u, ego, per: Perceived, lane_index, s_ego_override: float | None = None):
+        """Leader and follower (indices into ``per`` or None) and their bumper gaps on ``lane_index``."""
+        lanes = self._lanes_ahead(u, ego, lane_index)
+        lane0 = lanes[0][0]
+        s_ego = lane0.local_coordinates(ego.position)[0] if s_ego_override is None else s_ego_override
+        lead, lead_gap, foll, foll_gap = None, np.inf, None, np.inf
+        for lane, offset in lanes:
+            s, inside = self._in_lane(lane, per.xy, per.width)
+            for i in np.flatnonzero(inside):
+                ds = s[i] + offset - s_ego
+                half = 0.5 * (ego.LENGTH + per.length[i])
+                if ds >= 0:
+                    if ds - half < lead_gap:
+                        lead, lead_gap = int(i), ds - half
+                elif offset == 0.0 and -ds - half < foll_gap:
+                    foll, foll_gap = int(i), -ds - half
+        return lead, lead_gap, foll, foll_gap
+
+    def _leader_terms(self, per: Perceived, lead: int, gap: float):
+        """IDM terms for a leader: (gap, leader speed, time gap, jam gap); the visibility-aware planner adapts them."""
+        return gap, float(per.speed[lead]), self.p.time_gap, self.p.s0
+
+    def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float) -> float:
+        lead, gap, _, _ = self._neighbours(u, ego, per, lane_index)
+        if lead is None:
+            return idm_acceleration(v, v0, np.inf, None, self.p)
+        g, vl, tg, s0 = self._leader_terms(per, lead, gap)
+        return idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+
+    def _side_lanes(self, u, ego) -> dict:
+        net = u.road.network
+        _from, _to, _id = ego.lane_index
+        out = {}
+        for name, new_id in (("LANE_LEFT", _id - 1), ("LANE_RIGHT", _id + 1)):
+            li = (_from, _to, new_id)
+            try:
+                lane = net.get_lane(li)
+            except (KeyError, IndexError):
+                continue
+            if new_id < 0 or not lane.is_reachable_from(ego.position):
+                continue
+            out[name] = li
+        return out
+
+    def _lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+        return True
+
+    def _mobil(self, u, ego, per: Perceived, v: float, v0: float, a_old: float) -> str | None:
+        best, best_gain = None, self.p.a_threshold
+        for name, li in self._side_lanes(u, ego).items():
+            lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
+            if lead_gap <= 1.0 or foll_gap <= 1.0:
+                continue
+            if lead is None:
+                a_new = idm_acceleration(v, v0, np.inf, None, self.p)
+            else:
+                g, vl, tg, s0 = self._leader_terms(per, lead, lead_gap)
+                a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+            if a_new < -self.p.b_safe:
+                continue
+            if foll is not None:
+                vf = float(per.speed[foll])
+                a_f = idm_acceleration(vf, v0, foll_gap, v, self.p)
+                if a_f < -self.p.b_safe:
+                    continue
+            gain = a_new - a_old
+            if gain > best_gain and self._lane_change_allowed(u, ego, per, li):
+                best, best_gain = name, gain
+        return best
+
+
+# ------------------------------------------------------------------------------------------------ shadows
+
+
+def _footprint_corners(xy: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    size = np.stack([length, width], -1)
+    return footprints(np.asarray(xy, float), np.asarray(heading, float), size)  # (K, 4, 2)
+
+
+def shadowed(points: np.ndarray, origin: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Which 2D ``points`` (P, 2) lie in the shadow, seen from ``origin`` (2,), of footprints ``corners`` (K, 4, 2).
+
+    A point is shadowed by a footprint when its bearing lies within the footprint's angular extent and it is
+    farther from the origin than the footprint's nearest corner (a slightly generous approximation of the true
+    shadow, on the cautious side). Points inside a footprint count as shadowed. Returns (P,) bool.
+    """
+    points = np.asarray(points, float).reshape(-1, 2)
+    if corners.size == 0 or points.size == 0:
+        return np.zeros(points.shape[0], bool)
+    rel_c = corners - origin  # (K, 4, 2)
+    centre = rel_c.mean(axis=1)
+    base = np.arctan2(centre[:, 1], centre[:, 0])  # (K,)
+    ang_c = np.arctan2(rel_c[..., 1], rel_c[..., 0]) - base[:, None]
+    ang_c = (ang_c + np.pi) % (2 * np.pi) - np.pi
+    lo, hi = ang_c.min(1), ang_c.max(1)
+    near = np.linalg.norm(rel_c, axis=-1).min(1)
+    rel_p = points - origin
+    ang_p = np.arctan2(rel_p[:, 1], rel_p[:, 0])[None, :] - base[:, None]
+    ang_p = (ang_p + np.pi) % (2 * np.pi) - np.pi
+    dist_p = np.linalg.norm(rel_p, axis=-1)[None, :]
+    inside = (ang_p >= lo[:, None]) & (ang_p <= hi[:, None]) & (dist_p > near[:, None])
+    return inside.any(axis=0)
+
+
+class VisibilityAwarePlanner(IDMMobilPlanner):
+    """IDM + MOBIL plus the visibility rules V1-V4 of the module docstring."""
+
+    name = "visibility-rule"
+
+    def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
+        super().__init__(env, params)
+        self.v = vis or VisibilityParams()
+
+    def _occluder_corners(self, u, per: Perceived, exclude: np.ndarray | None = None) -> np.ndarray:
+        keep = np.ones(len(per), bool) if exclude is None else ~exclude
+        parts = [_footprint_corners(per.xy[keep], per.heading[keep], per.length[keep], per.width[keep])]
+        static = np.asarray(getattr(u, "simvis_occluders_world", np.zeros((0, 7))), float).reshape(-1, 7)
+        if len(static):
+            parts.append(_footprint_corners(static[:, :2], static[:, 6], static[:, 3], static[:, 4]))
+        return np.concatenate(parts, axis=0)
+
+    # V1 + V4
+    def _leader_terms(self, per: Perceived, lead: int, gap: float):
+        vis = float(per.visibility[lead])
+        tg = self.p.time_gap * (1.0 + self.v.gap_gain * (1.0 - vis))
+        s0 = self.p.s0 + self.v.gap_extra * (1.0 - vis)
+        vl = float(per.speed[lead])
+        if vis < self.v.low_visibility:
+            # V4: a stopped phantom could sit right in front of a barely visible leader: measure the gap to
+            # its rear (minus a margin) and assume the leader's speed at most ... the phantom's (0 would be a stop
+            # in free traffic; the leader's own speed is the defensible middle ground).
+            gap = max(gap - self.v.phantom_margin, 0.1)
+        return gap, vl, tg, s0
+
+    # V2
+    def _lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+        lane = u.road.network.get_lane(lane_index)
+        s_ego = lane.local_coordinates(ego.position)[0]
+        s, inside = self._in_lane(lane, per.xy, per.width)
+        near = inside & (s >= s_ego - self.v.lane_check_back) & (s <= s_ego + self.v.lane_check_front)
+        if np.any(near & (per.visibility < self.v.low_visibility)):
+            return False
+        ss = np.arange(s_ego - self.v.lane_check_back, s_ego + self.v.lane_check_front + 1e-9, self.v.sample_step)
+        ss = ss[(ss >= 0) & (ss <= lane.length)]
+        if ss.size == 0:
+            return True
+        pts = np.array([lane.position(si, 0.0) for si in ss])
+        # Points covered by a listed object of that lane are occupied, not unknown: skip them.
+        corners = self._occluder_corners(u, per)
+        occupied = np.zeros(len(pts), bool)
+        for i in np.flatnonzero(inside):
+            occupied |= np.abs(ss - s[i]) <= 0.5 * per.length[i] + 1.0
+        shade = shadowed(pts, np.asarray(ego.position, float), corners)
+        return not bool(np.any(shade & ~occupied))
+
+    # V3
+    def _speed_cap(self, u, ego, per: Perceived) -> float:
+        li = ego.lane_index
+        if not (isinstance(li[0], str) and li[0].startswith("o") and str(li[1]).startswith("ir")):
+            return np.inf
+        lane = u.road.network.get_lane(li)
+        to_go = lane.length - lane.local_coordinates(ego.position)[0]
+        if to_go > self.v.approach_distance:
+            return np.inf
+        speeds = np.asarray(getattr(ego, "target_speeds", [0.0]), float)
+        nonzero = speeds[speeds > 0]
+        creep = float(nonzero.min()) if nonzero.size else 0.0
+        if len(per) and np.any(per.visibility < self.v.low_visibility):
+            return creep
+        pts = []
+        for (a, b, k) in _incoming_lanes(u):
+            if (a, b, k) == li:
+                continue
+            other = u.road.network.get_lane((a, b, k))
+            for si in np.arange(max(other.length - self.v.approach_check, 0.0), other.length, self.v.sample_step):
+                pts.append(other.position(si, 0.0))
+        if not pts:
+            return np.inf
+        shade = shadowed(np.array(pts), np.asarray(ego.position, float), self._occluder_corners(u, per))
+        return creep if bool(np.any(shade)) else np.inf
+
+
+def _incoming_lanes(u) -> list:
+    """Lane indices of the intersection's incoming lanes (highway-env names: ``o<k> -> ir<k>``)."""
+    out = []
+    graph = u.road.network.graph
+    for a, tos in graph.items():
+        for b, lanes in tos.items():
+            if str(a).startswith("o") and str(b).startswith("ir"):
+                out.extend((a, b, k) for k in range(len(lanes)))
+    return out
+
+
+PLANNERS = {IDMMobilPlanner.name: IDMMobilPlanner, VisibilityAwarePlanner.name: VisibilityAwarePlanner}
+"""Rule-based planners by study name."""
+
+
+def make_planner(name: str, env, **kwargs):
+    """A rule-based planner by name (``"idm-mobil"`` or ``"visibility-rule"``) for ``env``."""
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; known: {sorted(PLANNERS)}")
+    return PLANNERS[name](env, **kwargs)
+
+
+__all__ = [
+    "IDMMobilPlanner", "IDMParams", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
+    "idm_acceleration", "make_planner", "shadowed",
+]
