@@ -36,7 +36,7 @@ from .boxes import (
     validate_boxes,
     validate_origin,
 )
-from .spherical import N_FACES, box_chart_polygons, chart_area, cone_polygons
+from .spherical import box_chart_polygons, chart_area, cone_polygons
 
 Ordering = Literal["depth", "center"]
 Method = Literal["exact", "raster"]
@@ -113,32 +113,26 @@ def visibility(
 def _candidate_pairs(
     poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets: int
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Pairs (target polygon, other polygon) on the same face whose chart bounds overlap."""
-    rows, cols = [], []
-    order = np.argsort(poly_face, kind="stable")
-    face_sorted = poly_face[order]
-    starts = np.searchsorted(face_sorted, np.arange(N_FACES + 1))
-    for f in range(N_FACES):
-        idx = order[starts[f] : starts[f + 1]]
-        if len(idx) < 2:
-            continue
-        tgt = idx[poly_box[idx] < n_targets]
-        if len(tgt) == 0:
-            continue
-        bt, bo = bounds[tgt], bounds[idx]
-        ov = (
-            (bt[:, None, 0] < bo[None, :, 2])
-            & (bo[None, :, 0] < bt[:, None, 2])
-            & (bt[:, None, 1] < bo[None, :, 3])
-            & (bo[None, :, 1] < bt[:, None, 3])
-        )
-        ov &= tgt[:, None] != idx[None, :]
-        r, c = np.nonzero(ov)
-        rows.append(tgt[r])
-        cols.append(idx[c])
-    if not rows:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    return np.concatenate(rows), np.concatenate(cols)
+    """Pairs (target polygon, other polygon) on the same face whose chart bounds overlap.
+
+    Sort and sweep: polygons are sorted by face, then by their lower u bound; each one is paired with the
+    polygons that start before it ends on u, and those are filtered on v. The cost grows with the number of
+    overlapping pairs, not with N^2, so sparse scenes stay cheap.
+    """
+    # a face offset on u keeps different faces apart (chart coordinates lie in [-1, 1])
+    key = 4.0 * poly_face
+    order = np.lexsort((bounds[:, 0], poly_face))
+    lo, hi = bounds[order, 0] + key[order], bounds[order, 2] + key[order]
+    pos = np.arange(len(order))
+    end = np.searchsorted(lo, hi, side="left")  # polygons after `pos` starting before `hi` overlap on u
+    n = np.maximum(end - pos - 1, 0)
+    a = np.repeat(pos, n)
+    b = a + 1 + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    a, b = order[a], order[b]
+    v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
+    a, b = a[v_overlap], b[v_overlap]
+    ta, tb = poly_box[a] < n_targets, poly_box[b] < n_targets
+    return np.concatenate([a[ta], b[tb]]), np.concatenate([b[ta], a[tb]])
 
 
 def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
@@ -315,17 +309,26 @@ def _exact_regions(
     srt = np.lexsort((-shapely.area(occ_geom), occ_tp))
     occ_tp, occ_geom = occ_tp[srt], occ_geom[srt]
     uniq, start, count = np.unique(occ_tp, return_index=True, return_counts=True)
-    vis = polys[uniq].copy()
-    alive = np.ones(len(uniq), dtype=bool)
-    for step in range(int(count.max())):
-        rows = np.flatnonzero(alive & (count > step))
-        if len(rows) == 0:
-            break
-        vis[rows] = shapely.difference(vis[rows], occ_geom[start[rows] + step])
-        alive[rows] = ~shapely.is_empty(vis[rows])
+    vis = _subtract_sequential(polys[uniq], occ_geom, start, count)
     visible[uniq] = vis
     visible_area[uniq] = chart_area(vis, poly_face[uniq])
     return regions
+
+
+def _subtract_sequential(
+    targets: NDArray[np.object_], occ: NDArray[np.object_], start: NDArray[np.intp], count: NDArray[np.intp]
+) -> NDArray[np.object_]:
+    """``targets[r]`` minus ``occ[start[r] : start[r] + count[r]]``, one occluder per round for all targets at
+    once; a target is dropped from later rounds once empty."""
+    vis = targets.copy()
+    alive = np.ones(len(vis), dtype=bool)
+    for step in range(int(count.max(initial=0))):
+        rows = np.flatnonzero(alive & (count > step))
+        if len(rows) == 0:
+            break
+        vis[rows] = shapely.difference(vis[rows], occ[start[rows] + step])
+        alive[rows] = ~shapely.is_empty(vis[rows])
+    return vis
 
 
 def _drop_redundant(

@@ -278,10 +278,19 @@ def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[n
     holes, since every face lies in an open hemisphere); lines and points in a collection count zero.
     """
     geoms = np.asarray(geoms, dtype=object)
+    faces = np.asarray(faces, dtype=np.intp)
     out = np.zeros(len(geoms))
     if len(geoms) == 0:
         return out
-    parts, part_of = shapely.get_parts(geoms, return_index=True)
+    # fast path: plain polygons without holes are one ring each
+    simple = (shapely.get_type_id(geoms) == 3) & (shapely.get_num_interior_rings(geoms) == 0)
+    if simple.any():
+        idx = np.flatnonzero(simple)
+        out[idx] = _ring_areas(geoms[idx], faces[idx])
+    rest = np.flatnonzero(~simple)
+    if len(rest) == 0:
+        return out
+    parts, part_of = shapely.get_parts(geoms[rest], return_index=True)
     is_poly = shapely.get_type_id(parts) == 3
     parts, part_of = parts[is_poly], part_of[is_poly]
     if len(parts) == 0:
@@ -290,16 +299,24 @@ def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[n
     # exterior rings come first within each polygon: +1 for them, -1 for holes
     first = np.ones(len(rings), dtype=bool)
     first[1:] = ring_of[1:] != ring_of[:-1]
-    coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
-    if len(coords) == 0:
-        return out
-    face_of_coord = faces[part_of[ring_of[coord_ring]]]
-    d = from_chart(coords, face_of_coord)
-    start = np.flatnonzero(np.r_[True, coord_ring[1:] != coord_ring[:-1]])
-    apex = d[start][coord_ring]  # first vertex of each coordinate's ring
-    same = coord_ring[1:] == coord_ring[:-1]
-    tri = triangle_solid_angle(apex[:-1][same], d[:-1][same], d[1:][same])
-    ring_area = np.abs(np.bincount(coord_ring[:-1][same], weights=tri, minlength=len(rings)))
+    ring_area = _ring_areas(rings, faces[rest][part_of[ring_of]])
     signed = np.where(first, ring_area, -ring_area)
     part_area = np.bincount(ring_of, weights=signed, minlength=len(parts))
-    return np.bincount(part_of, weights=part_area, minlength=len(geoms))
+    out[rest] = np.bincount(part_of, weights=part_area, minlength=len(rest))
+    return out
+
+
+def _ring_areas(rings: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Unsigned solid angle enclosed by each closed chart ring (or polygon shell): a triangle fan from its first
+    vertex over consecutive vertex pairs (the closing vertex repeats the first, adding zero)."""
+    coords, ring = shapely.get_coordinates(rings, return_index=True)
+    if len(coords) == 0:
+        return np.zeros(len(rings))
+    d = from_chart(coords, faces[ring])
+    start = np.flatnonzero(np.r_[True, ring[1:] != ring[:-1]])
+    first = np.zeros(len(rings), dtype=np.intp)
+    first[ring[start]] = start  # position of each ring's first vertex (empty rings have none)
+    apex = d[first[ring]]
+    same = ring[1:] == ring[:-1]
+    tri = triangle_solid_angle(apex[:-1][same], d[:-1][same], d[1:][same])
+    return np.abs(np.bincount(ring[:-1][same], weights=tri, minlength=len(rings)))

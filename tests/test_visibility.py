@@ -275,3 +275,27 @@ def test_visibility_level_bins():
     np.testing.assert_array_equal(simvis.visibility_level(v), [1, 1, 2, 2, 3, 4, 4])
     with pytest.raises(ValueError, match="index 1"):
         simvis.visibility_level([0.5, 1.2])
+
+
+def test_broad_phase_finds_exactly_the_overlapping_bounds():
+    from simvis.occlusion import _candidate_pairs
+    from simvis.spherical import box_chart_polygons
+
+    rng = np.random.default_rng(4)
+    boxes = np.concatenate([random_highway_scene(rng, 60), random_3d_scene(rng, 10)])
+    n_targets = 50
+    pb, pf, polys, _ = box_chart_polygons(boxes, SENSOR)
+    import shapely
+
+    bounds = shapely.bounds(polys)
+    tp, op = _candidate_pairs(pb, pf, bounds, n_targets)
+    got = set(zip(tp.tolist(), op.tolist()))
+    want = {
+        (p, q)
+        for p in range(len(polys))
+        for q in range(len(polys))
+        if p != q and pb[p] < n_targets and pf[p] == pf[q]
+        and bounds[p, 0] < bounds[q, 2] and bounds[q, 0] < bounds[p, 2]
+        and bounds[p, 1] < bounds[q, 3] and bounds[q, 1] < bounds[p, 3]
+    }
+    assert got == want and len(got) == len(tp)
