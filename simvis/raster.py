@@ -11,18 +11,35 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from .boxes import EDGES, box_corners
 from .raycast import ray_box_entry
 
 _CHUNK = 1 << 20
 
 
-def _bounding_cones(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
-    rel = boxes[:, :3] - origin
-    dist = np.linalg.norm(rel, axis=1)
-    radius = 0.5 * np.linalg.norm(boxes[:, 3:6], axis=1)
-    half = np.where(dist > radius, np.arcsin(np.clip(radius / np.maximum(dist, 1e-300), 0, 1)), np.pi)
-    axis = rel / np.maximum(dist, 1e-300)[:, None]
-    return axis, half
+def _pixel_windows(boxes: NDArray[np.float64], origin: NDArray[np.float64], pad: float):
+    """Conservative azimuth/elevation windows (radians) of each box: ``(az_centre, az_half, el_lo, el_hi)``.
+
+    The box's outline is its 12 edges, sampled densely in 3D (their images are great-circle arcs, so the
+    extremes of the samples miss the true extremes by far less than ``pad``). A box that a vertical ray from
+    the origin hits contains a pole: every azimuth, elevation up to +-90 degrees.
+    """
+    corners = box_corners(boxes) - origin  # (N, 8, 3)
+    t = np.linspace(0.0, 1.0, 65)[None, None, :, None]
+    pts = corners[:, EDGES[:, 0], None] * (1 - t) + corners[:, EDGES[:, 1], None] * t  # (N, 12, 65, 3)
+    pts = pts.reshape(len(boxes), -1, 3)
+    el = np.arctan2(pts[..., 2], np.hypot(pts[..., 0], pts[..., 1]))
+    centre = boxes[:, :3] - origin
+    az_c = np.arctan2(centre[:, 1], centre[:, 0])
+    daz = (np.arctan2(pts[..., 1], pts[..., 0]) - az_c[:, None] + np.pi) % (2 * np.pi) - np.pi
+    az_half = np.abs(daz).max(axis=1) + pad
+    el_lo, el_hi = el.min(axis=1) - pad, el.max(axis=1) + pad
+    up = np.isfinite(ray_box_entry(origin, np.array([[0.0, 0, 1]]), boxes)[0])
+    down = np.isfinite(ray_box_entry(origin, np.array([[0.0, 0, -1]]), boxes)[0])
+    el_hi = np.where(up, np.pi / 2, el_hi)
+    el_lo = np.where(down, -np.pi / 2, el_lo)
+    az_half = np.where(up | down | (az_half >= np.pi), np.pi, az_half)
+    return az_c, az_half, np.maximum(el_lo, -np.pi / 2), np.minimum(el_hi, np.pi / 2)
 
 
 def raster_visibility(
@@ -33,60 +50,49 @@ def raster_visibility(
     ordering: str = "depth",
     resolution_deg: float = 0.1,
 ) -> NDArray[np.float64]:
-    """Raster visibility of the first ``n_targets`` rows of ``allb`` (the rest are occluders only)."""
+    """Raster visibility of the first ``n_targets`` rows of ``allb`` (the rest are occluders only).
+
+    A z-buffer kept sparse: every box lists the pixels of its bounding cone that its centre rays hit, with the
+    entry depth (``"depth"``) or its centre distance (``"center"``) as key; per pixel the smallest key wins.
+    Each pixel carries its exact solid angle ``d_az * (sin el_top - sin el_bottom)``.
+    """
     res = np.deg2rad(resolution_deg)
     n_az = int(np.ceil(2 * np.pi / res))
     n_el = int(np.ceil(np.pi / res))
     az_step, el_step = 2 * np.pi / n_az, np.pi / n_el
     el_edges = -np.pi / 2 + el_step * np.arange(n_el + 1)
     pix_sa_row = az_step * np.diff(np.sin(el_edges))  # exact solid angle of a pixel in each row
-    axis, half = _bounding_cones(allb, origin)
-    el_c = np.arcsin(np.clip(axis[:, 2], -1, 1))
-    az_c = np.arctan2(axis[:, 1], axis[:, 0])
+    az_c, az_half, el_lo, el_hi = _pixel_windows(allb, origin, pad=2 * res)
     dist = np.linalg.norm(allb[:, :3] - origin, axis=1)
-    cosang = np.clip(axis @ axis.T, -1, 1)
-    overlap = np.arccos(cosang) < half[:, None] + half[None, :] + 2 * res
 
-    vis = np.ones(n_targets)
-    for i in range(n_targets):
-        lo_el, hi_el = max(el_c[i] - half[i] - res, -np.pi / 2), min(el_c[i] + half[i] + res, np.pi / 2)
-        rows = np.arange(
-            max(int(np.floor((lo_el + np.pi / 2) / el_step)), 0), min(int(np.ceil((hi_el + np.pi / 2) / el_step)), n_el)
-        )
-        cos_el = np.cos(el_c[i])
-        if half[i] >= np.pi / 2 or hi_el >= np.pi / 2 - 1e-12 or lo_el <= -np.pi / 2 + 1e-12:
-            cols = np.arange(n_az)
+    pixels, keys, owner = [], [], []
+    for i in range(len(allb)):
+        r0 = max(int(np.floor((el_lo[i] + np.pi / 2) / el_step)), 0)
+        r1 = min(int(np.ceil((el_hi[i] + np.pi / 2) / el_step)), n_el)
+        if az_half[i] >= np.pi:
+            cols = np.arange(n_az)  # around a pole: every azimuth
         else:
-            ratio = np.sin(half[i]) / max(cos_el, 1e-300)
-            if ratio >= 1:
-                cols = np.arange(n_az)
-            else:
-                w = np.arcsin(ratio) + res
-                c0 = int(np.floor((az_c[i] - w + np.pi) / az_step))
-                c1 = int(np.ceil((az_c[i] + w + np.pi) / az_step))
-                cols = np.arange(c0, c1) % n_az  # wraps across the seam at +-180 deg
-        others = np.flatnonzero(overlap[i])
-        others = others[others != i]
-        if ordering == "center":
-            others = others[dist[others] < dist[i]]
-        hit_sa = vis_sa = 0.0
-        rr, cc = np.meshgrid(rows, cols, indexing="ij")
-        rr, cc = rr.ravel(), cc.ravel()
-        for s in range(0, len(rr), _CHUNK):
-            r, c = rr[s : s + _CHUNK], cc[s : s + _CHUNK]
-            el = -np.pi / 2 + (r + 0.5) * el_step
-            az = -np.pi + (c + 0.5) * az_step
+            c0 = int(np.floor((az_c[i] - az_half[i] + np.pi) / az_step))
+            c1 = int(np.ceil((az_c[i] + az_half[i] + np.pi) / az_step))
+            cols = np.arange(c0, c1) % n_az  # wraps across the seam at +-180 deg
+        rows = np.arange(r0, r1)
+        for s in range(0, len(rows), max(1, _CHUNK // max(len(cols), 1))):
+            rr = np.repeat(rows[s : s + max(1, _CHUNK // max(len(cols), 1))], len(cols))
+            cc = np.tile(cols, len(rr) // len(cols))
+            el = -np.pi / 2 + (rr + 0.5) * el_step
+            az = -np.pi + (cc + 0.5) * az_step
             d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
-            t_i = ray_box_entry(origin, d, allb[i : i + 1])[:, 0]
-            hit = np.isfinite(t_i)
-            if not hit.any():
-                continue
-            d, t_i, sa = d[hit], t_i[hit], pix_sa_row[r[hit]]
-            blocked = np.zeros(len(d), dtype=bool)
-            if len(others):
-                t_o = ray_box_entry(origin, d, allb[others]).T
-                blocked = (t_o < t_i[None]).any(0) if ordering == "depth" else np.isfinite(t_o).any(0)
-            hit_sa += sa.sum()
-            vis_sa += sa[~blocked].sum()
-        vis[i] = vis_sa / hit_sa if hit_sa > 0 else 1.0
-    return vis
+            t = ray_box_entry(origin, d, allb[i : i + 1])[:, 0]
+            hit = np.isfinite(t)
+            pixels.append(rr[hit].astype(np.int64) * n_az + cc[hit])
+            keys.append(t[hit] if ordering == "depth" else np.full(hit.sum(), dist[i]))
+            owner.append(np.full(hit.sum(), i, dtype=np.int64))
+    pixels, keys, owner = np.concatenate(pixels), np.concatenate(keys), np.concatenate(owner)
+    sa = pix_sa_row[pixels // n_az]
+    total = np.bincount(owner, weights=sa, minlength=len(allb))
+    srt = np.lexsort((owner, keys, pixels))  # per pixel: smallest key first (ties: lower row)
+    first = np.r_[True, pixels[srt][1:] != pixels[srt][:-1]]
+    win = srt[first]
+    seen = np.bincount(owner[win], weights=sa[win], minlength=len(allb))
+    out = np.where(total > 0, seen / np.where(total > 0, total, 1.0), 1.0)[:n_targets]
+    return np.clip(out, 0.0, 1.0)
