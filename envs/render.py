@@ -74,7 +74,16 @@ def _convex_hull(points: np.ndarray) -> np.ndarray:
 
 
 class SimvisViewer(EnvViewer):
-    """highway-env's viewer drawing visibility colours, hidden outlines, occluders and shadows."""
+    """highway-env's viewer drawing visibility colours, hidden outlines, occluders and shadows.
+
+    Unlike highway-env's, it also draws offscreen (``rgb_array``) under ``SDL_VIDEODRIVER=dummy``, where
+    highway-env returns black frames: drawing on a pygame surface needs no display.
+    """
+
+    def __init__(self, env, config: dict | None = None) -> None:
+        super().__init__(env, config)
+        if self.offscreen:
+            self.enabled = True
 
     def display(self) -> None:
         if not self.enabled:

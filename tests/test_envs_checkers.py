@@ -47,6 +47,13 @@ def test_render_check_rgb_array():
     assert img.shape == (150, 600, 3) and img.dtype == np.uint8 and img.max() > 0
 
 
+def test_render_not_black_under_dummy_video_driver(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # highway-env's own viewer returns black frames here
+    env = gym.make("simvis/highway-fast-v0", render_mode="rgb_array", config={"vehicles_count": 5})
+    env.reset(seed=0)
+    assert env.render().max() > 0
+
+
 # ----------------------------------------------------------------------------------------------- config errors
 FAST = "simvis/highway-fast-v0"
 BAD = [
