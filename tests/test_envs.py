@@ -147,7 +147,7 @@ def test_vehicle_mix_sizes_per_instance():
     u = env.unwrapped
     others = [v for v in u.road.vehicles if v is not u.vehicle]
     classes = [v.simvis_class for v in others]
-    assert {"car", "truck", "motorcycle"} <= set(classes) | {"motorcycle"}  # 40 draws: cars and trucks at least
+    assert {"car", "truck"} <= set(classes)  # 40 draws at 75 % / 15 %
     for v in others:
         poly = v.polygon()[:4]
         assert np.linalg.norm(poly[2] - poly[1]) == pytest.approx(v.LENGTH)  # collisions use the real footprint
@@ -157,6 +157,22 @@ def test_vehicle_mix_sizes_per_instance():
         elif v.simvis_class == "car":
             assert 4.2 <= v.LENGTH <= 5.0 and 1.8 <= v.WIDTH <= 2.0 and 1.4 <= v.simvis_height <= 1.7
     assert Vehicle.LENGTH == 5.0 and Vehicle.WIDTH == 2.0  # class constants untouched
+
+
+def test_default_mix_sampler_shares_and_ranges():
+    from envs.vehicles import DEFAULT_VEHICLE_MIX, parse_vehicle_mix, sample_sizes
+
+    mix = parse_vehicle_mix(DEFAULT_VEHICLE_MIX)
+    rng = np.random.default_rng(0)
+    draws = [sample_sizes(mix, rng) for _ in range(4000)]
+    names = np.array([d[0] for d in draws])
+    for name, p in (("car", 0.75), ("truck", 0.15), ("motorcycle", 0.10)):
+        sigma = np.sqrt(p * (1 - p) / len(draws))
+        assert abs((names == name).mean() - p) < 4 * sigma, name
+    cars = np.array([d[1:] for d in draws if d[0] == "car"])
+    assert cars.min(0) == pytest.approx([4.2, 1.8, 1.4], abs=0.01)
+    assert cars.max(0) == pytest.approx([5.0, 2.0, 1.7], abs=0.01)
+    assert {d[1:] for d in draws if d[0] == "motorcycle"} == {(2.2, 0.8, 1.5)}
 
 
 def test_vehicle_mix_shares():
