@@ -12,7 +12,8 @@ A perception mode is a plain function ``fn(ctx: PerceptionContext) -> Perception
 
 then ``gym.make("simvis/highway-v0", config={"perception": "detector", "perception_config": {...}})``.
 ``perception_config`` is merged over the registered ``defaults``; an unknown key fails at make time.
-Registration must happen before ``gym.make`` (e.g. on import of the module that defines the mode).
+Registration must happen before ``gym.make`` (e.g. on import of the module that defines the mode); ``"detector"``
+(``envs/detector_perception.py``) is imported on first use.
 
 Built in:
 
@@ -23,6 +24,7 @@ Built in:
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -82,6 +84,10 @@ class _Entry:
 
 _REGISTRY: dict[str, _Entry] = {}
 
+#: Modes living in their own module, imported on first use (so ``config={"perception": "detector"}`` works
+#: without importing that module first).
+_LAZY_MODULES: dict[str, str] = {"detector": "envs.detector_perception"}
+
 
 def register_perception(
     name: str, fn: PerceptionFn, *, defaults: Mapping[str, Any] | None = None, overwrite: bool = False
@@ -119,6 +125,8 @@ def available_perceptions() -> list[str]:
 
 def get_perception(name: str) -> tuple[PerceptionFn, Mapping[str, Any]]:
     """The function and defaults registered under ``name``; ``ValueError`` listing the known names if none."""
+    if isinstance(name, str) and name not in _REGISTRY and name in _LAZY_MODULES:
+        importlib.import_module(_LAZY_MODULES[name])  # registers itself on import
     try:
         e = _REGISTRY[name]
     except (KeyError, TypeError):

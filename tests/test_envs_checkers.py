@@ -152,6 +152,13 @@ def test_other_observation_allowed_without_simvis_features():
     assert "vehicles" in info
 
 
+def test_detector_mode_is_found_without_importing_its_module():
+    from envs.perception import get_perception
+
+    fn, defaults = get_perception("detector")  # imports envs.detector_perception on first use
+    assert callable(fn) and "checkpoint" in defaults
+
+
 def test_known_keys_documented():
     from envs.config import SIMVIS_DEFAULTS, SIMVIS_DOC
 
