@@ -296,10 +296,11 @@ def _exact_regions(
     shapely.prepare(occ_geom)
     covering = shapely.covers(occ_geom, polys[occ_tp])  # this occluder alone hides the target polygon
     keep = _drop_redundant(occ_tp, occ_src, covering, poly_area)
-    hidden = np.unique(occ_tp[covering])
+    hidden = np.zeros(len(polys), dtype=bool)
+    hidden[occ_tp[covering]] = True
     visible[hidden] = shapely.Polygon()
     visible_area[hidden] = 0.0
-    keep &= ~np.isin(occ_tp, hidden)
+    keep &= ~hidden[occ_tp]
     occ_tp, occ_geom = occ_tp[keep], occ_geom[keep]
     if len(occ_tp) == 0:
         return regions
@@ -358,6 +359,11 @@ def _drop_redundant(
     if n.sum() == 0:
         return keep
     pick = by_src[np.repeat(lo, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))]
-    redundant_keys = t_full[pick] * n_polys + np.repeat(covered, n)
-    keep[full[np.isin(t_full * n_polys + p_full, redundant_keys)]] = False
+    if n_polys <= 4096:  # a dense (target, occluder) table is cheaper than set membership on keys
+        redundant = np.zeros((n_polys, n_polys), dtype=bool)
+        redundant[t_full[pick], np.repeat(covered, n)] = True
+        keep[full[redundant[t_full, p_full]]] = False
+    else:
+        redundant_keys = t_full[pick] * n_polys + np.repeat(covered, n)
+        keep[full[np.isin(t_full * n_polys + p_full, redundant_keys)]] = False
     return keep

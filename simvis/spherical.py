@@ -224,7 +224,14 @@ def box_chart_polygons(
     six = _SIL_LEN[mask] == 6
     along = corners @ FACE_FRAMES[:, 2].T  # (N, 8, 6): component of each corner along each face's axis
     ahead = (along > 0).all(axis=1)  # (N, 6): the whole box is in front of that face's plane
-    cut = (along > 0).any(axis=1) & ~ahead  # the face's plane cuts the box
+    cut = (along > 0).any(axis=1) & ~ahead  # the face's plane cuts the box...
+    # ...and its bounding cap can reach the face's pyramid (trucks are cut by the sensor's horizontal plane
+    # but rarely reach the top face)
+    centre = boxes[:, :3] - origin
+    dist = np.sqrt(_dot(centre, centre))
+    half = np.arcsin(np.clip(0.5 * np.sqrt(_dot(boxes[:, 3:6], boxes[:, 3:6])) / dist, 0.0, 1.0))
+    ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (N, 6)
+    cut &= ang <= half[:, None] + _FACE_CAP + 1e-9
     cf = direction_faces(corners)
     single = (cf == cf[:, :1]).all(axis=1)
 
