@@ -168,31 +168,55 @@ VLP16 = BeamPattern(
 PATTERNS = {"hdl64e": HDL64E, "hdl64e-2083": HDL64E_2083, "vlp16": VLP16}
 
 
-@dataclass
 class LidarScan:
     """One lidar sweep; all arrays have one row per returned point, ordered by (elevation, column).
 
     points : (P, 3) float32, ego frame, metres (noise included).
     box_index : (P,) int32, row of ``boxes`` hit, -1 for the ground or an occluder.
-    surface : (P,) int8, ``SURFACE_GROUND`` (0), ``SURFACE_BOX`` (1) or ``SURFACE_OCCLUDER`` (2).
     intensity : (P,) float32 in [0, 1]: reflectivity x |cos(incidence angle)|.
+
+    Computed on first access (cached):
+
+    surface : (P,) int8, ``SURFACE_GROUND`` (0), ``SURFACE_BOX`` (1) or ``SURFACE_OCCLUDER`` (2).
+    occluder_index : (P,) int32, row of ``occluders`` hit, -1 otherwise.
     ring : (P,) int16, beam index into the pattern's ``elevations_deg``.
     column : (P,) int32, azimuth column.
-    ranges : (P,) float32, measured range along the ray (noise included), metres.
-    occluder_index : (P,) int32, row of ``occluders`` hit, -1 otherwise.
+    ranges : (P,) float32, measured range from the sensor (noise included), metres.
     """
 
-    points: NDArray[np.float32]
-    box_index: NDArray[np.int32]
-    surface: NDArray[np.int8]
-    intensity: NDArray[np.float32]
-    ring: NDArray[np.int16]
-    column: NDArray[np.int32]
-    ranges: NDArray[np.float32]
-    occluder_index: NDArray[np.int32]
+    def __init__(self, points, box_index, intensity, *, origin, hit, n_boxes, within, prep) -> None:
+        self.points: NDArray[np.float32] = points
+        self.box_index: NDArray[np.int32] = box_index
+        self.intensity: NDArray[np.float32] = intensity
+        self._origin, self._hit, self._n_boxes, self._within, self._prep = origin, hit, n_boxes, within, prep
 
     def __len__(self) -> int:
         return len(self.points)
+
+    def __repr__(self) -> str:
+        return f"LidarScan({len(self)} points, {int((self.box_index >= 0).sum())} on boxes)"
+
+    @cached_property
+    def surface(self) -> NDArray[np.int8]:
+        out = (self._hit >= 0).astype(np.int8)
+        out += self._hit >= self._n_boxes
+        return out
+
+    @cached_property
+    def occluder_index(self) -> NDArray[np.int32]:
+        return np.where(self._hit >= self._n_boxes, self._hit - self._n_boxes, -1).astype(np.int32)
+
+    @cached_property
+    def ring(self) -> NDArray[np.int16]:
+        return self._prep.ring_grid[self._within]
+
+    @cached_property
+    def column(self) -> NDArray[np.int32]:
+        return self._prep.col_grid[self._within]
+
+    @cached_property
+    def ranges(self) -> NDArray[np.float32]:
+        return np.linalg.norm(self.points - self._origin.astype(np.float32), axis=1)
 
 
 class _Prepared:
@@ -306,48 +330,59 @@ def _cast(all_boxes, refl, ground_refl, o, pattern, prep):
         t_lo = np.where(zlo < 0, zlo / rho_min, zlo / rho_max)
     b0 = np.maximum(np.searchsorted(prep.tan, t_lo, "left") - 1, 0)
     b1 = np.minimum(np.searchsorted(prep.tan, t_hi, "right") + 1, E)
-    live = (rho_min <= pattern.max_range) & (b1 > b0)
-    all_cols = np.arange(A)
-    ca, sa = prep.ca, prep.sa
-    for m in np.flatnonzero(live):
-        cols = all_cols if full[m] else np.arange(j0[m], j1[m] + 1) % A
-        u = ca[cols] * c[m] + sa[cols] * s[m]  # horizontal ray direction in the box frame
-        v = sa[cols] * c[m] - ca[cols] * s[m]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tx1, tx2 = (-hx[m] - ox[m]) / u, (hx[m] - ox[m]) / u
-            ty1, ty2 = (-hy[m] - oy[m]) / v, (hy[m] - oy[m]) / v
-        lx, ly = np.fmin(tx1, tx2), np.fmin(ty1, ty2)
-        lo = np.fmax(lx, ly)  # footprint interval in horizontal distance, per column
-        hi = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
-        keep = (lo <= hi) & (hi >= 0)
-        if not keep.any():
-            continue
-        cols, lo, hi = cols[keep], lo[keep], hi[keep]
-        hcos = np.where(lx[keep] >= ly[keep], np.abs(u[keep]), np.abs(v[keep]))  # entering a side face
-        tb = prep.tan[b0[m] : b1[m]]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g1, g2 = zlo[m] / tb, zhi[m] / tb
-        glo, ghi = np.fmin(g1, g2), np.fmax(g1, g2)  # height interval in horizontal distance, per beam
-        kb = np.flatnonzero((glo <= ghi) & (ghi >= 0))
-        if len(kb) == 0:
-            continue
-        e0, e1 = b0[m] + kb[0], b0[m] + kb[-1] + 1
-        glo, ghi = glo[kb[0] : kb[-1] + 1, None], ghi[kb[0] : kb[-1] + 1, None]
-        rows = slice(e0, e1)
-        entry = np.maximum(glo, lo[None, :])
-        exit_ = np.minimum(ghi, hi[None, :])
-        cur = rho[rows, cols]
-        better = (entry <= exit_) & (exit_ >= 0) & (entry < cur)
+    live = np.flatnonzero((rho_min <= pattern.max_range) & (b1 > b0))
+    if len(live) == 0:
+        return rho, ids, inten
+    # per beam (all boxes at once, (L, E)): the height interval in horizontal distance, zlo <= z0 + rho tan e
+    # <= zhi, restricted to the conservative elevation span [b0, b1); the kept beams of a box are contiguous
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g1, g2 = zlo[live, None] / prep.tan[None], zhi[live, None] / prep.tan[None]
+    glo, ghi = np.fmin(g1, g2), np.fmax(g1, g2)
+    beam = np.arange(E)
+    kb = (glo <= ghi) & (ghi >= 0) & (beam >= b0[live, None]) & (beam < b1[live, None])
+    any_b = kb.any(1)
+    first = np.argmax(kb, axis=1)
+    last = E - 1 - np.argmax(kb[:, ::-1], axis=1)
+    # per column (ragged over the boxes' azimuth spans, all boxes at once): the footprint interval
+    n_cols = np.where(full[live], A, j1[live] - j0[live] + 1)
+    start = np.where(full[live], 0, j0[live])
+    offs = np.concatenate([[0], np.cumsum(n_cols)])
+    k_of = np.repeat(np.arange(len(live)), n_cols)
+    cols = (np.arange(offs[-1]) - np.repeat(offs[:-1] - start, n_cols)) % A
+    m_of = live[k_of]
+    cm, sm = c[m_of], s[m_of]
+    u = prep.ca[cols] * cm + prep.sa[cols] * sm  # horizontal ray direction in the box frame
+    v = prep.sa[cols] * cm - prep.ca[cols] * sm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx1, tx2 = (-hx[m_of] - ox[m_of]) / u, (hx[m_of] - ox[m_of]) / u
+        ty1, ty2 = (-hy[m_of] - oy[m_of]) / v, (hy[m_of] - oy[m_of]) / v
+    lx, ly = np.fmin(tx1, tx2), np.fmin(ty1, ty2)
+    lo = np.fmax(lx, ly)
+    hi = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
+    keep = (lo <= hi) & (hi >= 0) & any_b[k_of]
+    # |cos incidence| x reflectivity on the side face entered (x or y slab), per column
+    hcos = np.where(lx >= ly, np.abs(u), np.abs(v)) * refl[m_of]
+    cols, lo, hi, hcos, k_of = cols[keep], lo[keep], hi[keep], hcos[keep], k_of[keep]
+    offs = np.searchsorted(k_of, np.arange(len(live) + 1))
+    top = prep.abs_sin[None, :] * refl[live, None]  # (L, E) the same on the top or bottom face
+    for k in np.flatnonzero(offs[1:] > offs[:-1]):
+        a, b = offs[k], offs[k + 1]
+        ck, lk, hk = cols[a:b], lo[a:b], hi[a:b]
+        rows = slice(first[k], last[k] + 1)
+        gl, gh = glo[k, rows, None], ghi[k, rows, None]
+        entry = np.maximum(gl, lk)
+        cur = rho[rows, ck]
+        better = (entry <= np.minimum(gh, hk)) & (entry < cur)
         if not better.any():
             continue
-        rho[rows, cols] = np.where(better, np.maximum(entry, 0.0), cur)
-        sub = ids[rows, cols]
-        sub[better] = m
-        ids[rows, cols] = sub
-        cos_inc = np.where(glo > lo[None, :], prep.abs_sin[rows, None], prep.cos[rows, None] * hcos[None, :])
-        sub = inten[rows, cols]
-        sub[better] = (refl[m] * cos_inc)[better]
-        inten[rows, cols] = sub
+        rho[rows, ck] = np.where(better, np.maximum(entry, 0.0), cur)
+        sub = ids[rows, ck]
+        sub[better] = live[k]
+        ids[rows, ck] = sub
+        cos_inc = np.where(gl > lk, top[k, rows, None], prep.cos[rows, None] * hcos[a:b])
+        sub = inten[rows, ck]
+        sub[better] = cos_inc[better]
+        inten[rows, ck] = sub
     return rho, ids, inten
 
 
@@ -384,41 +419,32 @@ def _reference_cast(all_boxes, refl, ground_refl, o, pattern, prep):
 
 
 def _finish(rho, ids, inten, n_boxes, o, pattern, prep, rng, noise_std, drop_prob) -> LidarScan:
-    """Turn the nearest hits into points: range limit, drop, noise; compresses precomputed grids (fast)."""
+    """Turn the nearest hits into points: range limit, drop, noise; compresses precomputed grids (few fresh
+    arrays: allocating memory is a large share of the time here)."""
     within = rho <= prep.rho_limit
     gen = np.random.default_rng(rng) if (noise_std > 0 or drop_prob > 0) else None
     if drop_prob > 0:
         within &= gen.random(rho.shape, dtype=np.float32) >= np.float32(drop_prob)
     r = rho[within].astype(np.float32)  # horizontal distance
     hit = ids[within]
-    cos_e = prep.cos_grid[within]
+    points = np.empty((len(r), 3), dtype=np.float32)
     if noise_std > 0:  # Gaussian noise along the ray; in horizontal distance it is scaled by cos(elevation)
+        cos_e = prep.cos_grid[within]
         noise = gen.standard_normal(len(r), dtype=np.float32)
         noise *= np.float32(noise_std)
-        noise *= cos_e
-        r += noise
-        del noise
+        np.multiply(noise, cos_e, out=cos_e)
+        r += cos_e
+        del noise, cos_e
         np.maximum(r, 0.0, out=r)
-    points = np.empty((len(r), 3), dtype=np.float32)
     np.multiply(r, prep.ca_grid[within], out=points[:, 0])
     np.multiply(r, prep.sa_grid[within], out=points[:, 1])
     np.multiply(r, prep.tan_grid[within], out=points[:, 2])
     for axis in range(3):
         if o[axis] != 0:
             points[:, axis] += np.float32(o[axis])
-    r /= cos_e  # now the range along the ray
-    on_occ = hit >= n_boxes
-    surface = (hit >= 0).astype(np.int8)
-    surface += on_occ
+    box_index = hit if len(hit) == 0 or hit.max() < n_boxes else np.where(hit >= n_boxes, -1, hit)
     return LidarScan(
-        points=points,
-        box_index=np.where(on_occ, -1, hit),
-        surface=surface,
-        intensity=np.clip(inten[within], 0.0, 1.0),
-        ring=prep.ring_grid[within],
-        column=prep.col_grid[within],
-        ranges=r,
-        occluder_index=np.where(on_occ, hit - n_boxes, -1),
+        points, box_index, inten[within], origin=o, hit=hit, n_boxes=n_boxes, within=within, prep=prep
     )
 
 
