@@ -28,6 +28,8 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from .boxes import (
+    EDGE_FACES,
+    EDGES,
     FACES,
     box_corners,
     check_origin_outside,
@@ -39,6 +41,20 @@ from .boxes import (
 from .spherical import box_chart_polygons, chart_area, cone_polygons
 
 Ordering = Literal["depth", "center"]
+
+
+def _face_edge_neighbours() -> NDArray[np.intp]:
+    """For each face and each of its 4 edges (corner k to k+1), the face on the other side of that edge."""
+    out = np.zeros((6, 4), dtype=np.intp)
+    for f in range(6):
+        for k in range(4):
+            a, b = FACES[f][k], FACES[f][(k + 1) % 4]
+            e = np.flatnonzero(((EDGES[:, 0] == a) & (EDGES[:, 1] == b)) | ((EDGES[:, 0] == b) & (EDGES[:, 1] == a)))[0]
+            out[f, k] = EDGE_FACES[e][EDGE_FACES[e] != f][0]
+    return out
+
+
+_FACE_EDGE_NEIGHBOUR = _face_edge_neighbours()
 Method = Literal["exact", "raster"]
 
 # nuScenes visibility levels: upper bounds of the bins 1..4
@@ -185,6 +201,10 @@ def _interpenetration_pieces(
                 edge_n = np.cross(quad, np.roll(quad, -1, axis=0))  # edges' planes through the origin
                 centre = quad.mean(axis=0)
                 edge_n *= np.sign(edge_n @ centre)[:, None]
+                if box == 0:
+                    # beyond the target's own silhouette there is nothing to hide: leave those sides open, so
+                    # that no piece runs exactly along the target's outline (overlays are fragile there)
+                    edge_n = edge_n[front[0][_FACE_EDGE_NEIGHBOUR[f]]]
                 rows.append(edge_n)
             ni, nj = normals[0, fi], normals[1, fj]
             h_i, h_j = ni @ corners[0, FACES[fi][0]], nj @ corners[1, FACES[fj][0]]
