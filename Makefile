@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean-venv
+.PHONY: demo test test-slow lint bench bench-env bench-lidar clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) scripts/bench_visibility.py
+
+bench-env: $(STAMP)
+	nice -n 10 $(PY) scripts/bench_env.py
+
+bench-lidar: $(STAMP)
+	$(PY) scripts/bench_lidar.py
 
 clean-venv:
 	rm -rf $(VENV)
