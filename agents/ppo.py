@@ -64,13 +64,21 @@ def env_config(env_id: str, visibility: str, perception: str, extra: dict | None
     return cfg
 
 
+#: highway-env's merge never truncates (it ends past x = 370 m): an ego that stops would drive forever. Every env
+#: made here is cut after this many policy steps if the env has no time limit of its own.
+MERGE_MAX_STEPS = 60
+
+
 def make_env(env_id: str, config: dict):
-    """One simvis env (``import envs`` registers the ids)."""
+    """One simvis env (``import envs`` registers the ids); merge gets a ``TimeLimit`` of ``MERGE_MAX_STEPS``."""
     import gymnasium as gym
 
     import envs  # noqa: F401
 
-    return gym.make(env_id, config=config)
+    env = gym.make(env_id, config=config)
+    if "merge" in env_id:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=MERGE_MAX_STEPS)
+    return env
 
 
 def _env_fn(env_id: str, config: dict):
@@ -235,7 +243,7 @@ def train(
     cfg_path = run_dir / "config.json"
     if resume and cfg_path.exists():
         old = json.loads(cfg_path.read_text())
-        for key in ("env_id", "env_config", "visibility", "perception", "seed", "ppo"):
+        for key in ("env_id", "visibility", "perception", "seed", "env_config", "ppo"):
             if old.get(key) != json.loads(json.dumps(config[key])):
                 raise ValueError(
                     f"--resume: {key} differs from the run's config.json ({old.get(key)!r} != {config[key]!r})"

@@ -118,6 +118,13 @@ def make_jobs(arms: list[Arm], n_episodes: int, chunk: int, seed_base: int = EVA
     return jobs
 
 
+def make_env_for(scenario: str, visibility: str, perception: str):
+    """The evaluation env of an arm (the same config its PPO runs were trained with)."""
+    from .ppo import make_env
+
+    return make_env(scenario, env_config(scenario, visibility, perception))
+
+
 def _policy(arm: Arm, run: str | None, env):
     if arm.planner == "ppo":
         from .ppo import PPOPolicy
@@ -139,12 +146,11 @@ def run_job(job: dict) -> list[dict]:
     import torch
 
     from .metrics import episode_metrics
-    from .ppo import make_env
     from .rollout import record_episode
 
     torch.set_num_threads(1)
     arm = Arm(**{**job["arm"], "ppo_runs": tuple(job["arm"]["ppo_runs"])})
-    env = make_env(arm.scenario, env_config(arm.scenario, arm.visibility, arm.perception))
+    env = make_env_for(arm.scenario, arm.visibility, arm.perception)
     policy = _policy(arm, job["run"], env)
     rows = []
     try:

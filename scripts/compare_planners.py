@@ -29,9 +29,9 @@ from agents import study  # noqa: E402
 from agents.ppo import EVAL_SEED_BASE, train  # noqa: E402
 
 QUICK = {
-    "episodes": 6,
+    "episodes": 4,
     "scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
-    "ppo_scenarios": "simvis/highway-fast-v0",
+    "ppo_scenarios": "simvis/intersection-v0",
     "ppo_seeds": 1,
     "ppo_steps": 512,
     "ppo_specs": "off:occluded,on:occluded",
@@ -44,7 +44,7 @@ FULL = {
     "ppo_steps": 100_000,
     "ppo_specs": "",
 }
-DEFAULT = {**QUICK, "episodes": 50, "ppo_seeds": 2, "ppo_steps": 10_000, "ppo_specs": ""}
+DEFAULT = {**QUICK, "episodes": 50, "ppo_seeds": 2, "ppo_steps": 8_000, "ppo_specs": ""}
 
 
 def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int) -> Path:

@@ -1,0 +1,114 @@
+"""Rule-based planners: they plan from what the observation lists, and drive every simvis id."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from highway_env.vehicle.kinematics import Vehicle
+
+import envs  # noqa: F401
+from agents.observation import decode, kinematics_settings
+from agents.ppo import env_config
+from agents.rule_based import (
+    IDMMobilPlanner,
+    IDMParams,
+    VisibilityAwarePlanner,
+    idm_acceleration,
+    make_planner,
+    shadowed,
+)
+
+
+def hidden_stopped_car(perception: str):
+    """Ego alone on a one-lane road (no lane change to escape to) at 25 m/s; a stopped car 70 m ahead; a wall (static occluder) 45 m ahead between.
+
+    After one IDLE step (the ego drives ~25 m) the car is ~45 m ahead, behind the wall from the sensor.
+    """
+    env = gym.make("simvis/highway-fast-v0", config={**env_config("simvis/highway-fast-v0", "on", perception),
+                                                     "vehicles_count": 1, "vehicle_mix": None, "lanes_count": 1})
+    obs, _ = env.reset(seed=3)
+    u = env.unwrapped
+    ego = u.vehicle
+    u.road.vehicles[:] = [ego]
+    x0, y0 = ego.position
+    car = Vehicle(u.road, [x0 + 70.0, y0], heading=0.0, speed=0.0)
+    u.road.vehicles.append(car)
+    u.simvis_occluders_world = np.array([[x0 + 45.0, y0, 2.5, 1.0, 6.0, 5.0, 0.0]])
+    obs, _, _, _, info = env.step(u.action_type.actions_indexes["IDLE"])
+    return env, obs, info, car
+
+
+@pytest.mark.parametrize("perception", ["oracle", "occluded"])
+def test_idm_reacts_only_to_what_it_sees(perception):
+    env, obs, info, car = hidden_stopped_car(perception)
+    u = env.unwrapped
+    row = np.flatnonzero(info["vehicles"]["id"] == car.simvis_id)
+    assert row.size == 1
+    assert info["vehicles"]["visibility"][row[0]] == 0.0  # truly behind the wall
+    planner = IDMMobilPlanner(env)
+    action = planner.act(obs)
+    per = decode(obs, kinematics_settings(u), u.vehicle.position, u.vehicle.velocity)
+    slower = u.action_type.actions_indexes["SLOWER"]
+    if perception == "oracle":
+        assert len(per) == 1 and np.allclose(per.xy[0], car.position, atol=0.1)
+        assert action == slower  # a stopped car 45 m ahead at 25 m/s: brake
+    else:
+        assert bool(info["vehicles"]["hidden"][row[0]])
+        assert len(per) == 0
+        assert action != slower  # it does not know the car is there
+
+
+def test_idm_acceleration_formula():
+    p = IDMParams()
+    # Free road at the desired speed: zero; below it: a_max (1 - (v/v0)^4).
+    assert idm_acceleration(30.0, 30.0, np.inf, None, p) == pytest.approx(0.0)
+    assert idm_acceleration(15.0, 30.0, np.inf, None, p) == pytest.approx(3.0 * (1 - 0.5**4))
+    # Same speed as the leader at the desired gap s* = s0 + v T: the interaction term is exactly -a_max.
+    v = 20.0
+    gap = p.s0 + v * p.time_gap
+    assert idm_acceleration(v, 30.0, gap, v, p) == pytest.approx(3.0 * (1 - (20 / 30) ** 4) - 3.0)
+
+
+def test_shadow_geometry():
+    # A 2 x 2 m box centred 10 m ahead: it shadows points straight behind it, not beside or in front of it.
+    corners = np.array([[[9.0, -1.0], [11.0, -1.0], [11.0, 1.0], [9.0, 1.0]]])
+    pts = np.array([[20.0, 0.0], [20.0, 1.9], [20.0, 2.1], [5.0, 0.0], [20.0, -5.0], [-20.0, 0.0]])
+    # Shadow edges are the rays through (9, +-1): y = +-x/9 -> at x = 20, |y| <= 2.22.
+    np.testing.assert_array_equal(shadowed(pts, np.zeros(2), corners), [True, True, True, False, False, False])
+
+
+def test_visibility_rule_gap_grows_with_low_visibility():
+    env = gym.make("simvis/merge-v0", config=env_config("simvis/merge-v0", "on", "occluded"))
+    env.reset(seed=0)
+    vp = VisibilityAwarePlanner(env)
+    from agents.observation import Perceived
+
+    per = Perceived(np.array([[30.0, 0.0]]), np.array([[20.0, 0.0]]), np.zeros(1), np.array([5.0]),
+                    np.array([2.0]), np.array([0.3]), True)
+    gap, vl, tg, s0 = vp._leader_terms(per, 0, 25.0)
+    assert tg == pytest.approx(1.5 * (1 + 0.7)) and s0 == pytest.approx(5.0 + 5.0 * 0.7)
+    assert gap == pytest.approx(25.0 - 2.0)  # V4: phantom margin behind a barely visible leader
+    per.visibility[:] = 1.0
+    assert vp._leader_terms(per, 0, 25.0) == IDMMobilPlanner(env)._leader_terms(per, 0, 25.0)
+
+
+@pytest.mark.parametrize("env_id", ["simvis/highway-v0", "simvis/highway-fast-v0", "simvis/merge-v0",
+                                    "simvis/intersection-v0"])
+@pytest.mark.parametrize("name", ["idm-mobil", "visibility-rule"])
+def test_planners_drive_every_id(env_id, name):
+    env = gym.make(env_id, config=env_config(env_id, "on", "occluded"))
+    obs, _ = env.reset(seed=1)
+    planner = make_planner(name, env)
+    allowed = set(env.unwrapped.action_type.actions_indexes.values())
+    if "intersection" in env_id:
+        assert set(env.unwrapped.action_type.actions_indexes) == {"SLOWER", "IDLE", "FASTER"}
+    for _ in range(2):
+        a = planner.act(obs)
+        assert a in allowed and env.action_space.contains(a)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+
+
+def test_unknown_planner():
+    with pytest.raises(ValueError, match="unknown planner 'nope'"):
+        make_planner("nope", None)
