@@ -15,6 +15,7 @@ Writes per variant ``<out>/<variant>/checkpoint.pt`` (full training state, every
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -34,23 +35,24 @@ from simvis.io import write_atomic, write_json_atomic  # noqa: E402
 VARIANTS = {"with": True, "without": False}
 
 
-def load_frames(args: argparse.Namespace, split: str, seed_offset: int = 0) -> list[dict]:
-    """Frames of a split: the lidar dataset's shards, or ``--synthetic`` simulated scenes."""
+def load_frames(args: argparse.Namespace, split: str, seed_offset: int = 0):
+    """Frames of a split (an iterator): the lidar dataset's shards, or ``--synthetic`` simulated scenes."""
     if args.synthetic:
         from simvis.detect.synthetic import synthetic_frame
 
         rng = np.random.default_rng(args.seed + 1000 * (1 + seed_offset))
         n = args.synthetic if split == "train" else max(1, args.synthetic // 4)
-        return [
-            synthetic_frame(rng, int(rng.integers(5, 41)), scanner="lidar", extent=80.0)
-            for _ in tqdm(range(n), desc=f"simulating {split} frames", leave=False)
-        ]
+        for _ in tqdm(range(n), desc=f"simulating {split} frames", leave=False):
+            yield synthetic_frame(rng, int(rng.integers(5, 41)), scanner="lidar", extent=80.0)
+        return
     from simvis.dataset import load_shards
 
     root = Path(args.data) / split
     if not root.is_dir():
         raise SystemExit(f"no dataset at {root}: run scripts/make_lidar_dataset.py first, or pass --synthetic N")
-    return list(tqdm(load_shards(root), desc=f"loading {root}", leave=False))
+    for i, frame in enumerate(tqdm(load_shards(root), desc=f"loading {root}", leave=False)):
+        if i % args.frame_stride == 0:
+            yield frame
 
 
 def visibility_means(frames, config: DetectorConfig) -> dict[str, float]:
@@ -128,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default="data/lidar", help="dataset root with train/ and val/ shards")
     ap.add_argument("--synthetic", type=int, default=0, help="train on N simulated frames instead of --data")
+    ap.add_argument("--frame-stride", type=int, default=1, help="keep every k-th dataset frame")
     ap.add_argument("--variants", default="with,without", help="comma list of: with, without (the vis head)")
     ap.add_argument("--iters", type=int, default=2500, help="optimisation steps (the schedule), per variant")
     ap.add_argument("--batch-size", type=int, default=4)
@@ -138,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume", action="store_true", help="continue from <out>/<variant>/checkpoint.pt")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: cores)")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop a variant after this many minutes")
+    ap.add_argument("--config", default="", help="JSON object of DetectorConfig fields to change, or a .json file")
     ap.add_argument("--export", default="", help="copy the final with-head model here (e.g. models/detector.pt)")
     args = ap.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -146,6 +150,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--variants: {bad or variants} not among {list(VARIANTS)}")
     torch.set_num_threads(max(1, args.threads))
     base = DetectorConfig()
+    if args.config:
+        text = Path(args.config).read_text() if args.config.endswith(".json") else args.config
+        try:
+            changes = json.loads(text)
+        except json.JSONDecodeError as exc:
+            ap.error(f"--config: not valid JSON ({exc})")
+        if not isinstance(changes, dict):
+            ap.error("--config: expected a JSON object of DetectorConfig fields")
+        base = DetectorConfig.from_dict({**base.to_dict(), **changes})
     t0 = time.perf_counter()
     frames = prepare_frames(load_frames(args, "train"), base)
     print(f"{len(frames)} training frames ({time.perf_counter() - t0:.1f} s to load), grid {base.grid_size}, "

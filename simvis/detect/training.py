@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +24,7 @@ class TrainFrame:
     gt: dict[str, NDArray]
 
 
-def prepare_frames(frames: Sequence[Mapping[str, NDArray]], config: DetectorConfig,
+def prepare_frames(frames: Iterable[Mapping[str, NDArray]], config: DetectorConfig,
                    min_points: int = 1) -> list[TrainFrame]:
     """Crop the points to the grid and extract the ground truth of each dataset frame."""
     return [TrainFrame(crop_points(f["points"], config), ground_truth(f, config, min_points)) for f in frames]

@@ -1,0 +1,48 @@
+"""The training and evaluation scripts end to end on a few simulated frames with a tiny network."""
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+
+from simvis.detect import Detector
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "point_range": [-25.6, -12.8, -1.0, 25.6, 12.8, 4.0], "vfe_channels": 8, "backbone_layers": [1, 1, 1],
+    "backbone_channels": [8, 16, 16], "upsample_channels": [8, 8, 8], "head_channels": 16, "head_hidden": 8,
+}
+
+
+def _run(script, args, monkeypatch):
+    monkeypatch.setattr(sys, "argv", [script, *args])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_path(str(ROOT / "scripts" / script), run_name="__main__")
+    assert e.value.code == 0
+
+
+def test_train_resume_evaluate(tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    common = ["--synthetic", "4", "--batch-size", "2", "--out", str(runs), "--config", json.dumps(TINY),
+              "--threads", "1", "--ckpt-every", "1"]
+    _run("train_detector.py", [*common, "--iters", "3", "--max-minutes", "1e-9"], monkeypatch)
+    for v in ("with", "without"):
+        det = Detector.load(runs / v / "detector.pt")
+        assert det.meta["truncated"] and det.meta["steps"] == 1 and det.config.vis_head == (v == "with")
+    _run("train_detector.py", [*common, "--iters", "3", "--resume", "--export", str(tmp_path / "m.pt")],
+         monkeypatch)
+    det = Detector.load(tmp_path / "m.pt")
+    assert det.meta["steps"] == 3 and not det.meta["truncated"] and det.config.vis_head
+    assert 0 <= det.meta["train_visibility_mean"]["all"] <= 1
+    out = tmp_path / "results"
+    _run("evaluate_detector.py", ["--runs", str(runs), "--synthetic", "2", "--out", str(out), "--threads", "1",
+                                  "--scaling-sizes", "3,6", "--scaling-repeats", "1"], monkeypatch)
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["models"]) == {"with", "without"}
+    assert set(m["models"]["with"]["ap"]["3d"]) == {"car", "truck", "motorcycle"}
+    assert len(m["scaling"]["n_boxes"]) == 2 and all(t > 0 for t in m["scaling"]["algorithm_ms"])
+    text = (out / "summary.md").read_text()
+    assert "Table 1" in text and "Table 2" in text
+    assert (out / "visibility_time.png").stat().st_size > 1000
