@@ -31,7 +31,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 VAL_SEED_START = 100_000
-#: Action probabilities of the ego's random policy: LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER.
+META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+#: Action probabilities of the ego's random policy, in ``META_ACTIONS`` order.
 POLICY = (0.1, 0.7, 0.1, 0.05, 0.05)
 
 
@@ -67,9 +68,13 @@ def episode_config(env_id: str, density: float, seed: int, args) -> dict:
         "visibility_feature": False,
         "perception_range": 1.0,
         "sensor_height": args.sensor_height,
-        # SLOWER must be able to brake below highway-env's default minimum of 20 m/s behind slow trucks
-        "action": {"type": "DiscreteMetaAction", "target_speeds": [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]},
     }
+    if "intersection" not in env_id:  # (the intersection keeps its own longitudinal-only actions)
+        # SLOWER must be able to brake below highway-env's default minimum of 20 m/s behind slow trucks
+        cfg["action"] = {
+            "type": "DiscreteMetaAction",
+            "target_speeds": [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0],
+        }
     if "highway" in env_id:
         cfg.update(
             vehicles_density=float(density),
@@ -98,6 +103,7 @@ def make_episode(job: tuple) -> dict:
     env = gym.make(env_id, config=cfg)
     policy_rng = np.random.default_rng([seed, 1])
     env.reset(seed=int(seed))
+    index = dict(env.unwrapped.action_type.actions_indexes)
     frames, steps = [], []
     step = 0
     while True:
@@ -130,6 +136,7 @@ def make_episode(job: tuple) -> dict:
             if len(frames) >= args.frames:
                 break
         action = cautious_action(envs.scene_boxes(env).boxes, float(env.unwrapped.vehicle.speed), policy_rng)
+        action = index.get(META_ACTIONS[action], index["IDLE"])  # e.g. no lane changes in the intersection
         _, _, terminated, truncated, _ = env.step(action)
         step += 1
         if terminated or truncated:
@@ -201,6 +208,7 @@ def main(argv: list[str] | None = None) -> dict:
     import gymnasium as gym
 
     import envs  # validates --envs early; the forked workers inherit the import
+    import envs.core  # noqa: F401  (imported once here, so every worker runs the same envs code)
 
     for env_id in args.envs:
         if env_id not in gym.registry:

@@ -318,3 +318,34 @@ def test_small_pattern_directions_are_unit_and_ordered():
     assert d.shape == (24, 720, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0)
     np.testing.assert_allclose(np.degrees(np.arcsin(d[:, 0, 2])), np.linspace(-20, 4, 24), atol=1e-9)
+
+
+def test_built_in_patterns_match_their_datasheets():
+    from simvis.lidar import HDL64E_2083, PATTERNS
+
+    assert HDL64E.num_beams == 64 and HDL64E.azimuth_steps == 1800 and HDL64E.max_range == 120.0
+    assert max(HDL64E.elevations_deg) == 2.0 and min(HDL64E.elevations_deg) == -24.9
+    spacing = -np.diff(HDL64E.elevations_deg)
+    assert np.allclose(spacing[:31], 1 / 3, atol=1e-3) and np.allclose(spacing[32:], 0.518, atol=1e-3)
+    assert HDL64E_2083.azimuth_steps == 2083 and abs(360 / 2083 - 0.173) < 1e-3
+    assert (
+        VLP16.num_beams == 16 and np.allclose(np.diff(VLP16.elevations_deg), 2.0) and VLP16.max_range == 100.0
+    )
+    assert set(PATTERNS) == {"hdl64e", "hdl64e-2083", "vlp16"}
+
+
+def test_scan_repr_and_lazy_fields_are_consistent():
+    boxes = np.array([[12.0, 2.0, 0.8, 4.5, 2.0, 1.6, 0.2]])
+    occ = np.array([[-10.0, 0.0, 2.0, 1.0, 8.0, 4.0, 0.0]])
+    s = scan(boxes, ORIGIN, occluders=occ, **EXACT)
+    assert "points" in repr(s)
+    assert ((s.surface == SURFACE_BOX) == (s.box_index >= 0)).all()
+    assert ((s.surface == SURFACE_OCCLUDER) == (s.occluder_index >= 0)).all()
+    assert (s.surface == SURFACE_GROUND).sum() > 0
+    # each point lies along its ray: the azimuth of its column, the elevation of its ring
+    az = np.arctan2(s.points[:, 1], s.points[:, 0])
+    d_az = (az - HDL64E.azimuths[s.column] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(d_az).max() < 1e-5
+    rel = s.points - np.array(ORIGIN, dtype=np.float32)
+    el = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
+    np.testing.assert_allclose(el, HDL64E.elevations[s.ring], atol=1e-5)
