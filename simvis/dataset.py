@@ -195,8 +195,29 @@ def write_shard(
     return write_atomic(path, write, mode="wb")
 
 
-def load_shard(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The frames of one shard, as dicts (see the module docstring)."""
+def _check_range(point_range) -> NDArray[np.float32] | None:
+    if point_range is None:
+        return None
+    try:
+        r = np.asarray(point_range, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"point_range: not numbers ({exc})") from None
+    if r.shape != (6,) or not np.isfinite(r).all() or not (r[:3] < r[3:]).all():
+        raise ValueError(
+            f"point_range: expected (x_min, y_min, z_min, x_max, y_max, z_max) with min < max, got {point_range!r}"
+        )
+    return r.astype(np.float32)
+
+
+def load_shard(
+    path: str | os.PathLike, *, point_range: Sequence[float] | None = None
+) -> list[dict[str, Any]]:
+    """The frames of one shard, as dicts (see the module docstring).
+
+    ``point_range`` = (x_min, y_min, z_min, x_max, y_max, z_max) keeps only the points inside it (less memory);
+    ``num_points`` still counts every point of the scan on each box.
+    """
+    crop = _check_range(point_range)
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
@@ -219,16 +240,21 @@ def load_shard(path: str | os.PathLike) -> list[dict[str, Any]]:
         p0, p1, b0, b1 = po[f], po[f + 1], bo[f], bo[f + 1]
         pb = d["point_box"][p0:p1].astype(np.int64)
         n = int(b1 - b0)
+        num_points = np.bincount(pb[pb >= 0], minlength=n).astype(np.int64)
+        pts, inten = points[p0:p1], intensity[p0:p1]
+        if crop is not None:
+            inside = ((pts >= crop[:3]) & (pts < crop[3:])).all(1)
+            pts, inten, pb = pts[inside], inten[inside], pb[inside]
         frames.append(
             {
-                "points": points[p0:p1],
-                "intensity": intensity[p0:p1],
+                "points": pts,
+                "intensity": inten,
                 "point_box": pb,
                 "boxes": d["boxes"][b0:b1],
                 "labels": d["labels"][b0:b1].astype(np.int64),
                 "visibility": d["visibility"][b0:b1],
                 "ids": d["ids"][b0:b1],
-                "num_points": np.bincount(pb[pb >= 0], minlength=n).astype(np.int64),
+                "num_points": num_points,
                 "occluders": d["occluders"][oo[f] : oo[f + 1]],
                 "sensor_height": float(d["sensor_height"][f]),
                 "env": meta.get("env"),
@@ -257,15 +283,18 @@ def load_shards(
     *,
     shuffle: bool = False,
     rng: np.random.Generator | int | None = None,
+    point_range: Sequence[float] | None = None,
 ) -> Iterator[dict[str, Any]]:
     """Iterate over the frames of a directory of shards (or a list of shard paths), one shard in memory at a
-    time. ``shuffle`` shuffles the shard order and the frames within each shard with ``rng``."""
+    time. ``shuffle`` shuffles the shard order and the frames within each shard with ``rng``;
+    ``point_range`` crops the points as in :func:`load_shard`."""
+    _check_range(point_range)
     paths = shard_paths(source)
     gen = np.random.default_rng(rng) if shuffle else None
     if gen is not None:
         paths = [paths[i] for i in gen.permutation(len(paths))]
     for p in paths:
-        frames = load_shard(p)
+        frames = load_shard(p, point_range=point_range)
         order = gen.permutation(len(frames)) if gen is not None else range(len(frames))
         for i in order:
             yield frames[i]

@@ -230,3 +230,24 @@ def test_make_lidar_dataset_script_small_run_and_resume(tmp_path):
     for fa, fb in zip(a, b):
         np.testing.assert_array_equal(fa["points"], fb["points"])
         np.testing.assert_array_equal(fa["boxes"], fb["boxes"])
+
+
+def test_load_with_point_range_crops_points_only(tmp_path):
+    frames = _frames(2)
+    path = write_shard(tmp_path / "a.npz", frames)
+    full = load_shard(path)
+    crop = (-10.0, -5.0, -1.0, 30.0, 5.0, 3.0)
+    cut = load_shard(path, point_range=crop)
+    for a, b in zip(full, cut):
+        inside = ((a["points"] >= np.float32(crop[:3])) & (a["points"] < np.float32(crop[3:]))).all(1)
+        assert 0 < inside.sum() < len(a["points"])
+        np.testing.assert_array_equal(b["points"], a["points"][inside])
+        np.testing.assert_array_equal(b["point_box"], a["point_box"][inside])
+        np.testing.assert_array_equal(b["intensity"], a["intensity"][inside])
+        np.testing.assert_array_equal(b["num_points"], a["num_points"])  # counts the whole scan
+        np.testing.assert_array_equal(b["boxes"], a["boxes"])
+    assert len(list(load_shards(tmp_path, point_range=crop))) == 2
+    with pytest.raises(ValueError, match="point_range"):
+        load_shard(path, point_range=(0, 0, 0, -1, 1, 1))
+    with pytest.raises(ValueError, match="point_range"):
+        list(load_shards(tmp_path, point_range=(0, 1)))
