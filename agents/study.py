@@ -333,6 +333,38 @@ def write_csv(rows: list[dict], path: Path) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+_STR_COLUMNS = {"scenario", "arm", "planner", "visibility", "perception", "run"}
+
+
+def _parse_cell(key: str, value: str):
+    if key in _STR_COLUMNS:
+        return value
+    if value == "":
+        return None
+    if value in ("True", "False"):
+        return value == "True"
+    try:
+        return int(value)
+    except ValueError:
+        pass
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(f"episodes.csv: column {key!r} has the non-numeric value {value!r}") from None
+
+
+def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
+    """Rows of an ``episodes.csv`` written by :func:`write_csv`, and the arms they belong to."""
+    with open(path, newline="") as f:
+        rows = [{k: _parse_cell(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+    runs: dict[tuple, dict[int, str]] = defaultdict(dict)
+    for r in rows:
+        runs[(r["scenario"], r["planner"], r["visibility"], r["perception"])][r["train_index"]] = r["run"]
+    arms = [Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v))
+            for (sc, pl, vis, per), rr in runs.items()]
+    return rows, arms
+
+
 def _json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)

@@ -2,21 +2,33 @@
 
 Part 1 (core): the visibility of a sample highway scene with a truck, as a table and as the paper's Figure 2
 (panorama of the unit sphere beside a bird's-eye view) in ``results/demo/scene.png``.
+
+Part 2 (the study, quick size): does knowing what is occluded make a planner safer? Rule-based planners (and a
+tiny PPO, for the pipeline only) on highway-fast, merge and intersection, every arm on the same evaluation seeds;
+table with intervals and paired tests, plots and episodes.csv in ``results/demo/`` (a few minutes on 2 cores;
+``scripts/compare_planners.py --full`` is the real study, see docs/study.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-import simvis
-from simvis.plot import CLASS_NAMES, plot_scene, sample_highway_scene
-from simvis.scenes import DEFAULT_SENSOR
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import simvis  # noqa: E402
 
 
 def scene_demo(out: Path) -> None:
+    from simvis.plot import CLASS_NAMES, plot_scene, sample_highway_scene
+    from simvis.scenes import DEFAULT_SENSOR
+
     boxes, classes = sample_highway_scene()
     depth = simvis.visibility(boxes, DEFAULT_SENSOR)
     centre = simvis.visibility(boxes, DEFAULT_SENSOR, ordering="center")
@@ -32,13 +44,26 @@ def scene_demo(out: Path) -> None:
     print(f"wrote {path}")
 
 
+def study_demo(out: Path, extra: list[str]) -> None:
+    spec = importlib.util.spec_from_file_location("compare_planners", ROOT / "scripts" / "compare_planners.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--quick", "--out", str(out), "--ppo-dir", str(ROOT / "runs" / "ppo-quick"), *extra])
+
+
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("results/demo"))
-    args = ap.parse_args(argv)
+    ap.add_argument("--skip-study", action="store_true", help="only part 1")
+    args, extra = ap.parse_known_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    scene_demo(args.out)
     np.set_printoptions(precision=3)
+    t0 = time.perf_counter()
+    scene_demo(args.out)
+    if not args.skip_study:
+        print("\n== Part 2: planner study, quick size ==", flush=True)
+        study_demo(args.out, extra)
+    print(f"demo finished in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

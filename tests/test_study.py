@@ -72,3 +72,18 @@ def test_ray_backend_matches_serial():
     key = lambda r: r["eval_seed"]  # noqa: E731
     for a, b in zip(sorted(serial, key=key), sorted(remote, key=key)):
         assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
+
+
+def test_add_to_merges_earlier_arms(tmp_path):
+    script = load_script()
+    out = tmp_path / "s"
+    common = ["--episodes", "1", "--scenarios", "simvis/merge-v0", "--backend", "serial", "--workers", "1",
+              "--no-progress", "--perceptions", "occluded"]
+    script.main([*common, "--planners", "idm-mobil", "--out", str(out)])
+    script.main([*common, "--planners", "visibility-rule", "--out", str(out), "--add-to", str(out)])
+    rows, arms = study.read_episodes(out / "episodes.csv")
+    assert {a.name for a in arms} == {"idm-mobil|vis=off|occluded", "visibility-rule|vis=on|occluded",
+                                      "visibility-rule|vis=constant|occluded"}
+    assert isinstance(rows[0]["collided"], bool) and isinstance(rows[0]["eval_seed"], int)
+    summ = json.loads((out / "summary.json").read_text())
+    assert len(summ["arms"]) == 3 and any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"])
