@@ -7,7 +7,11 @@ exact (no noise, no drop) and with the pattern's noise and drop, and of ``scan_r
 every box); whether the two agree on every scene (same rays, same box indices, points within 0.1 mm). Prints
 a table and writes ``results/bench_lidar.json`` atomically.
 
-    nice -n 10 python scripts/bench_lidar.py [--scenes 20] [--sizes 10 50 100] [--brute-scenes 3]
+``--closed-loop`` adds the median ``env.step`` time of ``simvis/highway-fast-v0`` with ``perception="occluded"``
+beside ``perception="detector"`` (lidar scan + detector each step; ``--checkpoint``, or an untrained detector of
+the default config, which costs the same), stepped in lockstep on the same seeds.
+
+    nice -n 10 python scripts/bench_lidar.py [--scenes 20] [--sizes 10 50 100] [--brute-scenes 3] [--closed-loop]
 """
 
 from __future__ import annotations
@@ -58,6 +62,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--brute-scenes", type=int, default=3, help="scenes per size for the brute force")
     ap.add_argument("--repeat", type=int, default=5, help="timed calls per scene (median taken)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--closed-loop", action="store_true", help="also time env.step with perception='detector'"
+    )
+    ap.add_argument(
+        "--checkpoint", type=Path, default=None, help="detector for --closed-loop (default: untrained)"
+    )
+    ap.add_argument("--steps", type=int, default=30, help="env steps per perception mode for --closed-loop")
     ap.add_argument("--out", type=Path, default=Path("results/bench_lidar.json"))
     args = ap.parse_args(argv)
 
@@ -103,6 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
             rows.append(row)
             print(_format([row], header=len(rows) == 1), flush=True)
 
+    closed_loop = _closed_loop(args) if args.closed_loop else None
     result = {
         "benchmark": "lidar",
         "sensor": list(DEFAULT_SENSOR),
@@ -114,10 +126,63 @@ def main(argv: list[str] | None = None) -> dict:
             "numpy": np.__version__,
         },
         "rows": rows,
+        "closed_loop": closed_loop,
     }
     write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
     return result
+
+
+def _closed_loop(args) -> dict:
+    """Median env.step ms with perception 'occluded' and 'detector', stepped in lockstep (same seeds/actions)."""
+    import tempfile
+
+    import gymnasium as gym
+    import torch
+
+    import envs  # noqa: F401
+    import envs.detector_perception  # noqa: F401  (registers 'detector')
+    from simvis.detect import Detector
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = args.checkpoint
+        if ckpt is None:
+            ckpt = Path(tmp) / "untrained.pt"
+            Detector().save(ckpt)
+        modes = {
+            "occluded": {"perception": "occluded"},
+            "detector": {"perception": "detector", "perception_config": {"checkpoint": str(ckpt)}},
+        }
+        made = {k: gym.make("simvis/highway-fast-v0", config=v) for k, v in modes.items()}
+        times: dict[str, list[float]] = {k: [] for k in modes}
+        seed, step = 0, 0
+        for env in made.values():
+            env.reset(seed=seed)
+        while step < args.steps:
+            ends = []
+            for k, env in made.items():
+                t0 = time.perf_counter()
+                _, _, term, trunc, _ = env.step(1)
+                times[k].append(time.perf_counter() - t0)
+                ends.append(term or trunc)
+            step += 1
+            if any(ends):
+                seed += 1
+                for env in made.values():
+                    env.reset(seed=seed)
+        for env in made.values():
+            env.close()
+    out = {f"{k}_step_ms": 1e3 * float(np.median(v)) for k, v in times.items()}
+    out.update(
+        steps=args.steps, checkpoint=str(args.checkpoint) if args.checkpoint else "untrained default config"
+    )
+    out["detector_extra_ms"] = out["detector_step_ms"] - out["occluded_step_ms"]
+    print(
+        f"closed loop (simvis/highway-fast-v0, {args.steps} steps): occluded {out['occluded_step_ms']:.1f} ms/step, "
+        f"detector {out['detector_step_ms']:.1f} ms/step (+{out['detector_extra_ms']:.1f} ms)"
+    )
+    return out
 
 
 def _format(rows: list[dict], header: bool = True) -> str:
