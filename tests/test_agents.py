@@ -112,3 +112,32 @@ def test_planners_drive_every_id(env_id, name):
 def test_unknown_planner():
     with pytest.raises(ValueError, match="unknown planner 'nope'"):
         make_planner("nope", None)
+
+
+def test_visibility_rule_refuses_lane_change_into_shadow():
+    env = gym.make("simvis/highway-fast-v0", config={**env_config("simvis/highway-fast-v0", "on", "occluded"),
+                                                     "initial_lane_id": 1})
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    u.simvis_occluders_world = np.zeros((0, 7))
+    left = (ego.lane_index[0], ego.lane_index[1], ego.lane_index[2] - 1)
+    lane = u.road.network.get_lane(left)
+    x0 = ego.position[0]
+    from agents.observation import Perceived
+
+    def one(x, y, vis):
+        return Perceived(np.array([[x, y]]), np.array([[20.0, 0.0]]), np.zeros(1), np.array([12.0]),
+                         np.array([2.5]), np.array([vis]), True)
+
+    vp = VisibilityAwarePlanner(env)
+    empty = Perceived(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), True)
+    assert vp._lane_change_allowed(u, ego, empty, left)
+    # A truck in the ego's own lane 8 m ahead, offset half a lane left: it shadows the left lane ahead of it.
+    y_mid = 0.5 * (ego.position[1] + lane.position(0, 0)[1])
+    assert not vp._lane_change_allowed(u, ego, one(x0 + 14.0, y_mid, 1.0), left)
+    # A fully visible truck far ahead (beyond the checked stretch) casts no shadow on it.
+    assert vp._lane_change_allowed(u, ego, one(x0 + 150.0, ego.position[1], 1.0), left)
+    # A listed object with low visibility inside the stretch of the target lane blocks the change (rule V2a).
+    assert not vp._lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
+    assert IDMMobilPlanner(env)._lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
