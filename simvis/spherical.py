@@ -229,7 +229,9 @@ def box_chart_polygons(
     # but rarely reach the top face)
     centre = boxes[:, :3] - origin
     dist = np.sqrt(_dot(centre, centre))
-    half = np.arcsin(np.clip(0.5 * np.sqrt(_dot(boxes[:, 3:6], boxes[:, 3:6])) / dist, 0.0, 1.0))
+    radius = 0.5 * np.sqrt(_dot(boxes[:, 3:6], boxes[:, 3:6]))
+    # within the bounding sphere the cap says nothing: allow every face
+    half = np.where(dist > radius, np.arcsin(np.clip(radius / dist, 0.0, 1.0)), np.pi)
     ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (N, 6)
     cut &= ang <= half[:, None] + _FACE_CAP + 1e-9
     cf = direction_faces(corners)

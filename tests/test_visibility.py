@@ -299,3 +299,27 @@ def test_broad_phase_finds_exactly_the_overlapping_bounds():
         and bounds[p, 1] < bounds[q, 3] and bounds[q, 1] < bounds[p, 3]
     }
     assert got == want and len(got) == len(tp)
+
+
+@PROP
+@given(st.lists(box_st, min_size=1, max_size=6))
+def test_chart_polygons_tile_each_box_exactly(raw):
+    """The per-face polygons of a box add up to its solid angle (front faces, computed without charts), also
+    for boxes so near that the origin is inside their bounding sphere."""
+    from simvis.occlusion import visible_regions
+
+    b = _scene(raw)
+    r = visible_regions(b)
+    total = np.bincount(r.box, weights=r.area, minlength=len(b))
+    np.testing.assert_allclose(total, simvis.solid_angle(b), rtol=1e-9, atol=1e-12)
+
+
+def test_near_field_box_beside_an_overhead_box():
+    # found by the rotation property: a box whose bounding sphere holds the origin reaches faces its cap misses
+    from simvis.occlusion import visible_regions
+
+    b = np.array([[0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0], [1.375, -0.5, 0.0, 3.0, 2.0, 2.0, 0.5]])
+    r = visible_regions(b)
+    np.testing.assert_allclose(np.bincount(r.box, weights=r.area), simvis.solid_angle(b), rtol=1e-9)
+    mc, _ = monte_carlo_visibility(b, (0, 0, 0), hits_wanted=400_000, seed=5)
+    np.testing.assert_allclose(simvis.visibility(b), mc, atol=0.002)
