@@ -54,6 +54,10 @@ class BeamPattern:
     max_range : metres; returns farther than this are lost.
     noise_std : default Gaussian range noise, metres (standard deviation along the ray).
     drop_prob : default probability that a return is lost, in [0, 1).
+    grazing_drop : extra drop probability ``grazing_drop * (1 - |cos incidence|)`` (weak returns at grazing
+        angles), >= 0; default 0.
+    range_drop : extra drop probability ``range_drop * (range / max_range) ** 2`` (weak far returns), >= 0;
+        default 0. The total drop probability is clipped to [0, 1].
     azimuth_offset_deg : azimuth of column 0, degrees counter-clockwise from +x.
     name : a label.
     """
@@ -63,6 +67,8 @@ class BeamPattern:
     max_range: float
     noise_std: float = 0.0
     drop_prob: float = 0.0
+    grazing_drop: float = 0.0
+    range_drop: float = 0.0
     azimuth_offset_deg: float = 0.0
     name: str = "custom"
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
@@ -98,6 +104,14 @@ class BeamPattern:
             raise ValueError(f"BeamPattern.noise_std = {self.noise_std!r}: must be >= 0")
         if not (isinstance(self.drop_prob, int | float | np.floating) and 0.0 <= self.drop_prob < 1.0):
             raise ValueError(f"BeamPattern.drop_prob = {self.drop_prob!r}: must be in [0, 1)")
+        for key in ("grazing_drop", "range_drop"):
+            v = getattr(self, key)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float | np.floating)
+                or not (np.isfinite(v) and v >= 0)
+            ):
+                raise ValueError(f"BeamPattern.{key} = {v!r}: must be a finite number >= 0")
 
     @property
     def num_beams(self) -> int:
@@ -234,6 +248,7 @@ class _Prepared:
         self.offset = np.radians(pattern.azimuth_offset_deg)
         # a ray's return counts if its range rho / cos(elev) is within max_range: rho <= rho_limit, (E, 1)
         self.rho_limit = (pattern.max_range * self.cos)[:, None]
+        self.range_scale32 = (1.0 / (self.cos * pattern.max_range)).astype(np.float32)  # rho -> range / max
         E, A = len(e), pattern.azimuth_steps
         f32 = np.float32
         self.ca_grid = np.broadcast_to(self.ca.astype(f32), (E, A)).copy()
@@ -294,15 +309,15 @@ def _reflectivity(reflectivity, n: int) -> NDArray[np.float64]:
     return r
 
 
-def _cast(all_boxes, refl, ground_refl, o, pattern, prep):
+def _cast(all_boxes, o, pattern, prep):
     """Nearest hit per ray, (E, A) grids in ascending-elevation order: horizontal distance ``rho`` (inf: no
-    return), hit id (-1 ground, else row of ``all_boxes``) and intensity."""
+    return), hit id (-1 ground, else row of ``all_boxes``) and |cos incidence| (float32)."""
     E, A = len(prep.tan), pattern.azimuth_steps
     with np.errstate(divide="ignore"):
         rho_ground = np.where(prep.tan < 0, o[2] / -prep.tan, np.inf)
     rho = np.repeat(rho_ground[:, None], A, axis=1)
     ids = np.full((E, A), -1, dtype=np.int32)
-    inten = np.repeat((prep.abs_sin * ground_refl).astype(np.float32)[:, None], A, axis=1)
+    inten = np.repeat(prep.abs_sin.astype(np.float32)[:, None], A, axis=1)  # |cos incidence| on the ground
     M = len(all_boxes)
     if M == 0:
         return rho, ids, inten
@@ -360,11 +375,10 @@ def _cast(all_boxes, refl, ground_refl, o, pattern, prep):
     lo = np.fmax(lx, ly)
     hi = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
     keep = (lo <= hi) & (hi >= 0) & any_b[k_of]
-    # |cos incidence| x reflectivity on the side face entered (x or y slab), per column
-    hcos = np.where(lx >= ly, np.abs(u), np.abs(v)) * refl[m_of]
+    # |cos incidence| / cos(elevation) on the side face entered (x or y slab), per column
+    hcos = np.where(lx >= ly, np.abs(u), np.abs(v))
     cols, lo, hi, hcos, k_of = cols[keep], lo[keep], hi[keep], hcos[keep], k_of[keep]
     offs = np.searchsorted(k_of, np.arange(len(live) + 1))
-    top = prep.abs_sin[None, :] * refl[live, None]  # (L, E) the same on the top or bottom face
     for k in np.flatnonzero(offs[1:] > offs[:-1]):
         a, b = offs[k], offs[k + 1]
         ck, lk, hk = cols[a:b], lo[a:b], hi[a:b]
@@ -379,14 +393,14 @@ def _cast(all_boxes, refl, ground_refl, o, pattern, prep):
         sub = ids[rows, ck]
         sub[better] = live[k]
         ids[rows, ck] = sub
-        cos_inc = np.where(gl > lk, top[k, rows, None], prep.cos[rows, None] * hcos[a:b])
+        cos_inc = np.where(gl > lk, prep.abs_sin[rows, None], prep.cos[rows, None] * hcos[a:b])
         sub = inten[rows, ck]
         sub[better] = cos_inc[better]
         inten[rows, ck] = sub
     return rho, ids, inten
 
 
-def _reference_cast(all_boxes, refl, ground_refl, o, pattern, prep):
+def _reference_cast(all_boxes, o, pattern, prep):
     """Same output as ``_cast`` from the every-ray-every-box 3D slab test (slow); the intensity from the face
     on which the 3D hit point lies (its outermost local coordinate)."""
     E, A = len(prep.tan), pattern.azimuth_steps
@@ -404,7 +418,7 @@ def _reference_cast(all_boxes, refl, ground_refl, o, pattern, prep):
     k = np.argmin(t_all, axis=1)
     t = t_all[np.arange(len(d)), k]
     ids = k - 1
-    inten = ground_refl * np.abs(d[:, 2])
+    inten = np.abs(d[:, 2])
     on = np.flatnonzero((ids >= 0) & np.isfinite(t))
     if len(on):
         bx = all_boxes[ids[on]]
@@ -413,20 +427,38 @@ def _reference_cast(all_boxes, refl, ground_refl, o, pattern, prep):
         local = np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]], -1)
         dl = np.stack([c * d[on, 0] + s * d[on, 1], -s * d[on, 0] + c * d[on, 1], d[on, 2]], -1)
         face = np.argmax(np.abs(local) / (0.5 * bx[:, 3:6]), axis=1)
-        inten[on] = refl[ids[on]] * np.abs(dl[np.arange(len(on)), face])
+        inten[on] = np.abs(dl[np.arange(len(on)), face])
     rho = (t * np.repeat(prep.cos, A)).reshape(E, A)  # horizontal distance
     return rho, ids.reshape(E, A).astype(np.int32), inten.reshape(E, A).astype(np.float32)
 
 
-def _finish(rho, ids, inten, n_boxes, o, pattern, prep, rng, noise_std, drop_prob) -> LidarScan:
+def _finish(rho, ids, cos_inc, refl_ext, n_boxes, o, pattern, prep, rng, noise_std, drops) -> LidarScan:
     """Turn the nearest hits into points: range limit, drop, noise; compresses precomputed grids (few fresh
-    arrays: allocating memory is a large share of the time here)."""
+    arrays: allocating memory is a large share of the time here). ``refl_ext``: reflectivity of each object,
+    then of the ground (id -1); ``drops``: (drop_prob, grazing_drop, range_drop)."""
+    drop_prob, grazing_drop, range_drop = drops
     within = rho <= prep.rho_limit
-    gen = np.random.default_rng(rng) if (noise_std > 0 or drop_prob > 0) else None
-    if drop_prob > 0:
-        within &= gen.random(rho.shape, dtype=np.float32) >= np.float32(drop_prob)
+    gen = np.random.default_rng(rng) if (noise_std > 0 or max(drops) > 0) else None
+    if max(drops) > 0:
+        u = gen.random(rho.shape, dtype=np.float32)
+        if grazing_drop > 0 or range_drop > 0:
+            p = np.full(rho.shape, np.float32(drop_prob), dtype=np.float32)
+            if grazing_drop > 0:
+                p += np.float32(grazing_drop) * (np.float32(1) - cos_inc)
+            if range_drop > 0:
+                with np.errstate(invalid="ignore", over="ignore"):
+                    rr = (
+                        np.minimum(rho, 2 * pattern.max_range).astype(np.float32)
+                        * prep.range_scale32[:, None]
+                    )
+                p += np.float32(range_drop) * rr * rr
+            within &= u >= p
+        else:
+            within &= u >= np.float32(drop_prob)
     r = rho[within].astype(np.float32)  # horizontal distance
     hit = ids[within]
+    intensity = cos_inc[within]
+    intensity *= refl_ext[hit]
     points = np.empty((len(r), 3), dtype=np.float32)
     if noise_std > 0:  # Gaussian noise along the ray; in horizontal distance it is scaled by cos(elevation)
         cos_e = prep.cos_grid[within]
@@ -444,7 +476,7 @@ def _finish(rho, ids, inten, n_boxes, o, pattern, prep, rng, noise_std, drop_pro
             points[:, axis] += np.float32(o[axis])
     box_index = hit if len(hit) == 0 or hit.max() < n_boxes else np.where(hit >= n_boxes, -1, hit)
     return LidarScan(
-        points, box_index, inten[within], origin=o, hit=hit, n_boxes=n_boxes, within=within, prep=prep
+        points, box_index, intensity, origin=o, hit=hit, n_boxes=n_boxes, within=within, prep=prep
     )
 
 
@@ -465,6 +497,8 @@ def scan(
     rng: np.random.Generator | int | None = None,
     noise_std: float | None = None,
     drop_prob: float | None = None,
+    grazing_drop: float | None = None,
+    range_drop: float | None = None,
     reflectivity: ArrayLike | float | None = None,
     ground_reflectivity: float = 0.3,
     occluder_reflectivity: float = 0.4,
@@ -481,6 +515,8 @@ def scan(
     rng : seed or Generator for the noise and the drop; ``None`` draws fresh entropy.
     noise_std : Gaussian range noise in metres (``None``: ``pattern.noise_std``).
     drop_prob : probability that a return is lost (``None``: ``pattern.drop_prob``).
+    grazing_drop, range_drop : extra drop at grazing incidence and long range (``None``: the pattern's; see
+        ``BeamPattern``).
     reflectivity : per box (N,) or one number in [0, 1] (default 0.6); ground and occluders have their own.
 
     Returns
@@ -491,15 +527,17 @@ def scan(
     b, occ, o = _check_inputs(boxes, origin, occluders, pattern)
     noise = pattern.noise_std if noise_std is None else _number(noise_std, "noise_std", 0.0)
     drop = pattern.drop_prob if drop_prob is None else _number(drop_prob, "drop_prob", 0.0, 1.0)
+    graze = pattern.grazing_drop if grazing_drop is None else _number(grazing_drop, "grazing_drop", 0.0)
+    far = pattern.range_drop if range_drop is None else _number(range_drop, "range_drop", 0.0)
     refl = _reflectivity(reflectivity, len(b))
     gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
     orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
     rng = _check_rng(rng)
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
-    refl_all = np.concatenate([refl, np.full(len(occ), orf)])
-    rho, ids, inten = _cast(all_boxes, refl_all, gr, o, pattern, prep)
-    return _finish(rho, ids, inten, len(b), o, pattern, prep, rng, noise, drop)
+    refl_ext = np.concatenate([refl, np.full(len(occ), orf), [gr]]).astype(np.float32)
+    rho, ids, cos_inc = _cast(all_boxes, o, pattern, prep)
+    return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, rng, noise, (drop, graze, far))
 
 
 def scan_reference(
@@ -522,6 +560,6 @@ def scan_reference(
     orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
-    refl_all = np.concatenate([refl, np.full(len(occ), orf)])
-    rho, ids, inten = _reference_cast(all_boxes, refl_all, gr, o, pattern, prep)
-    return _finish(rho, ids, inten, len(b), o, pattern, prep, None, 0.0, 0.0)
+    refl_ext = np.concatenate([refl, np.full(len(occ), orf), [gr]]).astype(np.float32)
+    rho, ids, cos_inc = _reference_cast(all_boxes, o, pattern, prep)
+    return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, None, 0.0, (0.0, 0.0, 0.0))

@@ -349,3 +349,36 @@ def test_scan_repr_and_lazy_fields_are_consistent():
     rel = s.points - np.array(ORIGIN, dtype=np.float32)
     el = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
     np.testing.assert_allclose(el, HDL64E.elevations[s.ring], atol=1e-5)
+
+
+@pytest.mark.parametrize(("grazing", "far"), [(1.0, 0.0), (0.0, 1.0), (0.5, 0.5)])
+def test_grazing_and_range_drop_follow_their_model(grazing, far):
+    """Ground only: a beam's returns share one incidence (|sin elevation|) and one range, so its kept share is
+    binomial around 1 - clip(drop + grazing (1 - cos) + range_drop (range / max_range)^2)."""
+    s = scan(
+        np.zeros((0, 7)), ORIGIN, rng=11, noise_std=0.0, drop_prob=0.05, grazing_drop=grazing, range_drop=far
+    )
+    elev = HDL64E.elevations
+    with np.errstate(divide="ignore"):
+        rng_ground = np.where(elev < 0, ORIGIN[2] / np.sin(-elev), 1e9)
+    beams = np.flatnonzero(rng_ground <= HDL64E.max_range)
+    p = np.clip(
+        0.05 + grazing * (1 - np.abs(np.sin(elev))) + far * (rng_ground / HDL64E.max_range) ** 2, 0, 1
+    )
+    counts = np.bincount(s.ring, minlength=HDL64E.num_beams)
+    n = HDL64E.azimuth_steps
+    for b in beams:
+        keep = 1 - p[b]
+        assert abs(counts[b] / n - keep) <= 5 * np.sqrt(keep * (1 - keep) / n) + 1e-9, (
+            b,
+            counts[b] / n,
+            keep,
+        )
+    assert counts[np.setdiff1d(np.arange(HDL64E.num_beams), beams)].sum() == 0
+
+
+def test_drop_model_errors():
+    with pytest.raises(ValueError, match="grazing_drop"):
+        scan(np.zeros((0, 7)), ORIGIN, grazing_drop=-0.1)
+    with pytest.raises(ValueError, match="range_drop"):
+        BeamPattern((0.0,), 10, 10.0, range_drop=float("nan"))
