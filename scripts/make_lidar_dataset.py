@@ -19,6 +19,7 @@ are skipped; shards are written atomically. Default size: 3 densities x (32 trai
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -97,7 +98,9 @@ def make_episode(job: tuple) -> dict:
     from simvis.lidar import PATTERNS
 
     t0 = time.perf_counter()
-    pattern = PATTERNS[args.pattern]
+    pattern = dataclasses.replace(
+        PATTERNS[args.pattern], grazing_drop=float(args.grazing_drop), range_drop=float(args.range_drop)
+    )
     path = Path(args.out) / split / shard_name(env_id, density, seed)
     cfg = episode_config(env_id, density, seed, args)
     env = gym.make(env_id, config=cfg)
@@ -156,6 +159,8 @@ def make_episode(job: tuple) -> dict:
             "max_range": pattern.max_range,
             "noise_std": pattern.noise_std,
             "drop_prob": pattern.drop_prob,
+            "grazing_drop": pattern.grazing_drop,
+            "range_drop": pattern.range_drop,
         },
         "keep_range": float(args.keep_range),
     }
@@ -193,12 +198,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--sensor-height", type=float, default=1.8)
     ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
     ap.add_argument("--pattern", default="hdl64e", help="simvis.lidar.PATTERNS key")
+    ap.add_argument("--grazing-drop", type=float, default=0.0, help="extra drop x (1 - |cos incidence|)")
+    ap.add_argument("--range-drop", type=float, default=0.0, help="extra drop x (range / max range)^2")
     ap.add_argument("--compresslevel", type=int, default=1, choices=range(0, 10))
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     for key in ("frames", "every", "workers"):
         if getattr(args, key) < 1:
             raise SystemExit(f"--{key} must be >= 1, got {getattr(args, key)}")
+    if not (args.grazing_drop >= 0 and args.range_drop >= 0):
+        raise SystemExit("--grazing-drop and --range-drop must be >= 0")
     if args.train_seeds < 0 or args.val_seeds < 0:
         raise SystemExit("--train-seeds and --val-seeds must be >= 0")
     from simvis.lidar import PATTERNS
