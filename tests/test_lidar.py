@@ -191,6 +191,16 @@ def test_culled_scan_equals_brute_force_hdl64(seed):
     ref = scan_reference(boxes, ORIGIN, occluders=occluders)
     _assert_same_scan(s, ref)
     assert (s.surface == SURFACE_BOX).sum() > 1000
+    # independent of both: every box point lies on its box's surface, every ground point on z = 0
+    on = np.flatnonzero(s.box_index >= 0)
+    grown, shrunk = boxes.copy(), boxes.copy()
+    grown[:, 3:6] += 2e-3
+    shrunk[:, 3:6] -= 2e-3
+    pts = s.points[on].astype(np.float64)
+    inside_grown = points_in_boxes(pts, grown)[s.box_index[on], np.arange(len(on))]
+    inside_shrunk = points_in_boxes(pts, shrunk)[s.box_index[on], np.arange(len(on))]
+    assert inside_grown.all() and not inside_shrunk.any()
+    np.testing.assert_allclose(s.points[s.surface == SURFACE_GROUND, 2], 0.0, atol=1e-4)
 
 
 @pytest.mark.parametrize("seed", range(6))
