@@ -206,7 +206,10 @@ def _run_ray(jobs: list[dict], workers: int, bar) -> list[dict]:
     except ImportError:
         raise ValueError("backend 'ray' needs ray: pip install 'simvis[ray]'") from None
     if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        if os.environ.get("RAY_ADDRESS"):  # a running cluster
+            ray.init(log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(run_job)
     # One Ray task per (arm, training seed, evaluation seed): the unit a cluster schedules.
     futures = [remote.remote({**j, "seeds": [s]}) for j in jobs for s in j["seeds"]]
