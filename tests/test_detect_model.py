@@ -152,3 +152,17 @@ def test_model_without_head_uses_the_algorithm_and_bad_points_are_named():
         det.predict(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="no such file"):
         Detector.load("/nonexistent/det.pt")
+
+
+def test_frames_without_objects_train_and_predict():
+    cfg = DetectorConfig(**TINY, score_threshold=0.99)
+    empty = {"points": np.array([[1.0, 2.0, 0.0], [3.0, -1.0, 0.1]], np.float32), "boxes": np.zeros((0, 7)),
+             "labels": np.zeros(0, np.int64), "visibility": np.zeros(0), "num_points": np.zeros(0, np.int64)}
+    t = frame_targets(np.zeros((0, 7)), np.zeros(0, np.int64), cfg, {"visibility": np.zeros(0)})
+    assert t["vis"].shape == (0, 1) and t["dim"].shape == (0, 3) and t["hm"].max() == 0
+    frames = prepare_frames([empty, *_frames(1)], cfg)
+    tr = Trainer(cfg, frames, iters=2, batch_size=2)
+    tr.step()
+    assert np.isfinite(tr.history[-1]["loss"])
+    out = tr.detector.predict(np.zeros((0, 3)))
+    assert out["boxes"].shape == (0, 7) and out["visibility"].shape == (0,)

@@ -101,12 +101,12 @@ def frame_targets(
     for k in range(len(b)):
         draw_gaussian(hm[lab[k]], int(ij[k, 0]), int(ij[k, 1]), int(radius[k]))
     out: dict[str, NDArray] = {"hm": hm, "ind": ij[:, 1] * nx + ij[:, 0]}
-    for name in config.all_heads:
+    for name, ch in config.all_heads.items():
         if name not in REGRESSION_TARGETS:
             raise ValueError(f"head {name!r}: no target encoder in REGRESSION_TARGETS")
         if name == "vis" and "visibility" not in attrs:
             raise ValueError("vis head: frame_targets needs attrs['visibility'] (N,)")
-        out[name] = np.asarray(REGRESSION_TARGETS[name](b, attrs, cell), np.float32).reshape(len(b), -1)
+        out[name] = np.asarray(REGRESSION_TARGETS[name](b, attrs, cell), np.float32).reshape(len(b), ch)
     return out
 
 
