@@ -129,7 +129,7 @@ def visibility(
 def _candidate_pairs(
     poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets: int
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Pairs (target polygon, other polygon) on the same face whose chart bounds overlap.
+    """Unordered pairs of polygons on the same face whose chart bounds overlap, at least one of a target.
 
     Sort and sweep: polygons are sorted by face, then by their lower u bound; each one is paired with the
     polygons that start before it ends on u, and those are filtered on v. The cost grows with the number of
@@ -147,8 +147,8 @@ def _candidate_pairs(
     a, b = order[a], order[b]
     v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
     a, b = a[v_overlap], b[v_overlap]
-    ta, tb = poly_box[a] < n_targets, poly_box[b] < n_targets
-    return np.concatenate([a[ta], b[tb]]), np.concatenate([b[ta], a[tb]])
+    keep = (poly_box[a] < n_targets) | (poly_box[b] < n_targets)  # occluder-occluder pairs are never needed
+    return a[keep], b[keep]
 
 
 def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
@@ -288,16 +288,21 @@ def _exact_regions(
     visible_area = poly_area.copy()
     regions = Regions(poly_box, poly_face, polys, visible, poly_area, visible_area)
 
-    tp, op = _candidate_pairs(poly_box, poly_face, shapely.bounds(polys), n_targets)
-    if len(tp) == 0:
+    pa, pb = _candidate_pairs(poly_box, poly_face, shapely.bounds(polys), n_targets)
+    if len(pa) == 0:
         return regions
-    i, j = poly_box[tp], poly_box[op]
+    ia, ib = poly_box[pa], poly_box[pb]
     rel = allb[:, :3] - origin
     if ordering == "depth":
-        order = _separation(allb[i], allb[j], rel[i], rel[j])
+        order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
     else:
-        di, dj = np.linalg.norm(rel[i], axis=1), np.linalg.norm(rel[j], axis=1)
-        order = np.where(dj < di, 1, np.where(dj > di, -1, np.where(j < i, 1, -1))).astype(np.int8)
+        da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
+        order_ab = np.where(db < da, 1, np.where(db > da, -1, np.where(ib < ia, 1, -1))).astype(np.int8)
+    # directed (target polygon, other polygon) entries; order +1: the other box is first along shared rays
+    ta, tb = ia < n_targets, ib < n_targets
+    tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
+    order = np.concatenate([order_ab[ta], -order_ab[tb]])
+    i, j = poly_box[tp], poly_box[op]
 
     # occluder geometries for each target polygon: the whole polygon of a box in front (``occ_src`` is its
     # polygon index), or, for an interpenetrating pair, the exact pieces where the other box is entered first

@@ -288,17 +288,17 @@ def test_broad_phase_finds_exactly_the_overlapping_bounds():
     import shapely
 
     bounds = shapely.bounds(polys)
-    tp, op = _candidate_pairs(pb, pf, bounds, n_targets)
-    got = set(zip(tp.tolist(), op.tolist()))
+    pa, pq = _candidate_pairs(pb, pf, bounds, n_targets)
+    got = {frozenset(x) for x in zip(pa.tolist(), pq.tolist())}
     want = {
-        (p, q)
+        frozenset((p, q))
         for p in range(len(polys))
-        for q in range(len(polys))
-        if p != q and pb[p] < n_targets and pf[p] == pf[q]
+        for q in range(p + 1, len(polys))
+        if (pb[p] < n_targets or pb[q] < n_targets) and pf[p] == pf[q]
         and bounds[p, 0] < bounds[q, 2] and bounds[q, 0] < bounds[p, 2]
         and bounds[p, 1] < bounds[q, 3] and bounds[q, 1] < bounds[p, 3]
     }
-    assert got == want and len(got) == len(tp)
+    assert got == want and len(got) == len(pa)
 
 
 @PROP
