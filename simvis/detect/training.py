@@ -59,6 +59,8 @@ class Trainer:
             raise ValueError(f"Trainer: iters={iters} and batch_size={batch_size} must be positive")
         torch.manual_seed(seed)
         self.detector = Detector(config)
+        # reseed after building: with and without the visibility head, training draws the same random numbers
+        torch.manual_seed(seed + 1)
         self.config = config
         self.frames = list(frames)
         self.iters, self.batch_size = int(iters), int(batch_size)
