@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -22,24 +20,9 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
 import simvis  # noqa: E402
+from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
-
-
-def _time(fn, repeat: int) -> tuple[float, float, np.ndarray]:
-    """Median wall-clock and CPU (this thread) seconds of ``repeat`` calls, and the last result.
-
-    CPU time is reported beside wall time because these machines are shared: other processes stretch the
-    wall clock of a single-threaded call, much less its own CPU time.
-    """
-    wall, cpu = [], []
-    out = None
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        out = fn()
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.thread_time() - c0)
-    return float(np.median(wall)), float(np.median(cpu)), out
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -61,10 +44,10 @@ def main(argv: list[str] | None = None) -> dict:
         results = {}
         for name, kw in (("exact_depth", {"ordering": "depth"}), ("exact_center", {"ordering": "center"})):
             simvis.visibility(scenes[0], DEFAULT_SENSOR, **kw)  # warm-up
-            timed = [_time(lambda s=s, kw=kw: simvis.visibility(s, DEFAULT_SENSOR, **kw), args.repeat) for s in scenes]
-            row[f"{name}_ms"] = 1e3 * float(np.median([t[0] for t in timed]))
-            row[f"{name}_cpu_ms"] = 1e3 * float(np.median([t[1] for t in timed]))
-            results[name] = np.concatenate([t[2] for t in timed])
+            runs = [timed(lambda s=s, kw=kw: simvis.visibility(s, DEFAULT_SENSOR, **kw), args.repeat) for s in scenes]
+            row[f"{name}_ms"] = 1e3 * float(np.median([t[0] for t in runs]))
+            row[f"{name}_cpu_ms"] = 1e3 * float(np.median([t[1] for t in runs]))
+            results[name] = np.concatenate([t[2] for t in runs])
         gap = np.abs(results["exact_center"] - results["exact_depth"])
         row["center_vs_depth_max"] = float(gap.max())
         row["center_vs_depth_share_over_0.01"] = float((gap > 0.01).mean())
@@ -73,7 +56,7 @@ def main(argv: list[str] | None = None) -> dict:
                 times, errs = [], []
                 for s in scenes[: args.raster_scenes]:
                     exact = simvis.visibility(s, DEFAULT_SENSOR)
-                    t, _, r = _time(
+                    t, _, r = timed(
                         lambda s=s, res=res: simvis.visibility(s, DEFAULT_SENSOR, method="raster", resolution_deg=res), 1
                     )
                     times.append(t)
@@ -90,8 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
         "sensor": list(DEFAULT_SENSOR),
         "threads": 1,
         "timing": "median over scenes of the median of --repeat calls; wall clock and this thread's CPU time",
-        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "numpy": np.__version__, "shapely": shapely.__version__},
+        "machine": machine_info(shapely=shapely.__version__),
         "rows": rows,
     }
     write_json_atomic(args.out, result)
@@ -99,23 +81,18 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
+COLUMNS = [
+    ("N", "N", "{:d}"), ("exact_depth_ms", "exact depth ms", "{:.2f}"), ("exact_depth_cpu_ms", "(cpu)", "{:.2f}"),
+    ("exact_center_ms", "exact centre ms", "{:.2f}"), ("exact_center_cpu_ms", "(cpu)", "{:.2f}"),
+    ("center_vs_depth_max", "centre-depth max", "{:.3f}"), ("center_vs_depth_share_over_0.01", "share > 0.01", "{:.3f}"),
+    ("raster_0.1_ms", "raster 0.1 ms", "{:.0f}"), ("raster_0.1_mean_err", "err mean", "{:.4f}"),
+    ("raster_0.1_max_err", "err max", "{:.3f}"), ("raster_0.05_ms", "raster 0.05 ms", "{:.0f}"),
+    ("raster_0.05_mean_err", "err mean", "{:.4f}"), ("raster_0.05_max_err", "err max", "{:.3f}"),
+]
+
+
 def _format(rows: list[dict], header: bool = True) -> str:
-    cols = [("N", "N", "{:d}"), ("exact_depth_ms", "exact depth ms", "{:.2f}"),
-            ("exact_depth_cpu_ms", "(cpu)", "{:.2f}"),
-            ("exact_center_ms", "exact centre ms", "{:.2f}"), ("exact_center_cpu_ms", "(cpu)", "{:.2f}"),
-            ("center_vs_depth_max", "centre-depth max", "{:.3f}"),
-            ("center_vs_depth_share_over_0.01", "share > 0.01", "{:.3f}"), ("raster_0.1_ms", "raster 0.1 ms", "{:.0f}"),
-            ("raster_0.1_mean_err", "err mean", "{:.4f}"), ("raster_0.1_max_err", "err max", "{:.3f}"),
-            ("raster_0.05_ms", "raster 0.05 ms", "{:.0f}"), ("raster_0.05_mean_err", "err mean", "{:.4f}"),
-            ("raster_0.05_max_err", "err max", "{:.3f}")]
-    cols = [c for c in cols if c[0] in rows[0]]
-    lines = []
-    if header:
-        lines.append("| " + " | ".join(c[1] for c in cols) + " |")
-        lines.append("|" + "---|" * len(cols))
-    for r in rows:
-        lines.append("| " + " | ".join(f.format(r[k]) for k, _, f in cols) + " |")
-    return "\n".join(lines)
+    return markdown_table(rows, COLUMNS, header=header)
 
 
 if __name__ == "__main__":
