@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -27,20 +26,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.lidar import PATTERNS, scan, scan_reference  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
-
-
-def _time(fn, repeat: int) -> tuple[float, float, object]:
-    """Median wall and thread-CPU seconds of ``fn`` over ``repeat`` calls, and its last output."""
-    wall, cpu, out = [], [], None
-    for _ in range(repeat):
-        w, c = time.perf_counter(), time.thread_time()
-        out = fn()
-        cpu.append(time.thread_time() - c)
-        wall.append(time.perf_counter() - w)
-    return float(np.median(wall)), float(np.median(cpu)), out
 
 
 def _agree(a, b) -> bool:
@@ -80,18 +69,18 @@ def main(argv: list[str] | None = None) -> dict:
             scenes = [random_highway_scene(rng, n) for _ in range(args.scenes)]
             scan(scenes[0], DEFAULT_SENSOR, pattern=pattern, noise_std=0, drop_prob=0)  # warm-up (caches)
             exact = [
-                _time(
+                timed(
                     lambda s=s, p=pattern: scan(s, DEFAULT_SENSOR, pattern=p, noise_std=0, drop_prob=0),
                     args.repeat,
                 )
                 for s in scenes
             ]
             noisy = [
-                _time(lambda s=s, i=i, p=pattern: scan(s, DEFAULT_SENSOR, pattern=p, rng=i), args.repeat)
+                timed(lambda s=s, i=i, p=pattern: scan(s, DEFAULT_SENSOR, pattern=p, rng=i), args.repeat)
                 for i, s in enumerate(scenes)
             ]
             brute = [
-                _time(lambda s=s, p=pattern: scan_reference(s, DEFAULT_SENSOR, pattern=p), 1)
+                timed(lambda s=s, p=pattern: scan_reference(s, DEFAULT_SENSOR, pattern=p), 1)
                 for s in scenes[: args.brute_scenes]
             ]
             agree = all(_agree(e[2], b[2]) for e, b in zip(exact, brute))
@@ -120,11 +109,7 @@ def main(argv: list[str] | None = None) -> dict:
         "sensor": list(DEFAULT_SENSOR),
         "threads": 1,
         "note": "medians; wall clock on a shared 2-core machine, CPU = thread time",
-        "machine": {
-            "cpu_count": os.cpu_count(),
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-        },
+        "machine": machine_info(),
         "rows": rows,
         "closed_loop": closed_loop,
     }
@@ -185,28 +170,24 @@ def _closed_loop(args) -> dict:
     return out
 
 
+COLUMNS = [
+    ("pattern", "pattern", "{}"),
+    ("rays", "rays", "{:d}"),
+    ("boxes", "boxes", "{:d}"),
+    ("scan_ms", "scan ms", "{:.2f}"),
+    ("scan_cpu_ms", "scan CPU ms", "{:.2f}"),
+    ("scan_noisy_ms", "noisy ms", "{:.2f}"),
+    ("scan_noisy_cpu_ms", "noisy CPU ms", "{:.2f}"),
+    ("brute_ms", "brute force ms", "{:.0f}"),
+    ("speedup", "speed-up", "{:.0f}x"),
+    ("agree", "agree", "{}"),
+    ("points", "points", "{:d}"),
+    ("box_points", "box points", "{:d}"),
+]
+
+
 def _format(rows: list[dict], header: bool = True) -> str:
-    cols = [
-        ("pattern", "pattern", "{}"),
-        ("rays", "rays", "{:d}"),
-        ("boxes", "boxes", "{:d}"),
-        ("scan_ms", "scan ms", "{:.2f}"),
-        ("scan_cpu_ms", "scan CPU ms", "{:.2f}"),
-        ("scan_noisy_ms", "noisy ms", "{:.2f}"),
-        ("scan_noisy_cpu_ms", "noisy CPU ms", "{:.2f}"),
-        ("brute_ms", "brute force ms", "{:.0f}"),
-        ("speedup", "speed-up", "{:.0f}x"),
-        ("agree", "agree", "{}"),
-        ("points", "points", "{:d}"),
-        ("box_points", "box points", "{:d}"),
-    ]
-    lines = []
-    if header:
-        lines.append("| " + " | ".join(c[1] for c in cols) + " |")
-        lines.append("|" + "---|" * len(cols))
-    for r in rows:
-        lines.append("| " + " | ".join(f.format(r[k]) for k, _, f in cols) + " |")
-    return "\n".join(lines)
+    return markdown_table(rows, COLUMNS, header=header)
 
 
 if __name__ == "__main__":
