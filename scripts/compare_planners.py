@@ -2,7 +2,7 @@
 """Does knowing what is occluded make a planner safer? The simvis planner study.
 
     python scripts/compare_planners.py --quick                 # make demo: minutes on 2 cores, tiny sizes
-    python scripts/compare_planners.py --full                  # the real study (hours; see docs/study.md)
+    python scripts/compare_planners.py --full                  # the real study: ~5 days on 2 cores (docs/study.md)
     python scripts/compare_planners.py --episodes 100 --scenarios simvis/highway-fast-v0,simvis/merge-v0 \\
         --ppo-seeds 2 --ppo-steps 20000 --out results/study
 
@@ -55,7 +55,9 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help=f"tiny sizes for the demo: {QUICK}")
-    size.add_argument("--full", action="store_true", help=f"the real study: {FULL}")
+    size.add_argument("--full", action="store_true",
+                      help=f"the real study: {FULL}; cost on 2 cores: ~4,000 rule episodes (~5 h), 60 PPO runs of "
+                      "100k steps (~110 h at 15 steps/s), 12,000 PPO episodes (~4 h); see docs/study.md")
     ap.add_argument("--episodes", type=int, help="evaluation episodes per arm (and per PPO training seed)")
     ap.add_argument("--scenarios", help="comma-separated simvis env ids")
     ap.add_argument("--perceptions", default="oracle,occluded",
