@@ -327,11 +327,13 @@ def test_same_box_any_heading_spelling(az, dist, width):
 # ------------------------------------------------------------------------------ reported bugs (xfail)
 
 # Bug 1: a box with a face in a coordinate plane through the sensor (x, y or z equal to the sensor's) that
-# rounding puts a few ulp on the near side: its corners' components along that cube face's axis are ~1e-16,
-# ``box_chart_polygons`` still takes the "whole box ahead of the face" path and projects them gnomonically to
-# ~1e16 in the chart; the loop and ``clip_by_rect`` then give a wrong polygon (up to x13 the box's solid angle),
-# which hides unrelated boxes. Typical triggers: a roof 1 ulp below the sensor height, any face at x = 0 or
-# y = 0 after a rotation (cos(pi/2) = 6e-17).
+# rounding puts a few ulp on the near side: its corners' components along that cube face's axis are ~1e-16, so
+# ``box_chart_polygons`` takes the "whole box ahead of the face" path and projects them gnomonically to ~1e16
+# in the chart. That polygon is valid, but ``shapely.clip_by_rect`` (GEOS 3.14 RectangleIntersection) clips it
+# wrongly at such coordinates (here nearly the complement: up to x13 the box's solid angle), and the wrong
+# polygon hides unrelated boxes. ``shapely.intersection(poly, shapely.box(-1, -1, 1, 1))`` gives the right
+# polygon (checked by monkeypatching: all bug-1 tests below then pass). Typical triggers: a roof 1 ulp below the
+# sensor height, any face at x = 0 or y = 0 after a rotation (cos(pi/2) = 6e-17).
 
 EDGE_ULP_BOXES = [
     # (box, origin): faces at -2.2e-16 of the sensor's x, z, z
@@ -344,7 +346,7 @@ EDGE_ULP_BOXES = [
 
 
 @pytest.mark.xfail(strict=True, reason="bug 1: faces ~1 ulp off a coordinate plane through the sensor give "
-                   "wrong chart polygons (box_chart_polygons 'ahead' path projects corners with along ~1e-16)")
+                   "wrong chart polygons (clip_by_rect of corners projected to ~1e16)")
 @pytest.mark.parametrize("k", range(len(EDGE_ULP_BOXES)))
 def test_chart_polygons_of_a_face_one_ulp_off_the_sensor_plane(k):
     box, origin = EDGE_ULP_BOXES[k]
@@ -382,7 +384,8 @@ def test_roof_one_ulp_below_the_sensor(ordering):
 # ``front_faces`` call it front-facing (heading pi instead of 0 or -pi: sin(pi) = 1.2e-16). In
 # ``_interpenetration_pieces`` that edge-on face's cone is built from four corners coplanar with the origin, so
 # its edge planes (signs from ``edge_n @ centre`` ~ 0) make a large wedge instead of an empty set, and the other
-# box is hidden where it is actually in front.
+# box is hidden where it is actually in front. A tolerance in the front-face test (the origin beyond the face's
+# plane by more than ~1e-9 of the half size) fixes both tests below (checked by monkeypatching).
 
 
 @pytest.mark.xfail(strict=True, reason="bug 2: edge-on face counted front by rounding in an interpenetrating "
