@@ -294,11 +294,12 @@ def test_lattice_invariants(raw, z0, rnd):
         rest = np.delete(b, k, axis=0)
         np.testing.assert_allclose(
             simvis.visibility(rest, o, ordering=ordering, occluders=b[k:k + 1]), np.delete(v, k), atol=1e-9)
+        # adding a box (the last row, which keeps the other rows' order) never raises another's visibility
+        assert np.all(v[:-1] <= simvis.visibility(b[:-1], o, ordering=ordering) + 1e-7)
     v = simvis.visibility(b, o)
     perm = list(range(len(b)))
     rnd.shuffle(perm)
     np.testing.assert_allclose(simvis.visibility(b[perm], o), v[perm], atol=1e-9)
-    # adding a box never raises another's visibility
     assert np.all(v[1:] <= simvis.visibility(b[1:], o) + 1e-7)
     # the same boxes written with other headings: h + pi (same box), h + pi/2 with dx and dy swapped
     same = b.copy()
