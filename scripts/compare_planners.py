@@ -72,8 +72,9 @@ def parse_args(argv=None):
     ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
     ap.add_argument("--chunk", type=int, default=None, help="episodes per job (default: spread over workers)")
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--add-to", type=Path, default=None,
-                    help="merge with the episodes.csv of an earlier run (its arms not re-run here are kept)")
+    ap.add_argument("--add-to", type=Path, nargs="+", default=None,
+                    help="merge with the episodes.csv of earlier runs (their arms not re-run here are kept); "
+                    "with --planners '' only merges")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     base = QUICK if a.quick else FULL if a.full else DEFAULT
@@ -120,7 +121,7 @@ def main(argv=None) -> dict:
     units = sum(max(1, len(arm.ppo_runs)) for arm in arms)  # (arm, training seed) pairs
     splits = max(1, -(-2 * workers // max(1, units)))  # at least ~2 jobs per worker
     chunk = a.chunk or max(1, -(-a.episodes // splits))
-    jobs = study.make_jobs(arms, a.episodes, chunk)
+    jobs = study.make_jobs(arms, a.episodes, chunk) if arms else []
     n_eps = sum(len(j["seeds"]) for j in jobs)
     size_note = (f"{'QUICK (pipeline check, far too small for conclusions): ' if a.quick else ''}"
                  f"{len(arms)} arms over {len(scenarios)} scenario(s), {a.episodes} evaluation episodes per arm "
@@ -130,13 +131,13 @@ def main(argv=None) -> dict:
     t_eval = time.perf_counter()
     rows = study.run_jobs(jobs, backend=a.backend, workers=workers, progress=not a.no_progress)
     eval_wall = time.perf_counter() - t_eval
-    if a.add_to is not None:
-        old_rows, old_arms = study.read_episodes(a.add_to / "episodes.csv")
+    for earlier in a.add_to or []:
+        old_rows, old_arms = study.read_episodes(earlier / "episodes.csv")
         fresh = {(arm.scenario, arm.name) for arm in arms}
         kept = [arm for arm in old_arms if (arm.scenario, arm.name) not in fresh]
         rows = [r for r in old_rows if (r["scenario"], r["arm"]) not in fresh] + rows
         arms = kept + arms
-        size_note += f"; merged with {len(kept)} earlier arm(s) from {a.add_to}"
+        size_note += f"; merged with {len(kept)} arm(s) from {earlier}"
     summary = study.summarize(rows, arms)
     meta = {
         "size": size_note, "quick": bool(a.quick), "full": bool(a.full), "episodes_per_arm": a.episodes,

@@ -80,7 +80,8 @@ def test_add_to_merges_earlier_arms(tmp_path):
     common = ["--episodes", "1", "--scenarios", "simvis/merge-v0", "--backend", "serial", "--workers", "1",
               "--no-progress", "--perceptions", "occluded"]
     script.main([*common, "--planners", "idm-mobil", "--out", str(out)])
-    script.main([*common, "--planners", "visibility-rule", "--out", str(out), "--add-to", str(out)])
+    script.main([*common, "--planners", "visibility-rule", "--out", str(tmp_path / "t")])
+    script.main([*common, "--planners", "", "--out", str(out), "--add-to", str(out), str(tmp_path / "t")])
     rows, arms = study.read_episodes(out / "episodes.csv")
     assert {a.name for a in arms} == {"idm-mobil|vis=off|occluded", "visibility-rule|vis=on|occluded",
                                       "visibility-rule|vis=constant|occluded"}
