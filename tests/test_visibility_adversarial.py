@@ -114,6 +114,12 @@ SCENES = {
          _at_azimuth(135, 10 * np.sqrt(3), 2, -35.26439, 0.0), _at_azimuth(135, 17 * np.sqrt(3), 3, -35.26439, 0.2)],
         ORIGIN,
     ),
+    # corners exactly on the cube-corner rays +-(1, 1, 1): boxes on the diagonal, the near one hides the next
+    "cube_corner_rays": (
+        [[1.25, 1.25, 1.25, 0.5, 0.5, 0.5, 0], [2.5, 2.5, 2.5, 1, 1, 1, 0], [4, 4, 4, 1.5, 1.5, 1.5, 0.3],
+         [-1.25, -1.25, -1.25, 0.5, 0.5, 0.5, 0], [-2.5, -2.5, -2.5, 1, 1, 1, 0], [-2.5, -3, -3, 1, 1, 1, 0]],
+        ORIGIN,
+    ),
     # the poles
     "overhead_stack": ([[0, 0, 5, 2, 2, 1, 0], [0, 0, 8, 4, 4, 1, 0.3], [0.5, 0.5, 10, 6, 6, 1, 0.5]], ORIGIN),
     "below_stack": ([[0, 0, -5, 2, 2, 1, 0], [0, 0, -8, 4, 4, 1, 0.3], [0.5, 0.5, -10, 6, 6, 1, 0.5]], ORIGIN),
@@ -216,6 +222,17 @@ def test_equal_angular_widths_far_away_give_the_analytic_share(ordering):
     boxes = [[1e6, 0, 0, 5, 5, 5, 0], [2e6, 0, 0, 10, 10, 10, 0]]
     v = simvis.visibility(boxes, SENSOR, ordering=ordering)
     np.testing.assert_allclose(v, [1.0, 0.18], atol=1e-6)
+
+
+@pytest.mark.parametrize("ordering", ["depth", "center"])
+@pytest.mark.parametrize("heading", [0.0, 0.4, PI / 2, -PI])
+def test_a_scaled_copy_behind_has_the_same_cone_and_is_hidden_exactly(ordering, heading):
+    # scaling a box about the origin keeps its cone: the copy at twice the distance is exactly covered
+    near = np.array([6.0, 2.0, 1.0, 1.5, 0.8, 0.6, heading])
+    far = near.copy()
+    far[:6] *= 2
+    np.testing.assert_allclose(simvis.visibility([near, far], ORIGIN, ordering=ordering), [1.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(simvis.visibility([far, near], ORIGIN, ordering=ordering), [0.0, 1.0], atol=1e-9)
 
 
 def test_micrometre_boxes_on_one_ray():
