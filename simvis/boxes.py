@@ -29,6 +29,9 @@ BOX_DIM = 7
 
 BOX_COLUMNS = ("x", "y", "z", "dx", "dy", "dz", "heading")
 
+#: Relative tolerance of "on a face plane": a sensor this close to a box's surface is treated as touching it.
+_SURFACE_TOL = 1e-12
+
 #: Corner signs in units of the half sizes, in the corner order documented above.
 CORNER_SIGNS = np.array(
     [
@@ -161,7 +164,9 @@ def front_faces(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDAr
     """Which faces face the origin, shape (N, 6) in ``FACES`` order: the origin lies strictly outside the
     face's plane (a face seen edge-on counts as a back face)."""
     o = to_local(origin[None], boxes)[:, 0]  # (N, 3)
-    half = 0.5 * boxes[:, 3:6]
+    # a face whose plane passes within rounding of the origin is edge-on: it hides nothing, and counting it as
+    # front (sin(pi) = 1.2e-16 can put the origin 1 ulp beyond it) would give a cone of coplanar corners
+    half = 0.5 * boxes[:, 3:6] * (1.0 + _SURFACE_TOL) + _SURFACE_TOL * np.abs(boxes[:, :3]).max(axis=1, keepdims=True)
     return np.stack(
         [o[:, 0] < -half[:, 0], o[:, 0] > half[:, 0], o[:, 1] < -half[:, 1], o[:, 1] > half[:, 1],
          o[:, 2] < -half[:, 2], o[:, 2] > half[:, 2]],
@@ -195,10 +200,11 @@ def check_origin_outside(boxes: NDArray[np.float64], origin: NDArray[np.float64]
     """Raise ``ValueError`` naming the first box that contains the origin (its cone would be the whole sphere)."""
     if len(boxes) == 0:
         return
-    inside = points_in_boxes(origin[None], boxes)[:, 0]
+    # every box must have a face that faces the origin (with the tolerance of ``front_faces``)
+    inside = ~front_faces(boxes, origin).any(axis=1)
     if inside.any():
         row = int(np.flatnonzero(inside)[0])
         raise ValueError(
-            f"{name} row {row}: the origin {origin.tolist()} lies inside this box; leave the ego's own box "
-            "out of the scene (exclude it by identity)"
+            f"{name} row {row}: the origin {origin.tolist()} lies inside (or on the surface of) this box; leave "
+            "the ego's own box out of the scene (exclude it by identity)"
         )

@@ -57,6 +57,8 @@ def _face_edge_neighbours() -> NDArray[np.intp]:
 _FACE_EDGE_NEIGHBOUR = _face_edge_neighbours()
 Method = Literal["exact", "raster"]
 
+_NEITHER = 2  # pair order: neither box hides the other
+
 # nuScenes visibility levels: upper bounds of the bins 1..4
 _LEVEL_EDGES = np.array([0.4, 0.6, 0.8])
 
@@ -297,11 +299,13 @@ def _exact_regions(
         order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
     else:
         da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
-        order_ab = np.where(db < da, 1, np.where(db > da, -1, np.where(ib < ia, 1, -1))).astype(np.int8)
-    # directed (target polygon, other polygon) entries; order +1: the other box is first along shared rays
+        # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
+        order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
+    # directed (target polygon, other polygon) entries; order +1: the other box is first along shared rays,
+    # 0: the two interpenetrate, _NEITHER: neither hides the other
     ta, tb = ia < n_targets, ib < n_targets
     tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
-    order = np.concatenate([order_ab[ta], -order_ab[tb]])
+    order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
     i, j = poly_box[tp], poly_box[op]
 
     # occluder geometries for each target polygon: the whole polygon of a box in front (``occ_src`` is its

@@ -173,6 +173,10 @@ def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) ->
     return out
 
 
+# a corner counts as in front of a face's plane when its component along the face's axis exceeds this share of
+# its distance: projected chart coordinates then stay below 1e3
+_AHEAD_TOL = 1e-3
+
 # half-angle of the cap around a face's centre direction that contains the face's whole pyramid
 _FACE_CAP = np.arccos(1.0 / np.sqrt(3.0))
 
@@ -223,7 +227,10 @@ def box_chart_polygons(
     loops = corners[np.arange(len(boxes))[:, None], _SIL_TABLE[mask]]  # (N, 6, 3), the silhouette in order
     six = _SIL_LEN[mask] == 6
     along = corners @ FACE_FRAMES[:, 2].T  # (N, 8, 6): component of each corner along each face's axis
-    ahead = (along > 0).all(axis=1)  # (N, 6): the whole box is in front of that face's plane
+    # the whole box is clearly in front of that face's plane (N, 6); corners nearly in the plane would project
+    # to huge chart coordinates (up to 1e16 for a face 1 ulp off the plane), so those boxes are clipped exactly
+    clear = along > _AHEAD_TOL * np.sqrt(_dot(corners, corners))[..., None]
+    ahead = clear.all(axis=1)
     cut = (along > 0).any(axis=1) & ~ahead  # the face's plane cuts the box...
     # ...and its bounding cap can reach the face's pyramid (trucks are cut by the sensor's horizontal plane
     # but rarely reach the top face)
