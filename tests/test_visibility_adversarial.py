@@ -12,7 +12,7 @@ exactly, so where two boxes with different headings share a face plane the tie i
 two slab tests. Scenes with shared faces use ``mc_ties``, the same ray casting (the reference's own
 ``slab_entry`` and ``sample_cap``) with a relative tie tolerance of 1e-9.
 
-Tests marked ``xfail(strict=True)`` are reproducers of bugs reported to the lead (see their reasons).
+The last section holds the reproducers of three bugs this file found (fixed in 74b7610), as regressions.
 """
 
 from __future__ import annotations
@@ -264,6 +264,14 @@ def test_300_boxes_in_a_row():
     np.testing.assert_allclose(w[:6], simvis.visibility(lane[:6], SENSOR), atol=1e-12)  # no car hides one nearer
 
 
+def test_sensor_on_a_surface_within_rounding_is_rejected():
+    # 2.2e-16 outside the box's -x face: the sensor touches the box, whose cone would be a whole hemisphere
+    with pytest.raises(ValueError, match=r"boxes row 1: the origin .* inside"):
+        simvis.visibility([car(10, 0), [1.0000000000000002, 0, 0, 2, 2, 2, 0]], ORIGIN)
+    with pytest.raises(ValueError, match=r"occluders row 0: the origin .* inside"):
+        simvis.visibility([car(10, 0)], ORIGIN, occluders=[[0.0, 0.0, 1.0000000000000002, 2, 2, 2, PI]])
+
+
 def test_lone_boxes_in_degenerate_places_are_exactly_one():
     lone = [box for boxes, _ in SCENES.values() for box in boxes] + [
         [1.0 + 1e-9, 0, 1.8, 2, 2, 2, 0], [0, 0, 1e6, 1, 1, 1, 0], [0, 0, -1e6, 1, 1, 1, 0.3]]
@@ -277,7 +285,7 @@ def test_lone_boxes_in_degenerate_places_are_exactly_one():
 # Lattice scenes: centres on half-integers, sizes 0.5, 1.5 or 2.5, headings multiples of pi/2 (0, pi and -pi
 # all present). Boxes touch, share faces, duplicate each other, interpenetrate, put corners exactly on the
 # cube-face boundaries |x| = |y|; faces lie on odd quarters, so no face plane passes through the sensor (edge-on
-# faces within rounding are the subject of the xfail tests below).
+# faces within rounding are the subject of the regression tests below).
 HEADINGS = [0.0, PI / 2, PI, -PI, -PI / 2]
 lattice_box = st.tuples(
     st.integers(-10, 9), st.integers(-10, 9), st.integers(-2, 3),
@@ -306,17 +314,16 @@ def test_lattice_invariants(raw, z0, rnd):
         assert np.all((v >= 0) & (v <= 1))
         for angle in (PI / 2, PI, -PI / 2, 0.3, -2.0):
             np.testing.assert_allclose(simvis.visibility(rotate(b, angle), o, ordering=ordering), v, atol=1e-7)
-        # the centre rule breaks distance ties by row (bug 3 below): move the last row there, keeping the order
-        k = rnd.randrange(len(b)) if ordering == "depth" else len(b) - 1
+        k = rnd.randrange(len(b))
         rest = np.delete(b, k, axis=0)
         np.testing.assert_allclose(
             simvis.visibility(rest, o, ordering=ordering, occluders=b[k:k + 1]), np.delete(v, k), atol=1e-9)
         # adding a box (the last row, which keeps the other rows' order) never raises another's visibility
         assert np.all(v[:-1] <= simvis.visibility(b[:-1], o, ordering=ordering) + 1e-7)
+        perm = list(range(len(b)))
+        rnd.shuffle(perm)
+        np.testing.assert_allclose(simvis.visibility(b[perm], o, ordering=ordering), v[perm], atol=1e-9)
     v = simvis.visibility(b, o)
-    perm = list(range(len(b)))
-    rnd.shuffle(perm)
-    np.testing.assert_allclose(simvis.visibility(b[perm], o), v[perm], atol=1e-9)
     assert np.all(v[1:] <= simvis.visibility(b[1:], o) + 1e-7)
     # the same boxes written with other headings: h + pi (same box), h + pi/2 with dx and dy swapped
     same = b.copy()
@@ -352,15 +359,17 @@ def test_same_box_any_heading_spelling(az, dist, width):
         np.testing.assert_allclose(simvis.visibility(s, SENSOR), v, atol=1e-7)
 
 
-# ------------------------------------------------------------------------------ reported bugs (xfail)
+# ------------------------------------------------------------------------------ regressions of reported bugs
+
+# Bugs 1-3 were found by this file and fixed in 74b7610; the tests below were strict xfails until then.
 
 # Bug 1: a box with a face in a coordinate plane through the sensor (x, y or z equal to the sensor's) that
 # rounding puts a few ulp on the near side: its corners' components along that cube face's axis are ~1e-16, so
 # ``box_chart_polygons`` takes the "whole box ahead of the face" path and projects them gnomonically to ~1e16
 # in the chart. That polygon is valid, but ``shapely.clip_by_rect`` (GEOS 3.14 RectangleIntersection) clips it
 # wrongly at such coordinates (here nearly the complement: up to x13 the box's solid angle), and the wrong
-# polygon hides unrelated boxes. ``shapely.intersection(poly, shapely.box(-1, -1, 1, 1))`` gives the right
-# polygon (checked by monkeypatching: all bug-1 tests below then pass). Typical triggers: a roof 1 ulp below the
+# polygon hides unrelated boxes (``shapely.intersection`` with the square gives the right polygon). Fixed by
+# clipping boxes with corners near a face's plane exactly in 3D. Typical triggers: a roof 1 ulp below the
 # sensor height, any face at x = 0 or y = 0 after a rotation (cos(pi/2) = 6e-17).
 
 EDGE_ULP_BOXES = [
@@ -373,8 +382,6 @@ EDGE_ULP_BOXES = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason="bug 1: faces ~1 ulp off a coordinate plane through the sensor give "
-                   "wrong chart polygons (clip_by_rect of corners projected to ~1e16)")
 @pytest.mark.parametrize("k", range(len(EDGE_ULP_BOXES)))
 def test_chart_polygons_of_a_face_one_ulp_off_the_sensor_plane(k):
     box, origin = EDGE_ULP_BOXES[k]
@@ -382,15 +389,11 @@ def test_chart_polygons_of_a_face_one_ulp_off_the_sensor_plane(k):
     assert r.area.sum() == pytest.approx(simvis.solid_angle([box], origin)[0], rel=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="bug 1: a box whose face is 2e-16 off the plane x = 0 hides a box "
-                   "elsewhere completely (got [1, 0])")
 def test_face_one_ulp_off_the_plane_x0_hides_nothing_else():
     boxes = [[-1.5000000000000002, -3.0, 0.5, 3.0, 1.0, 0.5, 0.0], [-4.5, 3.0, 2.5, 1.0, 2.0, 0.5, 0.0]]
     np.testing.assert_array_equal(simvis.visibility(boxes, ORIGIN), [1.0, 1.0])
 
 
-@pytest.mark.xfail(strict=True, reason="bug 1: turning a scene by exactly pi/2 puts a face at x = -2e-16 and "
-                   "a lone-looking box drops from 1 to 0")
 def test_rotation_by_a_right_angle_keeps_visibility():
     o = np.array([0.0, 0.0, 0.5])
     b = np.array([[-3.0, 1.5, 1.0, 1.0, 3.0, 0.5, 0.0], [3.0, 4.5, 2.5, 1.0, 2.0, 0.5, PI / 2]])
@@ -399,9 +402,6 @@ def test_rotation_by_a_right_angle_keeps_visibility():
     np.testing.assert_allclose(simvis.visibility(rotate(b, PI / 2), o), v, atol=1e-7)
 
 
-@pytest.mark.xfail(strict=True, reason="bug 1: a roof 1 ulp below the sensor height: the box's -z chart "
-                   "polygon covers nearly the whole face; at ecfca98 depth gives [0.966, 0.272, 0.934] and center "
-                   "[0.896, 1, 0.934] for Monte Carlo's [1, 1, 0.935]")
 @pytest.mark.parametrize("ordering", ["depth", "center"])
 def test_roof_one_ulp_below_the_sensor(ordering):
     boxes = [EDGE_ULP_BOXES[2][0], [1.0, -1.0, 0.3, 1.0, 1.0, 0.6, 0.0], car(0.0, -2.5)]
@@ -412,12 +412,9 @@ def test_roof_one_ulp_below_the_sensor(ordering):
 # ``front_faces`` call it front-facing (heading pi instead of 0 or -pi: sin(pi) = 1.2e-16). In
 # ``_interpenetration_pieces`` that edge-on face's cone is built from four corners coplanar with the origin, so
 # its edge planes (signs from ``edge_n @ centre`` ~ 0) make a large wedge instead of an empty set, and the other
-# box is hidden where it is actually in front. A tolerance in the front-face test (the origin beyond the face's
-# plane by more than ~1e-9 of the half size) fixes both tests below (checked by monkeypatching).
+# box is hidden where it is actually in front. Fixed by a relative tolerance in the front-face test.
 
 
-@pytest.mark.xfail(strict=True, reason="bug 2: edge-on face counted front by rounding in an interpenetrating "
-                   "pair (heading pi): the other box gets 0 instead of 0.937")
 def test_interpenetration_with_an_edge_on_face_heading_pi():
     boxes = [[4.0, 1.0, 1.0, 0.5, 2.0, 3.0, PI], [4.5, 1.5, 1.0, 3.0, 2.0, 2.0, 0.0]]
     same = [[4.0, 1.0, 1.0, 0.5, 2.0, 3.0, 0.0], [4.5, 1.5, 1.0, 3.0, 2.0, 2.0, 0.0]]
@@ -425,8 +422,6 @@ def test_interpenetration_with_an_edge_on_face_heading_pi():
     assert_matches_mc(boxes, ORIGIN, ties=True)
 
 
-@pytest.mark.xfail(strict=True, reason="bug 2: edge-on face at x = 0 (heading pi/2, cos = 6e-17) in an "
-                   "interpenetrating pair: 0.198 instead of 0.742")
 def test_interpenetration_with_an_edge_on_face_heading_half_pi():
     o = np.array([0.0, 0.0, 1.0])
     boxes = [[1.0, -4.0, 2.5, 2.0, 3.0, 2.0, PI / 2], [1.0, -3.0, 1.5, 1.0, 2.0, 0.5, PI / 2]]
@@ -438,8 +433,6 @@ def test_interpenetration_with_an_edge_on_face_heading_half_pi():
 # and the reference (ties: neither occludes) both say that neither hides the other.
 
 
-@pytest.mark.xfail(strict=True, reason="bug 3: centre ordering breaks equal-distance ties by row index "
-                   "(not permutation equivariant; got [1, 0.499] vs the reference [1, 1])")
 def test_center_ordering_ties_are_symmetric():
     boxes = np.array([car(10, 0), car(10, 0, PI / 2)])
     v = simvis.visibility(boxes, SENSOR, ordering="center")
