@@ -29,6 +29,9 @@ BOX_DIM = 7
 
 BOX_COLUMNS = ("x", "y", "z", "dx", "dy", "dz", "heading")
 
+#: Largest coordinate or size accepted, metres: far beyond any sensor range, well before solid angles underflow.
+MAX_EXTENT = 1e8
+
 #: Relative tolerance of "on a face plane": a sensor this close to a box's surface is treated as touching it.
 _SURFACE_TOL = 1e-12
 
@@ -105,6 +108,13 @@ def validate_boxes(boxes: ArrayLike, name: str = "boxes") -> NDArray[np.float64]
         row, col = np.argwhere(bad)[0]
         raise ValueError(
             f"{name} row {row}: column {BOX_COLUMNS[col]!r} is {arr[row, col]} (must be finite)"
+        )
+    far = np.abs(arr[:, :6]) > MAX_EXTENT
+    if far.any():
+        row, col = np.argwhere(far)[0]
+        raise ValueError(
+            f"{name} row {row}: column {BOX_COLUMNS[col]!r} is {arr[row, col]} (beyond {MAX_EXTENT:.0e} m, where "
+            "solid angles underflow)"
         )
     sizes = arr[:, 3:6]
     if (sizes <= 0).any():

@@ -59,6 +59,7 @@ def monte_carlo_visibility(
     seed: int = 0,
     ordering: str = "depth",
     batch: int = 40_000,
+    tie_rtol: float = 1e-9,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-ray visibility estimate and the number of own hits, for each of ``boxes``.
 
@@ -84,7 +85,8 @@ def monte_carlo_visibility(
             t = slab_entry(origin, dirs, allb[cand])
             own = np.isfinite(t[me])
             if ordering == "depth":
-                first = own & (t[me] <= t.min(axis=0))
+                # ties (a shared face plane) are visible whatever the rounding of the two slab tests
+                first = own & (t[me] <= t.min(axis=0) * (1 + tie_rtol))
             else:
                 nearer = dist[cand] < dist[i]
                 first = own & ~np.isfinite(t[nearer]).any(axis=0)

@@ -247,6 +247,7 @@ def test_zero_boxes_give_an_empty_array():
         ([[5, 0, 0, 1, 1, -2, 0]], r"boxes row 0: size 'dz' is -2.0"),
         ([[5, 0, 0, 1, 1, 1, 0], [0.5, 0, 0, 4, 2, 2, 0]], r"boxes row 1: the origin .* inside"),
         ([["a", 0, 0, 1, 1, 1, 0]], "cannot be read"),
+        ([[5, 0, 0, 1, 1, 1, 0], [1e150, 0, 0, 1, 1, 1, 0]], r"boxes row 1: column 'x' is 1e\+150 \(beyond"),
     ],
 )
 def test_bad_input_names_the_row(boxes, match):
