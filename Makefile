@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench bench-env bench-lidar clean-venv
+.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,7 +34,10 @@ bench-env: $(STAMP)
 	nice -n 10 $(PY) scripts/bench_env.py
 
 bench-lidar: $(STAMP)
-	$(PY) scripts/bench_lidar.py
+	nice -n 10 $(PY) scripts/bench_lidar.py --closed-loop
+
+dataset: $(STAMP)
+	nice -n 10 $(PY) scripts/make_lidar_dataset.py
 
 clean-venv:
 	rm -rf $(VENV)

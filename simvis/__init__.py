@@ -6,6 +6,10 @@ The core API:
 * ``simvis.visibility(boxes, origin, ...)`` -- exact spherical visibility (share of solid angle not covered).
 * ``simvis.visibility_level(v)`` -- nuScenes' visibility bins 1..4.
 
+Beyond the core: ``simvis.plot.plot_scene`` (panorama + bird's-eye view), ``simvis.lidar.scan`` (a simulated
+rotating lidar), ``simvis.dataset.load_shards`` (lidar frames with visibility labels) and ``simvis.detect``
+(a pillar detector with a visibility head).
+
 Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, y, z, dx, dy, dz, heading]``.
 """
 
