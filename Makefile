@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+RAY_STAMP := $(VENV)/.installed-ray
 
 .PHONY: demo test test-slow lint bench bench-env bench-lidar dataset clean-venv
 
@@ -17,7 +18,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
-test: $(STAMP)
+# the test suite also exercises the optional Ray backend of the study against a local ray.init()
+$(RAY_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,ray]'
+	touch $(RAY_STAMP)
+
+test: $(RAY_STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
