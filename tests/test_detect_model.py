@@ -166,3 +166,28 @@ def test_frames_without_objects_train_and_predict():
     assert np.isfinite(tr.history[-1]["loss"])
     out = tr.detector.predict(np.zeros((0, 3)))
     assert out["boxes"].shape == (0, 7) and out["visibility"].shape == (0,)
+
+
+def test_vis_bce_term_keeps_a_gradient_where_the_sigmoid_saturates():
+    from simvis.detect.targets import detection_loss
+
+    cfg = DetectorConfig(**TINY)
+    nx, ny = cfg.out_size
+    boxes = np.array([[5.3, 1.7, 0.8, 4.6, 1.9, 1.6, 0.1]])
+    t = frame_targets(boxes, np.array([0]), cfg, {"visibility": np.array([0.2])})
+    from simvis.detect.targets import collate_targets
+
+    targets = collate_targets([t], cfg)
+    grads = {}
+    for w in (0.0, 1.0):
+        c = cfg.replace(loss_weights={**cfg.loss_weights, "vis_bce": w})
+        preds = {"hm": torch.zeros(1, 3, ny, nx)}
+        preds.update({k: torch.zeros(1, ch, ny, nx) for k, ch in c.all_heads.items()})
+        preds["vis"] = torch.full((1, 1, ny, nx), 12.0, requires_grad=True)  # sigmoid ~ 1: "fully visible"
+        total, parts = detection_loss(preds, targets, c)
+        total.backward()
+        grads[w] = float(preds["vis"].grad.abs().sum())
+        assert ("vis_bce" in parts) == (w > 0)
+        assert parts["vis"] == pytest.approx(0.8, abs=1e-4)
+    assert grads[0.0] < 1e-4  # L1 through a saturated sigmoid: no signal
+    assert grads[1.0] == pytest.approx(0.8, abs=1e-3)  # BCE: sigmoid(z) - v

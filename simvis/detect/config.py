@@ -55,8 +55,10 @@ class DetectorConfig:
     min_radius: int = 2
     gaussian_overlap: float = 0.1
     loss_weights: dict[str, float] = field(
-        default_factory=lambda: {"hm": 1.0, "center": 1.0, "center_z": 1.0, "dim": 1.0, "rot": 1.0, "vis": 1.0}
-    )
+        default_factory=lambda: {
+            "hm": 1.0, "center": 1.0, "center_z": 1.0, "dim": 1.0, "rot": 1.0, "vis": 1.0, "vis_bce": 1.0
+        }
+    )  # "vis": L1 on the sigmoid at object centres; "vis_bce": soft-label BCE on its logit (0 switches it off)
     # decoding
     top_k: int = 100
     score_threshold: float = 0.1

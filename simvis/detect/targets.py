@@ -6,6 +6,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import Tensor
 
@@ -155,6 +156,12 @@ def detection_loss(
     for name in config.all_heads:
         p = gather(preds[name], targets["ind"])
         if name in SIGMOID_HEADS:
+            bce_w = config.loss_weights.get(f"{name}_bce", 0.0)
+            if bce_w:
+                # soft-label BCE on the logit: its gradient (p - target) does not vanish where the sigmoid
+                # saturates, which pure L1 through a sigmoid does (it stuck at "all visible" on highway data)
+                bce = F.binary_cross_entropy_with_logits(p, targets[name], reduction="none")
+                parts[f"{name}_bce"] = (bce * mask).sum() / n
             p = torch.sigmoid(p)
         parts[name] = ((p - targets[name]).abs() * mask).sum() / n
     total = sum(config.loss_weights.get(k, 1.0) * v for k, v in parts.items())
