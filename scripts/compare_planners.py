@@ -137,7 +137,10 @@ def main(argv=None) -> dict:
         kept = [arm for arm in old_arms if (arm.scenario, arm.name) not in fresh]
         rows = [r for r in old_rows if (r["scenario"], r["arm"]) not in fresh] + rows
         arms = kept + arms
-        size_note += f"; merged with {len(kept)} arm(s) from {earlier}"
+        per_arm = sorted({sum(1 for r in rows if (r["scenario"], r["arm"]) == (arm.scenario, arm.name)) for arm in arms})
+        size_note = (f"{len(arms)} arms over {len({arm.scenario for arm in arms})} scenario(s), "
+                     f"{'/'.join(map(str, per_arm))} evaluation episodes per arm, {len(rows)} episodes in all "
+                     f"(this invocation ran {n_eps}; merged from earlier runs up to {earlier})")
     summary = study.summarize(rows, arms)
     meta = {
         "size": size_note, "quick": bool(a.quick), "full": bool(a.full), "episodes_per_arm": a.episodes,
