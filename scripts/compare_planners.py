@@ -151,7 +151,8 @@ def main(argv=None) -> dict:
         "note": "highway-fast-v0 switches off collisions between non-ego vehicles (the ego's are all checked)",
     }
     header = (f"# simvis planner study\n\n{size_note}. Intervals: Wilson 95 % for rates, bootstrap 95 % for means "
-              f"(hierarchical over PPO training seeds). Evaluation wall time {eval_wall:.0f} s.")
+              f"(hierarchical over PPO training seeds)."
+              + (f" Evaluation wall time {eval_wall:.0f} s." if n_eps else ""))
     paths = study.write_outputs(rows, summary, a.out, header, meta)
     print(study.summary_markdown(summary, header))
     print(json.dumps({"timing": meta["timing"], "total_wall_s": round(meta["total_wall_s"], 1),
