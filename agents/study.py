@@ -378,6 +378,13 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _panel_width(summary: dict) -> float:
+    counts = defaultdict(int)
+    for a in summary["arms"]:
+        counts[a["scenario"]] += 1
+    return max(5.0, 1.05 * max(counts.values(), default=1))
+
+
 def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     """Collision rates with Wilson bars, min-TTC distributions, visibility of collision partners (PNG files)."""
     import matplotlib
@@ -388,7 +395,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     scenarios = sorted({a["scenario"] for a in summary["arms"]})
     paths = []
     # 1. collision rate per arm with Wilson intervals
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(5 * len(scenarios), 4.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
     for ax, sc in zip(axes[0], scenarios):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         y = np.array([100 * a["collision"]["rate"] for a in arms])
@@ -405,7 +412,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # 2. min-TTC (2D) distributions
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(5 * len(scenarios), 4.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
     for ax, sc in zip(axes[0], scenarios):
         arms = [a["arm"] for a in summary["arms"] if a["scenario"] == sc]
         data = [[r["min_ttc_2d"] for r in rows if r["scenario"] == sc and r["arm"] == a] for a in arms]
@@ -418,7 +425,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # 3. visibility of collision partners (minimum true visibility in the 2 s before the collision)
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(5 * len(scenarios), 4.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
     for ax, sc in zip(axes[0], scenarios):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         for k, a in enumerate(arms):
