@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--synthetic", type=int, default=0, help="train on N simulated frames instead of --data")
     ap.add_argument("--frame-stride", type=int, default=1, help="keep every k-th dataset frame")
     ap.add_argument("--variants", default="with,without", help="comma list of: with, without (the vis head)")
-    ap.add_argument("--iters", type=int, default=2500, help="optimisation steps (the schedule), per variant")
+    ap.add_argument("--iters", type=int, default=1000, help="optimisation steps (the schedule), per variant")
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--lr", type=float, default=3e-3, help="peak one-cycle learning rate (AdamW)")
     ap.add_argument("--seed", type=int, default=0)
