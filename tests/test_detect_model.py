@@ -10,6 +10,16 @@ from simvis.detect.synthetic import synthetic_frame
 from simvis.detect.targets import frame_targets
 from simvis.detect.training import Trainer, prepare_frames
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine two threads were several times slower; restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 # a small grid and network so that the tests run in seconds
 TINY = dict(
     point_range=(-25.6, -12.8, -1.0, 25.6, 12.8, 4.0), pillar_size=(0.4, 0.4), vfe_channels=16,
