@@ -385,6 +385,17 @@ def _panel_width(summary: dict) -> float:
     return max(5.0, 1.05 * max(counts.values(), default=1))
 
 
+def _grid(plt, n: int, width: float):
+    """A figure with ``n`` panels, two per row; unused panels hidden. Returns (fig, flat list of n axes)."""
+    ncols = min(2, n)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, 4.5 * nrows), squeeze=False)
+    flat = list(axes.ravel())
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
 def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     """Collision rates with Wilson bars, min-TTC distributions, visibility of collision partners (PNG files)."""
     import matplotlib
@@ -395,8 +406,8 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     scenarios = sorted({a["scenario"] for a in summary["arms"]})
     paths = []
     # 1. collision rate per arm with Wilson intervals
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
-    for ax, sc in zip(axes[0], scenarios):
+    fig, axes = _grid(plt, len(scenarios), _panel_width(summary))
+    for ax, sc in zip(axes, scenarios):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         y = np.array([100 * a["collision"]["rate"] for a in arms])
         lo = y - np.array([100 * a["collision"]["lo"] for a in arms])
@@ -412,8 +423,8 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # 2. min-TTC (2D) distributions
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
-    for ax, sc in zip(axes[0], scenarios):
+    fig, axes = _grid(plt, len(scenarios), _panel_width(summary))
+    for ax, sc in zip(axes, scenarios):
         arms = [a["arm"] for a in summary["arms"] if a["scenario"] == sc]
         data = [[r["min_ttc_2d"] for r in rows if r["scenario"] == sc and r["arm"] == a] for a in arms]
         ax.boxplot(data, showmeans=True)
@@ -425,8 +436,8 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # 3. visibility of collision partners (minimum true visibility in the 2 s before the collision)
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(_panel_width(summary) * len(scenarios), 4.5), squeeze=False)
-    for ax, sc in zip(axes[0], scenarios):
+    fig, axes = _grid(plt, len(scenarios), _panel_width(summary))
+    for ax, sc in zip(axes, scenarios):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         for k, a in enumerate(arms):
             v = a["partner_visibility"]
