@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
 
-.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset clean-venv
+.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset study clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -41,6 +41,9 @@ bench-env: $(STAMP)
 
 bench-lidar: $(STAMP)
 	nice -n 10 $(PY) scripts/bench_lidar.py --closed-loop
+
+study: $(STAMP)
+	nice -n 10 $(PY) scripts/compare_planners.py --episodes 120 --out results/study
 
 dataset: $(STAMP)
 	nice -n 10 $(PY) scripts/make_lidar_dataset.py
