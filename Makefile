@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
 
-.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset study clean-venv
+.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset study detector clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -47,6 +47,11 @@ study: $(STAMP)
 
 dataset: $(STAMP)
 	nice -n 10 $(PY) scripts/make_lidar_dataset.py
+
+# trains the detector with and without the visibility head on the dataset, then evaluates both (about 20-40 min)
+detector: $(STAMP)
+	nice -n 10 $(PY) scripts/train_detector.py --threads 1 --export models/detector.pt
+	nice -n 10 $(PY) scripts/evaluate_detector.py --threads 1
 
 clean-venv:
 	rm -rf $(VENV)
