@@ -10,14 +10,7 @@ from simvis.detect.synthetic import synthetic_frame
 from simvis.detect.targets import frame_targets
 from simvis.detect.training import Trainer, prepare_frames
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine two threads were several times slower; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # a small grid and network so that the tests run in seconds

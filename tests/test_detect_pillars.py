@@ -7,14 +7,7 @@ import torch
 from simvis.detect import DetectorConfig, PillarEncoder
 from simvis.detect.pillars import cap_points
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine two threads were several times slower; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SMALL = dict(point_range=(-8.0, -4.0, -1.0, 8.0, 4.0, 3.0), pillar_size=(0.5, 0.5), vfe_channels=8)
