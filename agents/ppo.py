@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from simvis.io import write_atomic
+
 #: First evaluation seed of the study; training seeds must stay below ``TRAIN_SEED_LIMIT``.
 EVAL_SEED_BASE = 10_000_000
 TRAIN_SEED_LIMIT = 1_000
@@ -101,31 +103,15 @@ def make_vec_env(env_id: str, config: dict, n_envs: int, seed: int, subprocess: 
 
 
 def atomic_save(model, path: str | os.PathLike) -> Path:
-    """Save an SB3 model to ``path`` (a .zip) atomically: write a temporary file beside it, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Save an SB3 model to ``path`` (a .zip) atomically (``simvis.io.write_atomic``)."""
     buf = io.BytesIO()
     model.save(buf)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, lambda f: f.write(buf.getvalue()), mode="wb")
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write text atomically (temporary file in the same directory, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    """Write text atomically (``simvis.io.write_atomic``)."""
+    return write_atomic(path, lambda f: f.write(text))
 
 
 def latest_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
