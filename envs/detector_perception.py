@@ -18,7 +18,8 @@ Usage::
 
 ``perception_config`` keys (defaults in ``DEFAULTS``):
 
-* ``checkpoint`` -- path of a ``Detector.save`` / ``scripts/train_detector.py`` checkpoint (required);
+* ``checkpoint`` -- path of a ``Detector.save`` / ``scripts/train_detector.py`` checkpoint (default: the shipped
+  ``models/detector.pt``);
 * ``score_threshold`` -- minimum detection score (0.3);
 * ``match_distance`` -- metres (2.0);
 * ``pattern`` -- a ``simvis.lidar.PATTERNS`` key (``"hdl64e"``);
@@ -43,8 +44,11 @@ from simvis.boxes import points_in_boxes
 
 from .perception import Perception, PerceptionContext, available_perceptions, register_perception
 
+#: The trained default model shipped with simvis (``scripts/train_detector.py --export``).
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "detector.pt"
+
 DEFAULTS = {
-    "checkpoint": None,
+    "checkpoint": None,  # None: the shipped model
     "score_threshold": 0.3,
     "match_distance": 2.0,
     "pattern": "hdl64e",
@@ -64,9 +68,12 @@ def _load_detector(path: str, mtime_ns: int):
 def load_detector(checkpoint) -> object:
     """The detector of a checkpoint path, loaded once per (path, modification time)."""
     if checkpoint is None:
-        raise ValueError(
-            "perception 'detector': perception_config['checkpoint'] is required (a Detector checkpoint path)"
-        )
+        if not SHIPPED_MODEL.is_file():
+            raise ValueError(
+                "perception 'detector': no perception_config['checkpoint'] given and the shipped model "
+                f"{str(SHIPPED_MODEL)!r} is missing (train one with scripts/train_detector.py --export)"
+            )
+        checkpoint = SHIPPED_MODEL
     path = Path(os.fspath(checkpoint)).resolve()
     if not path.is_file():
         raise ValueError(f"perception 'detector': checkpoint {str(path)!r}: no such file")

@@ -131,8 +131,12 @@ def test_detector_mode_lists_what_the_detector_finds(checkpoint, monkeypatch):
     env.close()
 
 
-def test_detector_mode_config_errors(checkpoint, tmp_path):
-    with pytest.raises(ValueError, match="checkpoint"):
+def test_detector_mode_config_errors(checkpoint, tmp_path, monkeypatch):
+    import envs.detector_perception as dp
+
+    # without a checkpoint the shipped model is used; if it is missing the error says so
+    monkeypatch.setattr(dp, "SHIPPED_MODEL", tmp_path / "no-model.pt")
+    with pytest.raises(ValueError, match="shipped model"):
         gym.make("simvis/highway-fast-v0", config={"perception": "detector"}).reset(seed=0)
     with pytest.raises(ValueError, match="no such file"):
         _make(tmp_path / "missing.pt").reset(seed=0)
