@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from simvis.io import write_atomic
+
 from . import stats
 from .ppo import EVAL_SEED_BASE, atomic_write_text, env_config
 
@@ -420,7 +422,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
         ax.set_ylabel("collision rate % (Wilson 95 %)")
     fig.tight_layout()
     paths.append(out / "collision_rate.png")
-    fig.savefig(paths[-1], dpi=110)
+    write_atomic(paths[-1], lambda f, fig=fig: fig.savefig(f, format="png", dpi=110), mode="wb")
     plt.close(fig)
     # 2. min-TTC (2D) distributions
     fig, axes = _grid(plt, len(scenarios), _panel_width(summary))
@@ -433,7 +435,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
         ax.set_title(sc.split("/")[-1])
     fig.tight_layout()
     paths.append(out / "min_ttc.png")
-    fig.savefig(paths[-1], dpi=110)
+    write_atomic(paths[-1], lambda f, fig=fig: fig.savefig(f, format="png", dpi=110), mode="wb")
     plt.close(fig)
     # 3. visibility of collision partners (minimum true visibility in the 2 s before the collision)
     fig, axes = _grid(plt, len(scenarios), _panel_width(summary))
@@ -450,7 +452,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
         ax.set_title(f"{sc.split('/')[-1]} ({n_coll} collisions)")
     fig.tight_layout()
     paths.append(out / "partner_visibility.png")
-    fig.savefig(paths[-1], dpi=110)
+    write_atomic(paths[-1], lambda f, fig=fig: fig.savefig(f, format="png", dpi=110), mode="wb")
     plt.close(fig)
     return paths
 
