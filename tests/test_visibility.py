@@ -324,3 +324,33 @@ def test_near_field_box_beside_an_overhead_box():
     np.testing.assert_allclose(np.bincount(r.box, weights=r.area), simvis.solid_angle(b), rtol=1e-9)
     mc, _ = monte_carlo_visibility(b, (0, 0, 0), hits_wanted=400_000, seed=5)
     np.testing.assert_allclose(simvis.visibility(b), mc, atol=0.002)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5))
+def test_exact_matches_monte_carlo_on_dense_highway_scenes_slow(seed):
+    """The slow version of the Monte Carlo check: 40 boxes over +-80 m, more hits per box."""
+    rng = np.random.default_rng(1000 + seed)
+    boxes = random_highway_scene(rng, 40)
+    exact = simvis.visibility(boxes, SENSOR)
+    mc, hits = monte_carlo_visibility(boxes, SENSOR, hits_wanted=80_000, seed=seed)
+    assert hits.min() >= 80_000
+    np.testing.assert_allclose(exact, mc, atol=0.01)
+
+
+@pytest.mark.slow
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(st.lists(box_st, min_size=1, max_size=9), st.floats(-np.pi, np.pi))
+def test_rotation_and_tiling_many_examples_slow(raw, angle):
+    """The slow version of the rotation and tiling properties (400 examples each run)."""
+    from simvis.occlusion import visible_regions
+
+    b = _scene(raw)
+    c, s = np.cos(angle), np.sin(angle)
+    r = b.copy()
+    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
+    r[:, 6] = b[:, 6] + angle
+    np.testing.assert_allclose(simvis.visibility(r), simvis.visibility(b), atol=1e-7)
+    reg = visible_regions(b)
+    np.testing.assert_allclose(np.bincount(reg.box, weights=reg.area, minlength=len(b)), simvis.solid_angle(b),
+                               rtol=1e-9, atol=1e-12)
