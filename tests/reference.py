@@ -97,3 +97,13 @@ def monte_carlo_visibility(
         hits[i] = own_total
         vis[i] = first_total / max(own_total, 1)
     return vis, hits
+
+
+def rotate_about_z(boxes: np.ndarray, angle: float) -> np.ndarray:
+    """The scene turned by ``angle`` (rad) about the vertical axis through the origin (positions and headings)."""
+    b = np.asarray(boxes, dtype=float)
+    c, s = np.cos(angle), np.sin(angle)
+    r = b.copy()
+    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
+    r[:, 6] = b[:, 6] + angle
+    return r

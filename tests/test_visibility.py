@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from reference import monte_carlo_visibility
+from reference import monte_carlo_visibility, rotate_about_z
 
 import simvis
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene
@@ -202,10 +202,7 @@ def test_adding_a_box_never_raises_visibility(raw, extra):
 @given(st.lists(box_st, min_size=1, max_size=8), st.floats(-np.pi, np.pi))
 def test_rotation_about_the_vertical_axis_changes_nothing(raw, angle):
     b = _scene(raw)
-    c, s = np.cos(angle), np.sin(angle)
-    r = b.copy()
-    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
-    r[:, 6] = b[:, 6] + angle
+    r = rotate_about_z(b, angle)
     np.testing.assert_allclose(simvis.visibility(r), simvis.visibility(b), atol=1e-7)
 
 
@@ -346,10 +343,7 @@ def test_rotation_and_tiling_many_examples_slow(raw, angle):
     from simvis.occlusion import visible_regions
 
     b = _scene(raw)
-    c, s = np.cos(angle), np.sin(angle)
-    r = b.copy()
-    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
-    r[:, 6] = b[:, 6] + angle
+    r = rotate_about_z(b, angle)
     np.testing.assert_allclose(simvis.visibility(r), simvis.visibility(b), atol=1e-7)
     reg = visible_regions(b)
     np.testing.assert_allclose(np.bincount(reg.box, weights=reg.area, minlength=len(b)), simvis.solid_angle(b),

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from reference import monte_carlo_visibility, sample_cap, slab_entry
+from reference import monte_carlo_visibility, rotate_about_z, sample_cap, slab_entry
 
 import simvis
 from simvis.boxes import points_in_boxes
@@ -77,14 +77,7 @@ def assert_matches_mc(boxes, origin, ordering="depth", occluders=None, seed=0, t
     return exact
 
 
-def rotate(boxes, angle):
-    """The scene turned by ``angle`` about the vertical axis through the ego origin."""
-    b = np.asarray(boxes, dtype=float)
-    c, s = np.cos(angle), np.sin(angle)
-    r = b.copy()
-    r[:, 0], r[:, 1] = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
-    r[:, 6] = b[:, 6] + angle
-    return r
+rotate = rotate_about_z
 
 
 def _at_azimuth(az_deg, dist, size, el_deg=0.0, heading=None):
