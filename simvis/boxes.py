@@ -145,11 +145,6 @@ def rotation_z(heading: ArrayLike) -> NDArray[np.float64]:
     )
 
 
-def box_axes(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit local axes of each box as rows, shape (N, 3, 3): ``[:, 0]`` heading, ``[:, 1]`` left, ``[:, 2]`` up."""
-    return np.swapaxes(rotation_z(boxes[:, 6]), -1, -2)
-
-
 def box_corners(boxes: ArrayLike) -> NDArray[np.float64]:
     """Corners of each box, shape (N, 8, 3), in the order documented in the module docstring."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM)

@@ -125,22 +125,6 @@ def from_chart(uv: NDArray[np.float64], face: NDArray[np.intp] | int) -> NDArray
     return uv[..., 0:1] * fr[..., 0, :] + uv[..., 1:2] * fr[..., 1, :] + fr[..., 2, :]
 
 
-def silhouette_planes(corners: NDArray[np.float64], front: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """Unit normals (N, 12, 3) of the planes through the origin that bound each box's cone; zero rows are unused.
-
-    ``corners`` are relative to the origin. A box's cone is bounded by the planes through the origin and its
-    silhouette edges (edges between a front and a back face); the normals point into the cone.
-    """
-    sil = front[:, EDGE_FACES[:, 0]] != front[:, EDGE_FACES[:, 1]]  # (N, 12)
-    n = _cross(corners[:, EDGES[:, 0]], corners[:, EDGES[:, 1]])  # (N, 12, 3)
-    centre = corners.mean(axis=1)  # (N, 3)
-    side = np.einsum("nei,ni->ne", n, centre)
-    n = n * np.sign(side)[..., None]
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    ok = sil & (norm[..., 0] > 1e-12 * np.linalg.norm(centre, axis=-1)[:, None] ** 2)
-    return np.where(ok[..., None], n / np.where(norm > 0, norm, 1.0), 0.0)
-
-
 def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) -> NDArray[np.object_]:
     """Chart polygons of convex cones ``{d : planes . d >= 0}`` (one per row of ``planes``, (B, L, 3)) on
     cube faces ``faces`` (B,) (or one face for all rows).
