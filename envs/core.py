@@ -21,7 +21,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from shapely.geometry import Polygon
 
 import simvis
-from simvis.boxes import points_in_boxes
+from simvis.boxes import points_in_boxes, validate_boxes
 
 from .config import check_simvis, parse_occluder_spec, simvis_defaults, validate_update
 from .observation import SimvisKinematicObservation
@@ -75,8 +75,50 @@ class SimvisEnvMixin:
         self._simvis_cache: SimvisState | None = None
         self._simvis_hidden_ids: set = set()
         self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-        self.simvis_occluders_world = np.zeros((0, 7))
+        self._static_occluders = np.zeros((0, 7))
+        self._frame_callbacks: list = []
         super().__init__(config, render_mode)
+
+    # ---------------------------------------------------------------- public hooks
+    @property
+    def static_occluders(self) -> np.ndarray:
+        """The static occluders of this episode, (M, 7) boxes in highway-env's *world* frame (read-only copy)."""
+        return self._static_occluders.copy()
+
+    @static_occluders.setter
+    def static_occluders(self, boxes) -> None:
+        """Replace this episode's static occluders (world frame), e.g. to build a test scene by hand."""
+        self._static_occluders = validate_boxes(boxes, name="static_occluders")
+        self._simvis_tick += 1  # the cached state saw the old ones
+
+    # deprecated spelling of ``static_occluders`` (kept until every caller has moved)
+    simvis_occluders_world = static_occluders
+
+    @property
+    def simvis_rng(self) -> np.random.Generator:
+        """simvis's own generator, seeded from the reset seed (never highway-env's traffic RNG).
+
+        Scenario envs draw their randomized parameters from it, so ``reset(seed=s)`` reproduces them.
+        """
+        return self._simvis_rng
+
+    def make_static_occluders(self) -> np.ndarray:
+        """Build this episode's static occluders, world frame, (M, 7); called once per reset after the road and
+        vehicles exist. Scenario envs override it (or extend ``super().make_static_occluders()``)."""
+        return build_occluders(self, self._simvis_occluder_spec, self.SIMVIS_KIND, self._simvis_rng)
+
+    def add_frame_callback(self, fn):
+        """Call ``fn(env)`` after every simulation frame (highway-env's inner loop of ``step``).
+
+        Returns a function that unregisters it. Recorders use this to log at the simulation frequency.
+        """
+        self._frame_callbacks.append(fn)
+
+        def remove() -> None:
+            if fn in self._frame_callbacks:
+                self._frame_callbacks.remove(fn)
+
+        return remove
 
     # ---------------------------------------------------------------- config
     @classmethod
@@ -123,10 +165,22 @@ class SimvisEnvMixin:
     def _reset(self) -> None:
         super()._reset()
         self._simvis_adopt(at_reset=True)
-        self.simvis_occluders_world = build_occluders(
-            self, self._simvis_occluder_spec, self.SIMVIS_KIND, self._simvis_rng
-        )
+        self._static_occluders = np.asarray(self.make_static_occluders(), dtype=np.float64).reshape(-1, 7)
+        self._hook_road()
         self._simvis_tick += 1
+
+    def _hook_road(self) -> None:
+        """Run the frame callbacks after each ``road.step`` of this episode's road (highway-env has no hook)."""
+        road = self.road
+        step = road.step
+
+        def stepped(dt, *args, **kwargs):
+            out = step(dt, *args, **kwargs)
+            for fn in list(self._frame_callbacks):
+                fn(self)
+            return out
+
+        road.step = stepped
 
     def _simulate(self, action=None) -> None:
         self._simvis_adopt()

@@ -94,7 +94,7 @@ class SimvisViewer(EnvViewer):
         RoadGraphics.display(env.road, surf)
         st = env.simvis_state()
         ego = env.vehicle
-        occ_world = np.asarray(env.simvis_occluders_world).reshape(-1, 7)
+        occ_world = np.asarray(env.static_occluders).reshape(-1, 7)
 
         # shadows of everything within range, and of the occluders
         casters = [st.objects[i] for i in np.flatnonzero(st.in_range)]

@@ -118,7 +118,7 @@ def scene_boxes(env, objects: list | None = None) -> Scene:
         [getattr(o, "simvis_id", i + 1) for i, o in enumerate(objs)], dtype=np.int64
     )
     classes = np.array([_class(o) for o in objs], dtype=object).astype(str) if objs else np.zeros(0, dtype=str)
-    occ = occluders_to_ego(u, getattr(u, "simvis_occluders_world", np.zeros((0, 7))))
+    occ = occluders_to_ego(u, getattr(u, "static_occluders", np.zeros((0, 7))))
     return Scene(boxes, ids, classes, occ)
 
 

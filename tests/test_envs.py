@@ -397,7 +397,7 @@ def test_parked_trucks_on_shoulder():
     env = make(FAST, vehicles_count=5, occluders={"parked_truck_spacing": 40.0})
     env.reset(seed=0)
     u = env.unwrapped
-    occ = u.simvis_occluders_world
+    occ = u.static_occluders
     assert len(occ) > 10
     lanes = u.config["lanes_count"]
     # off the road: beyond the rightmost lane's edge, never touching a lane
@@ -407,13 +407,13 @@ def test_parked_trucks_on_shoulder():
     assert scene.boxes.shape[0] == 5  # not tracked
     env2 = make("simvis/merge-v0", occluders={"parked_truck_spacing": 50.0})
     env2.reset(seed=0)
-    assert (env2.unwrapped.simvis_occluders_world[:, 1] < -2).all()  # merge: left shoulder
+    assert (env2.unwrapped.static_occluders[:, 1] < -2).all()  # merge: left shoulder
 
 
 def test_user_occluder_box():
     env = make(FAST, vehicles_count=0, occluders={"boxes": [[50.0, -10.0, 2.0, 4.0, 4.0, 4.0, 0.0]]})
     env.reset(seed=0)
-    assert env.unwrapped.simvis_occluders_world.shape == (1, 7)
+    assert env.unwrapped.static_occluders.shape == (1, 7)
 
 
 # ----------------------------------------------------------------------------------------------- perception plug-in
