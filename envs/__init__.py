@@ -23,6 +23,7 @@ from .perception import (
     register_perception,
     unregister_perception,
 )
+from .scenarios import SCENARIO_IDS
 from .scene import Scene, scene_boxes, scene_objects, sensor_origin, world_to_ego
 
 ENV_IDS = {
@@ -30,6 +31,7 @@ ENV_IDS = {
     "simvis/highway-fast-v0": "envs.core:SimvisHighwayEnvFast",
     "simvis/merge-v0": "envs.core:SimvisMergeEnv",
     "simvis/intersection-v0": "envs.core:SimvisIntersectionEnv",
+    **SCENARIO_IDS,
 }
 
 #: The bare highway-env id each simvis id wraps.
