@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from simvis.boxes import validate_boxes
+from simvis.classes import CLASS_NAMES, class_index  # re-exported: the classes of the dataset
 from simvis.io import write_atomic
 
 __all__ = [
@@ -38,23 +39,10 @@ __all__ = [
     "shard_paths",
 ]
 
-#: Classes of the detector, in label order.
-CLASS_NAMES = ("car", "truck", "motorcycle")
 FORMAT_VERSION = 1
 #: Metres per unit of the stored int16 point coordinates (5 mm; covers +-163 m).
 POINT_SCALE = 0.005
 _MAX_COORD = 32767 * POINT_SCALE
-
-
-def class_index(classes: Iterable[str]) -> NDArray[np.int64]:
-    """Class names -> label indices into ``CLASS_NAMES``; ``ValueError`` naming an unknown class."""
-    out = []
-    for i, c in enumerate(classes):
-        try:
-            out.append(CLASS_NAMES.index(str(c)))
-        except ValueError:
-            raise ValueError(f"classes[{i}] = {c!r}: not one of {CLASS_NAMES}") from None
-    return np.array(out, dtype=np.int64)
 
 
 def make_frame(

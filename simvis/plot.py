@@ -15,11 +15,10 @@ import shapely
 from numpy.typing import ArrayLike
 
 from .boxes import bev_corners, box_corners, validate_boxes, validate_origin
+from .classes import CLASS_NAMES
 from .occlusion import visibility as _visibility
 from .occlusion import visible_regions
 from .spherical import from_chart
-
-CLASS_NAMES = ("car", "truck", "motorcycle")
 
 
 def _ring_azel(coords: np.ndarray, face: int, step: float = 0.02) -> np.ndarray:
@@ -158,7 +157,7 @@ def plot_scene(
 
     for i, corners in enumerate(bev_corners(b)):
         ax_b.add_patch(MplPolygon(corners, closed=True, facecolor=cmap(norm(vis[i])), edgecolor="k", lw=0.6))
-        name = CLASS_NAMES[classes[i]][0].upper() if classes is not None and 0 <= classes[i] < 3 else ""
+        name = CLASS_NAMES[classes[i]][0].upper() if classes is not None and 0 <= classes[i] < len(CLASS_NAMES) else ""
         ax_b.annotate(f"{i}{name}", b[i, :2] + [0, b[i, 4] / 2 + 0.6], fontsize=6, ha="center")
     for corners in bev_corners(occ) if len(occ) else []:
         ax_b.add_patch(MplPolygon(corners, closed=True, facecolor="0.6", edgecolor="0.3", hatch="xx", lw=0.6))

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-#: Sizes (dx, dy, dz) in metres of the vehicle classes used throughout simvis.
-TRUCK_SIZE = (12.0, 2.5, 3.8)
-MOTORCYCLE_SIZE = (2.2, 0.8, 1.5)
-CAR_SIZE_RANGE = ((4.2, 5.0), (1.8, 2.0), (1.4, 1.7))
+from .classes import CAR, CAR_SIZE_RANGE, MOTORCYCLE, MOTORCYCLE_SIZE, TRUCK, TRUCK_SIZE
+
+__all__ = ["DEFAULT_SENSOR", "random_highway_scene"]
 
 #: Default sensor position in the ego frame (metres): on the ego's roof, 1.8 m above the ground.
 DEFAULT_SENSOR = (0.0, 0.0, 1.8)
@@ -21,8 +20,8 @@ def random_highway_scene(
     extent: float | None = None,
     lanes: int = 4,
     lane_width: float = 4.0,
-    truck_share: float = 0.15,
-    motorcycle_share: float = 0.10,
+    truck_share: float = TRUCK.share,
+    motorcycle_share: float = MOTORCYCLE.share,
     with_classes: bool = False,
 ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.int64]]:
     """A random highway scene around the ego: ``n`` boxes (N, 7) that neither overlap each other nor the ego.
@@ -31,7 +30,7 @@ def random_highway_scene(
     lateral position, within ``+-extent`` metres along x (default ``max(80, 1.2 n)``). Sizes: cars 4.2-5 x
     1.8-2 x 1.4-1.7 m, trucks 12 x 2.5 x 3.8 m (share ``truck_share``), motorcycles 2.2 x 0.8 x 1.5 m (share
     ``motorcycle_share``). Headings are within +-0.05 rad of the road. With ``with_classes`` also returns class
-    ids (0 car, 1 truck, 2 motorcycle). Fewer boxes are returned only if the road is too full to place them.
+    ids (``simvis.classes``: 0 car, 1 truck, 2 motorcycle). Fewer boxes are returned only if the road is too full to place them.
     """
     extent = max(80.0, 1.2 * n) if extent is None else float(extent)
     centres = (np.arange(lanes) - (lanes - 1) / 2) * lane_width
@@ -42,11 +41,11 @@ def random_highway_scene(
         tries += 1
         u = rng.uniform()
         if u < truck_share:
-            size, cls = TRUCK_SIZE, 1
+            size, cls = TRUCK_SIZE, TRUCK.label
         elif u < truck_share + motorcycle_share:
-            size, cls = MOTORCYCLE_SIZE, 2
+            size, cls = MOTORCYCLE_SIZE, MOTORCYCLE.label
         else:
-            size, cls = tuple(rng.uniform(lo, hi) for lo, hi in CAR_SIZE_RANGE), 0
+            size, cls = tuple(rng.uniform(lo, hi) for lo, hi in CAR_SIZE_RANGE), CAR.label
         x = rng.uniform(-extent, extent)
         y = rng.choice(centres) + rng.uniform(-0.3, 0.3)
         if abs(x) < size[0] / 2 + 3.5 and abs(y) < lane_width / 2 + size[1] / 2:  # keep the ego's space clear
