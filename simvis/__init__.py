@@ -5,6 +5,8 @@ The core API:
 * ``simvis.solid_angle(boxes, origin)`` -- exact solid angle of 3D boxes (steradians).
 * ``simvis.visibility(boxes, origin, ...)`` -- exact spherical visibility (share of solid angle not covered).
 * ``simvis.visibility_level(v)`` -- nuScenes' visibility bins 1..4.
+* ``simvis.wrap_angle(a)`` -- the one angle wrapping, to (-pi, pi]; ``simvis.to_local`` -- the one rotation into box
+  frames; ``simvis.contains_origin`` -- which boxes contain the sensor (``visibility``'s ``contains_sensor`` policy).
 
 Beyond the core: ``simvis.plot.plot_scene`` (panorama + bird's-eye view), ``simvis.lidar.scan`` (a simulated
 rotating lidar), ``simvis.dataset.load_shards`` (lidar frames with visibility labels) and ``simvis.detect``
@@ -13,9 +15,12 @@ rotating lidar), ``simvis.dataset.load_shards`` (lidar frames with visibility la
 Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, y, z, dx, dy, dz, heading]``.
 """
 
-from .boxes import BOX_DIM, box_corners, validate_boxes
+from .boxes import BOX_DIM, box_corners, contains_origin, to_local, validate_boxes, wrap_angle
 from .occlusion import visibility, visibility_level
 from .spherical import solid_angle
 
-__all__ = ["BOX_DIM", "box_corners", "solid_angle", "validate_boxes", "visibility", "visibility_level"]
+__all__ = [
+    "BOX_DIM", "box_corners", "contains_origin", "solid_angle", "to_local", "validate_boxes", "visibility",
+    "visibility_level", "wrap_angle",
+]
 __version__ = "0.1.0"

@@ -32,6 +32,10 @@ BOX_COLUMNS = ("x", "y", "z", "dx", "dy", "dz", "heading")
 #: Largest coordinate or size accepted, metres: far beyond any sensor range, well before solid angles underflow.
 MAX_EXTENT = 1e8
 
+#: Smallest size accepted, relative to a box's distance scale ``max(1 m, |x|, |y|, |z|)``: a size at the rounding
+#: of the centre coordinates (or a denormal) gives corners that coincide, hence no cone.
+MIN_REL_SIZE = 1e-12
+
 #: Relative tolerance of "on a face plane": a sensor this close to a box's surface is treated as touching it.
 _SURFACE_TOL = 1e-12
 
@@ -80,20 +84,65 @@ EDGE_FACES = np.array(
 )
 
 
+def _as_real_array(values: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``values`` as float64, refusing what ``np.asarray(..., float)`` would silently change: complex numbers
+    (cut to their real part), masked entries (their mask lost), booleans and non-numbers."""
+    if np.ma.isMaskedArray(values):
+        mask = np.ma.getmaskarray(values)
+        if mask.any():
+            where = tuple(int(i) for i in np.argwhere(mask)[0])
+            raise ValueError(f"{name}: entry {where} is masked; fill or drop masked entries before calling")
+        values = np.ma.getdata(values)
+    try:
+        raw = np.asarray(values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+    if raw.dtype.kind == "c" or (raw.dtype == object and any(isinstance(v, complex) for v in raw.ravel())):
+        raise ValueError(f"{name}: complex numbers are not coordinates (got dtype {raw.dtype})")
+    if raw.dtype.kind == "b":
+        raise ValueError(f"{name}: booleans are not coordinates")
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+
+
 def validate_boxes(boxes: ArrayLike, name: str = "boxes") -> NDArray[np.float64]:
     """Check and convert boxes to a float64 array of shape (N, 7).
 
-    Raises ``ValueError`` naming the offending row and column for a wrong shape, a NaN or infinite value, or
-    a size that is not strictly positive. An empty input (``[]`` or shape (0, 7)) gives a (0, 7) array.
+    Parameters
+    ----------
+    boxes : array_like, shape (N, 7)
+        Rows ``[x, y, z, dx, dy, dz, heading]``. ``[]`` and shape (0, 7) mean no boxes.
+    name : str
+        What to call the input in error messages.
+
+    Returns
+    -------
+    ndarray of float64, shape (N, 7)
+
+    Raises
+    ------
+    ValueError
+        Naming the offending row and column: a wrong shape (also empty ones such as (3, 0) or (0, 7, 3)),
+        complex, masked or boolean input, a NaN or infinite value, a coordinate beyond ``MAX_EXTENT``, or a size
+        that is not at least ``MIN_REL_SIZE`` times the box's distance scale ``max(1, |x|, |y|, |z|)`` (sizes
+        at or below rounding of the centre, denormals included, have no cone to speak of).
+
+    Examples
+    --------
+    >>> validate_boxes([[10, 0, 0.75, 4.5, 1.9, 1.5, 0]]).shape
+    (1, 7)
+    >>> validate_boxes([[10, 0, 0.75, 4.5, 0, 1.5, 0]])
+    Traceback (most recent call last):
+    ...
+    ValueError: boxes row 0: size 'dy' is 0.0 (must be at least 1e-12 x max(1, |centre|) = 1e-11 m)
     """
-    try:
-        arr = np.asarray(boxes, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+    arr = _as_real_array(boxes, name)
     if arr.size == 0:
-        if arr.ndim == 2 and arr.shape[1] not in (0, BOX_DIM):
-            raise ValueError(f"{name}: expected shape (N, {BOX_DIM}), got {arr.shape}")
-        return np.zeros((0, BOX_DIM))
+        if arr.shape in ((0,), (0, BOX_DIM)):
+            return np.zeros((0, BOX_DIM))
+        raise ValueError(f"{name}: expected shape (N, {BOX_DIM}), got the empty shape {arr.shape}")
     if arr.ndim == 1 and arr.shape[0] == BOX_DIM:
         raise ValueError(
             f"{name}: expected shape (N, {BOX_DIM}), got a single row of shape {arr.shape}; "
@@ -117,22 +166,55 @@ def validate_boxes(boxes: ArrayLike, name: str = "boxes") -> NDArray[np.float64]
             "solid angles underflow)"
         )
     sizes = arr[:, 3:6]
-    if (sizes <= 0).any():
-        row, col = np.argwhere(sizes <= 0)[0]
+    least = MIN_REL_SIZE * np.maximum(1.0, np.abs(arr[:, :3]).max(axis=1))
+    small = ~(sizes >= least[:, None])
+    if small.any():
+        row, col = np.argwhere(small)[0]
         raise ValueError(
-            f"{name} row {row}: size {BOX_COLUMNS[3 + col]!r} is {sizes[row, col]} (must be > 0)"
+            f"{name} row {row}: size {BOX_COLUMNS[3 + col]!r} is {sizes[row, col]} (must be at least "
+            f"{MIN_REL_SIZE:g} x max(1, |centre|) = {least[row]:g} m)"
         )
     return arr
 
 
-def validate_origin(origin: ArrayLike) -> NDArray[np.float64]:
-    """Check a sensor position: three finite numbers (metres, ego frame)."""
-    o = np.asarray(origin, dtype=np.float64)
+def validate_origin(origin: ArrayLike, name: str = "origin") -> NDArray[np.float64]:
+    """Check a sensor position: three finite real numbers (metres, ego frame); a ``ValueError`` otherwise."""
+    o = _as_real_array(origin, name)
     if o.shape != (3,):
-        raise ValueError(f"origin: expected 3 coordinates (x, y, z), got shape {o.shape}")
+        raise ValueError(f"{name}: expected 3 coordinates (x, y, z), got shape {o.shape}")
     if not np.isfinite(o).all():
-        raise ValueError(f"origin: {o.tolist()} must be finite")
+        raise ValueError(f"{name}: {o.tolist()} must be finite")
+    if (np.abs(o) > MAX_EXTENT).any():
+        raise ValueError(f"{name}: {o.tolist()} lies beyond {MAX_EXTENT:.0e} m")
     return o
+
+
+def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
+    """Angles wrapped to the interval (-pi, pi], radians: the one angle wrapping of simvis.
+
+    Parameters
+    ----------
+    angle : array_like
+        Angles in radians, any shape.
+
+    Returns
+    -------
+    ndarray or float
+        ``angle + 2 pi k`` for the integer ``k`` that puts it in (-pi, pi]; same shape (a float for a scalar).
+        ``-pi`` maps to ``pi``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> wrap_angle(3 * np.pi / 2)
+    -1.5707963267948966
+    >>> wrap_angle([-np.pi, np.pi, 0.0, 7.0])
+    array([3.14159265, 3.14159265, 0.        , 0.71681469])
+    """
+    a = np.asarray(angle, dtype=np.float64)
+    w = np.remainder(a + np.pi, 2.0 * np.pi) - np.pi  # [-pi, pi)
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    return float(w) if w.ndim == 0 else w
 
 
 def rotation_z(heading: ArrayLike) -> NDArray[np.float64]:
@@ -179,12 +261,33 @@ def front_faces(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDAr
     )
 
 
-def to_local(points: ArrayLike, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Points expressed in each box's local frame (centre at 0, axes along the box), shape (N, ..., 3).
+def to_local(points: ArrayLike, boxes: ArrayLike) -> NDArray[np.float64]:
+    """Points expressed in each box's local frame: centre at 0, x along the heading, y across, z up.
 
-    ``points`` has shape (..., 3); the result has one leading axis per box.
+    The one rotation into a box frame (raycasts, lidar and the front-face test use it).
+
+    Parameters
+    ----------
+    points : array_like, shape (..., 3)
+        Points in the boxes' frame, metres.
+    boxes : array_like, shape (N, 7)
+        Boxes ``[x, y, z, dx, dy, dz, heading]`` (not validated here: a hot path; see ``validate_boxes``).
+
+    Returns
+    -------
+    ndarray, shape (N, ..., 3)
+        One leading axis per box: ``out[n, ...]`` is ``points`` in box ``n``'s frame.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> box = np.array([[10.0, 0.0, 1.0, 4.0, 2.0, 1.5, np.pi / 2]])
+    >>> np.round(to_local([[10.0, 1.0, 1.0], [0.0, 0.0, 0.0]], box), 12) + 0.0
+    array([[[ 1.,  0.,  0.],
+            [ 0., 10., -1.]]])
     """
     p = np.asarray(points, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM)
     rel = p[None] - boxes.reshape((-1,) + (1,) * (p.ndim - 1) + (BOX_DIM,))[..., :3]
     c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
     shape = (-1,) + (1,) * (p.ndim - 1)
@@ -201,15 +304,31 @@ def points_in_boxes(points: ArrayLike, boxes: ArrayLike) -> NDArray[np.bool_]:
     return (np.abs(local) <= 0.5 * b[:, None, 3:6]).all(-1)
 
 
+def contains_origin(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which boxes contain the sensor position, or touch it within rounding, shape (N,).
+
+    The test of ``check_origin_outside`` and of ``simvis.visibility``'s ``contains_sensor`` policy: a box
+    contains the origin when none of its faces faces it (the tolerance of ``front_faces``), so a box 1 ulp
+    away from the sensor counts as containing it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> contains_origin(np.array([[0.0, 0, 0.75, 4.5, 1.9, 1.5, 0], [10, 0, 0.75, 4.5, 1.9, 1.5, 0]]),
+    ...                 np.array([0.0, 0.0, 1.0]))
+    array([ True, False])
+    """
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=bool)
+    return ~front_faces(boxes, origin).any(axis=1)
+
+
 def check_origin_outside(boxes: NDArray[np.float64], origin: NDArray[np.float64], name: str = "boxes") -> None:
     """Raise ``ValueError`` naming the first box that contains the origin (its cone would be the whole sphere)."""
-    if len(boxes) == 0:
-        return
-    # every box must have a face that faces the origin (with the tolerance of ``front_faces``)
-    inside = ~front_faces(boxes, origin).any(axis=1)
+    inside = contains_origin(boxes, origin)
     if inside.any():
         row = int(np.flatnonzero(inside)[0])
         raise ValueError(
             f"{name} row {row}: the origin {origin.tolist()} lies inside (or on the surface of) this box; leave "
-            "the ego's own box out of the scene (exclude it by identity)"
+            "the ego's own box out of the scene, or choose a policy with contains_sensor="
         )

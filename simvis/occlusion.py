@@ -33,6 +33,7 @@ from .boxes import (
     FACES,
     box_corners,
     check_origin_outside,
+    contains_origin,
     face_normals,
     front_faces,
     validate_boxes,
@@ -55,7 +56,7 @@ def _face_edge_neighbours() -> NDArray[np.intp]:
 
 
 _FACE_EDGE_NEIGHBOUR = _face_edge_neighbours()
-Method = Literal["exact", "raster"]
+Method = Literal["exact", "exact-shapely", "raster"]
 
 _NEITHER = 2  # pair order: neither box hides the other
 
@@ -75,6 +76,11 @@ def visibility_level(v: ArrayLike) -> NDArray[np.int64]:
     return (np.searchsorted(_LEVEL_EDGES, a, side="right") + 1).astype(np.int64)
 
 
+ContainsSensor = Literal["raise", "zero", "one", "drop"]
+_METHODS = ("exact", "exact-shapely", "raster")
+_POLICIES = ("raise", "zero", "one", "drop")
+
+
 def visibility(
     boxes: ArrayLike,
     origin: ArrayLike = (0.0, 0.0, 0.0),
@@ -83,43 +89,117 @@ def visibility(
     method: Method = "exact",
     occluders: ArrayLike | None = None,
     resolution_deg: float = 0.1,
+    contains_sensor: ContainsSensor = "raise",
 ) -> NDArray[np.float64]:
-    """Visibility of each box from ``origin``: the unoccluded share of its solid angle, shape (N,), in [0, 1].
+    """Visibility of each box from ``origin``: the unoccluded share of its solid angle, in [0, 1].
 
-    Args:
-        boxes: (N, 7) boxes to score, rows ``[x, y, z, dx, dy, dz, heading]`` (metres, radians; see
-            ``simvis.boxes``), in the same frame as ``origin``. Leave the ego's own box out.
-        origin: sensor position (3,), metres.
-        ordering: ``"depth"`` (physical, default) or ``"center"`` (the paper's rule); see the module docs.
-        method: ``"exact"`` (polygon booleans on the cube-face charts, exact to rounding) or ``"raster"``
-            (a z-buffer over an azimuth x elevation grid with exact per-pixel solid angles; a cross-check).
-        occluders: (M, 7) boxes that block sight but are not scored (buildings, parked vehicles).
-        resolution_deg: pixel size of ``method="raster"``, degrees.
+    Parameters
+    ----------
+    boxes : array_like, shape (N, 7)
+        Boxes to score, rows ``[x, y, z, dx, dy, dz, heading]`` (metres, radians; see ``simvis.boxes``), in
+        the same frame as ``origin``. Leave the ego's own box out (or see ``contains_sensor``).
+    origin : array_like, shape (3,)
+        Sensor position, metres.
+    ordering : {"depth", "center"}
+        ``"depth"`` (physical, default) or ``"center"`` (the paper's rule); see the module docs.
+    method : {"exact", "exact-shapely", "raster"}
+        ``"exact"``: polygon clipping on the cube-face charts, exact to rounding. ``"exact-shapely"``: the
+        same geometry with shapely's overlays (the second route the tests compare against). ``"raster"``: a
+        z-buffer over an azimuth x elevation grid with exact per-pixel solid angles (a cross-check).
+    occluders : array_like, shape (M, 7), optional
+        Boxes that block sight but are not scored (buildings, parked vehicles).
+    resolution_deg : float
+        Pixel size of ``method="raster"``, degrees, in (0, 10]; checked for every method.
+    contains_sensor : {"raise", "zero", "one", "drop"}
+        The one policy for a box that contains the sensor (or touches it within rounding; see
+        ``simvis.boxes.contains_origin``), whose cone would be the whole sphere:
 
-    Returns:
-        float64 array (N,). A box that nothing covers has visibility exactly 1.
+        * ``"raise"`` (default): ``ValueError`` naming the row;
+        * ``"zero"``: it gets visibility 0 (no sensor sees a box from inside) and is not an occluder;
+        * ``"one"``: it gets visibility 1 ("certainly sensed", as a crash partner touching the ego) and is
+          not an occluder;
+        * ``"drop"``: it is removed from the scene: not an occluder and not scored, so the result has one
+          entry per box that does not contain the sensor, in order
+          (``boxes[~simvis.boxes.contains_origin(boxes, origin)]``).
 
-    Raises:
-        ValueError: a bad row (named, with its problem), the origin inside a box, or a bad option.
+        An occluder that contains the sensor is dropped under every policy but ``"raise"``.
+
+    Returns
+    -------
+    ndarray of float64, shape (N,)
+        (fewer rows under ``contains_sensor="drop"``). A box that nothing covers has visibility exactly 1.
+        Coincident boxes (a box written twice, or in two spellings of its heading) tie along every ray they
+        share, and a tie hides neither: both keep the visibility either would have alone.
+
+    Raises
+    ------
+    ValueError
+        A bad row (named, with its problem), the origin inside a box under ``contains_sensor="raise"``, or a
+        bad option (named).
+
+    Examples
+    --------
+    >>> import numpy as np, simvis
+    >>> boxes = np.array([[9.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0],   # a truck in the left lane
+    ...                   [5.0, 8.0, 0.8, 4.6, 1.9, 1.6, 0.0]])   # a car two lanes over, beside it
+    >>> simvis.visibility(boxes, origin=(0, 0, 1.8)).round(3)
+    array([1.   , 0.471])
+    >>> simvis.visibility(boxes, origin=(0, 0, 1.8), ordering="center").round(3)   # the paper's rule
+    array([0.908, 1.   ])
+    >>> ego = [0.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]
+    >>> simvis.visibility([ego, boxes[1]], origin=(0, 0, 1.0), contains_sensor="one")
+    array([1., 1.])
     """
+    b, o, occ = _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
+    b, occ, inside = _apply_sensor_policy(b, o, occ, contains_sensor)
+    vis = _visibility_checked(b, o, occ, ordering, method, resolution_deg)
+    if inside is None:
+        return vis
+    out = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
+    out[~inside] = vis
+    return out
+
+
+def _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor):
+    """The one validation of ``visibility``'s arguments: ``(boxes, origin, occluders)`` as float64 arrays."""
     b = validate_boxes(boxes, "boxes")
     o = validate_origin(origin)
     occ = validate_boxes([] if occluders is None else occluders, "occluders")
     if ordering not in ("depth", "center"):
         raise ValueError(f"ordering: {ordering!r} is not one of 'depth', 'center'")
-    if method not in ("exact", "raster"):
-        raise ValueError(f"method: {method!r} is not one of 'exact', 'raster'")
-    check_origin_outside(b, o, "boxes")
-    check_origin_outside(occ, o, "occluders")
+    if method not in _METHODS:
+        raise ValueError(f"method: {method!r} is not one of {', '.join(map(repr, _METHODS))}")
+    if contains_sensor not in _POLICIES:
+        raise ValueError(f"contains_sensor: {contains_sensor!r} is not one of {', '.join(map(repr, _POLICIES))}")
+    if isinstance(resolution_deg, (bool, np.bool_)) or not isinstance(resolution_deg, (int, float, np.integer,
+                                                                                        np.floating)):
+        raise ValueError(f"resolution_deg: {resolution_deg!r} is not a number of degrees")
+    if not (np.isfinite(resolution_deg) and 0 < resolution_deg <= 10):
+        raise ValueError(f"resolution_deg: {resolution_deg} must be in (0, 10]")
+    return b, o, occ
+
+
+def _apply_sensor_policy(b, o, occ, policy):
+    """Boxes and occluders left after the sensor policy, and the mask of scored boxes that contain the sensor
+    (None when they are scored as usual, i.e. under "raise" or "drop")."""
+    if policy == "raise":
+        check_origin_outside(b, o, "boxes")
+        check_origin_outside(occ, o, "occluders")
+        return b, occ, None
+    inside = contains_origin(b, o)
+    occ = occ[~contains_origin(occ, o)]
+    return b[~inside], occ, (None if policy == "drop" else inside)
+
+
+def _visibility_checked(b, o, occ, ordering, method, resolution_deg):
+    """``visibility`` of validated inputs, no box containing the sensor."""
     if len(b) == 0:
         return np.zeros(0)
     allb = np.concatenate([b, occ]) if len(occ) else b
     if method == "raster":
         from .raster import raster_visibility
 
-        if not (np.isfinite(resolution_deg) and 0 < resolution_deg <= 10):
-            raise ValueError(f"resolution_deg: {resolution_deg} must be in (0, 10]")
-        return raster_visibility(allb, o, len(b), ordering=ordering, resolution_deg=resolution_deg)
+        return raster_visibility(allb, o, len(b), ordering=ordering, resolution_deg=float(resolution_deg))
     return _exact_visibility(allb, o, len(b), ordering)
 
 
@@ -254,13 +334,8 @@ def visible_regions(
     """The exact method's geometry: every box's projection and its visible part, per cube face (for plots
     and for users who need more than the ratio). Occluders are scored too here (their rows follow the boxes).
     Same arguments and errors as ``visibility``."""
-    b = validate_boxes(boxes, "boxes")
-    o = validate_origin(origin)
-    occ = validate_boxes([] if occluders is None else occluders, "occluders")
-    if ordering not in ("depth", "center"):
-        raise ValueError(f"ordering: {ordering!r} is not one of 'depth', 'center'")
-    check_origin_outside(b, o, "boxes")
-    check_origin_outside(occ, o, "occluders")
+    b, o, occ = _check_inputs(boxes, origin, occluders, ordering, "exact", 0.1, "raise")
+    b, occ, _ = _apply_sensor_policy(b, o, occ, "raise")
     allb = np.concatenate([b, occ]) if len(occ) else b
     return _exact_regions(allb, o, len(allb), ordering)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .boxes import EDGES, box_corners
+from .boxes import EDGES, box_corners, wrap_angle
 from .raycast import ray_box_entry
 
 _CHUNK = 1 << 20
@@ -31,7 +31,7 @@ def _pixel_windows(boxes: NDArray[np.float64], origin: NDArray[np.float64], pad:
     el = np.arctan2(pts[..., 2], np.hypot(pts[..., 0], pts[..., 1]))
     centre = boxes[:, :3] - origin
     az_c = np.arctan2(centre[:, 1], centre[:, 0])
-    daz = (np.arctan2(pts[..., 1], pts[..., 0]) - az_c[:, None] + np.pi) % (2 * np.pi) - np.pi
+    daz = wrap_angle(np.arctan2(pts[..., 1], pts[..., 0]) - az_c[:, None])
     az_half = np.abs(daz).max(axis=1) + pad
     el_lo, el_hi = el.min(axis=1) - pad, el.max(axis=1) + pad
     up = np.isfinite(ray_box_entry(origin, np.array([[0.0, 0, 1]]), boxes)[0])

@@ -49,6 +49,8 @@ _PYRAMID_PLANES = np.stack(
 
 _TOL = 1e-9
 
+_POLYGON = int(shapely.GeometryType.POLYGON)
+
 
 def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """``np.cross`` for (..., 3) arrays without its axis bookkeeping (a hot path here)."""
@@ -153,7 +155,7 @@ def cone_polygons(planes: NDArray[np.float64], faces: NDArray[np.intp] | int) ->
     uv = to_chart(rays[rows, cols], faces[rows])
     present, dense = np.unique(rows, return_inverse=True)  # multipoints wants indices 0..K-1
     hulls = shapely.convex_hull(shapely.multipoints(uv, indices=dense))
-    out[present] = np.where(shapely.get_type_id(hulls) == 3, hulls, None)
+    out[present] = np.where(shapely.get_type_id(hulls) == _POLYGON, hulls, None)
     return out
 
 
@@ -267,7 +269,7 @@ def box_chart_polygons(
     face_idx = np.concatenate(face_idx).astype(np.intp)
     polys = np.concatenate(poly_list)
     areas = np.concatenate(area_list)
-    ok = (areas > 0) & (shapely.get_type_id(polys) == 3)
+    ok = (areas > 0) & (shapely.get_type_id(polys) == _POLYGON)
     return box_idx[ok], face_idx[ok], polys[ok], areas[ok]
 
 
@@ -283,7 +285,7 @@ def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[n
     if len(geoms) == 0:
         return out
     # fast path: plain polygons without holes are one ring each
-    simple = (shapely.get_type_id(geoms) == 3) & (shapely.get_num_interior_rings(geoms) == 0)
+    simple = (shapely.get_type_id(geoms) == _POLYGON) & (shapely.get_num_interior_rings(geoms) == 0)
     if simple.any():
         idx = np.flatnonzero(simple)
         out[idx] = _ring_areas(geoms[idx], faces[idx])
@@ -291,7 +293,7 @@ def chart_area(geoms: NDArray[np.object_], faces: NDArray[np.intp]) -> NDArray[n
     if len(rest) == 0:
         return out
     parts, part_of = shapely.get_parts(geoms[rest], return_index=True)
-    is_poly = shapely.get_type_id(parts) == 3
+    is_poly = shapely.get_type_id(parts) == _POLYGON
     parts, part_of = parts[is_poly], part_of[is_poly]
     if len(parts) == 0:
         return out

@@ -348,3 +348,95 @@ def test_rotation_and_tiling_many_examples_slow(raw, angle):
     reg = visible_regions(b)
     np.testing.assert_allclose(np.bincount(reg.box, weights=reg.area, minlength=len(b)), simvis.solid_angle(b),
                                rtol=1e-9, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------- sensor policy
+
+
+def test_contains_sensor_policies():
+    ego = [0.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]  # contains the sensor at (0, 0, 1)
+    car = [10.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]
+    behind = [20.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]  # hidden by car: its near face is covered
+    o = (0.0, 0.0, 1.0)
+    base = simvis.visibility([car, behind], o)
+    with pytest.raises(ValueError, match=r"boxes row 0: the origin .* inside.*contains_sensor"):
+        simvis.visibility([ego, car, behind], o)
+    np.testing.assert_array_equal(simvis.visibility([ego, car, behind], o, contains_sensor="zero"), [0.0, *base])
+    np.testing.assert_array_equal(simvis.visibility([car, ego, behind], o, contains_sensor="one"),
+                                  [base[0], 1.0, base[1]])
+    np.testing.assert_array_equal(simvis.visibility([car, ego, behind], o, contains_sensor="drop"), base)
+    assert simvis.contains_origin(np.array([car, ego, behind]), np.array(o)).tolist() == [False, True, False]
+    # an occluder containing the sensor is dropped under every policy but "raise"
+    with pytest.raises(ValueError, match=r"occluders row 0: the origin"):
+        simvis.visibility([car, behind], o, occluders=[ego])
+    for policy in ("zero", "one", "drop"):
+        np.testing.assert_array_equal(simvis.visibility([car, behind], o, occluders=[ego], contains_sensor=policy),
+                                      base)
+    with pytest.raises(ValueError, match="contains_sensor"):
+        simvis.visibility([car], o, contains_sensor="ignore")
+    # all boxes contain the sensor
+    assert simvis.visibility([ego], o, contains_sensor="drop").shape == (0,)
+    np.testing.assert_array_equal(simvis.visibility([ego], o, contains_sensor="zero"), [0.0])
+
+
+def test_wrap_angle_interval_and_to_local():
+    a = np.array([-np.pi, np.pi, 0.0, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-300, -1e-300, 7.0, -7.0])
+    w = simvis.wrap_angle(a)
+    assert np.all((w > -np.pi) & (w <= np.pi))
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    assert w[0] == np.pi and w[1] == np.pi and w[5] == 0.0
+    assert isinstance(simvis.wrap_angle(4.0), float)
+    rng = np.random.default_rng(0)
+    big = rng.uniform(-100, 100, 1000)
+    wb = simvis.wrap_angle(big)
+    assert np.all((wb > -np.pi) & (wb <= np.pi)) and np.allclose(np.exp(1j * wb), np.exp(1j * big))
+    # to_local: a box turned by 90 degrees sees +y of the world as its +x
+    box = np.array([[1.0, 2.0, 3.0, 4.0, 2.0, 1.0, np.pi / 2]])
+    np.testing.assert_allclose(simvis.to_local([[1.0, 3.0, 3.5]], box)[0, 0], [1.0, 0.0, 0.5], atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------- refused input
+
+
+@pytest.mark.parametrize(
+    "boxes,match",
+    [
+        (np.zeros((3, 0)), r"boxes: expected shape \(N, 7\), got the empty shape \(3, 0\)"),
+        (np.zeros((0, 7, 3)), r"empty shape \(0, 7, 3\)"),
+        (np.zeros((0, 0)), r"empty shape \(0, 0\)"),
+        (np.array([[10, 0, 0, 1, 1, 1, 0]], dtype=complex), "complex"),
+        ([[10, 0, 0, 1 + 1j, 1, 1, 0]], "complex"),
+        (np.ma.masked_array([[10.0, 0, 0, 1, 1, 1, 0]], mask=[[0, 0, 0, 1, 0, 0, 0]]), r"entry \(0, 3\) is masked"),
+        ([[10, 0, 0, 1, 1, 1, 0], [10, 5, 0, 5e-324, 1, 1, 0]], r"boxes row 1: size 'dx' is 5e-324 \(must be at"),
+        ([[1e6, 0, 0, 1e-7, 1, 1, 0]], r"boxes row 0: size 'dx' is 1e-07"),
+        (np.ones((2, 7), dtype=bool), "booleans"),
+    ],
+)
+def test_silently_changed_input_is_refused(boxes, match):
+    with pytest.raises(ValueError, match=match):
+        simvis.visibility(boxes)
+
+
+def test_unmasked_masked_array_and_tiny_but_resolvable_boxes_are_accepted():
+    b = np.ma.masked_array([[10.0, 0, 0, 1, 1, 1, 0]], mask=False)
+    assert simvis.visibility(b)[0] == 1.0
+    # a 1 micrometre box 1 m away, hidden behind a 1 mm plate: exact keeps it (0), also under occluders=
+    v = simvis.visibility([[1.0, 0, 0, 1e-6, 1e-6, 1e-6, 0], [0.5, 0, 0, 1e-3, 1e-3, 1e-3, 0]])
+    np.testing.assert_array_equal(v, [0.0, 1.0])
+
+
+@pytest.mark.parametrize("method", ["exact", "exact-shapely", "raster"])
+@pytest.mark.parametrize("res,match", [(True, "not a number"), ("0.1", "not a number"), (None, "not a number"),
+                                       (0.0, r"must be in \(0, 10\]"), (np.nan, "must be in"), (11, "must be in"),
+                                       (1j, "not a number")])
+def test_resolution_deg_is_checked_for_every_method(method, res, match):
+    with pytest.raises(ValueError, match=rf"resolution_deg: .*{match}"):
+        simvis.visibility([[10, 0, 0, 1, 1, 1, 0]], method=method, resolution_deg=res)
+
+
+def test_origin_refuses_complex_and_masked():
+    with pytest.raises(ValueError, match="origin: complex"):
+        simvis.visibility([[10, 0, 0, 1, 1, 1, 0]], origin=np.array([0, 0, 1j]))
+    with pytest.raises(ValueError, match="origin: entry"):
+        simvis.visibility([[10, 0, 0, 1, 1, 1, 0]], origin=np.ma.masked_array([0.0, 0, 0], mask=[0, 1, 0]))
