@@ -9,8 +9,6 @@ one cached state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from highway_env import utils
 from highway_env.envs.common.action import action_factory
@@ -20,14 +18,14 @@ from highway_env.envs.merge_env import MergeEnv
 from highway_env.vehicle.behavior import IDMVehicle
 from shapely.geometry import Polygon
 
-import simvis
-from simvis.boxes import points_in_boxes, validate_boxes
+from simvis.boxes import validate_boxes
 
 from .config import check_simvis, parse_occluder_spec, simvis_defaults, validate_update
+from .info import VehicleTable
 from .observation import SimvisKinematicObservation
 from .occluders import build_occluders
-from .perception import PerceptionContext, resolve_perception_config, run_perception
-from .scene import Scene, scene_boxes, scene_objects, sensor_origin
+from .perception import resolve_perception_config
+from .state import SimvisState, build_state
 from .vehicles import DEFAULT_HEIGHT, parse_vehicle_mix, sample_sizes, set_size
 
 #: Salt mixed into the reset seed for simvis's own random numbers (vehicle sizes, parked trucks), so that
@@ -36,31 +34,6 @@ _SEED_SALT = 0x51A5
 
 #: Re-draws of a new vehicle's size when it would overlap a neighbour on its lane at reset.
 _SIZE_RETRIES = 10
-
-
-@dataclass
-class SimvisState:
-    """The per-step scene, visibility and perception answer (shared by observe, info and render)."""
-
-    tick: int
-    scene: Scene
-    objects: list
-    index: dict  # id(object) -> row
-    visibility: np.ndarray  # (N,) true visibility (0 beyond range)
-    in_range: np.ndarray  # (N,) bool
-    listed: np.ndarray  # (N,) bool
-    perceived: np.ndarray  # (N,) visibility reported in the observation
-
-    def row(self, obj) -> int:
-        return self.index.get(id(obj), -1)
-
-    def is_listed(self, obj) -> bool:
-        r = self.index.get(id(obj))
-        return True if r is None else bool(self.listed[r])  # not a scene object (landmark): highway-env's
-
-    def observed_visibility(self, obj) -> float:
-        r = self.index.get(id(obj))
-        return 1.0 if r is None else float(self.perceived[r])
 
 
 class SimvisEnvMixin:
@@ -73,7 +46,10 @@ class SimvisEnvMixin:
         self._simvis_next_id = 1
         self._simvis_tick = 0
         self._simvis_cache: SimvisState | None = None
-        self._simvis_hidden_ids: set = set()
+        self._simvis_steps = 0
+        self._listed_before: set = set()
+        self._perception_rng = None
+        self._perception_memory: dict = {}
         self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         self._static_occluders = np.zeros((0, 7))
         self._frame_callbacks: list = []
@@ -155,10 +131,16 @@ class SimvisEnvMixin:
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._simvis_rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SEED_SALT]))
+            # perception draws from its own stream: adding a stochastic mode leaves sizes and parked trucks as
+            # they were
+            self._perception_rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SEED_SALT, 1]))
         elif self._simvis_rng is None:
             self._simvis_rng = np.random.default_rng()
+            self._perception_rng = np.random.default_rng()
         self._simvis_next_id = 1
-        self._simvis_hidden_ids = set()
+        self._simvis_steps = 0
+        self._listed_before = set()
+        self._perception_memory = {}
         self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         return super().reset(seed=seed, options=options)
 
@@ -184,8 +166,11 @@ class SimvisEnvMixin:
 
     def _simulate(self, action=None) -> None:
         self._simvis_adopt()
+        # what the policy saw when it chose this action: a collision partner not listed then was hidden
+        self._listed_before = self.simvis_state().listed_ids()
         crashed_before = self._crashed_now()
         super()._simulate(action)
+        self._simvis_steps += 1
         self._simvis_tick += 1
         self._find_collision(crashed_before)
 
@@ -247,51 +232,13 @@ class SimvisEnvMixin:
         """The scene, true visibility and perception answer of the current step (computed once per step)."""
         if self._simvis_cache is not None and self._simvis_cache.tick == self._simvis_tick:
             return self._simvis_cache
-        objects = scene_objects(self)
-        scene = scene_boxes(self, objects)
-        n = len(objects)
-        origin = sensor_origin(self)
-        dist = np.hypot(scene.boxes[:, 0], scene.boxes[:, 1])
-        in_range = dist <= self.config["perception_range"]
-        vis = np.zeros(n)
-        idx = np.flatnonzero(in_range)
-        if len(idx):
-            inside = points_in_boxes(origin[None], scene.boxes[idx])[:, 0]
-            vis[idx[inside]] = 1.0  # touching the sensor (a crash): certainly sensed; left out of the scene
-            sel = idx[~inside]
-            occ = scene.occluders
-            if len(occ):
-                near = np.hypot(occ[:, 0], occ[:, 1]) - 0.5 * np.hypot(occ[:, 3], occ[:, 4])
-                occ = occ[near <= self.config["perception_range"]]
-                if len(occ):
-                    occ = occ[~points_in_boxes(origin[None], occ)[:, 0]]
-            if len(sel):
-                vis[sel] = simvis.visibility(
-                    scene.boxes[sel],
-                    origin,
-                    method=self.config["visibility_method"],
-                    resolution_deg=self.config["visibility_resolution_deg"],
-                    occluders=occ if len(occ) else None,
-                )
-        ctx = PerceptionContext(
-            env=self,
-            scene=scene,
-            visibility=vis,
-            in_range=in_range,
-            origin=origin,
-            min_visibility=float(self.config["min_visibility"]),
-            config=self._simvis_perception_config,
-        )
-        listed, perceived = run_perception(self.config["perception"], ctx)
-        self._simvis_cache = SimvisState(
+        self._simvis_cache = build_state(
+            self,
             tick=self._simvis_tick,
-            scene=scene,
-            objects=objects,
-            index={id(o): i for i, o in enumerate(objects)},
-            visibility=vis,
-            in_range=in_range,
-            listed=listed,
-            perceived=perceived,
+            perception_config=self._simvis_perception_config,
+            rng=self._perception_rng,
+            memory=self._perception_memory,
+            time=self._simvis_steps / float(self.config["policy_frequency"]),
         )
         return self._simvis_cache
 
@@ -299,32 +246,7 @@ class SimvisEnvMixin:
     def _info(self, obs, action=None) -> dict:
         info = super()._info(obs, action)
         st = self.simvis_state()
-        rows = np.flatnonzero(st.in_range)
-        objs = [st.objects[i] for i in rows]
-        boxes = st.scene.boxes[rows]
-        row_index = getattr(self.observation_type, "last_row_index", {})
-        vel = np.array([o.velocity for o in objs]).reshape(-1, 2)
-        c, s = np.cos(self.vehicle.heading), np.sin(self.vehicle.heading)
-        hidden = ~st.listed[rows]
-        info["vehicles"] = {
-            "id": st.scene.ids[rows],
-            "class": st.scene.classes[rows].astype(object),  # object dtype: gymnasium's checker compares it
-            "visibility": st.visibility[rows],
-            "hidden": hidden,
-            "obs_row": np.array([row_index.get(id(o), -1) for o in objs], dtype=np.int64),
-            "x": boxes[:, 0],
-            "y": boxes[:, 1],
-            "heading": boxes[:, 6],
-            "vx": c * vel[:, 0] + s * vel[:, 1],
-            "vy": -(-s * vel[:, 0] + c * vel[:, 1]),
-            "speed": np.array([float(getattr(o, "speed", 0.0)) for o in objs]),
-            "lane_index": [o.lane_index for o in objs],
-            "lane": np.array([o.lane_index[2] if o.lane_index else -1 for o in objs], dtype=np.int64),
-            "length": boxes[:, 3],
-            "width": boxes[:, 4],
-            "height": boxes[:, 5],
-            "distance": np.hypot(boxes[:, 0], boxes[:, 1]),
-        }
+        info["vehicles"] = VehicleTable.from_state(self, st, getattr(self.observation_type, "last_row_index", {}))
         ego = self.vehicle
         info["ego"] = {
             "lane_index": ego.lane_index,
@@ -335,8 +257,7 @@ class SimvisEnvMixin:
         }
         ids, was_hidden = self._simvis_collision
         info["collision_ids"] = ids  # (0,) or (1,): the object the ego hit in this step
-        info["collision_hidden"] = was_hidden  # whether it was hidden from the previous observation
-        self._simvis_hidden_ids = set(st.scene.ids[rows][hidden].tolist())
+        info["collision_hidden"] = was_hidden  # whether it was not listed in the observation the policy acted on
         return info
 
     def _crashed_now(self) -> set:
@@ -360,7 +281,7 @@ class SimvisEnvMixin:
         pid = int(getattr(partner, "simvis_id", -1))
         self._simvis_collision = (
             np.array([pid], dtype=np.int64),
-            np.array([pid in self._simvis_hidden_ids], dtype=bool),
+            np.array([pid not in self._listed_before], dtype=bool),
         )
 
     # ---------------------------------------------------------------- render

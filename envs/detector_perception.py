@@ -42,7 +42,7 @@ import numpy as np
 
 from simvis.boxes import points_in_boxes
 
-from .perception import Perception, PerceptionContext, available_perceptions, register_perception
+from .perception import Perception, PerceptionContext, is_registered, register_perception
 
 #: The trained default model shipped with simvis (``scripts/train_detector.py --export``).
 SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "detector.pt"
@@ -140,7 +140,6 @@ def detector_perception(ctx: PerceptionContext) -> Perception:
     from simvis.lidar import PATTERNS, scan
 
     cfg = ctx.config
-    _check(cfg)
     det = load_detector(cfg["checkpoint"])
     boxes = ctx.scene.boxes
     occ = ctx.scene.occluders
@@ -168,5 +167,5 @@ def detector_perception(ctx: PerceptionContext) -> Perception:
     return Perception(listed=listed, visibility=vis)
 
 
-if "detector" not in available_perceptions():
-    register_perception("detector", detector_perception, defaults=DEFAULTS)
+if not is_registered("detector"):
+    register_perception("detector", detector_perception, defaults=DEFAULTS, validate=_check)

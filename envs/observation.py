@@ -25,6 +25,10 @@ from highway_env.vehicle.kinematics import Vehicle
 from .scene import object_height
 
 
+def _key(obj) -> int:
+    return getattr(obj, "simvis_id", id(obj))
+
+
 class SimvisKinematicObservation(KinematicObservation):
     """Kinematics rows of the listed objects plus an optional last column ``visibility``."""
 
@@ -33,7 +37,7 @@ class SimvisKinematicObservation(KinematicObservation):
         self.visibility_feature = visibility_feature
         #: Objects of the last observation's rows 1.. (after the ego), in row order.
         self.last_rows: list = []
-        #: ``id(object) -> row`` of the last observation (rows 1..; the ego is row 0).
+        #: ``simvis_id -> row`` of the last observation (rows 1..; the ego is row 0).
         self.last_row_index: dict = {}
 
     @property
@@ -57,15 +61,34 @@ class SimvisKinematicObservation(KinematicObservation):
             "vy": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
         }
 
-    def _row(self, obj, d: dict) -> list[float]:
+    def _perceived_dict(self, state, obj, origin) -> dict:
+        """highway-env's feature dict of ``obj``, with the pose and motion perception reports for it."""
+        d = obj.to_dict(origin, observe_intentions=self.observe_intentions)
+        r = state.row(obj)
+        if state.identity or r < 0:
+            return d
+        x, y = state.perceived_position_world[r]
+        vx, vy = state.perceived_velocity_world[r]
+        h = float(state.perceived_heading_world[r])
+        if origin is not None:
+            x, y = x - origin.position[0], y - origin.position[1]
+            vx, vy = vx - origin.velocity[0], vy - origin.velocity[1]
+        d.update(x=x, y=y, vx=vx, vy=vy, heading=h, cos_h=np.cos(h), sin_h=np.sin(h))
+        return d
+
+    def _row(self, obj, d: dict, state=None) -> list[float]:
+        r = -1 if state is None or state.identity else state.row(obj)
         out = []
         for f in self.features:
             if f in d:
                 out.append(float(d[f]))
             elif f == "height":
-                out.append(object_height(obj))
+                out.append(object_height(obj) if r < 0 else float(state.perceived_boxes[r, 5]))
             elif f in ("length", "width"):
-                out.append(float(obj.LENGTH if f == "length" else obj.WIDTH))
+                if r >= 0:
+                    out.append(float(state.perceived_boxes[r, 3 if f == "length" else 4]))
+                else:
+                    out.append(float(obj.LENGTH if f == "length" else obj.WIDTH))
             elif f == "heading":
                 out.append(float(obj.heading))
             else:
@@ -90,7 +113,7 @@ class SimvisKinematicObservation(KinematicObservation):
         self.last_rows = rows
         origin = ego if not self.absolute else None
         data = [self._row(ego, ego.to_dict())]
-        data += [self._row(o, o.to_dict(origin, observe_intentions=self.observe_intentions)) for o in rows]
+        data += [self._row(o, self._perceived_dict(state, o, origin), state) for o in rows]
         feats = np.array(data, dtype=np.float64)
         if self.normalize:
             if not self.features_range:
@@ -115,7 +138,7 @@ class SimvisKinematicObservation(KinematicObservation):
             obs[1:] = obs[1:][perm]
             padded = rows + [None] * (self.vehicles_count - 1 - len(rows))
             self.last_rows = [padded[i] for i in perm if padded[i] is not None]
-            self.last_row_index = {id(padded[i]): k + 1 for k, i in enumerate(perm) if padded[i] is not None}
+            self.last_row_index = {_key(padded[i]): k + 1 for k, i in enumerate(perm) if padded[i] is not None}
         else:
-            self.last_row_index = {id(o): k + 1 for k, o in enumerate(rows)}
+            self.last_row_index = {_key(o): k + 1 for k, o in enumerate(rows)}
         return obs.astype(np.float32)

@@ -39,15 +39,34 @@ from .scene import Scene
 class PerceptionContext:
     """What a perception mode gets at every observation.
 
-    Attributes:
-        env: the unwrapped simvis env (read only, please).
-        scene: :class:`envs.scene.Scene` -- boxes (N, 7) in the ego frame, ids, classes, occluders.
-        visibility: (N,) float64, true visibility of each scene row from the sensor (0 beyond
-            ``perception_range``).
-        in_range: (N,) bool, row within ``perception_range`` (metres, centre distance in the ground plane).
-        origin: (3,) sensor position in the ego frame.
-        min_visibility: the env's ``min_visibility``.
-        config: this mode's ``perception_config`` merged over its registered defaults.
+    Attributes
+    ----------
+    env
+        The unwrapped simvis env (read only, please).
+    scene
+        :class:`envs.scene.Scene`: boxes (N, 7) in the ego frame, ids, classes, occluders.
+    visibility
+        (N,) float64, true visibility of each scene row from the sensor (0 beyond ``perception_range``).
+    in_range
+        (N,) bool, row whose nearest point in the ground plane is within ``perception_range`` metres.
+    origin
+        (3,) sensor position in the ego frame.
+    min_visibility
+        The env's ``min_visibility``.
+    config
+        This mode's ``perception_config`` merged over its registered defaults (validated at make time).
+    velocity
+        (N, 2) float64, true velocity ``(vx, vy)`` of each row in the ego frame, m/s.
+    time
+        Seconds since the episode's reset (policy steps times the policy period).
+    dt
+        Seconds between two observations (the policy period).
+    rng
+        This episode's perception generator (seeded from the reset seed, separate from highway-env's and from
+        the one that sizes vehicles): stochastic modes draw from it so that ``reset(seed=s)`` replays them.
+    memory
+        A dict that lives for one episode (cleared at every reset): stateful modes (trackers) keep their state
+        here.
     """
 
     env: Any
@@ -57,29 +76,61 @@ class PerceptionContext:
     origin: np.ndarray
     min_visibility: float
     config: Mapping[str, Any] = field(default_factory=dict)
+    velocity: np.ndarray | None = None
+    time: float = 0.0
+    dt: float = 1.0
+    rng: np.random.Generator | None = None
+    memory: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class Perception:
-    """A perception mode's answer.
+    """A perception mode's answer: which rows are listed, and what is perceived of them.
 
-    Attributes:
-        listed: (N,) bool, whether each scene row may appear in the observation.
-        visibility: (N,) float64 in [0, 1] put in the observation's ``visibility`` column for listed rows
-            (e.g. a detector's predicted visibility); ``None`` means the true visibility.
+    Every field but ``listed`` may be ``None``, meaning "the truth": modes written before perceived states
+    existed (``Perception(listed=...)`` or ``Perception(listed=..., visibility=...)``) keep working, and
+    ``oracle`` / ``occluded`` are the identity on states.
+
+    Attributes
+    ----------
+    listed
+        (N,) bool, whether each scene row appears in the observation.
+    visibility
+        (N,) float64 in [0, 1], the visibility the mode *reports* for each row (the observation's
+        ``visibility`` column; e.g. a detector's predicted visibility). ``None``: the true visibility.
+    boxes
+        (N, 7) float64, the perceived box of each row in the ego frame (position, size, heading). ``None``: the
+        true boxes. Only listed rows are read.
+    velocity
+        (N, 2) float64, the perceived velocity ``(vx, vy)`` in the ego frame, m/s. ``None``: the true one.
     """
 
     listed: np.ndarray
     visibility: np.ndarray | None = None
+    boxes: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class PerceivedRows:
+    """A checked perception answer, every field filled (see :func:`run_perception`)."""
+
+    listed: np.ndarray  # (N,) bool
+    visibility: np.ndarray  # (N,) reported visibility
+    boxes: np.ndarray  # (N, 7) perceived boxes, ego frame
+    velocity: np.ndarray  # (N, 2) perceived velocity, ego frame
+    identity: bool  # True when boxes and velocity are the truth (no perception error)
 
 
 PerceptionFn = Callable[[PerceptionContext], Perception]
+ConfigCheck = Callable[[Mapping[str, Any]], None]
 
 
 @dataclass(frozen=True)
 class _Entry:
     fn: PerceptionFn
     defaults: Mapping[str, Any]
+    validate: ConfigCheck | None
 
 
 _REGISTRY: dict[str, _Entry] = {}
@@ -90,15 +141,28 @@ _LAZY_MODULES: dict[str, str] = {"detector": "envs.detector_perception"}
 
 
 def register_perception(
-    name: str, fn: PerceptionFn, *, defaults: Mapping[str, Any] | None = None, overwrite: bool = False
+    name: str,
+    fn: PerceptionFn,
+    *,
+    defaults: Mapping[str, Any] | None = None,
+    validate: ConfigCheck | None = None,
+    overwrite: bool = False,
 ) -> None:
     """Register a perception mode under ``name`` (``config["perception"] = name``).
 
-    Args:
-        name: the mode's name.
-        fn: ``fn(ctx: PerceptionContext) -> Perception``.
-        defaults: its ``perception_config`` keys and default values (the only keys it accepts).
-        overwrite: replace an existing mode of that name instead of raising.
+    Parameters
+    ----------
+    name
+        The mode's name.
+    fn
+        ``fn(ctx: PerceptionContext) -> Perception``, called at every observation.
+    defaults
+        Its ``perception_config`` keys and default values (the only keys it accepts).
+    validate
+        ``validate(config)`` checks the merged ``perception_config`` once, at make time (``gym.make`` and
+        ``reset(options={"config": ...})``), and raises ``ValueError`` naming the bad key and value.
+    overwrite
+        Replace an existing mode of that name instead of raising.
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"perception name must be a non-empty string, got {name!r}")
@@ -106,7 +170,9 @@ def register_perception(
         raise ValueError(f"perception {name!r}: fn must be callable, got {fn!r}")
     if name in _REGISTRY and not overwrite:
         raise ValueError(f"perception {name!r} is already registered (pass overwrite=True to replace it)")
-    _REGISTRY[name] = _Entry(fn, MappingProxyType(dict(defaults or {})))
+    if validate is not None and not callable(validate):
+        raise ValueError(f"perception {name!r}: validate must be callable or None, got {validate!r}")
+    _REGISTRY[name] = _Entry(fn, MappingProxyType(dict(defaults or {})), validate)
 
 
 def unregister_perception(name: str) -> None:
@@ -119,8 +185,13 @@ def unregister_perception(name: str) -> None:
 
 
 def available_perceptions() -> list[str]:
-    """Names of the registered perception modes."""
-    return sorted(_REGISTRY)
+    """Names of the perception modes: the registered ones and those imported on first use (``detector``)."""
+    return sorted(set(_REGISTRY) | set(_LAZY_MODULES))
+
+
+def is_registered(name: str) -> bool:
+    """Whether a mode of that name is registered now (modes imported on first use are not, until then)."""
+    return name in _REGISTRY
 
 
 def get_perception(name: str) -> tuple[PerceptionFn, Mapping[str, Any]]:
@@ -137,7 +208,10 @@ def get_perception(name: str) -> tuple[PerceptionFn, Mapping[str, Any]]:
 
 
 def resolve_perception_config(name: str, config: object) -> dict[str, Any]:
-    """``perception_config`` merged over the mode's defaults; ``ValueError`` naming an unknown key."""
+    """``perception_config`` merged over the mode's defaults and checked by the mode's ``validate`` hook.
+
+    Raises ``ValueError`` naming an unknown key or a bad value.
+    """
     _, defaults = get_perception(name)
     if not isinstance(config, Mapping):
         raise ValueError(f"config key 'perception_config': expected a dict, got {config!r}")
@@ -147,11 +221,26 @@ def resolve_perception_config(name: str, config: object) -> dict[str, Any]:
             f"config key 'perception_config': unknown key(s) {unknown} for perception {name!r}; "
             f"known: {sorted(defaults)}"
         )
-    return {**defaults, **config}
+    merged = {**defaults, **config}
+    check = _REGISTRY[name].validate
+    if check is not None:
+        check(merged)
+    return merged
 
 
-def run_perception(name: str, ctx: PerceptionContext) -> tuple[np.ndarray, np.ndarray]:
-    """Run a mode and check its answer: (listed (N,) bool, observed visibility (N,) float64)."""
+def _checked(name: str, field_name: str, value, shape: tuple, listed: np.ndarray) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"perception {name!r}: {field_name!r} has shape {arr.shape}, expected {shape}")
+    bad = ~np.isfinite(arr).reshape(len(arr), -1).all(axis=1) & listed
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"perception {name!r}: {field_name!r} row {row} is not finite: {arr[row]}")
+    return arr
+
+
+def run_perception(name: str, ctx: PerceptionContext) -> PerceivedRows:
+    """Run a mode and check its answer; fields it left ``None`` are filled with the truth."""
     fn, _ = get_perception(name)
     out = fn(ctx)
     n = len(ctx.scene.boxes)
@@ -170,7 +259,10 @@ def run_perception(name: str, ctx: PerceptionContext) -> tuple[np.ndarray, np.nd
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
             raise ValueError(f"perception {name!r}: visibility row {row} is {vis[row]} (must be in [0, 1])")
-    return listed, vis
+    true_vel = np.zeros((n, 2)) if ctx.velocity is None else ctx.velocity
+    boxes = ctx.scene.boxes if out.boxes is None else _checked(name, "boxes", out.boxes, (n, 7), listed)
+    vel = true_vel if out.velocity is None else _checked(name, "velocity", out.velocity, (n, 2), listed)
+    return PerceivedRows(listed, vis, boxes, vel, identity=out.boxes is None and out.velocity is None)
 
 
 def oracle(ctx: PerceptionContext) -> Perception:

@@ -15,6 +15,8 @@ from typing import NamedTuple
 import numpy as np
 from highway_env.vehicle.objects import Obstacle
 
+from simvis.boxes import wrap_angle
+
 from .vehicles import DEFAULT_HEIGHT, OBSTACLE_HEIGHT
 
 #: Class name of highway-env's road obstacles (``road.objects`` that are solid).
@@ -56,11 +58,7 @@ def world_to_ego(env, xy: np.ndarray, heading: np.ndarray | None = None):
     out = np.stack([c * d[:, 0] + s * d[:, 1], -(-s * d[:, 0] + c * d[:, 1])], axis=1)
     if heading is None:
         return out
-    return out, _wrap(-(np.asarray(heading, dtype=np.float64) - ego.heading))
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
+    return out, wrap_angle(ego.heading - np.asarray(heading, dtype=np.float64))
 
 
 def _boxes_of(env, objs: list) -> np.ndarray:
@@ -125,3 +123,32 @@ def scene_boxes(env, objects: list | None = None) -> Scene:
 def sensor_origin(env) -> np.ndarray:
     """The sensor position in the ego frame, ``(0, 0, sensor_height)`` (metres); 1.8 m on bare envs."""
     return np.array([0.0, 0.0, float(env.unwrapped.config.get("sensor_height", 1.8))])
+
+
+def ego_to_world(env, xy: np.ndarray, heading: np.ndarray | None = None):
+    """The inverse of :func:`world_to_ego`: ego-frame positions (K, 2) and headings (K,) into the world frame."""
+    ego = env.unwrapped.vehicle
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    # world_to_ego is d -> (R(-h) d) with y flipped; undo the flip, then rotate by +h
+    ex, ey = p[:, 0], -p[:, 1]
+    out = np.stack([c * ex - s * ey, s * ex + c * ey], axis=1) + ego.position
+    if heading is None:
+        return out
+    return out, wrap_angle(ego.heading - np.asarray(heading, dtype=np.float64))
+
+
+def velocity_to_ego(env, velocity: np.ndarray) -> np.ndarray:
+    """World-frame velocities (K, 2) into the ego frame (rotation and the y flip, no translation)."""
+    ego = env.unwrapped.vehicle
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    return np.stack([c * v[:, 0] + s * v[:, 1], s * v[:, 0] - c * v[:, 1]], axis=1)
+
+
+def velocity_to_world(env, velocity: np.ndarray) -> np.ndarray:
+    """Ego-frame velocities (K, 2) into the world frame (the inverse of :func:`velocity_to_ego`)."""
+    ego = env.unwrapped.vehicle
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    return np.stack([c * v[:, 0] + s * v[:, 1], s * v[:, 0] - c * v[:, 1]], axis=1)
