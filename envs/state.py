@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 import simvis
-from simvis.boxes import points_in_boxes
 
 from .perception import PerceivedRows, PerceptionContext, run_perception
 from .scene import (
@@ -106,29 +105,21 @@ def true_visibility(
     """True visibility of the in-range rows from the sensor; 0 for the others.
 
     A box that contains the sensor (the ego inside a crash partner) counts as certainly sensed, visibility 1,
-    and blocks nothing.
+    and blocks nothing (``simvis.visibility(contains_sensor="one")``, the core's one policy).
     """
-    n = len(boxes)
-    vis = np.zeros(n)
+    vis = np.zeros(len(boxes))
     idx = np.flatnonzero(in_range)
     if len(idx) == 0:
         return vis
-    inside = points_in_boxes(origin[None], boxes[idx])[:, 0]
-    vis[idx[inside]] = 1.0
-    sel = idx[~inside]
-    occ = occluders
-    if len(occ):
-        occ = occ[near_distance(occ) <= config["perception_range"]]
-        if len(occ):
-            occ = occ[~points_in_boxes(origin[None], occ)[:, 0]]
-    if len(sel):
-        vis[sel] = simvis.visibility(
-            boxes[sel],
-            origin,
-            method=config["visibility_method"],
-            resolution_deg=config["visibility_resolution_deg"],
-            occluders=occ if len(occ) else None,
-        )
+    occ = occluders[near_distance(occluders) <= config["perception_range"]] if len(occluders) else occluders
+    vis[idx] = simvis.visibility(
+        boxes[idx],
+        origin,
+        method=config["visibility_method"],
+        resolution_deg=config["visibility_resolution_deg"],
+        occluders=occ if len(occ) else None,
+        contains_sensor="one",
+    )
     return vis
 
 
