@@ -16,13 +16,14 @@ that block. The reference every-ray-every-box test is ``scan_reference`` (``simv
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum
 from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from simvis.boxes import bev_corners, check_origin_outside, validate_boxes, validate_origin
-from simvis.raycast import ray_box_entry
+from simvis.boxes import bev_corners, check_origin_outside, to_local, validate_boxes, validate_origin
+from simvis.raycast import ray_box_entry, rotate_to_local, slab_interval
 
 __all__ = [
     "BeamPattern",
@@ -33,14 +34,54 @@ __all__ = [
     "LidarScan",
     "scan",
     "scan_reference",
+    "Surface",
     "SURFACE_GROUND",
     "SURFACE_BOX",
     "SURFACE_OCCLUDER",
 ]
 
-SURFACE_GROUND = 0
-SURFACE_BOX = 1
-SURFACE_OCCLUDER = 2
+class Surface(IntEnum):
+    """What a lidar point lies on: the values of ``LidarScan.surface`` (``SURFACE_*`` are aliases).
+
+    >>> int(Surface.OCCLUDER), Surface(1).name
+    (2, 'BOX')
+    """
+
+    GROUND = 0
+    BOX = 1
+    OCCLUDER = 2
+
+
+SURFACE_GROUND = Surface.GROUND
+SURFACE_BOX = Surface.BOX
+SURFACE_OCCLUDER = Surface.OCCLUDER
+
+
+def _number(
+    value,
+    name: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = True,
+) -> float:
+    """``value`` as a float, or ``ValueError`` naming ``name`` unless it is a finite real number (not a bool)
+    in the interval from ``lo`` to ``hi`` (closed or open at either end; ``None``: unbounded)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} = {value!r}: must be a finite number")
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} = {value!r}: must be a finite number")
+    below = lo is not None and (v <= lo if lo_open else v < lo)
+    above = hi is not None and (v >= hi if hi_open else v > hi)
+    if below or above:
+        if hi is None:
+            raise ValueError(f"{name} = {value!r}: must be {'>' if lo_open else '>='} {lo}")
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        raise ValueError(f"{name} = {value!r}: must be in {left}{lo}, {hi}{right}")
+    return v
 
 
 @dataclass(frozen=True)
@@ -90,28 +131,11 @@ class BeamPattern:
         if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
             raise ValueError(f"BeamPattern.azimuth_steps = {steps!r}: must be an integer >= 1")
         object.__setattr__(self, "azimuth_steps", int(steps))
-        for key, lo in (("max_range", 0.0), ("noise_std", None), ("azimuth_offset_deg", None)):
-            v = getattr(self, key)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float | np.floating | np.integer)
-                or not np.isfinite(v)
-            ):
-                raise ValueError(f"BeamPattern.{key} = {v!r}: must be a finite number")
-            if lo is not None and v <= lo:
-                raise ValueError(f"BeamPattern.{key} = {v!r}: must be > {lo}")
-        if self.noise_std < 0:
-            raise ValueError(f"BeamPattern.noise_std = {self.noise_std!r}: must be >= 0")
-        if not (isinstance(self.drop_prob, int | float | np.floating) and 0.0 <= self.drop_prob < 1.0):
-            raise ValueError(f"BeamPattern.drop_prob = {self.drop_prob!r}: must be in [0, 1)")
-        for key in ("grazing_drop", "range_drop"):
-            v = getattr(self, key)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float | np.floating)
-                or not (np.isfinite(v) and v >= 0)
-            ):
-                raise ValueError(f"BeamPattern.{key} = {v!r}: must be a finite number >= 0")
+        _number(self.max_range, "BeamPattern.max_range", 0.0, lo_open=True)
+        _number(self.azimuth_offset_deg, "BeamPattern.azimuth_offset_deg")
+        _number(self.drop_prob, "BeamPattern.drop_prob", 0.0, 1.0)
+        for key in ("noise_std", "grazing_drop", "range_drop"):
+            _number(getattr(self, key), f"BeamPattern.{key}", 0.0)
 
     @property
     def num_beams(self) -> int:
@@ -266,7 +290,12 @@ def _prepared(pattern: BeamPattern) -> _Prepared:
     return prep
 
 
-def _check_inputs(boxes, origin, occluders, pattern):
+def _check_scene(boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity):
+    """Validate the scene arguments shared by ``scan`` and ``scan_reference``.
+
+    Returns the boxes (N, 7), the occluders (M, 7), the origin (3,), and the reflectivity of each box, then of
+    each occluder, then of the ground (N + M + 1,) float32 (the ground is hit id -1: the last entry).
+    """
     if not isinstance(pattern, BeamPattern):
         raise ValueError(
             f"pattern: expected a BeamPattern (e.g. simvis.lidar.HDL64E), got {type(pattern).__name__}"
@@ -278,17 +307,11 @@ def _check_inputs(boxes, origin, occluders, pattern):
         raise ValueError(f"origin: z = {o[2]} must be above the ground plane z = 0")
     check_origin_outside(b, o, "boxes")
     check_origin_outside(occ, o, "occluders")
-    return b, occ, o
-
-
-def _number(value, name: str, lo: float, hi: float | None = None, hi_open: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} = {value!r}: must be a number")
-    v = float(value)
-    if not np.isfinite(v) or v < lo or (hi is not None and (v >= hi if hi_open else v > hi)):
-        rng = f"[{lo}, {hi})" if hi is not None else f">= {lo}"
-        raise ValueError(f"{name} = {value!r}: must be in {rng}")
-    return v
+    refl = _reflectivity(reflectivity, len(b))
+    gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
+    orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
+    refl_ext = np.concatenate([refl, np.full(len(occ), orf), [gr]]).astype(np.float32)
+    return b, occ, o, refl_ext
 
 
 def _reflectivity(reflectivity, n: int) -> NDArray[np.float64]:
@@ -323,8 +346,8 @@ def _cast(all_boxes, o, pattern, prep):
         return rho, ids, inten
     b = all_boxes
     c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
-    rx, ry = o[0] - b[:, 0], o[1] - b[:, 1]
-    ox, oy = c * rx + s * ry, -s * rx + c * ry  # origin in each box's frame (horizontal)
+    o_local = to_local(o, b)  # (M, 3): the origin in each box's frame
+    ox, oy = o_local[:, 0], o_local[:, 1]
     hx, hy = 0.5 * b[:, 3], 0.5 * b[:, 4]
     zlo, zhi = b[:, 2] - 0.5 * b[:, 5] - o[2], b[:, 2] + 0.5 * b[:, 5] - o[2]  # relative to the sensor
     rho_min = np.hypot(np.maximum(np.abs(ox) - hx, 0.0), np.maximum(np.abs(oy) - hy, 0.0))
@@ -350,9 +373,7 @@ def _cast(all_boxes, o, pattern, prep):
         return rho, ids, inten
     # per beam (all boxes at once, (L, E)): the height interval in horizontal distance, zlo <= z0 + rho tan e
     # <= zhi, restricted to the conservative elevation span [b0, b1); the kept beams of a box are contiguous
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g1, g2 = zlo[live, None] / prep.tan[None], zhi[live, None] / prep.tan[None]
-    glo, ghi = np.fmin(g1, g2), np.fmax(g1, g2)
+    glo, ghi = slab_interval(zlo[live, None], zhi[live, None], prep.tan[None])
     beam = np.arange(E)
     kb = (glo <= ghi) & (ghi >= 0) & (beam >= b0[live, None]) & (beam < b1[live, None])
     any_b = kb.any(1)
@@ -368,12 +389,10 @@ def _cast(all_boxes, o, pattern, prep):
     cm, sm = c[m_of], s[m_of]
     u = prep.ca[cols] * cm + prep.sa[cols] * sm  # horizontal ray direction in the box frame
     v = prep.sa[cols] * cm - prep.ca[cols] * sm
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tx1, tx2 = (-hx[m_of] - ox[m_of]) / u, (hx[m_of] - ox[m_of]) / u
-        ty1, ty2 = (-hy[m_of] - oy[m_of]) / v, (hy[m_of] - oy[m_of]) / v
-    lx, ly = np.fmin(tx1, tx2), np.fmin(ty1, ty2)
-    lo = np.fmax(lx, ly)
-    hi = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
+    lx, fx = slab_interval(-hx[m_of] - ox[m_of], hx[m_of] - ox[m_of], u)
+    ly, fy = slab_interval(-hy[m_of] - oy[m_of], hy[m_of] - oy[m_of], v)
+    lo = np.maximum(lx, ly)
+    hi = np.minimum(fx, fy)
     keep = (lo <= hi) & (hi >= 0) & any_b[k_of]
     # |cos incidence| / cos(elevation) on the side face entered (x or y slab), per column
     hcos = np.where(lx >= ly, np.abs(u), np.abs(v))
@@ -402,7 +421,7 @@ def _cast(all_boxes, o, pattern, prep):
 
 def _reference_cast(all_boxes, o, pattern, prep):
     """Same output as ``_cast`` from the every-ray-every-box 3D slab test (slow); the intensity from the face
-    on which the 3D hit point lies (its outermost local coordinate)."""
+    entered: the slab whose entry parameter is the largest (a ray parallel to a slab never enters it)."""
     E, A = len(prep.tan), pattern.azimuth_steps
     d = np.stack(
         [
@@ -420,14 +439,14 @@ def _reference_cast(all_boxes, o, pattern, prep):
     ids = k - 1
     inten = np.abs(d[:, 2])
     on = np.flatnonzero((ids >= 0) & np.isfinite(t))
-    if len(on):
-        bx = all_boxes[ids[on]]
-        c, s = np.cos(bx[:, 6]), np.sin(bx[:, 6])
-        p = o + t[on, None] * d[on] - bx[:, :3]
-        local = np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]], -1)
-        dl = np.stack([c * d[on, 0] + s * d[on, 1], -s * d[on, 0] + c * d[on, 1], d[on, 2]], -1)
-        face = np.argmax(np.abs(local) / (0.5 * bx[:, 3:6]), axis=1)
-        inten[on] = np.abs(dl[np.arange(len(on)), face])
+    for m in np.unique(ids[on]):  # per box hit: the rays' directions in its frame and the slab they enter last
+        rays = on[ids[on] == m]
+        box = all_boxes[m : m + 1]
+        o_local = to_local(o, box)[0]
+        dl = rotate_to_local(d[rays], box)[0]
+        t_enter, _ = slab_interval(-0.5 * box[0, 3:6] - o_local, 0.5 * box[0, 3:6] - o_local, dl)
+        face = np.argmax(t_enter, axis=1)  # ties: x, then y, then z (as ``_cast``)
+        inten[rays] = np.abs(dl[np.arange(len(rays)), face])
     rho = (t * np.repeat(prep.cos, A)).reshape(E, A)  # horizontal distance
     return rho, ids.reshape(E, A).astype(np.int32), inten.reshape(E, A).astype(np.float32)
 
@@ -523,19 +542,31 @@ def scan(
     -------
     LidarScan with ``points`` (P, 3), ``box_index`` (P,), ``surface``, ``intensity``, ``ring``, ``column``,
     ``ranges``, ``occluder_index``.
+
+    Examples
+    --------
+    A car 20 m ahead, the sensor 1.8 m above the ground, an exact sweep (no noise, no drop):
+
+    >>> import numpy as np
+    >>> car = np.array([[20.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+    >>> s = scan(car, (0.0, 0.0, 1.8), noise_std=0, drop_prob=0)
+    >>> s
+    LidarScan(99031 points, 496 on boxes)
+    >>> round(float(s.points[s.box_index == 0, 0].min()), 4)  # its rear face (float32 points)
+    17.75
+    >>> np.bincount(s.surface).tolist()  # points on the ground, on the box
+    [98535, 496]
     """
-    b, occ, o = _check_inputs(boxes, origin, occluders, pattern)
+    b, occ, o, refl_ext = _check_scene(
+        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity
+    )
     noise = pattern.noise_std if noise_std is None else _number(noise_std, "noise_std", 0.0)
     drop = pattern.drop_prob if drop_prob is None else _number(drop_prob, "drop_prob", 0.0, 1.0)
     graze = pattern.grazing_drop if grazing_drop is None else _number(grazing_drop, "grazing_drop", 0.0)
     far = pattern.range_drop if range_drop is None else _number(range_drop, "range_drop", 0.0)
-    refl = _reflectivity(reflectivity, len(b))
-    gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
-    orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
     rng = _check_rng(rng)
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
-    refl_ext = np.concatenate([refl, np.full(len(occ), orf), [gr]]).astype(np.float32)
     rho, ids, cos_inc = _cast(all_boxes, o, pattern, prep)
     return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, rng, noise, (drop, graze, far))
 
@@ -554,12 +585,10 @@ def scan_reference(
 
     Slow (about a second for 64 x 1800 rays and 50 boxes); the reference for tests and benchmarks of ``scan``.
     """
-    b, occ, o = _check_inputs(boxes, origin, occluders, pattern)
-    refl = _reflectivity(reflectivity, len(b))
-    gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
-    orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
+    b, occ, o, refl_ext = _check_scene(
+        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity
+    )
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
-    refl_ext = np.concatenate([refl, np.full(len(occ), orf), [gr]]).astype(np.float32)
     rho, ids, cos_inc = _reference_cast(all_boxes, o, pattern, prep)
     return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, None, 0.0, (0.0, 0.0, 0.0))

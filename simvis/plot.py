@@ -18,6 +18,7 @@ from .boxes import bev_corners, box_corners, validate_boxes, validate_origin
 from .classes import CLASS_NAMES
 from .occlusion import visibility as _visibility
 from .occlusion import visible_regions
+from .scenes import sample_highway_scene  # noqa: F401  (moved to simvis.scenes; kept for old imports)
 from .spherical import from_chart
 
 
@@ -41,7 +42,7 @@ def _azel_geometry(geoms, faces) -> shapely.Geometry:
         if geom is None or shapely.is_empty(geom):
             continue
         for part in shapely.get_parts(geom):
-            if shapely.get_type_id(part) != 3 or part.area <= 0:
+            if shapely.get_type_id(part) != shapely.GeometryType.POLYGON or part.area <= 0:
                 continue
             shell = _ring_azel(shapely.get_coordinates(part.exterior), int(face))
             holes = [_ring_azel(shapely.get_coordinates(r), int(face)) for r in part.interiors]
@@ -67,7 +68,7 @@ def _draw(ax, geom, **kw) -> None:
     if geom is None or shapely.is_empty(geom):
         return
     for part in shapely.get_parts(geom):
-        if shapely.get_type_id(part) != 3:
+        if shapely.get_type_id(part) != shapely.GeometryType.POLYGON:
             continue
         rings = [np.asarray(part.exterior.coords)] + [np.asarray(r.coords) for r in part.interiors]
         shifts = (0.0, -360.0) if rings[0][:, 0].max() > 180 else (0.0,)
@@ -93,19 +94,38 @@ def plot_scene(
 ):
     """Draw a scene's visibility: panorama (azimuth x elevation, degrees) and bird's-eye view.
 
-    Args:
-        boxes: (N, 7) scored boxes (``simvis.boxes`` convention), ego frame.
-        origin: sensor position (3,), metres.
-        occluders: (M, 7) boxes that block sight but are not scored (drawn grey).
-        classes: optional class id per box (0 car, 1 truck, 2 motorcycle), shown in the bird's-eye view.
-        ordering: visibility ordering (see ``simvis.visibility``).
-        title: figure title.
-        elevation_range: panorama elevation limits in degrees (default: fitted to the boxes' corners).
-        bev_range: half-length of the bird's-eye view along x in metres (default: fitted to the boxes).
-        path: if given, the figure is saved there as PNG (atomically) and closed.
+    Parameters
+    ----------
+    boxes : array_like, shape (N, 7)
+        Scored boxes (``simvis.boxes`` convention), ego frame.
+    origin : array_like, shape (3,)
+        Sensor position, metres.
+    occluders : array_like, shape (M, 7), optional
+        Boxes that block sight but are not scored (drawn grey).
+    classes : sequence of int, optional
+        Label id per box (``simvis.classes``: 0 car, 1 truck, 2 motorcycle), shown in the bird's-eye view.
+    ordering : str
+        Visibility ordering (see ``simvis.visibility``).
+    title : str, optional
+        Figure title.
+    elevation_range : (float, float), optional
+        Panorama elevation limits in degrees (default: fitted to the boxes' corners).
+    bev_range : float, optional
+        Half-length of the bird's-eye view along x in metres (default: fitted to the boxes).
+    path : path-like, optional
+        If given, the figure is saved there as PNG (atomically) and closed.
 
-    Returns:
-        The matplotlib ``Figure``, or ``None`` when saved to ``path``.
+    Returns
+    -------
+    matplotlib.figure.Figure or None
+        The figure, or ``None`` when saved to ``path``. matplotlib is imported only here, so ``import
+        simvis.plot`` does not need it.
+
+    Examples
+    --------
+    >>> from simvis.scenes import DEFAULT_SENSOR, sample_highway_scene
+    >>> boxes, classes = sample_highway_scene()
+    >>> fig = plot_scene(boxes, DEFAULT_SENSOR, classes=classes)  # doctest: +SKIP
     """
     import matplotlib
 
@@ -182,27 +202,3 @@ def plot_scene(
     write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=130, bbox_inches="tight"), mode="wb")
     plt.close(fig)
     return None
-
-
-def sample_highway_scene() -> tuple[np.ndarray, np.ndarray]:
-    """A fixed highway scene with trucks hiding cars: ``(boxes (10, 7), classes (10,))``, sensor at 1.8 m.
-
-    Row 1 is the paper's failure case: a car two lanes over whose centre is nearer than the truck's, yet the
-    truck hides half of it.
-    """
-    boxes = np.array(
-        [
-            [9.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0],  # truck in the left lane, just ahead
-            [5.0, 8.0, 0.8, 4.6, 1.9, 1.6, 0.0],  # car two lanes over, behind the truck (centre nearer!)
-            [26.0, 8.2, 0.75, 4.4, 1.8, 1.5, 0.02],  # car far left, hidden
-            [18.0, 0.2, 0.75, 4.7, 1.9, 1.5, 0.0],  # car ahead in the ego lane
-            [38.0, -0.1, 0.8, 4.5, 1.9, 1.6, 0.0],  # car behind it, mostly hidden
-            [14.0, -4.0, 0.75, 2.2, 0.8, 1.5, 0.05],  # motorcycle in the right lane
-            [-14.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0],  # car behind the ego
-            [-30.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0],  # truck behind, left
-            [-45.0, 4.3, 0.8, 4.8, 2.0, 1.6, 0.0],  # car hidden behind that truck
-            [60.0, -4.0, 0.75, 4.5, 1.9, 1.5, -0.02],  # far car in the right lane
-        ]
-    )
-    classes = np.array([1, 0, 0, 0, 0, 2, 0, 1, 0, 0])
-    return boxes, classes

@@ -392,3 +392,60 @@ def test_drop_model_errors():
         scan(np.zeros((0, 7)), ORIGIN, grazing_drop=-0.1)
     with pytest.raises(ValueError, match="range_drop"):
         BeamPattern((0.0,), 10, 10.0, range_drop=float("nan"))
+
+
+# ---------------------------------------------------------------------------------------------- shared faces
+
+
+TWO_CARS_SHARING_Y0 = np.array([[10.0, 1.0, 0.75, 4.5, 2.0, 1.5, 0.0], [10.0, -1.0, 0.75, 4.5, 2.0, 1.5, 0.0]])
+
+
+def test_rays_in_a_shared_face_plane_hit_the_boxes():
+    """Regression (issue 13): two touching cars share the plane y = 0, which contains the rays of azimuth
+    column 0. Boxes are closed, so the column sees the pair as one solid 4 m wide box (independent reference:
+    that box, whose interior contains the rays); those rays used to pass between the cars to the ground."""
+    union = np.array([[10.0, 0.0, 0.75, 4.5, 4.0, 1.5, 0.0]])
+    expect = scan(union, ORIGIN, **EXACT)
+    e0 = expect.column == 0
+    assert (expect.box_index[e0] == 0).sum() >= 8
+    for s in (scan(TWO_CARS_SHARING_Y0, ORIGIN, **EXACT), scan_reference(TWO_CARS_SHARING_Y0, ORIGIN)):
+        col0 = s.column == 0
+        np.testing.assert_array_equal(s.ring[col0], expect.ring[e0])
+        np.testing.assert_allclose(s.points[col0], expect.points[e0], atol=1e-5)
+        np.testing.assert_array_equal(s.box_index[col0] >= 0, expect.box_index[e0] >= 0)
+        # a tie between equal entries (the shared edge at x = 7.75) goes to the first row
+        assert (s.box_index[col0][np.abs(s.points[col0, 0] - 7.75) < 1e-4] == 0).all()
+    _assert_same_scan(scan(TWO_CARS_SHARING_Y0, ORIGIN, **EXACT), scan_reference(TWO_CARS_SHARING_Y0, ORIGIN))
+
+
+def test_touching_boxes_are_opaque_from_every_side():
+    """The same in the other orientations: shared faces in x, in y, rotated, and a box on top of another at
+    the sensor's height (the zero-elevation beam lies in the shared plane z = 1.8)."""
+    pat = BeamPattern(elevations_deg=(-10.0, -2.0, 0.0, 2.0), azimuth_steps=360, max_range=100.0)
+    scenes = [
+        TWO_CARS_SHARING_Y0[:, [1, 0, 2, 4, 3, 5, 6]] * [1, 1, 1, 1, 1, 1, 1],  # sharing x = 0, ahead on +y
+        np.array([[20.0, 0.0, 0.9, 4.0, 2.0, 1.8, 0.0], [20.0, 0.0, 2.7, 4.0, 2.0, 1.8, 0.0]]),  # stacked
+        np.array([[-15.0, 2.0, 1.0, 6.0, 4.0, 2.0, 0.0], [-15.0, -2.0, 1.0, 6.0, 4.0, 2.0, 0.0]]),  # behind
+    ]
+    for boxes in scenes:
+        fast, ref = scan(boxes, ORIGIN, pattern=pat, **EXACT), scan_reference(boxes, ORIGIN, pattern=pat)
+        _assert_same_scan(fast, ref)
+        # no ray reaches beyond the pair where it is aimed at the pair's union
+        d = pat.directions().reshape(-1, 3)
+        union = np.array(
+            [[*(0.5 * (boxes[:, :3].min(0) + boxes[:, :3].max(0))),
+              *(boxes[:, :3].max(0) - boxes[:, :3].min(0) + boxes[0, 3:6]), 0.0]]
+        )
+        t_union = ray_box_entry(ORIGIN, d, union)[:, 0]
+        hit = np.isfinite(t_union)
+        assert hit.sum() > 0
+        t_pair = ray_box_entry(ORIGIN, d, boxes).min(1)
+        np.testing.assert_allclose(t_pair[hit], t_union[hit], rtol=1e-12)
+
+
+def test_slab_interval_rays_on_and_off_a_plane():
+    from simvis.raycast import slab_interval
+
+    lo, hi = slab_interval(np.array([0.0, -1.0, 0.5, -2.0]), np.array([2.0, 0.0, 1.0, -1.0]), np.zeros(4))
+    np.testing.assert_array_equal(lo, [-np.inf, -np.inf, np.inf, np.inf])
+    np.testing.assert_array_equal(hi, [np.inf, np.inf, -np.inf, -np.inf])

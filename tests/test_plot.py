@@ -7,8 +7,8 @@ import pytest
 
 import simvis
 from simvis.occlusion import visible_regions
-from simvis.plot import plot_scene, sample_highway_scene
-from simvis.scenes import DEFAULT_SENSOR
+from simvis.plot import plot_scene
+from simvis.scenes import DEFAULT_SENSOR, sample_highway_scene
 
 
 def test_visible_regions_add_up_to_visibility():
