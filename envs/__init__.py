@@ -16,6 +16,7 @@ from __future__ import annotations
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gymnasium 1.x)
 
+from . import calibrated  # noqa: F401  (registers perception="calibrated")
 from .perception import (
     Perception,
     PerceptionContext,
