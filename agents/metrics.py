@@ -14,7 +14,14 @@ Conventions (metres, seconds, m/s, world frame of highway-env, 2D):
 * ``s[t, m]``: longitudinal offset of ``m``'s centre from the ego's centre along the ego's lane (+ ahead);
   ``vs[t, m]`` and ``ego_vs[t]``: speeds along the ego's lane direction.
 * TTC values are capped at ``max_ttc`` (default 10 s): "no conflict within 10 s" is stored as 10, so that means,
-  plots and JSON stay finite.
+  plots and JSON stay finite. PET values are capped the same way (``MAX_PET``).
+* Speed, TTC, PET and headway are computed over the *pre-crash* frames only (:func:`pre_crash_frames`): frames
+  after an impact would re-encode the collision rate.
+* ``decisions[p]``: the frame at which the policy took its ``p``-th decision; ``hidden[decisions[p], m]`` and
+  ``visibility[decisions[p], m]`` are what perception reported for that decision.
+
+Outcomes: every episode ends in exactly one of ``crash``, ``arrival`` (goal reached without a crash) or
+``timeout`` (neither, when the time limit ended it) -- :func:`outcome`.
 """
 
 from __future__ import annotations
@@ -35,6 +42,15 @@ LOW_VISIBILITY = 0.4
 PRE_COLLISION_WINDOW = 2.0
 """Seconds before a collision in which the partner's visibility is examined."""
 
+MAX_PET = 10.0
+"""Cap on post-encroachment times, s."""
+
+AVOIDANCE_DECELERATION = 6.0
+"""Braking used by :func:`last_avoidable_decision`, m/s^2."""
+
+OUTCOMES = ("crash", "arrival", "timeout")
+"""The three ways an episode ends (:func:`outcome`)."""
+
 
 @dataclass
 class EpisodeLog:
@@ -45,7 +61,8 @@ class EpisodeLog:
         ego_xy (T, 2) [m], ego_vxy (T, 2) [m/s], ego_heading (T,) [rad], ego_speed (T,) [m/s, signed].
         ego_vs (T,): ego speed along its own lane direction [m/s].
         ego_size (2,): length, width [m].
-        ids (M,): integer id of each other road user (the env's vehicle id; obstacles get negative ids).
+        ids (M,): integer id of each other road user: its ``simvis_id`` (unique within the episode, >= 1; the
+            ego is 0 and not listed), for vehicles and solid obstacles alike.
         present (T, M) bool; xy (T, M, 2); vxy (T, M, 2); heading (T, M); size (M, 2) length, width.
         same_lane (T, M) bool; s (T, M) [m]; vs (T, M) [m/s] -- see the module docstring.
         visibility (T, M): true visibility share in [0, 1] as the env computed it at the last policy step.
@@ -55,6 +72,7 @@ class EpisodeLog:
         rewards (P,): reward of each policy step.
         arrived: the ego reached its goal (merge: passed the ramp; intersection: left on its exit lane).
         meta: free-form strings (env id, planner, seed, ...), copied into the episode table.
+        decisions (P,) int: frame of each policy decision, increasing; None (hand-built logs): every frame.
     """
 
     dt: float
@@ -80,6 +98,7 @@ class EpisodeLog:
     rewards: NDArray[np.float64]
     arrived: bool = False
     meta: dict = field(default_factory=dict)
+    decisions: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -131,6 +150,12 @@ class EpisodeLog:
             raise ValueError(f"EpisodeLog.partner = {self.partner} is not one of the logged ids")
         self.rewards = _arr("rewards", self.rewards, float).reshape(-1)
         _check_finite("rewards", self.rewards)
+        if self.decisions is None:
+            self.decisions = np.arange(n_t, dtype=np.int64)
+        self.decisions = _arr("decisions", self.decisions, np.int64).reshape(-1)
+        d = self.decisions
+        if d.size and (d.min() < 0 or d.max() >= n_t or np.any(np.diff(d) <= 0)):
+            raise ValueError(f"EpisodeLog.decisions must be increasing frame indices in [0, {n_t}), got {d.tolist()}")
 
     @property
     def n_frames(self) -> int:
@@ -156,13 +181,50 @@ def _check_finite(name: str, value: np.ndarray) -> None:
         raise ValueError(f"EpisodeLog.{name}{list(idx)} is {value[idx]!r}, not a finite number")
 
 
-# --------------------------------------------------------------------------------------------- collisions
+# --------------------------------------------------------------------------------------------- frames, outcome
 
 
 def collision_frame(log: EpisodeLog) -> int | None:
     """Index of the first frame at which the ego is crashed, or None."""
     hits = np.flatnonzero(log.crashed)
     return int(hits[0]) if hits.size else None
+
+
+def pre_crash_frames(log: EpisodeLog) -> NDArray[np.int64]:
+    """Indices of the frames before the first crashed frame (all frames without a crash; frame 0 at least)."""
+    k = collision_frame(log)
+    return np.arange(log.n_frames if k is None else max(k, 1))
+
+
+def outcome(log: EpisodeLog) -> str:
+    """How the episode ended: ``"crash"``, ``"arrival"`` (goal reached without a crash) or ``"timeout"``.
+
+    >>> import numpy as np
+    >>> log = EpisodeLog(dt=0.1, ego_xy=np.zeros((3, 2)), ego_vxy=np.zeros((3, 2)), ego_heading=np.zeros(3),
+    ...                  ego_speed=np.zeros(3), ego_vs=np.zeros(3), ego_size=[5, 2], ids=np.zeros(0),
+    ...                  present=np.zeros((3, 0)), xy=np.zeros((3, 0, 2)), vxy=np.zeros((3, 0, 2)),
+    ...                  heading=np.zeros((3, 0)), size=np.zeros((0, 2)), same_lane=np.zeros((3, 0)),
+    ...                  s=np.zeros((3, 0)), vs=np.zeros((3, 0)), visibility=np.zeros((3, 0)),
+    ...                  hidden=np.zeros((3, 0)), crashed=[False, False, False], partner=None, rewards=[0.0])
+    >>> outcome(log)
+    'timeout'
+    """
+    if log.crashed.any():
+        return "crash"
+    return "arrival" if log.arrived else "timeout"
+
+
+def duration(log: EpisodeLog) -> float:
+    """Time from the reset to the last frame [s] (the reset frame itself lasts no time)."""
+    return float((log.n_frames - 1) * log.dt)
+
+
+def time_to_arrival(log: EpisodeLog) -> float | None:
+    """Time from the reset to the arrival [s] (the episode ends on arrival), or None without an arrival."""
+    return duration(log) if outcome(log) == "arrival" else None
+
+
+# --------------------------------------------------------------------------------------------- collisions
 
 
 def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float = LOW_VISIBILITY) -> dict:
@@ -172,21 +234,24 @@ def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float 
     time) at which it was on the road. Returns a dict:
     ``collided`` (bool), ``collision_time`` (s or None), ``partner`` (id or None),
     ``partner_hidden`` (hidden from perception at some frame of the window), ``partner_min_visibility``
-    (minimum true visibility in the window), ``partner_low_visibility`` (that minimum below ``low``, or hidden).
-    Without a collision the partner fields are None.
+    (minimum true visibility in the window), ``partner_low_visibility`` (that minimum below ``low``, or hidden),
+    ``partner_known`` (the env identified the partner).
+    Without a collision the partner fields are None; a collision whose partner the env could not identify has
+    ``partner_known=False`` and the visibility fields None: it counts as *unknown*, never as "not low visibility".
     """
     k = collision_frame(log)
     out = {
         "collided": k is not None,
         "collision_time": None if k is None else float(k * log.dt),
         "partner": None,
+        "partner_known": None if k is None else log.partner is not None,
         "partner_hidden": None,
         "partner_min_visibility": None,
         "partner_low_visibility": None,
     }
     if k is None or log.partner is None:
         return out
-    m = int(np.flatnonzero(log.ids == int(log.partner))[0])
+    m = _column(log, log.partner)
     t = log.t
     frames = (t >= t[k] - window - 1e-9) & (t <= t[k] + 1e-9) & log.present[:, m]
     out["partner"] = int(log.partner)
@@ -200,22 +265,35 @@ def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float 
     return out
 
 
+def _column(log: EpisodeLog, oid: int) -> int:
+    return int(np.flatnonzero(log.ids == int(oid))[0])
+
+
 # --------------------------------------------------------------------------------------------- time to collision
 
 
-def ttc_longitudinal(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
+def ttc_longitudinal(log: EpisodeLog, max_ttc: float = MAX_TTC, role: str = "both") -> NDArray[np.float64]:
     """Same-lane longitudinal time-to-collision at each frame, shape (T,) [s], capped at ``max_ttc``.
 
     For every same-lane user: bumper gap ``|s| - (L_ego + L_other) / 2`` divided by the closing speed (ego faster than
     a leader, or a follower faster than the ego); the minimum over users. An overlapping pair (gap <= 0) has TTC 0.
+    ``role``: ``"leader"`` (users ahead only: the ego's own conflicts), ``"follower"`` (users behind: conflicts the
+    ego suffers), or ``"both"``.
     """
+    if role not in ("both", "leader", "follower"):
+        raise ValueError(f"TTC role must be 'both', 'leader' or 'follower', got {role!r}")
     gap = np.abs(log.s) - 0.5 * (log.ego_size[0] + log.size[None, :, 0])
     ahead = log.s >= 0
     closing = np.where(ahead, log.ego_vs[:, None] - log.vs, log.vs - log.ego_vs[:, None])
     with np.errstate(divide="ignore", invalid="ignore"):
         ttc = np.where(closing > 0, gap / closing, np.inf)
     ttc = np.where(gap <= 0, 0.0, ttc)
-    ttc = np.where(log.present & log.same_lane, ttc, np.inf)
+    keep = log.present & log.same_lane
+    if role == "leader":
+        keep &= ahead
+    elif role == "follower":
+        keep &= ~ahead
+    ttc = np.where(keep, ttc, np.inf)
     return np.minimum(ttc.min(axis=1, initial=np.inf), max_ttc)
 
 
@@ -285,22 +363,228 @@ def ttc_2d(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
     return np.minimum(ttc.min(axis=1), max_ttc)
 
 
+
+
+def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, NDArray]:
+    """Positions (K, 2) and headings (K,) at arc lengths ``s`` (K,) along the path through the points ``xy`` (N, 2).
+
+    ``heading`` (N,) are the headings at the points; points that do not advance (a standing vehicle) are merged.
+    Beyond the last point the path goes on straight along the last heading; ``s < 0`` is clipped to 0.
+
+    >>> xy = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    >>> p, h = path_position(xy, np.array([0.0, 0.0, np.pi / 2]), np.array([5.0, 15.0, 25.0]))
+    >>> p.round(6).tolist(), h.round(6).tolist()
+    ([[5.0, 0.0], [10.0, 5.0], [10.0, 15.0]], [0.0, 0.785398, 1.570796])
+    """
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    heading = np.unwrap(np.asarray(heading, float).reshape(-1))
+    s = np.maximum(np.asarray(s, float), 0.0)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    keep = np.concatenate([[True], np.diff(arc) > 1e-9])
+    xy, heading, arc = xy[keep], heading[keep], arc[keep]
+    if arc.size == 1:
+        pos = xy[0] + s[:, None] * np.stack([np.cos(heading[0]), np.sin(heading[0])])[None]
+        return pos, np.full(s.shape, heading[0])
+    pos = np.stack([np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])], -1)
+    head = np.interp(s, arc, heading)
+    beyond = s > arc[-1]
+    d = np.array([np.cos(heading[-1]), np.sin(heading[-1])])
+    pos[beyond] = xy[-1] + (s[beyond] - arc[-1])[:, None] * d
+    return pos, head
+
+
+def _overlap(ego_xy, ego_heading, ego_size, xy, heading, size) -> NDArray[np.bool_]:
+    """Whether footprints overlap, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), (M, 2)."""
+    zero_e = np.zeros_like(ego_xy)
+    return constant_velocity_ttc(ego_xy, zero_e, ego_heading, ego_size, xy, np.zeros_like(xy), heading,
+                                 np.asarray(size, float)[None]) == 0.0
+
+
+def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MAX_TTC,
+             step: float = 0.1) -> NDArray[np.float64]:
+    """Path-based time-to-collision at ``frames`` (default: the policy decisions before any crash), [s].
+
+    At frame ``t`` the ego drives along its route -- the path it really took from ``t`` on -- and every other
+    user along its predicted path -- the path it really took from ``t`` on (both go on straight after the log,
+    or after the crash, ends) -- each at its speed at ``t``. The TTC is the first time their footprints overlap
+    (searched on a ``step`` grid, then refined to 1e-3 s by bisection), 0 if they overlap at ``t``, capped at
+    ``max_ttc``. Unlike :func:`ttc_2d` this sees a conflict with a vehicle that is about to turn across the
+    ego's route. Minimum over users; shape ``(len(frames),)``.
+    """
+    pre = pre_crash_frames(log)
+    end = int(pre[-1]) + 1
+    if frames is None:
+        frames = log.decisions[log.decisions < end]
+    frames = np.asarray(frames, dtype=np.int64).reshape(-1)
+    taus = np.arange(0.0, max_ttc + 0.5 * step, step)
+    out = np.full(frames.size, float(max_ttc))
+    for i, t in enumerate(frames):
+        ego_v = max(float(np.hypot(*log.ego_vxy[t])), 0.0)
+        ego_path = (log.ego_xy[t:end], log.ego_heading[t:end], ego_v)
+        for m in np.flatnonzero(log.present[t]):
+            alive = log.present[t:end, m]
+            n = int(np.argmin(alive)) if not alive.all() else alive.size  # contiguous presence from t
+            oth_path = (log.xy[t: t + n, m], log.heading[t: t + n, m], float(np.hypot(*log.vxy[t, m])))
+            ttc = _first_contact(ego_path, log.ego_size, oth_path, log.size[m], taus)
+            out[i] = min(out[i], ttc)
+    return out
+
+
+def _first_contact(ego_path, ego_size, oth_path, oth_size, taus) -> float:
+    def overlap_at(ts):
+        pe, he = path_position(ego_path[0], ego_path[1], ego_path[2] * ts)
+        po, ho = path_position(oth_path[0], oth_path[1], oth_path[2] * ts)
+        return _overlap(pe, he, ego_size, po[:, None], ho[:, None], oth_size[None])[:, 0]
+
+    hit = overlap_at(taus)
+    if not hit.any():
+        return np.inf
+    k = int(np.argmax(hit))
+    if k == 0:
+        return 0.0
+    lo, hi = taus[k - 1], taus[k]
+    while hi - lo > 1e-3:
+        mid = 0.5 * (lo + hi)
+        if overlap_at(np.array([mid]))[0]:
+            hi = mid
+        else:
+            lo = mid
+    return float(hi)
+
+
 def min_ttc(log: EpisodeLog, kind: str = "longitudinal", max_ttc: float = MAX_TTC) -> float:
-    """Minimum TTC over the episode [s], ``kind`` in {"longitudinal", "2d"}, capped at ``max_ttc``."""
-    return float(_ttc(log, kind, max_ttc).min())
+    """Minimum TTC over the pre-crash frames [s], capped at ``max_ttc``.
+
+    ``kind``: ``"longitudinal"`` (same lane, leaders and followers), ``"leader"``, ``"follower"``, ``"2d"``
+    (constant velocity) or ``"path"`` (:func:`path_ttc`, at the policy decisions).
+    """
+    return float(_ttc(log, kind, max_ttc).min(initial=max_ttc))
 
 
 def share_ttc_below(log: EpisodeLog, threshold: float = 1.5, kind: str = "longitudinal") -> float:
-    """Share of frames (= share of time) with TTC strictly below ``threshold`` seconds."""
-    return float(np.mean(_ttc(log, kind, MAX_TTC) < threshold))
+    """Share of pre-crash frames (= share of time; for ``"path"``: of decisions) with TTC below ``threshold`` s."""
+    ttc = _ttc(log, kind, MAX_TTC)
+    return float(np.mean(ttc < threshold)) if ttc.size else 0.0
+
+
+_TTC_KINDS = ("longitudinal", "leader", "follower", "2d", "path")
 
 
 def _ttc(log: EpisodeLog, kind: str, max_ttc: float) -> NDArray[np.float64]:
+    pre = pre_crash_frames(log)
     if kind == "longitudinal":
-        return ttc_longitudinal(log, max_ttc)
+        return ttc_longitudinal(log, max_ttc)[pre]
+    if kind in ("leader", "follower"):
+        return ttc_longitudinal(log, max_ttc, role=kind)[pre]
     if kind == "2d":
-        return ttc_2d(log, max_ttc)
-    raise ValueError(f"TTC kind must be 'longitudinal' or '2d', got {kind!r}")
+        return ttc_2d(log, max_ttc)[pre]
+    if kind == "path":
+        return path_ttc(log, max_ttc=max_ttc)
+    raise ValueError(f"TTC kind must be one of {_TTC_KINDS}, got {kind!r}")
+
+
+# --------------------------------------------------------------------------------------------- PET
+
+
+def post_encroachment_time(log: EpisodeLog, min_angle_deg: float = 30.0, max_pet: float = MAX_PET) -> dict:
+    """Post-encroachment time (PET) at the conflict zone with each crossing user, over the pre-crash frames.
+
+    The conflict zone of the ego and a user is where their footprints' tracks overlap; the PET is the time from
+    the first of them leaving it to the second entering it: the smallest ``|t_e - t_o|`` over frames ``t_e`` of
+    the ego and ``t_o`` of the user at which the two footprints overlap (exact up to one frame at each end,
+    i.e. within ``2 dt``). Only crossing encounters count: headings at the two frames differ by more than
+    ``min_angle_deg`` (a same-lane follower's PET would be its headway). Returns ``{"pet": min over users
+    (capped at max_pet), "partner": id of that user or None, "per_user": {id: pet}}``.
+    """
+    pre = pre_crash_frames(log)
+    t = log.t
+    half_e = 0.5 * float(np.hypot(*log.ego_size))
+    cos_min = np.cos(np.radians(min_angle_deg))
+    per_user: dict[int, float] = {}
+    for m in range(log.ids.size):
+        jo = pre[log.present[pre, m]]
+        if jo.size == 0:
+            continue
+        reach = half_e + 0.5 * float(np.hypot(*log.size[m]))
+        d = np.linalg.norm(log.ego_xy[pre][:, None] - log.xy[jo, m][None], axis=-1)  # (Te, To)
+        dh = np.cos(log.ego_heading[pre][:, None] - log.heading[jo, m][None])
+        ie, io = np.nonzero((d < reach) & (np.abs(dh) < cos_min))
+        if ie.size == 0:
+            continue
+        fe, fo = pre[ie], jo[io]
+        hit = _overlap(log.ego_xy[fe], log.ego_heading[fe], log.ego_size, log.xy[fo, m][:, None],
+                       log.heading[fo, m][:, None], log.size[m][None])[:, 0]
+        if hit.any():
+            per_user[int(log.ids[m])] = float(min(np.abs(t[fe[hit]] - t[fo[hit]]).min(), max_pet))
+    if not per_user:
+        return {"pet": float(max_pet), "partner": None, "per_user": {}}
+    best = min(per_user, key=per_user.get)
+    return {"pet": per_user[best], "partner": best, "per_user": per_user}
+
+
+# --------------------------------------------------------------------------------------------- last avoidable decision
+
+
+def braking_avoids(log: EpisodeLog, frame: int, partner: int, deceleration: float = AVOIDANCE_DECELERATION,
+                   margin: float = 2.0) -> bool:
+    """Whether braking at ``deceleration`` m/s^2 from ``frame`` on, along the ego's path, avoids ``partner``.
+
+    The ego keeps its recorded path (before the crash, then straight on) and brakes from its speed at ``frame`` to
+    a standstill, where it stays; the partner does not react: it moves as recorded up to the frame before the
+    crash and at its last pre-crash velocity after. Checked at every frame until ``margin`` seconds after the
+    ego has stopped. True when their footprints never overlap.
+    """
+    k = collision_frame(log)
+    end = log.n_frames if k is None else max(k, 1)
+    m = _column(log, partner)
+    v = max(float(np.hypot(*log.ego_vxy[frame])), 0.0)
+    t_stop = v / deceleration
+    tau = np.arange(0.0, t_stop + margin + 0.5 * log.dt, log.dt)
+    s = np.where(tau < t_stop, v * tau - 0.5 * deceleration * tau**2, 0.5 * v * t_stop)
+    pe, he = path_position(log.ego_xy[frame:end], log.ego_heading[frame:end], s)
+    f = frame + np.arange(tau.size)
+    last = end - 1
+    rec = np.minimum(f, last)
+    po = log.xy[rec, m] + np.clip(f - last, 0, None)[:, None] * log.dt * log.vxy[last, m]
+    ho = log.heading[rec, m]
+    present = log.present[rec, m]
+    hit = _overlap(pe, he, log.ego_size, po[:, None], ho[:, None], log.size[m][None])[:, 0]
+    return not bool(np.any(hit & present))
+
+
+def last_avoidable_decision(log: EpisodeLog, deceleration: float = AVOIDANCE_DECELERATION) -> dict:
+    """Was the collision partner hidden at the last policy step from which braking would have avoided the crash?
+
+    Looks back from the collision over the policy decisions (``log.decisions``); the last one from which
+    :func:`braking_avoids` holds is the *last avoidable decision*. Pure function of a recorded log.
+
+    Returns ``{"status", "decision", "time", "partner_hidden", "partner_visibility"}``:
+
+    * ``status``: ``"no_collision"``, ``"unknown_partner"`` (the env could not identify the partner),
+      ``"unavoidable"`` (no decision before the crash could avoid it by braking) or ``"avoidable"``;
+    * ``decision``: index ``p`` into ``log.decisions``, ``time``: its time [s];
+    * ``partner_hidden``: the partner was hidden from perception at that decision (or not on the road yet);
+      ``partner_visibility``: its true visibility then (0 when not on the road). None unless ``"avoidable"``.
+    """
+    out = {"status": "no_collision", "decision": None, "time": None, "partner_hidden": None,
+           "partner_visibility": None}
+    k = collision_frame(log)
+    if k is None:
+        return out
+    if log.partner is None:
+        out["status"] = "unknown_partner"
+        return out
+    m = _column(log, log.partner)
+    out["status"] = "unavoidable"
+    for p in np.flatnonzero(log.decisions < k)[::-1]:
+        f = int(log.decisions[p])
+        if braking_avoids(log, f, int(log.partner), deceleration):
+            on_road = bool(log.present[f, m])
+            out.update(status="avoidable", decision=int(p), time=float(f * log.dt),
+                       partner_hidden=bool(log.hidden[f, m]) if on_road else True,
+                       partner_visibility=float(log.visibility[f, m]) if on_road else 0.0)
+            break
+    return out
 
 
 # --------------------------------------------------------------------------------------------- headway, braking
@@ -322,15 +606,15 @@ def time_headway(log: EpisodeLog) -> NDArray[np.float64]:
 
 
 def share_headway_below(log: EpisodeLog, threshold: float = 1.0) -> float:
-    """Share of time with a time headway strictly below ``threshold`` seconds."""
-    return float(np.mean(time_headway(log) < threshold))
+    """Share of pre-crash time with a time headway strictly below ``threshold`` seconds."""
+    return float(np.mean(time_headway(log)[pre_crash_frames(log)] < threshold))
 
 
 def ego_acceleration(log: EpisodeLog) -> NDArray[np.float64]:
     """Longitudinal acceleration of the ego between consecutive frames up to its collision, [m/s^2].
 
-    Shape (T - 1,) without a collision, (k,) with the first crashed frame ``k``: the speed change of the impact
-    itself (and after) is not braking.
+    Shape (T - 1,) without a collision, (k - 1,) with the first crashed frame ``k``: the speed change of the
+    impact itself (and after) is not braking.
     """
     acc = np.diff(log.ego_speed) / log.dt
     k = collision_frame(log)
@@ -355,13 +639,13 @@ def hard_braking(log: EpisodeLog, threshold: float = 4.0) -> dict:
 
 
 def mean_speed(log: EpisodeLog) -> float:
-    """Mean ego speed over the frames [m/s]."""
-    return float(np.mean(log.ego_speed))
+    """Mean ego speed over the pre-crash frames [m/s]."""
+    return float(np.mean(log.ego_speed[pre_crash_frames(log)]))
 
 
 def arrival(log: EpisodeLog) -> bool:
     """Whether the ego reached its goal without crashing (merge: past the ramp; intersection: out on its exit)."""
-    return bool(log.arrived and not log.crashed.any())
+    return outcome(log) == "arrival"
 
 
 def episode_return(log: EpisodeLog) -> float:
@@ -373,11 +657,23 @@ def episode_metrics(log: EpisodeLog) -> dict:
     """All per-episode metrics of this module as one flat dict of plain Python scalars (a row of episodes.csv)."""
     col = collision(log)
     brk = hard_braking(log)
+    lad = last_avoidable_decision(log)
+    pet = post_encroachment_time(log)
     return {
         **col,
-        "duration": float(log.n_frames * log.dt),
+        "outcome": outcome(log),
+        "duration": duration(log),
+        "time_to_arrival": time_to_arrival(log),
+        "lad_status": lad["status"],
+        "lad_time": lad["time"],
+        "lad_partner_hidden": lad["partner_hidden"],
+        "lad_partner_visibility": lad["partner_visibility"],
         "min_ttc_long": min_ttc(log, "longitudinal"),
+        "min_ttc_leader": min_ttc(log, "leader"),
+        "min_ttc_follower": min_ttc(log, "follower"),
         "min_ttc_2d": min_ttc(log, "2d"),
+        "min_ttc_path": min_ttc(log, "path"),
+        "min_pet": pet["pet"],
         "share_ttc_below_1.5": share_ttc_below(log, 1.5, "longitudinal"),
         "share_ttc2d_below_1.5": share_ttc_below(log, 1.5, "2d"),
         "share_headway_below_1": share_headway_below(log, 1.0),

@@ -1,9 +1,13 @@
 """Run one episode with a policy and record it, frame by frame, as an :class:`agents.metrics.EpisodeLog`.
 
-The recorder reads the *true* road (every vehicle and solid obstacle) at every simulation frame -- it hooks the
-road's ``step`` of the episode's own road object, nothing global -- and the true visibility and the hidden flags
-of every object from the simvis env at every policy step (``env.unwrapped.simvis_state()``). On a bare
-highway-env env every object has visibility 1 and is never hidden.
+The recorder reads the *true* road (every vehicle and solid obstacle) at every simulation frame -- through the
+env's frame callback (``env.unwrapped.add_frame_callback``) -- and the true visibility and the hidden flags of
+every object from the simvis env at every policy step (``env.unwrapped.simvis_state()``). Objects are keyed on
+their ``simvis_id`` (unique per episode): never on Python's ``id()``, which CPython reuses for a new vehicle once
+a departed one is freed (the intersection removes and spawns vehicles mid-episode).
+
+Only simvis envs can be recorded (``import envs``; ids ``simvis/...``): a bare highway-env env has no ids, no
+visibility and no hidden flags.
 """
 
 from __future__ import annotations
@@ -13,21 +17,45 @@ from collections.abc import Callable
 
 import numpy as np
 
+from envs import scene_objects
+from simvis.boxes import wrap_angle
+
 from .metrics import EpisodeLog
 
 Policy = Callable[[np.ndarray], int]
 
 
-def _scene_objects(u) -> list:
-    try:
-        from envs import scene_objects
-    except ImportError:  # pragma: no cover - envs is part of simvis
-        return [v for v in u.road.vehicles if v is not u.vehicle]
-    return scene_objects(u)
+def add_frame_callback(u, fn: Callable) -> Callable[[], None]:
+    """Call ``fn(u)`` after every simulation frame of the unwrapped env ``u``; returns the function that stops it.
+
+    The env's own ``add_frame_callback``; the fallback (wrapping this episode's ``road.step``) serves envs from
+    before that hook.
+    """
+    if hasattr(u, "add_frame_callback"):
+        return u.add_frame_callback(fn)
+    road = u.road
+    original = road.step
+
+    def stepped(dt, *args, **kwargs):
+        out = original(dt, *args, **kwargs)
+        fn(u)
+        return out
+
+    road.step = stepped
+
+    def remove() -> None:
+        road.step = original
+
+    return remove
 
 
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def simvis_id(o) -> int:
+    """The episode-unique id of a road object; ``ValueError`` for an object a simvis env did not adopt."""
+    sid = getattr(o, "simvis_id", None)
+    if sid is None:
+        raise ValueError(f"road object {type(o).__name__} at {getattr(o, 'position', '?')} has no simvis_id: "
+                         "record_episode needs a simvis env (ids 'simvis/...', import envs)")
+    return int(sid)
 
 
 class _Recorder:
@@ -35,35 +63,24 @@ class _Recorder:
 
     def __init__(self, u) -> None:
         self.u = u
-        self.ids: dict[int, int] = {}  # python id(obj) -> log id
-        self.rows: list[dict] = []
+        self.rows: list[tuple] = []
         self.ego: list[tuple] = []
         self.crashed: list[bool] = []
         self.vis: dict[int, float] = {}
         self.hidden: dict[int, bool] = {}
         self.sizes: dict[int, tuple[float, float]] = {}
-        self._next_bare_id = 1
+        self.decisions: list[int] = []
 
-    def object_id(self, o) -> int:
-        key = id(o)
-        if key not in self.ids:
-            sid = getattr(o, "simvis_id", None)
-            if sid is None:
-                sid = 1_000_000 + self._next_bare_id
-                self._next_bare_id += 1
-            self.ids[key] = int(sid)
-        return self.ids[key]
+    def decision(self) -> None:
+        """A policy decision is taken on the current (last recorded) frame: store what perception reported."""
+        st = self.u.simvis_state()
+        self.vis = {simvis_id(o): float(v) for o, v in zip(st.objects, st.visibility)}
+        self.hidden = {simvis_id(o): not bool(li) for o, li in zip(st.objects, st.listed)}
+        row, _, _ = self.rows[-1]
+        self.rows[-1] = (row, dict(self.vis), dict(self.hidden))
+        self.decisions.append(len(self.rows) - 1)
 
-    def update_visibility(self) -> None:
-        """Take the true visibility and the hidden flags of the current policy step."""
-        u = self.u
-        if not hasattr(u, "simvis_state"):
-            return
-        st = u.simvis_state()
-        self.vis = {self.object_id(o): float(v) for o, v in zip(st.objects, st.visibility)}
-        self.hidden = {self.object_id(o): not bool(li) for o, li in zip(st.objects, st.listed)}
-
-    def frame(self) -> None:
+    def frame(self, u=None) -> None:
         u = self.u
         ego = u.vehicle
         lane = ego.lane
@@ -75,12 +92,12 @@ class _Recorder:
         self.ego.append((*ego.position, *ego_v, ego.heading, ego.speed, float(ego_v @ d)))
         self.crashed.append(bool(ego.crashed))
         row = {}
-        for o in _scene_objects(u):
-            oid = self.object_id(o)
+        for o in scene_objects(u):
+            oid = simvis_id(o)
             pos = np.asarray(o.position, float)
             vel = np.asarray(getattr(o, "velocity", np.zeros(2)), float)
             s_o, r_o = lane.local_coordinates(pos)
-            same = abs(r_o) < width / 2 and abs(_wrap(o.heading - lane.heading_at(s_o))) < np.pi / 4
+            same = abs(r_o) < width / 2 and abs(wrap_angle(o.heading - lane.heading_at(s_o))) < np.pi / 4
             row[oid] = (pos[0], pos[1], vel[0], vel[1], float(o.heading), bool(same), float(s_o - s_e),
                         float(vel @ d))
             self.sizes.setdefault(oid, (float(o.LENGTH), float(o.WIDTH)))
@@ -98,49 +115,36 @@ def record_episode(env, policy: Policy, seed: int, meta: dict | None = None, res
     if reset_policy and hasattr(policy, "reset"):
         policy.reset()
     u = env.unwrapped
+    if not hasattr(u, "simvis_state"):
+        raise ValueError(f"record_episode needs a simvis env (ids 'simvis/...'), got {type(u).__name__}")
     rec = _Recorder(u)
-    rec.update_visibility()
     rec.frame()
-    road = u.road
-    original_step = road.step
-
-    def hooked(dt: float) -> None:
-        original_step(dt)
-        rec.frame()
-
-    road.step = hooked  # this episode's road object only
+    remove = add_frame_callback(u, rec.frame)
     rewards: list[float] = []
     partner = None
-    arrived = False
     try:
         done = False
         while not done:
+            rec.decision()
             action = policy(obs)
             obs, reward, terminated, truncated, info = env.step(action)
             rewards.append(float(reward))
-            rec.update_visibility()
             ids = np.asarray(info.get("collision_ids", []), dtype=np.int64)
-            if partner is None and ids.size:
+            if partner is None and ids.size and ids[0] >= 0:
                 partner = int(ids[0])
             done = bool(terminated or truncated)
-        arrived = _arrived(u)
+        arrived = bool(not u.vehicle.crashed and u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else (
+            _merge_arrived(u))
     finally:
-        road.step = original_step
+        remove()
     log = _build(rec, u, partner, rewards, arrived)
     log.meta = {**(meta or {}), "seed": int(seed), "steps": len(rewards), "wall_s": time.perf_counter() - t0}
     return log
 
 
-def _arrived(u) -> bool:
-    ego = u.vehicle
-    if ego.crashed:
-        return False
-    if hasattr(u, "has_arrived"):
-        return bool(u.has_arrived(ego))
-    name = type(u).__name__.lower()
-    if "merge" in name:
-        return bool(ego.position[0] > 370)
-    return False
+def _merge_arrived(u) -> bool:
+    """highway-env's merge has no ``has_arrived``: its episode ends past x = 370 m."""
+    return bool(not u.vehicle.crashed and "merge" in type(u).__name__.lower() and u.vehicle.position[0] > 370)
 
 
 def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
@@ -157,7 +161,6 @@ def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
     vs = np.zeros((n_t, n_m))
     vis = np.zeros((n_t, n_m))
     hid = np.ones((n_t, n_m), bool)
-    has_vis = hasattr(u, "simvis_state")
     for t, (row, v, h) in enumerate(rec.rows):
         for oid, (x, y, vx, vy, hd, sl, ds, vv) in row.items():
             j = col[oid]
@@ -168,12 +171,8 @@ def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
             same[t, j] = sl
             s[t, j] = ds
             vs[t, j] = vv
-            if has_vis:
-                vis[t, j] = v.get(oid, 0.0)  # not yet in the scene at the last policy step: unseen
-                hid[t, j] = h.get(oid, True)
-            else:
-                vis[t, j] = 1.0
-                hid[t, j] = False
+            vis[t, j] = v.get(oid, 0.0)  # not yet in the scene at the last policy step: unseen
+            hid[t, j] = h.get(oid, True)
     ego = np.array(rec.ego, dtype=float).reshape(n_t, 7)
     size = np.array([rec.sizes[oid] for oid in all_ids], dtype=float).reshape(n_m, 2)
     if partner is not None and partner not in col:
@@ -185,4 +184,5 @@ def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
         ids=np.array(all_ids, dtype=np.int64), present=present, xy=xy, vxy=vxy, heading=heading, size=size,
         same_lane=same, s=s, vs=vs, visibility=np.clip(vis, 0.0, 1.0), hidden=hid,
         crashed=np.array(rec.crashed, bool), partner=partner, rewards=np.array(rewards, float), arrived=arrived,
+        decisions=np.array(rec.decisions, dtype=np.int64),
     )

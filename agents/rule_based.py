@@ -47,7 +47,7 @@ V1, V2 (first part) and V4 read the observation's ``visibility`` column: under `
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,7 +66,6 @@ class IDMParams:
     delta: float = 4.0
     b_safe: float = 2.0
     a_threshold: float = 0.2
-    politeness: float = 0.0
     conflict_horizon: float = 3.0
     conflict_margin: float = 1.0
     lane_margin: float = 0.5
@@ -99,13 +98,6 @@ def idm_acceleration(v: float, v0: float, gap: float, v_lead: float | None, p: I
     dv = v - v_lead
     s_star = jam + max(0.0, v * tg + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comfort)))
     return free - p.a_max * (s_star / max(gap, 0.1)) ** 2
-
-
-@dataclass
-class _Scene:
-    ego: object
-    perceived: Perceived
-    s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # longitudinal coordinate on the ego's lane
 
 
 class IDMMobilPlanner:
@@ -239,7 +231,7 @@ class IDMMobilPlanner:
             cur = nxt
         return out
 
-    def _in_lane(self, lane, xy: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _in_lane(self, lane, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Longitudinal coordinates on ``lane`` and whether each object is within the lane corridor."""
         if len(xy) == 0:
             return np.zeros(0), np.zeros(0, bool)
@@ -255,7 +247,7 @@ class IDMMobilPlanner:
         s_ego = lane0.local_coordinates(ego.position)[0] if s_ego_override is None else s_ego_override
         lead, lead_gap, foll, foll_gap = None, np.inf, None, np.inf
         for lane, offset in lanes:
-            s, inside = self._in_lane(lane, per.xy, per.width)
+            s, inside = self._in_lane(lane, per.xy)
             for i in np.flatnonzero(inside):
                 ds = s[i] + offset - s_ego
                 half = 0.5 * (ego.LENGTH + per.length[i])
@@ -266,15 +258,18 @@ class IDMMobilPlanner:
                     foll, foll_gap = int(i), -ds - half
         return lead, lead_gap, foll, foll_gap
 
-    def _leader_terms(self, per: Perceived, lead: int, gap: float):
-        """IDM terms for a leader: (gap, leader speed, time gap, jam gap); the visibility-aware planner adapts them."""
+    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+        """IDM terms for following the listed object ``lead`` of ``per`` at bumper ``gap`` [m].
+
+        Returns ``(gap, leader speed, time gap, jam gap)``; the visibility-aware planner adapts them (V1, V4).
+        """
         return gap, float(per.speed[lead]), self.p.time_gap, self.p.s0
 
     def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float) -> float:
         lead, gap, _, _ = self._neighbours(u, ego, per, lane_index)
         if lead is None:
             return idm_acceleration(v, v0, np.inf, None, self.p)
-        g, vl, tg, s0 = self._leader_terms(per, lead, gap)
+        g, vl, tg, s0 = self.leader_terms(per, lead, gap)
         return idm_acceleration(v, v0, g, vl, self.p, tg, s0)
 
     def _side_lanes(self, u, ego) -> dict:
@@ -292,7 +287,9 @@ class IDMMobilPlanner:
             out[name] = li
         return out
 
-    def _lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+    def lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+        """Whether the planner may change into ``lane_index`` given what ``per`` lists (IDM+MOBIL: always; the
+        gap checks of MOBIL come first). ``u``: the unwrapped env, ``ego``: its ego vehicle."""
         return True
 
     def _mobil(self, u, ego, per: Perceived, v: float, v0: float, a_old: float) -> str | None:
@@ -304,7 +301,7 @@ class IDMMobilPlanner:
             if lead is None:
                 a_new = idm_acceleration(v, v0, np.inf, None, self.p)
             else:
-                g, vl, tg, s0 = self._leader_terms(per, lead, lead_gap)
+                g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
                 a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
             if a_new < -self.p.b_safe:
                 continue
@@ -314,7 +311,7 @@ class IDMMobilPlanner:
                 if a_f < -self.p.b_safe:
                     continue
             gain = a_new - a_old
-            if gain > best_gain and self._lane_change_allowed(u, ego, per, li):
+            if gain > best_gain and self.lane_change_allowed(u, ego, per, li):
                 best, best_gain = name, gain
         return best
 
@@ -364,13 +361,14 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
     def _occluder_corners(self, u, per: Perceived, exclude: np.ndarray | None = None) -> np.ndarray:
         keep = np.ones(len(per), bool) if exclude is None else ~exclude
         parts = [_footprint_corners(per.xy[keep], per.heading[keep], per.length[keep], per.width[keep])]
-        static = np.asarray(getattr(u, "simvis_occluders_world", np.zeros((0, 7))), float).reshape(-1, 7)
+        static = static_occluders(u)
         if len(static):
             parts.append(_footprint_corners(static[:, :2], static[:, 6], static[:, 3], static[:, 4]))
         return np.concatenate(parts, axis=0)
 
-    # V1 + V4
-    def _leader_terms(self, per: Perceived, lead: int, gap: float):
+    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+        """V1 + V4: larger time and jam gaps behind a partly visible leader, a phantom margin behind a barely
+        visible one (see the module docstring)."""
         vis = float(per.visibility[lead])
         tg = self.p.time_gap * (1.0 + self.v.gap_gain * (1.0 - vis))
         s0 = self.p.s0 + self.v.gap_extra * (1.0 - vis)
@@ -382,11 +380,11 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
             gap = max(gap - self.v.phantom_margin, 0.1)
         return gap, vl, tg, s0
 
-    # V2
-    def _lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+    def lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+        """V2: no lane change next to a barely visible object of the target lane, nor into its shadowed stretch."""
         lane = u.road.network.get_lane(lane_index)
         s_ego = lane.local_coordinates(ego.position)[0]
-        s, inside = self._in_lane(lane, per.xy, per.width)
+        s, inside = self._in_lane(lane, per.xy)
         near = inside & (s >= s_ego - self.v.lane_check_back) & (s <= s_ego + self.v.lane_check_front)
         if np.any(near & (per.visibility < self.v.low_visibility)):
             return False
@@ -445,8 +443,26 @@ PLANNERS = {IDMMobilPlanner.name: IDMMobilPlanner, VisibilityAwarePlanner.name: 
 """Rule-based planners by study name."""
 
 
+def static_occluders(u) -> np.ndarray:
+    """The static occluders (buildings, parked trucks) of the unwrapped env ``u``: (M, 7) world-frame boxes."""
+    if hasattr(u, "static_occluders"):
+        return np.asarray(u.static_occluders, float).reshape(-1, 7)
+    return np.asarray(getattr(u, "simvis_occluders_world", np.zeros((0, 7))), float).reshape(-1, 7)  # older envs
+
+
 def make_planner(name: str, env, **kwargs):
-    """A rule-based planner by name (``"idm-mobil"`` or ``"visibility-rule"``) for ``env``."""
+    """A rule-based planner by name (``"idm-mobil"`` or ``"visibility-rule"``) for ``env``.
+
+    ``kwargs`` go to the planner (``params=IDMParams(...)``, ``vis=VisibilityParams(...)``).
+
+    >>> import gymnasium as gym
+    >>> import envs
+    >>> env = gym.make("simvis/merge-v0", config={"perception": "occluded"})
+    >>> planner = make_planner("visibility-rule", env)
+    >>> obs, _ = env.reset(seed=0)
+    >>> planner(obs) in env.unwrapped.action_type.actions_indexes.values()
+    True
+    """
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; known: {sorted(PLANNERS)}")
     return PLANNERS[name](env, **kwargs)
@@ -454,5 +470,5 @@ def make_planner(name: str, env, **kwargs):
 
 __all__ = [
     "IDMMobilPlanner", "IDMParams", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
-    "idm_acceleration", "make_planner", "shadowed",
+    "idm_acceleration", "make_planner", "shadowed", "static_occluders",
 ]

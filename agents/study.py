@@ -338,7 +338,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-_STR_COLUMNS = {"scenario", "arm", "planner", "visibility", "perception", "run"}
+_STR_COLUMNS = {"scenario", "arm", "planner", "visibility", "perception", "run", "outcome", "lad_status"}
 
 
 def _parse_cell(key: str, value: str):

@@ -15,6 +15,7 @@ from agents.rule_based import (
     idm_acceleration,
     make_planner,
     shadowed,
+    static_occluders,
 )
 
 
@@ -23,16 +24,20 @@ def hidden_stopped_car(perception: str):
 
     After one IDLE step (the ego drives ~25 m) the car is ~45 m ahead, behind the wall from the sensor.
     """
-    env = gym.make("simvis/highway-fast-v0", config={**env_config("simvis/highway-fast-v0", "on", perception),
-                                                     "vehicles_count": 1, "vehicle_mix": None, "lanes_count": 1})
-    obs, _ = env.reset(seed=3)
+    cfg = {**env_config("simvis/highway-fast-v0", "on", perception), "vehicles_count": 1, "vehicle_mix": None,
+           "lanes_count": 1}
+    env = gym.make("simvis/highway-fast-v0", config=cfg)
+    env.reset(seed=3)
+    x0, y0 = env.unwrapped.vehicle.position  # the same seed puts the ego at the same place again
+    env.unwrapped.configure({"occluders": {"boxes": [[x0 + 45.0, y0, 2.5, 1.0, 6.0, 5.0, 0.0]]}})
+    env.reset(seed=3)
     u = env.unwrapped
     ego = u.vehicle
+    assert np.allclose(ego.position, (x0, y0))
     u.road.vehicles[:] = [ego]
-    x0, y0 = ego.position
     car = Vehicle(u.road, [x0 + 70.0, y0], heading=0.0, speed=0.0)
     u.road.vehicles.append(car)
-    u.simvis_occluders_world = np.array([[x0 + 45.0, y0, 2.5, 1.0, 6.0, 5.0, 0.0]])
+    u.simvis_refresh()
     obs, _, _, _, info = env.step(u.action_type.actions_indexes["IDLE"])
     return env, obs, info, car
 
@@ -84,11 +89,11 @@ def test_visibility_rule_gap_grows_with_low_visibility():
 
     per = Perceived(np.array([[30.0, 0.0]]), np.array([[20.0, 0.0]]), np.zeros(1), np.array([5.0]),
                     np.array([2.0]), np.array([0.3]), True)
-    gap, vl, tg, s0 = vp._leader_terms(per, 0, 25.0)
+    gap, vl, tg, s0 = vp.leader_terms(per, 0, 25.0)
     assert tg == pytest.approx(1.5 * (1 + 0.7)) and s0 == pytest.approx(5.0 + 5.0 * 0.7)
     assert gap == pytest.approx(25.0 - 2.0)  # V4: phantom margin behind a barely visible leader
     per.visibility[:] = 1.0
-    assert vp._leader_terms(per, 0, 25.0) == IDMMobilPlanner(env)._leader_terms(per, 0, 25.0)
+    assert vp.leader_terms(per, 0, 25.0) == IDMMobilPlanner(env).leader_terms(per, 0, 25.0)
 
 
 @pytest.mark.parametrize("env_id", ["simvis/highway-v0", "simvis/highway-fast-v0", "simvis/merge-v0",
@@ -120,7 +125,7 @@ def test_visibility_rule_refuses_lane_change_into_shadow():
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
-    u.simvis_occluders_world = np.zeros((0, 7))
+    assert static_occluders(u).shape == (0, 7)  # highway-fast: no static occluders by default
     left = (ego.lane_index[0], ego.lane_index[1], ego.lane_index[2] - 1)
     lane = u.road.network.get_lane(left)
     x0 = ego.position[0]
@@ -132,12 +137,12 @@ def test_visibility_rule_refuses_lane_change_into_shadow():
 
     vp = VisibilityAwarePlanner(env)
     empty = Perceived(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), True)
-    assert vp._lane_change_allowed(u, ego, empty, left)
+    assert vp.lane_change_allowed(u, ego, empty, left)
     # A truck in the ego's own lane 8 m ahead, offset half a lane left: it shadows the left lane ahead of it.
     y_mid = 0.5 * (ego.position[1] + lane.position(0, 0)[1])
-    assert not vp._lane_change_allowed(u, ego, one(x0 + 14.0, y_mid, 1.0), left)
+    assert not vp.lane_change_allowed(u, ego, one(x0 + 14.0, y_mid, 1.0), left)
     # A fully visible truck far ahead (beyond the checked stretch) casts no shadow on it.
-    assert vp._lane_change_allowed(u, ego, one(x0 + 150.0, ego.position[1], 1.0), left)
+    assert vp.lane_change_allowed(u, ego, one(x0 + 150.0, ego.position[1], 1.0), left)
     # A listed object with low visibility inside the stretch of the target lane blocks the change (rule V2a).
-    assert not vp._lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
-    assert IDMMobilPlanner(env)._lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
+    assert not vp.lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
+    assert IDMMobilPlanner(env).lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)

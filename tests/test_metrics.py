@@ -60,10 +60,12 @@ def test_rear_end_collision_time_and_ttc():
     expected = np.where(t < 2.5 - 1e-9, 2.5 - t, 0.0)
     np.testing.assert_allclose(ttc, expected, atol=1e-9)
     np.testing.assert_allclose(metrics.ttc_2d(log), expected, atol=1e-9)
-    assert metrics.min_ttc(log, "longitudinal") == 0.0
-    # TTC < 1.5 s exactly when t > 1.0 s: frames t = 1.1 .. 3.0, i.e. 20 of 31.
-    assert metrics.share_ttc_below(log, 1.5) == pytest.approx(20 / 31)
-    assert metrics.share_ttc_below(log, 1.5, "2d") == pytest.approx(20 / 31)
+    # Pre-crash frames only (t = 0 .. 2.4 s, 25 frames): the last one has TTC 0.1 s.
+    assert metrics.min_ttc(log, "longitudinal") == pytest.approx(0.1)
+    # TTC < 1.5 s exactly when t > 1.0 s: frames t = 1.1 .. 2.4, i.e. 14 of the 25 pre-crash frames.
+    assert metrics.share_ttc_below(log, 1.5) == pytest.approx(14 / 25)
+    assert metrics.share_ttc_below(log, 1.5, "2d") == pytest.approx(14 / 25)
+    assert metrics.outcome(log) == "crash" and metrics.time_to_arrival(log) is None
     assert metrics.episode_return(log) == pytest.approx(0.5)
     assert metrics.arrival(log) is False
 
@@ -90,7 +92,7 @@ def test_no_collision_fields():
     col = metrics.collision(log)
     assert col == {
         "collided": False, "collision_time": None, "partner": None, "partner_hidden": None,
-        "partner_min_visibility": None, "partner_low_visibility": None,
+        "partner_min_visibility": None, "partner_low_visibility": None, "partner_known": None,
     }
 
 
@@ -154,9 +156,11 @@ def test_arrival_requires_no_crash():
 
 def test_episode_metrics_row():
     row = metrics.episode_metrics(rear_end())
-    assert row["collided"] is True and row["min_ttc_long"] == 0.0
-    assert row["duration"] == pytest.approx(3.1)
-    assert all(isinstance(v, (bool, int, float, type(None))) for v in row.values())
+    assert row["collided"] is True and row["min_ttc_long"] == pytest.approx(0.1)
+    assert row["outcome"] == "crash" and row["partner_known"] is True
+    assert row["duration"] == pytest.approx(3.0)  # 31 frames: 30 intervals after the reset frame
+    assert all(isinstance(v, (bool, int, float, str, type(None))) for v in row.values())
+    assert row["lad_status"] == "avoidable" and row["outcome"] in metrics.OUTCOMES
 
 
 def test_bad_input_names_the_field():
@@ -187,3 +191,119 @@ def test_impact_is_not_braking():
     log = make_log(t, np.cumsum(v) * 0.1, v, [{"x": 50.0 + 0 * t, "v": 0.0, "id": 3}], crashed=crashed, partner=3)
     assert metrics.hard_braking(log)["events"] == 0
     assert metrics.hard_braking(log)["max_deceleration"] == 0.0
+
+
+def test_leader_and_follower_ttc_split():
+    """Follower 20 m behind at 25 m/s (TTC 3 s) and a leader 40 m ahead at 15 m/s (gap 35 m / 5 m/s = 7 s)."""
+    log = make_log(np.array([0.0]), 0.0, 20.0, [{"x": -20.0, "v": 25.0}, {"x": 40.0, "v": 15.0}])
+    assert metrics.ttc_longitudinal(log, role="follower")[0] == pytest.approx(3.0)
+    assert metrics.ttc_longitudinal(log, role="leader")[0] == pytest.approx(7.0)
+    assert metrics.ttc_longitudinal(log)[0] == pytest.approx(3.0)
+    assert metrics.min_ttc(log, "leader") == pytest.approx(7.0)
+    with pytest.raises(ValueError, match="role"):
+        metrics.ttc_longitudinal(log, role="side")
+
+
+def turning_crosser(dt=0.05):
+    """Ego along +x at 10 m/s from x = 0. The other drives along +x at y = -10 from x = 10 at 10 m/s, turns
+    (sharply) onto +y at x = 20 after 1 s and crosses the ego's road.
+
+    By hand: after the turn the other covers x in [19, 21], y in [-12.5 + 10 (t - 1), -7.5 + 10 (t - 1)]; the ego
+    covers x in [10 t - 2.5, 10 t + 2.5], y in [-1, 1]. Both overlap first when 10 t + 2.5 = 19 and
+    -7.5 + 10 (t - 1) = -1, i.e. at t = 1.65 s. Constant velocities (parallel at t = 0) never meet."""
+    t = np.round(np.arange(0, 4.0 + 1e-9, dt), 10)
+    ox = np.where(t <= 1.0, 10 + 10 * t, 20.0)
+    oy = np.where(t <= 1.0, -10.0, -10 + 10 * (t - 1.0))
+    head = np.where(t <= 1.0, 0.0, np.pi / 2)
+    log = make_log(t, 10 * t, 10.0, [{"x": ox, "y": oy, "v": 10.0, "heading": head, "id": 4}], dt=dt)
+    return log
+
+
+def test_path_ttc_sees_a_turn_across_the_route():
+    log = turning_crosser()
+    assert metrics.ttc_2d(log)[0] == metrics.MAX_TTC
+    assert metrics.path_ttc(log, frames=[0])[0] == pytest.approx(1.65, abs=2e-3)
+    # 0.5 s later both are 0.5 s closer to the contact.
+    assert metrics.path_ttc(log, frames=[10])[0] == pytest.approx(1.15, abs=2e-3)
+    # Straight crossing: the path TTC equals the exact constant-velocity TTC (1.65 s, test_crossing_ttc_2d).
+    straight = make_log(np.array([0.0, 0.1]), [0.0, 1.0], 10.0,
+                        [{"x": 20.0, "y": np.array([-20.0, -19.0]), "v": 10.0, "heading": np.pi / 2}])
+    assert metrics.path_ttc(straight, frames=[0])[0] == pytest.approx(1.65, abs=2e-3)
+
+
+def test_path_position_follows_the_polyline():
+    xy = np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 4.0]])  # a repeated point (standing still) is merged
+    p, h = metrics.path_position(xy, np.zeros(3), np.array([-1.0, 2.5, 10.0]))
+    np.testing.assert_allclose(p, [[0.0, 0.0], [1.5, 2.0], [8.0, 4.0]])
+
+
+def test_pet_at_a_crossing():
+    """Ego along +x at 10 m/s; the other along +y at x = 40 from y = -30 at 10 m/s.
+
+    By hand: the conflict zone is x in [39, 41], y in [-1, 1]; the other is in it for t in (2.65, 3.35), the ego
+    for t in (3.65, 4.35): PET = 3.65 - 3.35 = 0.30 s. Frames every 10 ms resolve it within 2 frames."""
+    dt = 0.01
+    t = np.round(np.arange(0, 6.0 + 1e-9, dt), 10)
+    others = [{"x": 40.0, "y": -30 + 10 * t, "v": 10.0, "heading": np.pi / 2, "id": 5},
+              {"x": 15 + 10 * t, "v": 10.0, "id": 6}]  # a leader in the ego's lane: no crossing, no PET
+    log = make_log(t, 10 * t, 10.0, others, dt=dt)
+    pet = metrics.post_encroachment_time(log)
+    assert pet["partner"] == 5 and set(pet["per_user"]) == {5}
+    assert abs(pet["pet"] - 0.30) <= 2 * dt + 1e-9
+    # The other 1 s later: both in the zone at once from t = 3.65 s: a collision course, PET 0.
+    late = make_log(t, 10 * t, 10.0, [{"x": 40.0, "y": -40 + 10 * t, "v": 10.0, "heading": np.pi / 2}], dt=dt)
+    assert metrics.post_encroachment_time(late)["pet"] == 0.0
+    nobody = make_log(t, 10 * t, 10.0, [], dt=dt)
+    assert metrics.post_encroachment_time(nobody) == {"pet": metrics.MAX_PET, "partner": None, "per_user": {}}
+
+
+def stopped_car_crash(hidden_until: float):
+    """Ego at 20 m/s towards a stopped car (centre x = 45, bumper gap 40 m): contact at t = 2.0 s. Decisions every
+    0.25 s. Braking at 6 m/s^2 from 20 m/s takes 33.3 m: from t = 0.25 s (gap 35 m) it stops 1.7 m short, from
+    t = 0.5 s (gap 30 m) it does not. So the last avoidable decision is at t = 0.25 s."""
+    dt = 0.05
+    t = np.round(np.arange(61) * dt, 10)
+    x = np.minimum(20 * t, 40.0)
+    v = np.where(t < 2.0 - 1e-9, 20.0, 0.0)
+    log = make_log(t, x, v, [{"x": 45.0, "v": 0.0, "id": 9, "hidden": t < hidden_until,
+                              "visibility": np.where(t < hidden_until, 0.0, 0.8)}],
+                   dt=dt, crashed=t >= 2.0 - 1e-9, partner=9)
+    return EpisodeLog(**{**log.__dict__, "decisions": np.arange(0, 61, 5)})
+
+
+def test_last_avoidable_decision():
+    lad = metrics.last_avoidable_decision(stopped_car_crash(hidden_until=0.2))
+    assert lad["status"] == "avoidable" and lad["decision"] == 1 and lad["time"] == pytest.approx(0.25)
+    assert lad["partner_hidden"] is False and lad["partner_visibility"] == pytest.approx(0.8)
+    lad = metrics.last_avoidable_decision(stopped_car_crash(hidden_until=0.4))
+    assert lad["partner_hidden"] is True and lad["partner_visibility"] == 0.0
+    log = stopped_car_crash(0.0)
+    assert metrics.braking_avoids(log, 5, 9) and not metrics.braking_avoids(log, 10, 9)
+    # Braking harder (7 m/s^2: 28.6 m) makes t = 0.5 s (gap 30 m) avoidable too, but not t = 0.75 s (gap 25 m).
+    assert metrics.last_avoidable_decision(log, deceleration=7.0)["time"] == pytest.approx(0.5)
+    # Already touching at the first decision: nothing was avoidable.
+    assert metrics.last_avoidable_decision(rear_end())["status"] == "avoidable"
+    close = EpisodeLog(**{**log.__dict__, "decisions": np.array([30, 35])})
+    assert metrics.last_avoidable_decision(close)["status"] == "unavoidable"
+    assert metrics.last_avoidable_decision(make_log(np.arange(3) * 0.1, 0.0, 0.0, []))["status"] == "no_collision"
+
+
+def test_unidentified_partner_counts_as_unknown():
+    log = EpisodeLog(**{**rear_end().__dict__, "partner": None})
+    col = metrics.collision(log)
+    assert col["collided"] and col["partner_known"] is False
+    assert col["partner_low_visibility"] is None and col["partner_hidden"] is None
+    assert metrics.last_avoidable_decision(log)["status"] == "unknown_partner"
+
+
+def test_outcomes_and_pre_crash_speed():
+    t = np.arange(11) * 0.1
+    assert metrics.outcome(make_log(t, 0.0, 5.0, [])) == "timeout"
+    arrived = make_log(t, 0.0, 5.0, [], arrived=True)
+    assert metrics.outcome(arrived) == "arrival" and metrics.time_to_arrival(arrived) == pytest.approx(1.0)
+    # 20 m/s for 5 frames, then crashed and stopped: the mean speed is over the 5 pre-crash frames.
+    v = np.where(t < 0.45, 20.0, 0.0)
+    crashed = make_log(t, 0.0, v, [{"x": 50.0, "v": 0.0, "id": 2}], crashed=t > 0.45, partner=2, arrived=True)
+    assert metrics.outcome(crashed) == "crash"
+    assert metrics.mean_speed(crashed) == pytest.approx(20.0)
+    np.testing.assert_array_equal(metrics.pre_crash_frames(crashed), np.arange(5))

@@ -86,3 +86,71 @@ def test_scipy_reference_for_wilcoxon_sample():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=30), rng.normal(0.5, size=30)
     assert stats.wilcoxon(a, b)["p"] == pytest.approx(sps.wilcoxon(a, b).pvalue)
+
+
+def test_kaplan_meier_hand_computed():
+    """Times 2, 3, 3+, 5, 8+ (+ = censored). By hand: S(2) = 4/5; at 3, 4 at risk, 1 event: S = 0.8 * 3/4 = 0.6;
+    the censored 3 leaves; at 5, 2 at risk, 1 event: S = 0.3; 8 is censored. Median: first t with S <= 0.5: 5."""
+    km = stats.kaplan_meier([2, 3, 3, 5, 8], [True, True, False, True, False])
+    surv = dict(zip(km["timeline"], km["survival"]))
+    assert surv == pytest.approx({0.0: 1.0, 2.0: 0.8, 3.0: 0.6, 5.0: 0.3, 8.0: 0.3})
+    assert km["median"] == 5.0 and km["n"] == 5 and km["events"] == 3
+    assert all(lo <= s <= hi for lo, s, hi in zip(km["lo"], km["survival"], km["hi"]))
+    # Nothing ever observed: the curve stays at 1 and the median is infinite.
+    assert stats.kaplan_meier([4.0, 4.0], [False, False])["median"] == np.inf
+    with pytest.raises(ValueError, match=r"durations\[1\]"):
+        stats.kaplan_meier([1.0, -1.0], [True, True])
+
+
+def test_newcombe_paired_interval_published_value_and_exact_coverage():
+    # Newcombe (1998b), Stat. Med. 17:2635, table II example (a): 36 both, 12 A only, 2 B only, 0 neither
+    # -> difference 0.2000, method 10 interval 0.0569 to 0.3404.
+    a = [True] * 48 + [False] * 2
+    b = [True] * 36 + [False] * 12 + [True] * 2
+    r = stats.paired_rate_difference(a, b)
+    assert (r["diff"], r["lo"], r["hi"]) == pytest.approx((0.2, 0.0569, 0.3404), abs=5e-5)
+    assert (r["a_only"], r["b_only"]) == (12, 2)
+    swapped = stats.paired_rate_difference(b, a)
+    assert (swapped["lo"], swapped["hi"]) == pytest.approx((-r["hi"], -r["lo"]))
+    # Exact coverage by enumerating every 2x2 table of n = 25 pairs (multinomial), for two designs.
+    from itertools import product
+
+    n = 25
+    for probs in ((0.02, 0.10, 0.03, 0.85), (0.30, 0.15, 0.05, 0.50)):
+        truth = probs[1] - probs[2]
+        cover = 0.0
+        for n11, n10, n01 in product(range(n + 1), repeat=3):
+            n00 = n - n11 - n10 - n01
+            if n00 < 0:
+                continue
+            pr = sps.multinomial.pmf([n11, n10, n01, n00], n, probs)
+            x = [True] * (n11 + n10) + [False] * (n01 + n00)
+            y = [True] * n11 + [False] * n10 + [True] * n01 + [False] * n00
+            ci = stats.paired_rate_difference(x, y)
+            cover += pr * (ci["lo"] <= truth <= ci["hi"])
+        assert 0.93 <= cover <= 0.995, (probs, cover)
+
+
+def test_mcnemar_power_against_simulation_and_connor():
+    p01, p10, n = 0.06, 0.02, 150
+    exact = stats.mcnemar_power(n, p01, p10)
+    rng = np.random.default_rng(7)
+    sims = 4000
+    hits = 0
+    for _ in range(sims):
+        k = rng.multinomial(n, [p01, p10, 1 - p01 - p10])
+        hits += stats.mcnemar([True] * k[0] + [False] * (k[1] + k[2]),
+                              [False] * k[0] + [True] * k[1] + [False] * k[2])["p"] <= 0.05
+    se = np.sqrt(exact * (1 - exact) / sims)
+    assert abs(hits / sims - exact) < 4 * se
+    # Pairs needed: near Connor's (1987) normal approximation, and the power is reached there.
+    need = stats.mcnemar_pairs_needed(p01, p10)
+    psi, d = p01 + p10, p01 - p10
+    connor = (1.959964 * np.sqrt(psi) + 0.841621 * np.sqrt(psi - d * d)) ** 2 / d**2
+    assert 0.85 * connor <= need <= 1.2 * connor
+    assert stats.mcnemar_power(need, p01, p10) >= 0.8 > stats.mcnemar_power(need // 2, p01, p10)
+
+
+def test_paired_mean_difference():
+    r = stats.paired_mean_difference([3.0, 4.0, 5.0, 6.0], [1.0, 2.0, 3.0, 4.0])
+    assert r == {"mean": 2.0, "lo": 2.0, "hi": 2.0, "n": 4}
