@@ -50,7 +50,7 @@ class SimvisEnvMixin:
         self._listed_before: set = set()
         self._perception_rng = None
         self._perception_memory: dict = {}
-        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        self._simvis_collision = (-1, False)
         self._static_occluders = np.zeros((0, 7))
         self._frame_callbacks: list = []
         super().__init__(config, render_mode)
@@ -141,7 +141,7 @@ class SimvisEnvMixin:
         self._simvis_steps = 0
         self._listed_before = set()
         self._perception_memory = {}
-        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        self._simvis_collision = (-1, False)
         return super().reset(seed=seed, options=options)
 
     def _reset(self) -> None:
@@ -255,8 +255,9 @@ class SimvisEnvMixin:
             "position": np.array(ego.position, dtype=np.float64),
             "heading": float(ego.heading),
         }
-        ids, was_hidden = self._simvis_collision
-        info["collision_ids"] = ids  # (0,) or (1,): the object the ego hit in this step
+        partner, was_hidden = self._simvis_collision
+        # scalars, not 0-or-1-long arrays: gymnasium's vector envs stack info entries of one shape only
+        info["collision_id"] = partner  # simvis id of the object the ego hit in this step, -1 if none
         info["collision_hidden"] = was_hidden  # whether it was not listed in the observation the policy acted on
         return info
 
@@ -266,7 +267,7 @@ class SimvisEnvMixin:
     def _find_collision(self, crashed_before: set) -> None:
         """After a step in which the ego crashed: its partner is the nearest object that crashed in that step."""
         ego = self.vehicle
-        self._simvis_collision = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        self._simvis_collision = (-1, False)
         if not ego.crashed or id(ego) in crashed_before:
             return
         new = [
@@ -279,10 +280,7 @@ class SimvisEnvMixin:
         ego_poly = Polygon(ego.polygon())
         partner = min(new, key=lambda o: ego_poly.distance(Polygon(o.polygon())))
         pid = int(getattr(partner, "simvis_id", -1))
-        self._simvis_collision = (
-            np.array([pid], dtype=np.int64),
-            np.array([pid not in self._listed_before], dtype=bool),
-        )
+        self._simvis_collision = (pid, pid not in self._listed_before)
 
     # ---------------------------------------------------------------- render
     def render(self):

@@ -349,7 +349,7 @@ def test_crash_step_raises_nothing_and_names_the_partner():
     obs, reward, terminated, truncated, info = env.step(FASTER)
     assert terminated and info["crashed"]
     assert np.isfinite(obs).all()
-    assert truck.simvis_id in info["collision_ids"].tolist()
+    assert info["collision_id"] == truck.simvis_id
     v = info["vehicles"]
     assert v["visibility"][list(v["id"]).index(truck.simvis_id)] == 1.0
 
@@ -364,7 +364,7 @@ def test_random_crashes_raise_nothing():
             assert np.isfinite(obs).all()
             if term:
                 crashed += 1
-                assert len(info["collision_ids"]) == len(info["collision_hidden"])
+                assert isinstance(info["collision_id"], int) and isinstance(info["collision_hidden"], bool)
                 break
     assert crashed >= 1
 
@@ -525,14 +525,14 @@ def test_collision_hidden_tells_whether_the_partner_was_seen(blind):
         u.road.vehicles.append(truck)
         u.simvis_refresh()
         _, _, term, _, info = env.step(IDLE)  # 40 m ahead, stopped: not yet hit
-        assert not term and len(info["collision_ids"]) == 0
+        assert not term and info["collision_id"] == -1
         assert info["vehicles"]["hidden"].tolist() == [blind]
         for _ in range(3):
             _, _, term, _, info = env.step(IDLE)
             if term:
                 break
         assert term
-        assert info["collision_ids"].tolist() == [truck.simvis_id]
-        assert info["collision_hidden"].tolist() == [blind]
+        assert info["collision_id"] == truck.simvis_id
+        assert info["collision_hidden"] is blind
     finally:
         unregister_perception("test-blind")
