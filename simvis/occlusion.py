@@ -39,7 +39,15 @@ from .boxes import (
     validate_boxes,
     validate_origin,
 )
-from .spherical import box_chart_polygons, chart_area, cone_polygons
+from .spherical import (
+    FACE_FRAMES,
+    box_chart_polygons,
+    chart_area,
+    chart_plan,
+    cone_polygons,
+    loop_planes,
+    to_chart,
+)
 
 Ordering = Literal["depth", "center"]
 
@@ -200,7 +208,9 @@ def _visibility_checked(b, o, occ, ordering, method, resolution_deg):
         from .raster import raster_visibility
 
         return raster_visibility(allb, o, len(b), ordering=ordering, resolution_deg=float(resolution_deg))
-    return _exact_visibility(allb, o, len(b), ordering)
+    if method == "exact-shapely":
+        return _exact_visibility(allb, o, len(b), ordering)
+    return _kernel_visibility(allb, o, len(b), ordering)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -231,6 +241,48 @@ def _candidate_pairs(
     a, b = a[v_overlap], b[v_overlap]
     keep = (poly_box[a] < n_targets) | (poly_box[b] < n_targets)  # occluder-occluder pairs are never needed
     return a[keep], b[keep]
+
+
+def _directed_pairs(
+    allb: NDArray[np.float64], origin: NDArray[np.float64], poly_box: NDArray[np.intp], poly_face: NDArray[np.intp],
+    bounds: NDArray[np.float64], n_targets: int, ordering: Ordering,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int8]]:
+    """Directed (target polygon, other polygon) entries of overlapping polygons and their order: +1 the other
+    box is first along every shared ray, 0 the two interpenetrate, ``_NEITHER`` neither hides the other
+    (entries with -1 are dropped). Shared by both exact routes.
+
+    Coincident boxes (the same box written twice, or with another spelling of its heading, within rounding)
+    tie along every shared ray; the one tie rule is that a tie hides neither.
+    """
+    pa, pb = _candidate_pairs(poly_box, poly_face, bounds, n_targets)
+    if len(pa) == 0:
+        e = np.zeros(0, dtype=np.intp)
+        return e, e, np.zeros(0, dtype=np.int8)
+    ia, ib = poly_box[pa], poly_box[pb]
+    rel = allb[:, :3] - origin
+    if ordering == "depth":
+        order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
+        meet = np.flatnonzero(order_ab == 0)
+        if len(meet):
+            order_ab[meet[_coincident(allb[ia[meet]], allb[ib[meet]])]] = _NEITHER
+    else:
+        da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
+        # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
+        order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
+    ta, tb = ia < n_targets, ib < n_targets
+    tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
+    order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
+    keep = order != -1
+    return tp[keep], op[keep], order[keep].astype(np.int8)
+
+
+def _coincident(bi: NDArray[np.float64], bj: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Whether box pairs have the same 8 corners within ``1e-9`` of their distance scale (the same box in any
+    spelling: heading + k pi, or dx and dy swapped with heading + pi/2)."""
+    ci, cj = box_corners(bi), box_corners(bj)  # (P, 8, 3)
+    tol = 1e-9 * np.maximum(1.0, np.maximum(np.abs(bi[:, :3]).max(axis=1), np.abs(bj[:, :3]).max(axis=1)))
+    gap = np.abs(ci[:, :, None, :] - cj[:, None, :, :]).max(axis=-1)  # (P, 8, 8) Chebyshev distances
+    return (gap.min(axis=2).max(axis=1) <= tol) & (gap.min(axis=1).max(axis=1) <= tol)
 
 
 def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
@@ -365,22 +417,9 @@ def _exact_regions(
     visible_area = poly_area.copy()
     regions = Regions(poly_box, poly_face, polys, visible, poly_area, visible_area)
 
-    pa, pb = _candidate_pairs(poly_box, poly_face, shapely.bounds(polys), n_targets)
-    if len(pa) == 0:
+    tp, op, order = _directed_pairs(allb, origin, poly_box, poly_face, shapely.bounds(polys), n_targets, ordering)
+    if len(tp) == 0:
         return regions
-    ia, ib = poly_box[pa], poly_box[pb]
-    rel = allb[:, :3] - origin
-    if ordering == "depth":
-        order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
-    else:
-        da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
-        # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
-        order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
-    # directed (target polygon, other polygon) entries; order +1: the other box is first along shared rays,
-    # 0: the two interpenetrate, _NEITHER: neither hides the other
-    ta, tb = ia < n_targets, ib < n_targets
-    tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
-    order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
     i, j = poly_box[tp], poly_box[op]
 
     # occluder geometries for each target polygon: the whole polygon of a box in front (``occ_src`` is its
@@ -471,3 +510,121 @@ def _drop_redundant(
         redundant_keys = t_full[pick] * n_polys + np.repeat(covered, n)
         keep[full[np.isin(t_full * n_polys + p_full, redundant_keys)]] = False
     return keep
+
+
+# --------------------------------------------------------------------------------------------------------------
+# exact method, convex-piece kernel (simvis.kernel)
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
+    """Every box's chart polygons as padded vertex arrays: ``(box, face, uv, nv, area)`` (see ``chart_plan``).
+
+    A box on one face alone is its projected silhouette loop; any other is the chart square clipped by its
+    cone's planes (the loop's, or those of ``chart_plan`` where a face plane cuts the box)."""
+    from . import kernel
+
+    plan = chart_plan(allb, origin)
+    whole = np.flatnonzero(plan.whole)
+    part = np.flatnonzero(~plan.whole)
+    n_loop = np.where(plan.six[whole], 6, 4).astype(np.int64)
+    uv_whole = kernel.padded_polygons(to_chart(plan.loops[whole], plan.faces[whole, None]), n_loop)
+    planes = np.concatenate([loop_planes(plan.loops[part], allb[plan.rows[part], :3] - origin), plan.cut_planes])
+    faces_c = np.concatenate([plan.faces[part], plan.cut_faces])
+    uv_c = np.empty((len(planes), kernel.MAXV, 2))
+    n_c = np.empty(len(planes), dtype=np.int64)
+    if len(planes):
+        kernel.cones_to_polygons(planes, faces_c, FACE_FRAMES, uv_c, n_c)
+    box = np.concatenate([plan.rows[whole], plan.rows[part], plan.cut_rows])
+    face = np.concatenate([plan.faces[whole], faces_c])
+    uv = np.concatenate([uv_whole, uv_c])
+    nv = np.concatenate([n_loop, n_c])
+    ok = nv >= 3
+    box, face, uv, nv = box[ok], face[ok], uv[ok], nv[ok]
+    area = kernel.polygon_areas(uv, face, FACE_FRAMES)
+    ok = area > 0
+    return box[ok], face[ok], uv[ok], nv[ok], area[ok]
+
+
+def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(K, 4) chart bounds of padded polygons (the padding repeats a real vertex)."""
+    return np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)
+
+
+def _box_face_edge_planes(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
+    """Per box and face: the 4 edge planes through the origin (into the face's cone), the outward normal, its
+    plane's offset ``n . corner`` and whether the face faces the origin: (B, 6, 4, 3), (B, 6, 3), (B, 6), (B, 6)."""
+    corners = box_corners(boxes) - origin
+    quads = corners[:, FACES]  # (B, 6, 4, 3)
+    edge_n = np.cross(quads, np.roll(quads, -1, axis=2))
+    centre = quads.mean(axis=2)
+    edge_n *= np.sign(np.einsum("bfki,bfi->bfk", edge_n, centre))[..., None]
+    normals = face_normals(boxes)
+    h = np.einsum("bfi,bfi->bf", normals, quads[:, :, 0])
+    return edge_n, normals, h, front_faces(boxes, origin)
+
+
+def _interpenetration_cones(allb, origin, i, j, faces):
+    """Vectorized ``_interpenetration_pieces``: for each directed pair (target box ``i``, other box ``j``, chart
+    face), the cones where ``j``'s front face ``fj`` is entered before ``i``'s front face ``fi``; returns the
+    planes (K, 9, 3), their faces (K,) and the entry each belongs to (K,)."""
+    boxes = np.unique(np.concatenate([i, j]))
+    edge_n, normals, h, front = _box_face_edge_planes(allb[boxes], origin)
+    li, lj = np.searchsorted(boxes, i), np.searchsorted(boxes, j)
+    fi, fj = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")
+    fi, fj = fi.ravel(), fj.ravel()  # the 36 face combinations
+    ok = front[li][:, fi] & front[lj][:, fj]  # (P, 36)
+    ent, comb = np.nonzero(ok)
+    a, b, fa, fb = li[ent], lj[ent], fi[comb], fj[comb]
+    # beyond the target's own silhouette there is nothing to hide: its sides there stay open
+    rows_i = edge_n[a, fa] * front[a[:, None], _FACE_EDGE_NEIGHBOUR[fa]][..., None]  # (K, 4, 3)
+    rows_j = edge_n[b, fb]
+    ni, nj = normals[a, fa], normals[b, fb]
+    h_i, h_j = h[a, fa], h[b, fb]
+    w = h_i[:, None] * nj - h_j[:, None] * ni
+    # the same plane: equal depth on every shared ray, a tie leaves both visible
+    real = np.linalg.norm(w, axis=1) > 1e-9 * (np.abs(h_i) + np.abs(h_j))
+    planes = np.concatenate([rows_i, rows_j, w[:, None]], axis=1)[real]
+    return planes, faces[ent[real]], ent[real]
+
+
+def _kernel_visibility(
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+) -> NDArray[np.float64]:
+    """``method="exact"``: the geometry of ``_exact_regions`` with the overlays done by ``simvis.kernel``."""
+    from . import kernel
+
+    box, face, uv, nv, area = _kernel_polygons(allb, origin)
+    tgt = box < n_targets
+    total = np.bincount(box[tgt], weights=area[tgt], minlength=n_targets)
+    seen_poly = area.copy()
+    tp, op, order = _directed_pairs(allb, origin, box, face, _polygon_bounds(uv), n_targets, ordering)
+    front = order == 1
+    occ_tp, occ_src = tp[front], op[front]
+    meet = np.flatnonzero(order == 0)
+    if len(meet):
+        planes, pface, owner = _interpenetration_cones(allb, origin, box[tp[meet]], box[op[meet]], face[tp[meet]])
+        if len(planes):
+            puv = np.zeros((len(planes), kernel.MAXV, 2))
+            pnv = np.zeros(len(planes), dtype=np.int64)
+            kernel.cones_to_polygons(planes, pface, FACE_FRAMES, puv, pnv)
+            has = pnv >= 3
+            base = len(uv)
+            uv, nv = np.concatenate([uv, puv[has]]), np.concatenate([nv, pnv[has]])
+            face = np.concatenate([face, pface[has]])
+            area = np.concatenate([area, kernel.polygon_areas(puv[has], pface[has], FACE_FRAMES)])
+            occ_tp = np.concatenate([occ_tp, tp[meet[owner[has]]]])
+            occ_src = np.concatenate([occ_src, base + np.arange(int(has.sum()))])
+    if len(occ_tp):
+        # largest (nearest) occluders first: they leave the fewest pieces for the rest
+        srt = np.lexsort((-area[occ_src], occ_tp))
+        occ_tp, occ_src = occ_tp[srt], occ_src[srt]
+        uniq, start = np.unique(occ_tp, return_index=True)
+        bounds = np.append(start, len(occ_tp)).astype(np.int64)
+        seen_poly[uniq] = kernel.subtract_occluders(uv, nv, face, FACE_FRAMES, uniq.astype(np.int64), bounds,
+                                                     occ_src.astype(np.int64))
+    n_poly = len(box)
+    seen = np.bincount(box[tgt], weights=seen_poly[:n_poly][tgt], minlength=n_targets)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vis = np.where(total > 0, seen / np.where(total > 0, total, 1.0), 1.0)
+    return np.clip(vis, 0.0, 1.0)

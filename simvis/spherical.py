@@ -10,6 +10,8 @@ solid angle is summed exactly with Van Oosterom & Strackee's triangle formula.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
@@ -196,17 +198,40 @@ def _silhouette_cycles() -> tuple[NDArray[np.intp], NDArray[np.intp]]:
 _SIL_TABLE, _SIL_LEN = _silhouette_cycles()
 
 
-def box_chart_polygons(
-    boxes: NDArray[np.float64], origin: NDArray[np.float64]
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.object_], NDArray[np.float64]]:
-    """Every box's cone as chart polygons: ``(box_index, face, polygon, solid_angle)``, one entry per face it
-    touches (the solid angle, in sr, is that polygon's part of the box's).
+@dataclass(frozen=True)
+class ChartPlan:
+    """How each box's cone meets each cube face, before any polygon is built (shared by both exact routes).
 
-    A box's outline is its silhouette loop, tabulated by its pattern of front faces. Where all 8 corners lie
-    on one face (the common case) the projected loop is the polygon. On a face whose plane has every corner in
-    front of it, the projected loop is clipped to the chart square; on a face whose plane cuts the box, the
-    cone is clipped exactly against the face's pyramid (``cone_polygons``).
+    Attributes
+    ----------
+    rows, faces : (E,) int
+        Box and face of every "projected" entry: all 8 corners clearly in front of the face's plane, so the
+        silhouette loop projects to the chart.
+    loops : (E, 6, 3) float
+        The silhouette loops (corners relative to the origin, in order; 4-corner loops repeat their last corner).
+    six : (E,) bool
+        The loop has 6 distinct corners (else 4: corners 0..3).
+    whole : (E,) bool
+        The box lies on this face alone: the projected loop is the polygon. Otherwise it is clipped to the
+        chart square |u|, |v| <= 1.
+    cut_rows, cut_faces : (C,) int
+        Box and face where the face's plane cuts the box: the cone is clipped exactly against the pyramid.
+    cut_planes : (C, 6, 3) float
+        The cone's bounding planes through the origin (unit normals into the cone; zero rows are none).
     """
+
+    rows: NDArray[np.intp]
+    faces: NDArray[np.intp]
+    loops: NDArray[np.float64]
+    six: NDArray[np.bool_]
+    whole: NDArray[np.bool_]
+    cut_rows: NDArray[np.intp]
+    cut_faces: NDArray[np.intp]
+    cut_planes: NDArray[np.float64]
+
+
+def chart_plan(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> ChartPlan:
+    """Which (box, face) chart polygons exist and how each is built; see ``box_chart_polygons``."""
     corners = box_corners(boxes) - origin  # (N, 8, 3)
     front = front_faces(boxes, origin)
     mask = (front * (1 << np.arange(6))).sum(axis=1)
@@ -224,25 +249,56 @@ def box_chart_polygons(
     dist = np.sqrt(_dot(centre, centre))
     radius = 0.5 * np.sqrt(_dot(boxes[:, 3:6], boxes[:, 3:6]))
     # within the bounding sphere the cap says nothing: allow every face
-    half = np.where(dist > radius, np.arcsin(np.clip(radius / dist, 0.0, 1.0)), np.pi)
-    ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (N, 6)
-    cut &= ang <= half[:, None] + _FACE_CAP + 1e-9
+    half = np.where(dist > radius, np.arcsin(np.clip(radius / np.where(dist > 0, dist, 1.0), 0.0, 1.0)), np.pi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ang = np.arccos(np.clip((centre / dist[:, None]) @ FACE_FRAMES[:, 2].T, -1.0, 1.0))  # (N, 6)
+    cut &= ~(ang > half[:, None] + _FACE_CAP + 1e-9)
     cf = direction_faces(corners)
     single = (cf == cf[:, :1]).all(axis=1)
 
     rows, faces = np.nonzero(ahead)
     sel = ~single[rows] | (faces == cf[rows, 0])  # a single-face box is only projected on its own face
     rows, faces = rows[sel], faces[sel]
-    uv = to_chart(loops[rows], np.repeat(faces[:, None], 6, axis=1))
+
+    rc, fc = np.nonzero(cut)
+    planes = loop_planes(loops[rc], corners[rc].mean(axis=1))
+    return ChartPlan(rows.astype(np.intp), faces.astype(np.intp), loops[rows], six[rows], single[rows],
+                     rc.astype(np.intp), fc.astype(np.intp), planes.reshape(-1, 6, 3))
+
+
+def loop_planes(loops: NDArray[np.float64], inner: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A cone's bounding planes through the origin and consecutive silhouette corners ``loops`` (C, 6, 3), as
+    unit normals into the cone (towards ``inner`` (C, 3), a direction inside it); zero rows where corners
+    repeat."""
+    planes = _cross(loops, np.roll(loops, -1, axis=1))  # (C, 6, 3); repeated corners give zero rows
+    planes *= np.sign(_dot(planes, inner[:, None]))[..., None]
+    norm = np.sqrt(_dot(planes, planes))[..., None]
+    return np.where(norm > 1e-12 * _dot(inner, inner)[:, None, None], planes / np.where(norm > 0, norm, 1), 0)
+
+
+def box_chart_polygons(
+    boxes: NDArray[np.float64], origin: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.object_], NDArray[np.float64]]:
+    """Every box's cone as chart polygons: ``(box_index, face, polygon, solid_angle)``, one entry per face it
+    touches (the solid angle, in sr, is that polygon's part of the box's).
+
+    A box's outline is its silhouette loop, tabulated by its pattern of front faces. Where all 8 corners lie
+    on one face (the common case) the projected loop is the polygon. On a face whose plane has every corner in
+    front of it, the projected loop is clipped to the chart square; on a face whose plane cuts the box, the
+    cone is clipped exactly against the face's pyramid (``cone_polygons``).
+    """
+    plan = chart_plan(boxes, origin)
+    rows, faces, loops = plan.rows, plan.faces, plan.loops
+    uv = to_chart(loops, np.repeat(faces[:, None], 6, axis=1))
     closed = np.concatenate([uv, uv[:, :1]], axis=1)
     polys = np.empty(len(rows), dtype=object)
-    six_r = six[rows]
+    six_r = plan.six
     polys[six_r] = shapely.polygons(closed[six_r])
     polys[~six_r] = shapely.polygons(closed[~six_r][:, [0, 1, 2, 3, 6]])
     areas = np.empty(len(rows))
-    whole = single[rows]
+    whole = plan.whole
     # exact solid angle of a whole convex loop: a triangle fan from its first corner (repeats add zero)
-    lw = loops[rows[whole]]
+    lw = loops[whole]
     areas[whole] = np.abs(triangle_solid_angle(lw[:, :1], lw[:, 1:-1], lw[:, 2:]).sum(axis=1))
     part = np.flatnonzero(~whole)
     if len(part):
@@ -250,21 +306,13 @@ def box_chart_polygons(
         areas[part] = chart_area(polys[part], faces[part])
     box_idx, face_idx, poly_list, area_list = [rows], [faces], [polys], [areas]
 
-    rc, fc = np.nonzero(cut)
-    if len(rc):
-        # the cone's bounding planes through the origin and consecutive silhouette corners, into the cone
-        lp = loops[rc]
-        planes = _cross(lp, np.roll(lp, -1, axis=1))  # (C, 6, 3); repeated corners give zero rows
-        centre = corners[rc].mean(axis=1)
-        planes *= np.sign(_dot(planes, centre[:, None]))[..., None]
-        norm = np.sqrt(_dot(planes, planes))[..., None]
-        planes = np.where(norm > 1e-12 * _dot(centre, centre)[:, None, None], planes / np.where(norm > 0, norm, 1), 0)
-        p = cone_polygons(planes, fc)
+    if len(plan.cut_rows):
+        p = cone_polygons(plan.cut_planes, plan.cut_faces)
         keep = np.flatnonzero(p != None)  # noqa: E711 (elementwise on an object array)
-        box_idx.append(rc[keep])
-        face_idx.append(fc[keep])
+        box_idx.append(plan.cut_rows[keep])
+        face_idx.append(plan.cut_faces[keep])
         poly_list.append(p[keep])
-        area_list.append(chart_area(p[keep], fc[keep]))
+        area_list.append(chart_area(p[keep], plan.cut_faces[keep]))
     box_idx = np.concatenate(box_idx).astype(np.intp)
     face_idx = np.concatenate(face_idx).astype(np.intp)
     polys = np.concatenate(poly_list)

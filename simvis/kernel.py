@@ -1,0 +1,348 @@
+"""Convex-piece clipping on the cube-face charts: the hot path of ``simvis.visibility(method="exact")``.
+
+Every input on a chart is convex: a box's projection and each occluder's (whole boxes, or the pieces of an
+interpenetrating box that are entered first). So a target minus the union of its occluders is kept as a list of
+disjoint convex pieces: removing one convex occluder from a convex piece splits it along the occluder's edge
+lines into at most as many convex pieces as the occluder has edges (the part outside edge 1, the part inside
+edge 1 but outside edge 2, ...); what is inside every edge is covered and dropped. Only half-plane clipping of
+small convex polygons is needed, so the result is robust by construction: a clip can only remove what lies on
+the occluder's side of its line, vertices within a tolerance of a line count as on it, and slivers cost nothing.
+Areas go back on the sphere through signed Van Oosterom--Strackee fans over the pieces' 3D directions.
+
+Polygons are stored padded: ``uv`` (K, MAXV, 2) chart vertices counter-clockwise, repeated last vertex after
+the ``nv`` (K,) real ones (so plain ``min``/``max`` give bounds and triangle fans need no mask).
+Compiled with numba (``cache=True``: the first call in a fresh environment compiles for a few seconds, later
+processes load the cache).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+#: Vertices per stored polygon: a hexagonal silhouette clipped by the 4 sides of the chart square has at most
+#: 10, the square clipped by the 9 planes of an interpenetration piece at most 13.
+MAXV = 16
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit(**_JIT)
+def _shoelace(u, v, n):
+    a = 0.0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        a += u[i] * v[j] - u[j] * v[i]
+    return 0.5 * a
+
+
+@njit(**_JIT)
+def _clip(su, sv, n, a, b, c, eps, du, dv):
+    """Part of the convex polygon ``(su, sv)[:n]`` where ``a u + b v + c >= 0`` into ``du, dv``; its count.
+
+    Sutherland--Hodgman for one half-plane; a vertex within ``eps`` of the line counts as on it (kept, and no
+    intersection is made next to it), so a polygon touching the line never yields a sliver.
+    """
+    m = 0
+    if n == 0:
+        return 0
+    s0 = a * su[0] + b * sv[0] + c
+    if abs(s0) <= eps:
+        s0 = 0.0
+    si = s0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        if j == 0:
+            sj = s0
+        else:
+            sj = a * su[j] + b * sv[j] + c
+            if abs(sj) <= eps:
+                sj = 0.0
+        if si >= 0.0:
+            du[m] = su[i]
+            dv[m] = sv[i]
+            m += 1
+        if (si > 0.0 and sj < 0.0) or (si < 0.0 and sj > 0.0):
+            t = si / (si - sj)
+            du[m] = su[i] + t * (su[j] - su[i])
+            dv[m] = sv[i] + t * (sv[j] - sv[i])
+            m += 1
+        si = sj
+    return m
+
+
+@njit(**_JIT)
+def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Signed solid angle of the spherical triangle (a, b, c), Van Oosterom & Strackee (1983)."""
+    la = np.sqrt(ax * ax + ay * ay + az * az)
+    lb = np.sqrt(bx * bx + by * by + bz * bz)
+    lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+    num = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb \
+        + (bx * cx + by * cy + bz * cz) * la
+    return 2.0 * np.arctan2(num, den)
+
+
+@njit(**_JIT)
+def _lifted_area(u, v, n, fr):
+    """Unsigned solid angle of the convex chart polygon ``(u, v)[:n]`` on the face with frame ``fr`` (3, 3)."""
+    if n < 3:
+        return 0.0
+    a0 = u[0] * fr[0, 0] + v[0] * fr[1, 0] + fr[2, 0]
+    a1 = u[0] * fr[0, 1] + v[0] * fr[1, 1] + fr[2, 1]
+    a2 = u[0] * fr[0, 2] + v[0] * fr[1, 2] + fr[2, 2]
+    b0 = u[1] * fr[0, 0] + v[1] * fr[1, 0] + fr[2, 0]
+    b1 = u[1] * fr[0, 1] + v[1] * fr[1, 1] + fr[2, 1]
+    b2 = u[1] * fr[0, 2] + v[1] * fr[1, 2] + fr[2, 2]
+    total = 0.0
+    for k in range(2, n):
+        c0 = u[k] * fr[0, 0] + v[k] * fr[1, 0] + fr[2, 0]
+        c1 = u[k] * fr[0, 1] + v[k] * fr[1, 1] + fr[2, 1]
+        c2 = u[k] * fr[0, 2] + v[k] * fr[1, 2] + fr[2, 2]
+        total += _tri(a0, a1, a2, b0, b1, b2, c0, c1, c2)
+        b0, b1, b2 = c0, c1, c2
+    return abs(total)
+
+
+@njit(**_JIT)
+def cones_to_polygons(planes, faces, frames, out_uv, out_n):
+    """Chart polygons of the convex cones ``{d : planes[k] . d >= 0}`` (K, L, 3) on faces ``faces`` (K,): the
+    chart square clipped by each plane's half-plane ``(n.e_a) u + (n.e_b) v + n.e_f >= 0``. Zero rows are
+    ignored; a cone that misses the face gives a count of 0."""
+    bu = np.empty(MAXV)
+    bv = np.empty(MAXV)
+    cu = np.empty(MAXV)
+    cv = np.empty(MAXV)
+    for k in range(planes.shape[0]):
+        f = faces[k]
+        bu[0], bv[0], bu[1], bv[1], bu[2], bv[2], bu[3], bv[3] = -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0
+        n = 4
+        for r in range(planes.shape[1]):
+            px, py, pz = planes[k, r, 0], planes[k, r, 1], planes[k, r, 2]
+            a = px * frames[f, 0, 0] + py * frames[f, 0, 1] + pz * frames[f, 0, 2]
+            b = px * frames[f, 1, 0] + py * frames[f, 1, 1] + pz * frames[f, 1, 2]
+            c = px * frames[f, 2, 0] + py * frames[f, 2, 1] + pz * frames[f, 2, 2]
+            h = np.sqrt(a * a + b * b)
+            if h == 0.0 and c == 0.0:
+                continue  # no plane
+            if h <= 1e-15 * abs(c):
+                if c < 0.0:
+                    n = 0  # the whole face lies outside
+                    break
+                continue
+            if n + 1 > MAXV:
+                n = 0
+                break
+            n = _clip(bu, bv, n, a / h, b / h, c / h, 0.0, cu, cv)
+            for i in range(n):
+                bu[i] = cu[i]
+                bv[i] = cv[i]
+            if n < 3:
+                n = 0
+                break
+        if n < 3:
+            out_n[k] = 0
+            continue
+        flip = _shoelace(bu, bv, n) < 0.0
+        for i in range(MAXV):
+            src = min(i, n - 1)  # padded with the last vertex
+            if flip:
+                src = n - 1 - src
+            out_uv[k, i, 0] = bu[src]
+            out_uv[k, i, 1] = bv[src]
+        out_n[k] = n
+
+
+@njit(**_JIT)
+def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv):
+    """Visible solid angle of target polygon ``t`` minus the polygons ``occ``; -1.0 where the buffers are too
+    small (the caller retries with larger ones)."""
+    cap_pool, cap_pieces, cap_v = pool_u.shape[0], ps.shape[0], cu.shape[0]
+    n0 = nv[t]
+    if n0 < 3:
+        return 0.0
+    umin = umax = uv[t, 0, 0]
+    vmin = vmax = uv[t, 0, 1]
+    for i in range(n0):
+        pool_u[i] = uv[t, i, 0]
+        pool_v[i] = uv[t, i, 1]
+        umin, umax = min(umin, pool_u[i]), max(umax, pool_u[i])
+        vmin, vmax = min(vmin, pool_v[i]), max(vmax, pool_v[i])
+    eps = max(1e-11 * max(umax - umin, vmax - vmin), 1e-15)
+    min_area = 1e-14 * abs(_shoelace(pool_u, pool_v, n0))
+    pool_n = n0
+    ps[0], pc[0] = 0, n0
+    n_p = 1
+    for e in range(occ.shape[0]):
+        o = occ[e]
+        m = nv[o]
+        if m < 3:
+            continue
+        # the occluder's edge lines, inside on the left (counter-clockwise), as unit normals
+        n_l = 0
+        ou0 = ou1 = uv[o, 0, 0]
+        ov0 = ov1 = uv[o, 0, 1]
+        for i in range(m):
+            j = i + 1 if i + 1 < m else 0
+            eu, ev = uv[o, j, 0] - uv[o, i, 0], uv[o, j, 1] - uv[o, i, 1]
+            h = np.sqrt(eu * eu + ev * ev)
+            ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
+            ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
+            if h <= 1e-300:
+                continue
+            la[n_l], lb[n_l] = -ev / h, eu / h
+            lc[n_l] = -(la[n_l] * uv[o, i, 0] + lb[n_l] * uv[o, i, 1])
+            n_l += 1
+        if n_l < 3:
+            continue
+        n_q = 0
+        for p in range(n_p):
+            s0, c0 = ps[p], pc[p]
+            pu0 = pu1 = pool_u[s0]
+            pv0 = pv1 = pool_v[s0]
+            for i in range(s0, s0 + c0):
+                pu0, pu1 = min(pu0, pool_u[i]), max(pu1, pool_u[i])
+                pv0, pv1 = min(pv0, pool_v[i]), max(pv1, pool_v[i])
+            if n_q + n_l + 1 > cap_pieces or pool_n + (c0 + n_l) * (n_l + 1) > cap_pool or c0 + n_l + 2 > cap_v:
+                return -1.0
+            if pu0 >= ou1 - eps or ou0 >= pu1 - eps or pv0 >= ov1 - eps or ov0 >= pv1 - eps:
+                qs[n_q], qc[n_q] = s0, c0  # disjoint bounds: the piece stays as it is
+                n_q += 1
+                continue
+            for i in range(c0):
+                cu[i] = pool_u[s0 + i]
+                cv[i] = pool_v[s0 + i]
+            n_c = c0
+            untouched = True
+            covered = True
+            for k in range(n_l):
+                a, b, c = la[k], lb[k], lc[k]
+                inside = True
+                outside = True
+                for i in range(n_c):
+                    sv = a * cu[i] + b * cv[i] + c
+                    if sv < -eps:
+                        inside = False
+                    if sv > eps:
+                        outside = False
+                if inside:
+                    continue
+                if outside:
+                    covered = False  # the rest of the piece misses the occluder: kept below
+                    break
+                # the part outside this edge is visible (a new piece), the rest goes on to the next edge
+                n_d = _clip(cu, cv, n_c, -a, -b, -c, eps, du, dv)
+                if n_d >= 3 and abs(_shoelace(du, dv, n_d)) > min_area:
+                    for i in range(n_d):
+                        pool_u[pool_n + i] = du[i]
+                        pool_v[pool_n + i] = dv[i]
+                    qs[n_q], qc[n_q] = pool_n, n_d
+                    n_q += 1
+                    pool_n += n_d
+                untouched = False
+                n_c = _clip(cu, cv, n_c, a, b, c, eps, du, dv)
+                for i in range(n_c):
+                    cu[i] = du[i]
+                    cv[i] = dv[i]
+                if n_c < 3 or abs(_shoelace(cu, cv, n_c)) <= min_area:
+                    break
+            if covered or n_c < 3:
+                continue
+            if untouched:
+                qs[n_q], qc[n_q] = s0, c0
+            else:
+                for i in range(n_c):
+                    pool_u[pool_n + i] = cu[i]
+                    pool_v[pool_n + i] = cv[i]
+                qs[n_q], qc[n_q] = pool_n, n_c
+                pool_n += n_c
+            n_q += 1
+        for p in range(n_q):
+            ps[p], pc[p] = qs[p], qc[p]
+        n_p = n_q
+        if n_p == 0:
+            return 0.0
+    fr = frames[faces[t]]
+    total = 0.0
+    for p in range(n_p):
+        s0, c0 = ps[p], pc[p]
+        total += _lifted_area(pool_u[s0 : s0 + c0], pool_v[s0 : s0 + c0], c0, fr)
+    return total
+
+
+@njit(**_JIT)
+def _subtract_all(uv, nv, faces, frames, targets, occ_start, occ_idx, cap):
+    out = np.zeros(targets.shape[0])
+    pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
+    ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    la, lb, lc = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
+    cu, cv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+    for r in range(targets.shape[0]):
+        out[r] = _subtract_one(uv, nv, frames, faces, targets[r], occ_idx[occ_start[r] : occ_start[r + 1]],
+                               pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv)
+    return out
+
+
+def subtract_occluders(
+    uv: NDArray[np.float64], nv: NDArray[np.int64], faces: NDArray[np.intp], frames: NDArray[np.float64],
+    targets: NDArray[np.int64], occ_start: NDArray[np.int64], occ_idx: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """Visible solid angle (sr) of each target polygon: ``targets[r]`` minus the union of the polygons
+    ``occ_idx[occ_start[r]:occ_start[r + 1]]`` (all stored in ``uv``/``nv``, on the target's face).
+
+    The target is kept as disjoint convex pieces; each occluder splits every piece it overlaps along its edge
+    lines and removes the part inside all of them. Vertices within ``1e-11`` of the target's size of a line
+    count as on it; pieces below ``1e-14`` of the target's chart area are dropped (rounding slivers). Buffers
+    start small and grow for the targets that need more.
+    """
+    out = _subtract_all(uv, nv, faces, frames, targets, occ_start, occ_idx, 256)
+    cap = 256
+    while (out < 0).any():
+        cap *= 8
+        redo = np.flatnonzero(out < 0)
+        starts = np.concatenate([[0], np.cumsum(occ_start[redo + 1] - occ_start[redo])]).astype(np.int64)
+        idx = np.concatenate([occ_idx[occ_start[r] : occ_start[r + 1]] for r in redo]).astype(np.int64)
+        out[redo] = _subtract_all(uv, nv, faces, frames, targets[redo], starts, idx, cap)
+    return out
+
+
+def _dot(a, b):
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def polygon_areas(uv: NDArray[np.float64], faces: NDArray[np.intp], frames: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solid angle (sr) of each stored polygon (K,): a Van Oosterom--Strackee fan over the lifted vertices
+    (the padding repeats a vertex and adds zero)."""
+    if len(uv) == 0:
+        return np.zeros(0)
+    fr = frames[faces]  # (K, 3, 3)
+    d = uv[..., 0:1] * fr[:, None, 0] + uv[..., 1:2] * fr[:, None, 1] + fr[:, None, 2]  # (K, MAXV, 3)
+    a, b, c = d[:, :1], d[:, 1:-1], d[:, 2:]
+    la, lb, lc = (np.sqrt(_dot(x, x)) for x in (a, b, c))
+    cross = np.stack([b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1], b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2],
+                      b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]], -1)
+    num = _dot(a, cross)
+    den = la * lb * lc + _dot(a, b) * lc + _dot(a, c) * lb + _dot(b, c) * la
+    return np.abs(2.0 * np.arctan2(num, den).sum(axis=1))
+
+
+def padded_polygons(uv: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Convex chart loops ``uv`` (E, L, 2) with ``n`` (E,) real vertices as stored polygons (E, MAXV, 2):
+    counter-clockwise, padded with their last vertex."""
+    k = np.arange(MAXV)
+    src = np.minimum(k[None], n[:, None] - 1)  # (E, MAXV)
+    area2 = _loop_area2(uv, n)
+    flip = area2 < 0
+    src = np.where(flip[:, None], n[:, None] - 1 - src, src)
+    return np.take_along_axis(uv, src[..., None], axis=1)
+
+
+def _loop_area2(uv: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Twice the signed planar area of each loop's first ``n`` vertices."""
+    L = uv.shape[1]
+    nxt_idx = np.where(np.arange(L)[None] + 1 < n[:, None], np.arange(L)[None] + 1, 0)
+    nxt = np.take_along_axis(uv, nxt_idx[..., None], axis=1)
+    real = np.arange(L)[None] < n[:, None]
+    return np.where(real, uv[..., 0] * nxt[..., 1] - nxt[..., 0] * uv[..., 1], 0.0).sum(axis=1)
