@@ -7,13 +7,17 @@ Rules (applied in ``configure``, i.e. at ``gym.make`` and at ``reset(options={"c
   defaults take anything) -> else ``ValueError`` naming key, value and expected type;
 * ``observation`` is merged over the current observation dict when its ``type`` is unchanged (highway-env's
   ``configure`` would replace it whole); for ``Kinematics`` its keys and features are checked too;
-* simvis keys are checked in full (see ``SIMVIS_DOC`` / docs/envs.md).
+* simvis keys are checked in full, once per ``configure``, by the checks of :data:`SIMVIS_KEYS` (the one table
+  of simvis's keys: defaults, docs and checks; docs/envs.md's table is generated from it).
 """
 
 from __future__ import annotations
 
 import copy
 import inspect
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from highway_env.envs.common.observation import KinematicObservation
@@ -22,35 +26,151 @@ from .occluders import DEFAULT_OCCLUDERS, parse_occluders
 from .perception import get_perception, resolve_perception_config
 from .vehicles import DEFAULT_VEHICLE_MIX, parse_vehicle_mix
 
-#: simvis's own keys and their defaults (``occluders`` defaults differ per env, see ``simvis_defaults``).
-SIMVIS_DEFAULTS: dict[str, object] = {
-    "vehicle_mix": DEFAULT_VEHICLE_MIX,
-    "sensor_height": 1.8,
-    "perception": "occluded",
-    "min_visibility": 0.1,
-    "perception_range": 200.0,
-    "perception_config": {},
-    "visibility_feature": True,
-    "visibility_method": "exact",
-    "visibility_resolution_deg": 0.1,
-    "occluders": DEFAULT_OCCLUDERS,
-}
 
-SIMVIS_DOC: dict[str, str] = {
-    "vehicle_mix": "dict class -> {share, length, width, height} (metres, number or [low, high]); None = "
-    "highway-env's 5 x 2 m cars (height 1.5 m)",
-    "sensor_height": "sensor height above the ground, on the ego's centre, metres (> 0)",
-    "perception": "registered perception mode: 'oracle', 'occluded', or one added by register_perception",
-    "min_visibility": "'occluded' lists objects with visibility >= this, in [0, 1]",
-    "perception_range": "objects farther than this (centre distance, metres) get visibility 0 and are not "
-    "reported by 'occluded'",
-    "perception_config": "keys of the perception mode (merged over its registered defaults)",
-    "visibility_feature": "True (last observation column = visibility), 'constant' (column of 1), False (none)",
-    "visibility_method": "simvis.visibility method: 'exact' or 'raster'",
-    "visibility_resolution_deg": "pixel size of the 'raster' method, degrees (> 0)",
-    "occluders": "dict {buildings: bool, parked_truck_spacing: metres (0 = none), boxes: world-frame (M, 7)} "
-    "merged over the env's defaults, or None",
-}
+@dataclass(frozen=True)
+class ConfigKey:
+    """One simvis config key: its default, its documentation and its check.
+
+    ``check(value, config, kind)`` raises ``ValueError`` naming the key (and field) for a bad value, and returns
+    the parsed value where there is one (the vehicle mix, the occluder spec, the perception config); ``config``
+    is the full merged config (for keys whose meaning depends on another), ``kind`` the env kind
+    (``SimvisEnvMixin.SIMVIS_KIND``). ``default_doc`` is the default as docs/envs.md shows it when the default
+    itself is too long to print.
+    """
+
+    name: str
+    default: object
+    doc: str
+    check: Callable[[object, dict, str], object]
+    default_doc: str | None = None
+
+    def default_for(self, kind: str) -> object:
+        if self.name == "occluders":
+            return {**DEFAULT_OCCLUDERS, "buildings": kind == "intersection"}
+        return copy.deepcopy(self.default)
+
+
+def _positive(key: str) -> Callable[[object, dict, str], None]:
+    def check(v: object, cfg: dict, kind: str) -> None:
+        if not _is_number(v) or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"config key {key!r}: expected a finite number > 0, got {v!r}")
+
+    return check
+
+
+def _check_min_visibility(v: object, cfg: dict, kind: str) -> None:
+    if not _is_number(v) or not 0 <= v <= 1:
+        raise ValueError(f"config key 'min_visibility': expected a number in [0, 1], got {v!r}")
+
+
+def _check_perception(v: object, cfg: dict, kind: str) -> None:
+    if not isinstance(v, str):
+        raise ValueError(f"config key 'perception': expected a mode name, got {v!r}")
+    get_perception(v)
+
+
+def _check_perception_config(v: object, cfg: dict, kind: str) -> dict:
+    return resolve_perception_config(cfg["perception"], v)
+
+
+def _check_visibility_feature(v: object, cfg: dict, kind: str) -> None:
+    if v is not True and v is not False and v != "constant":
+        raise ValueError(f"config key 'visibility_feature': expected True, 'constant' or False, got {v!r}")
+
+
+def _check_visibility_method(v: object, cfg: dict, kind: str) -> None:
+    if v not in VISIBILITY_METHODS:
+        raise ValueError(f"config key 'visibility_method': expected one of {list(VISIBILITY_METHODS)}, got {v!r}")
+
+
+def _check_vehicle_mix(v: object, cfg: dict, kind: str):
+    return parse_vehicle_mix(v)
+
+
+def _check_occluders(v: object, cfg: dict, kind: str) -> dict:
+    return parse_occluder_spec(cfg, kind)
+
+
+#: ``simvis.visibility`` methods the envs accept.
+VISIBILITY_METHODS = ("exact", "raster")
+
+#: simvis's config keys: the one table that gives the defaults, the checks and docs/envs.md's key table.
+SIMVIS_KEYS: tuple[ConfigKey, ...] = (
+    ConfigKey(
+        "vehicle_mix",
+        DEFAULT_VEHICLE_MIX,
+        "dict `class -> {\"share\", \"length\", \"width\", \"height\"}`, sizes in metres as a number or "
+        "`[low, high]` (uniform draw per vehicle), shares are relative weights; replaces the whole mix. `None` = "
+        "highway-env's 5 x 2 m cars, 1.5 m high",
+        _check_vehicle_mix,
+        default_doc="75 % car 4.2-5 x 1.8-2 x 1.4-1.7 m, 15 % truck 12 x 2.5 x 3.8 m, 10 % motorcycle 2.2 x 0.8 x "
+        "1.5 m (`simvis.classes`)",
+    ),
+    ConfigKey("sensor_height", 1.8, "sensor height above the ground, on the ego's centre, m", _positive("sensor_height")),
+    ConfigKey(
+        "perception",
+        "occluded",
+        "`\"oracle\"`, `\"occluded\"`, `\"calibrated\"`, `\"detector\"`, or a mode added with "
+        "`register_perception`",
+        _check_perception,
+    ),
+    ConfigKey(
+        "min_visibility", 0.1, "`\"occluded\"` lists objects with visibility >= this", _check_min_visibility
+    ),
+    ConfigKey(
+        "perception_range",
+        200.0,
+        "objects whose nearest point is farther (ground plane, m) get visibility 0, are not listed, and are not "
+        "in `info` (200 m = highway-env's `PERCEPTION_DISTANCE`)",
+        _positive("perception_range"),
+    ),
+    ConfigKey(
+        "perception_config",
+        {},
+        "the perception mode's own keys, merged over its registered defaults and checked by its validate hook",
+        _check_perception_config,
+    ),
+    ConfigKey(
+        "visibility_feature",
+        True,
+        "`True`: last observation column is the reported visibility; `\"constant\"`: same column filled with 1 "
+        "(the study's control arm: same size, no information); `False`: no column",
+        _check_visibility_feature,
+    ),
+    ConfigKey(
+        "visibility_method",
+        "exact",
+        "`simvis.visibility` method (`\"exact\"` or `\"raster\"`)",
+        _check_visibility_method,
+    ),
+    ConfigKey(
+        "visibility_resolution_deg",
+        0.1,
+        "pixel size of `\"raster\"`, degrees",
+        _positive("visibility_resolution_deg"),
+    ),
+    ConfigKey(
+        "occluders",
+        DEFAULT_OCCLUDERS,
+        "dict `{\"buildings\": bool, \"parked_truck_spacing\": m, \"boxes\": (M, 7)}` merged over the env's "
+        "defaults, or `None`",
+        _check_occluders,
+        default_doc="highway/merge: none; intersection: `{\"buildings\": True}`",
+    ),
+)
+
+#: simvis's keys and their defaults (``occluders`` differs per env kind: see :func:`simvis_defaults`).
+SIMVIS_DEFAULTS: dict[str, object] = {k.name: k.default for k in SIMVIS_KEYS}
+
+
+def config_table_markdown() -> str:
+    """docs/envs.md's table of simvis's keys, generated from :data:`SIMVIS_KEYS`."""
+    lines = ["| key | default | meaning |", "|---|---|---|"]
+    for k in SIMVIS_KEYS:
+        default = k.default_doc or f"`{json.dumps(k.default)}`".replace("true", "True").replace("false", "False")
+        lines.append(f"| `{k.name}` | {default} | {k.doc} |")
+    return "\n".join(lines)
+
 
 #: highway-env keys that must be integers (their defaults are ints and a fraction makes no sense).
 INTEGER_KEYS = {
@@ -79,9 +199,7 @@ KINEMATICS_FEATURES = {
 
 def simvis_defaults(kind: str) -> dict[str, object]:
     """simvis's defaults for one env kind ('highway', 'merge', 'intersection'), deep-copied."""
-    cfg = copy.deepcopy(SIMVIS_DEFAULTS)
-    cfg["occluders"] = {**DEFAULT_OCCLUDERS, "buildings": kind == "intersection"}
-    return cfg
+    return {k.name: k.default_for(kind) for k in SIMVIS_KEYS}
 
 
 def _is_number(x: object) -> bool:
@@ -179,7 +297,9 @@ def _check_kinematics(obs: dict) -> None:
 
 
 def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
-    """Check a config update against the env's current config; return the update to apply (observation merged).
+    """Check an update's highway-env keys against the env's current config; return the update to apply (its
+    ``observation`` merged). simvis's keys are checked afterwards, once, on the merged config
+    (:func:`check_simvis`).
 
     Raises ``ValueError`` naming the first bad key.
     """
@@ -196,7 +316,7 @@ def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
                 f"{env_name}: unknown config key {key!r}; known keys: {sorted(current)}"
             )
         if key in SIMVIS_DEFAULTS:
-            continue  # checked below on the merged config
+            continue  # checked on the merged config by check_simvis
         if key == "observation":
             if not isinstance(value, dict) or not isinstance(value.get("type", current[key].get("type")), str):
                 raise ValueError(f"config key 'observation': expected a dict with a 'type' string, got {value!r}")
@@ -213,8 +333,6 @@ def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
             _check_vehicle_type(value)
             continue
         _check_highway_key(key, value, current[key])
-    merged = {**current, **out}
-    check_simvis(merged)
     return out
 
 
@@ -232,38 +350,25 @@ def _check_vehicle_type(path: object) -> None:
         raise ValueError(f"config key 'other_vehicles_type': {path!r} is not a highway-env Vehicle class")
 
 
-def check_simvis(cfg: dict) -> None:
-    """Check simvis's keys in a full config (raises ``ValueError`` naming the key)."""
-    parse_vehicle_mix(cfg["vehicle_mix"])
-    for key in ("sensor_height", "perception_range", "visibility_resolution_deg"):
-        v = cfg[key]
-        if not _is_number(v) or not np.isfinite(v) or v <= 0:
-            raise ValueError(f"config key {key!r}: expected a finite number > 0, got {v!r}")
-    mv = cfg["min_visibility"]
-    if not _is_number(mv) or not 0 <= mv <= 1:
-        raise ValueError(f"config key 'min_visibility': expected a number in [0, 1], got {mv!r}")
-    if not isinstance(cfg["perception"], str):
-        raise ValueError(f"config key 'perception': expected a mode name, got {cfg['perception']!r}")
-    get_perception(cfg["perception"])
-    resolve_perception_config(cfg["perception"], cfg["perception_config"])
-    vf = cfg["visibility_feature"]
-    if vf is not True and vf is not False and vf != "constant":
-        raise ValueError(f"config key 'visibility_feature': expected True, 'constant' or False, got {vf!r}")
-    if cfg["visibility_method"] not in ("exact", "raster"):
-        raise ValueError(
-            f"config key 'visibility_method': expected 'exact' or 'raster', got {cfg['visibility_method']!r}"
-        )
+def check_simvis(cfg: dict, kind: str) -> dict[str, object]:
+    """Check simvis's keys in a full config, then the one rule across keys (raises ``ValueError`` naming the key).
+
+    Returns ``key -> parsed value`` for the keys whose check parses (``vehicle_mix``, ``occluders``,
+    ``perception_config``), so that nothing is parsed twice.
+    """
+    parsed = {k.name: k.check(cfg[k.name], cfg, kind) for k in SIMVIS_KEYS}
     obs = cfg["observation"]
     if obs.get("type") == "Kinematics":
         _check_kinematics(obs)
-    elif vf is not False or cfg["perception"] != "oracle":
+    elif cfg["visibility_feature"] is not False or cfg["perception"] != "oracle":
         raise ValueError(
             f"config key 'observation': type {obs.get('type')!r} is not 'Kinematics'; the visibility feature and "
             "non-oracle perception need Kinematics (set visibility_feature=False and perception='oracle' to use "
             "another observation)"
         )
+    return {k: v for k, v in parsed.items() if v is not None}
 
 
 def parse_occluder_spec(cfg: dict, kind: str) -> dict:
     """The env's validated occluder spec (``envs.occluders.parse_occluders`` over the env's defaults)."""
-    return parse_occluders(cfg["occluders"], simvis_defaults(kind)["occluders"], kind)
+    return parse_occluders(cfg["occluders"], {**DEFAULT_OCCLUDERS, "buildings": kind == "intersection"}, kind)

@@ -20,13 +20,12 @@ from shapely.geometry import Polygon
 
 from simvis.boxes import validate_boxes
 
-from .config import check_simvis, parse_occluder_spec, simvis_defaults, validate_update
+from .config import check_simvis, simvis_defaults, validate_update
 from .info import VehicleTable
 from .observation import SimvisKinematicObservation
 from .occluders import build_occluders
-from .perception import resolve_perception_config
 from .state import SimvisState, build_state
-from .vehicles import DEFAULT_HEIGHT, parse_vehicle_mix, sample_sizes, set_size
+from .vehicles import DEFAULT_HEIGHT, sample_sizes, set_size
 
 #: Salt mixed into the reset seed for simvis's own random numbers (vehicle sizes, parked trucks), so that
 #: highway-env's traffic RNG (``env.np_random``) is never touched: same seed, same traffic as bare highway-env.
@@ -107,13 +106,12 @@ class SimvisEnvMixin:
     def configure(self, config: dict | None) -> None:
         name = type(self).__name__
         update = validate_update(self.config, config, name)
+        merged = {**self.config, **update}
+        parsed = check_simvis(merged, self.SIMVIS_KIND)  # before applying: a refused update changes nothing
         super().configure(update)
-        check_simvis(self.config)
-        self._simvis_mix = parse_vehicle_mix(self.config["vehicle_mix"])
-        self._simvis_occluder_spec = parse_occluder_spec(self.config, self.SIMVIS_KIND)
-        self._simvis_perception_config = resolve_perception_config(
-            self.config["perception"], self.config["perception_config"]
-        )
+        self._simvis_mix = parsed.get("vehicle_mix")
+        self._simvis_occluder_spec = parsed["occluders"]
+        self._simvis_perception_config = parsed["perception_config"]
 
     def define_spaces(self) -> None:
         obs_cfg = dict(self.config["observation"])

@@ -18,6 +18,7 @@ from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
 from simvis.boxes import validate_boxes
+from simvis.classes import TRUCK_SIZE
 
 #: Corner buildings: inner corner at (SETBACK, SETBACK) from the intersection centre, square, metres.
 BUILDING_SETBACK = 8.0
@@ -25,7 +26,7 @@ BUILDING_SIZE = 20.0
 BUILDING_HEIGHT = 10.0
 
 #: Parked trucks: size (length, width, height) and clearance from the lane edge, metres.
-PARKED_TRUCK_SIZE = (12.0, 2.5, 3.8)
+PARKED_TRUCK_SIZE = TRUCK_SIZE
 SHOULDER_CLEARANCE = 0.5
 
 DEFAULT_OCCLUDERS = {"buildings": False, "parked_truck_spacing": 0.0, "boxes": []}

@@ -19,19 +19,18 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
+from simvis.classes import DEFAULT_VEHICLE_SIZE, vehicle_mix
+
 #: Height given to vehicles when no mix is used (highway-env's 5 x 2 m car), and to the ego, metres.
-DEFAULT_HEIGHT = 1.5
+DEFAULT_HEIGHT = DEFAULT_VEHICLE_SIZE[2]
 
 #: Size of highway-env's road obstacles (``Obstacle``: 2 x 2 m footprint); their height, metres.
 OBSTACLE_HEIGHT = 1.0
 
-#: The default vehicle mix: share (relative weight) and size ranges ``[low, high]`` in metres
-#: (a single number is a fixed size). Sizes are drawn uniformly and independently per vehicle.
-DEFAULT_VEHICLE_MIX: dict[str, dict[str, object]] = {
-    "car": {"share": 0.75, "length": [4.2, 5.0], "width": [1.8, 2.0], "height": [1.4, 1.7]},
-    "truck": {"share": 0.15, "length": 12.0, "width": 2.5, "height": 3.8},
-    "motorcycle": {"share": 0.10, "length": 2.2, "width": 0.8, "height": 1.5},
-}
+#: The default vehicle mix (from :mod:`simvis.classes`, the one source of class sizes): share (relative weight)
+#: and size ranges ``[low, high]`` in metres (a single number is a fixed size). Sizes are drawn uniformly and
+#: independently per vehicle.
+DEFAULT_VEHICLE_MIX: dict[str, dict[str, object]] = vehicle_mix()
 
 _DIMS = ("length", "width", "height")
 

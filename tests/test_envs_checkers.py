@@ -159,10 +159,44 @@ def test_detector_mode_is_found_without_importing_its_module():
     assert callable(fn) and "checkpoint" in defaults
 
 
-def test_known_keys_documented():
-    from envs.config import SIMVIS_DEFAULTS, SIMVIS_DOC
+def test_docs_key_table_is_the_config_table():
+    from pathlib import Path
 
-    assert set(SIMVIS_DEFAULTS) == set(SIMVIS_DOC)
+    from envs.config import config_table_markdown
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+    start, end = "<!-- config-table:start -->\n", "\n<!-- config-table:end -->"
+    assert start in text and end in text, "docs/envs.md lost its config-table markers"
+    assert text[text.index(start) + len(start) : text.index(end)] == config_table_markdown()
+
+
+def test_known_keys_documented():
+    from envs.config import SIMVIS_DEFAULTS, SIMVIS_KEYS
+
+    assert [k.name for k in SIMVIS_KEYS] == list(SIMVIS_DEFAULTS)
+    assert all(k.doc and callable(k.check) for k in SIMVIS_KEYS)
     for env_id in envs.ENV_IDS:
         cfg = gym.make(env_id).unwrapped.config
         assert set(SIMVIS_DEFAULTS) <= set(cfg)
+
+
+def test_perception_config_is_validated_once_per_configure():
+    from envs.perception import Perception, register_perception, unregister_perception
+
+    calls = []
+    register_perception(
+        "test-count",
+        lambda ctx: Perception(listed=np.ones(len(ctx.scene.boxes), bool)),
+        defaults={"k": 1},
+        validate=lambda cfg: calls.append(dict(cfg)),
+    )
+    try:
+        env = gym.make("simvis/highway-fast-v0", config={"perception": "test-count", "perception_config": {"k": 2}})
+        assert calls == [{"k": 2}]  # one configure at make time, one check
+        env.reset(seed=0, options={"config": {"perception_config": {"k": 3}}})
+        assert calls[1:] == [{"k": 3}]
+        for _ in range(3):
+            env.step(1)
+        assert len(calls) == 2  # never per step
+    finally:
+        unregister_perception("test-count")
