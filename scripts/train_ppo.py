@@ -1,12 +1,14 @@
 #!/usr/bin/env python
-"""Train a PPO planner on a simvis env (stable-baselines3, vectorised over all cores).
+"""Train PPO planners on a simvis env: one run, or a grid of arms x seeds (serially, in processes, or on Ray).
 
-    python scripts/train_ppo.py --env simvis/highway-fast-v0 --visibility on --perception occluded \\
-        --seed 0 --steps 20000 [--out runs/ppo/NAME] [--resume] [--n-envs 2] [--checkpoint-every 2048]
+    python scripts/train_ppo.py --env simvis/intersection-v0 --arms on:calibrated --seeds 0 --steps 50000
+    python scripts/train_ppo.py --env simvis/cutout-v0 --arms off:calibrated,on:calibrated,constant:calibrated,\\
+        off:oracle --seeds 0,1,2 --steps 100000 --root results/ppo/cutout --backend ray   # RAY_ADDRESS or local
+    ... --resume                                   # continue every run from its newest checkpoint
 
-Writes into ``--out`` (default ``runs/ppo/<env>-<visibility>-<perception>-s<seed>``): ``config.json`` (the exact
-config), ``model.zip``, ``checkpoints/ppo_<steps>.zip`` (atomic saves; ``--resume`` continues from the newest)
-and TensorBoard logs under ``tb/``. Prints the environment steps per second at the end.
+Each run goes to ``<root>/<env>-<visibility>-<perception>-s<seed>`` (or ``--out`` for a single run): config.json,
+model.zip, checkpoints/, curve.csv + curve.png (held-out evaluations every --eval-every steps), tb/.
+Ctrl-C saves a checkpoint and prints "interrupted at step N; rerun with --resume". docs/ppo.md has the details.
 """
 
 from __future__ import annotations
@@ -18,39 +20,81 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.ppo import VISIBILITY_MODES, train  # noqa: E402
+from agents.ppo import (  # noqa: E402
+    GRID_BACKENDS,
+    VEC_BACKENDS,
+    PPOConfig,
+    PPORun,
+    TrainingInterrupted,
+    grid_configs,
+    train_grid,
+)
+from agents.reward import RewardConfig  # noqa: E402
 
 
-def default_out(env: str, visibility: str, perception: str, seed: int) -> Path:
-    return Path("runs/ppo") / f"{env.split('/')[-1]}-{visibility}-{perception}-s{seed}"
+def parse_arms(text: str) -> list[tuple[str, str]]:
+    arms = []
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        if item.count(":") != 1:
+            raise SystemExit(f"--arms: {item!r} is not visibility:perception (e.g. on:calibrated)")
+        arms.append(tuple(item.split(":")))
+    if not arms:
+        raise SystemExit(f"--arms: no arm in {text!r}")
+    return arms
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None) -> int:
+    d = PPOConfig()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="simvis/highway-fast-v0", help="simvis env id")
-    ap.add_argument("--visibility", choices=sorted(VISIBILITY_MODES), default="on")
-    ap.add_argument("--perception", default="occluded", help="oracle, occluded (or a registered mode)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=20_000, help="total environment steps")
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    ap.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: all cores)")
-    ap.add_argument("--checkpoint-every", type=int, default=2048)
+    ap.add_argument("--env", default=d.env_id, help="simvis env id")
+    ap.add_argument("--arms", default=f"{d.visibility}:{d.perception}", help="visibility:perception,...")
+    ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
+    ap.add_argument("--steps", type=int, default=d.steps, help="total environment steps per run")
+    ap.add_argument("--root", type=Path, default=Path("runs/ppo"), help="parent folder of the runs")
+    ap.add_argument("--out", type=Path, default=None, help="folder of a single run (instead of --root/<name>)")
+    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoints")
+    ap.add_argument("--backend", choices=GRID_BACKENDS, default="serial", help="how a grid's runs are spread")
+    ap.add_argument("--workers", type=int, default=1, help="parallel runs (process / local ray)")
+    ap.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel envs of one run")
+    ap.add_argument("--vec-backend", choices=VEC_BACKENDS, default=d.vec_backend)
+    ap.add_argument("--frame-stack", type=int, default=d.frame_stack)
+    ap.add_argument("--collision-penalty", type=float, default=RewardConfig().collision_penalty)
+    ap.add_argument("--gamma", type=float, default=d.gamma)
+    ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
+    ap.add_argument("--batch-size", type=int, default=d.batch_size)
+    ap.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    ap.add_argument("--eval-every", type=int, default=d.eval_every)
+    ap.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    ap.add_argument("--torch-threads", type=int, default=d.torch_threads)
     ap.add_argument("--no-progress", action="store_true")
-    ap.add_argument("--in-process", action="store_true", help="DummyVecEnv instead of SubprocVecEnv")
     a = ap.parse_args(argv)
-    out = a.out or default_out(a.env, a.visibility, a.perception, a.seed)
-    cfg = train(
-        a.env, a.visibility, a.perception, a.seed, a.steps, out, n_envs=a.n_envs, resume=a.resume,
-        checkpoint_every=a.checkpoint_every, progress=not a.no_progress, subprocess=not a.in_process,
+    try:
+        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+    except ValueError:
+        raise SystemExit(f"--seeds: not a comma-separated list of integers: {a.seeds!r}") from None
+    base = PPOConfig(
+        env_id=a.env, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend, frame_stack=a.frame_stack,
+        reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma, n_steps=a.n_steps,
+        batch_size=a.batch_size, checkpoint_every=a.checkpoint_every, eval_every=a.eval_every,
+        eval_episodes=a.eval_episodes, torch_threads=a.torch_threads,
     )
-    last = cfg["last_session"]
-    rate = last["steps_per_s"]
-    print(json.dumps({"out": str(out), "trained_steps": cfg["trained_steps"], "n_envs": cfg["n_envs"],
-                      "session_steps": last["steps"], "wall_s": round(last["wall_s"], 1),
-                      "steps_per_s": None if rate is None else round(rate, 1)}))
-    return cfg
+    configs = grid_configs(base, parse_arms(a.arms), seeds)
+    try:
+        if a.out is not None:
+            if len(configs) != 1:
+                raise SystemExit(f"--out takes a single run; this grid has {len(configs)} (use --root)")
+            run = PPORun.train(configs[0], a.out, resume=a.resume, progress=not a.no_progress)
+            rows = [{"run": str(a.out), "trained_steps": run.trained_steps, **(run.last_session or {})}]
+        else:
+            rows = train_grid(configs, a.root, backend=a.backend, workers=a.workers, resume=a.resume,
+                              progress=not a.no_progress)
+    except TrainingInterrupted as e:
+        print(str(e), file=sys.stderr)
+        return 130
+    for r in rows:
+        print(json.dumps(r))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

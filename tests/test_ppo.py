@@ -1,58 +1,120 @@
-"""PPO trains a few hundred steps in subprocess envs, saves beside its config, reloads, resumes; the study runs it."""
+"""PPO runs: typed config, train/load/predict/save, atomic checkpoints, learning curve, resume after Ctrl-C, study."""
 
 import json
 
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import study
-from agents.ppo import PPOPolicy, check_train_seed, latest_checkpoint, train
+from agents.ppo import (
+    PPOConfig,
+    PPOPolicy,
+    PPORun,
+    TrainingInterrupted,
+    check_train_seed,
+    env_config,
+    latest_checkpoint,
+    make_env,
+    make_train_env,
+    read_curve,
+)
+from agents.reward import RewardConfig
 
 ENV = "simvis/merge-v0"
-SMALL = {"n_steps": 64, "batch_size": 32, "n_epochs": 1, "net_arch": [16, 16]}
+SMALL = dict(env_id=ENV, visibility="on", perception="occluded", seed=3, n_steps=32, batch_size=32, n_epochs=1,
+             net_arch=(16, 16), checkpoint_every=64, eval_every=64, eval_episodes=1)
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("ppo") / "run"
-    cfg = train(ENV, "on", "occluded", seed=3, steps=128, run_dir=d, n_envs=2, checkpoint_every=64, ppo=SMALL,
-                progress=False, subprocess=True)
-    assert cfg["trained_steps"] == 128
+    cfg = PPOConfig(**SMALL, steps=128, n_envs=2, vec_backend="subproc")
+    run = PPORun.train(cfg, d, progress=False)
+    assert run.trained_steps == 128
     return d
 
 
-def test_train_saves_model_beside_its_config(run_dir):
-    cfg = json.loads((run_dir / "config.json").read_text())
-    assert cfg["env_id"] == ENV and cfg["seed"] == 3 and cfg["visibility"] == "on"
-    assert cfg["env_config"]["visibility_feature"] is True and cfg["env_config"]["perception"] == "occluded"
-    assert cfg["ppo"]["n_steps"] == 64 and cfg["n_envs"] == 2
-    assert (run_dir / "model.zip").exists()
-    assert latest_checkpoint(run_dir)[1] == 128
+def test_train_saves_model_config_checkpoints_and_curve(run_dir):
+    raw = json.loads((run_dir / "config.json").read_text())
+    cfg = PPOConfig.from_dict(raw["ppo_config"])
+    assert cfg.env_id == ENV and cfg.seed == 3 and cfg.visibility == "on" and cfg.n_envs == 2
+    assert raw["env_config"]["visibility_feature"] is True and raw["env_config"]["perception"] == "occluded"
+    assert raw["trained_steps"] == 128 and len(raw["sessions"]) == 1 and raw["sessions"][0]["to_step"] == 128
+    assert raw["sessions"][0]["steps_per_s"] > 0
+    assert (run_dir / "model.zip").exists() and latest_checkpoint(run_dir)[1] == 128
+    assert {p.name for p in (run_dir / "checkpoints").glob("*.zip")} >= {"ppo_64.zip", "ppo_128.zip"}
+    assert [r["step"] for r in read_curve(run_dir / "curve.csv")] == [0, 64, 128]
+    assert (run_dir / "curve.png").stat().st_size > 1000
     assert list((run_dir / "tb").rglob("events.out.tfevents.*")), "no TensorBoard log"
     assert not list(run_dir.rglob(".*.tmp*")), "a temporary file was left behind"
 
 
-def test_reload_predicts_in_the_action_space(run_dir):
-    pol = PPOPolicy(run_dir)
-    env = study.make_env_for(ENV, "on", "occluded")
+def test_load_predicts_deterministically_in_the_action_space(run_dir):
+    run = PPORun.load(run_dir)
+    env = make_train_env(run.config, monitor=False)
     obs, _ = env.reset(seed=0)
-    a = pol(obs)
-    assert env.action_space.contains(a)
-    # deterministic: the same observation gives the same action
-    assert all(pol(obs) == a for _ in range(3))
+    a = run.predict(obs)
+    assert env.action_space.contains(a) and all(run.predict(obs) == a for _ in range(3))
+    with pytest.raises(ValueError, match="observation of shape"):
+        run.predict(np.zeros((2, 2)))
+    saved = run.save(run_dir / "copy.zip")
+    assert saved.stat().st_size > 0
 
 
-def test_resume_continues_from_the_newest_checkpoint(run_dir):
-    before = PPOPolicy(run_dir).model.policy.state_dict()
-    cfg = train(ENV, "on", "occluded", seed=3, steps=256, run_dir=run_dir, n_envs=2, resume=True,
-                checkpoint_every=64, ppo=SMALL, progress=False, subprocess=False)
-    assert cfg["trained_steps"] == 256 and cfg["last_session"]["steps"] == 128
-    assert latest_checkpoint(run_dir)[1] == 256
-    after = PPOPolicy(run_dir).model.policy.state_dict()
-    assert any(not np.allclose(before[k].numpy(), after[k].numpy()) for k in before), "resume did not train"
-    with pytest.raises(ValueError, match="visibility differs"):
-        train(ENV, "off", "occluded", seed=3, steps=320, run_dir=run_dir, n_envs=1, resume=True, ppo=SMALL,
-              progress=False, subprocess=False)
+def test_policy_of_the_study_acts_like_the_run(run_dir):
+    run, pol = PPORun.load(run_dir), PPOPolicy(run_dir)
+    env = make_env(ENV, env_config(ENV, "on", "occluded"))  # what the study evaluates on: no wrapper
+    obs, _ = env.reset(seed=1)
+    pol.reset()
+    for _ in range(3):
+        assert pol(obs) == run.predict(obs)
+        obs, *_ = env.step(pol(obs))
+
+
+class _CtrlC(BaseCallback):
+    """Raises KeyboardInterrupt (what SIGINT raises in the main thread) once ``at`` steps are reached."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.at:
+            raise KeyboardInterrupt
+        return True
+
+
+def test_resume_after_interrupt_continues_steps_and_curve(tmp_path):
+    d = tmp_path / "run"
+    cfg = PPOConfig(**SMALL, steps=192, n_envs=1)
+    with pytest.raises(TrainingInterrupted, match=r"^interrupted at step 80; rerun with --resume$") as e:
+        PPORun.train(cfg, d, progress=False, callbacks=[_CtrlC(80)])
+    assert e.value.step == 80 and latest_checkpoint(d)[1] == 80
+    first = read_curve(d / "curve.csv")
+    assert [r["step"] for r in first] == [0, 64]
+    assert not (d / "model.zip").exists()
+    with pytest.raises(ValueError, match="already holds checkpoints"):
+        PPORun.train(cfg, d, progress=False)
+    with pytest.raises(ValueError, match="gamma differs"):
+        PPORun.train(cfg.replace(gamma=0.9), d, resume=True, progress=False)
+    run = PPORun.train(cfg, d, resume=True, progress=False)
+    assert run.trained_steps == 208  # 80 + whole rollouts of 32 up to >= 192
+    curve = read_curve(d / "curve.csv")
+    steps = [r["step"] for r in curve]
+    assert steps[:2] == [0, 64] and curve[:2] == first, "resume rewrote the earlier curve"
+    assert steps == sorted(set(steps)) and steps[-1] == 208 and 128 in steps and 192 in steps
+    raw = json.loads((d / "config.json").read_text())
+    assert [(s["from_step"], s["to_step"], s["interrupted"]) for s in raw["sessions"]] == [(0, 80, True), (80, 208, False)]
+    assert curve[-1]["train_wall_s"] >= curve[1]["train_wall_s"]
+
+
+def test_progress_bar_is_sane_below_one_rollout(tmp_path, capsys):
+    cfg = PPOConfig(**{**SMALL, "eval_every": 0}, steps=10, n_envs=1)
+    run = PPORun.train(cfg, tmp_path / "run", progress=True)
+    err = capsys.readouterr().err
+    assert run.trained_steps == 32
+    assert "32/32" in err and "(whole rollouts of 32)" in err and "/10 " not in err
 
 
 def test_ppo_arm_in_the_study(run_dir):
@@ -64,8 +126,31 @@ def test_ppo_arm_in_the_study(run_dir):
         study.run_jobs(study.make_jobs([wrong], 1, 1), backend="serial", progress=False)
 
 
-def test_bad_arguments():
+@pytest.mark.parametrize("change, message", [
+    ({"gamma": 1.5}, r"PPOConfig.gamma must be a number in \(0, 1\], got 1.5"),
+    ({"visibility": "maybe"}, r"PPOConfig.visibility must be one of .*got 'maybe'"),
+    ({"seed": 5000}, r"PPOConfig.seed must be an integer in \[0, 1000\), got 5000"),
+    ({"steps": 0}, r"PPOConfig.steps must be an integer >= 1, got 0"),
+    ({"n_envs": 1.5}, r"PPOConfig.n_envs must be an integer >= 1, got 1.5"),
+    ({"net_arch": (64, 0)}, r"PPOConfig.net_arch must be a non-empty sequence of positive integers, got \(64, 0\)"),
+    ({"env_id": "highway-v0"}, r"PPOConfig.env_id must be a simvis env id"),
+    ({"vec_backend": "ray"}, r"PPOConfig.vec_backend must be one of"),
+    ({"batch_size": 1024}, r"PPOConfig.batch_size must be <= n_steps \* n_envs = 256, got 1024"),
+    ({"reward": {"collision_penalty": -1}}, r"RewardConfig.collision_penalty must be >= 0, got -1"),
+    ({"reward": {"crash": 1}}, r"RewardConfig: unknown key\(s\) \['crash'\]"),
+])
+def test_bad_config_names_the_field_and_value(change, message):
+    with pytest.raises(ValueError, match=message):
+        PPOConfig(**change)
+
+
+def test_config_round_trip_and_frozen():
+    cfg = PPOConfig(env_id="simvis/intersection-v0", reward=RewardConfig(collision_penalty=30.0), net_arch=[32])
+    assert PPOConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert cfg.net_arch == (32,) and cfg.name == "intersection-v0-on-occluded-s0"
+    with pytest.raises(AttributeError):
+        cfg.gamma = 0.5
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['lr'\]"):
+        PPOConfig.from_dict({"lr": 1e-3})
     with pytest.raises(ValueError, match="training seed"):
         check_train_seed(5000)
-    with pytest.raises(ValueError, match="visibility must be"):
-        train(ENV, "maybe", "occluded", seed=0, steps=10, run_dir="/tmp/never", progress=False)

@@ -1,0 +1,69 @@
+"""PPO planners (stable-baselines3) on the simvis envs, in SB3's manner.
+
+>>> from agents.ppo import PPOConfig, PPORun
+>>> cfg = PPOConfig(env_id="simvis/intersection-v0", visibility="on", perception="calibrated", steps=50_000)
+>>> cfg.name
+'intersection-v0-on-calibrated-s0'
+
+``PPORun.train(cfg, run_dir)`` trains (``resume=True`` continues), ``PPORun.load(run_dir)`` reloads,
+``run.predict(obs)`` acts, ``run.save()`` saves atomically; :class:`PPOPolicy` is the study's policy;
+:func:`train_grid` trains many runs (serially, in processes, or as Ray jobs). Every arm uses the safety-first
+reward of :mod:`agents.reward` and the observation pipeline of :mod:`agents.frame_stack`. docs/ppo.md has it all.
+
+Training seeds: the vectorised envs' first resets use ``seed * 1000 + rank`` and continue on each env's own RNG
+chain; learning curves use seeds from :data:`VALIDATION_SEED_BASE`, the study's test seeds start at
+:data:`EVAL_SEED_BASE`: the three never coincide.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+from simvis.io import write_atomic
+
+from .config import (
+    EVAL_SEED_BASE,
+    TRAIN_SEED_LIMIT,
+    VALIDATION_SEED_BASE,
+    VEC_BACKENDS,
+    VISIBILITY_MODES,
+    PPOConfig,
+    check_train_seed,
+)
+from .curve import evaluate, plot_curves, read_curve, validation_seeds
+from .envs import HIGHWAY_TARGET_SPEEDS, MERGE_MAX_STEPS, env_config, make_env, make_train_env, make_vec_env
+from .policy import PPOPolicy
+from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Deprecated: use ``simvis.io.write_atomic`` (kept until agents.study stops importing it)."""
+    warnings.warn("agents.ppo.atomic_write_text is deprecated; use simvis.io.write_atomic", DeprecationWarning,
+                  stacklevel=2)
+    return write_atomic(path, lambda f: f.write(text))
+
+
+def train(env_id: str, visibility: str, perception: str, seed: int, steps: int, run_dir, *, n_envs: int | None = None,
+          resume: bool = False, checkpoint_every: int = 2048, ppo: dict | None = None, env_extra: dict | None = None,
+          progress: bool = True, subprocess: bool = True, torch_threads: int = 1) -> dict:
+    """Deprecated front door of the first version (scripts/compare_planners.py): builds a :class:`PPOConfig`
+    and calls :meth:`PPORun.train`; returns ``config.json`` as a dict with ``last_session``."""
+    n = int(n_envs or os.cpu_count() or 1)
+    cfg = PPOConfig(env_id=env_id, visibility=visibility, perception=perception, seed=seed, steps=steps, n_envs=n,
+                    vec_backend="subproc" if subprocess and n > 1 else "dummy", env_extra=dict(env_extra or {}),
+                    checkpoint_every=checkpoint_every, torch_threads=torch_threads, **(ppo or {}))
+    run = PPORun.train(cfg, run_dir, resume=resume, progress=progress)
+    return {**run.meta, "last_session": run.last_session}
+
+
+from .grid import GRID_BACKENDS, grid_configs, train_grid  # noqa: E402
+
+__all__ = [
+    "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
+    "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
+    "atomic_write_text", "check_train_seed", "env_config", "evaluate", "grid_configs", "latest_checkpoint", "make_env",
+    "make_train_env", "make_vec_env", "plot_curves", "read_curve", "read_run_config", "train", "train_grid",
+    "validation_seeds",
+]

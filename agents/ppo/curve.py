@@ -1,0 +1,117 @@
+"""Learning curves: deterministic evaluations on held-out seeds, kept as CSV + PNG beside the run."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from simvis.io import write_atomic
+
+from ..reward import arrived_flag
+from .config import VALIDATION_SEED_BASE
+
+#: Columns of ``curve.csv`` (one row per evaluation).
+CURVE_COLUMNS = (
+    "step", "episodes", "collision_rate", "arrival_rate", "timeout_rate", "mean_return", "mean_steps",
+    "mean_speed", "train_wall_s",
+)
+
+__all__ = ["CURVE_COLUMNS", "evaluate", "plot_curves", "read_curve", "validation_seeds", "write_curve"]
+
+
+def validation_seeds(n: int) -> list[int]:
+    """The held-out seeds of a learning-curve evaluation: ``VALIDATION_SEED_BASE + i``, ``i < n``."""
+    return [VALIDATION_SEED_BASE + i for i in range(int(n))]
+
+
+def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int]) -> dict:
+    """Run one episode per seed with ``predict(obs) -> action``; the rates and means of :data:`CURVE_COLUMNS`.
+
+    ``env``: the run's training env without ``Monitor`` (``make_train_env(cfg, monitor=False)``), so the return
+    is the safety-first reward. An episode counts as arrived if it ends with the arrival flag and no crash, as a
+    timeout if it is truncated without either.
+    """
+    crashed, arrived, timeout, returns, steps, speeds = [], [], [], [], [], []
+    for s in seeds:
+        obs, info = env.reset(seed=int(s))
+        done, ret, n, crash, arr, trunc, v = False, 0.0, 0, False, False, False, []
+        while not done:
+            obs, r, terminated, truncated, info = env.step(predict(obs))
+            ret += float(r)
+            n += 1
+            v.append(float(info["speed"]))
+            crash = crash or bool(info["crashed"])
+            arr = arr or arrived_flag(info)
+            trunc = bool(truncated) and not terminated
+            done = bool(terminated or truncated)
+        crashed.append(crash)
+        arrived.append(arr and not crash)
+        timeout.append(trunc and not crash and not arr)
+        returns.append(ret)
+        steps.append(n)
+        speeds.append(float(np.mean(v)) if v else 0.0)
+    return {
+        "episodes": len(seeds), "collision_rate": float(np.mean(crashed)), "arrival_rate": float(np.mean(arrived)),
+        "timeout_rate": float(np.mean(timeout)), "mean_return": float(np.mean(returns)),
+        "mean_steps": float(np.mean(steps)), "mean_speed": float(np.mean(speeds)),
+    }
+
+
+def read_curve(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``curve.csv`` (numbers as float, ``step`` and ``episodes`` as int); [] if it is missing."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    with path.open(newline="") as f:
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            try:
+                rows.append({k: (int(r[k]) if k in ("step", "episodes") else float(r[k])) for k in CURVE_COLUMNS})
+            except (KeyError, TypeError, ValueError) as e:
+                raise ValueError(f"{path}:{line}: bad learning-curve row {r!r} ({e})") from None
+    return rows
+
+
+def write_curve(path: str | os.PathLike, rows: Sequence[dict]) -> Path:
+    """Write the rows as ``curve.csv`` atomically."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CURVE_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in CURVE_COLUMNS})
+    return write_atomic(path, lambda f: f.write(buf.getvalue()))
+
+
+def plot_curves(path: str | os.PathLike, curves: dict[str, Sequence[dict]], title: str = "") -> Path:
+    """One PNG: eval collision rate and arrival rate against env steps, one line per named curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
+    for name, rows in sorted(curves.items()):
+        if not rows:
+            continue
+        x = [r["step"] for r in rows]
+        for ax, key in zip(axes, ("collision_rate", "arrival_rate", "mean_return")):
+            ax.plot(x, [r[key] for r in rows], marker="o", ms=3, label=name)
+    for ax, key in zip(axes, ("eval collision rate", "eval arrival rate", "eval return (safety-first reward)")):
+        ax.set_xlabel("env steps")
+        ax.set_title(key, fontsize=10)
+        ax.grid(alpha=0.3)
+    for ax in axes[:2]:
+        ax.set_ylim(-0.03, 1.03)
+    if len(curves) > 1 or title:
+        axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return write_atomic(path, lambda f: f.write(buf.getvalue()), mode="wb")

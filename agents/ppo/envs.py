@@ -1,0 +1,98 @@
+"""The env of a PPO arm: the study's env config, the safety-first reward, the stacked normalised observation."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+
+from ..frame_stack import FrameStack
+from ..reward import SafetyReward
+from .config import VISIBILITY_MODES, PPOConfig
+
+#: Meta-action target speeds for the ego on highway-like scenarios (m/s): highway-env's [20, 25, 30] leaves the ego no
+#: way to follow a vehicle slower than 20 m/s; every arm of the study (rule-based and PPO) uses this list.
+HIGHWAY_TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+
+#: highway-env's merge never truncates (it ends past x = 370 m): an ego that stops would drive forever. Every env
+#: made here is cut after this many policy steps if the env has no time limit of its own.
+MERGE_MAX_STEPS = 60
+
+#: Modules the forkserver imports once, so each env worker forks ready instead of importing torch/highway-env.
+FORKSERVER_PRELOAD = ["envs", "agents.reward", "agents.frame_stack", "stable_baselines3.common.monitor"]
+
+__all__ = [
+    "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "env_config", "make_env", "make_train_env", "make_vec_env",
+]
+
+
+def env_config(env_id: str, visibility: str, perception: str, extra: dict | None = None) -> dict:
+    """The env config of one study arm: ``visibility`` in {on, off, constant}, ``perception`` a mode name.
+
+    Examples
+    --------
+    >>> env_config("simvis/intersection-v0", "constant", "calibrated")
+    {'visibility_feature': 'constant', 'perception': 'calibrated'}
+    """
+    if visibility not in VISIBILITY_MODES:
+        raise ValueError(f"visibility must be one of {sorted(VISIBILITY_MODES)}, got {visibility!r}")
+    if not isinstance(perception, str) or not perception:
+        raise ValueError(f"perception must be a mode name ('oracle', 'occluded', ...), got {perception!r}")
+    cfg: dict = {"visibility_feature": VISIBILITY_MODES[visibility], "perception": perception}
+    if "intersection" not in env_id:
+        cfg["action"] = {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)}
+    cfg.update(extra or {})
+    return cfg
+
+
+def make_env(env_id: str, config: dict):
+    """One simvis env (``import envs`` registers the ids); merge gets a ``TimeLimit`` of ``MERGE_MAX_STEPS``."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    env = gym.make(env_id, config=config)
+    if "merge" in env_id:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=MERGE_MAX_STEPS)
+    return env
+
+
+def make_train_env(cfg: PPOConfig, monitor: bool = True):
+    """The env a PPO run trains and is evaluated on: arm config, :class:`SafetyReward`, :class:`FrameStack`."""
+    env = make_env(cfg.env_id, env_config(cfg.env_id, cfg.visibility, cfg.perception, cfg.env_extra))
+    env = FrameStack(SafetyReward(env, cfg.reward), cfg.frame_stack)
+    if monitor:
+        from stable_baselines3.common.monitor import Monitor
+
+        env = Monitor(env)
+    return env
+
+
+class _EnvFn:
+    """A picklable env factory for the vectorised envs."""
+
+    def __init__(self, cfg: PPOConfig) -> None:
+        self.cfg = cfg
+
+    def __call__(self):
+        return make_train_env(self.cfg)
+
+
+def make_vec_env(cfg: PPOConfig):
+    """``cfg.n_envs`` training envs: in-process (``DummyVecEnv``) or one forkserver subprocess each.
+
+    The forkserver imports :data:`FORKSERVER_PRELOAD` once; workers fork from it already initialised (spawn
+    re-imported torch and highway-env in every worker: ~27 s to start 2 workers on the shared 2 cores).
+    First resets use the seeds ``cfg.seed * 1000 + rank``.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [_EnvFn(cfg) for _ in range(cfg.n_envs)]
+    if cfg.vec_backend == "subproc" and cfg.n_envs > 1:
+        if "forkserver" in mp.get_all_start_methods():
+            mp.set_forkserver_preload(FORKSERVER_PRELOAD)
+            vec = SubprocVecEnv(fns, start_method="forkserver")
+        else:  # pragma: no cover - platforms without forkserver
+            vec = SubprocVecEnv(fns, start_method="spawn")
+    else:
+        vec = DummyVecEnv(fns)
+    vec.seed(cfg.seed * 1000)
+    return vec

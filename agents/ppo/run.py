@@ -1,0 +1,331 @@
+"""One PPO run in SB3's manner: ``PPORun.train(config, run_dir)``, ``PPORun.load(run_dir)``, ``.predict(obs)``.
+
+A run directory holds::
+
+    run_dir/
+      config.json     -- {"ppo_config": PPOConfig.to_dict(), "env_config": the exact env config, "sessions": [...],
+                         "trained_steps", "versions"}; every training session appends its steps, wall time, steps/s
+      model.zip       -- the final model (atomic)
+      checkpoints/    -- ppo_<steps>.zip every ``checkpoint_every`` steps and at an interrupt (atomic)
+      curve.csv       -- learning curve: held-out evaluations every ``eval_every`` steps (atomic)
+      curve.png       -- the same, plotted
+      tb/             -- TensorBoard (``tensorboard --logdir run_dir/tb``; eval/* scalars are the curve)
+
+``--resume`` (``resume=True``) continues from the newest checkpoint: the step count, the TensorBoard run and the
+curve (rows after the checkpoint's step are dropped: they are re-made by the resumed training). Ctrl-C saves a
+checkpoint and raises :class:`TrainingInterrupted` ("interrupted at step N; rerun with --resume").
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from simvis.io import write_atomic, write_json_atomic
+
+from ..frame_stack import ObsStack, normalize
+from .config import PPOConfig
+from .curve import evaluate, plot_curves, read_curve, validation_seeds, write_curve
+from .envs import env_config, make_train_env, make_vec_env
+
+__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint"]
+
+
+class TrainingInterrupted(Exception):
+    """Training stopped by Ctrl-C after saving a checkpoint at ``step``."""
+
+    def __init__(self, step: int, run_dir: Path) -> None:
+        super().__init__(f"interrupted at step {step}; rerun with --resume")
+        self.step = int(step)
+        self.run_dir = Path(run_dir)
+
+
+def atomic_save(model, path: str | os.PathLike) -> Path:
+    """Save an SB3 model to ``path`` (a .zip) atomically (``simvis.io.write_atomic``)."""
+    buf = io.BytesIO()
+    model.save(buf)
+    return write_atomic(path, lambda f: f.write(buf.getvalue()), mode="wb")
+
+
+def latest_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
+    """The newest ``checkpoints/ppo_<steps>.zip`` of a run and its step count, or None."""
+    best = None
+    for p in (Path(run_dir) / "checkpoints").glob("ppo_*.zip"):
+        m = re.fullmatch(r"ppo_(\d+)\.zip", p.name)
+        if m and (best is None or int(m.group(1)) > best[1]):
+            best = (p, int(m.group(1)))
+    return best
+
+
+def read_run_config(run_dir: str | os.PathLike) -> dict:
+    """The ``config.json`` of a run directory (a clear error if it is not one)."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise ValueError(f"{run_dir}: no config.json (not a PPO run directory of simvis)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
+
+
+def _check_resumable(old: PPOConfig, new: PPOConfig, path: Path) -> None:
+    a, b = old.to_dict(), new.to_dict()
+    for key in a:
+        if key not in PPOConfig.RESUMABLE_CHANGES and a[key] != b[key]:
+            raise ValueError(f"--resume: {key} differs from {path} ({a[key]!r} != {b[key]!r})")
+
+
+def _callbacks(run: PPORun, done: int, progress: bool, extra: Sequence):
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    cfg = run.config
+
+    class Bookkeeping(BaseCallback):
+        """Checkpoints, learning-curve evaluations, rollout timing and the progress bar."""
+
+        def _on_training_start(self) -> None:
+            self.next_ck = (self.num_timesteps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            every = cfg.eval_every
+            self.next_eval = (self.num_timesteps // every + 1) * every if every else None
+            self.rollout_s = 0.0
+            self.eval_s = 0.0
+            self.bar = None
+            if progress:
+                from tqdm import tqdm
+
+                # PPO learns in whole rollouts: the run really ends at the next multiple of one rollout.
+                rollout = cfg.rollout_steps
+                end = self.num_timesteps + -(-(cfg.steps - self.num_timesteps) // rollout) * rollout
+                note = f" (whole rollouts of {rollout})" if end != cfg.steps else ""
+                self.bar = tqdm(total=end, initial=self.num_timesteps, unit="step", dynamic_ncols=True,
+                                mininterval=2.0, desc=f"{cfg.name}{note}")
+                self.last = self.num_timesteps
+
+        def _on_rollout_start(self) -> None:
+            self.t_roll = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_s += time.perf_counter() - self.t_roll
+
+        def _on_step(self) -> bool:
+            n = self.num_timesteps
+            if n >= self.next_ck:
+                atomic_save(self.model, run.run_dir / "checkpoints" / f"ppo_{n}.zip")
+                self.next_ck = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            if self.next_eval is not None and n >= self.next_eval:
+                t = time.perf_counter()
+                run.evaluate_now(self.model, n, self.logger)
+                self.eval_s += time.perf_counter() - t
+                self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every
+            if self.bar is not None:
+                self.bar.update(n - self.last)
+                self.last = n
+            return True
+
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+
+    book = Bookkeeping()
+    return book, CallbackList([book, *extra])
+
+
+class PPORun:
+    """A PPO planner and its run directory (module docstring). Make one with :meth:`train` or :meth:`load`."""
+
+    def __init__(self, config: PPOConfig, run_dir: str | os.PathLike, model, meta: dict | None = None) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.model = model
+        self.meta = meta or {}
+        self._eval_env = None
+        self._wall_before = float(sum(s.get("wall_s", 0.0) for s in self.meta.get("sessions", [])))
+        self._t_session = None
+
+    # ------------------------------------------------------------------ public
+    @property
+    def trained_steps(self) -> int:
+        return int(self.model.num_timesteps)
+
+    @property
+    def curve(self) -> list[dict]:
+        """The learning curve so far (rows of ``curve.csv``)."""
+        return read_curve(self.run_dir / "curve.csv")
+
+    @property
+    def last_session(self) -> dict | None:
+        s = self.meta.get("sessions", [])
+        return s[-1] if s else None
+
+    @classmethod
+    def train(
+        cls, config: PPOConfig, run_dir: str | os.PathLike, *, resume: bool = False, progress: bool = True,
+        callbacks: Sequence = (),
+    ) -> PPORun:
+        """Train (or with ``resume`` continue) a run up to ``config.steps``; returns the trained run.
+
+        ``callbacks``: extra SB3 callbacks. Ctrl-C: a checkpoint is saved and :class:`TrainingInterrupted` raised.
+        """
+        import stable_baselines3
+        import torch
+        from stable_baselines3 import PPO
+
+        if not isinstance(config, PPOConfig):
+            raise TypeError(f"config must be a PPOConfig, got {type(config).__name__}")
+        run_dir = Path(run_dir)
+        cfg_path = run_dir / "config.json"
+        meta: dict = {"sessions": []}
+        ck = latest_checkpoint(run_dir)
+        if resume and cfg_path.exists():
+            old = read_run_config(run_dir)
+            if "ppo_config" not in old:
+                raise ValueError(f"--resume: {cfg_path} was written by an older simvis (no ppo_config); retrain")
+            _check_resumable(PPOConfig.from_dict(old["ppo_config"]), config, cfg_path)
+            meta["sessions"] = list(old.get("sessions", []))
+        elif ck is not None and not resume:
+            raise ValueError(f"{run_dir} already holds checkpoints (newest {ck[0].name}): pass resume=True "
+                             "(--resume) to continue it, or choose another directory")
+        if not resume:
+            ck = None
+        torch.set_num_threads(config.torch_threads)
+        meta["versions"] = {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}
+        t_start = time.perf_counter()
+        vec = make_vec_env(config)
+        startup_s = time.perf_counter() - t_start
+        run = None
+        try:
+            if ck is not None:
+                model = PPO.load(ck[0], env=vec, tensorboard_log=str(run_dir / "tb"), device="cpu")
+            else:
+                model = PPO(
+                    "MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
+                    batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+                    gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
+                    policy_kwargs={"net_arch": list(config.net_arch)}, tensorboard_log=str(run_dir / "tb"),
+                    seed=config.seed, device="cpu", verbose=0,
+                )
+            run = cls(config, run_dir, model, meta)
+            done = run.trained_steps
+            rows = [r for r in run.curve if r["step"] <= done]  # later rows are re-made by this session
+            write_curve(run_dir / "curve.csv", rows)
+            run._t_session = time.perf_counter()
+            run._write_meta(done, startup_s, book=None, interrupted=False)
+            book, cb = _callbacks(run, done, progress, callbacks)
+            if ck is None and config.eval_every:
+                run.evaluate_now(model, 0, None)
+            remaining = config.steps - done
+            interrupted = False
+            try:
+                if remaining > 0:
+                    model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=ck is None,
+                                tb_log_name="ppo", progress_bar=False)
+            except KeyboardInterrupt:
+                interrupted = True
+                if getattr(book, "bar", None) is not None:
+                    book.bar.close()
+            if not interrupted and (not run.curve or run.curve[-1]["step"] != run.trained_steps):
+                run.evaluate_now(model, run.trained_steps, None)
+            atomic_save(model, run_dir / "checkpoints" / f"ppo_{run.trained_steps}.zip")
+            if not interrupted:
+                run.save()
+            run._write_meta(done, startup_s, book=book, interrupted=interrupted)
+            if interrupted:
+                raise TrainingInterrupted(run.trained_steps, run_dir)
+        finally:
+            vec.close()
+            if run is not None:
+                run.close()
+        return run
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None) -> PPORun:
+        """A trained run from its directory (``model.zip``, or the given checkpoint)."""
+        from stable_baselines3 import PPO
+
+        raw = read_run_config(run_dir)
+        if "ppo_config" not in raw:
+            raise ValueError(f"{run_dir}/config.json has no ppo_config (an older run format); use PPOPolicy")
+        config = PPOConfig.from_dict(raw["ppo_config"])
+        path = Path(checkpoint) if checkpoint else Path(run_dir) / "model.zip"
+        if not path.exists():
+            raise ValueError(f"{path}: no such model (train the run, or pass a checkpoint)")
+        return cls(config, run_dir, PPO.load(path, device="cpu"), raw)
+
+    def predict(self, obs, deterministic: bool = True) -> int:
+        """The action for one model input: the stacked observation ``(k, *obs)`` or, with ``frame_stack=1``, a
+        raw observation (normalised here). For a policy that stacks by itself use :class:`agents.ppo.PPOPolicy`."""
+        a = normalize(obs)
+        want = self.model.observation_space.shape
+        if a.shape != want:
+            if self.config.frame_stack == 1 and (1, *a.shape) == tuple(want):
+                a = a[None]
+            else:
+                raise ValueError(f"predict: observation of shape {a.shape}, the model takes {tuple(want)}")
+        action, _ = self.model.predict(a, deterministic=deterministic)
+        return int(action)
+
+    def stacker(self) -> ObsStack:
+        """A fresh :class:`ObsStack` of this run's ``frame_stack`` (reset it with each episode's first obs)."""
+        return ObsStack(self.config.frame_stack)
+
+    def save(self, path: str | os.PathLike | None = None) -> Path:
+        """Save the model atomically (default ``run_dir/model.zip``)."""
+        return atomic_save(self.model, path or self.run_dir / "model.zip")
+
+    def evaluate_now(self, model, step: int, logger) -> dict:
+        """Evaluate ``model`` on the held-out seeds, append the row to the curve (CSV, PNG, TensorBoard)."""
+        if self._eval_env is None:
+            self._eval_env = make_train_env(self.config, monitor=False)
+
+        def act(obs):
+            action, _ = model.predict(obs, deterministic=True)
+            return int(action)
+
+        row = {"step": int(step), **evaluate(act, self._eval_env, validation_seeds(self.config.eval_episodes))}
+        row["train_wall_s"] = round(self._wall_before + (time.perf_counter() - (self._t_session or time.perf_counter())), 1)
+        rows = [r for r in self.curve if r["step"] < step] + [row]
+        write_curve(self.run_dir / "curve.csv", rows)
+        plot_curves(self.run_dir / "curve.png", {self.config.name: rows}, title=self.config.name)
+        if logger is not None:
+            for k in ("collision_rate", "arrival_rate", "timeout_rate", "mean_return", "mean_steps", "mean_speed"):
+                logger.record(f"eval/{k}", row[k])
+        return row
+
+    def close(self) -> None:
+        if self._eval_env is not None:
+            self._eval_env.close()
+            self._eval_env = None
+
+    # ------------------------------------------------------------------ private
+    def _write_meta(self, done: int, startup_s: float, book, interrupted: bool) -> None:
+        sessions = list(self.meta.get("sessions", []))
+        wall = time.perf_counter() - self._t_session
+        steps = self.trained_steps - done
+        if book is not None:
+            roll = getattr(book, "rollout_s", 0.0)
+            sessions.append({
+                "from_step": int(done), "to_step": self.trained_steps, "wall_s": round(wall, 1),
+                "startup_s": round(startup_s, 2), "rollout_s": round(roll, 1),
+                "eval_s": round(getattr(book, "eval_s", 0.0), 1),
+                "steps_per_s": round(steps / wall, 2) if steps and wall > 0 else None,
+                "rollout_steps_per_s": round(steps / roll, 2) if steps and roll > 0 else None,
+                "n_envs": self.config.n_envs, "vec_backend": self.config.vec_backend,
+                "loadavg_1m": round(os.getloadavg()[0], 2), "interrupted": interrupted,
+            })
+            self.meta["sessions"] = sessions
+        cfg = self.config
+        out = {
+            "ppo_config": cfg.to_dict(),
+            "env_id": cfg.env_id, "visibility": cfg.visibility, "perception": cfg.perception, "seed": cfg.seed,
+            "env_config": env_config(cfg.env_id, cfg.visibility, cfg.perception, cfg.env_extra),
+            "trained_steps": self.trained_steps, "sessions": sessions,
+            "compute_s": round(sum(s["wall_s"] for s in sessions), 1),
+            "versions": self.meta.get("versions", {}),
+        }
+        write_json_atomic(self.run_dir / "config.json", out)
+        self.meta.update(out)
