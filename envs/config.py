@@ -172,6 +172,14 @@ def config_table_markdown() -> str:
     return "\n".join(lines)
 
 
+#: highway-env's action and observation types (its ``action_factory`` / ``observation_factory``).
+ACTION_TYPES = ("ContinuousAction", "DiscreteAction", "DiscreteMetaAction", "MultiAgentAction")
+OBSERVATION_TYPES = (
+    "TimeToCollision", "Kinematics", "OccupancyGrid", "KinematicsGoal", "GrayscaleObservation",
+    "AttributesObservation", "MultiAgentObservation", "TupleObservation", "DictObservation", "LidarObservation",
+    "ExitObservation", "LaneLidarObservation", "NavigationObservation", "RelativeGoalObservation",
+)
+
 #: highway-env keys that must be integers (their defaults are ints and a fraction makes no sense).
 INTEGER_KEYS = {
     "lanes_count",
@@ -321,6 +329,11 @@ def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
             if not isinstance(value, dict) or not isinstance(value.get("type", current[key].get("type")), str):
                 raise ValueError(f"config key 'observation': expected a dict with a 'type' string, got {value!r}")
             cur = current["observation"]
+            if value.get("type", cur.get("type")) not in OBSERVATION_TYPES:
+                raise ValueError(
+                    f"config key 'observation': unknown type {value.get('type')!r}; highway-env's types: "
+                    f"{list(OBSERVATION_TYPES)}"
+                )
             if value.get("type", cur.get("type")) == cur.get("type"):
                 value = {**cur, **value}
             out[key] = value
@@ -328,6 +341,10 @@ def validate_update(current: dict, update: dict | None, env_name: str) -> dict:
         if key == "action":
             if not isinstance(value, dict) or not isinstance(value.get("type"), str):
                 raise ValueError(f"config key 'action': expected a dict with a 'type' string, got {value!r}")
+            if value["type"] not in ACTION_TYPES:
+                raise ValueError(
+                    f"config key 'action': unknown type {value['type']!r}; highway-env's types: {list(ACTION_TYPES)}"
+                )
             continue
         if key == "other_vehicles_type":
             _check_vehicle_type(value)

@@ -70,7 +70,7 @@ def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
                     alive[k] = not (term or trunc)
                     if k == "mix":  # drop the cached state and time one recomputation, outside the timed step
                         u = env.unwrapped
-                        u._simvis_tick += 1
+                        u.simvis_refresh()
                         t0 = time.perf_counter()
                         u.simvis_state()
                         t_vis.append(time.perf_counter() - t0)

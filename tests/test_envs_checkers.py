@@ -200,3 +200,16 @@ def test_perception_config_is_validated_once_per_configure():
         assert len(calls) == 2  # never per step
     finally:
         unregister_perception("test-count")
+
+
+@pytest.mark.parametrize(
+    ("cfg", "message"),
+    [
+        ({"action": {"type": "Bogus"}}, r"config key 'action': unknown type 'Bogus'"),
+        ({"observation": {"type": "Bogus"}}, r"config key 'observation': unknown type 'Bogus'"),
+        ({"perception": "ocluded"}, r"unknown mode 'ocluded'; registered: \[.*'detector'.*\]"),
+    ],
+)
+def test_bad_types_and_modes_name_the_value(cfg, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("simvis/highway-fast-v0", config=cfg)
