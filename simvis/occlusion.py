@@ -459,18 +459,50 @@ def _exact_regions(
     return regions
 
 
+def _polygonal(geoms: NDArray[np.object_]) -> NDArray[np.object_]:
+    """Only the polygonal parts of overlay results (snap-rounding can leave lines and points in a collection,
+    which the next overlay refuses as mixed-dimension input)."""
+    mixed = np.flatnonzero(shapely.get_type_id(geoms) == int(shapely.GeometryType.GEOMETRYCOLLECTION))
+    if len(mixed) == 0:
+        return geoms
+    parts, of = shapely.get_parts(geoms[mixed], return_index=True)
+    poly = shapely.get_type_id(parts) == _POLYGON_ID
+    out = geoms.copy()
+    out[mixed] = shapely.Polygon()
+    if poly.any():
+        keep = np.unique(of[poly])
+        out[mixed[keep]] = shapely.multipolygons(parts[poly], indices=np.searchsorted(keep, of[poly]))
+    return out
+
+
+_POLYGON_ID = int(shapely.GeometryType.POLYGON)
+
+#: Grid of the shapely route's overlays, relative to each target polygon's chart size.
+SHAPELY_GRID = 1e-11
+
+
 def _subtract_sequential(
     targets: NDArray[np.object_], occ: NDArray[np.object_], start: NDArray[np.intp], count: NDArray[np.intp]
 ) -> NDArray[np.object_]:
     """``targets[r]`` minus ``occ[start[r] : start[r] + count[r]]``, one occluder per round for all targets at
-    once; a target is dropped from later rounds once empty."""
+    once; a target is dropped from later rounds once empty.
+
+    The overlays run on a grid of ``SHAPELY_GRID`` times each target's size (GEOS snap-rounding): with full
+    precision, GEOS 3.14 returns wrong geometry for valid inputs whose vertices differ by one ulp or that leave
+    slivers of ~1e-17 sr (a crash pair's A - B came back empty).
+    """
     vis = targets.copy()
     alive = np.ones(len(vis), dtype=bool)
+    b = shapely.bounds(targets)
+    # shapely takes one grid per call: sizes are bucketed by powers of two
+    grid = np.exp2(np.floor(np.log2(SHAPELY_GRID * np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]))))
     for step in range(int(count.max(initial=0))):
         rows = np.flatnonzero(alive & (count > step))
         if len(rows) == 0:
             break
-        vis[rows] = shapely.difference(vis[rows], occ[start[rows] + step])
+        for g in np.unique(grid[rows]):
+            r = rows[grid[rows] == g]
+            vis[r] = _polygonal(shapely.difference(vis[r], occ[start[r] + step], grid_size=float(g)))
         alive[rows] = ~shapely.is_empty(vis[rows])
     return vis
 
