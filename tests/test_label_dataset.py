@@ -1,0 +1,173 @@
+"""Labelling a whole dataset: rows, resume, atomic files, errors, the command line, nuScenes when installed."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simvis.datasets.kitti import KittiCalib, write_calib, write_labels
+from simvis.datasets.labeling import dataset_summary, label_dataset
+from simvis.datasets.table import COLUMNS, read_rows, summary_table, write_rows
+
+ROOT = Path(__file__).resolve().parents[1]
+CALIB = KittiCalib.axis_aligned(translation=(0.0, -0.08, -0.27))
+DONTCARE = "DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n"
+
+
+def make_kitti_tree(root: Path) -> Path:
+    """Four frames in KITTI's layout (training/label_2, training/calib): a car hidden behind a truck, a car beside
+    it in the open, a Misc trailer hiding a van with a pedestrian aside, a frame with DontCare only."""
+    split = root / "training"
+    (split / "label_2").mkdir(parents=True)
+    (split / "calib").mkdir(parents=True)
+    frames = {
+        "000000": [("Truck", 3.8, 2.5, 12.0, 0.0, 1.65, 9.73, -np.pi / 2, 0),
+                   ("Car", 1.5, 1.6, 4.0, 0.0, 1.65, 29.73, -np.pi / 2, 2)],
+        "000001": [("Car", 1.5, 1.6, 4.0, -3.5, 1.65, 15.0, -np.pi / 2, 0),
+                   ("Cyclist", 1.7, 0.6, 1.8, 4.0, 1.65, 25.0, -np.pi / 2, 1)],
+        "000002": [("Misc", 3.8, 2.5, 12.0, 0.0, 1.65, 9.73, -np.pi / 2, 0),
+                   ("Van", 2.0, 1.9, 5.0, 0.0, 1.65, 29.73, -np.pi / 2, 2),
+                   ("Pedestrian", 1.8, 0.6, 0.8, -6.0, 1.65, 15.0, 0.0, 0)],
+        "000003": [],
+    }
+    for fid, objs in frames.items():
+        arr = np.array([o[1:8] for o in objs], dtype=np.float64).reshape(-1, 7)
+        label = write_labels(split / "label_2" / f"{fid}.txt", [o[0] for o in objs], arr[:, :3], arr[:, 3:6],
+                             arr[:, 6], occluded=[o[8] for o in objs])
+        with open(label, "a") as f:
+            f.write(DONTCARE)
+        write_calib(split / "calib" / f"{fid}.txt", CALIB)
+    return root
+
+
+def test_labels_every_object_once(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    run = label_dataset("kitti", root, tmp_path / "out.csv")
+    assert run.frames_labelled == 4 and run.frames_skipped == 0
+    assert [(r["frame"], r["type"]) for r in run.rows] == [
+        ("000000", "Truck"), ("000000", "Car"), ("000001", "Car"), ("000001", "Cyclist"),
+        ("000002", "Misc"), ("000002", "Van"), ("000002", "Pedestrian"),
+    ]
+    vis = {(r["frame"], r["type"]): r["visibility"] for r in run.rows}
+    assert vis[("000000", "Car")] == 0.0 and vis[("000002", "Van")] == 0.0  # hidden by the truck / the trailer
+    assert vis[("000000", "Truck")] == 1.0 and vis[("000001", "Car")] == 1.0
+    assert read_rows(run.path) == run.rows  # the file holds exactly the rows, floats exact
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_resumes_where_it_stopped(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    out = tmp_path / "out.csv"
+    first = label_dataset("kitti", root, out, limit=2, checkpoint_every=1)
+    assert first.frames_labelled == 2 and {r["frame"] for r in read_rows(out)} == {"000000", "000001"}
+    second = label_dataset("kitti", root, out)
+    assert second.frames_skipped == 2 and second.frames_labelled == 2  # frames 2 and 3 (3 has no objects)
+    assert second.rows == label_dataset("kitti", root, tmp_path / "fresh.csv").rows
+    third = label_dataset("kitti", root, out)
+    assert third.frames_labelled == 1 and third.rows == second.rows  # only the empty frame again
+
+
+def test_bad_outputs_and_roots_are_named(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    with pytest.raises(ValueError, match=r"out.txt: the output must end in .csv or .parquet"):
+        label_dataset("kitti", root, tmp_path / "out.txt")
+    if importlib.util.find_spec("pyarrow") is None:
+        with pytest.raises(ValueError, match="Parquet needs pyarrow"):
+            label_dataset("kitti", root, tmp_path / "out.parquet")
+    else:
+        run = label_dataset("kitti", root, tmp_path / "out.parquet")
+        assert read_rows(run.path) == run.rows
+    with pytest.raises(ValueError, match="no label_2 folder"):
+        label_dataset("kitti", tmp_path, tmp_path / "a.csv")
+    with pytest.raises(ValueError, match="format 'waymo'"):
+        label_dataset("waymo", root, tmp_path / "a.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("frame,visibility\n1,2\n")
+    with pytest.raises(ValueError, match=r"bad.csv, line 1: not a simvis label file"):
+        label_dataset("kitti", root, bad)
+    run = label_dataset("kitti", root, tmp_path / "ok.csv")
+    with open(tmp_path / "ok.csv", newline="") as f:
+        table = list(csv.reader(f))
+    table[3][COLUMNS.index("visibility")] = "abc"
+    with open(tmp_path / "ok.csv", "w", newline="") as f:
+        csv.writer(f, lineterminator="\n").writerows(table)
+    with pytest.raises(ValueError, match=r"ok.csv, line 4, column 'visibility': 'abc' is not a number"):
+        read_rows(tmp_path / "ok.csv")
+    # a broken label file is named with its line
+    label = root / "training" / "label_2" / "000001.txt"
+    label.write_text(label.read_text() + "Car 0 0 0 0 0 10 10 1 1 1 0 1\n")
+    with pytest.raises(ValueError, match=r"000001.txt, line 4: 13 fields"):
+        label_dataset("kitti", root, tmp_path / "new.csv")
+    assert len(run.rows) == 7
+
+
+def test_rows_need_every_column(tmp_path):
+    with pytest.raises(ValueError, match=r"row 0: missing column\(s\)"):
+        write_rows(tmp_path / "x.csv", [{"frame": "1"}])
+    assert len(COLUMNS) == len(set(COLUMNS))
+
+
+def test_summary_groups_by_the_datasets_levels():
+    rows = [{"dataset_level": k, "visibility": v} for k, v in [(0, 1.0), (0, 0.9), (2, 0.0), (2, 0.5), (7, 0.3)]]
+    table = summary_table(rows, "KITTI occluded", {0: "fully visible", 1: "partly", 2: "largely occluded"})
+    lines = table.splitlines()
+    assert lines[2].startswith("| 0 fully visible | 2 | 0.950 | 0.950 |")
+    assert lines[3] == "| 1 partly | 0 |" + " - |" * 9
+    assert lines[4].startswith("| 2 largely occluded | 2 | 0.250 |") and "| 50 % | 50 % | 50 % | 0 % | 0 % |" in lines[4]
+    assert lines[5].startswith("| other | 1 |") and lines[6].startswith("| all | 5 |")
+
+
+def test_command_line_prints_the_summary(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    out = tmp_path / "labels.csv"
+    cmd = [sys.executable, str(ROOT / "scripts" / "label_dataset.py"), "--format", "kitti", "--root", str(root),
+           "--out", str(out), "--no-progress"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "7 objects; 4 frames labelled now, 0 already there" in res.stdout
+    assert dataset_summary("kitti", read_rows(out)) in res.stdout
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert "1 frames labelled now, 3 already there" in res.stdout
+    bad_out = tmp_path / ("x.parquet" if importlib.util.find_spec("pyarrow") is None else "x.txt")
+    res = subprocess.run(cmd[:-3] + ["--out", str(bad_out), "--no-progress"], capture_output=True, text=True, env=env)
+    assert res.returncode == 2 and "label_dataset:" in res.stderr and "Traceback" not in res.stderr
+
+
+# ---------------------------------------------------------------------------------------------- nuScenes
+
+
+def test_nuscenes_box_conversion_without_the_devkit():
+    from simvis.datasets.nuscenes import box_from_devkit
+
+    # nuScenes' wlh is width, length, height; simvis' dx is the length along the heading
+    np.testing.assert_allclose(box_from_devkit([1, 2, 3], [2.0, 5.0, 1.5], 0.3), [1, 2, 3, 5.0, 2.0, 1.5, 0.3])
+    assert box_from_devkit([0, 0, 0], [1, 1, 1], 4.0)[6] == pytest.approx(4.0 - 2 * np.pi)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("nuscenes") is not None, reason="the devkit is installed")
+def test_nuscenes_without_the_devkit_says_what_to_install(tmp_path):
+    with pytest.raises(ImportError, match=r"pip install 'simvis\[nuscenes\]'"):
+        label_dataset("nuscenes", tmp_path, tmp_path / "nu.csv")
+
+
+def test_nuscenes_mini_when_installed():
+    pytest.importorskip("nuscenes", reason="nuscenes-devkit (the optional extra 'nuscenes') is not installed")
+    root = os.environ.get("NUSCENES_ROOT")
+    if not root or not os.path.isdir(os.path.join(root, "v1.0-mini")):
+        pytest.skip("set NUSCENES_ROOT to a folder holding v1.0-mini")
+    from simvis.datasets import nuscenes
+
+    nusc = nuscenes.open_dataset(root, "v1.0-mini")
+    token = nusc.sample[0]["token"]
+    rows = nuscenes.label_sample(nusc, token)
+    anns = nusc.get("sample", token)["anns"]
+    assert sorted(r["object"] for r in rows) == sorted(anns)
+    assert all(0.0 <= r["visibility"] <= 1.0 and r["dataset_level"] in (1, 2, 3, 4) for r in rows)
