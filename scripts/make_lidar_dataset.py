@@ -93,8 +93,8 @@ def make_episode(job: tuple) -> dict:
 
     import envs
     import simvis
-    from simvis.boxes import points_in_boxes
-    from simvis.dataset import CLASS_NAMES, make_frame, write_shard
+    from simvis.classes import CLASS_NAMES
+    from simvis.dataset import make_frame, write_shard
     from simvis.lidar import PATTERNS
 
     t0 = time.perf_counter()
@@ -116,11 +116,12 @@ def make_episode(job: tuple) -> dict:
             # road obstacles and other non-vehicle objects block sight like occluders
             occluders = np.concatenate([scene.occluders.reshape(-1, 7), scene.boxes[~known]])
             origin = envs.sensor_origin(env)
-            # a vehicle touching the sensor (a crash) cannot be seen from inside: left out
+            # the sensor policy "drop": a vehicle touching the sensor (a crash) cannot be seen from inside, so
+            # it is neither labelled nor an occluder (the same test as visibility's contains_sensor)
             if len(scene.boxes):
-                known &= ~points_in_boxes(origin[None], scene.boxes)[:, 0]
+                known &= ~simvis.contains_origin(scene.boxes, origin)
             boxes = scene.boxes[known]
-            vis = simvis.visibility(boxes, origin, ordering="depth", occluders=occluders)
+            vis = simvis.visibility(boxes, origin, ordering="depth", occluders=occluders, contains_sensor="drop")
             near = np.hypot(boxes[:, 0], boxes[:, 1]) <= args.keep_range
             labels = np.array([CLASS_NAMES.index(c) for c in scene.classes[known]], dtype=np.int64)
             frames.append(

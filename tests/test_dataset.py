@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -147,18 +148,18 @@ def test_shard_errors(tmp_path):
         load_shard(tmp_path / "v2.npz")
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location(
-        "make_lidar_dataset", ROOT / "scripts" / "make_lidar_dataset.py"
+def _run_script(argv: list[str], out: Path) -> dict:
+    """Run scripts/make_lidar_dataset.py in a fresh process; its summary is ``<out>/info.json``."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "make_lidar_dataset.py"), *argv],
+        capture_output=True, text=True, env=env, timeout=600,
     )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["make_lidar_dataset"] = mod  # the worker processes find make_episode by module name
-    spec.loader.exec_module(mod)
-    return mod
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads((out / "info.json").read_text())
 
 
 def test_make_lidar_dataset_script_small_run_and_resume(tmp_path):
-    mod = _script()
     argv = [
         "--out",
         str(tmp_path),
@@ -175,7 +176,7 @@ def test_make_lidar_dataset_script_small_run_and_resume(tmp_path):
         "--pattern",
         "vlp16",
     ]
-    info = mod.main(argv)
+    info = _run_script(argv, tmp_path)
     train = sorted((tmp_path / "train").glob("*.npz"))
     val = sorted((tmp_path / "val").glob("*.npz"))
     assert [p.name for p in train] == ["highway-fast-v0_d1.5_s0.npz", "highway-fast-v0_d1.5_s1.npz"]
@@ -202,12 +203,12 @@ def test_make_lidar_dataset_script_small_run_and_resume(tmp_path):
         assert (f["visibility"][hit] > 0).all()
     # resumable: a second run makes nothing and leaves the shards untouched
     mtimes = [p.stat().st_mtime_ns for p in train + val]
-    info2 = mod.main(argv)
+    info2 = _run_script(argv, tmp_path)
     assert info2["made_now"]["shards"] == 0
     assert [p.stat().st_mtime_ns for p in train + val] == mtimes
     # reproducible: the same episode made again is identical
     again = tmp_path / "again"
-    mod.main(
+    _run_script(
         [
             "--out",
             str(again),
@@ -223,7 +224,8 @@ def test_make_lidar_dataset_script_small_run_and_resume(tmp_path):
             "1",
             "--pattern",
             "vlp16",
-        ]
+        ],
+        again,
     )
     a, b = load_shard(train[0]), load_shard(again / "train" / train[0].name)
     assert len(a) == len(b)
