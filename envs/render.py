@@ -10,8 +10,16 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import numpy as np
-import pygame
+
+# SDL prints "XDG_RUNTIME_DIR is invalid or not set" on machines without a session (CI, containers); an empty
+# private directory satisfies it. Set before pygame loads SDL.
+if not os.environ.get("XDG_RUNTIME_DIR"):
+    os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="simvis-xdg-")
+import pygame  # noqa: E402
 from highway_env.envs.common.graphics import EnvViewer
 from highway_env.road.graphics import RoadGraphics
 from highway_env.vehicle.graphics import VehicleGraphics
@@ -130,6 +138,8 @@ class SimvisViewer(EnvViewer):
                 pts = [surf.vec2pix(p) for p in v.polygon()[:4]]
                 pygame.draw.polygon(surf, visibility_color(st.visibility[r]), pts, 2)
 
+        draw_legend(surf)
+
         if not self.offscreen:
             self.screen.blit(surf, (0, 0))
             pygame.display.flip()
@@ -145,3 +155,32 @@ class SimvisViewer(EnvViewer):
                 v.color = old
             else:
                 del v.color
+
+
+#: The legend's entries: label, colour, filled (False: outline only).
+LEGEND = (
+    ("ego", (50, 200, 0), True),
+    ("visible (blue: visibility 1 ... red: 0)", (60, 140, 255), True),
+    ("partly visible", visibility_color(0.3), True),
+    ("hidden by perception (outline)", visibility_color(0.0), False),
+    ("beyond perception_range", OUT_OF_RANGE_COLOR, True),
+    ("static occluder", OCCLUDER_COLOR, True),
+    ("occluded area (2D shadow)", SHADOW_COLOR, True),
+)
+
+
+def draw_legend(surface: pygame.Surface) -> None:
+    """Draw :data:`LEGEND` in the top left corner of a surface, on a white panel."""
+    if not pygame.font.get_init():
+        pygame.font.init()
+    font = pygame.font.Font(None, 16)
+    pad, box, line = 4, 10, 14
+    width = pad * 3 + box + max(font.size(label)[0] for label, _, _ in LEGEND)
+    panel = pygame.Rect(pad, pad, width, pad * 2 + line * len(LEGEND))
+    pygame.draw.rect(surface, (255, 255, 255), panel)
+    pygame.draw.rect(surface, (0, 0, 0), panel, 1)
+    for k, (label, color, filled) in enumerate(LEGEND):
+        y = panel.top + pad + k * line
+        swatch = pygame.Rect(panel.left + pad, y + 1, box, box)
+        pygame.draw.rect(surface, color, swatch, 0 if filled else 2)
+        surface.blit(font.render(label, True, (0, 0, 0)), (swatch.right + pad, y))

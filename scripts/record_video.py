@@ -13,59 +13,11 @@ file is written atomically.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import os
-import tempfile
 from pathlib import Path
 
-import gymnasium as gym
-import imageio.v2 as imageio
-import numpy as np
-
 import envs
-
-IDLE = 1
-
-
-def record(env_id: str, seed: int, steps: int, policy: str, config: dict, frames_per_step: int = 1) -> list:
-    """Run one episode with ``render_mode="rgb_array"``; the frames, (H, W, 3) uint8 each."""
-    env = gym.make(env_id, render_mode="rgb_array", config=config)
-    rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
-    frames = [env.render()]
-    for _ in range(steps):
-        action = IDLE if policy == "idle" else int(rng.integers(env.action_space.n))
-        _, _, term, trunc, _ = env.step(action % env.action_space.n)
-        frames += [env.render()] * frames_per_step
-        if term or trunc:
-            break
-    env.close()
-    return frames
-
-
-def write_video(frames: list, out: Path, fps: float) -> Path:
-    """Write frames to ``out`` atomically: MP4 if asked and imageio-ffmpeg is installed, else GIF."""
-    out = Path(out)
-    if out.suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
-        out = out.with_suffix(".gif")
-        print("imageio-ffmpeg is not installed: writing a GIF instead")
-    if out.suffix.lower() not in (".gif", ".mp4"):
-        raise ValueError(f"--out: expected a .gif or .mp4 path, got {out}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
-    os.close(fd)
-    try:
-        if out.suffix.lower() == ".gif":
-            imageio.mimsave(tmp, frames, format="GIF", duration=1000.0 / fps, loop=0)
-        else:
-            imageio.mimsave(tmp, frames, format="FFMPEG", fps=fps, macro_block_size=1)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return out
+from envs.video import check_out, record, write_video
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -79,8 +31,11 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--out", type=Path, default=Path("runs/video/episode.gif"))
     args = ap.parse_args(argv)
     if not isinstance(args.config, dict):
-        raise ValueError(f"--config: expected a JSON object, got {args.config!r}")
-    frames = record(args.env, args.seed, args.steps, args.policy, args.config)
+        raise SystemExit(f"--config: expected a JSON object, got {args.config!r}")
+    check_out(args.out)
+    frames, ended = record(args.env, args.seed, args.steps, args.policy, args.config)
+    if ended:
+        print(f"episode ended early: {ended}")
     out = write_video(frames, args.out, args.fps)
     print(f"wrote {out} ({len(frames)} frames)")
     return out

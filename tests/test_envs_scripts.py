@@ -1,44 +1,63 @@
-"""Smoke tests of scripts/record_video.py and scripts/bench_env.py at tiny sizes (no timing asserted)."""
+"""The video writer and the env benchmark at tiny sizes (no timing asserted), and their scripts' front-ends."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
 import imageio.v3 as iio
 import pytest
 
+from envs.bench import bench_step
+from envs.video import check_out, record, write_video
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_record_video_writes_gif(tmp_path):
-    rec = _load("record_video")
-    out = rec.main(["--env", "simvis/highway-fast-v0", "--steps", "3", "--out", str(tmp_path / "ep.gif"),
-                    "--config", '{"vehicles_count": 6}'])
+    frames, ended = record("simvis/highway-fast-v0", 0, 3, "idle", {"vehicles_count": 6})
+    assert ended is None
+    out = write_video(frames, check_out(tmp_path / "ep.gif"), fps=2.0)
     frames = iio.imread(out, index=None)
     assert frames.shape[0] == 4 and frames.shape[-1] in (3, 4)
     assert frames.std() > 0  # not a blank (black) video
     assert [p.name for p in tmp_path.iterdir()] == ["ep.gif"]  # no temporary left behind
 
 
-def test_bench_env_writes_json(tmp_path):
-    bench = _load("bench_env")
-    out = tmp_path / "bench.json"
-    bench.main(["--ids", "simvis/highway-fast-v0", "--episodes", "1", "--steps", "2", "--occlusion-steps", "0",
-                "--out", str(out)])
-    data = json.loads(out.read_text())
-    (row,) = data["step"]
+def test_record_video_refuses_a_bad_out_before_simulating(tmp_path):
+    for bad, message in [("ep.txt", "expected a .gif or .mp4"), ("f/ep.gif", "cannot create the folder")]:
+        if bad.startswith("f/"):
+            (tmp_path / "f").write_text("a file where a folder should be")
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / "scripts" / "record_video.py"), "--out", str(tmp_path / bad)],
+            capture_output=True, text=True, timeout=120,
+        )
+        assert proc.returncode != 0 and message in proc.stderr
+        assert "Traceback" not in proc.stderr
+
+
+def test_record_video_says_why_an_episode_ended_early(tmp_path):
+    frames, ended = record("simvis/highway-fast-v0", 0, 60, "random", {"vehicles_density": 3.0})
+    assert ended is not None and "at step" in ended
+    assert len(frames) < 61
+
+
+def test_bench_step_row():
+    row = bench_step("simvis/highway-fast-v0", episodes=1, steps=2, seed=0)
     assert row["id"] == "simvis/highway-fast-v0" and row["bare_id"] == "highway-fast-v0"
     assert min(row["steps"].values()) >= 1
     assert row["ratio_same_traffic"] == pytest.approx(row["same_traffic_ms"] / row["bare_ms"])
     assert row["ratio_mix"] == pytest.approx(row["mix_ms"] / row["bare_ms"])
+
+
+def test_bench_env_script_writes_json(tmp_path):
+    out = tmp_path / "bench.json"
+    subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench_env.py"), "--ids", "simvis/highway-fast-v0", "--episodes",
+         "1", "--steps", "2", "--occlusion-steps", "0", "--out", str(out)],
+        check=True, capture_output=True, timeout=300,
+    )
+    (row,) = json.loads(out.read_text())["step"]
+    assert row["id"] == "simvis/highway-fast-v0"

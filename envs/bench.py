@@ -1,0 +1,118 @@
+"""Benchmarks of the simvis envs: step time against bare highway-env, and how much occlusion a scene has.
+
+``scripts/bench_env.py`` is the front-end (it prints the tables and writes ``results/bench_env.json``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+from highway_env.vehicle.behavior import IDMVehicle
+
+from . import BARE_IDS
+from .core import INTERSECTION_IDM
+
+TARGETS = {"simvis/highway-fast-v0": 0.10, "simvis/highway-v0": 0.05}
+IDLE = 1
+
+
+def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Step the three envs in lockstep (same action, one after the other at every step), so that the load of a
+    shared machine hits them alike; per-step ratios pair a simvis step with the bare step taken right after it."""
+    bare_id = BARE_IDS[env_id]
+    saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
+    try:
+        runs = {
+            "same": gym.make(env_id, config={"vehicle_mix": None}),
+            "mix": gym.make(env_id),
+            "bare": gym.make(bare_id),  # bare highway-env: its own defaults = the same highway-env config
+        }
+        rng = np.random.default_rng(seed)
+        times: dict[str, list] = {k: [] for k in runs}
+        pairs: dict[str, list] = {"same": [], "mix": []}
+        t_vis: list = []
+        for ep in range(episodes):
+            alive = dict.fromkeys(runs, True)
+            for env in runs.values():
+                env.reset(seed=seed + ep)
+            for a in rng.integers(0, 5, size=steps):
+                now = {}
+                for k, env in runs.items():
+                    if not alive[k]:
+                        continue
+                    t0 = time.perf_counter()
+                    _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
+                    now[k] = time.perf_counter() - t0
+                    times[k].append(now[k])
+                    alive[k] = not (term or trunc)
+                    if k == "mix":  # drop the cached state and time one recomputation, outside the timed step
+                        u = env.unwrapped
+                        u.simvis_refresh()
+                        t0 = time.perf_counter()
+                        u.simvis_state()
+                        t_vis.append(time.perf_counter() - t0)
+                for k in pairs:
+                    if k in now and "bare" in now:
+                        pairs[k].append(now[k] / now["bare"])
+                if not any(alive.values()):
+                    break
+    finally:
+        for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
+            setattr(IDMVehicle, k, v)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    return {
+        "id": env_id,
+        "bare_id": bare_id,
+        "steps": {k: len(v) for k, v in times.items()},
+        "same_traffic_ms": 1e3 * med["same"],
+        "mix_ms": 1e3 * med["mix"],
+        "bare_ms": 1e3 * med["bare"],
+        "vis_ms": 1e3 * float(np.median(t_vis)),
+        "ratio_same_traffic": med["same"] / med["bare"],
+        "ratio_mix": med["mix"] / med["bare"],
+        "paired_ratio_same_traffic": float(np.median(pairs["same"])),
+        "paired_ratio_mix": float(np.median(pairs["mix"])),
+        "vis_share_of_bare_step": float(np.median(t_vis)) / med["bare"],
+        "target_overhead": TARGETS.get(env_id),
+    }
+
+
+def occlusion_share(steps: int, radius: float = 100.0, threshold: float = 0.1) -> dict:
+    env = gym.make("simvis/highway-v0")
+    vis, cls = [], []
+    seed, done = 0, 0
+    while done < steps:
+        env.reset(seed=seed)
+        for _ in range(steps - done):
+            _, _, term, trunc, info = env.step(IDLE)
+            done += 1
+            v = info["vehicles"]
+            near = v["distance"] <= radius
+            vis += v["visibility"][near].tolist()
+            cls += list(v["class"][near])
+            if term or trunc:
+                break
+        seed += 1
+    vis_a, cls_a = np.array(vis), np.array(cls)
+    per_class = {
+        c: {"n": int((cls_a == c).sum()), "share_below": float((vis_a[cls_a == c] < threshold).mean())}
+        for c in sorted(set(cls))
+    }
+    return {
+        "env": "simvis/highway-v0 (defaults)",
+        "policy": "IDLE",
+        "steps": done,
+        "episodes": seed,
+        "radius_m": radius,
+        "threshold": threshold,
+        "vehicles_seen": len(vis),
+        "share_below_threshold": float((vis_a < threshold).mean()),
+        "share_below_0.5": float((vis_a < 0.5).mean()),
+        "share_fully_visible": float((vis_a >= 1.0 - 1e-12).mean()),
+        "mean_visibility": float(vis_a.mean()),
+        "per_class": per_class,
+    }
+
+
