@@ -249,8 +249,13 @@ def face_normals(boxes: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def front_faces(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Which faces face the origin, shape (N, 6) in ``FACES`` order: the origin lies strictly outside the
-    face's plane (a face seen edge-on counts as a back face)."""
-    o = to_local(origin[None], boxes)[:, 0]  # (N, 3)
+    face's plane (a face seen edge-on counts as a back face). ``origin`` is (3,) or one per box (N, 3)."""
+    if np.ndim(origin) == 2:  # one origin per box (frames labelled together)
+        rel = origin - boxes[:, :3]
+        c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+        o = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+    else:
+        o = to_local(origin[None], boxes)[:, 0]  # (N, 3)
     # a face whose plane passes within rounding of the origin is edge-on: it hides nothing, and counting it as
     # front (sin(pi) = 1.2e-16 can put the origin 1 ulp beyond it) would give a cone of coplanar corners
     half = 0.5 * boxes[:, 3:6] * (1.0 + _SURFACE_TOL) + _SURFACE_TOL * np.abs(boxes[:, :3]).max(axis=1, keepdims=True)

@@ -168,6 +168,119 @@ def visibility(
     return out
 
 
+def visibility_many(
+    scenes,
+    origins: ArrayLike = (0.0, 0.0, 0.0),
+    *,
+    occluders=None,
+    ordering: Ordering = "depth",
+    method: Method = "exact",
+    resolution_deg: float = 0.1,
+    contains_sensor: ContainsSensor = "raise",
+) -> list[NDArray[np.float64]]:
+    """``visibility`` of many frames in one call (a lidar dataset, a recorded episode): one array per frame.
+
+    Equal to ``[visibility(s, o, ...) for s, o in zip(scenes, origins)]``. With ``method="exact"`` all frames
+    go through the kernel together, so the fixed cost of a call is paid once, not per frame.
+
+    Parameters
+    ----------
+    scenes : sequence of array_like, each (N_k, 7)
+        The boxes to score in each frame (frames may have different counts, also 0).
+    origins : array_like, shape (3,) or (F, 3)
+        The sensor position of each frame, or one for all.
+    occluders : None, array_like (M, 7), or sequence of F array_likes
+        Occluders shared by every frame, or one set per frame.
+    ordering, method, resolution_deg, contains_sensor
+        As in ``visibility``.
+
+    Returns
+    -------
+    list of ndarray of float64
+        ``out[k]`` has one value per box of ``scenes[k]`` (fewer under ``contains_sensor="drop"``).
+
+    Raises
+    ------
+    ValueError
+        As ``visibility``, naming the frame: ``scenes[3] row 1: ...``.
+
+    Examples
+    --------
+    >>> import numpy as np, simvis
+    >>> truck, car = [9.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0], [5.0, 8.0, 0.8, 4.6, 1.9, 1.6, 0.0]
+    >>> out = simvis.visibility_many([[truck, car], [car], []], origins=[(0, 0, 1.8), (0, 0, 1.8), (0, 0, 1.8)])
+    >>> [v.round(3).tolist() for v in out]
+    [[1.0, 0.471], [1.0], []]
+    """
+    if isinstance(scenes, np.ndarray) and scenes.ndim == 2:
+        raise ValueError("scenes: got one (N, 7) array; pass a sequence of scenes (or call visibility)")
+    try:
+        scenes = list(scenes)
+    except TypeError:
+        raise ValueError(f"scenes: expected a sequence of (N, 7) box arrays, got {type(scenes).__name__}") from None
+    f = len(scenes)
+    o_list = _per_frame(origins, f, "origins", row_ndim=1)
+    occ_list = [None] * f if occluders is None else _per_frame(occluders, f, "occluders", row_ndim=2)
+    frames = []
+    for k in range(f):
+        try:
+            b, o, occ = _check_inputs(scenes[k], o_list[k], occ_list[k], ordering, method, resolution_deg,
+                                      contains_sensor)
+            b, occ, inside = _apply_sensor_policy(b, o, occ, contains_sensor)
+        except ValueError as exc:
+            raise ValueError(f"scenes[{k}]: {exc}" if not str(exc).startswith("origin") else
+                             f"origins[{k}]: {exc}") from None
+        frames.append((b, o, occ, inside))
+    if method != "exact":
+        vis = [_visibility_checked(b, o, occ, ordering, method, resolution_deg) for b, o, occ, _ in frames]
+    else:
+        vis = _kernel_many([(b, o, occ) for b, o, occ, _ in frames], ordering)
+    out = []
+    for (_, _, _, inside), v in zip(frames, vis):
+        if inside is not None:
+            full = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
+            full[~inside] = v
+            v = full
+        out.append(v)
+    return out
+
+
+def _per_frame(value, f: int, name: str, row_ndim: int) -> list:
+    """``value`` as one item per frame: shared when it has the dimensions of one item (an origin (3,), an
+    occluder array (M, 7) or ``[]``), else a sequence of ``f`` items."""
+    try:
+        nd = np.ndim(np.ma.getdata(value) if np.ma.isMaskedArray(value) else value)
+    except ValueError:
+        nd = None  # ragged: one item per frame
+    if nd == row_ndim or (row_ndim == 2 and nd == 1 and len(value) == 0):
+        return [value] * f
+    try:
+        items = list(value)
+    except TypeError:
+        raise ValueError(f"{name}: expected one for all scenes or a sequence of {f}, got {value!r}") from None
+    if len(items) != f:
+        raise ValueError(f"{name}: {len(items)} given for {f} scenes (give one per scene, or one for all)")
+    return items
+
+
+def _kernel_many(frames, ordering: Ordering) -> list[NDArray[np.float64]]:
+    """The kernel route over several validated frames ``(boxes, origin, occluders)`` at once."""
+    rows, origin, target, group, counts = [], [], [], [], []
+    for k, (b, o, occ) in enumerate(frames):
+        n = len(b) + len(occ)
+        rows.extend([b, occ])
+        origin.append(np.broadcast_to(o, (n, 3)))
+        target.append(np.arange(n) < len(b))
+        group.append(np.full(n, k, dtype=np.intp))
+        counts.append(len(b))
+    allb = np.concatenate(rows) if rows else np.zeros((0, 7))
+    if len(allb) == 0 or sum(counts) == 0:
+        return [np.zeros(c) for c in counts]
+    target = np.concatenate(target)
+    vis = _kernel_visibility(allb, np.concatenate(origin), target, ordering, np.concatenate(group))
+    return np.split(vis[target], np.cumsum(counts)[:-1])
+
+
 def _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor):
     """The one validation of ``visibility``'s arguments: ``(boxes, origin, occluders)`` as float64 arrays."""
     b = validate_boxes(boxes, "boxes")
@@ -239,7 +352,8 @@ def _candidate_pairs(
     a, b = order[a], order[b]
     v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
     a, b = a[v_overlap], b[v_overlap]
-    keep = (poly_box[a] < n_targets) | (poly_box[b] < n_targets)  # occluder-occluder pairs are never needed
+    is_t = _is_target(poly_box, n_targets)
+    keep = is_t[a] | is_t[b]  # occluder-occluder pairs are never needed
     return a[keep], b[keep]
 
 
@@ -269,11 +383,23 @@ def _directed_pairs(
         da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
         # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
         order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
-    ta, tb = ia < n_targets, ib < n_targets
+    ta, tb = _is_target(ia, n_targets), _is_target(ib, n_targets)
     tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
     order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
     keep = order != -1
     return tp[keep], op[keep], order[keep].astype(np.int8)
+
+
+def _is_target(box: NDArray[np.intp], n_targets) -> NDArray[np.bool_]:
+    """Whether rows ``box`` are scored: ``n_targets`` is a count (the first rows) or a mask over all boxes."""
+    if np.ndim(n_targets) == 0:
+        return box < n_targets
+    return n_targets[box]
+
+
+def _per_box(origin: NDArray[np.float64], rows) -> NDArray[np.float64]:
+    """The origin of boxes ``rows``: the one origin (3,), or their rows of one origin per box (N, 3)."""
+    return origin if origin.ndim == 1 else origin[rows]
 
 
 def _coincident(bi: NDArray[np.float64], bj: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -561,7 +687,8 @@ def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
     part = np.flatnonzero(~plan.whole)
     n_loop = np.where(plan.six[whole], 6, 4).astype(np.int64)
     uv_whole = kernel.padded_polygons(to_chart(plan.loops[whole], plan.faces[whole, None]), n_loop)
-    planes = np.concatenate([loop_planes(plan.loops[part], allb[plan.rows[part], :3] - origin), plan.cut_planes])
+    inner = allb[plan.rows[part], :3] - _per_box(origin, plan.rows[part])
+    planes = np.concatenate([loop_planes(plan.loops[part], inner), plan.cut_planes])
     faces_c = np.concatenate([plan.faces[part], plan.cut_faces])
     uv_c = np.empty((len(planes), kernel.MAXV, 2))
     n_c = np.empty(len(planes), dtype=np.int64)
@@ -586,7 +713,7 @@ def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
 def _box_face_edge_planes(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
     """Per box and face: the 4 edge planes through the origin (into the face's cone), the outward normal, its
     plane's offset ``n . corner`` and whether the face faces the origin: (B, 6, 4, 3), (B, 6, 3), (B, 6), (B, 6)."""
-    corners = box_corners(boxes) - origin
+    corners = box_corners(boxes) - (origin if origin.ndim == 1 else origin[:, None])
     quads = corners[:, FACES]  # (B, 6, 4, 3)
     edge_n = np.cross(quads, np.roll(quads, -1, axis=2))
     centre = quads.mean(axis=2)
@@ -601,7 +728,7 @@ def _interpenetration_cones(allb, origin, i, j, faces):
     face), the cones where ``j``'s front face ``fj`` is entered before ``i``'s front face ``fi``; returns the
     planes (K, 9, 3), their faces (K,) and the entry each belongs to (K,)."""
     boxes = np.unique(np.concatenate([i, j]))
-    edge_n, normals, h, front = _box_face_edge_planes(allb[boxes], origin)
+    edge_n, normals, h, front = _box_face_edge_planes(allb[boxes], _per_box(origin, boxes))
     li, lj = np.searchsorted(boxes, i), np.searchsorted(boxes, j)
     fi, fj = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")
     fi, fj = fi.ravel(), fj.ravel()  # the 36 face combinations
@@ -621,16 +748,25 @@ def _interpenetration_cones(allb, origin, i, j, faces):
 
 
 def _kernel_visibility(
-    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets, ordering: Ordering,
+    group: NDArray[np.intp] | None = None,
 ) -> NDArray[np.float64]:
-    """``method="exact"``: the geometry of ``_exact_regions`` with the overlays done by ``simvis.kernel``."""
+    """``method="exact"``: the geometry of ``_exact_regions`` with the overlays done by ``simvis.kernel``.
+
+    ``n_targets`` is a count (the first rows are scored, the result has that length) or a mask over the rows
+    (the result has one value per row, meaningful where the mask is set). Several frames go in one call with
+    ``origin`` (N, 3) one per row and ``group`` (N,) the frame of each row: boxes of different frames never
+    meet.
+    """
     from . import kernel
 
     box, face, uv, nv, area = _kernel_polygons(allb, origin)
-    tgt = box < n_targets
-    total = np.bincount(box[tgt], weights=area[tgt], minlength=n_targets)
+    tgt = _is_target(box, n_targets)
+    n_out = int(n_targets) if np.ndim(n_targets) == 0 else len(allb)
+    total = np.bincount(box[tgt], weights=area[tgt], minlength=n_out)
     seen_poly = area.copy()
-    tp, op, order = _directed_pairs(allb, origin, box, face, _polygon_bounds(uv), n_targets, ordering)
+    key = face if group is None else face + 6 * group[box]  # pairs only within one face of one frame
+    tp, op, order = _directed_pairs(allb, origin, box, key, _polygon_bounds(uv), n_targets, ordering)
     front = order == 1
     occ_tp, occ_src = tp[front], op[front]
     meet = np.flatnonzero(order == 0)
@@ -656,7 +792,7 @@ def _kernel_visibility(
         seen_poly[uniq] = kernel.subtract_occluders(uv, nv, face, FACE_FRAMES, uniq.astype(np.int64), bounds,
                                                      occ_src.astype(np.int64))
     n_poly = len(box)
-    seen = np.bincount(box[tgt], weights=seen_poly[:n_poly][tgt], minlength=n_targets)
+    seen = np.bincount(box[tgt], weights=seen_poly[:n_poly][tgt], minlength=n_out)
     with np.errstate(invalid="ignore", divide="ignore"):
         vis = np.where(total > 0, seen / np.where(total > 0, total, 1.0), 1.0)
     return np.clip(vis, 0.0, 1.0)

@@ -231,8 +231,9 @@ class ChartPlan:
 
 
 def chart_plan(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> ChartPlan:
-    """Which (box, face) chart polygons exist and how each is built; see ``box_chart_polygons``."""
-    corners = box_corners(boxes) - origin  # (N, 8, 3)
+    """Which (box, face) chart polygons exist and how each is built; see ``box_chart_polygons``. ``origin`` is
+    (3,) or one per box (N, 3)."""
+    corners = box_corners(boxes) - (origin if np.ndim(origin) == 1 else origin[:, None])  # (N, 8, 3)
     front = front_faces(boxes, origin)
     mask = (front * (1 << np.arange(6))).sum(axis=1)
     loops = corners[np.arange(len(boxes))[:, None], _SIL_TABLE[mask]]  # (N, 6, 3), the silhouette in order
