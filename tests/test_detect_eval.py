@@ -1,10 +1,12 @@
-"""Rotated IoU against hand-computed cases, AP|R40 on perfect / shifted / partial predictions, visibility error."""
+"""Rotated IoU against hand-computed cases, official AP on perfect / shifted / partial predictions, visibility error.
+
+The official rule itself is tested in tests/test_kitti_metric.py."""
 
 import numpy as np
 import pytest
 
 from simvis.detect.evaluation import (
-    ap_r40,
+    ap_interpolated_r40,
     bev_iou,
     evaluate,
     iou_3d,
@@ -54,11 +56,12 @@ def _scene(rng, n=6):
     return boxes
 
 
-def _frames(rng, n_frames=5):
+def _frames(rng, n_frames=30):
     gts = []
-    for _ in range(n_frames):
+    for f in range(n_frames):
         b = _scene(rng)
-        gts.append({"boxes": b, "labels": rng.integers(0, 3, len(b)), "visibility": rng.uniform(0, 1, len(b))})
+        # 60 boxes of each class over the 30 frames: above 40, so a perfect detector scores 100 (see below)
+        gts.append({"boxes": b, "labels": (np.arange(len(b)) + f) % 3, "visibility": rng.uniform(0, 1, len(b))})
     return gts
 
 
@@ -70,6 +73,8 @@ def test_ap_perfect_is_100_and_shifted_beyond_threshold_is_0():
     for kind in ("bev", "3d"):
         for c in ("car", "truck", "motorcycle"):
             assert res["ap"][kind][c] == pytest.approx(100.0)
+            assert res["ap_r11"][kind][c] == pytest.approx(100.0)
+    assert res["n_gt"] == {"car": 60, "truck": 60, "motorcycle": 60}
     # a lateral shift of 0.3 of the width keeps the BEV IoU at 0.7/1.3 = 0.54: below 0.7, above 0.5
     shifted = []
     for p in perfect:
@@ -82,46 +87,63 @@ def test_ap_perfect_is_100_and_shifted_beyond_threshold_is_0():
     assert res["ap"]["bev"]["motorcycle"] == pytest.approx(100.0)  # IoU 0.5 threshold
     # visibility of the true positives is carried through unchanged
     tv = res["tp_visibility"]["motorcycle"]
-    assert np.allclose(tv["gt"], tv["pred"])
+    assert len(tv["gt"]) == 60 and np.allclose(tv["gt"], tv["pred"])
 
 
-def test_ap_partial_recall_and_false_positives():
-    # two cars; one found -> recall 1/2, precision 1: AP|R40 = 20 of 40 levels = 50
-    gt = [{"boxes": np.array([CAR, [30.0, 2, 0.8, 4, 2, 1.6, 0]]), "labels": np.array([0, 0])}]
-    pred = [{"boxes": np.array([CAR]), "labels": np.array([0]), "scores": np.array([0.9])}]
+def test_perfect_detection_of_few_boxes_is_below_100_as_in_the_devkit():
+    # the devkit indexes precision by threshold number: 10 true positives fill entries 0..9 -> 9 / 40
+    rng = np.random.default_rng(1)
+    gts = _frames(rng, n_frames=5)  # 10 boxes per class
+    perfect = [{**g, "scores": rng.uniform(0.2, 1, len(g["boxes"]))} for g in gts]
+    res = evaluate(gts, perfect, ["car", "truck", "motorcycle"])
+    assert res["ap"]["bev"]["car"] == pytest.approx(100 * 9 / 40)
+    assert res["ap_r11"]["bev"]["car"] == pytest.approx(100 * 3 / 11)  # entries 0, 4, 8
+
+
+def test_ap_partial_recall_false_positives_duplicates_and_classes():
+    cars = [[x, 2.0, 0.8, 4.0, 2.0, 1.6, 0.0] for x in np.arange(0, 800, 10.0)]  # 80 cars in one frame
+    gt = [{"boxes": np.array(cars), "labels": np.zeros(80, int)}]
+    # the first 40 found, precision 1: 40 / 80 = recall position 20 -> entries 0..20 are 1 -> 20 / 40
+    pred = [{"boxes": np.array(cars[:40]), "labels": np.zeros(40, int), "scores": np.linspace(0.9, 0.5, 40)}]
     assert evaluate(gt, pred, ["car"])["ap"]["bev"]["car"] == pytest.approx(50.0)
-    # a false positive scored above the true positive halves the precision: 20 levels at 1/2 -> 25
-    fp = np.array([[-20.0, 5, 0.8, 4, 2, 1.6, 0]])
-    pred = [{"boxes": np.vstack([CAR, fp]), "labels": np.array([0, 0]), "scores": np.array([0.5, 0.9])}]
-    assert evaluate(gt, pred, ["car"])["ap"]["bev"]["car"] == pytest.approx(25.0)
-    # the same false positive below it costs nothing at recall <= 1/2
-    pred = [{"boxes": np.vstack([CAR, fp]), "labels": np.array([0, 0]), "scores": np.array([0.9, 0.5])}]
-    assert evaluate(gt, pred, ["car"])["ap"]["bev"]["car"] == pytest.approx(50.0)
-    # a duplicate of a matched box is a false positive (each ground truth matches once)
-    pred = [{"boxes": np.array([CAR, CAR]), "labels": np.array([0, 0]), "scores": np.array([0.9, 0.8])}]
-    gt1 = [{"boxes": np.array([CAR]), "labels": np.array([0])}]
-    assert evaluate(gt1, pred, ["car"])["ap"]["bev"]["car"] == pytest.approx(100.0)
-    pred[0]["scores"] = np.array([0.8, 0.9])
-    assert evaluate(gt1, pred, ["car"])["ap"]["bev"]["car"] == pytest.approx(100.0)
+    # a duplicate of each found box scored 1e-3 below it (the score spacing is 0.0103): the thresholds are the
+    # scores of true positives i = 0, 1, 3, ..., 39 (recall positions 0..20); at the score of true positive i,
+    # i + 1 true and i duplicate boxes pass -> entry k (i = 2k - 1) has precision 2k / (4k - 1)
+    dup = [{"boxes": np.array(cars[:40] * 2), "labels": np.zeros(80, int),
+            "scores": np.concatenate([np.linspace(0.9, 0.5, 40), np.linspace(0.9, 0.5, 40) - 1e-3])}]
+    expected = 100 * sum(2 * k / (4 * k - 1) for k in range(1, 21)) / 40
+    assert evaluate(gt, dup, ["car"])["ap"]["bev"]["car"] == pytest.approx(expected)
     # wrong class is not a match
-    pred = [{"boxes": np.array([CAR]), "labels": np.array([1]), "scores": np.array([0.9])}]
-    assert evaluate(gt1, pred, ["car", "truck"])["ap"]["bev"]["car"] == 0.0
+    wrong = [{**pred[0], "labels": np.ones(40, int)}]
+    assert evaluate(gt, wrong, ["car", "truck"])["ap"]["bev"]["car"] == 0.0
+    assert np.isnan(evaluate(gt, wrong, ["car", "truck"])["ap"]["bev"]["truck"])  # no truck ground truth
 
 
 def test_ignored_ground_truth_is_neither_missed_nor_a_false_positive():
-    gt = [{"boxes": np.array([CAR, [30.0, 2, 0.8, 4, 2, 1.6, 0]]), "labels": np.array([0, 0]),
-           "ignore": np.array([False, True])}]
-    only_first = [{"boxes": np.array([CAR]), "labels": np.array([0]), "scores": np.array([0.9])}]
-    both = [{"boxes": gt[0]["boxes"], "labels": np.array([0, 0]), "scores": np.array([0.5, 0.9])}]
-    assert evaluate(gt, only_first, ["car"])["ap"]["bev"]["car"] == pytest.approx(100.0)
+    cars = np.array([[x, 2.0, 0.8, 4.0, 2.0, 1.6, 0.0] for x in np.arange(0, 500, 10.0)])  # 50 cars
+    ignore = np.zeros(50, bool)
+    ignore[-1] = True
+    gt = [{"boxes": cars, "labels": np.zeros(50, int), "ignore": ignore}]
+    scores = np.linspace(0.9, 0.2, 50)
+    only_counted = [{"boxes": cars[:49], "labels": np.zeros(49, int), "scores": scores[:49]}]
+    both = [{"boxes": cars, "labels": np.zeros(50, int), "scores": scores[::-1]}]
+    assert evaluate(gt, only_counted, ["car"])["ap"]["bev"]["car"] == pytest.approx(100.0)
     assert evaluate(gt, both, ["car"])["ap"]["bev"]["car"] == pytest.approx(100.0)
+    no_ignore = [{"boxes": cars, "labels": np.zeros(50, int)}]
+    assert evaluate(no_ignore, only_counted, ["car"])["ap"]["bev"]["car"] < 100.0
 
 
-def test_ap_r40_direct():
-    assert ap_r40(np.array([True, True]), np.array([0.9, 0.8]), 2) == pytest.approx(100.0)
-    assert ap_r40(np.array([False, True]), np.array([0.9, 0.8]), 1) == pytest.approx(50.0)
-    assert ap_r40(np.zeros(0, bool), np.zeros(0), 3) == 0.0
-    assert np.isnan(ap_r40(np.zeros(0, bool), np.zeros(0), 0))
+def test_textbook_ap_direct():
+    assert ap_interpolated_r40(np.array([True, True]), np.array([0.9, 0.8]), 2) == pytest.approx(100.0)
+    assert ap_interpolated_r40(np.array([False, True]), np.array([0.9, 0.8]), 1) == pytest.approx(50.0)
+    assert ap_interpolated_r40(np.zeros(0, bool), np.zeros(0), 3) == 0.0
+    assert np.isnan(ap_interpolated_r40(np.zeros(0, bool), np.zeros(0), 0))
+
+
+def test_evaluate_names_bad_frames():
+    gt = [{"boxes": np.array([CAR]), "labels": np.array([0, 0])}]
+    with pytest.raises(ValueError, match=r"gts\[0\]: 1 boxes but 2 labels"):
+        evaluate(gt, [{"boxes": np.zeros((0, 7)), "labels": [], "scores": []}], ["car"])
 
 
 def test_uniform_random_error_matches_monte_carlo():

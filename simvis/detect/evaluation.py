@@ -1,21 +1,20 @@
-"""Detection evaluation: rotated BEV / 3D IoU (shapely 2), AP|R40 per class, visibility error on true positives.
+"""Detection evaluation: rotated BEV / 3D IoU (shapely 2), the official KITTI AP per class, visibility error.
 
-Conventions (KITTI-like, adapted to simulated scenes):
+Conventions:
 
-* Matching is greedy by score within each frame: each prediction, from the highest score down, takes the
-  unmatched ground-truth box of its class with the highest IoU, if that IoU reaches the class threshold
-  (default 0.7 car and truck, 0.5 motorcycle).
+* AP is KITTI's official AP|R40 and AP|R11 (``simvis.detect.kitti``: the devkit's matching, its score thresholds
+  at recall positions and its interpolation by threshold index), BEV and 3D, per class, IoU strictly above the
+  class threshold (default 0.7 car and truck, 0.5 motorcycle). Detections of another class are ignored; ground
+  truth of another class is skipped.
 * Ground-truth boxes flagged ``ignore`` (e.g. no lidar point on them, or a centre outside the detector's grid)
-  are "don't care": they are not counted as misses, and predictions matched to them are dropped (neither true
-  nor false positives).
-* AP|R40: the mean, over the 40 recall levels 1/40, 2/40, ..., 1, of the interpolated precision (the maximum
-  precision at any recall >= the level), as in KITTI's R40 protocol. Reported in percent.
+  are "don't care": a detection they take is neither a true nor a false positive, and they are never missed.
+* ``ap_interpolated_r40`` is the textbook variant (greedy matching by score, interpolated precision at the 40
+  recall levels); it is kept for comparison only and differs from the devkit by up to a few points.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -23,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import visibility_level
 from ..boxes import bev_corners, validate_boxes
+from .kitti import COUNTS, DONT_CARE, OTHER, frame_statistics, kitti_ap
 
 #: Default IoU thresholds per class name (KITTI: 0.7 for cars, 0.5 for the small classes).
 DEFAULT_IOU_THRESHOLDS: dict[str, float] = {"car": 0.7, "truck": 0.7, "motorcycle": 0.5}
@@ -87,8 +87,13 @@ def greedy_match(ious: NDArray[np.float64], scores: NDArray[np.float64], thresho
     return match
 
 
-def ap_r40(tp: NDArray[np.bool_], scores: NDArray[np.float64], n_gt: int, recall_points: int = 40) -> float:
-    """AP|R40 in percent from per-prediction true-positive flags and scores over all frames."""
+def ap_interpolated_r40(tp: NDArray[np.bool_], scores: NDArray[np.float64], n_gt: int,
+                        recall_points: int = 40) -> float:
+    """The textbook AP|R40 in percent (not KITTI's official one: see ``simvis.detect.kitti``).
+
+    The mean over the recall levels 1/40, ..., 1 of the interpolated precision (maximum precision at any
+    recall >= the level), from per-prediction true-positive flags and scores over all frames.
+    """
     if n_gt == 0:
         return float("nan")
     if len(tp) == 0:
@@ -107,38 +112,9 @@ def ap_r40(tp: NDArray[np.bool_], scores: NDArray[np.float64], n_gt: int, recall
     return float(100.0 * vals.mean())
 
 
-@dataclass
-class FrameMatches:
-    """Per class of one frame: predictions' match (-1 none, -2 matched to an ignored box) and their scores."""
-
-    match: NDArray[np.intp]
-    scores: NDArray[np.float64]
-    n_gt: int
-
-
-def match_frame(
-    gt_boxes: NDArray, gt_labels: NDArray, gt_ignore: NDArray[np.bool_], pred_boxes: NDArray,
-    pred_labels: NDArray, pred_scores: NDArray, cls: int, threshold: float, kind: str,
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], int]:
-    """Match the class-``cls`` predictions of one frame.
-
-    Returns ``(pred_idx, gt_idx, match, n_gt)``: the prediction rows and ground-truth rows of the class, for
-    each of those predictions its matched index into ``gt_idx`` (-1: false positive, -2: matched to an
-    ignored box) and the number of non-ignored ground-truth boxes.
-    """
-    gi = np.flatnonzero(gt_labels == cls)
-    pi = np.flatnonzero(pred_labels == cls)
-    ious = iou(gt_boxes[gi], pred_boxes[pi], kind) if len(gi) and len(pi) else np.zeros((len(gi), len(pi)))
-    ign = gt_ignore[gi]
-    # first the boxes that count, then the don't-care ones take what is left (as KITTI's DontCare)
-    real = np.flatnonzero(~ign)
-    m_real = greedy_match(ious[real], pred_scores[pi], threshold)
-    m = np.where(m_real >= 0, real[np.maximum(m_real, 0)] if len(real) else -1, -1)
-    left = m < 0
-    if ign.any() and left.any():
-        m_ign = greedy_match(ious[ign][:, left], pred_scores[pi][left], threshold)
-        m[np.flatnonzero(left)[m_ign >= 0]] = -2
-    return pi, gi, m, int((~ign).sum())
+def gt_states(labels: NDArray, ignore: NDArray[np.bool_], cls: int) -> NDArray[np.int8]:
+    """Per ground-truth box, for class ``cls``: ``COUNTS``, ``DONT_CARE`` (ignored box of the class) or ``OTHER``."""
+    return np.where(labels == cls, np.where(ignore, DONT_CARE, COUNTS), OTHER).astype(np.int8)
 
 
 def evaluate(
@@ -147,52 +123,68 @@ def evaluate(
     classes: Sequence[str],
     iou_thresholds: Mapping[str, float] | None = None,
     kinds: Sequence[str] = ("bev", "3d"),
+    tp_score_threshold: float = 0.0,
 ) -> dict:
-    """AP|R40 per class and kind, and the visibility error on true positives.
+    """Official KITTI AP|R40 and AP|R11 per class and kind, and the visibility of the true positives.
 
-    Args:
-        gts: per frame ``boxes`` (N, 7), ``labels`` (N,), optional ``ignore`` (N,) bool and ``visibility`` (N,).
-        preds: per frame ``boxes`` (K, 7), ``labels`` (K,), ``scores`` (K,), optional ``visibility`` (K,).
-        classes: class names, indexed by the labels.
-        iou_thresholds: class name -> IoU threshold (default ``DEFAULT_IOU_THRESHOLDS``, else 0.7).
+    Parameters
+    ----------
+    gts : per frame ``boxes`` (N, 7), ``labels`` (N,), optional ``ignore`` (N,) bool and ``visibility`` (N,).
+    preds : per frame ``boxes`` (K, 7), ``labels`` (K,), ``scores`` (K,), optional ``visibility`` (K,).
+    classes : class names, indexed by the labels.
+    iou_thresholds : class name -> IoU threshold (default ``DEFAULT_IOU_THRESHOLDS``, else 0.7).
+    tp_score_threshold : the true positives whose visibility is returned are those of the devkit's matching
+        (step 3 of ``simvis.detect.kitti``) at this score threshold, BEV.
 
-    Returns:
-        ``{"ap": {kind: {class: AP}}, "map": {kind: mean AP over classes with ground truth},
-        "n_gt": {class: n}, "tp_visibility": {class: {"gt": [...], "pred": [...]}}`` (the last from BEV matching,
-        only where both sides carry visibility).
+    Returns
+    -------
+    ``{"ap": {kind: {class: AP|R40}}, "ap_r11": {...}, "map": {kind: mean AP|R40 over classes with ground
+    truth}, "map_r11": {...}, "n_gt": {class: n}, "tp_visibility": {class: {"gt": [...], "pred": [...]}}}``
+    (the last only where both sides carry visibility).
     """
     if len(gts) != len(preds):
         raise ValueError(f"evaluate: {len(gts)} ground-truth frames but {len(preds)} prediction frames")
     thr = {**DEFAULT_IOU_THRESHOLDS, **(iou_thresholds or {})}
-    out: dict = {"ap": {}, "map": {}, "n_gt": {}, "tp_visibility": {}}
+    frames = []
+    for f, (g, p) in enumerate(zip(gts, preds)):
+        gb = validate_boxes(g["boxes"], f"gts[{f}] boxes")
+        pb = validate_boxes(p["boxes"], f"preds[{f}] boxes")
+        gl, pl = np.asarray(g["labels"]).reshape(-1), np.asarray(p["labels"]).reshape(-1)
+        ps = np.asarray(p["scores"], float).reshape(-1)
+        ign = np.asarray(g.get("ignore", np.zeros(len(gb), bool)), bool).reshape(-1)
+        for name, arr, n in (("labels", gl, len(gb)), ("ignore", ign, len(gb))):
+            if len(arr) != n:
+                raise ValueError(f"gts[{f}]: {n} boxes but {len(arr)} {name}")
+        if not (len(pl) == len(ps) == len(pb)):
+            raise ValueError(f"preds[{f}]: {len(pb)} boxes, {len(pl)} labels, {len(ps)} scores")
+        frames.append((g, p, gb, pb, gl, pl, ps, ign))
+    out: dict = {"ap": {}, "ap_r11": {}, "map": {}, "map_r11": {}, "n_gt": {}, "tp_visibility": {}}
     for kind in kinds:
-        out["ap"][kind] = {}
+        out["ap"][kind], out["ap_r11"][kind] = {}, {}
         for c, name in enumerate(classes):
             t = thr.get(name, 0.7)
-            tps, scs, n_gt = [], [], 0
+            ovs, scs, sts = [], [], []
             vis_gt, vis_pred = [], []
-            for f, (g, p) in enumerate(zip(gts, preds)):
-                gb = validate_boxes(g["boxes"], f"gts[{f}] boxes")
-                pb = validate_boxes(p["boxes"], f"preds[{f}] boxes")
-                gl, pl = np.asarray(g["labels"]), np.asarray(p["labels"])
-                ign = np.asarray(g.get("ignore", np.zeros(len(gb), bool)), bool)
-                ps = np.asarray(p["scores"], float)
-                pi, gi, m, ng = match_frame(gb, gl, ign, pb, pl, ps, c, t, kind)
-                keep = m != -2
-                tps.append(m[keep] >= 0)
-                scs.append(ps[pi][keep])
-                n_gt += ng
+            for g, p, gb, pb, gl, pl, ps, ign in frames:
+                pi = np.flatnonzero(pl == c)
+                st = gt_states(gl, ign, c)
+                o = iou(gb, pb[pi], kind) if len(gb) and len(pi) else np.zeros((len(gb), len(pi)))
+                ovs.append(o)
+                scs.append(ps[pi])
+                sts.append(st)
                 if kind == "bev" and "visibility" in g and "visibility" in p:
-                    ok = m >= 0
-                    vis_gt.append(np.asarray(g["visibility"], float)[gi[m[ok]]])
-                    vis_pred.append(np.asarray(p["visibility"], float)[pi[ok]])
-            out["ap"][kind][name] = ap_r40(np.concatenate(tps) if tps else np.zeros(0, bool),
-                                           np.concatenate(scs) if scs else np.zeros(0), n_gt)
-            out["n_gt"][name] = n_gt
+                    pairs = frame_statistics(o, ps[pi], st, t, float(tp_score_threshold))[3]
+                    vis_gt.append(np.asarray(g["visibility"], float)[pairs[:, 0]])
+                    vis_pred.append(np.asarray(p["visibility"], float)[pi[pairs[:, 1]]])
+            r = kitti_ap(ovs, scs, sts, t)
+            out["ap"][kind][name] = r["ap_r40"]
+            out["ap_r11"][kind][name] = r["ap_r11"]
+            out["n_gt"][name] = r["n_gt"]
             if kind == "bev" and vis_gt:
                 out["tp_visibility"][name] = {"gt": np.concatenate(vis_gt), "pred": np.concatenate(vis_pred)}
-        vals = [v for v in out["ap"][kind].values() if np.isfinite(v)]
-        out["map"][kind] = float(np.mean(vals)) if vals else float("nan")
+        for key, src in (("map", "ap"), ("map_r11", "ap_r11")):
+            vals = [v for v in out[src][kind].values() if np.isfinite(v)]
+            out[key][kind] = float(np.mean(vals)) if vals else float("nan")
     return out
 
 
