@@ -25,6 +25,7 @@ $(RAY_STAMP): $(STAMP)
 
 test: $(RAY_STAMP)
 	$(PY) -m ruff check .
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)

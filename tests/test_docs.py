@@ -1,0 +1,98 @@
+"""Every code block of README.md and docs/*.md runs, taken from the markdown itself.
+
+* ```python blocks run in order, one fresh interpreter per file (a page reads as one session), from the
+  repository root. A block marked ```python no-run (it needs data a fresh clone lacks, or hours) is skipped, and
+  says so in the page.
+* ```bash blocks: every ``make X`` names a Makefile target, and every ``python scripts/X.py --flag ...`` names a
+  script that exists and whose ``--help`` lists each flag used.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FENCE = re.compile(r"^```([^\n`]*)\n(.*?)^```", re.S | re.M)
+
+
+def blocks(page: Path) -> list[tuple[str, str]]:
+    """(info string, code) of every fenced block of a page."""
+    return [(m.group(1).strip(), m.group(2)) for m in FENCE.finditer(page.read_text(encoding="utf-8"))]
+
+
+def python_blocks(page: Path) -> list[str]:
+    return [code for info, code in blocks(page) if info.split()[:1] == ["python"] and "no-run" not in info.split()]
+
+
+def bash_commands(page: Path) -> list[str]:
+    out = []
+    for info, code in blocks(page):
+        if info.split()[:1] not in (["bash"], ["sh"], ["console"]):
+            continue
+        for line in code.replace("\\\n", " ").splitlines():
+            line = line.split(" #")[0].strip().removeprefix("$ ")
+            if line and not line.startswith("#"):
+                out.append(line)
+    return out
+
+
+def test_pages_have_blocks():
+    assert sum(len(python_blocks(p)) for p in PAGES) >= 5
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: p.name)
+def test_python_blocks_run(page, tmp_path):
+    code = "\n\n".join(python_blocks(page))
+    script = tmp_path / f"{page.stem}_blocks.py"
+    script.write_text(code)
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, f"{page.name}: a python block failed:\n{proc.stderr[-3000:]}"
+
+
+def makefile_targets() -> set[str]:
+    text = (ROOT / "Makefile").read_text()
+    return set(re.findall(r"^([A-Za-z0-9_.-]+):", text, re.M))
+
+
+def script_flags() -> dict[str, list[str]]:
+    """script path -> flags used anywhere in the pages."""
+    used: dict[str, set[str]] = {}
+    for page in PAGES:
+        for cmd in bash_commands(page):
+            for part in re.split(r"&&|;|\|", cmd):
+                words = shlex.split(part, comments=True)
+                words = [w for w in words if w not in ("nice", "-n", "10", "5")]
+                for i, w in enumerate(words):
+                    if w.startswith("scripts/") and w.endswith(".py"):
+                        flags = {a.split("=")[0] for a in words[i + 1 :] if a.startswith("--")}
+                        used.setdefault(w, set()).update(flags)
+    return {k: sorted(v) for k, v in used.items()}
+
+
+def test_make_targets_in_pages_exist():
+    targets = makefile_targets()
+    for page in PAGES:
+        for cmd in bash_commands(page):
+            for m in re.finditer(r"\bmake\s+([A-Za-z0-9_.-]+)", cmd):
+                assert m.group(1) in targets, f"{page.name}: `{cmd}` names no Makefile target"
+
+
+@pytest.mark.parametrize("script", sorted(script_flags()), ids=lambda s: Path(s).stem)
+def test_script_commands_in_pages_parse(script):
+    path = ROOT / script
+    assert path.is_file(), f"the docs run {script}, which does not exist"
+    proc = subprocess.run([sys.executable, str(path), "--help"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    missing = [f for f in script_flags()[script] if f not in proc.stdout and f != "--help"]
+    assert not missing, f"the docs pass {missing} to {script}, whose --help does not list them"
