@@ -162,6 +162,7 @@ def make_episode(job: tuple) -> dict:
             "drop_prob": pattern.drop_prob,
             "grazing_drop": pattern.grazing_drop,
             "range_drop": pattern.range_drop,
+            "range_reflectivity": pattern.range_reflectivity,
         },
         "keep_range": float(args.keep_range),
     }

@@ -29,6 +29,7 @@ __all__ = [
     "BeamPattern",
     "HDL64E",
     "HDL64E_2083",
+    "HDL64E_S2",
     "VLP16",
     "PATTERNS",
     "LidarScan",
@@ -101,6 +102,12 @@ class BeamPattern:
         default 0. The total drop probability is clipped to [0, 1].
     azimuth_offset_deg : azimuth of column 0, degrees counter-clockwise from +x.
     name : a label.
+    range_reflectivity : reflectivity-limited range, off (0) by default. When > 0, a surface of reflectivity
+        ``r`` returns only within ``max_range * min(1, sqrt(r / range_reflectivity))``: the lidar equation of
+        an extended diffuse target (received power ~ r / range^2) with ``max_range`` reached at reflectivity
+        ``range_reflectivity`` and above. Datasheet ranges are for normal incidence; weak returns at grazing
+        incidence are ``grazing_drop``'s. ``HDL64E_S2`` uses 0.576: 120 m from reflectivity 0.58 up (cars,
+        foliage), 50 m on 10 % pavement, as the HDL-64E S2 datasheet states.
     """
 
     elevations_deg: tuple[float, ...]
@@ -112,6 +119,7 @@ class BeamPattern:
     range_drop: float = 0.0
     azimuth_offset_deg: float = 0.0
     name: str = "custom"
+    range_reflectivity: float = 0.0
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
@@ -136,6 +144,7 @@ class BeamPattern:
         _number(self.drop_prob, "BeamPattern.drop_prob", 0.0, 1.0)
         for key in ("noise_std", "grazing_drop", "range_drop"):
             _number(getattr(self, key), f"BeamPattern.{key}", 0.0)
+        _number(self.range_reflectivity, "BeamPattern.range_reflectivity", 0.0, 1.0, hi_open=False)
 
     @property
     def num_beams(self) -> int:
@@ -203,7 +212,41 @@ VLP16 = BeamPattern(
 )
 """Velodyne VLP-16-like: 16 beams, +-15 deg, 2 deg spacing, 0.2 deg azimuth, 100 m, 3 cm noise, 5 % drop."""
 
-PATTERNS = {"hdl64e": HDL64E, "hdl64e-2083": HDL64E_2083, "vlp16": VLP16}
+#: Vertical corrections (radians) of the 64 lasers of one HDL-64E S2, in laser-id order, from its public
+#: calibration file (the ROS velodyne driver's ``velodyne_pointcloud/params/64e_utexas.yaml``, BSD licence):
+#: irregular elevations from +2.02 to -24.71 deg, the upper block's lasers 0-31 and the lower block's 32-63
+#: interleaved.
+HDL64E_S2_VERT_CORRECTION_RAD = (
+    -0.124932751059532, -0.118993431329727, 0.0055470340885222, 0.0114863449707627, -0.113056324422359,
+    -0.107121199369431, -0.148716226220131, -0.142765983939171, -0.101187855005264, -0.0952560678124428,
+    -0.136818811297417, -0.130874469876289, -0.05375986546278, -0.0478330813348293, -0.0893256440758705,
+    -0.0833963677287102, -0.0419059917330742, -0.035978376865387, -0.0774680152535439, -0.0715404152870178,
+    -0.0300500374287367, -0.024120757356286, -0.0656133219599724, -0.0596865378320217, 0.0174280721694231,
+    0.0233724191784859, -0.0181903336197138, -0.0122585473582149, 0.0293195936828852, 0.0352698266506195,
+    -0.00632520206272602, -0.000390077300835401, -0.396850973367691, -0.387918144464493, -0.200955957174301,
+    -0.192023113369942, -0.378992766141891, -0.370074152946472, -0.43128889799118, -0.423701733350754,
+    -0.361161530017853, -0.352254241704941, -0.414742022752762, -0.405792057514191, -0.28999200463295,
+    -0.281101644039154, -0.343351542949677, -0.334452718496323, -0.272210210561752, -0.26331701874733,
+    -0.323895305395126, -0.316663861274719, -0.254421383142471, -0.245522528886795, -0.307772427797318,
+    -0.298882067203522, -0.183082059025764, -0.17413204908371, -0.236619830131531, -0.22771255671978,
+    -0.16517236828804, -0.156202226877213, -0.218799933791161, -0.209881335496902,
+)
+
+HDL64E_S2 = BeamPattern(
+    elevations_deg=tuple(np.degrees(HDL64E_S2_VERT_CORRECTION_RAD).round(4).tolist()),
+    azimuth_steps=1800,
+    max_range=120.0,
+    noise_std=0.02,
+    drop_prob=0.05,
+    range_reflectivity=0.576,
+    name="HDL-64E-S2",
+)
+"""A real HDL-64E S2: its calibrated per-laser elevations (ring ``i`` is laser id ``i``) and its datasheet's
+reflectivity-limited range (120 m for cars and foliage, 50 m for pavement of 10 % reflectivity); 0.2 deg
+azimuth, 2 cm noise, 5 % drop. Per-laser azimuth offsets and the two blocks' height difference are not
+modelled."""
+
+PATTERNS = {"hdl64e": HDL64E, "hdl64e-2083": HDL64E_2083, "hdl64e-s2": HDL64E_S2, "vlp16": VLP16}
 
 
 class LidarScan:
@@ -290,11 +333,14 @@ def _prepared(pattern: BeamPattern) -> _Prepared:
     return prep
 
 
-def _check_scene(boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity):
+def _check_scene(
+    boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity, ego_box=None
+):
     """Validate the scene arguments shared by ``scan`` and ``scan_reference``.
 
-    Returns the boxes (N, 7), the occluders (M, 7), the origin (3,), and the reflectivity of each box, then of
-    each occluder, then of the ground (N + M + 1,) float32 (the ground is hit id -1: the last entry).
+    Returns the boxes (N, 7), the occluders (M, 7) with the ego's box appended last when given, the origin
+    (3,), and the reflectivity of each box, then of each occluder (the ego's: the occluders'), then of the
+    ground (N + M + 1,) float32 (the ground is hit id -1: the last entry).
     """
     if not isinstance(pattern, BeamPattern):
         raise ValueError(
@@ -307,6 +353,12 @@ def _check_scene(boxes, origin, occluders, pattern, reflectivity, ground_reflect
         raise ValueError(f"origin: z = {o[2]} must be above the ground plane z = 0")
     check_origin_outside(b, o, "boxes")
     check_origin_outside(occ, o, "occluders")
+    if ego_box is not None:
+        ego = validate_boxes(ego_box, "ego_box")
+        if len(ego) != 1:
+            raise ValueError(f"ego_box: expected one box [x, y, z, dx, dy, dz, heading], got {len(ego)}")
+        check_origin_outside(ego, o, "ego_box")
+        occ = np.concatenate([occ, ego])
     refl = _reflectivity(reflectivity, len(b))
     gr = _number(ground_reflectivity, "ground_reflectivity", 0.0, 1.0, hi_open=False)
     orf = _number(occluder_reflectivity, "occluder_reflectivity", 0.0, 1.0, hi_open=False)
@@ -451,12 +503,22 @@ def _reference_cast(all_boxes, o, pattern, prep):
     return rho, ids.reshape(E, A).astype(np.int32), inten.reshape(E, A).astype(np.float32)
 
 
-def _finish(rho, ids, cos_inc, refl_ext, n_boxes, o, pattern, prep, rng, noise_std, drops) -> LidarScan:
+def _finish(
+    rho, ids, cos_inc, refl_ext, n_boxes, o, pattern, prep, rng, noise_std, drops, range_refl=0.0, ego_id=None
+) -> LidarScan:
     """Turn the nearest hits into points: range limit, drop, noise; compresses precomputed grids (few fresh
     arrays: allocating memory is a large share of the time here). ``refl_ext``: reflectivity of each object,
-    then of the ground (id -1); ``drops``: (drop_prob, grazing_drop, range_drop)."""
+    then of the ground (id -1); ``drops``: (drop_prob, grazing_drop, range_drop); ``range_refl``: the
+    reflectivity-limited range's reference (0: off); ``ego_id``: the hit id of the ego's body, whose returns
+    are removed."""
     drop_prob, grazing_drop, range_drop = drops
-    within = rho <= prep.rho_limit
+    if range_refl > 0:
+        reach = np.minimum(1.0, np.sqrt(refl_ext.astype(np.float64) / range_refl))  # share of max_range
+        within = rho <= prep.rho_limit * reach[ids]
+    else:
+        within = rho <= prep.rho_limit
+    if ego_id is not None:
+        within &= ids != ego_id  # self-returns: a real sensor filters them out
     gen = np.random.default_rng(rng) if (noise_std > 0 or max(drops) > 0) else None
     if max(drops) > 0:
         u = gen.random(rho.shape, dtype=np.float32)
@@ -521,6 +583,8 @@ def scan(
     reflectivity: ArrayLike | float | None = None,
     ground_reflectivity: float = 0.3,
     occluder_reflectivity: float = 0.4,
+    range_reflectivity: float | None = None,
+    ego_box: ArrayLike | None = None,
 ) -> LidarScan:
     """Simulate one lidar sweep of a scene of boxes over a flat ground.
 
@@ -537,6 +601,11 @@ def scan(
     grazing_drop, range_drop : extra drop at grazing incidence and long range (``None``: the pattern's; see
         ``BeamPattern``).
     reflectivity : per box (N,) or one number in [0, 1] (default 0.6); ground and occluders have their own.
+    range_reflectivity : reflectivity-limited range (``None``: the pattern's, off in all but ``HDL64E_S2``; 0
+        switches it off); see ``BeamPattern``.
+    ego_box : the ego's own body, one box (ego frame) below or beside the sensor, not containing it (default
+        none). It blocks the rays that meet it, the low beams above a roof-mounted sensor's car, and those rays
+        return nothing (a real sensor filters its self-returns).
 
     Returns
     -------
@@ -558,7 +627,10 @@ def scan(
     [98535, 496]
     """
     b, occ, o, refl_ext = _check_scene(
-        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity
+        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity, ego_box
+    )
+    rr = pattern.range_reflectivity if range_reflectivity is None else _number(
+        range_reflectivity, "range_reflectivity", 0.0, 1.0, hi_open=False
     )
     noise = pattern.noise_std if noise_std is None else _number(noise_std, "noise_std", 0.0)
     drop = pattern.drop_prob if drop_prob is None else _number(drop_prob, "drop_prob", 0.0, 1.0)
@@ -568,7 +640,10 @@ def scan(
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
     rho, ids, cos_inc = _cast(all_boxes, o, pattern, prep)
-    return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, rng, noise, (drop, graze, far))
+    ego_id = len(all_boxes) - 1 if ego_box is not None else None
+    return _finish(
+        rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, rng, noise, (drop, graze, far), rr, ego_id
+    )
 
 
 def scan_reference(
@@ -580,15 +655,23 @@ def scan_reference(
     reflectivity: ArrayLike | float | None = None,
     ground_reflectivity: float = 0.3,
     occluder_reflectivity: float = 0.4,
+    range_reflectivity: float | None = None,
+    ego_box: ArrayLike | None = None,
 ) -> LidarScan:
     """The exact (noise-free, no drop) sweep by the brute-force 3D slab test of every ray against every box.
 
     Slow (about a second for 64 x 1800 rays and 50 boxes); the reference for tests and benchmarks of ``scan``.
     """
     b, occ, o, refl_ext = _check_scene(
-        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity
+        boxes, origin, occluders, pattern, reflectivity, ground_reflectivity, occluder_reflectivity, ego_box
+    )
+    rr = pattern.range_reflectivity if range_reflectivity is None else _number(
+        range_reflectivity, "range_reflectivity", 0.0, 1.0, hi_open=False
     )
     prep = _prepared(pattern)
     all_boxes = np.concatenate([b, occ]) if len(occ) else b
     rho, ids, cos_inc = _reference_cast(all_boxes, o, pattern, prep)
-    return _finish(rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, None, 0.0, (0.0, 0.0, 0.0))
+    ego_id = len(all_boxes) - 1 if ego_box is not None else None
+    return _finish(
+        rho, ids, cos_inc, refl_ext, len(b), o, pattern, prep, None, 0.0, (0.0, 0.0, 0.0), rr, ego_id
+    )

@@ -341,7 +341,8 @@ def test_built_in_patterns_match_their_datasheets():
     assert (
         VLP16.num_beams == 16 and np.allclose(np.diff(VLP16.elevations_deg), 2.0) and VLP16.max_range == 100.0
     )
-    assert set(PATTERNS) == {"hdl64e", "hdl64e-2083", "vlp16"}
+    assert set(PATTERNS) == {"hdl64e", "hdl64e-2083", "hdl64e-s2", "vlp16"}
+    assert all(p.range_reflectivity == 0 for k, p in PATTERNS.items() if k != "hdl64e-s2")  # defaults unchanged
 
 
 def test_scan_repr_and_lazy_fields_are_consistent():
@@ -449,3 +450,68 @@ def test_slab_interval_rays_on_and_off_a_plane():
     lo, hi = slab_interval(np.array([0.0, -1.0, 0.5, -2.0]), np.array([2.0, 0.0, 1.0, -1.0]), np.zeros(4))
     np.testing.assert_array_equal(lo, [-np.inf, -np.inf, np.inf, np.inf])
     np.testing.assert_array_equal(hi, [np.inf, np.inf, -np.inf, -np.inf])
+
+
+# ---------------------------------------------------------------------------------------------- realism options
+
+
+def test_hdl64e_s2_has_its_calibrated_irregular_elevations():
+    from simvis.lidar import HDL64E_S2
+
+    e = np.array(HDL64E_S2.elevations_deg)
+    assert HDL64E_S2.num_beams == 64 and len(np.unique(e)) == 64
+    # the datasheet's field of view, +2 to -24.9 deg; the upper block (lasers 0-31) above -8.6 deg
+    assert 1.9 < e.max() < 2.1 and -24.9 <= e.min() < -24.6
+    assert e[:32].min() > -8.6 and e[32:].max() < -8.4
+    spacing = np.diff(np.sort(e))
+    assert spacing.std() > 0.05  # irregular, unlike the evenly spaced HDL64E
+    # ring i is laser i: the scan's rings carry the lasers' elevations
+    s = scan(np.zeros((0, 7)), ORIGIN, pattern=HDL64E_S2, **EXACT, range_reflectivity=0)
+    el = np.degrees(np.arctan2(s.points[:, 2] - ORIGIN[2], np.hypot(s.points[:, 0], s.points[:, 1])))
+    np.testing.assert_allclose(el, e[s.ring], atol=1e-3)
+
+
+def test_reflectivity_limited_range_follows_the_sqrt_law():
+    """Ground of reflectivity 0.3 and reference 0.6 at max range 100 m: seen to 100 sqrt(0.5) = 70.7 m."""
+    pat = BeamPattern(elevations_deg=tuple(np.linspace(-10, -0.5, 60)), azimuth_steps=90, max_range=100.0)
+    full = scan(np.zeros((0, 7)), ORIGIN, pattern=pat, **EXACT)
+    lim = scan(np.zeros((0, 7)), ORIGIN, pattern=pat, **EXACT, range_reflectivity=0.6, ground_reflectivity=0.3)
+    reach = 100.0 * np.sqrt(0.3 / 0.6)
+    assert full.ranges.max() > 90 and lim.ranges.max() <= reach + 1e-3
+    np.testing.assert_array_equal(np.sort(lim.ranges), np.sort(full.ranges[full.ranges <= reach]))
+    # a dark car (reflectivity 0.1) at 60 m is beyond the HDL-64E S2's 50 m on 10 % targets; at 45 m it is seen
+    from simvis.lidar import HDL64E_S2
+
+    for x, seen in ((60.0, False), (45.0, True)):
+        car = np.array([[x, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+        s = scan(car, ORIGIN, pattern=HDL64E_S2, **EXACT, reflectivity=0.1)
+        assert ((s.box_index == 0).sum() > 0) == seen
+        assert (scan(car, ORIGIN, pattern=HDL64E_S2, **EXACT, reflectivity=0.6).box_index == 0).sum() > 0
+    boxes = _random_scene(np.random.default_rng(21), 12)
+    kw = {"range_reflectivity": 0.9, "reflectivity": np.linspace(0.05, 1.0, 12)}
+    _assert_same_scan(scan(boxes, ORIGIN, pattern=SMALL, **EXACT, **kw), scan_reference(boxes, ORIGIN, pattern=SMALL, **kw))
+
+
+def test_ego_body_blocks_the_low_beams():
+    """A sensor 0.3 m above its car's roof: a downward ray is blocked exactly when it meets the roof plane
+    z = 1.5 inside the footprint (outside it, it moves away from the convex footprint and never meets the car);
+    those rays return nothing, every other ray is as without the ego."""
+    ego = np.array([[0.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]])
+    cars = np.array([[15.0, 3.0, 0.8, 4.5, 1.9, 1.6, 0.3], [-12.0, -1.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+    free = scan(cars, ORIGIN, **EXACT)
+    body = scan(cars, ORIGIN, **EXACT, ego_box=ego)
+    d = HDL64E.directions()  # (E, A, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):  # upward rays: never blocked (inf * 0 is NaN)
+        t = np.where(d[..., 2] < 0, -0.3 / d[..., 2], np.inf)
+        px, py = t * d[..., 0], t * d[..., 1]
+    blocked = (np.abs(px) <= 2.25) & (np.abs(py) <= 0.95)
+    assert blocked[np.argmin(HDL64E.elevations)].all() and blocked.sum() > 3000 and not blocked.all()
+    kept = ~blocked[free.ring, free.column]
+    np.testing.assert_array_equal(body.points, free.points[kept])
+    np.testing.assert_array_equal(body.box_index, free.box_index[kept])
+    assert not blocked[body.ring, body.column].any()
+    _assert_same_scan(body, scan_reference(cars, ORIGIN, ego_box=ego))
+    with pytest.raises(ValueError, match="ego_box row 0: the origin"):
+        scan(cars, (0.0, 0.0, 1.2), ego_box=ego)
+    with pytest.raises(ValueError, match="ego_box: expected one box"):
+        scan(cars, ORIGIN, ego_box=np.vstack([ego, ego]))
