@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simvis.boxes import points_in_boxes
+from simvis.boxes import contains_origin
 
 from .perception import Perception, PerceptionContext, is_registered, register_perception
 
@@ -80,6 +80,39 @@ def load_detector(checkpoint) -> object:
     return _load_detector(str(path), path.stat().st_mtime_ns)
 
 
+def match_detection_index(
+    det_boxes: np.ndarray,
+    det_scores: np.ndarray,
+    scene_boxes: np.ndarray,
+    candidates: np.ndarray,
+    *,
+    score_threshold: float,
+    match_distance: float,
+) -> np.ndarray:
+    """Greedy matching of detections to scene rows by BEV centre distance, highest score first.
+
+    Returns (N,) int64: for each scene row, the index of the detection matched to it, -1 if none. Only rows with
+    ``candidates`` True can be matched; detections scoring below ``score_threshold`` are ignored.
+    """
+    n = len(scene_boxes)
+    match = np.full(n, -1, dtype=np.int64)
+    keep = np.flatnonzero(np.asarray(det_scores) >= score_threshold)
+    if len(keep) == 0 or n == 0:
+        return match
+    keep = keep[np.argsort(-np.asarray(det_scores)[keep], kind="stable")]
+    d = np.hypot(
+        np.asarray(det_boxes)[keep, None, 0] - scene_boxes[None, :, 0],
+        np.asarray(det_boxes)[keep, None, 1] - scene_boxes[None, :, 1],
+    )
+    d[:, ~np.asarray(candidates, dtype=bool)] = np.inf
+    for k, row in enumerate(d):
+        row = np.where(match >= 0, np.inf, row)
+        j = int(np.argmin(row))
+        if row[j] <= match_distance:
+            match[j] = keep[k]
+    return match
+
+
 def match_detections(
     det_boxes: np.ndarray,
     det_scores: np.ndarray,
@@ -90,29 +123,14 @@ def match_detections(
     score_threshold: float,
     match_distance: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy matching of detections to scene rows by BEV centre distance, highest score first.
-
-    Returns ``listed`` (N,) bool and ``visibility`` (N,) float64 (the matched detection's, clipped to [0, 1];
-    0 for rows not listed). Only rows with ``candidates`` True can be matched.
-    """
-    n = len(scene_boxes)
-    listed = np.zeros(n, dtype=bool)
-    vis = np.zeros(n)
-    keep = np.flatnonzero(np.asarray(det_scores) >= score_threshold)
-    if len(keep) == 0 or n == 0:
-        return listed, vis
-    keep = keep[np.argsort(-np.asarray(det_scores)[keep], kind="stable")]
-    d = np.hypot(
-        np.asarray(det_boxes)[keep, None, 0] - scene_boxes[None, :, 0],
-        np.asarray(det_boxes)[keep, None, 1] - scene_boxes[None, :, 1],
+    """:func:`match_detection_index` as ``listed`` (N,) bool and ``visibility`` (N,) float64 (the matched
+    detection's, clipped to [0, 1]; 0 for rows not listed)."""
+    match = match_detection_index(
+        det_boxes, det_scores, scene_boxes, candidates, score_threshold=score_threshold, match_distance=match_distance
     )
-    d[:, ~np.asarray(candidates, dtype=bool)] = np.inf
-    for k, row in enumerate(d):
-        row = np.where(listed, np.inf, row)
-        j = int(np.argmin(row))
-        if row[j] <= match_distance:
-            listed[j] = True
-            vis[j] = float(np.clip(det_visibility[keep[k]], 0.0, 1.0))
+    listed = match >= 0
+    vis = np.zeros(len(scene_boxes))
+    vis[listed] = np.clip(np.asarray(det_visibility, dtype=np.float64)[match[listed]], 0.0, 1.0)
     return listed, vis
 
 
@@ -144,9 +162,9 @@ def detector_perception(ctx: PerceptionContext) -> Perception:
     boxes = ctx.scene.boxes
     occ = ctx.scene.occluders
     origin = np.asarray(ctx.origin, dtype=np.float64)
-    # a box touching the sensor (a crash) cannot be scanned from inside; it is left out of the scan
-    scanned = ~points_in_boxes(origin[None], boxes)[:, 0] if len(boxes) else np.zeros(0, dtype=bool)
-    occ = occ[~points_in_boxes(origin[None], occ)[:, 0]] if len(occ) else occ
+    # a box containing the sensor (a crash) cannot be scanned from inside: left out of the scan (the core's test)
+    scanned = ~contains_origin(boxes, origin) if len(boxes) else np.zeros(0, dtype=bool)
+    occ = occ[~contains_origin(occ, origin)] if len(occ) else occ
     env = ctx.env
     episode_seed = int(getattr(env, "np_random_seed", 0) or 0) & 0xFFFFFFFF
     tick = int(round(float(getattr(env, "time", 0.0)) * 1000))
@@ -155,16 +173,21 @@ def detector_perception(ctx: PerceptionContext) -> Perception:
     kw = {} if cfg["noise"] else {"noise_std": 0.0, "drop_prob": 0.0}
     s = scan(boxes[scanned], origin, occluders=occ, pattern=pattern, rng=rng, **kw)
     out = det.predict(s.points, visibility=cfg["visibility"])
-    listed, vis = match_detections(
+    match = match_detection_index(
         out["boxes"],
         out["scores"],
-        out["visibility"],
         boxes,
         ctx.in_range & scanned,
         score_threshold=float(cfg["score_threshold"]),
         match_distance=float(cfg["match_distance"]),
     )
-    return Perception(listed=listed, visibility=vis)
+    listed = match >= 0
+    vis = np.zeros(len(boxes))
+    vis[listed] = np.clip(np.asarray(out["visibility"], dtype=np.float64)[match[listed]], 0.0, 1.0)
+    perceived = boxes.copy()
+    perceived[listed] = np.asarray(out["boxes"], dtype=np.float64)[match[listed]]  # the detector's own boxes
+    # the detector is single-frame: it has no velocity; the true one stands in (a tracker's job)
+    return Perception(listed=listed, visibility=vis, boxes=perceived)
 
 
 if not is_registered("detector"):
