@@ -1,8 +1,12 @@
 """Benchmark of simvis.visibility on random highway scenes.
 
-For N = 5, 20, 50, 100, 200 boxes: median milliseconds per scene (single thread) of the exact method with
-depth and centre ordering and of the raster method at 0.1 and 0.05 degrees, with raster's mean and max absolute
-error against exact. Prints a table and writes ``results/bench_visibility.json``.
+For N = 5, 20, 50, 100, 200 boxes: median milliseconds per scene (single thread, wall clock and this thread's
+CPU time) of the exact method on its convex-piece kernel (``method="exact"``, depth and centre ordering), of
+the shapely route (``method="exact-shapely"``), and of the raster method at 0.1 and 0.05 degrees, with the
+routes' largest disagreement and raster's mean and max absolute error against exact. Then frames per second of
+``simvis.visibility_many`` against a loop over ``simvis.visibility``, and the kernel's compile time at the
+first call in a fresh process (numba, empty cache) and with the cache. Prints tables and writes
+``results/bench_visibility.json``; the machine load (``os.getloadavg``) is recorded before and after each row.
 
     python scripts/bench_visibility.py [--scenes 20] [--sizes 5 20 50 100 200] [--raster-scenes 3]
 """
@@ -11,11 +15,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
@@ -24,33 +33,64 @@ from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
 
+_FIRST_CALL = (
+    "import time; t0 = time.perf_counter(); import simvis; "
+    "simvis.visibility([[10, 0, 0, 1, 1, 1, 0], [20, 0.3, 0, 2, 2, 2, 0.2]]); print(time.perf_counter() - t0)"
+)
+
+
+def _load() -> float | None:
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
+def first_call_seconds(cache_dir: str | None) -> float:
+    """Seconds from ``import simvis`` to the end of the first ``visibility`` call in a fresh process, with numba's
+    cache in ``cache_dir`` (a fresh empty folder: compile from scratch) or the default one (cached)."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    out = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50, 100, 200])
     ap.add_argument("--scenes", type=int, default=20, help="scenes per size for the exact methods")
     ap.add_argument("--raster-scenes", type=int, default=3, help="scenes per size for the raster methods")
-    ap.add_argument("--repeat", type=int, default=3, help="timed repetitions per scene (median taken)")
+    ap.add_argument("--repeat", type=int, default=5, help="timed repetitions per scene (median taken)")
+    ap.add_argument("--many-frames", type=int, default=200, help="frames for visibility_many against the loop")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-raster", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"))
     args = ap.parse_args(argv)
 
+    with tempfile.TemporaryDirectory() as empty:
+        compile_cold = first_call_seconds(empty)
+    first_call_cached = first_call_seconds(None)
+    print(f"first call in a fresh process: {compile_cold:.2f} s compiling (empty numba cache, load "
+          f"{_load():.2f}), {first_call_cached:.2f} s cached")
+
     rng = np.random.default_rng(args.seed)
     rows = []
     for n in args.sizes:
         scenes = [random_highway_scene(rng, n) for _ in range(args.scenes)]
-        row = {"N": n, "scenes": len(scenes)}
+        row = {"N": n, "scenes": len(scenes), "load_before": _load()}
         results = {}
-        for name, kw in (("exact_depth", {"ordering": "depth"}), ("exact_center", {"ordering": "center"})):
+        for name, kw in (("exact_depth", {}), ("exact_center", {"ordering": "center"}),
+                         ("shapely_depth", {"method": "exact-shapely"})):
             simvis.visibility(scenes[0], DEFAULT_SENSOR, **kw)  # warm-up
             runs = [timed(lambda s=s, kw=kw: simvis.visibility(s, DEFAULT_SENSOR, **kw), args.repeat) for s in scenes]
             row[f"{name}_ms"] = 1e3 * float(np.median([t[0] for t in runs]))
             row[f"{name}_cpu_ms"] = 1e3 * float(np.median([t[1] for t in runs]))
             results[name] = np.concatenate([t[2] for t in runs])
+        row["kernel_vs_shapely_max"] = float(np.abs(results["exact_depth"] - results["shapely_depth"]).max())
+        row["speedup_vs_shapely"] = row["shapely_depth_ms"] / row["exact_depth_ms"]
         gap = np.abs(results["exact_center"] - results["exact_depth"])
         row["center_vs_depth_max"] = float(gap.max())
-        row["center_vs_depth_share_over_0.01"] = float((gap > 0.01).mean())
         if not args.no_raster:
             for res in (0.1, 0.05):
                 times, errs = [], []
@@ -65,16 +105,34 @@ def main(argv: list[str] | None = None) -> dict:
                 row[f"raster_{res}_ms"] = 1e3 * float(np.median(times))
                 row[f"raster_{res}_mean_err"] = float(e.mean())
                 row[f"raster_{res}_max_err"] = float(e.max())
+        row["load_after"] = _load()
         rows.append(row)
-        print(_format([row], header=len(rows) == 1), flush=True)
+        print(markdown_table([row], COLUMNS, header=len(rows) == 1), flush=True)
+
+    many = []
+    for n in (20, 50, 200):
+        frames = [random_highway_scene(rng, n) for _ in range(args.many_frames)]
+        simvis.visibility_many(frames[:2], DEFAULT_SENSOR)
+        loop_s, loop_cpu, loop = timed(lambda f=frames: [simvis.visibility(s, DEFAULT_SENSOR) for s in f], 3)
+        many_s, many_cpu, batch = timed(lambda f=frames: simvis.visibility_many(f, DEFAULT_SENSOR), 3)
+        same = max(float(np.abs(a - b).max(initial=0.0)) for a, b in zip(loop, batch))
+        many.append({"N": n, "frames": len(frames), "loop_fps": len(frames) / loop_s,
+                     "loop_cpu_fps": len(frames) / loop_cpu, "many_fps": len(frames) / many_s,
+                     "many_cpu_fps": len(frames) / many_cpu, "speedup": loop_s / many_s, "max_diff": same,
+                     "load": _load()})
+    print()
+    print(markdown_table(many, MANY_COLUMNS))
 
     result = {
         "benchmark": "visibility",
         "sensor": list(DEFAULT_SENSOR),
         "threads": 1,
         "timing": "median over scenes of the median of --repeat calls; wall clock and this thread's CPU time",
-        "machine": machine_info(shapely=shapely.__version__),
+        "targets_ms": {"N=50": 1.0, "N=200": 4.0},
+        "first_call_s": {"compile_empty_cache": compile_cold, "cached": first_call_cached},
+        "machine": machine_info(shapely=shapely.__version__, numba=numba.__version__),
         "rows": rows,
+        "visibility_many": many,
     }
     write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
@@ -82,17 +140,22 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 COLUMNS = [
-    ("N", "N", "{:d}"), ("exact_depth_ms", "exact depth ms", "{:.2f}"), ("exact_depth_cpu_ms", "(cpu)", "{:.2f}"),
+    ("N", "N", "{:d}"), ("exact_depth_ms", "exact ms", "{:.2f}"), ("exact_depth_cpu_ms", "(cpu)", "{:.2f}"),
     ("exact_center_ms", "exact centre ms", "{:.2f}"), ("exact_center_cpu_ms", "(cpu)", "{:.2f}"),
-    ("center_vs_depth_max", "centre-depth max", "{:.3f}"), ("center_vs_depth_share_over_0.01", "share > 0.01", "{:.3f}"),
-    ("raster_0.1_ms", "raster 0.1 ms", "{:.0f}"), ("raster_0.1_mean_err", "err mean", "{:.4f}"),
-    ("raster_0.1_max_err", "err max", "{:.3f}"), ("raster_0.05_ms", "raster 0.05 ms", "{:.0f}"),
-    ("raster_0.05_mean_err", "err mean", "{:.4f}"), ("raster_0.05_max_err", "err max", "{:.3f}"),
+    ("shapely_depth_ms", "exact-shapely ms", "{:.2f}"), ("shapely_depth_cpu_ms", "(cpu)", "{:.2f}"),
+    ("speedup_vs_shapely", "x", "{:.1f}"), ("kernel_vs_shapely_max", "routes max diff", "{:.1e}"),
+    ("center_vs_depth_max", "centre-depth max", "{:.3f}"),
+    ("raster_0.1_ms", "raster 0.1 ms", "{:.0f}"), ("raster_0.1_max_err", "err max", "{:.3f}"),
+    ("raster_0.05_ms", "raster 0.05 ms", "{:.0f}"), ("raster_0.05_max_err", "err max", "{:.3f}"),
+    ("load_before", "load", "{:.2f}"), ("load_after", "load after", "{:.2f}"),
 ]
 
-
-def _format(rows: list[dict], header: bool = True) -> str:
-    return markdown_table(rows, COLUMNS, header=header)
+MANY_COLUMNS = [
+    ("N", "N", "{:d}"), ("frames", "frames", "{:d}"), ("loop_fps", "loop frames/s", "{:.0f}"),
+    ("loop_cpu_fps", "(cpu)", "{:.0f}"), ("many_fps", "visibility_many frames/s", "{:.0f}"),
+    ("many_cpu_fps", "(cpu)", "{:.0f}"), ("speedup", "x", "{:.2f}"), ("max_diff", "max diff", "{:.1e}"),
+    ("load", "load", "{:.2f}"),
+]
 
 
 if __name__ == "__main__":

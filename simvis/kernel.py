@@ -106,10 +106,10 @@ def _lifted_area(u, v, n, fr):
 
 
 @njit(**_JIT)
-def cones_to_polygons(planes, faces, frames, out_uv, out_n):
+def cones_to_polygons(planes, faces, frames, out_uv, out_n, out_area):
     """Chart polygons of the convex cones ``{d : planes[k] . d >= 0}`` (K, L, 3) on faces ``faces`` (K,): the
-    chart square clipped by each plane's half-plane ``(n.e_a) u + (n.e_b) v + n.e_f >= 0``. Zero rows are
-    ignored; a cone that misses the face gives a count of 0."""
+    chart square clipped by each plane's half-plane ``(n.e_a) u + (n.e_b) v + n.e_f >= 0``, and their solid
+    angles (sr). Zero rows are ignored; a cone that misses the face gives a count of 0."""
     bu = np.empty(MAXV)
     bv = np.empty(MAXV)
     cu = np.empty(MAXV)
@@ -143,7 +143,9 @@ def cones_to_polygons(planes, faces, frames, out_uv, out_n):
                 break
         if n < 3:
             out_n[k] = 0
+            out_area[k] = 0.0
             continue
+        out_area[k] = _lifted_area(bu, bv, n, frames[f])
         flip = _shoelace(bu, bv, n) < 0.0
         for i in range(MAXV):
             src = min(i, n - 1)  # padded with the last vertex
@@ -333,16 +335,15 @@ def padded_polygons(uv: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np
     counter-clockwise, padded with their last vertex."""
     k = np.arange(MAXV)
     src = np.minimum(k[None], n[:, None] - 1)  # (E, MAXV)
-    area2 = _loop_area2(uv, n)
-    flip = area2 < 0
+    flip = _loop_area2(uv, n) < 0
     src = np.where(flip[:, None], n[:, None] - 1 - src, src)
-    return np.take_along_axis(uv, src[..., None], axis=1)
+    return uv[np.arange(len(uv))[:, None], src]
 
 
 def _loop_area2(uv: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
     """Twice the signed planar area of each loop's first ``n`` vertices."""
     L = uv.shape[1]
-    nxt_idx = np.where(np.arange(L)[None] + 1 < n[:, None], np.arange(L)[None] + 1, 0)
-    nxt = np.take_along_axis(uv, nxt_idx[..., None], axis=1)
-    real = np.arange(L)[None] < n[:, None]
+    ar = np.arange(L)[None]
+    nxt = uv[np.arange(len(uv))[:, None], np.where(ar + 1 < n[:, None], ar + 1, 0)]
+    real = ar < n[:, None]
     return np.where(real, uv[..., 0] * nxt[..., 1] - nxt[..., 0] * uv[..., 1], 0.0).sum(axis=1)

@@ -47,6 +47,7 @@ from .spherical import (
     cone_polygons,
     loop_planes,
     to_chart,
+    triangle_solid_angle,
 )
 
 Ordering = Literal["depth", "center"]
@@ -686,22 +687,24 @@ def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
     whole = np.flatnonzero(plan.whole)
     part = np.flatnonzero(~plan.whole)
     n_loop = np.where(plan.six[whole], 6, 4).astype(np.int64)
-    uv_whole = kernel.padded_polygons(to_chart(plan.loops[whole], plan.faces[whole, None]), n_loop)
+    loops = plan.loops[whole]
+    uv_whole = kernel.padded_polygons(to_chart(loops, plan.faces[whole, None]), n_loop)
+    # exact solid angle of a whole convex loop: a triangle fan from its first corner (repeats add zero)
+    area_whole = np.abs(triangle_solid_angle(loops[:, :1], loops[:, 1:-1], loops[:, 2:]).sum(axis=1))
     inner = allb[plan.rows[part], :3] - _per_box(origin, plan.rows[part])
     planes = np.concatenate([loop_planes(plan.loops[part], inner), plan.cut_planes])
     faces_c = np.concatenate([plan.faces[part], plan.cut_faces])
     uv_c = np.empty((len(planes), kernel.MAXV, 2))
     n_c = np.empty(len(planes), dtype=np.int64)
+    area_c = np.empty(len(planes))
     if len(planes):
-        kernel.cones_to_polygons(planes, faces_c, FACE_FRAMES, uv_c, n_c)
+        kernel.cones_to_polygons(planes, faces_c, FACE_FRAMES, uv_c, n_c, area_c)
     box = np.concatenate([plan.rows[whole], plan.rows[part], plan.cut_rows])
     face = np.concatenate([plan.faces[whole], faces_c])
     uv = np.concatenate([uv_whole, uv_c])
     nv = np.concatenate([n_loop, n_c])
-    ok = nv >= 3
-    box, face, uv, nv = box[ok], face[ok], uv[ok], nv[ok]
-    area = kernel.polygon_areas(uv, face, FACE_FRAMES)
-    ok = area > 0
+    area = np.concatenate([area_whole, area_c])
+    ok = (nv >= 3) & (area > 0)
     return box[ok], face[ok], uv[ok], nv[ok], area[ok]
 
 
@@ -775,12 +778,13 @@ def _kernel_visibility(
         if len(planes):
             puv = np.zeros((len(planes), kernel.MAXV, 2))
             pnv = np.zeros(len(planes), dtype=np.int64)
-            kernel.cones_to_polygons(planes, pface, FACE_FRAMES, puv, pnv)
+            parea = np.zeros(len(planes))
+            kernel.cones_to_polygons(planes, pface, FACE_FRAMES, puv, pnv, parea)
             has = pnv >= 3
             base = len(uv)
             uv, nv = np.concatenate([uv, puv[has]]), np.concatenate([nv, pnv[has]])
             face = np.concatenate([face, pface[has]])
-            area = np.concatenate([area, kernel.polygon_areas(puv[has], pface[has], FACE_FRAMES)])
+            area = np.concatenate([area, parea[has]])
             occ_tp = np.concatenate([occ_tp, tp[meet[owner[has]]]])
             occ_src = np.concatenate([occ_src, base + np.arange(int(has.sum()))])
     if len(occ_tp):
