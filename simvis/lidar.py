@@ -354,7 +354,7 @@ def _check_scene(
     check_origin_outside(b, o, "boxes")
     check_origin_outside(occ, o, "occluders")
     if ego_box is not None:
-        ego = validate_boxes(ego_box, "ego_box")
+        ego = validate_boxes([ego_box] if np.ndim(ego_box) == 1 else ego_box, "ego_box")  # one row or (1, 7)
         if len(ego) != 1:
             raise ValueError(f"ego_box: expected one box [x, y, z, dx, dy, dz, heading], got {len(ego)}")
         check_origin_outside(ego, o, "ego_box")
