@@ -27,6 +27,7 @@ from agents.ppo import (  # noqa: E402
     PPORun,
     TrainingInterrupted,
     grid_configs,
+    summarize_runs,
     train_grid,
 )
 from agents.reward import RewardConfig  # noqa: E402
@@ -67,7 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     ap.add_argument("--torch-threads", type=int, default=d.torch_threads)
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--summarize", action="store_true",
+                    help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
     a = ap.parse_args(argv)
+    if a.summarize:
+        s = summarize_runs(a.root)
+        print((a.root / "summary.md").read_text())
+        return 0 if s["runs"] else 1
     try:
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
     except ValueError:
@@ -97,4 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except ValueError as e:  # bad input: one line with the cause, not a traceback
+        sys.exit(f"train_ppo.py: {e}")

@@ -35,6 +35,7 @@ from .config import (
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import HIGHWAY_TARGET_SPEEDS, MERGE_MAX_STEPS, env_config, make_env, make_train_env, make_vec_env
 from .policy import PPOPolicy
+from .report import find_runs, summarize_runs
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config
 
 
@@ -63,7 +64,7 @@ from .grid import GRID_BACKENDS, grid_configs, train_grid  # noqa: E402
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
-    "atomic_write_text", "check_train_seed", "env_config", "evaluate", "grid_configs", "latest_checkpoint", "make_env",
-    "make_train_env", "make_vec_env", "plot_curves", "read_curve", "read_run_config", "train", "train_grid",
+    "atomic_write_text", "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
+    "make_train_env", "make_vec_env", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train", "train_grid",
     "validation_seeds",
 ]

@@ -76,21 +76,21 @@ class _EnvFn:
         return make_train_env(self.cfg)
 
 
-def make_vec_env(cfg: PPOConfig):
+def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
     """``cfg.n_envs`` training envs: in-process (``DummyVecEnv``) or one forkserver subprocess each.
 
     The forkserver imports :data:`FORKSERVER_PRELOAD` once; workers fork from it already initialised (spawn
     re-imported torch and highway-env in every worker: ~27 s to start 2 workers on the shared 2 cores).
-    First resets use the seeds ``cfg.seed * 1000 + rank``.
+    First resets use the seeds ``cfg.seed * 1000 + rank``. ``start_method="spawn"`` is the old way (benchmarks).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     fns = [_EnvFn(cfg) for _ in range(cfg.n_envs)]
     if cfg.vec_backend == "subproc" and cfg.n_envs > 1:
-        if "forkserver" in mp.get_all_start_methods():
+        if start_method == "forkserver" and "forkserver" in mp.get_all_start_methods():
             mp.set_forkserver_preload(FORKSERVER_PRELOAD)
             vec = SubprocVecEnv(fns, start_method="forkserver")
-        else:  # pragma: no cover - platforms without forkserver
+        else:
             vec = SubprocVecEnv(fns, start_method="spawn")
     else:
         vec = DummyVecEnv(fns)
