@@ -439,7 +439,9 @@ def _cast(all_boxes, o, pattern, prep):
     cols = (np.arange(offs[-1]) - np.repeat(offs[:-1] - start, n_cols)) % A
     m_of = live[k_of]
     cm, sm = c[m_of], s[m_of]
-    u = prep.ca[cols] * cm + prep.sa[cols] * sm  # horizontal ray direction in the box frame
+    # horizontal ray direction in the box frame: to_local's rotation, written out because the (column, box)
+    # pairs here are ragged (each box's own azimuth span), not the all-pairs product to_local computes
+    u = prep.ca[cols] * cm + prep.sa[cols] * sm
     v = prep.sa[cols] * cm - prep.ca[cols] * sm
     lx, fx = slab_interval(-hx[m_of] - ox[m_of], hx[m_of] - ox[m_of], u)
     ly, fy = slab_interval(-hy[m_of] - oy[m_of], hy[m_of] - oy[m_of], v)

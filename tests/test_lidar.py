@@ -515,3 +515,23 @@ def test_ego_body_blocks_the_low_beams():
         scan(cars, (0.0, 0.0, 1.2), ego_box=ego)
     with pytest.raises(ValueError, match="ego_box: expected one box"):
         scan(cars, ORIGIN, ego_box=np.vstack([ego, ego]))
+
+
+def test_a_lattice_of_touching_boxes_is_one_solid_block():
+    """Eight boxes tiling a 4 x 4 x 3 m block, the sensor level with the shared planes y = 0 and z = 1.5: the
+    ray of azimuth 0 and elevation 0 runs along the edge four boxes share. Every ray sees what it sees of the
+    single block (the independent reference), in the fast path and the brute force alike."""
+    lattice = np.array(
+        [[x, y, z, 2.0, 2.0, 1.5, 0.0] for x in (15.0, 17.0) for y in (-1.0, 1.0) for z in (0.75, 2.25)]
+    )
+    block = np.array([[16.0, 0.0, 1.5, 4.0, 4.0, 3.0, 0.0]])
+    pat = BeamPattern(elevations_deg=(-10.0, -5.0, -1.0, 0.0, 1.0, 5.0), azimuth_steps=720, max_range=60.0)
+    origin = (0.0, 0.0, 1.5)
+    expect = scan(block, origin, pattern=pat, **EXACT)
+    for s in (scan(lattice, origin, pattern=pat, **EXACT), scan_reference(lattice, origin, pattern=pat)):
+        np.testing.assert_array_equal(s.ring, expect.ring)
+        np.testing.assert_array_equal(s.column, expect.column)
+        np.testing.assert_allclose(s.points, expect.points, atol=1e-5)
+        np.testing.assert_array_equal(s.box_index >= 0, expect.box_index >= 0)
+        np.testing.assert_allclose(s.intensity, expect.intensity, atol=1e-6)
+    _assert_same_scan(scan(lattice, origin, pattern=pat, **EXACT), scan_reference(lattice, origin, pattern=pat))
