@@ -35,3 +35,16 @@ def test_plot_scene_rejects_mismatched_classes():
     boxes, _ = sample_highway_scene()
     with pytest.raises(ValueError, match="classes"):
         plot_scene(boxes, DEFAULT_SENSOR, classes=[0, 1])
+
+
+def test_importing_plot_does_not_import_matplotlib():
+    """matplotlib is imported only when a figure is drawn (simvis[plot] is an optional extra)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    code = "import sys, simvis, simvis.plot, simvis.scenes; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.strip() == "False"
