@@ -264,8 +264,28 @@ def _per_frame(value, f: int, name: str, row_ndim: int) -> list:
     return items
 
 
+#: Boxes per kernel call of ``visibility_many``: enough to amortize a call's fixed cost over small frames, few
+#: enough that the arrays of one call stay in cache.
+_MANY_BATCH = 2000
+
+
 def _kernel_many(frames, ordering: Ordering) -> list[NDArray[np.float64]]:
-    """The kernel route over several validated frames ``(boxes, origin, occluders)`` at once."""
+    """The kernel route over validated frames ``(boxes, origin, occluders)``, in batches of about
+    ``_MANY_BATCH`` boxes."""
+    out, batch, size = [], [], 0
+    for fr in frames:
+        batch.append(fr)
+        size += len(fr[0]) + len(fr[2])
+        if size >= _MANY_BATCH:
+            out.extend(_kernel_batch(batch, ordering))
+            batch, size = [], 0
+    if batch:
+        out.extend(_kernel_batch(batch, ordering))
+    return out
+
+
+def _kernel_batch(frames, ordering: Ordering) -> list[NDArray[np.float64]]:
+    """The kernel route over several validated frames ``(boxes, origin, occluders)`` in one call."""
     rows, origin, target, group, counts = [], [], [], [], []
     for k, (b, o, occ) in enumerate(frames):
         n = len(b) + len(occ)
@@ -332,10 +352,15 @@ def _visibility_checked(b, o, occ, ordering, method, resolution_deg):
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _candidate_pairs(
-    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets: int
-) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Unordered pairs of polygons on the same face whose chart bounds overlap, at least one of a target.
+#: Candidate pairs handled at once: the pair stages' temporaries stay bounded (memory near-linear in the boxes).
+_PAIR_CHUNK = 1 << 17
+
+
+def _candidate_pair_chunks(
+    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets
+):
+    """Unordered pairs of polygons on the same face whose chart bounds overlap, at least one of a target, in
+    chunks of about ``_PAIR_CHUNK`` u-overlapping pairs: ``(a, b)`` polygon index arrays.
 
     Sort and sweep: polygons are sorted by face, then by their lower u bound; each one is paired with the
     polygons that start before it ends on u, and those are filtered on v. The cost grows with the number of
@@ -348,47 +373,66 @@ def _candidate_pairs(
     pos = np.arange(len(order))
     end = np.searchsorted(lo, hi, side="left")  # polygons after `pos` starting before `hi` overlap on u
     n = np.maximum(end - pos - 1, 0)
-    a = np.repeat(pos, n)
-    b = a + 1 + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
-    a, b = order[a], order[b]
-    v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
-    a, b = a[v_overlap], b[v_overlap]
     is_t = _is_target(poly_box, n_targets)
-    keep = is_t[a] | is_t[b]  # occluder-occluder pairs are never needed
-    return a[keep], b[keep]
+    csum = np.cumsum(n)
+    cuts = np.searchsorted(csum, np.arange(_PAIR_CHUNK, int(csum[-1]) if len(csum) else 0, _PAIR_CHUNK))
+    for p0, p1 in zip(np.r_[0, cuts], np.r_[cuts, len(pos)]):
+        nn = n[p0:p1]
+        if nn.sum() == 0:
+            continue
+        a = np.repeat(pos[p0:p1], nn)
+        b = a + 1 + (np.arange(nn.sum()) - np.repeat(np.cumsum(nn) - nn, nn))
+        a, b = order[a], order[b]
+        v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
+        a, b = a[v_overlap], b[v_overlap]
+        keep = is_t[a] | is_t[b]  # occluder-occluder pairs are never needed
+        if keep.any():
+            yield a[keep], b[keep]
+
+
+def _candidate_pairs(
+    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """All of ``_candidate_pair_chunks`` at once (for tests and small scenes)."""
+    chunks = list(_candidate_pair_chunks(poly_box, poly_face, bounds, n_targets))
+    if not chunks:
+        e = np.zeros(0, dtype=np.intp)
+        return e, e
+    return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
 
 
 def _directed_pairs(
     allb: NDArray[np.float64], origin: NDArray[np.float64], poly_box: NDArray[np.intp], poly_face: NDArray[np.intp],
-    bounds: NDArray[np.float64], n_targets: int, ordering: Ordering,
+    bounds: NDArray[np.float64], n_targets, ordering: Ordering,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int8]]:
     """Directed (target polygon, other polygon) entries of overlapping polygons and their order: +1 the other
     box is first along every shared ray, 0 the two interpenetrate, ``_NEITHER`` neither hides the other
-    (entries with -1 are dropped). Shared by both exact routes.
+    (entries with -1 are dropped). Shared by both exact routes; computed chunk by chunk.
 
     Coincident boxes (the same box written twice, or with another spelling of its heading, within rounding)
     tie along every shared ray; the one tie rule is that a tie hides neither.
     """
-    pa, pb = _candidate_pairs(poly_box, poly_face, bounds, n_targets)
-    if len(pa) == 0:
-        e = np.zeros(0, dtype=np.intp)
-        return e, e, np.zeros(0, dtype=np.int8)
-    ia, ib = poly_box[pa], poly_box[pb]
     rel = allb[:, :3] - origin
-    if ordering == "depth":
-        order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
-        meet = np.flatnonzero(order_ab == 0)
-        if len(meet):
-            order_ab[meet[_coincident(allb[ia[meet]], allb[ib[meet]])]] = _NEITHER
-    else:
-        da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
-        # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
-        order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
-    ta, tb = _is_target(ia, n_targets), _is_target(ib, n_targets)
-    tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
-    order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
-    keep = order != -1
-    return tp[keep], op[keep], order[keep].astype(np.int8)
+    out_tp, out_op, out_order = [np.zeros(0, dtype=np.intp)], [np.zeros(0, dtype=np.intp)], [np.zeros(0, np.int8)]
+    for pa, pb in _candidate_pair_chunks(poly_box, poly_face, bounds, n_targets):
+        ia, ib = poly_box[pa], poly_box[pb]
+        if ordering == "depth":
+            order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
+            meet = np.flatnonzero(order_ab == 0)
+            if len(meet):
+                order_ab[meet[_coincident(allb[ia[meet]], allb[ib[meet]])]] = _NEITHER
+        else:
+            da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
+            # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
+            order_ab = np.where(db < da, 1, np.where(db > da, -1, _NEITHER)).astype(np.int8)
+        ta, tb = _is_target(ia, n_targets), _is_target(ib, n_targets)
+        tp, op = np.concatenate([pa[ta], pb[tb]]), np.concatenate([pb[ta], pa[tb]])
+        order = np.concatenate([order_ab[ta], np.where(np.abs(order_ab[tb]) == 1, -order_ab[tb], order_ab[tb])])
+        keep = order != -1
+        out_tp.append(tp[keep])
+        out_op.append(op[keep])
+        out_order.append(order[keep].astype(np.int8))
+    return np.concatenate(out_tp), np.concatenate(out_op), np.concatenate(out_order)
 
 
 def _is_target(box: NDArray[np.intp], n_targets) -> NDArray[np.bool_]:
