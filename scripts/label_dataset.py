@@ -22,6 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--root", required=True, help="dataset root (KITTI: holds training/ or label_2/ + calib/)")
     ap.add_argument("--out", required=True, help="output file, .csv or .parquet (Parquet needs pyarrow)")
     ap.add_argument("--version", default="v1.0-mini", help="nuScenes version (default v1.0-mini)")
+    ap.add_argument(
+        "--sensor", default=None, help="KITTI: velodyne (default) or camera (the left colour camera's centre)"
+    )
     ap.add_argument("--checkpoint-every", type=int, default=200, help="frames between atomic rewrites")
     ap.add_argument("--limit", type=int, default=None, help="label at most this many new frames")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -37,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run = label_dataset(
             args.format, args.root, args.out, version=args.version, checkpoint_every=args.checkpoint_every,
-            limit=args.limit, progress=None if args.no_progress else bar,
+            limit=args.limit, progress=None if args.no_progress else bar, sensor=args.sensor,
         )
     except (ValueError, ImportError) as exc:
         print(f"label_dataset: {exc}", file=sys.stderr)

@@ -298,3 +298,27 @@ def test_box_containing_the_sensor_gets_the_policy(tmp_path):
     assert label_frame(label, calib, contains_sensor="one")[0]["visibility"] == 1.0
     with pytest.raises(ValueError, match="000000.txt"):
         label_frame(label, calib, contains_sensor="raise")
+
+
+def test_visibility_from_the_camera(tmp_path):
+    """sensor='camera' sees from P2's optical centre. With a (synthetic) camera 2 m left of the velodyne, a sliver
+    of the car behind the truck shows past the truck's left edge (azimuth -0.0432 vs -0.0476 rad)."""
+    p2 = np.hstack([np.eye(3), [[2.0], [0.0], [0.0]]])  # K = I, t = (2, 0, 0): centre at rect (-2, 0, 0)
+    calib = KittiCalib(R0_rect=ALIGNED.R0_rect, Tr_velo_to_cam=ALIGNED.Tr_velo_to_cam, P2=p2)
+    np.testing.assert_allclose(calib.camera_centre(2), [0.27, 2.0, -0.08], atol=1e-12)  # by hand
+    label, calib_path = _frame(
+        tmp_path,
+        [("Truck", 3.8, 2.5, 12.0, 0.0, 1.65, 9.73, -np.pi / 2, 0), ("Car", 1.5, 1.6, 4.0, 0.0, 1.65, 29.73, -np.pi / 2, 2)],
+        calib=calib,
+    )
+    velo = label_frame(label, calib_path)
+    cam = label_frame(label, calib_path, sensor="camera")
+    assert velo[1]["visibility"] == 0.0 and 0.0 < cam[1]["visibility"] < 0.2
+    assert [r["sensor"] for r in cam] == ["camera", "camera"] and cam[1]["x"] == velo[1]["x"]
+    lab = read_labels(label)
+    boxes = camera_to_velodyne(lab.dims, lab.location, lab.rotation_y, read_calib(calib_path))
+    assert [r["visibility"] for r in cam] == simvis.visibility(boxes, [0.27, 2.0, -0.08]).tolist()
+    with pytest.raises(ValueError, match="sensor = 'radar'"):
+        label_frame(label, calib_path, sensor="radar")
+    with pytest.raises(ValueError, match="no P1"):
+        KittiCalib(R0_rect=np.eye(3), Tr_velo_to_cam=ALIGNED.Tr_velo_to_cam).camera_centre(1)

@@ -171,3 +171,12 @@ def test_nuscenes_mini_when_installed():
     anns = nusc.get("sample", token)["anns"]
     assert sorted(r["object"] for r in rows) == sorted(anns)
     assert all(0.0 <= r["visibility"] <= 1.0 and r["dataset_level"] in (1, 2, 3, 4) for r in rows)
+
+
+def test_one_sensor_per_output_file(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    out = tmp_path / "out.csv"
+    run = label_dataset("kitti", root, out, sensor="camera")
+    assert {r["sensor"] for r in run.rows} == {"camera"}
+    with pytest.raises(ValueError, match=r"holds visibility seen from \['camera'\]"):
+        label_dataset("kitti", root, out)

@@ -56,6 +56,7 @@ from simvis.occlusion import visibility, visibility_level
 
 __all__ = [
     "KITTI_TYPES",
+    "SENSORS",
     "KITTI_TO_SIMVIS",
     "OCCLUDED_LEVELS",
     "OBJECT_RULE",
@@ -82,6 +83,9 @@ KITTI_TO_SIMVIS = {"Car": "car", "Van": "car", "Truck": "truck", "Cyclist": "mot
 
 #: KITTI's ``occluded`` levels.
 OCCLUDED_LEVELS = {0: "fully visible", 1: "partly occluded", 2: "largely occluded", 3: "unknown"}
+
+#: Where visibility can be seen from (``label_frame``'s ``sensor``).
+SENSORS = ("velodyne", "camera")
 
 #: How each type takes part in the labels: ``"ignored"`` (no row, no occluder) or ``"scored"`` (a row, and an
 #: occluder of the other objects).
@@ -156,6 +160,24 @@ class KittiCalib:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         m = self.rect_to_velo_matrix
         return p @ m[:3, :3].T + m[:3, 3]
+
+    def camera_centre(self, camera: int = 2) -> NDArray[np.float64]:
+        """(3,) the optical centre of camera ``camera`` (``P0``..``P3``; 2 is the left colour camera, whose
+        image KITTI's annotators judged ``occluded`` in) in the velodyne frame.
+
+        ``P = K [I | t]`` in the rectified frame, so a point ``X`` projects as ``K (X + t)`` and the centre is
+        ``-t = -K^-1 P[:, 3]``.
+
+        >>> p2 = np.hstack([np.eye(3), [[-0.06], [0.0], [0.0]]])       # 6 cm right of camera 0
+        >>> calib = KittiCalib(R0_rect=np.eye(3), Tr_velo_to_cam=KittiCalib.axis_aligned().Tr_velo_to_cam, P2=p2)
+        >>> calib.camera_centre(2).round(6).tolist()
+        [0.0, -0.06, 0.0]
+        """
+        p = getattr(self, f"P{camera}", None) if camera in (0, 1, 2, 3) else None
+        if p is None:
+            raise ValueError(f"camera {camera!r}: this calibration has no P{camera}")
+        centre_rect = -np.linalg.solve(p[:, :3], p[:, 3])
+        return self.rect_to_velo(centre_rect)[0]
 
 
 def _where(path: os.PathLike | str, line: int | None) -> str:
@@ -476,6 +498,7 @@ def label_frame(
     *,
     frame: str | None = None,
     contains_sensor: str = "zero",
+    sensor: str = "velodyne",
 ) -> list[dict[str, Any]]:
     """Label rows (``simvis.datasets.table.COLUMNS``) of one KITTI frame, one per object that is not
     ``DontCare``, in file order.
@@ -489,16 +512,26 @@ def label_frame(
     contains_sensor : {"zero", "one", "raise"}
         The ``simvis.visibility`` policy for a box that contains the velodyne (an annotation error):
         visibility 0 by default. (``"drop"`` is not offered: every object keeps its row.)
+    sensor : {"velodyne", "camera"}
+        Where visibility is seen from: the velodyne (the origin of the rows' boxes; default) or the left colour
+        camera's centre (``KittiCalib.camera_centre(2)``, where KITTI's ``occluded`` was judged). The boxes and
+        ``distance`` stay in the velodyne frame either way.
     """
     if contains_sensor not in ("zero", "one", "raise"):
         raise ValueError(f"contains_sensor = {contains_sensor!r}: must be 'zero', 'one' or 'raise'")
+    if sensor not in SENSORS:
+        raise ValueError(f"sensor = {sensor!r}: must be one of {SENSORS}")
     labels = read_labels(label_path)
     calib = read_calib(calib_path)
+    try:
+        origin = np.zeros(3) if sensor == "velodyne" else calib.camera_centre(2)
+    except ValueError as exc:
+        raise ValueError(f"{calib_path}: sensor 'camera': {exc}") from None
     keep = np.array([OBJECT_RULE[t] == "scored" for t in labels.type], dtype=bool)
     idx = np.flatnonzero(keep)
     boxes = camera_to_velodyne(labels.dims[idx], labels.location[idx], labels.rotation_y[idx], calib)
     try:
-        vis = visibility(boxes, (0.0, 0.0, 0.0), contains_sensor=contains_sensor) if len(idx) else np.zeros(0)
+        vis = visibility(boxes, origin, contains_sensor=contains_sensor) if len(idx) else np.zeros(0)
     except ValueError as exc:
         raise ValueError(f"{label_path}: {exc}") from None
     levels = visibility_level(vis) if len(idx) else np.zeros(0, dtype=np.int64)
@@ -510,6 +543,7 @@ def label_frame(
         rows.append(
             {
                 "dataset": "kitti",
+                "sensor": sensor,
                 "frame": fid,
                 "object": str(int(labels.line[i])),
                 "type": labels.type[i],
@@ -553,10 +587,12 @@ def label_paths(root: str | os.PathLike, frame: str) -> tuple[Path, Path]:
     return split / "label_2" / f"{frame}.txt", split / "calib" / f"{frame}.txt"
 
 
-def iter_frames(root: str | os.PathLike, skip: set[str] | frozenset[str] = frozenset()) -> Iterator[tuple[str, list[dict]]]:
+def iter_frames(
+    root: str | os.PathLike, skip: set[str] | frozenset[str] = frozenset(), *, sensor: str = "velodyne"
+) -> Iterator[tuple[str, list[dict]]]:
     """``(frame id, rows)`` for every frame of a KITTI root not in ``skip``, in sorted order."""
     for fid in frame_ids(root):
         if fid in skip:
             continue
         label, calib = label_paths(root, fid)
-        yield fid, label_frame(label, calib, frame=fid)
+        yield fid, label_frame(label, calib, frame=fid, sensor=sensor)

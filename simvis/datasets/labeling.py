@@ -30,14 +30,18 @@ class LabelRun:
     path: Path
 
 
-def _frames(fmt: str, root: str | os.PathLike, done: set[str], version: str) -> tuple[int, Iterator[tuple[str, list]]]:
+def _frames(
+    fmt: str, root: str | os.PathLike, done: set[str], version: str, sensor: str | None
+) -> tuple[int, Iterator[tuple[str, list]]]:
     if fmt == "kitti":
         from simvis.datasets import kitti
 
         ids = kitti.frame_ids(root)
-        return sum(i not in done for i in ids), kitti.iter_frames(root, skip=done)
+        return sum(i not in done for i in ids), kitti.iter_frames(root, skip=done, sensor=sensor or "velodyne")
     from simvis.datasets import nuscenes
 
+    if sensor not in (None, "LIDAR_TOP"):
+        raise ValueError(f"sensor {sensor!r}: nuScenes is labelled from LIDAR_TOP")
     nusc = nuscenes.open_dataset(root, version=version)
     tokens = [s["token"] for s in nusc.sample]
     return sum(t not in done for t in tokens), nuscenes.iter_samples(nusc, skip=done)
@@ -52,6 +56,7 @@ def label_dataset(
     checkpoint_every: int = 200,
     limit: int | None = None,
     progress: Callable[[Iterable, int], Iterable] | None = None,
+    sensor: str | None = None,
 ) -> LabelRun:
     """Label every frame of a dataset into ``out`` (CSV or Parquet), resuming where a previous run stopped.
 
@@ -75,6 +80,10 @@ def label_dataset(
         Label at most this many new frames (then stop; rerun to go on).
     progress : callable, optional
         ``progress(iterable, total) -> iterable``, e.g. a tqdm bar.
+    sensor : str, optional
+        Where visibility is seen from: KITTI ``"velodyne"`` (default) or ``"camera"`` (see
+        ``simvis.datasets.kitti.label_frame``); nuScenes ``"LIDAR_TOP"`` (the only one). An output file holds
+        one sensor: resuming with another is refused.
     """
     if fmt not in FORMATS:
         raise ValueError(f"format {fmt!r}: must be one of {sorted(FORMATS)}")
@@ -86,8 +95,12 @@ def label_dataset(
     other = {r["dataset"] for r in rows} - {fmt}
     if other:
         raise ValueError(f"{out}: holds {sorted(other)} rows; label {fmt} into another file")
+    want = sensor or ("velodyne" if fmt == "kitti" else "LIDAR_TOP")
+    seen = {r["sensor"] for r in rows} - {want}
+    if seen:
+        raise ValueError(f"{out}: holds visibility seen from {sorted(seen)}; label sensor {want!r} into another file")
     done = {r["frame"] for r in rows}
-    total, frames = _frames(fmt, root, done, version)
+    total, frames = _frames(fmt, root, done, version, sensor)
     if limit is not None:
         total = min(total, int(limit))
     it: Iterable = frames if progress is None else progress(frames, total)

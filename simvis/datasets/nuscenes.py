@@ -81,6 +81,7 @@ def label_sample(nusc: Any, sample_token: str, *, contains_sensor: str = "zero")
         rows.append(
             {
                 "dataset": "nuscenes",
+                "sensor": "LIDAR_TOP",
                 "frame": sample_token,
                 "object": b.token,
                 "type": ann["category_name"],

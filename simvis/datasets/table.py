@@ -23,6 +23,7 @@ __all__ = ["COLUMNS", "FLOAT_COLUMNS", "INT_COLUMNS", "read_rows", "write_rows",
 #: Columns of a label row, in file order.
 COLUMNS: tuple[str, ...] = (
     "dataset",  # "kitti" or "nuscenes"
+    "sensor",  # where visibility is seen from: KITTI "velodyne" or "camera" (P2's centre), nuScenes "LIDAR_TOP"
     "frame",  # KITTI: the file stem ("000123"); nuScenes: the sample token
     "object",  # KITTI: the object's line in the label file (1-based); nuScenes: the annotation token
     "type",  # the dataset's class name ("Car", "vehicle.truck", ...)
