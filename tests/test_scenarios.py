@@ -75,3 +75,93 @@ def test_gymnasium_checker(env_id, perception):
         warnings.simplefilter("ignore")  # unbounded Box spaces (highway-env's own)
         gym_check_env(env.unwrapped, skip_render_check=True)
     env.close()
+
+
+# ----------------------------------------------------------------------------------------------- cut-out
+CUTOUT = "simvis/cutout-v0"
+
+
+def _row(info, oid):
+    """True visibility and listed flag of simvis id ``oid`` in ``info["vehicles"]`` (None if not in range)."""
+    table = info["vehicles"]
+    m = np.asarray(table["id"]) == int(oid)
+    if not m.any():
+        return None
+    return float(np.asarray(table["visibility"])[m][0])
+
+
+def test_cutout_drawn_parameters_within_their_ranges_and_seeded():
+    env = gym.make(CUTOUT)
+    draws = []
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        sc = info["scenario"]
+        assert 1.5 <= sc["cutout_ttc"] <= 4.0 and 2.8 <= sc["lead_height"] <= 4.0
+        assert sc["speed"] in (20.0, 25.0, 30.0) and sc["cut_side"] in (-1.0, 1.0)
+        assert all(isinstance(v, float) for v in sc.values())
+        lead = [v for v in env.unwrapped.road.vehicles if v.simvis_id == sc["lead_id"]][0]
+        assert lead.simvis_class == ("van" if sc["lead_height"] < 3.2 else "truck")
+        assert lead.simvis_height == pytest.approx(sc["lead_height"])
+        draws.append(sc["cutout_ttc"])
+    assert len(set(draws)) == 6  # the seed changes the draw
+    _, again = env.reset(seed=2)
+    assert again["scenario"]["cutout_ttc"] == draws[2]
+
+
+def test_cutout_same_seed_same_trajectory():
+    env = gym.make(CUTOUT)
+    a = rollout(env, 4, lambda k: 1, 30)
+    b = rollout(env, 4, lambda k: 1, 30)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[2], b[2])
+    assert a[0][-1]["scenario"] == b[0][-1]["scenario"]
+
+
+def test_cutout_lead_cuts_out_at_its_drawn_ttc():
+    env = gym.make(CUTOUT)
+    _, info = env.reset(seed=1)
+    u = env.unwrapped
+    lead = [v for v in u.road.vehicles if v.simvis_id == info["scenario"]["lead_id"]][0]
+    ttcs = []
+    for _ in range(40):
+        ttcs.append(lead.hazard_ttc())
+        _, _, term, trunc, info = env.step(1)
+        if lead.cut_started:
+            break
+    assert lead.cut_started and lead.target_lane_index[2] == 1 + int(info["scenario"]["cut_side"])
+    # triggered on the first frame whose TTC fell below the threshold (the lead closes in at constant speed)
+    thr = info["scenario"]["cutout_ttc"]
+    assert ttcs[-1] <= thr < ttcs[-2] + 1e-9
+    assert info["scenario"]["cutout_time"] > 0
+
+
+def test_cutout_hazard_hidden_then_revealed():
+    """True visibility (info) of the stopped vehicle: ~0 behind the lead, then visible after the cut-out."""
+    env = gym.make(CUTOUT, config={"perception": "occluded"})
+    _, info = env.reset(seed=0)
+    hid = info["scenario"]["hazard_id"]
+    vis, listed = [], []
+    for _ in range(60):
+        _, _, term, trunc, info = env.step(1)
+        v = _row(info, hid)
+        if v is not None:
+            vis.append(v)
+            m = np.asarray(info["vehicles"]["id"]) == hid
+            listed.append(bool(np.asarray(info["vehicles"]["listed"])[m][0]))
+        if term or trunc or (vis and vis[-1] > 0.9):
+            break
+    assert vis and vis[0] < 0.1 and not listed[0]  # in range, hidden behind the van / truck
+    assert max(vis) > 0.9 and listed[-1]  # revealed by the cut-out
+    assert info["scenario"]["cutout_time"] > 0
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("cutout_ttc", [4.0, 1.5], "'cutout_ttc'"),
+    ("lead_height", "tall", "'lead_height'"),
+    ("speed", [20.0, 90.0], "'speed'"),
+    ("ego_max_braking", [6.0, 7.0], "'ego_max_braking'"),
+    ("lanes_count", 4, "'lanes_count'"),
+])
+def test_cutout_bad_config_names_the_key(key, value, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(CUTOUT, config={key: value})

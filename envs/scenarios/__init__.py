@@ -8,5 +8,7 @@ from __future__ import annotations
 
 #: gymnasium id -> "module:Class" of the occlusion scenarios.
 SCENARIO_IDS: dict[str, str] = {
+    "simvis/cutout-v0": "envs.scenarios.cutout:SimvisCutOutEnv",
+    "simvis/occluded-merge-v0": "envs.scenarios.merge:SimvisOccludedMergeEnv",
     "simvis/intersection-fast-v0": "envs.scenarios.intersection_fast:SimvisIntersectionFastEnv",
 }

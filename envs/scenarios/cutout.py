@@ -1,0 +1,236 @@
+"""``simvis/cutout-v0``: the cut-out test of Euro NCAP's AEB / ACC protocols, with view-blocking leads.
+
+Layout (highway-env's straight 3-lane road, highway-fast's 5 Hz dynamics, only the ego checks collisions):
+
+* the ego drives in the middle lane at highway speed behind a **view-blocking lead**, a van or a truck 2.8-4 m high
+  (:class:`CutOutVehicle`), at a drawn time headway;
+* ahead of the lead, in the same lane, stands a **stopped vehicle** or the **tail of a jam** (1-3 stopped cars),
+  centred in the lane by default (``hazard_offset`` m toward the cut-out side, e.g. a car half on the lane line);
+* the lead cruises without braking for it (the stopped vehicle is ignored until the cut) and changes to a drawn
+  side lane when its time-to-collision with the stopped vehicle falls below a drawn threshold (1.5-4 s), keeping
+  its speed and drifting over with a drawn lateral time constant (1-1.6 s; highway-env's cars use 0.6 s) -- the
+  cut-out;
+* both adjacent lanes carry traffic (no MOBIL, drawn gaps, each lane a drawn 2-8 m/s slower than the lead, so
+  the ego has no reason to overtake before the cut), with a gap left where the lead cuts in, so
+  an evasive lane change of the ego can itself go into space the lead hid.
+
+The ego is highway-env's MDP vehicle with braking capped at ``ego_max_braking`` (6 m/s^2). Every randomized number
+is drawn from ``env.simvis_rng`` at reset and reported in ``info["scenario"]`` (floats; ``hazard_id`` is the
+``simvis_id`` of the stopped vehicle the ego meets first, ``lead_id`` that of the lead, ``cutout_time`` the time the
+lead started its lane change, -1 before).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import AbstractLane
+from highway_env.vehicle.kinematics import Vehicle
+
+from envs.core import SimvisHighwayEnvFast
+from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
+
+from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
+
+#: Lead sizes (length, width) by class; the class is "van" below ``VAN_MAX_HEIGHT`` m, else "truck".
+VAN_SIZE = (6.0, 2.1)
+TRUCK_SIZE = (11.0, 2.5)
+VAN_MAX_HEIGHT = 3.2
+#: Stopped vehicles of the jam: car size (length, width, height) and bumper gap between them, metres.
+STOPPED_CAR = (4.6, 1.9, 1.5)
+JAM_GAP = 2.5
+
+EGO_LANE = 1
+EGO_START = 200.0  # m along the road
+
+CUTOUT_DEFAULTS = {
+    "lanes_count": 3,
+    "duration": 14,  # s: the ego meets the stopped vehicle within ~10 s
+    "simulation_frequency": 5,
+    "policy_frequency": 5,
+    "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
+    "ego_max_braking": EGO_MAX_BRAKING,
+    "cutout_ttc": [1.5, 4.0],
+    "cruise_time": [2.0, 4.0],
+    "speed": [20.0, 30.0],  # drawn among the ego's target speeds in this range (the ego can hold it exactly)
+    "lead_headway": [0.6, 1.2],
+    "lead_height": [2.8, 4.0],
+    "cutout_lateral_time": [1.0, 1.6],
+    "hazard_offset": [0.0, 0.0],
+    "jam_length": [1, 3],
+    "adjacent_speed": [-8.0, -2.0],
+    "adjacent_gap": [15.0, 40.0],
+}
+
+
+class CutOutVehicle(LengthAwareIDMVehicle):
+    """A lead that ignores the stopped vehicle ahead and changes lane at a set time-to-collision with it.
+
+    Before the cut it cruises at ``target_speed`` in its lane, no MOBIL and no braking for ``hazard``. When
+    ``(gap to hazard) / (closing speed) <= cutout_ttc`` (bumper gap, checked every frame) it sets its target lane
+    to ``cut_lane_index`` and from then on follows only that lane's traffic with IDM (no braking for the hazard
+    while it swerves, as in the test protocol). Deterministic: nothing random after construction.
+    """
+
+    def __init__(self, road, position, heading=0.0, speed=0.0, **kwargs) -> None:
+        super().__init__(road, position, heading, speed, **kwargs)
+        self.enable_lane_change = False
+        self.hazard: Vehicle | None = None
+        self.cutout_ttc = 0.0
+        self.cut_lane_index = None
+        self.cut_started = False
+        self.cut_frame = -1
+        self.frames = 0
+
+    def hazard_ttc(self) -> float:
+        """Bumper-gap time-to-collision with the hazard along the lead's lane, s (inf when not closing)."""
+        if self.hazard is None:
+            return np.inf
+        lane = self.road.network.get_lane(self.lane_index)
+        gap = (
+            lane.local_coordinates(self.hazard.position)[0]
+            - lane.local_coordinates(self.position)[0]
+            - 0.5 * (self.LENGTH + self.hazard.LENGTH)
+        )
+        closing = self.speed - self.hazard.speed
+        return max(gap, 0.0) / closing if closing > 1e-6 else np.inf
+
+    def act(self, action=None) -> None:
+        if self.crashed:
+            return
+        self.frames += 1
+        if not self.cut_started and self.hazard_ttc() <= self.cutout_ttc:
+            self.cut_started = True
+            self.cut_frame = self.frames
+            self.target_lane_index = self.cut_lane_index
+        # Only the target lane's traffic counts (before the cut: the own lane, minus the ignored hazard).
+        front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
+        if front is self.hazard:
+            front = None
+        acc = float(np.clip(self.acceleration(self, front, rear), -self.ACC_MAX, self.ACC_MAX))
+        steering = float(np.clip(self.steering_control(self.target_lane_index), -self.MAX_STEERING_ANGLE,
+                                 self.MAX_STEERING_ANGLE))
+        Vehicle.act(self, {"steering": steering, "acceleration": acc})
+
+
+class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
+    """Euro NCAP-style cut-out with a view-blocking lead (module docstring)."""
+
+    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
+    SCENARIO_RANGES = {
+        "cutout_ttc": (0.5, 10.0),
+        "cruise_time": (0.0, 10.0),
+        "speed": (5.0, 40.0),
+        "lead_headway": (0.3, 5.0),
+        "lead_height": (1.0, 5.0),
+        "cutout_lateral_time": (0.2, 3.0),
+        "hazard_offset": (-1.5, 1.5),
+        "jam_length": (1, 6),
+        "adjacent_speed": (-30.0, 30.0),
+        "adjacent_gap": (5.0, 200.0),
+    }
+
+    @classmethod
+    def default_config(cls) -> dict:
+        cfg = super().default_config()
+        cfg.update(CUTOUT_DEFAULTS)
+        # 10 rows: the adjacent traffic must not crowd the stopped vehicle out of the observation.
+        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10}
+        return cfg
+
+    def configure(self, config: dict | None) -> None:
+        super().configure(config)
+        if self.config["lanes_count"] != 3:
+            raise ValueError(f"config key 'lanes_count': the cut-out scene has 3 lanes, got {self.config['lanes_count']!r}")
+
+    # ---------------------------------------------------------------- scene
+    def _create_vehicles(self) -> None:
+        rng = self.simvis_rng
+        r = self.scenario_ranges
+        road = self.road
+        net = road.network
+        lane_w = AbstractLane.DEFAULT_WIDTH
+        speed = grid_speed(rng, r["speed"], self.config["action"].get("target_speeds"))
+        headway = draw(rng, r["lead_headway"])
+        height = draw(rng, r["lead_height"])
+        ttc = draw(rng, r["cutout_ttc"])
+        lateral_time = draw(rng, r["cutout_lateral_time"])
+        offset = draw(rng, r["hazard_offset"])
+        cruise = draw(rng, r["cruise_time"])
+        n_jam = int(rng.integers(int(r["jam_length"][0]), int(r["jam_length"][1]) + 1))
+        side = 1 if rng.uniform() < 0.5 else -1  # +1: the lead cuts out to the right (lane 2)
+
+        ego_lane = ("0", "1", EGO_LANE)
+        ego = make_ego(self, ego_lane, EGO_START, speed, self.config["ego_max_braking"])
+        self.controlled_vehicles = [ego]
+        road.vehicles.append(ego)
+
+        cls = "van" if height < VAN_MAX_HEIGHT else "truck"
+        length, width = VAN_SIZE if cls == "van" else TRUCK_SIZE
+        s_lead = EGO_START + 0.5 * (ego.LENGTH + length) + headway * speed
+        lane = net.get_lane(ego_lane)
+        lead = CutOutVehicle(road, lane.position(s_lead, 0.0), lane.heading_at(s_lead), speed)
+        set_size(lead, length, width, height, cls)
+        lead.target_speed = speed
+        lead.cutout_ttc = ttc
+        lead.cut_lane_index = ("0", "1", EGO_LANE + side)
+        lead.KP_LATERAL = 1.0 / lateral_time  # a van / truck drifts over more slowly than highway-env's 0.6 s
+        road.vehicles.append(lead)
+
+        # The stopped vehicle(s): the tail at the lead's TTC after cruising, the rest of the jam queued in front.
+        s_tail = s_lead + 0.5 * length + speed * (ttc + cruise) + 0.5 * STOPPED_CAR[0]
+        jam = []
+        for k in range(n_jam):
+            s = s_tail + k * (STOPPED_CAR[0] + JAM_GAP)
+            v = Vehicle(road, lane.position(s, side * offset), lane.heading_at(s), 0.0)
+            set_size(v, *STOPPED_CAR, "car")
+            jam.append(v)
+            road.vehicles.append(v)
+        lead.hazard = jam[0]
+
+        # Adjacent lanes: IDM traffic without lane changes, with a gap where the lead will cut in.
+        mix = parse_vehicle_mix(self.config["vehicle_mix"])
+        t_cut = cruise
+        lead_at_cut = s_lead + speed * t_cut
+        for lane_id in (EGO_LANE - 1, EGO_LANE + 1):
+            adj = net.get_lane(("0", "1", lane_id))
+            v_lane = max(speed + draw(rng, r["adjacent_speed"]), 0.0)
+            s = EGO_START - 120.0 + draw(rng, r["adjacent_gap"])
+            while s < s_tail + 150.0:
+                if mix is None:
+                    c, ln, wd, ht = "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
+                else:
+                    c, ln, wd, ht = sample_sizes(mix, rng)
+                v_i = max(v_lane + float(rng.uniform(-1.0, 1.0)), 0.0)
+                keep = True
+                if lane_id == EGO_LANE + side:  # leave room for the lead's cut-in
+                    at_cut = s + v_i * t_cut
+                    keep = not (lead_at_cut - length - 25.0 < at_cut < lead_at_cut + length + 15.0)
+                if abs(s - EGO_START) < 0.5 * (ln + ego.LENGTH) + 2.0:
+                    keep = False  # never start overlapping the ego's flank
+                if keep:
+                    v = LengthAwareIDMVehicle(road, adj.position(s, 0.0), adj.heading_at(s), v_i)
+                    set_size(v, ln, wd, ht, c)
+                    v.target_speed = v_i
+                    v.enable_lane_change = False
+                    road.vehicles.append(v)
+                s += ln + draw(rng, r["adjacent_gap"])
+        for v in road.vehicles:
+            if v is not ego:
+                v.check_collisions = False
+        self._lead, self._jam = lead, jam
+        self.scenario = {
+            "speed": speed, "lead_headway": headway, "lead_height": height, "lead_length": length,
+            "cutout_ttc": ttc, "cutout_lateral_time": lateral_time, "hazard_offset": offset, "cruise_time": cruise, "jam_length": float(n_jam), "cut_side": float(side),
+            "lane_width": lane_w,
+        }
+
+    def _reset(self) -> None:
+        super()._reset()
+        self.scenario["lead_id"] = float(self._lead.simvis_id)
+        self.scenario["hazard_id"] = float(self._jam[0].simvis_id)
+        self.scenario["cutout_time"] = -1.0
+
+    def _simulate(self, action=None) -> None:
+        super()._simulate(action)
+        if self._lead.cut_started and self.scenario["cutout_time"] < 0:
+            self.scenario["cutout_time"] = self._lead.cut_frame / float(self.config["simulation_frequency"])
