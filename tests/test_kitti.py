@@ -276,6 +276,7 @@ GOOD_LINE = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1
         (GOOD_LINE.replace("Car 0.00", "Car 1.50"), r"line 2: truncated = 1.50"),
         (GOOD_LINE.replace("1.65 1.67 3.64", "1.65 -1 3.64"), "line 2: dimensions"),
         (GOOD_LINE.replace("46.70", "inf"), "line 2: a field is not finite"),
+        (GOOD_LINE + " 0.93", "line 2: some lines have a score"),
     ],
 )
 def test_bad_label_file_names_file_and_line(tmp_path, line, match):
@@ -322,3 +323,18 @@ def test_visibility_from_the_camera(tmp_path):
         label_frame(label, calib_path, sensor="radar")
     with pytest.raises(ValueError, match="no P1"):
         KittiCalib(R0_rect=np.eye(3), Tr_velo_to_cam=ALIGNED.Tr_velo_to_cam).camera_centre(1)
+
+
+def test_detection_results_with_scores_are_read(tmp_path):
+    p = tmp_path / "000008.txt"
+    p.write_text(GOOD_LINE + " 0.93\n" + GOOD_LINE + " 0.5\n")
+    lab = read_labels(p)
+    np.testing.assert_array_equal(lab.score, [0.93, 0.5])
+    np.testing.assert_array_equal(lab.dims[0], [1.65, 1.67, 3.64])
+    assert np.isnan(read_labels(_write(tmp_path / "000009.txt", GOOD_LINE + "\n")).score).all()
+    assert len(read_labels(_write(tmp_path / "000010.txt", "\n"))) == 0
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path

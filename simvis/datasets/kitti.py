@@ -346,9 +346,11 @@ def read_labels(path: str | os.PathLike) -> KittiLabels:
         if not (h > 0 and w > 0 and length > 0):
             raise ValueError(f"{where}: dimensions h, w, l = {f[8]}, {f[9]}, {f[10]} must be > 0")
         rows.append((kind, nums, lineno))
-    n = np.array([r[1] for r in rows], dtype=np.float64).reshape(len(rows), -1) if rows else np.zeros((0, 15))
-    if rows and any(len(r[1]) != n.shape[1] for r in rows):
-        raise ValueError(f"{p}: some lines have a score and others not")
+    widths = {len(r[1]) for r in rows}
+    if len(widths) > 1:
+        first = next(r[2] for r in rows if len(r[1]) != len(rows[0][1]))
+        raise ValueError(f"{_where(p, first)}: some lines have a score (16 fields) and others not")
+    n = np.array([r[1] for r in rows], dtype=np.float64).reshape(len(rows), -1) if rows else np.zeros((0, 14))
     score = n[:, 14] if n.shape[1] == 15 else np.full(len(rows), np.nan)
     return KittiLabels(
         path=str(p),
