@@ -1,12 +1,13 @@
 """simvis agents: rule-based and PPO planners, safety metrics, statistics and the planner study.
 
-* :mod:`agents.rule_based` -- ``IDMMobilPlanner`` ("idm-mobil") and ``VisibilityAwarePlanner``
-  ("visibility-rule"), driving from the observation only.
+* :mod:`agents.rule_based` -- ``IDMMobilPlanner`` ("idm-mobil"), ``CreepIDMPlanner`` ("idm-creep") and
+  ``VisibilityAwarePlanner`` ("visibility-rule"), driving from the observation only.
 * :mod:`agents.ppo` -- PPO training (stable-baselines3) with atomic checkpoints and resume; ``PPOPolicy``.
 * :mod:`agents.rollout` -- ``record_episode(env, policy, seed)`` -> :class:`agents.metrics.EpisodeLog`.
-* :mod:`agents.metrics` -- per-episode safety metrics (plain functions over a log).
-* :mod:`agents.stats` -- Wilson, bootstrap, McNemar, Wilcoxon, Holm.
-* :mod:`agents.study` -- the grid of arms, parallel / Ray execution, summaries, tables and plots.
+* :mod:`agents.metrics` -- per-episode outcomes and safety metrics (plain functions over a log), including the
+  last avoidable decision.
+* :mod:`agents.stats` -- Wilson, bootstrap, McNemar (and its power), Wilcoxon, Holm, Newcombe, Kaplan-Meier.
+* :mod:`agents.study` -- the grid of arms, execution backends, statistics, outputs, PPO runs, parts.
 
 See docs/study.md.
 """

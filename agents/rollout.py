@@ -58,6 +58,16 @@ def simvis_id(o) -> int:
     return int(sid)
 
 
+def collision_partner(info: dict) -> int | None:
+    """The simvis id of the object the ego hit in this step (``info["collision_id"]``, -1: none), or None."""
+    if "collision_id" in info:
+        pid = int(info["collision_id"])
+    else:  # envs before the vector-env change: a 0-or-1-long array
+        ids = np.asarray(info.get("collision_ids", []), dtype=np.int64).reshape(-1)
+        pid = int(ids[0]) if ids.size else -1
+    return pid if pid >= 0 else None
+
+
 class _Recorder:
     """Collects frames of one episode; ``frame()`` is called after every simulation step."""
 
@@ -129,9 +139,9 @@ def record_episode(env, policy: Policy, seed: int, meta: dict | None = None, res
             action = policy(obs)
             obs, reward, terminated, truncated, info = env.step(action)
             rewards.append(float(reward))
-            ids = np.asarray(info.get("collision_ids", []), dtype=np.int64)
-            if partner is None and ids.size and ids[0] >= 0:
-                partner = int(ids[0])
+            hit = collision_partner(info)
+            if partner is None and hit is not None:
+                partner = hit
             done = bool(terminated or truncated)
         arrived = bool(not u.vehicle.crashed and u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else (
             _merge_arrived(u))

@@ -43,6 +43,11 @@ What they know:
 
 V1, V2 (first part) and V4 read the observation's ``visibility`` column: under ``visibility="constant"`` or
 ``"off"`` they are inert and only the geometric shadow rules (V2 second part, V3 first part) remain.
+``VisibilityParams(column_rules=False)`` keeps only the shadow rules, ``shadow_rules=False`` only the column
+rules (the ablations of the study).
+
+:class:`CreepIDMPlanner` (``"idm-creep"``) is IDM + MOBIL with V3's creep applied unconditionally: the control
+that tells whether V3's conditions matter at all.
 """
 
 from __future__ import annotations
@@ -84,6 +89,12 @@ class VisibilityParams:
     approach_check: float = 30.0
     phantom_margin: float = 2.0
     sample_step: float = 2.0
+    shadow_rules: bool = True
+    column_rules: bool = True
+
+    def __post_init__(self) -> None:
+        if not (self.shadow_rules or self.column_rules):
+            raise ValueError("VisibilityParams: shadow_rules and column_rules both off is plain IDM+MOBIL; use that")
 
 
 def idm_acceleration(v: float, v0: float, gap: float, v_lead: float | None, p: IDMParams,
@@ -369,6 +380,8 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
     def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
         """V1 + V4: larger time and jam gaps behind a partly visible leader, a phantom margin behind a barely
         visible one (see the module docstring)."""
+        if not self.v.column_rules:
+            return super().leader_terms(per, lead, gap)
         vis = float(per.visibility[lead])
         tg = self.p.time_gap * (1.0 + self.v.gap_gain * (1.0 - vis))
         s0 = self.p.s0 + self.v.gap_extra * (1.0 - vis)
@@ -386,8 +399,10 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         s_ego = lane.local_coordinates(ego.position)[0]
         s, inside = self._in_lane(lane, per.xy)
         near = inside & (s >= s_ego - self.v.lane_check_back) & (s <= s_ego + self.v.lane_check_front)
-        if np.any(near & (per.visibility < self.v.low_visibility)):
+        if self.v.column_rules and np.any(near & (per.visibility < self.v.low_visibility)):
             return False
+        if not self.v.shadow_rules:
+            return True
         ss = np.arange(s_ego - self.v.lane_check_back, s_ego + self.v.lane_check_front + 1e-9, self.v.sample_step)
         ss = ss[(ss >= 0) & (ss <= lane.length)]
         if ss.size == 0:
@@ -403,18 +418,14 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
 
     # V3
     def _speed_cap(self, u, ego, per: Perceived) -> float:
+        creep = approach_creep_speed(u, ego, self.v.approach_distance)
+        if creep is None:
+            return np.inf
         li = ego.lane_index
-        if not (isinstance(li[0], str) and li[0].startswith("o") and str(li[1]).startswith("ir")):
-            return np.inf
-        lane = u.road.network.get_lane(li)
-        to_go = lane.length - lane.local_coordinates(ego.position)[0]
-        if to_go > self.v.approach_distance:
-            return np.inf
-        speeds = np.asarray(getattr(ego, "target_speeds", [0.0]), float)
-        nonzero = speeds[speeds > 0]
-        creep = float(nonzero.min()) if nonzero.size else 0.0
-        if len(per) and np.any(per.visibility < self.v.low_visibility):
+        if self.v.column_rules and len(per) and np.any(per.visibility < self.v.low_visibility):
             return creep
+        if not self.v.shadow_rules:
+            return np.inf
         pts = []
         for (a, b, k) in _incoming_lanes(u):
             if (a, b, k) == li:
@@ -428,6 +439,39 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         return creep if bool(np.any(shade)) else np.inf
 
 
+class CreepIDMPlanner(IDMMobilPlanner):
+    """IDM + MOBIL that always creeps into the intersection: the control for rule V3 without any condition.
+
+    Within ``approach_distance`` metres of the junction the target speed is capped at the lowest non-zero target
+    speed, whatever it sees -- exactly the cap V3 applies, unconditionally.
+    """
+
+    name = "idm-creep"
+
+    def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
+        super().__init__(env, params)
+        self.v = vis or VisibilityParams()
+
+    def _speed_cap(self, u, ego, per: Perceived) -> float:
+        creep = approach_creep_speed(u, ego, self.v.approach_distance)
+        return np.inf if creep is None else creep
+
+
+def approach_creep_speed(u, ego, approach_distance: float) -> float | None:
+    """The creep speed (lowest non-zero target speed) if ``ego`` is on an incoming lane of the intersection within
+    ``approach_distance`` metres of its end, else None."""
+    li = ego.lane_index
+    if not (isinstance(li[0], str) and li[0].startswith("o") and str(li[1]).startswith("ir")):
+        return None
+    lane = u.road.network.get_lane(li)
+    to_go = lane.length - lane.local_coordinates(ego.position)[0]
+    if to_go > approach_distance:
+        return None
+    speeds = np.asarray(getattr(ego, "target_speeds", [0.0]), float)
+    nonzero = speeds[speeds > 0]
+    return float(nonzero.min()) if nonzero.size else 0.0
+
+
 def _incoming_lanes(u) -> list:
     """Lane indices of the intersection's incoming lanes (highway-env names: ``o<k> -> ir<k>``)."""
     out = []
@@ -439,7 +483,8 @@ def _incoming_lanes(u) -> list:
     return out
 
 
-PLANNERS = {IDMMobilPlanner.name: IDMMobilPlanner, VisibilityAwarePlanner.name: VisibilityAwarePlanner}
+PLANNERS = {IDMMobilPlanner.name: IDMMobilPlanner, CreepIDMPlanner.name: CreepIDMPlanner,
+            VisibilityAwarePlanner.name: VisibilityAwarePlanner}
 """Rule-based planners by study name."""
 
 
@@ -451,7 +496,7 @@ def static_occluders(u) -> np.ndarray:
 
 
 def make_planner(name: str, env, **kwargs):
-    """A rule-based planner by name (``"idm-mobil"`` or ``"visibility-rule"``) for ``env``.
+    """A rule-based planner by name (``"idm-mobil"``, ``"idm-creep"`` or ``"visibility-rule"``) for ``env``.
 
     ``kwargs`` go to the planner (``params=IDMParams(...)``, ``vis=VisibilityParams(...)``).
 
@@ -469,6 +514,6 @@ def make_planner(name: str, env, **kwargs):
 
 
 __all__ = [
-    "IDMMobilPlanner", "IDMParams", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
+    "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "approach_creep_speed", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
     "idm_acceleration", "make_planner", "shadowed", "static_occluders",
 ]

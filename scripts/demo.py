@@ -12,7 +12,6 @@ table with intervals and paired tests, plots and episodes.csv in ``results/demo/
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -45,10 +44,9 @@ def scene_demo(out: Path) -> None:
 
 
 def study_demo(out: Path, extra: list[str]) -> None:
-    spec = importlib.util.spec_from_file_location("compare_planners", ROOT / "scripts" / "compare_planners.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    mod.main(["--quick", "--out", str(out), "--ppo-dir", str(ROOT / "runs" / "ppo-quick"), *extra])
+    from agents.study.cli import main as study_main
+
+    study_main(["--quick", "--out", str(out), "--ppo-dir", str(ROOT / "runs" / "ppo-quick"), *extra])
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -74,3 +74,23 @@ def test_bare_highway_env_is_refused():
     with pytest.raises(ValueError, match="simvis env"):
         record_episode(env, lambda obs: 1, seed=0)
     env.close()
+
+
+def test_collision_partner_from_info():
+    from agents.rollout import collision_partner
+
+    assert collision_partner({"collision_id": 7}) == 7
+    assert collision_partner({"collision_id": -1}) is None
+    assert collision_partner({"collision_ids": np.array([3])}) == 3  # envs before the vector-env change
+    assert collision_partner({}) is None
+
+
+def test_crash_partner_is_logged():
+    """Full throttle into the intersection: seed 4 crashes into a crossing car; the log names it."""
+    env = make_env("simvis/intersection-v0", env_config("simvis/intersection-v0", "on", "occluded"))
+    faster = env.unwrapped.action_type.actions_indexes["FASTER"]
+    log = record_episode(env, lambda obs: faster, seed=4)
+    env.close()
+    assert log.crashed.any() and log.partner is not None and log.partner in log.ids.tolist()
+    row = metrics.episode_metrics(log)
+    assert row["outcome"] == "crash" and row["partner_known"] is True and row["lad_status"] != "unknown_partner"

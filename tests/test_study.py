@@ -1,52 +1,49 @@
-"""The study end to end at a tiny size: the --quick path of scripts/compare_planners.py, and the Ray backend."""
+"""The study end to end at a tiny size (agents.study.cli, the --quick path), the guards, merging, Ray, Pareto."""
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from agents import study
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("compare_planners", ROOT / "scripts" / "compare_planners.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from agents.study import cli
 
 
 def test_quick_path_end_to_end(tmp_path):
     out = tmp_path / "demo"
-    res = load_script().main([
+    res = cli.main([
         "--quick", "--episodes", "2", "--scenarios", "simvis/merge-v0", "--planners", "idm-mobil,visibility-rule",
         "--backend", "serial", "--workers", "1", "--out", str(out), "--no-progress",
     ])
     for name in ("episodes.csv", "summary.json", "summary.md", "collision_rate.png", "min_ttc.png",
-                 "partner_visibility.png"):
+                 "partner_visibility.png", "time_to_arrival.png", "pareto.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "episodes.csv")))
     arms = {a.name for a in study.rule_arms("simvis/merge-v0")}
     assert {r["arm"] for r in rows} == arms and len(rows) == 2 * len(arms)
+    assert {r["outcome"] for r in rows} <= {"crash", "arrival", "timeout"}
     # every arm ran on the same evaluation seeds, disjoint from training seeds
-    seeds = {r["arm"]: sorted(int(r["eval_seed"]) for r in rows if r["arm"] == a) for a in arms for r in rows}
-    assert len({tuple(v) for v in seeds.values()}) == 1 and min(seeds.popitem()[1]) >= 10_000_000
+    seeds = {a: sorted(int(r["eval_seed"]) for r in rows if r["arm"] == a) for a in arms}
+    assert len({tuple(v) for v in seeds.values()}) == 1 and min(next(iter(seeds.values()))) >= 10_000_000
     summ = json.loads((out / "summary.json").read_text())
     assert summ["meta"]["quick"] is True and "QUICK" in summ["meta"]["size"]
+    part = summ["meta"]["parts"][-1]
+    assert part["command"].startswith("scripts/compare_planners.py --quick") and part["commit"]
+    assert part["seeds"] == [10_000_000, 10_000_001] and part["config"]["scenarios"] == ["simvis/merge-v0"]
     assert {a["arm"] for a in summ["arms"]} == arms and all(a["n"] == 2 for a in summ["arms"])
     for a in summ["arms"]:
         c = a["collision"]
-        assert 0.0 <= c["lo"] <= c["rate"] <= c["hi"] <= 1.0 and "arrival" in a
+        assert 0.0 <= c["lo"] <= c["rate"] <= c["hi"] <= 1.0 and "arrival" in a and "time_to_arrival" in a
     assert any(c["question"].startswith("cost of occluded") for c in summ["comparisons"])
+    n_tests = sum(len(c["tests"]) for c in summ["comparisons"])
+    assert summ["family_size"] == n_tests  # Holm over the whole family, not per row
     md = (out / "summary.md").read_text()
-    assert "idm-mobil|vis=off|oracle" in md and "Paired tests" in md
+    assert "idm-mobil|vis=off|oracle" in md and "Paired comparisons" in md
     assert res["meta"]["timing"]["simvis/merge-v0"]["episodes"] == len(rows)
+    assert all(isinstance(p, str) for p in res["paths"]["plots"])  # printed JSON shows paths as strings
 
 
-def test_seeds_shared_and_jobs_cover_all(tmp_path):
+def test_seeds_shared_and_jobs_cover_all():
     arms = study.rule_arms("simvis/merge-v0", ("occluded",))
     jobs = study.make_jobs(arms, 5, 2)
     per_arm = {}
@@ -57,6 +54,48 @@ def test_seeds_shared_and_jobs_cover_all(tmp_path):
         study.Arm("simvis/merge-v0", "ppo", "on", "occluded")
     with pytest.raises(ValueError, match="backend"):
         study.run_jobs(jobs[:1], backend="cluster", progress=False)
+    with pytest.raises(ValueError, match="chunk"):
+        study.make_jobs(arms, 5, 0)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--chunk", "0"], "--chunk must be a positive integer"),
+    (["--chunk", "-3"], "--chunk must be a positive integer"),
+    (["--perceptions", "ocluded"], "perception 'ocluded' is not a perception mode; known: .*occluded"),
+    (["--scenarios", "highway-v0"], "not a simvis env id.*use 'simvis/highway-v0'"),
+    (["--planners", "idm"], "unknown planner"),
+])
+def test_bad_command_lines_fail_in_the_main_process(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        cli.config_from_args(["--episodes", "1", *argv])
+    assert pytest.importorskip("re").search(message, capsys.readouterr().err)
+
+
+def test_worker_error_is_one_line_with_the_cause():
+    arm = study.Arm("simvis/merge-v0", "idm-mobil", "off", "occluded", params=(("no_such_param", 1.0),))
+    jobs = study.make_jobs([arm], 1, 1)
+    with pytest.raises(study.JobError) as e:
+        study.run_jobs(jobs, backend="serial", progress=False)
+    msg = str(e.value)
+    assert "\n" not in msg and "seeds 10000000" in msg and "ValueError" in msg and "no_such_param" in msg
+
+
+def test_empty_ppo_grid_names_the_folder(tmp_path):
+    with pytest.raises(ValueError, match=str(tmp_path.resolve())):
+        study.ppo_arms(tmp_path, ["simvis/intersection-v0"], [("on", "occluded")], seeds=2, steps=0)
+
+
+def test_ppo_run_serves_only_a_matching_arm():
+    arm = study.Arm("simvis/intersection-v0", "ppo", "on", "occluded", ("r",))
+    good = {"env_id": "simvis/intersection-v0", "env_config": arm.env_config()}
+    assert study.run_serves_arm(good, arm) is None
+    assert "env 'simvis/merge-v0'" in study.run_serves_arm({**good, "env_id": "simvis/merge-v0"}, arm)
+    other = {**good, "env_config": {**arm.env_config(), "perception": "oracle"}}
+    assert "perception='oracle'" in study.run_serves_arm(other, arm)
+    vis = {**good, "env_config": {**arm.env_config(), "visibility_feature": "constant"}}
+    assert "trained with visibility_feature='constant'" in study.run_serves_arm(vis, arm)
+    extra = {**good, "env_config": {**arm.env_config(), "duration": 99}}
+    assert "duration=99" in study.run_serves_arm(extra, arm)
 
 
 def test_ray_backend_matches_serial():
@@ -74,17 +113,80 @@ def test_ray_backend_matches_serial():
         assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
 
 
-def test_add_to_merges_earlier_arms(tmp_path):
-    script = load_script()
+def test_add_to_merges_earlier_parts_with_their_provenance(tmp_path):
     out = tmp_path / "s"
     common = ["--episodes", "1", "--scenarios", "simvis/merge-v0", "--backend", "serial", "--workers", "1",
               "--no-progress", "--perceptions", "occluded"]
-    script.main([*common, "--planners", "idm-mobil", "--out", str(out)])
-    script.main([*common, "--planners", "visibility-rule", "--out", str(tmp_path / "t")])
-    script.main([*common, "--planners", "", "--out", str(out), "--add-to", str(out), str(tmp_path / "t")])
+    cli.main([*common, "--planners", "idm-mobil", "--out", str(out)])
+    cli.main([*common, "--planners", "visibility-rule", "--out", str(tmp_path / "t")])
+    cli.main([*common, "--planners", "", "--out", str(out), "--add-to", str(out), str(tmp_path / "t")])
     rows, arms = study.read_episodes(out / "episodes.csv")
     assert {a.name for a in arms} == {"idm-mobil|vis=off|occluded", "visibility-rule|vis=on|occluded",
                                       "visibility-rule|vis=constant|occluded"}
     assert isinstance(rows[0]["collided"], bool) and isinstance(rows[0]["eval_seed"], int)
     summ = json.loads((out / "summary.json").read_text())
     assert len(summ["arms"]) == 3 and any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"])
+    parts = summ["meta"]["parts"]
+    assert [p["config"]["planners"] for p in parts] == [["idm-mobil"], ["visibility-rule"], []]
+    assert all(p["commit"] and p["command"].startswith("scripts/compare_planners.py") for p in parts)
+
+
+def test_pareto_sweep_tiny_end_to_end(tmp_path):
+    """A sweep of the IDM time gap (2 values) and the creep distance of idm-creep, 1 episode each, on the
+    intersection: one arm per value, one family line each on pareto.png, the parameters in episodes.csv."""
+    out = tmp_path / "p"
+    res = cli.main(["--episodes", "1", "--scenarios", "simvis/intersection-v0", "--perceptions", "occluded",
+                    "--planners", "idm-creep", "--sweep", "idm-mobil:time_gap=1/2,idm-creep:approach_distance=15",
+                    "--backend", "serial", "--workers", "1", "--no-progress", "--out", str(out)])
+    names = {a["arm"] for a in res["summary"]["arms"]}
+    assert names == {"idm-creep|vis=off|occluded", "idm-mobil|vis=off|occluded|time_gap=1",
+                     "idm-mobil|vis=off|occluded|time_gap=2", "idm-creep|vis=off|occluded|approach_distance=15"}
+    fams = {a["family"] for a in res["summary"]["arms"]}
+    assert fams == {"idm-creep|vis=off|occluded", "idm-mobil|vis=off|occluded"}
+    assert (out / "pareto.png").stat().st_size > 0
+    rows, arms = study.read_episodes(out / "episodes.csv")
+    assert {a.params for a in arms} == {(), (("time_gap", 1.0),), (("time_gap", 2.0),),
+                                        (("approach_distance", 15.0),)}
+
+
+def synthetic_rows(arm: study.Arm, durations, crashes):
+    rows = []
+    for i, (d, c) in enumerate(zip(durations, crashes)):
+        rows.append({"scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
+                     "visibility": arm.visibility, "perception": arm.perception, "train_index": 0,
+                     "eval_seed": 10_000_000 + i, "collided": c, "arrived": not c, "outcome": "crash" if c else
+                     "arrival", "duration": float(d), "partner_known": True if c else None,
+                     "partner_min_visibility": 0.5 if c else None, "partner_low_visibility": False if c else None,
+                     "lad_status": "avoidable" if c else "no_collision", "lad_partner_hidden": c and i % 2 == 0,
+                     "mean_speed": 5.0, "wall_s": 1.0, "steps": 10})
+    return rows
+
+
+def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
+    sc, p = "simvis/intersection-v0", "calibrated"
+    rule = study.Arm(sc, "visibility-rule", "on", p)
+    creeps = [study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", d),)) for d in (10, 20, 30)]
+    base = study.Arm(sc, "idm-creep", "off", p)
+    n = 40
+    rows = synthetic_rows(rule, [10.0] * n, [i < 2 for i in range(n)])
+    for arm, d in zip(creeps, (8.0, 10.5, 14.0)):
+        rows += synthetic_rows(arm, [d] * n, [i < 6 for i in range(n)])
+    rows += synthetic_rows(base, [16.0] * n, [i < 8 for i in range(n)])
+    summ = study.summarize(rows, [rule, *creeps, base])
+    matched = [c for c in summ["comparisons"] if c["question"].endswith("at matched progress")]
+    assert len(matched) == 1
+    m = matched[0]
+    assert m["b"] == "idm-creep|vis=off|calibrated|approach_distance=20"  # median 10.5 s, nearest to 10 s
+    col = m["tests"]["collided"]
+    assert (col["a_only"], col["b_only"]) == (0, 4)
+    assert col["difference"]["diff"] == pytest.approx(-0.1) and col["difference"]["lo"] < -0.1 < 0
+    # The default comparison (rule vs the creep at its default) is there too, and Holm spans both.
+    assert any(c["question"] == "visibility rules vs IDM+creep" for c in summ["comparisons"])
+    ps = [t["p"] for c in summ["comparisons"] for t in c["tests"].values()]
+    assert summ["family_size"] == len(ps) > len(m["tests"])
+    from agents import stats
+
+    assert [t["p_holm"] for c in summ["comparisons"] for t in c["tests"].values()] == stats.holm(ps)
+    arm = next(a for a in summ["arms"] if a["arm"] == rule.name)
+    assert arm["time_to_arrival"]["median"] == 10.0 and arm["collision_partner"]["collisions"] == 2
+    assert arm["collision_partner"]["hidden_at_last_avoidable_decision"] == 1

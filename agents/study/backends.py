@@ -1,0 +1,184 @@
+"""Execution of the study's jobs: one job = (arm, training seed, chunk of evaluation seeds).
+
+Jobs run serially, in a ``ProcessPoolExecutor`` (default, spawned processes) or as Ray tasks (one task per
+episode, ``backend="ray"``). A job that fails raises :class:`JobError` in the calling process: one line naming
+the arm, the seeds and the cause.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import fields
+
+from .grid import Arm
+
+BACKENDS = ("serial", "process", "ray")
+
+
+class JobError(ValueError):
+    """A study job failed; the message is one line with the arm, its seeds and the cause."""
+
+
+def make_env_for(arm: Arm):
+    """The evaluation env of an arm (the config its PPO runs must have been trained with)."""
+    from agents.ppo import make_env
+
+    return make_env(arm.scenario, arm.env_config())
+
+
+def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
+    """Why the PPO run with this ``config.json`` cannot serve ``arm``, or None if it can.
+
+    A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility)
+    equal the arm's.
+    """
+    want = arm.env_config()
+    got_id = run_config.get("env_id", (run_config.get("ppo_config") or {}).get("env_id"))
+    if got_id != arm.scenario:
+        return f"trained on env {got_id!r}, the arm runs {arm.scenario!r}"
+    got = run_config.get("env_config")
+    if not isinstance(got, dict):
+        return "its config.json has no env_config"
+    for key in sorted(set(want) | set(got)):
+        if got.get(key) != want.get(key):
+            return f"trained with {key}={got.get(key)!r}, the arm wants {key}={want.get(key)!r}"
+    return None
+
+
+def planner_for(arm: Arm, env, run: str | None = None):
+    """The policy of an arm: a rule planner with the arm's parameters, or the PPO run ``run`` (checked to match)."""
+    if arm.planner == "ppo":
+        from agents.ppo import PPOPolicy
+
+        pol = PPOPolicy(run)
+        why = run_serves_arm(pol.config, arm)
+        if why:
+            raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
+        return pol
+    from agents.rule_based import IDMParams, VisibilityParams, make_planner
+
+    idm_keys = {f.name for f in fields(IDMParams)}
+    vis_keys = {f.name for f in fields(VisibilityParams)}
+    idm = {k: v for k, v in arm.params if k in idm_keys}
+    vis = {k: v for k, v in arm.params if k in vis_keys}
+    unknown = sorted({k for k, _ in arm.params} - idm_keys - vis_keys)
+    if unknown:
+        raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown}; known: "
+                         f"{sorted(idm_keys | vis_keys)}")
+    kwargs = {"params": IDMParams(**idm)}
+    if arm.planner in ("visibility-rule", "idm-creep"):
+        kwargs["vis"] = VisibilityParams(**vis)
+    elif vis:
+        raise ValueError(f"arm {arm.name}: {arm.planner} takes no visibility parameters, got {sorted(vis)}")
+    return make_planner(arm.planner, env, **kwargs)
+
+
+def episode_row(arm: Arm, train_index: int, run: str | None, log) -> dict:
+    """One row of episodes.csv: the arm, the seed and :func:`agents.metrics.episode_metrics`."""
+    from agents.metrics import episode_metrics
+
+    return {
+        "scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
+        "visibility": arm.visibility, "perception": arm.perception,
+        "params": ";".join(f"{k}={v!r}" for k, v in arm.params), "train_index": train_index, "run": run or "",
+        "eval_seed": int(log.meta["seed"]), "steps": log.meta["steps"], "wall_s": log.meta["wall_s"],
+        **episode_metrics(log),
+    }
+
+
+def run_job(job: dict) -> list[dict]:
+    """Run the episodes of one job; returns one row (:func:`episode_row`) per evaluation seed."""
+    import torch
+
+    from agents.rollout import record_episode
+
+    torch.set_num_threads(1)
+    arm = Arm.from_dict(job["arm"])
+    env = make_env_for(arm)
+    try:
+        policy = planner_for(arm, env, job["run"])
+        return [episode_row(arm, job["train_index"], job["run"], record_episode(env, policy, seed))
+                for seed in job["seeds"]]
+    finally:
+        env.close()
+
+
+def _describe(job: dict) -> str:
+    arm = job["arm"]
+    seeds = job["seeds"]
+    span = f"{seeds[0]}..{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+    run = f", run {job['run']}" if job.get("run") else ""
+    return f"{arm['scenario']} {Arm.from_dict(arm).name}{run}, seeds {span}"
+
+
+def _run_job_safe(job: dict) -> list[dict] | str:
+    """:func:`run_job`, but a failure comes back as a one-line string (workers' tracebacks do not cross)."""
+    try:
+        return run_job(job)
+    except Exception as e:  # noqa: BLE001 - reported to the caller as one line
+        cause = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        return f"job {_describe(job)} failed: {type(e).__name__}: {cause}"
+
+
+def _check(out):
+    if isinstance(out, str):
+        raise JobError(out)
+    return out
+
+
+def run_jobs(jobs: list[dict], backend: str = "process", workers: int | None = None, progress: bool = True
+             ) -> list[dict]:
+    """Run jobs serially, in a process pool (``workers`` processes, default all cores) or on Ray."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    workers = int(workers or os.cpu_count() or 1)
+    rows: list[dict] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(len(j["seeds"]) for j in jobs), unit="episode", dynamic_ncols=True, mininterval=2.0)
+    try:
+        if backend == "serial":
+            for j in jobs:
+                rows += _check(_run_job_safe(j))
+                if bar:
+                    bar.update(len(j["seeds"]))
+        elif backend == "process":
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+                for out in ex.map(_run_job_safe, jobs):
+                    rows += _check(out)
+                    if bar:
+                        bar.update(len(out))
+        else:
+            rows = _run_ray(jobs, workers, bar)
+    finally:
+        if bar:
+            bar.close()
+    return rows
+
+
+def _run_ray(jobs: list[dict], workers: int, bar) -> list[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("backend 'ray' needs ray: pip install 'simvis[ray]'") from None
+    if not ray.is_initialized():
+        if os.environ.get("RAY_ADDRESS"):  # a running cluster
+            ray.init(log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(_run_job_safe)
+    # One Ray task per (arm, training seed, evaluation seed): the unit a cluster schedules.
+    pending = [remote.remote({**j, "seeds": [s]}) for j in jobs for s in j["seeds"]]
+    rows: list[dict] = []
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for out in ray.get(done):
+            rows += _check(out)
+            if bar:
+                bar.update(len(out))
+    return rows

@@ -1,0 +1,132 @@
+"""The command line of the study (``scripts/compare_planners.py`` is this module's :func:`main`).
+
+Sizes: ``--quick`` (the demo's pipeline check), the default, and ``--full`` (docs/study.md, "Cost"). Everything
+is checked here, in the calling process, before a worker starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import grid, output
+from .runner import StudyConfig, run_study
+
+QUICK = {
+    "episodes": 4,
+    "scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
+    "ppo_scenarios": "simvis/intersection-v0",
+    "ppo_seeds": 1,
+    "ppo_steps": 512,
+    "ppo_specs": "off:occluded,on:occluded",
+}
+#: PPO runs trained at the quick size: a learning-curve point on 1 episode, at the end only.
+QUICK_PPO = {"eval_every": 0, "eval_episodes": 1}
+FULL = {
+    "episodes": 600,
+    "scenarios": ",".join(grid.SCENARIOS),
+    "ppo_scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
+    "ppo_seeds": 5,
+    "ppo_steps": 100_000,
+    "ppo_specs": "",
+}
+DEFAULT = {**QUICK, "episodes": 50, "ppo_seeds": 2, "ppo_steps": 8_000, "ppo_specs": ""}
+
+
+def _positive(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {v}")
+        return v
+
+    return parse
+
+
+def _sweep(text: str) -> dict:
+    """``planner:param=v1/v2/...`` items separated by commas, e.g. ``idm-mobil:time_gap=1/1.5/2``."""
+    out: dict = {}
+    for item in [s for s in text.split(",") if s]:
+        try:
+            planner, rest = item.split(":", 1)
+            name, values = rest.split("=", 1)
+            out.setdefault(planner, {})[name] = [float(v) for v in values.split("/") if v]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--sweep item {item!r}: expected planner:param=v1/v2/...") from None
+    return out
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="compare_planners.py", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help=f"tiny sizes for the demo: {QUICK}")
+    size.add_argument("--full", action="store_true", help=f"the powered study: {FULL}; see docs/study.md, Cost")
+    ap.add_argument("--episodes", type=_positive("--episodes"), help="evaluation episodes per arm (and PPO seed)")
+    ap.add_argument("--scenarios", help="comma-separated simvis env ids")
+    ap.add_argument("--perceptions", default="oracle,occluded", help="comma-separated perception modes")
+    ap.add_argument("--planners", default="idm-mobil,idm-creep,visibility-rule,ppo",
+                    help=f"comma-separated, of {', '.join(grid.PLANNER_NAMES)}")
+    ap.add_argument("--sweep", type=_sweep, default={},
+                    help="Pareto sweep: planner:param=v1/v2,... (IDMParams / VisibilityParams fields)")
+    ap.add_argument("--ppo-scenarios", help="scenarios that get PPO arms")
+    ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
+    ap.add_argument("--ppo-steps", type=int, help="training steps for missing PPO runs (0: do not train)")
+    ap.add_argument("--ppo-specs", help="PPO arms as visibility:perception pairs (default: all that make sense)")
+    ap.add_argument("--ppo-dir", type=Path, default=Path("runs/ppo"))
+    ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
+    ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
+    ap.add_argument("--chunk", type=_positive("--chunk"), default=None,
+                    help="episodes per job (default: spread over workers)")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--add-to", type=Path, nargs="+", default=None,
+                    help="merge with earlier results directories (their arms not re-run here are kept); "
+                    "with --planners '' only merges")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def config_from_args(argv=None) -> StudyConfig:
+    """The :class:`StudyConfig` of a command line (``argparse`` errors for malformed values)."""
+    ap = parser()
+    a = ap.parse_args(argv)
+    base = QUICK if a.quick else FULL if a.full else DEFAULT
+    for k, v in base.items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
+
+    def split(text: str) -> tuple[str, ...]:
+        return tuple(s.strip() for s in text.split(",") if s.strip())
+
+    specs = None
+    if a.ppo_specs:
+        specs = tuple(tuple(s.split(":")) for s in split(a.ppo_specs))
+    try:
+        return StudyConfig(
+            scenarios=split(a.scenarios), perceptions=split(a.perceptions), planners=split(a.planners),
+            episodes=a.episodes, sweep=a.sweep, ppo_scenarios=split(a.ppo_scenarios), ppo_specs=specs,
+            ppo_seeds=a.ppo_seeds, ppo_steps=a.ppo_steps, ppo_dir=str(a.ppo_dir), workers=a.workers,
+            backend=a.backend, chunk=a.chunk,
+            out=str(a.out or ("results/demo" if a.quick else "results/study")),
+            add_to=tuple(str(p) for p in a.add_to or ()), quick=a.quick, progress=not a.no_progress,
+            ppo_overrides=QUICK_PPO if a.quick else {},
+        )
+    except ValueError as e:
+        ap.error(str(e))
+
+
+def main(argv=None) -> dict:
+    """Parse, run one part, print the tables and the timing / paths as JSON; returns :func:`run_study`'s dict."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cfg = config_from_args(argv)
+    res = run_study(cfg, command=["scripts/compare_planners.py", *argv])
+    print(output.summary_markdown(res["summary"], res["header"]))
+    print(json.dumps(output.jsonable({"timing": res["meta"]["timing"],
+                                      "total_wall_s": round(res["meta"]["total_wall_s"], 1),
+                                      "out": res["paths"]}), indent=1))
+    return res

@@ -1,0 +1,186 @@
+"""The study's grid: arms, their comparisons, the jobs that evaluate them, and the checks on what a user asks for.
+
+An *arm* is (scenario, planner, visibility, perception, planner parameters); a PPO arm holds one trained run per
+training seed. Every arm of a scenario is evaluated on the same evaluation seeds ``EVAL_SEED_BASE + i``
+(disjoint from all training seeds), which makes the comparisons paired.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from agents.ppo import EVAL_SEED_BASE, env_config
+
+PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "ppo")
+SCENARIOS = ("simvis/highway-fast-v0", "simvis/merge-v0", "simvis/intersection-v0", "simvis/highway-v0")
+
+#: Study-wide env config per scenario, merged over each arm's config (PPO runs must have been trained with it).
+#: Empty until the horizons are measured (issue 12: at most 10 % IDM+MOBIL oracle timeouts).
+SCENARIO_CONFIG: dict[str, dict] = {}
+
+#: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
+ARRIVAL_SCENARIOS = ("merge", "intersection", "left-turn", "occluded-merge")
+
+
+def has_junction(scenario: str) -> bool:
+    """Whether ``scenario`` has an intersection approach (where rule V3 and ``idm-creep`` act)."""
+    return "intersection" in scenario or "left-turn" in scenario
+
+
+def has_goal(scenario: str) -> bool:
+    """Whether episodes of ``scenario`` can end in an arrival."""
+    return any(s in scenario for s in ARRIVAL_SCENARIOS)
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One arm of the study.
+
+    ``ppo_runs``: PPO run directories (one per training seed), empty for rule planners. ``params``: planner
+    parameter overrides as sorted ``(name, value)`` pairs (``IDMParams`` / ``VisibilityParams`` fields), used by
+    the Pareto sweeps; empty at the defaults.
+
+    >>> Arm("simvis/merge-v0", "idm-mobil", "off", "oracle", params=(("time_gap", 1.0),)).name
+    'idm-mobil|vis=off|oracle|time_gap=1'
+    """
+
+    scenario: str
+    planner: str
+    visibility: str
+    perception: str
+    ppo_runs: tuple[str, ...] = field(default=())
+    params: tuple[tuple[str, float], ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        check_scenario(self.scenario)
+        if self.planner not in PLANNER_NAMES:
+            raise ValueError(f"arm planner must be one of {PLANNER_NAMES}, got {self.planner!r}")
+        if self.planner == "ppo" and not self.ppo_runs:
+            raise ValueError(f"PPO arm {self.name} on {self.scenario} needs at least one trained run")
+        object.__setattr__(self, "ppo_runs", tuple(str(r) for r in self.ppo_runs))
+        object.__setattr__(self, "params", tuple(sorted((str(k), float(v)) for k, v in self.params)))
+
+    @property
+    def name(self) -> str:
+        base = f"{self.planner}|vis={self.visibility}|{self.perception}"
+        return base + "".join(f"|{k}={v:g}" for k, v in self.params)
+
+    @property
+    def family(self) -> str:
+        """The arm without its parameters: the Pareto sweep a parameterised arm belongs to."""
+        return f"{self.planner}|vis={self.visibility}|{self.perception}"
+
+    def env_config(self) -> dict:
+        """The env config this arm is evaluated on (and its PPO runs must have been trained on)."""
+        return env_config(self.scenario, self.visibility, self.perception, SCENARIO_CONFIG.get(self.scenario))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Arm:
+        return cls(**{**d, "ppo_runs": tuple(d.get("ppo_runs", ())),
+                      "params": tuple(tuple(p) for p in d.get("params", ()))})
+
+
+def check_scenario(scenario: str) -> str:
+    """A simvis env id the study can run; a bare highway-env id (``highway-v0``) is refused with the fix."""
+    import envs
+
+    if not isinstance(scenario, str) or not scenario.startswith("simvis/"):
+        hint = f"; use 'simvis/{scenario}'" if f"simvis/{scenario}" in envs.ENV_IDS else ""
+        raise ValueError(f"scenario {scenario!r} is not a simvis env id: the study needs simvis's object ids, "
+                         f"visibility and perception{hint}. Known: {sorted(envs.ENV_IDS)}")
+    if scenario not in envs.ENV_IDS:
+        raise ValueError(f"unknown scenario {scenario!r}; known: {sorted(envs.ENV_IDS)}")
+    return scenario
+
+
+def check_perceptions(names) -> tuple[str, ...]:
+    """The perception modes, each checked against the env's registry (in the calling process, before any
+    worker starts); an unknown one raises ``ValueError`` listing the modes."""
+    from envs.perception import available_perceptions, get_perception
+
+    out = []
+    for name in names:
+        try:
+            get_perception(name)
+        except ValueError:
+            raise ValueError(f"perception {name!r} is not a perception mode; known: "
+                             f"{sorted(set(available_perceptions()) | {'detector'})}") from None
+        out.append(name)
+    if not out:
+        raise ValueError("no perception mode given")
+    return tuple(out)
+
+
+def rule_arms(scenario: str, perceptions=("oracle", "occluded"), planners=("idm-mobil", "visibility-rule")
+              ) -> list[Arm]:
+    """The rule-based arms of a scenario that make sense.
+
+    ``idm-mobil`` and ``idm-creep`` ignore the visibility column: one arm per perception with it off
+    (``idm-creep`` only where there is a junction to creep into: elsewhere it is ``idm-mobil``).
+    ``visibility-rule`` uses it: on, under every perception, plus the "constant" control under every non-oracle
+    perception (under oracle perception nothing is hidden, so the control adds nothing).
+    """
+    arms = []
+    for planner in ("idm-mobil", "idm-creep"):
+        if planner in planners and (planner != "idm-creep" or has_junction(scenario)):
+            arms += [Arm(scenario, planner, "off", p) for p in perceptions]
+    if "visibility-rule" in planners:
+        arms += [Arm(scenario, "visibility-rule", "on", p) for p in perceptions]
+        arms += [Arm(scenario, "visibility-rule", "constant", p) for p in perceptions if p != "oracle"]
+    return arms
+
+
+def ppo_arm_specs(perceptions=("oracle", "occluded")) -> list[tuple[str, str]]:
+    """(visibility, perception) of the PPO arms: all three visibility modes under non-oracle perception, off under
+    oracle (the upper bound)."""
+    out = [("off", "oracle")] if "oracle" in perceptions else []
+    for p in perceptions:
+        if p != "oracle":
+            out += [("off", p), ("on", p), ("constant", p)]
+    return out
+
+
+def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
+    """The paired comparisons (scenario, arm A, arm B, question) available among ``arms`` (default parameters)."""
+    names = {(a.scenario, a.name) for a in arms}
+    out = []
+    for sc in sorted({a.scenario for a in arms}):
+        perceptions = sorted({a.perception for a in arms if a.scenario == sc and a.perception != "oracle"})
+        for p in perceptions:
+            cands = [
+                (f"idm-mobil|vis=off|{p}", "idm-mobil|vis=off|oracle", f"cost of {p} perception for IDM+MOBIL"),
+                (f"visibility-rule|vis=on|{p}", f"idm-mobil|vis=off|{p}", "visibility rules vs IDM+MOBIL"),
+                (f"visibility-rule|vis=on|{p}", f"idm-creep|vis=off|{p}", "visibility rules vs IDM+creep"),
+                (f"idm-creep|vis=off|{p}", f"idm-mobil|vis=off|{p}", "unconditional creep vs IDM+MOBIL"),
+                (f"visibility-rule|vis=on|{p}", f"visibility-rule|vis=constant|{p}",
+                 "visibility column vs constant column (rules)"),
+                (f"ppo|vis=on|{p}", f"ppo|vis=off|{p}", "PPO with vs without visibility"),
+                (f"ppo|vis=on|{p}", f"ppo|vis=constant|{p}", "PPO visibility vs constant column"),
+                (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),
+            ]
+            out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
+    return out
+
+
+def eval_seeds(n_episodes: int, seed_base: int = EVAL_SEED_BASE) -> list[int]:
+    """The shared evaluation seeds ``seed_base + i``, ``i < n_episodes``."""
+    if int(n_episodes) != n_episodes or n_episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {n_episodes!r}")
+    return [seed_base + i for i in range(int(n_episodes))]
+
+
+def make_jobs(arms: list[Arm], n_episodes: int, chunk: int, seed_base: int = EVAL_SEED_BASE) -> list[dict]:
+    """One job per (arm, training seed, chunk of ``chunk`` evaluation seeds); ``chunk`` must be >= 1."""
+    if int(chunk) != chunk or chunk < 1:
+        raise ValueError(f"chunk (episodes per job) must be a positive integer, got {chunk!r}")
+    seeds = eval_seeds(n_episodes, seed_base)
+    jobs = []
+    for arm in arms:
+        runs = list(arm.ppo_runs) or [None]
+        for k, run in enumerate(runs):
+            for i in range(0, len(seeds), int(chunk)):
+                jobs.append({"arm": arm.to_dict(), "train_index": k, "run": run, "seeds": seeds[i: i + int(chunk)]})
+    return jobs

@@ -1,0 +1,321 @@
+"""The study's outputs: episodes.csv, summary.json, summary.md and the plots, all written atomically.
+
+Plots: ``collision_rate.png`` (Wilson bars), ``min_ttc.png`` (distributions), ``partner_visibility.png``,
+``time_to_arrival.png`` (Kaplan-Meier curves, where the scenario has a goal) and ``pareto.png`` (collision rate
+against median time-to-arrival, or mean speed without a goal, with intervals on both axes; one line per planner
+family through its parameter sweep).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from simvis.io import write_atomic, write_json_atomic
+
+from .grid import Arm
+
+#: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
+STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "run", "outcome",
+               "lad_status"}
+
+
+def _pct(r: dict) -> str:
+    return f"{100 * r['rate']:.1f} [{100 * r['lo']:.1f}, {100 * r['hi']:.1f}]"
+
+
+def _mean(r: dict | None, digits: int = 2) -> str:
+    if r is None:
+        return "-"
+    return f"{r['mean']:.{digits}f} [{r['lo']:.{digits}f}, {r['hi']:.{digits}f}]"
+
+
+def _km(r: dict | None) -> str:
+    if r is None:
+        return "-"
+    return f"{r['median']:.1f} [{r['median_lo']:.1f}, {r['median_hi']:.1f}]"
+
+
+def _p(t: dict) -> str:
+    return f"{t['p']:.2g} / {t['p_holm']:.2g}"
+
+
+def summary_markdown(summary: dict, header: str = "") -> str:
+    """The study tables (intervals in brackets) and the paired comparisons, as Markdown."""
+    lines = [header] if header else []
+    for sc in sorted({a["scenario"] for a in summary["arms"]}):
+        arms = [a for a in summary["arms"] if a["scenario"] == sc]
+        goal = any("arrival" in a for a in arms)
+        lines += ["", f"### {sc}", ""]
+        cols = ["arm", "n", "crash % [95% CI]"]
+        cols += ["arrival % [95% CI]", "timeout %", "time-to-arrival median s (KM) [95% CI]"] if goal else []
+        cols += ["collisions: hidden / visible at last avoidable decision / unavoidable / unknown partner",
+                 "min TTC 2D s", "min TTC path s", "min PET s", "headway<1 s %", "mean speed m/s (pre-crash)"]
+        lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        for a in arms:
+            cp = a["collision_partner"]
+            cells = [a["arm"], str(a["n"]), _pct(a["collision"])]
+            if goal:
+                cells += [_pct(a["arrival"]), f"{100 * a['timeout']['rate']:.1f}", _km(a.get("time_to_arrival"))]
+            cells += [f"{cp['hidden_at_last_avoidable_decision']} / {cp['visible_at_last_avoidable_decision']} / "
+                      f"{cp['unavoidable']} / {cp['unknown_partner']}",
+                      _mean(a.get("min_ttc_2d")), _mean(a.get("min_ttc_path")), _mean(a.get("min_pet")),
+                      f"{100 * a['share_headway_below_1']['mean']:.1f}" if "share_headway_below_1" in a else "-",
+                      _mean(a.get("mean_speed"))]
+            lines.append("| " + " | ".join(cells) + " |")
+    if summary["comparisons"]:
+        lines += ["", f"### Paired comparisons (same evaluation seeds; p raw / Holm over all "
+                  f"{summary.get('family_size', '?')} tests of this summary)", "",
+                  "| scenario | A | B | question | pairs | crashes A-only/B-only | crash rate A-B [95% CI, Newcombe] "
+                  "| p | pairs for 80 % power | arrival A-B [95% CI] | p | mean speed A-B [95% CI] | p |",
+                  "|" + "---|" * 13]
+        for c in summary["comparisons"]:
+            t = c["tests"]
+            col, arr = t["collided"], t["arrived"]
+            sp = t.get("mean_speed")
+            cells = [c["scenario"], c["a"], c["b"], c["question"], str(c["n_pairs"]),
+                     f"{col['a_only']}/{col['b_only']}",
+                     f"{100 * col['difference']['diff']:+.1f} [{100 * col['difference']['lo']:+.1f}, "
+                     f"{100 * col['difference']['hi']:+.1f}] %", _p(col),
+                     str(col["pairs_for_80pct_power"] or "-"),
+                     f"{100 * arr['difference']['diff']:+.1f} [{100 * arr['difference']['lo']:+.1f}, "
+                     f"{100 * arr['difference']['hi']:+.1f}] %", _p(arr),
+                     (f"{sp['difference']['mean']:+.2f} [{sp['difference']['lo']:+.2f}, "
+                      f"{sp['difference']['hi']:+.2f}]") if sp else "-", _p(sp) if sp else "-"]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(rows: list[dict], path: Path) -> Path:
+    """episodes.csv: one row per episode (columns: the union over rows, in first-seen order; None as empty)."""
+    if not rows:
+        raise ValueError("no episodes to write")
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
+    return write_atomic(path, lambda f: f.write(buf.getvalue()))
+
+
+def _parse_cell(path: Path, line: int, key: str, value: str):
+    if key in STR_COLUMNS:
+        return value
+    if value == "":
+        return None
+    if value in ("True", "False"):
+        return value == "True"
+    for conv in (int, float):
+        try:
+            return conv(value)
+        except ValueError:
+            pass
+    raise ValueError(f"{path}:{line}: column {key!r} has the non-numeric value {value!r}")
+
+
+def _parse_params(text: str) -> tuple:
+    if not text:
+        return ()
+    return tuple((k, float(v)) for k, v in (item.split("=", 1) for item in text.split(";")))
+
+
+def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
+    """Rows of an ``episodes.csv`` written by :func:`write_csv`, and the arms they belong to."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: no such episodes.csv")
+    with open(path, newline="") as f:
+        rows = [{k: _parse_cell(path, i + 2, k, v) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
+    runs: dict[tuple, dict[int, str]] = defaultdict(dict)
+    for r in rows:
+        r.setdefault("params", "")
+        r.setdefault("family", f"{r['planner']}|vis={r['visibility']}|{r['perception']}")
+        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "")
+        runs[key][r["train_index"]] = r["run"]
+    arms = [Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params))
+            for (sc, pl, vis, per, params), rr in runs.items()]
+    return rows, arms
+
+
+def _panel_width(summary: dict) -> float:
+    counts = defaultdict(int)
+    for a in summary["arms"]:
+        counts[a["scenario"]] += 1
+    return max(5.0, 1.05 * max(counts.values(), default=1))
+
+
+def _grid(plt, n: int, width: float):
+    """A figure with ``n`` panels, two per row; unused panels hidden. Returns (fig, flat list of n axes)."""
+    ncols = max(1, min(2, n))
+    nrows = max(1, -(-n // ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, 4.5 * nrows), squeeze=False)
+    flat = list(axes.ravel())
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
+def _save(fig, path: Path) -> Path:
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110), mode="wb")
+    return path
+
+
+def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
+    """The study's plots (module docstring) as PNG files in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios = sorted({a["scenario"] for a in summary["arms"]})
+    width = _panel_width(summary)
+    paths = []
+    # 1. collision rate per arm with Wilson intervals
+    fig, axes = _grid(plt, len(scenarios), width)
+    for ax, sc in zip(axes, scenarios):
+        arms = [a for a in summary["arms"] if a["scenario"] == sc]
+        y = np.array([100 * a["collision"]["rate"] for a in arms])
+        lo = y - np.array([100 * a["collision"]["lo"] for a in arms])
+        hi = np.array([100 * a["collision"]["hi"] for a in arms]) - y
+        x = np.arange(len(arms))
+        colors = ["tab:blue" if a["perception"] == "oracle" else "tab:orange" for a in arms]
+        ax.bar(x, y, yerr=[np.clip(lo, 0, None), np.clip(hi, 0, None)], capsize=4, color=colors)
+        ax.set_xticks(x, [a["arm"].replace("|", "\n") for a in arms], fontsize=7)
+        ax.set_title(f"{sc.split('/')[-1]} (n={arms[0]['n']} per arm)")
+        ax.set_ylabel("collision rate % (Wilson 95 %)")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "collision_rate.png"))
+    plt.close(fig)
+    # 2. min-TTC (2D) distributions, pre-crash frames
+    fig, axes = _grid(plt, len(scenarios), width)
+    for ax, sc in zip(axes, scenarios):
+        arms = [a["arm"] for a in summary["arms"] if a["scenario"] == sc]
+        data = [[r["min_ttc_2d"] for r in rows if r["scenario"] == sc and r["arm"] == a] for a in arms]
+        ax.boxplot(data, showmeans=True)
+        ax.set_xticks(np.arange(1, len(arms) + 1), [a.replace("|", "\n") for a in arms], fontsize=7)
+        ax.set_ylabel("per-episode min. TTC before any crash, 2D (s, cap 10)")
+        ax.set_title(sc.split("/")[-1])
+    fig.tight_layout()
+    paths.append(_save(fig, out / "min_ttc.png"))
+    plt.close(fig)
+    # 3. visibility of collision partners (minimum true visibility in the 2 s before the collision)
+    fig, axes = _grid(plt, len(scenarios), width)
+    for ax, sc in zip(axes, scenarios):
+        arms = [a for a in summary["arms"] if a["scenario"] == sc]
+        for k, a in enumerate(arms):
+            v = a["partner_visibility"]
+            ax.scatter(np.full(len(v), k) + np.linspace(-0.2, 0.2, len(v)) if v else [], v, s=18)
+        ax.axhline(0.4, color="grey", ls="--", lw=1)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_xticks(np.arange(len(arms)), [a["arm"].replace("|", "\n") for a in arms], fontsize=7)
+        ax.set_ylabel("collision partner: min. true visibility in the 2 s before")
+        n_coll = sum(len(a["partner_visibility"]) for a in arms)
+        ax.set_title(f"{sc.split('/')[-1]} ({n_coll} collisions with a known partner)")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "partner_visibility.png"))
+    plt.close(fig)
+    # 4. Kaplan-Meier time-to-arrival
+    goal = [sc for sc in scenarios if any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)]
+    if goal:
+        fig, axes = _grid(plt, len(goal), 6.0)
+        for ax, sc in zip(axes, goal):
+            for a in summary["arms"]:
+                if a["scenario"] != sc or "time_to_arrival" not in a or a["params"]:
+                    continue
+                km = a["time_to_arrival"]
+                line = ax.step(km["timeline"], 1 - np.array(km["survival"]), where="post", label=a["arm"], lw=1.2)
+                ax.fill_between(km["timeline"], 1 - np.array(km["lo"]), 1 - np.array(km["hi"]), step="post",
+                                alpha=0.12, color=line[0].get_color())
+            ax.set_xlabel("time since reset (s)")
+            ax.set_ylabel("share arrived (1 - Kaplan-Meier; timeouts censored, crashes never arrive)")
+            ax.set_ylim(0, 1)
+            ax.set_title(sc.split("/")[-1])
+            ax.legend(fontsize=6)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "time_to_arrival.png"))
+        plt.close(fig)
+    # 5. Pareto view: collision rate against progress, per planner family
+    fig, axes = _grid(plt, len(scenarios), 6.0)
+    for ax, sc in zip(axes, scenarios):
+        fams = defaultdict(list)
+        for a in summary["arms"]:
+            if a["scenario"] == sc:
+                fams[a["family"]].append(a)
+        for fam, arms in sorted(fams.items()):
+            xs, xlo, xhi = [], [], []
+            for a in arms:
+                if "time_to_arrival" in a:
+                    km = a["time_to_arrival"]
+                    xs.append(km["median"])
+                    xlo.append(km["median_lo"])
+                    xhi.append(km["median_hi"])
+                else:
+                    xs.append(a["mean_speed"]["mean"])
+                    xlo.append(a["mean_speed"]["lo"])
+                    xhi.append(a["mean_speed"]["hi"])
+            x = np.array(xs, float)
+            finite = np.isfinite(x)
+            y = np.array([100 * a["collision"]["rate"] for a in arms])
+            ylo = y - np.array([100 * a["collision"]["lo"] for a in arms])
+            yhi = np.array([100 * a["collision"]["hi"] for a in arms]) - y
+            xl = np.where(np.isfinite(xlo), x - np.array(xlo, float), 0.0)
+            xh = np.where(np.isfinite(xhi), np.array(xhi, float) - x, 0.0)
+            order = np.argsort(x[finite])
+            ax.errorbar(x[finite][order], y[finite][order],
+                        xerr=[np.clip(xl[finite][order], 0, None), np.clip(xh[finite][order], 0, None)],
+                        yerr=[np.clip(ylo[finite][order], 0, None), np.clip(yhi[finite][order], 0, None)],
+                        marker="o", ms=4, capsize=3, lw=1, label=fam)
+        goal_sc = any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)
+        ax.set_xlabel("median time-to-arrival, s (Kaplan-Meier)" if goal_sc else "mean speed before any crash, m/s")
+        ax.set_ylabel("collision rate % (Wilson 95 %)")
+        ax.set_title(f"{sc.split('/')[-1]}: safety vs progress")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "pareto.png"))
+    plt.close(fig)
+    return paths
+
+
+def jsonable(obj):
+    """``obj`` with paths as strings and numpy values as Python ones, for printing and JSON."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def write_outputs(rows: list[dict], summary: dict, out: Path, header: str, meta: dict) -> dict:
+    """episodes.csv, summary.json, summary.md and the plots into ``out``; returns their paths (as strings)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"episodes": write_csv(rows, out / "episodes.csv")}
+    paths["summary"] = write_json_atomic(out / "summary.json", jsonable({"meta": meta, **summary}), indent=1)
+    md = summary_markdown(summary, header)
+    paths["markdown"] = write_atomic(out / "summary.md", lambda f: f.write(md))
+    paths["plots"] = plot_summary(summary, rows, out)
+    return jsonable(paths)
+
+
+def read_summary(out: Path) -> dict | None:
+    """The summary.json of an earlier run directory, or None if it has none."""
+    path = Path(out) / "summary.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None

@@ -1,0 +1,72 @@
+"""Parts of a results directory: what each run of the study did (provenance), and merging parts into one.
+
+A study is run in parts (``--add-to``): each part evaluates some arms. ``summary.json["meta"]["parts"]`` lists
+every part merged into the directory, each with its own command, commit, config and seeds.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from .grid import Arm
+from .output import read_episodes, read_summary
+
+
+def git_commit(root: Path | None = None) -> str:
+    """The commit the code ran at (``+dirty`` with uncommitted changes), or ``"unknown"`` outside git."""
+    root = Path(root or Path(__file__).resolve().parents[2])
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def part_record(config: dict, arms: list[Arm], seeds: list[int], n_episodes: int, command: list[str] | None = None,
+                extra: dict | None = None) -> dict:
+    """The provenance of one part: command, commit, config, arms, seeds, episodes and when it finished."""
+    return {
+        "command": " ".join(command if command is not None else [os.path.basename(sys.argv[0]), *sys.argv[1:]]),
+        "commit": git_commit(),
+        "config": config,
+        "arms": [f"{a.scenario} {a.name}" for a in arms],
+        "seeds": [int(seeds[0]), int(seeds[-1])] if seeds else [],
+        "episodes": int(n_episodes),
+        "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        **(extra or {}),
+    }
+
+
+def merge_parts(rows: list[dict], arms: list[Arm], earlier: list[Path]) -> tuple[list[dict], list[Arm], list[dict]]:
+    """Merge this run's ``rows`` and ``arms`` with the results directories ``earlier`` (oldest first).
+
+    An arm run now replaces the same arm of an earlier part; an earlier part's other arms are kept. Returns the
+    merged rows, arms, and the provenance records of the earlier parts (from their summary.json; a directory
+    without one gets a record saying so).
+    """
+    fresh = {(a.scenario, a.name) for a in arms}
+    kept_rows: list[dict] = []
+    kept_arms: list[Arm] = []
+    parts: list[dict] = []
+    seen: set = set()
+    for d in reversed([Path(p) for p in earlier]):  # newer parts win over older ones
+        old_rows, old_arms = read_episodes(d / "episodes.csv")
+        take = {(a.scenario, a.name) for a in old_arms} - fresh - seen
+        kept_rows = [r for r in old_rows if (r["scenario"], r["arm"]) in take] + kept_rows
+        kept_arms = [a for a in old_arms if (a.scenario, a.name) in take] + kept_arms
+        seen |= take
+        summ = read_summary(d)
+        old_parts = (summ or {}).get("meta", {}).get("parts")
+        if old_parts:
+            parts = list(old_parts) + parts
+        else:
+            parts = [{"command": "unknown (written before parts were recorded)", "directory": str(d),
+                      "arms": sorted(f"{sc} {name}" for sc, name in take)}] + parts
+    return kept_rows + rows, kept_arms + arms, parts

@@ -1,0 +1,153 @@
+"""Run one part of the study: build the grid, find or train the PPO runs, evaluate, merge, summarise, write.
+
+:class:`StudyConfig` holds everything a part depends on; :func:`run_study` does the work and returns the summary,
+the rows, the meta data (with the provenance of every merged part) and the paths written.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from agents.ppo import EVAL_SEED_BASE
+
+from . import backends, grid, output, parts, ppo_runs, statistics
+from .grid import Arm
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """One part of the study (see docs/study.md).
+
+    ``scenarios``, ``perceptions``, ``planners``: the grid; ``episodes``: evaluation seeds per arm (and per PPO
+    training seed); ``sweep``: Pareto sweep, ``{planner: {parameter: [values]}}`` (one extra arm per value, under
+    every perception, visibility on for the visibility rule); PPO: ``ppo_scenarios`` get PPO arms ``ppo_specs``
+    (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir``, missing ones trained for ``ppo_steps``
+    (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
+    directories merged in; ``quick``: a pipeline check, said so in the outputs.
+    """
+
+    scenarios: tuple[str, ...] = ("simvis/intersection-v0",)
+    perceptions: tuple[str, ...] = ("oracle", "occluded")
+    planners: tuple[str, ...] = ("idm-mobil", "visibility-rule")
+    episodes: int = 50
+    sweep: dict = field(default_factory=dict)
+    ppo_scenarios: tuple[str, ...] = ()
+    ppo_specs: tuple[tuple[str, str], ...] | None = None
+    ppo_seeds: int = 0
+    ppo_steps: int = 0
+    ppo_dir: str = "runs/ppo"
+    ppo_overrides: dict = field(default_factory=dict)
+    workers: int | None = None
+    backend: str = "process"
+    chunk: int | None = None
+    out: str = "results/study"
+    add_to: tuple[str, ...] = ()
+    quick: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for sc in self.scenarios:
+            grid.check_scenario(sc)
+        grid.check_perceptions(self.perceptions)
+        bad = set(self.planners) - set(grid.PLANNER_NAMES)
+        if bad:
+            raise ValueError(f"planners: unknown planner(s) {sorted(bad)}; known: {grid.PLANNER_NAMES}")
+        grid.eval_seeds(self.episodes)
+        if self.chunk is not None and (int(self.chunk) != self.chunk or self.chunk < 1):
+            raise ValueError(f"chunk (episodes per job) must be a positive integer, got {self.chunk!r}")
+        if self.backend not in backends.BACKENDS:
+            raise ValueError(f"backend must be one of {backends.BACKENDS}, got {self.backend!r}")
+        if self.workers is not None and (int(self.workers) != self.workers or self.workers < 1):
+            raise ValueError(f"workers must be a positive integer, got {self.workers!r}")
+        for planner, params in self.sweep.items():
+            if planner not in grid.PLANNER_NAMES or planner == "ppo":
+                raise ValueError(f"sweep: {planner!r} is not a rule planner of {grid.PLANNER_NAMES[:3]}")
+            if not isinstance(params, dict) or not all(isinstance(v, (list, tuple)) and v for v in params.values()):
+                raise ValueError(f"sweep[{planner!r}] must map parameter names to non-empty lists, got {params!r}")
+        if self.ppo_specs is not None:
+            for spec in self.ppo_specs:
+                if len(spec) != 2:
+                    raise ValueError(f"ppo_specs: expected (visibility, perception) pairs, got {spec!r}")
+                grid.check_perceptions([spec[1]])
+
+    def to_dict(self) -> dict:
+        return output.jsonable(asdict(self))
+
+
+def sweep_arms(scenario: str, perceptions, sweep: dict) -> list[Arm]:
+    """The Pareto sweep's arms: one per (planner, parameter, value, perception); visibility on for the rule."""
+    arms = []
+    for planner, params in sweep.items():
+        vis = "on" if planner == "visibility-rule" else "off"
+        for name, values in params.items():
+            arms += [grid.Arm(scenario, planner, vis, p, params=((name, float(v)),)) for v in values
+                     for p in perceptions]
+    return arms
+
+
+
+def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
+    """Every arm of this part: rule arms, sweep arms, PPO arms (found or trained)."""
+    arms = [arm for sc in cfg.scenarios for arm in grid.rule_arms(sc, cfg.perceptions, cfg.planners)]
+    for sc in cfg.scenarios:
+        arms += sweep_arms(sc, cfg.perceptions, cfg.sweep)
+    if "ppo" in cfg.planners and cfg.ppo_seeds > 0:
+        specs = list(cfg.ppo_specs) if cfg.ppo_specs is not None else grid.ppo_arm_specs(cfg.perceptions)
+        scenarios = [s for s in cfg.ppo_scenarios if s in cfg.scenarios]
+        arms += ppo_runs.ppo_arms(Path(cfg.ppo_dir), scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
+                                  n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
+                                  log=train_log, overrides=cfg.ppo_overrides)
+    return arms
+
+
+def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
+    """Run one part of the study and write its outputs (merged with ``cfg.add_to``) into ``cfg.out``."""
+    t_start = time.perf_counter()
+    workers = int(cfg.workers or os.cpu_count() or 1)
+    train_log: list = []
+    arms = build_arms(cfg, train_log)
+    units = sum(max(1, len(arm.ppo_runs)) for arm in arms)  # (arm, training seed) pairs
+    splits = max(1, -(-2 * workers // max(1, units)))  # at least ~2 jobs per worker
+    chunk = cfg.chunk or max(1, -(-cfg.episodes // splits))
+    jobs = grid.make_jobs(arms, cfg.episodes, chunk) if arms else []
+    n_eps = sum(len(j["seeds"]) for j in jobs)
+    seeds = grid.eval_seeds(cfg.episodes)
+    size_note = (f"{'QUICK (pipeline check, far too small for conclusions): ' if cfg.quick else ''}"
+                 f"{len(arms)} arms over {len(cfg.scenarios)} scenario(s), {cfg.episodes} evaluation episodes per "
+                 f"arm and training seed, {n_eps} episodes in all, seeds {seeds[0]}..{seeds[-1]}, "
+                 f"backend {cfg.backend} with {workers} workers")
+    print(size_note, flush=True)
+    t_eval = time.perf_counter()
+    rows = backends.run_jobs(jobs, backend=cfg.backend, workers=workers, progress=cfg.progress)
+    eval_wall = time.perf_counter() - t_eval
+    load = os.getloadavg()
+    this_part = parts.part_record(cfg.to_dict(), arms, seeds if n_eps else [], n_eps, command,
+                                  extra={"eval_wall_s": eval_wall, "load_average": list(load),
+                                         "ppo_trained_now": train_log})
+    rows, arms, earlier = parts.merge_parts(rows, arms, [Path(p) for p in cfg.add_to])
+    if not rows:
+        raise ValueError("nothing to summarise: no arm was run and --add-to merged none")
+    if cfg.add_to:
+        per_arm = sorted({sum(1 for r in rows if (r["scenario"], r["arm"]) == (a.scenario, a.name)) for a in arms})
+        size_note = (f"{len(arms)} arms over {len({a.scenario for a in arms})} scenario(s), "
+                     f"{'/'.join(map(str, per_arm))} evaluation episodes per arm, {len(rows)} episodes in all "
+                     f"(this part ran {n_eps}; merged with {len(earlier)} earlier part(s))")
+    summary = statistics.summarize(rows, arms)
+    meta = {
+        "size": size_note, "quick": cfg.quick, "eval_seed_base": EVAL_SEED_BASE,
+        "scenario_config": {sc: grid.SCENARIO_CONFIG.get(sc, {}) for sc in sorted({a.scenario for a in arms})},
+        "parts": [*earlier, this_part], "timing": statistics.timing(rows), "eval_wall_s": eval_wall,
+        "total_wall_s": time.perf_counter() - t_start, "workers": workers, "backend": cfg.backend,
+        "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_average": list(load)},
+        "note": "highway-fast-v0 switches off collisions between non-ego vehicles (the ego's are all checked)",
+    }
+    header = (f"# simvis planner study\n\n{size_note}. Intervals: Wilson 95 % for rates, Kaplan-Meier (lifelines) "
+              "for time-to-arrival, bootstrap 95 % for means (hierarchical over PPO training seeds), Newcombe for "
+              "paired differences of rates. Speed, TTC, PET and headway over pre-crash frames only."
+              + (f" Evaluation wall time {eval_wall:.0f} s (load average {load[0]:.1f})." if n_eps else ""))
+    paths = output.write_outputs(rows, summary, Path(cfg.out), header, meta)
+    return {"summary": summary, "rows": rows, "meta": meta, "paths": paths, "header": header}

@@ -1,0 +1,190 @@
+"""The study's statistics: per-arm summaries with intervals, paired comparisons, Holm over the whole family.
+
+Per arm: outcome shares (crash / arrival / timeout) with Wilson intervals; collisions by what the partner was
+(hidden at the last avoidable decision, poorly visible in the 2 s before, unknown partner); Kaplan-Meier
+time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
+censored at the scenario's horizon); bootstrap means of the continuous metrics (hierarchical over PPO seeds).
+
+Per comparison (same evaluation seeds): McNemar on collisions and arrivals with the paired difference and
+Newcombe's interval, the measured discordance and the pairs it needs for 80 % power; Wilcoxon on the continuous
+metrics with the mean paired difference and its bootstrap interval. One Holm adjustment over *every* test of
+the summary (``p_holm``), the size of that family in ``summary["family_size"]``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from agents import stats
+
+from .grid import Arm, comparisons, has_goal
+
+#: Continuous metrics summarised with bootstrap intervals.
+MEAN_METRICS = (
+    "min_ttc_long", "min_ttc_leader", "min_ttc_follower", "min_ttc_2d", "min_ttc_path", "min_pet",
+    "share_ttc_below_1.5", "share_ttc2d_below_1.5", "share_headway_below_1", "hard_brake_events", "mean_speed",
+    "duration", "return", "wall_s",
+)
+#: Continuous metrics compared pairwise with Wilcoxon.
+TESTED_METRICS = ("min_ttc_2d", "min_ttc_path", "share_headway_below_1", "mean_speed", "duration")
+#: Binary outcomes compared pairwise with McNemar.
+TESTED_RATES = ("collided", "arrived")
+
+
+def _key(r: dict) -> tuple:
+    return (r["scenario"], r["arm"])
+
+
+def _flag(r: dict, key: str) -> bool:
+    return bool(r.get(key)) if r.get(key) is not None else False
+
+
+def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
+    """The summary of one arm's episodes ``rs``; ``horizon``: the scenario's longest episode [s]."""
+    ent = {"scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
+           "visibility": arm.visibility, "perception": arm.perception, "params": dict(arm.params), "n": len(rs),
+           "n_train_seeds": len({r["train_index"] for r in rs})}
+    outcomes = [r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
+                for r in rs]
+    ent["collision"] = stats.rate([o == "crash" for o in outcomes])
+    ent["timeout"] = stats.rate([o == "timeout" for o in outcomes])
+    crashed = [r for r in rs if r["collided"]]
+    ent["collision_partner"] = {
+        "hidden_at_last_avoidable_decision": sum(_flag(r, "lad_partner_hidden") for r in crashed),
+        "visible_at_last_avoidable_decision": sum(r.get("lad_status") == "avoidable"
+                                                  and not _flag(r, "lad_partner_hidden") for r in crashed),
+        "unavoidable": sum(r.get("lad_status") == "unavoidable" for r in crashed),
+        "low_visibility_in_window": sum(_flag(r, "partner_low_visibility") for r in crashed),
+        "unknown_partner": sum(r.get("partner_known") is False for r in crashed),
+        "collisions": len(crashed),
+    }
+    ent["collision_hidden_at_lad"] = stats.rate([_flag(r, "lad_partner_hidden") for r in rs])
+    if has_goal(arm.scenario):
+        ent["arrival"] = stats.rate([o == "arrival" for o in outcomes])
+        durations = [float(r["duration"]) if o != "crash" else float(horizon) for r, o in zip(rs, outcomes)]
+        ent["time_to_arrival"] = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes])
+    groups = defaultdict(list)
+    for r in rs:
+        groups[r["train_index"]].append(r)
+    for m in MEAN_METRICS:
+        if m not in rs[0]:
+            continue
+        if len(groups) > 1:
+            ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r in g] for g in groups.values()])
+        else:
+            ent[m] = stats.bootstrap_mean([float(r[m]) for r in rs])
+    ent["partner_visibility"] = [float(r["partner_min_visibility"]) for r in crashed
+                                 if r["partner_min_visibility"] is not None]
+    return ent
+
+
+def pairs_for_power(a_only: int, b_only: int, n: int, power: float = 0.8, n_max: int = 20_000) -> int | None:
+    """Pairs the exact McNemar test needs for ``power`` at the discordance measured in ``n`` pairs.
+
+    None without a measured difference (``a_only == b_only``) or when more than ``n_max`` pairs would be needed.
+    A zero count is taken as 0.5 (a measured 0 is not a zero probability).
+    """
+    if a_only == b_only or n < 1:
+        return None
+    try:
+        return stats.mcnemar_pairs_needed(max(a_only, 0.5) / n, max(b_only, 0.5) / n, power=power, n_max=n_max)
+    except ValueError:
+        return None
+
+
+def compare(ra: dict, rb: dict) -> dict:
+    """The paired tests of two arms' episodes keyed by (training index, evaluation seed); p before Holm."""
+    keys = sorted(set(ra) & set(rb))
+    tests = {}
+    for m in TESTED_RATES:
+        a = [bool(ra[k][m]) for k in keys]
+        b = [bool(rb[k][m]) for k in keys]
+        t = {**stats.mcnemar(a, b), "test": "mcnemar"}
+        t["difference"] = stats.paired_rate_difference(a, b)
+        n = len(keys)
+        t["pairs_for_80pct_power"] = pairs_for_power(t["a_only"], t["b_only"], n)
+        tests[m] = t
+    for m in TESTED_METRICS:
+        if m not in next(iter(ra.values())):
+            continue
+        a = [float(ra[k][m]) for k in keys]
+        b = [float(rb[k][m]) for k in keys]
+        tests[m] = {**stats.wilcoxon(a, b), "test": "wilcoxon", "difference": stats.paired_mean_difference(a, b)}
+    return {"n_pairs": len(keys), "tests": tests}
+
+
+def summarize(rows: list[dict], arms: list[Arm]) -> dict:
+    """Per-arm summaries, the paired comparisons, and Holm over the whole family of tests."""
+    by_arm: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        by_arm[_key(r)].append(r)
+    horizon = defaultdict(float)
+    for r in rows:
+        horizon[r["scenario"]] = max(horizon[r["scenario"]], float(r["duration"]))
+    summary: dict = {"arms": [], "comparisons": []}
+    for arm in arms:
+        rs = sorted(by_arm.get((arm.scenario, arm.name), []), key=lambda r: (r["train_index"], r["eval_seed"]))
+        if rs:
+            summary["arms"].append(arm_summary(arm, rs, horizon[arm.scenario]))
+    for sc, a, b, question in comparisons(arms):
+        ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, a), [])}
+        rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, b), [])}
+        if not set(ra) & set(rb):
+            continue
+        summary["comparisons"].append({"scenario": sc, "a": a, "b": b, "question": question, **compare(ra, rb)})
+    summary["comparisons"] += matched_progress(summary["arms"], by_arm)
+    family = [t for c in summary["comparisons"] for t in c["tests"].values()]
+    for t, p in zip(family, stats.holm([t["p"] for t in family])):
+        t["p_holm"] = p
+    summary["family_size"] = len(family)
+    return summary
+
+
+#: (arm A, family B) pairs compared at matched progress when B's family was swept; ``{p}``: the perception.
+MATCHED = (
+    ("visibility-rule|vis=on|{p}", "idm-creep|vis=off|{p}", "visibility rules vs IDM+creep at matched progress"),
+    ("visibility-rule|vis=on|{p}", "idm-mobil|vis=off|{p}", "visibility rules vs IDM+MOBIL at matched progress"),
+)
+
+
+def progress(arm_summary_: dict) -> float:
+    """An arm's progress: median time-to-arrival (KM) where the scenario has a goal (lower is faster), else minus
+    the mean speed; ``inf`` where the median is not reached."""
+    if "time_to_arrival" in arm_summary_:
+        return float(arm_summary_["time_to_arrival"]["median"])
+    return -float(arm_summary_["mean_speed"]["mean"])
+
+
+def matched_progress(arm_summaries: list[dict], by_arm: dict) -> list[dict]:
+    """Comparisons at matched progress: arm A against the member of B's swept family whose progress
+    (:func:`progress`) is nearest to A's. Only where B's family has more than one member (a sweep ran)."""
+    out = []
+    for a in arm_summaries:
+        for a_name, b_family, question in MATCHED:
+            if a["arm"] != a_name.format(p=a["perception"]):
+                continue
+            members = [b for b in arm_summaries if b["scenario"] == a["scenario"]
+                       and b["family"] == b_family.format(p=a["perception"])]
+            finite = [b for b in members if np.isfinite(progress(b))]
+            if len(members) < 2 or not finite or not np.isfinite(progress(a)):
+                continue
+            b = min(finite, key=lambda m: abs(progress(m) - progress(a)))
+            ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((a["scenario"], a["arm"]), [])}
+            rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((b["scenario"], b["arm"]), [])}
+            if set(ra) & set(rb):
+                out.append({"scenario": a["scenario"], "a": a["arm"], "b": b["arm"], "question": question,
+                            "progress_a": progress(a), "progress_b": progress(b), **compare(ra, rb)})
+    return out
+
+
+def timing(rows: list[dict]) -> dict:
+    """Median seconds per evaluation episode and per policy step, per scenario."""
+    out = {}
+    for sc in sorted({r["scenario"] for r in rows}):
+        w = np.array([r["wall_s"] for r in rows if r["scenario"] == sc], float)
+        st = np.array([r["steps"] for r in rows if r["scenario"] == sc], float)
+        out[sc] = {"median_s_per_episode": float(np.median(w)),
+                   "median_s_per_step": float(np.median(w / np.maximum(st, 1))), "episodes": int(w.size)}
+    return out
