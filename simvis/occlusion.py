@@ -77,6 +77,16 @@ def visibility_level(v: ArrayLike) -> NDArray[np.int64]:
     """nuScenes visibility level of visibilities ``v`` in [0, 1]: 1 (0-40 %), 2 (40-60 %), 3 (60-80 %), 4 (80-100 %).
 
     Bin edges belong to the upper bin (0.4 -> 2), as in nuScenes' ``v0-40``, ``v40-60``, ... tokens.
+
+    Raises
+    ------
+    ValueError
+        A value outside [0, 1] or not finite (its index named).
+
+    Examples
+    --------
+    >>> visibility_level([0.0, 0.4, 0.79, 1.0])
+    array([1, 2, 3, 4])
     """
     a = np.asarray(v, dtype=np.float64)
     if not np.isfinite(a).all() or (a < 0).any() or (a > 1).any():
@@ -530,13 +540,18 @@ def _interpenetration_pieces(
 class Regions:
     """Exact visible regions on the cube-face charts, one entry per (box, face) polygon.
 
-    Attributes:
-        box: (P,) row of the box in ``boxes`` followed by ``occluders``.
-        face: (P,) cube face (``simvis.spherical.FACE_FRAMES`` order) of the chart.
-        outline: (P,) shapely polygons: the box's whole projection on that face (chart coordinates).
-        visible: (P,) shapely geometries: the part of ``outline`` that nothing in front covers.
-        area: (P,) solid angle of ``outline``, sr.
-        visible_area: (P,) solid angle of ``visible``, sr.
+    Attributes
+    ----------
+    box : (P,) int
+        Row of the box in ``boxes`` followed by ``occluders``.
+    face : (P,) int
+        Cube face (``simvis.spherical.FACE_FRAMES`` order) of the chart.
+    outline : (P,) object
+        Shapely polygons: the box's whole projection on that face (chart coordinates).
+    visible : (P,) object
+        Shapely geometries: the part of ``outline`` that nothing in front covers.
+    area, visible_area : (P,) float
+        Solid angles of ``outline`` and ``visible``, sr.
     """
 
     box: NDArray[np.intp]
@@ -555,8 +570,18 @@ def visible_regions(
     occluders: ArrayLike | None = None,
 ) -> Regions:
     """The exact method's geometry: every box's projection and its visible part, per cube face (for plots
-    and for users who need more than the ratio). Occluders are scored too here (their rows follow the boxes).
-    Same arguments and errors as ``visibility``."""
+    and for users who need more than the ratio), computed on the shapely route.
+
+    Occluders are scored too here (their rows follow the boxes). Same arguments and errors as ``visibility``
+    (a box containing the sensor is always refused here).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> r = visible_regions([[10, 0, 0.75, 4.5, 1.9, 1.5, 0], [20, 0, 0.75, 4.5, 1.9, 1.5, 0]], (0, 0, 1.8))
+    >>> (np.bincount(r.box, weights=r.visible_area) / np.bincount(r.box, weights=r.area)).round(3)
+    array([1.   , 0.122])
+    """
     b, o, occ = _check_inputs(boxes, origin, occluders, ordering, "exact", 0.1, "raise")
     b, occ, _ = _apply_sensor_policy(b, o, occ, "raise")
     allb = np.concatenate([b, occ]) if len(occ) else b

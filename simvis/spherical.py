@@ -84,12 +84,32 @@ def solid_angle(boxes: ArrayLike, origin: ArrayLike = (0.0, 0.0, 0.0)) -> NDArra
     A ray that hits a convex box enters through exactly one front-facing face, so the box's solid angle is the
     sum of its front faces' solid angles (two triangles each); no boolean operation is needed.
 
-    Args:
-        boxes: (N, 7) rows ``[x, y, z, dx, dy, dz, heading]`` (see ``simvis.boxes``).
-        origin: sensor position (3,), metres, same frame as the boxes.
+    Parameters
+    ----------
+    boxes : array_like, shape (N, 7)
+        Rows ``[x, y, z, dx, dy, dz, heading]`` (see ``simvis.boxes``).
+    origin : array_like, shape (3,)
+        Sensor position, metres, same frame as the boxes.
 
-    Raises:
-        ValueError: bad rows (named), or the origin inside a box.
+    Returns
+    -------
+    ndarray of float64, shape (N,)
+
+    Raises
+    ------
+    ValueError
+        Bad rows (named), or the origin inside a box.
+
+    Examples
+    --------
+    A unit cube 3 m ahead, seen along its axis: only its near face counts, ``4 asin(a^2 / (a^2 + d^2))`` with
+    half side ``a = 0.5`` at ``d = 3``:
+
+    >>> import numpy as np, simvis
+    >>> simvis.solid_angle([[3.5, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0]]).round(6)
+    array([0.108121])
+    >>> float(round(4 * np.arcsin(0.25 / (0.25 + 9.0)), 6))
+    0.108121
     """
     b = validate_boxes(boxes)
     o = validate_origin(origin)
