@@ -16,7 +16,8 @@ observation itself:
 1. **Uncertainty per row.** Staleness ``tau``: the time the row may go without fresh sensor evidence -- the
    expected wait for the next detection ``dt (1 - p) / p`` at the bin's recall ``p``, capped at
    ``track_memory_s``; for a coasting row (reported visibility 0) the time since the planner last saw it with
-   visibility > 0 (``track_memory_s`` if it never did). With ``a``, the 1-sigma of an unseen vehicle's
+   visibility > 0 (``track_memory_s`` if it never did; at most ``track_memory_s`` while the row is listed; a
+   phantom's keeps growing). With ``a``, the 1-sigma of an unseen vehicle's
    acceleration (``accel_sigma``), the along-track position and the speed standard deviations are
    ``sqrt(sigma_p^2 + (a tau^2 / 2)^2)`` and ``sqrt(sigma_v^2 + (a tau)^2)``; across the track it is ``sigma_p``.
 2. **Excess over a fully visible row.** Margins are ``k`` times the excess of these deviations over those of a
@@ -25,7 +26,7 @@ observation itself:
 3. **Margins.** Each row's footprint grows by its along-track margin front and back and by its cross-track
    margin on either side. That footprint is what IDM's bumper gap (so the jam gap grows by the margin), MOBIL's
    lead and follower gaps, and the conflict check's overlap test use. IDM's time gap behind a row is
-   ``time_gap + k (tau - tau_ref)``: a late reaction to its braking needs that much more headway.
+   ``time_gap + k (min(tau, track_memory_s) - tau_ref)``: a late reaction to its braking needs more headway.
 4. **Nearer and faster.** A row's near edge is nearer by its margin (3.). Its speed is changed by its speed
    margin in the direction that closes on the ego: a leader (ahead, heading within 45 degrees of the ego's) is
    taken as slower, every other row (crossing, oncoming, behind) as faster along its heading.
@@ -157,6 +158,12 @@ def staleness(visibility: NDArray, distance: NDArray, cal: Calibration, dt: floa
     return np.where(coast, np.where(np.isnan(age), track_memory_s, age), tau)
 
 
+def listed_staleness(tau: NDArray, track_memory_s: float) -> NDArray[np.float64]:
+    """Staleness of rows the perception lists: at most ``track_memory_s`` (it drops older tracks; a listed row
+    reporting 0 for longer was detected and reported 0 after its error, not coasting)."""
+    return np.minimum(np.asarray(tau, float), track_memory_s)
+
+
 def error_sd(tau: NDArray, sigma_p: NDArray, sigma_v: NDArray, accel_sigma: float) -> tuple[NDArray, NDArray]:
     """Along-track position and speed standard deviations after ``tau`` seconds without evidence (step 1)."""
     tau = np.asarray(tau, float)
@@ -192,7 +199,8 @@ def margins(visibility: NDArray, distance: NDArray, tau: NDArray, cal: Calibrati
         "lon": np.minimum(k * np.maximum(pos - pos_ref, 0.0), p.max_margin_m),
         "lat": np.minimum(k * np.maximum(sp - sp_ref, 0.0), p.max_margin_m),
         "speed": k * np.maximum(spd - spd_ref, 0.0),
-        "time_gap": k * np.maximum(tau - tau_ref, 0.0),
+        # the perception's extra reaction delay, at most the track memory (older evidence is covered by "lon")
+        "time_gap": k * np.maximum(np.minimum(tau, track_memory_s) - tau_ref, 0.0),
     }
 
 
@@ -384,6 +392,7 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
         dist = np.linalg.norm(xy - ego_xy, axis=-1)
         cal = self.calibration
         tau = staleness(vis, dist, cal, dt, self.track_memory_s, coast_age)
+        tau[: len(per)] = listed_staleness(tau[: len(per)], self.track_memory_s)
         m = margins(vis, dist, tau, cal, self.params, dt, self.track_memory_s, self.speed_noise_gain)
         new_v = closing_velocity(xy, vxy, heading, m["speed"], ego_xy, ego_heading)
         return Belief(
@@ -415,5 +424,5 @@ def make_calibrated_planner(env, idm: IDMParams | None = None, **params) -> Cali
 
 __all__ = [
     "Belief", "CalibratedParams", "CalibratedVisibilityPlanner", "LEADER_ANGLE", "PhantomTracker", "closing_velocity",
-    "error_sd", "make_calibrated_planner", "margins", "staleness",
+    "error_sd", "listed_staleness", "make_calibrated_planner", "margins", "staleness",
 ]

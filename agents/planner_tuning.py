@@ -1,0 +1,227 @@
+"""Tune :class:`agents.calibrated_planner.CalibratedVisibilityPlanner` on training seeds: a small grid over
+``margin_k`` and ``phantom_s``, against IDM + MOBIL under the same perception.
+
+Seeds: training seeds only, ``TUNING_SEED_BASE + i`` with ``TUNING_SEED_BASE = 0`` (inside the training range
+``[0, agents.ppo.TRAIN_SEED_LIMIT)``), disjoint from the learning-curve seeds (``VALIDATION_SEED_BASE`` =
+5 000 000 +), the scenario bench (9 000 000 +) and the study's evaluation seeds (``EVAL_SEED_BASE`` =
+10 000 000 +). Every point of a scenario runs the same seeds, so the comparisons with IDM + MOBIL are paired.
+
+Per episode (:func:`agents.rollout.record_episode`): outcome (crash / arrival / timeout), time to arrival, mean
+pre-crash speed. Per point: collision rate with its Wilson 95 % interval, arrival and timeout counts, median
+time to arrival over arrivals, mean speed, and the paired discordant counts against IDM + MOBIL (episodes only the
+baseline crashed / only the point crashed).
+
+Resumable: episode rows go to ``<out>/episodes.csv`` (rewritten atomically after each point); a rerun skips the
+(scenario, point, seed) rows already there. ``python -m agents.planner_tuning --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from statsmodels.stats.proportion import proportion_confint
+
+import envs  # noqa: F401  (registers the ids)
+from simvis.io import write_atomic
+
+from . import metrics
+from .calibrated_planner import make_calibrated_planner
+from .ppo import EVAL_SEED_BASE, TRAIN_SEED_LIMIT
+from .rollout import record_episode
+from .rule_based import make_planner
+
+TUNING_SEED_BASE = 0
+"""First tuning seed; tuning seeds are ``TUNING_SEED_BASE + i``, all below ``TRAIN_SEED_LIMIT``."""
+
+#: Env config per tuning scenario (merged under ``perception``). The intersection runs 30 s instead of 13 s
+#: so that arrivals are measured instead of cut off (issue 12: it needs about 30-40 s).
+SCENARIO_CONFIG = {
+    "simvis/intersection-fast-v0": {"duration": 30},
+    "simvis/cutout-v0": {},
+}
+
+DEFAULT_K = (0.0, 1.0, 2.0, 4.0)
+DEFAULT_PHANTOM_S = (0.0, 1.0, 3.0)
+
+EPISODE_FIELDS = ("scenario", "perception", "point", "margin_k", "phantom_s", "seed", "outcome", "collided",
+                  "duration_s", "time_to_arrival_s", "mean_speed", "cpu_s")
+
+
+def tuning_seeds(n: int, base: int = TUNING_SEED_BASE) -> list[int]:
+    """The tuning seeds ``base + i``, ``i < n``; ``ValueError`` if any is not a training seed.
+
+    >>> tuning_seeds(3)
+    [0, 1, 2]
+    """
+    seeds = [int(base) + i for i in range(int(n))]
+    if seeds and (seeds[0] < 0 or seeds[-1] >= TRAIN_SEED_LIMIT or seeds[-1] >= EVAL_SEED_BASE):
+        raise ValueError(f"tuning seeds {seeds[0]}..{seeds[-1]} leave the training range [0, {TRAIN_SEED_LIMIT})")
+    return seeds
+
+
+def point_name(margin_k: float | None, phantom_s: float | None) -> str:
+    """``"idm-mobil"`` for the baseline (None, None), else ``"k=<k>|phantom=<s>"``.
+
+    >>> point_name(2.0, 1.0), point_name(None, None)
+    ('k=2|phantom=1', 'idm-mobil')
+    """
+    if margin_k is None:
+        return "idm-mobil"
+    return f"k={margin_k:g}|phantom={phantom_s:g}"
+
+
+def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s: float | None,
+              seeds: list[int]) -> list[dict]:
+    """Episodes of one grid point (``margin_k=None``: the IDM + MOBIL baseline) on ``seeds``."""
+    cfg = dict(SCENARIO_CONFIG.get(scenario, {}), perception=perception)
+    env = gym.make(scenario, config=cfg)
+    if margin_k is None:
+        planner = make_planner("idm-mobil", env)
+    else:
+        planner = make_calibrated_planner(env, margin_k=margin_k, phantom_s=phantom_s)
+    rows = []
+    for seed in seeds:
+        t0 = time.process_time()
+        log = record_episode(env, planner, seed)
+        cpu = time.process_time() - t0
+        tta = metrics.time_to_arrival(log)
+        out = metrics.outcome(log)
+        rows.append({
+            "scenario": scenario, "perception": perception, "point": point_name(margin_k, phantom_s),
+            "margin_k": "" if margin_k is None else margin_k, "phantom_s": "" if phantom_s is None else phantom_s,
+            "seed": int(seed), "outcome": out, "collided": int(out == "crash"),
+            "duration_s": round(metrics.duration(log), 3), "time_to_arrival_s": "" if tta is None else round(tta, 3),
+            "mean_speed": round(metrics.mean_speed(log), 4), "cpu_s": round(cpu, 4),
+        })
+    env.close()
+    return rows
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """One summary row per (scenario, perception, point), with paired discordances against ``idm-mobil``."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["perception"], r["point"]), []).append(r)
+    out = []
+    for (scen, perc, point), rs in sorted(groups.items()):
+        base = {int(b["seed"]): int(b["collided"]) for b in groups.get((scen, perc, "idm-mobil"), [])}
+        n = len(rs)
+        k = sum(int(r["collided"]) for r in rs)
+        lo, hi = proportion_confint(k, n, alpha=0.05, method="wilson")
+        tta = [float(r["time_to_arrival_s"]) for r in rs if r["time_to_arrival_s"] not in ("", None)]
+        paired = [(base[int(r["seed"])], int(r["collided"])) for r in rs if int(r["seed"]) in base]
+        out.append({
+            "scenario": scen, "perception": perc, "point": point,
+            "margin_k": rs[0]["margin_k"], "phantom_s": rs[0]["phantom_s"], "episodes": n, "crashes": k,
+            "collision_rate": round(k / n, 4), "ci95_lo": round(float(lo), 4), "ci95_hi": round(float(hi), 4),
+            "arrivals": sum(r["outcome"] == "arrival" for r in rs),
+            "timeouts": sum(r["outcome"] == "timeout" for r in rs),
+            "median_tta_s": round(float(np.median(tta)), 2) if tta else "",
+            "mean_speed": round(float(np.mean([float(r["mean_speed"]) for r in rs])), 3),
+            "only_idm_crashed": sum(b == 1 and c == 0 for b, c in paired),
+            "only_point_crashed": sum(b == 0 and c == 1 for b, c in paired),
+            "cpu_s_per_episode": round(float(np.mean([float(r["cpu_s"]) for r in rs])), 3),
+        })
+    return out
+
+
+def _csv_text(rows: list[dict], fieldnames) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(fieldnames), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def markdown_table(summary: list[dict]) -> str:
+    """The summary as a Markdown table."""
+    head = ("scenario", "point", "episodes", "crashes", "collision rate [95 % CI]", "arrivals", "timeouts",
+            "median TTA s", "mean speed", "only IDM crashed", "only point crashed")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s in summary:
+        lines.append("| " + " | ".join(str(x) for x in (
+            s["scenario"], s["point"], s["episodes"], s["crashes"],
+            f"{s['collision_rate']:.3f} [{s['ci95_lo']:.3f}, {s['ci95_hi']:.3f}]", s["arrivals"], s["timeouts"],
+            s["median_tta_s"], s["mean_speed"], s["only_idm_crashed"], s["only_point_crashed"])) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def read_episodes(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def write_outputs(out: Path, rows: list[dict], meta: str) -> list[dict]:
+    """Write ``episodes.csv``, ``tuning.csv`` and ``tuning.md`` under ``out`` atomically; returns the summary."""
+    write_atomic(out / "episodes.csv", lambda f: f.write(_csv_text(rows, EPISODE_FIELDS)))
+    summary = summarize(rows)
+    if summary:
+        write_atomic(out / "tuning.csv", lambda f: f.write(_csv_text(summary, summary[0].keys())))
+        write_atomic(out / "tuning.md", lambda f: f.write(meta + "\n" + markdown_table(summary)))
+    return summary
+
+
+def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n_episodes: int,
+             seed_base: int = TUNING_SEED_BASE, progress=print) -> list[dict]:
+    """The baseline and every (k, phantom_s) point on every scenario; resumable (module docstring)."""
+    out = Path(out)
+    seeds = tuning_seeds(n_episodes, seed_base)
+    rows = read_episodes(out / "episodes.csv")
+    done = {(r["scenario"], r["perception"], r["point"], int(r["seed"])) for r in rows}
+    points = [(None, None)] + [(float(k), float(s)) for k in ks for s in phantoms]
+    meta = (f"Tuning of visibility-calibrated vs idm-mobil, perception={perception!r}, training seeds "
+            f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). "
+            f"Scenario config: {SCENARIO_CONFIG}. Commit {_commit()}; command: "
+            f"`python -m agents.planner_tuning --episodes {n_episodes} --k {' '.join(f'{k:g}' for k in ks)} "
+            f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --perception {perception} "
+            f"--scenarios {' '.join(scenarios)}`.\n")
+    summary = []
+    for scen in scenarios:
+        for k, s in points:
+            todo = [x for x in seeds if (scen, perception, point_name(k, s), x) not in done]
+            if not todo:
+                continue
+            t0 = time.time()
+            rows += run_point(scen, perception, k, s, todo)
+            summary = write_outputs(out, rows, meta)
+            progress(f"{scen} {point_name(k, s)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
+                     f"(load {os.getloadavg()[0]:.1f})")
+    return summary or write_outputs(out, rows, meta)
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.planner_tuning")
+    ap.add_argument("--out", default="results/planner_tuning")
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIO_CONFIG))
+    ap.add_argument("--perception", default="calibrated")
+    ap.add_argument("--k", nargs="+", type=float, default=list(DEFAULT_K))
+    ap.add_argument("--phantom-s", nargs="+", type=float, default=list(DEFAULT_PHANTOM_S))
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE)
+    a = ap.parse_args(argv)
+    if a.episodes <= 0:
+        ap.error(f"--episodes must be > 0, got {a.episodes}")
+    run_grid(a.out, a.scenarios, a.perception, a.k, a.phantom_s, a.episodes, a.seed_base)
+
+
+if __name__ == "__main__":
+    main()
