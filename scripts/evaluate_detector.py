@@ -1,14 +1,24 @@
 #!/usr/bin/env python
-"""Evaluate the detectors with and without the visibility head on held-out seeds (the paper's Tables 1-2, Figs 6-7).
+"""Evaluate the shipped detector (and, if present, the one without the visibility head) on held-out seeds.
 
-    .venv/bin/python scripts/evaluate_detector.py                     # runs/detector/{with,without}, data/lidar/val
-    .venv/bin/python scripts/evaluate_detector.py --synthetic 50      # simulated validation scenes
+    .venv/bin/python scripts/evaluate_detector.py                       # models/detector.pt on data/calibration/val
+    .venv/bin/python scripts/evaluate_detector.py --without-model runs/detector/without/detector.pt
+    .venv/bin/python scripts/evaluate_detector.py --synthetic 60        # simulated frames, no dataset needed
 
-Writes ``results/detector/metrics.json``, ``summary.md`` and ``visibility_time.png`` (atomically) and prints the
-tables. AP|R40 (percent) per class, BEV and 3D, IoU 0.7 car/truck, 0.5 motorcycle; visibility absolute error on
-true positives (BEV matching) beside the uniform-random and constant training-mean baselines; inference time per
-frame (median, ``--threads`` torch threads); the algorithm's visibility time against the head's as the number of
-objects grows.
+Frames: the shards of ``--data`` (default ``data/calibration/val``, made by ``scripts/calibrate_perception.py``:
+seeds 100000-100019, disjoint from training), split by seed: the lowest ``--val-seeds`` seeds (per density) are
+the *validation* part -- the frames of the earlier committed results, used to choose the baselines' score
+threshold and constants -- the others the *test* part, where everything is reported.
+
+Reports (``results/detector/metrics.json``, ``summary.md``, ``visibility_time.png``, atomically):
+
+* official KITTI AP|R40 and AP|R11 (``simvis.detect.kitti``), BEV and 3D, per class, on test and validation;
+  ground truth off the grid or without a lidar point is don't-care;
+* the visibility absolute error on true positives of the head, of the exact algorithm on the same detected
+  boxes (class-agnostic NMS, score threshold chosen on validation), of the per-class median constant (the best
+  constant for absolute error, from validation) and of 1.0, overall and per visibility level;
+* inference time per frame, one torch thread, the head on and skipped alternated on the same frames, with the
+  machine's load average.
 """
 
 from __future__ import annotations
@@ -26,13 +36,21 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simvis import visibility as exact_visibility  # noqa: E402
+from simvis import visibility_level  # noqa: E402
 from simvis.detect import Detector  # noqa: E402
+from simvis.detect.baselines import (  # noqa: E402
+    NMS_IOU,
+    algorithm_on_detections,
+    choose_score_threshold,
+    select_detections,
+)
 from simvis.detect.data import crop_points, ground_truth  # noqa: E402
-from simvis.detect.detector import algorithm_visibility  # noqa: E402
-from simvis.detect.evaluation import DEFAULT_IOU_THRESHOLDS, evaluate, visibility_errors  # noqa: E402
+from simvis.detect.evaluation import DEFAULT_IOU_THRESHOLDS, evaluate, uniform_random_error  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
 
-LABEL = {"without": "Pillars", "with": "Pillars + Visibility"}
+LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
+#: The ``detector`` perception's operating point (envs.detector_perception), reported beside the chosen one.
+OPERATING_THRESHOLD = 0.3
 
 
 def timed(fn, *a, **kw):
@@ -41,24 +59,90 @@ def timed(fn, *a, **kw):
     return r, 1000 * (time.perf_counter() - t)
 
 
-def load_val(args) -> list[dict]:
+def load_frames(args) -> tuple[list[dict], list[dict], dict]:
+    """(validation frames, test frames, description)."""
     if args.synthetic:
         from simvis.detect.synthetic import synthetic_frame
 
         rng = np.random.default_rng(10_000 + args.seed)  # seeds disjoint from the training script's
-        return [synthetic_frame(rng, int(rng.integers(5, 41)), scanner="lidar", extent=80.0)
-                for _ in tqdm(range(args.synthetic), desc="simulating val frames", leave=False)]
+        frames = [synthetic_frame(rng, int(rng.integers(5, 41)), scanner="lidar", extent=80.0)
+                  for _ in tqdm(range(args.synthetic), desc="simulating frames", leave=False)]
+        k = max(1, len(frames) // 3)
+        return frames[:k], frames[k:], {"data": f"synthetic:{args.synthetic}", "val": f"first {k}", "test": "rest"}
     from simvis.dataset import load_shards
 
-    root = Path(args.data) / "val"
+    root = Path(args.data)
     if not root.is_dir():
-        raise SystemExit(f"no validation split at {root}: make the dataset or pass --synthetic N")
-    frames = []
-    for f in load_shards(root):
-        frames.append(f)
-        if args.max_frames and len(frames) >= args.max_frames:
-            break
-    return frames
+        raise SystemExit(f"no shards at {root}: run scripts/calibrate_perception.py (makes data/calibration/val) "
+                         "or pass --data / --synthetic N")
+    frames = list(load_shards(root))
+    if args.max_frames:
+        frames = frames[: args.max_frames]
+    seeds = sorted({int(f["seed"]) for f in frames})
+    val_seeds = set(seeds[: args.val_seeds])
+    val = [f for f in frames if int(f["seed"]) in val_seeds]
+    test = [f for f in frames if int(f["seed"]) not in val_seeds]
+    if not val or not test:
+        raise SystemExit(f"{root}: {len(seeds)} seeds; need more than --val-seeds {args.val_seeds} for a test part")
+    desc = {"data": str(root), "val": f"seeds {min(val_seeds)}-{max(val_seeds)} ({len(val)} frames)",
+            "test": f"seeds {min(set(seeds) - val_seeds)}-{max(seeds)} ({len(test)} frames)"}
+    return val, test, desc
+
+
+def predict_all(det: Detector, clouds, desc: str) -> list[dict]:
+    mode = "head" if det.has_vis_head else "none"
+    return [det.predict(c, visibility=mode) for c in tqdm(clouds, desc=desc, leave=False)]
+
+
+def tp_errors(gts, preds, classes, threshold) -> dict:
+    """Per class: true-positive (gt, pred) visibility at ``threshold`` (official BEV matching)."""
+    return evaluate(gts, preds, classes, kinds=("bev",), tp_score_threshold=threshold)["tp_visibility"]
+
+
+def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, classes) -> dict:
+    """AE of head, algorithm, median, 1.0, training mean, random per class and level (same true positives)."""
+    out = {}
+    for c in classes:
+        if c not in tv_head or not len(tv_head[c]["gt"]):
+            continue
+        g, h = tv_head[c]["gt"], tv_head[c]["pred"]
+        ga, a = tv_alg[c]["gt"], tv_alg[c]["pred"]
+        if not np.array_equal(np.sort(g), np.sort(ga)):
+            raise RuntimeError(f"{c}: head and algorithm were not scored on the same true positives")
+        order_h, order_a = np.argsort(g, kind="stable"), np.argsort(ga, kind="stable")
+        g, h, a = g[order_h], h[order_h], a[order_a]
+        lv = visibility_level(g)
+        rows = {}
+        for key, sel in [("all", np.ones(len(g), bool))] + [(k, lv == int(k[1])) for k in LEVELS]:
+            n = int(sel.sum())
+            if not n:
+                continue
+            rows[key] = {
+                "n": n,
+                "head": float(np.abs(h[sel] - g[sel]).mean()),
+                "algorithm": float(np.abs(a[sel] - g[sel]).mean()),
+                "median": float(np.abs(medians[c] - g[sel]).mean()),
+                "one": float(np.abs(1.0 - g[sel]).mean()),
+                "train_mean": float(np.abs(train_mean.get(c, train_mean.get("all", 0.5)) - g[sel]).mean()),
+                "random": float(uniform_random_error(g[sel]).mean()),
+            }
+        out[c] = rows
+    return out
+
+
+def alternated_timing(det: Detector, clouds, n: int) -> dict:
+    """Median ms per frame of predict with the head and with it skipped, alternated on the same frames (the
+    order flips every frame), after a warm-up."""
+    for c in clouds[:3]:
+        det.predict(c, visibility="none")
+    head, skip = [], []
+    for i, c in enumerate(clouds[:n]):
+        runs = (("head", head), ("none", skip)) if i % 2 == 0 else (("none", skip), ("head", head))
+        for mode, acc in runs:
+            acc.append(timed(det.predict, c, visibility=mode)[1])
+    return {"frames": len(head), "with_head_ms": float(np.median(head)), "head_skipped_ms": float(np.median(skip)),
+            "with_head_p90_ms": float(np.percentile(head, 90)), "head_skipped_p90_ms": float(np.percentile(skip, 90)),
+            "paired_difference_ms": float(np.median(np.array(head) - np.array(skip)))}
 
 
 def vis_head_ms(det: Detector, points: np.ndarray, repeats: int = 20) -> float:
@@ -95,85 +179,78 @@ def scaling_benchmark(det_with: Detector, sizes, rng, repeats: int) -> dict:
     return out
 
 
-def fmt(v: float, nd: int = 2) -> str:
+def fmt(v, nd: int = 2) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
 
 
-def delta(v: float, ref: float, nd: int = 2, unit: str = "") -> str:
-    if not (np.isfinite(v) and np.isfinite(ref)):
-        return fmt(v, nd)
-    return f"{v:.{nd}f}{unit} ({v - ref:+.{nd}f}{unit})"
+def ap_rows(models: dict, part: str, classes) -> list[str]:
+    lines = ["| Model | metric | " + " | ".join(f"{c} BEV | {c} 3D" for c in classes) + " | mAP BEV | mAP 3D |",
+             "|" + "---|" * (2 * len(classes) + 4)]
+    for name, m in models.items():
+        ev = m["ap"][part]
+        for metric, key, mkey in (("AP\\|R40", "ap", "map"), ("AP\\|R11", "ap_r11", "map_r11")):
+            cells = [fmt(ev[key][k][c]) for c in classes for k in ("bev", "3d")]
+            cells += [fmt(ev[mkey]["bev"]), fmt(ev[mkey]["3d"])]
+            lines.append(f"| {name} | {metric} | " + " | ".join(cells) + " |")
+    return lines
 
 
-def tables(metrics: dict) -> str:
+def summary(metrics: dict) -> str:
     classes = metrics["classes"]
-    models = metrics["models"]
-    lines = ["## Table 1 - detection AP|R40 (%) on held-out seeds, BEV / 3D", ""]
-    head = "| Method | " + " | ".join(f"{c} BEV | {c} 3D" for c in classes) + " | mAP BEV | mAP 3D | ms/frame |"
-    lines += [head, "|" + "---|" * (2 * len(classes) + 4)]
-    ref = models.get("without")
-    for v in ("without", "with"):
-        if v not in models:
-            continue
-        m = models[v]
-        cells = []
+    d = metrics["frames"]
+    lines = ["# Detector evaluation", "",
+             f"Frames: {d['data']}; validation part {d['val']}, test part {d['test']}. Official KITTI AP "
+             "(simvis.detect.kitti, the devkit's rule), IoU above " +
+             ", ".join(f"{c} {metrics['iou_thresholds'][c]}" for c in classes) +
+             "; ground truth off the grid or without a lidar point is don't-care.", ""]
+    for part in ("test", "val"):
+        ngt = metrics["n_gt"][part]
+        lines += [f"## Official AP on the {part} part (%)", "", *ap_rows(metrics["models"], part, classes), "",
+                  "Ground truth counted: " + ", ".join(f"{c} {ngt[c]}" for c in classes), ""]
+    for vis in metrics["visibility"].values():
+        lines += [f"## Visibility absolute error on true positives, {vis['title']}", "",
+                  f"Score threshold {vis['score_threshold']:.2f} ({vis['threshold_from']}), class-agnostic NMS at "
+                  f"BEV IoU > {vis['nms_iou']}; the head and the algorithm are scored on the same boxes and the "
+                  "same true positives (official BEV matching). Median: per-class median true visibility of the "
+                  "validation true positives.", "",
+                  "| class | level | n | head | algorithm on detections | median | 1.0 | training mean | random |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for c in classes:
-            for kind in ("bev", "3d"):
-                x = m["ap"][kind][c]
-                cells.append(delta(x, ref["ap"][kind][c]) if (v == "with" and ref) else fmt(x))
-        for kind in ("bev", "3d"):
-            cells.append(delta(m["map"][kind], ref["map"][kind]) if (v == "with" and ref) else fmt(m["map"][kind]))
-        t = m["inference_ms_median"]
-        cells.append(delta(t, ref["inference_ms_median"], 1, " ms") if (v == "with" and ref) else f"{t:.1f} ms")
-        lines.append(f"| {LABEL[v]} | " + " | ".join(cells) + " |")
-    thr = ", ".join(f"{c} {metrics['iou_thresholds'][c]}" for c in classes)
-    lines += ["", f"IoU thresholds: {thr}. Ground truth: {metrics['n_gt']} (objects with >= "
-              f"{metrics['min_points']} lidar point(s) whose centre is on the grid; the others are don't-care).", ""]
-    if "with" in models and "visibility" in models["with"]:
-        vis = models["with"]["visibility"]
-        lines += ["## Table 2 - visibility absolute error on true positives", "",
-                  "| Method | " + " | ".join(classes) + " |", "|" + "---|" * (len(classes) + 1)]
-        rand = {c: vis[c]["all"]["random"] for c in classes if c in vis}
-        rows = [("Random (uniform, expected)", "random", False), ("Constant training mean", "mean", True),
-                ("Pillars + visibility head", "model", True)]
-        for label, key, show_delta in rows:
-            cells = []
-            for c in classes:
-                if c not in vis:
-                    cells.append("-")
-                    continue
-                x = vis[c]["all"][key]
-                cells.append(delta(x, rand[c]) if show_delta else fmt(x))
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
-        if "without" in models and "visibility_algorithm" in models["without"]:
-            va = models["without"]["visibility_algorithm"]
-            cells = [delta(va[c]["all"]["model"], va[c]["all"]["random"]) if c in va else "-" for c in classes]
-            lines.append("| Pillars + algorithm on its predicted boxes | " + " | ".join(cells) + " |")
-        lines += ["", "True positives per class: " + ", ".join(f"{c} {vis[c]['all']['n']}" for c in classes if c in vis), ""]
-        lines += ["### By visibility level of the ground truth (nuScenes bins), visibility head", "",
-                  "| class | level | n | head | constant mean | random |", "|---|---|---|---|---|---|"]
-        names = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
-        for c in classes:
-            for lv in ("v1", "v2", "v3", "v4"):
-                if c in vis and vis[c][lv]["n"]:
-                    e = vis[c][lv]
-                    lines.append(f"| {c} | {names[lv]} | {e['n']} | {fmt(e['model'], 3)} | {fmt(e['mean'], 3)} | "
-                                 f"{fmt(e['random'], 3)} |")
+            for lv, row in vis["errors"].get(c, {}).items():
+                name = "all" if lv == "all" else LEVELS[lv]
+                lines.append(f"| {c} | {name} | {row['n']} | {fmt(row['head'], 3)} | {fmt(row['algorithm'], 3)} | "
+                             f"{fmt(row['median'], 3)} | {fmt(row['one'], 3)} | {fmt(row['train_mean'], 3)} | "
+                             f"{fmt(row['random'], 3)} |")
         lines.append("")
+    if "threshold_search" in metrics:
+        ts = metrics["threshold_search"]
+        lines += ["Validation search (algorithm on detections, mean AE over all classes' true positives): " +
+                  ", ".join(f"{t}: {e:.4f}" for t, e in ts.items()), ""]
     t = metrics["timing"]
-    lines += [f"## Inference time (median per frame, {t['threads']} torch threads)", "",
-              "| | ms |", "|---|---|"]
-    for k, label in [("without_ms", "model without head"), ("with_ms", "model with head"),
-                     ("with_head_skipped_ms", "model with head, head skipped"),
-                     ("vis_head_only_ms", "visibility head alone"),
-                     ("algorithm_on_predictions_ms", "algorithm on the predicted boxes")]:
-        if k in t:
-            lines.append(f"| {label} | {t[k]:.2f} |")
-    if "with_ms" in t and "without_ms" in t:
-        lines += ["", f"Head cost: {100 * t['vis_head_only_ms'] / t['with_ms']:.2f} % of the inference time "
-                  f"(head alone); end to end {100 * (t['with_ms'] / t['without_ms'] - 1):+.1f} % "
-                  "(two models, timing noise included)."]
-    return "\n".join(lines) + "\n"
+    lines += [f"## Inference time (ms per frame, {t['threads']} torch thread(s), test frames)", "",
+              f"Load average (1, 5, 15 min) before {t['load_before']}, after {t['load_after']}; "
+              f"{os.cpu_count()} cores shared with other jobs.", "",
+              "| | median | p90 |", "|---|---|---|"]
+    for name, r in t["models"].items():
+        lines.append(f"| {name}, head on | {r['with_head_ms']:.2f} | {r['with_head_p90_ms']:.2f} |")
+        lines.append(f"| {name}, head skipped | {r['head_skipped_ms']:.2f} | {r['head_skipped_p90_ms']:.2f} |")
+    for name, r in t["models"].items():
+        lines.append(f"| {name}: paired difference (head on - skipped), median over {r['frames']} frames, "
+                     f"alternated | {r['paired_difference_ms']:.2f} | |")
+    if "algorithm_ms" in t:
+        lines.append(f"| exact algorithm on the NMS'd detections (median) | {t['algorithm_ms']:.2f} | "
+                     f"{t['algorithm_p90_ms']:.2f} |")
+    if "vis_head_only_ms" in t:
+        lines.append(f"| the visibility head alone | {t['vis_head_only_ms']:.2f} | |")
+    lines.append("")
+    if "scaling" in metrics:
+        sc = metrics["scaling"]
+        lines += ["## Visibility time vs number of boxes (median ms)", "", "| boxes | algorithm | head |",
+                  "|---|---|---|"]
+        lines += [f"| {n} | {a:.2f} | {h:.2f} |" for n, a, h in zip(sc["n_boxes"], sc["algorithm_ms"],
+                                                                   sc["head_ms"])]
+        lines += ["", "![visibility time](visibility_time.png)", ""]
+    return "\n".join(lines)
 
 
 def plot(metrics: dict, path: Path) -> None:
@@ -206,91 +283,90 @@ def plot(metrics: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--runs", default="runs/detector", help="folder with with/ and without/ detector.pt")
-    ap.add_argument("--with-model", default="", help="model with the head (default <runs>/with/detector.pt)")
-    ap.add_argument("--without-model", default="", help="model without it (default <runs>/without/detector.pt)")
-    ap.add_argument("--data", default="data/lidar")
+    ap.add_argument("--model", default="models/detector.pt", help="the model with the head (the shipped one)")
+    ap.add_argument("--without-model", default="runs/detector/without/detector.pt",
+                    help="a model without the head, evaluated beside it if the file exists")
+    ap.add_argument("--data", default="data/calibration/val", help="folder of held-out shards")
+    ap.add_argument("--val-seeds", type=int, default=6, help="the lowest this many seeds are the validation part")
     ap.add_argument("--synthetic", type=int, default=0, help="evaluate on N simulated frames instead of --data")
-    ap.add_argument("--max-frames", type=int, default=0, help="cap on validation frames (0: all)")
+    ap.add_argument("--max-frames", type=int, default=0, help="cap on frames read (0: all)")
     ap.add_argument("--min-points", type=int, default=1, help="fewer lidar points on a box: don't care")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--timing-frames", type=int, default=200)
     ap.add_argument("--scaling-sizes", default="5,10,20,40,60,80,100")
     ap.add_argument("--scaling-repeats", type=int, default=3)
     ap.add_argument("--out", default="results/detector")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
-    paths = {"with": args.with_model or f"{args.runs}/with/detector.pt",
-             "without": args.without_model or f"{args.runs}/without/detector.pt"}
-    dets = {v: Detector.load(p) for v, p in paths.items() if Path(p).is_file()}
-    if not dets:
-        raise SystemExit(f"no model found at {list(paths.values())}: run scripts/train_detector.py first")
-    any_det = next(iter(dets.values()))
-    classes = list(any_det.config.classes)
-    frames = load_val(args)
-    gts = [ground_truth(f, any_det.config, args.min_points) for f in frames]
-    clouds = [crop_points(f["points"], any_det.config) for f in frames]
-    print(f"{len(frames)} validation frames, {sum(len(g['boxes']) for g in gts)} boxes on the grid")
-
+    paths = {"Pillars + Visibility": args.model}
+    if args.without_model and Path(args.without_model).is_file():
+        paths["Pillars"] = args.without_model
+    if not Path(args.model).is_file():
+        raise SystemExit(f"--model {args.model}: no such file")
+    dets = {k: Detector.load(p) for k, p in paths.items()}
+    main_name = "Pillars + Visibility"
+    det = dets[main_name]
+    if not det.has_vis_head:
+        raise SystemExit(f"--model {args.model}: has no visibility head")
+    cfg = det.config
+    classes = list(cfg.classes)
+    val, test, desc = load_frames(args)
+    parts = {"val": val, "test": test}
+    gts = {k: [ground_truth(f, cfg, args.min_points) for f in v] for k, v in parts.items()}
+    clouds = {k: [crop_points(f["points"], cfg) for f in v] for k, v in parts.items()}
+    print(f"validation {desc['val']}, test {desc['test']}")
     metrics: dict = {"classes": classes, "iou_thresholds": {c: DEFAULT_IOU_THRESHOLDS.get(c, 0.7) for c in classes},
-                     "min_points": args.min_points, "n_frames": len(frames), "models": {},
-                     "timing": {"threads": torch.get_num_threads()}, "data": f"synthetic:{args.synthetic}"
-                     if args.synthetic else str(Path(args.data) / "val")}
-    per_frame = {"algorithm_ms": [], "head_ms": []}
-    for v, det in dets.items():
-        # warm-up, then one frame at a time as the closed loop would call it
-        for c in clouds[:3]:
-            det.predict(c, visibility="none")
-        preds, ms = [], []
-        for c in tqdm(clouds, desc=f"predict [{v} head]", leave=False):
-            p, t = timed(det.predict, c, "head" if det.has_vis_head else "none")
-            preds.append(p)
-            ms.append(t)
-        ev = evaluate(gts, preds, classes)
-        entry = {"ap": ev["ap"], "map": ev["map"], "inference_ms_median": float(np.median(ms)),
-                 "inference_ms_p90": float(np.percentile(ms, 90)), "model": paths[v], "meta": det.meta}
-        metrics["n_gt"] = ev["n_gt"]
-        metrics["timing"][f"{v}_ms"] = entry["inference_ms_median"]
-        if det.has_vis_head:
-            means = det.meta.get("train_visibility_mean", {})
-            entry["visibility"] = {
-                c: visibility_errors(tv["gt"], tv["pred"], float(means.get(c, means.get("all", 0.5))))
-                for c, tv in ev["tp_visibility"].items() if len(tv["gt"])
-            }
-            entry["train_visibility_mean"] = means
-            skipped = [timed(det.predict, c, "none")[1] for c in clouds[: min(len(clouds), 50)]]
-            metrics["timing"]["with_head_skipped_ms"] = float(np.median(skipped))
-            head_ms = [vis_head_ms(det, c, repeats=3) for c in clouds[: min(len(clouds), 100)]]
-            metrics["timing"]["vis_head_only_ms"] = float(np.median(head_ms))
-            per_frame["head_ms"] = head_ms
-        else:
-            # the post-prediction workflow: exact visibility of the predicted boxes
-            alg, vis_preds = [], []
-            for p in tqdm(preds, desc="algorithm on predictions", leave=False):
-                vp, t = timed(algorithm_visibility, p["boxes"], det.config.sensor_origin)
-                alg.append(t)
-                vis_preds.append({**p, "visibility": vp})
-            metrics["timing"]["algorithm_on_predictions_ms"] = float(np.median(alg))
-            per_frame["algorithm_ms"] = alg[:100]
-            ev2 = evaluate(gts, vis_preds, classes, kinds=("bev",))
-            entry["visibility_algorithm"] = {c: visibility_errors(tv["gt"], tv["pred"], 0.5)
-                                             for c, tv in ev2["tp_visibility"].items() if len(tv["gt"])}
-        metrics["models"][v] = entry
-    if per_frame["algorithm_ms"] and per_frame["head_ms"]:
-        n = min(len(per_frame["algorithm_ms"]), len(per_frame["head_ms"]))
-        metrics["per_frame"] = {k: v[:n] for k, v in per_frame.items()}
-    if "with" in dets and args.scaling_sizes:
+                     "min_points": args.min_points, "frames": desc, "models": {}, "n_gt": {}, "visibility": {},
+                     "paths": paths}
+    preds: dict = {}
+    for name, d in dets.items():
+        preds[name] = {k: predict_all(d, clouds[k], f"{name} [{k}]") for k in parts}
+        entry = {"model": paths[name], "meta": d.meta, "ap": {}}
+        for k in parts:
+            ev = evaluate(gts[k], preds[name][k], classes)
+            entry["ap"][k] = {key: ev[key] for key in ("ap", "ap_r11", "map", "map_r11")}
+            metrics["n_gt"][k] = ev["n_gt"]
+        metrics["models"][name] = entry
+
+    # visibility: the head against the algorithm on the same detections, threshold chosen on validation
+    origin = cfg.sensor_origin
+    best, search = choose_score_threshold(gts["val"], preds[main_name]["val"], classes, origin)
+    metrics["threshold_search"] = {f"{t:.2f}": e for t, e in search.items()}
+    train_mean = det.meta.get("train_visibility_mean", {})
+    settings = [("chosen", best, "chosen on validation")]
+    if best != OPERATING_THRESHOLD:
+        settings.append(("operating", OPERATING_THRESHOLD, "the detector perception's operating point"))
+    for key, thr, src in settings:
+        sel = {k: [select_detections(p, thr) for p in preds[main_name][k]] for k in parts}
+        alg = {k: [algorithm_on_detections(p, thr, origin) for p in preds[main_name][k]] for k in parts}
+        tv_val = tp_errors(gts["val"], sel["val"], classes, thr)
+        medians = {c: float(np.median(tv_val[c]["gt"])) if c in tv_val and len(tv_val[c]["gt"]) else 1.0
+                   for c in classes}
+        errs = error_table(tp_errors(gts["test"], sel["test"], classes, thr),
+                           tp_errors(gts["test"], alg["test"], classes, thr), medians, train_mean, classes)
+        metrics["visibility"][key] = {"title": f"test part, score >= {thr:.2f} ({src})", "score_threshold": thr,
+                                      "threshold_from": src, "nms_iou": NMS_IOU, "medians": medians,
+                                      "errors": errs}
+
+    # timing: one thread, head on / skipped alternated on the same test frames
+    t: dict = {"threads": torch.get_num_threads(), "load_before": [round(x, 2) for x in os.getloadavg()],
+               "models": {}}
+    for name, d in dets.items():
+        if d.has_vis_head:
+            t["models"][name] = alternated_timing(d, clouds["test"], args.timing_frames)
+    alg_ms = [timed(algorithm_on_detections, p, best, origin)[1] for p in preds[main_name]["test"][: args.timing_frames]]
+    t["algorithm_ms"], t["algorithm_p90_ms"] = float(np.median(alg_ms)), float(np.percentile(alg_ms, 90))
+    head_ms = [vis_head_ms(det, c, repeats=3) for c in clouds["test"][:100]]
+    t["vis_head_only_ms"] = float(np.median(head_ms))
+    t["load_after"] = [round(x, 2) for x in os.getloadavg()]
+    metrics["timing"] = t
+    metrics["per_frame"] = {"algorithm_ms": alg_ms[:100], "head_ms": head_ms[: len(alg_ms[:100])]}
+    if args.scaling_sizes:
         sizes = [int(s) for s in args.scaling_sizes.split(",") if s]
-        metrics["scaling"] = scaling_benchmark(dets["with"], sizes, np.random.default_rng(args.seed),
-                                               args.scaling_repeats)
+        metrics["scaling"] = scaling_benchmark(det, sizes, np.random.default_rng(args.seed), args.scaling_repeats)
     out = Path(args.out)
-    text = "# Detector evaluation\n\n" + f"Validation: {metrics['data']}, {len(frames)} frames.\n\n" + tables(metrics)
-    if "scaling" in metrics:
-        sc = metrics["scaling"]
-        text += "\n## Visibility time vs number of boxes (median ms)\n\n| boxes | algorithm | head |\n|---|---|---|\n"
-        text += "".join(f"| {n} | {a:.2f} | {h:.2f} |\n" for n, a, h in zip(sc["n_boxes"], sc["algorithm_ms"],
-                                                                          sc["head_ms"]))
-        text += "\n![visibility time](visibility_time.png)\n"
+    text = summary(metrics)
     write_json_atomic(out / "metrics.json", metrics)
     write_atomic(out / "summary.md", lambda f: f.write(text))
     plot(metrics, out / "visibility_time.png")

@@ -29,8 +29,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simvis.detect import DetectorConfig  # noqa: E402
-from simvis.detect.training import Trainer, prepare_frames  # noqa: E402
-from simvis.io import write_atomic, write_json_atomic  # noqa: E402
+from simvis.detect.training import prepare_frames, train  # noqa: E402
+from simvis.io import write_json_atomic  # noqa: E402
 
 VARIANTS = {"with": True, "without": False}
 
@@ -71,35 +71,14 @@ def train_variant(name: str, args: argparse.Namespace, frames, base: DetectorCon
     config = base.replace(vis_head=VARIANTS[name])
     out = Path(args.out) / name
     ckpt = out / "checkpoint.pt"
-    trainer = Trainer(config, frames, iters=args.iters, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
-    elapsed = 0.0
     if args.resume and ckpt.is_file():
-        state = torch.load(ckpt, map_location="cpu", weights_only=True)
-        trainer.load_state_dict(state)
-        elapsed = float(state.get("elapsed_s", 0.0))
-        print(f"[{name}] resumed at step {trainer.step_count}/{trainer.iters}")
-
-    def save_checkpoint() -> None:
-        state = trainer.state_dict()
-        state["elapsed_s"] = elapsed
-        write_atomic(ckpt, lambda f: torch.save(state, f), mode="wb")
-
-    start = time.perf_counter() - elapsed
-    truncated = False
-    bar = tqdm(total=trainer.iters, initial=trainer.step_count, desc=f"train [{name} head]", unit="step")
-    while not trainer.done:
-        rec = trainer.step()
-        elapsed = time.perf_counter() - start
-        bar.update(1)
-        bar.set_postfix(loss=f"{rec['loss']:.3f}", hm=f"{rec['hm']:.3f}", **({"vis": f"{rec['vis']:.3f}"} if "vis" in rec else {}))
-        if trainer.step_count % args.ckpt_every == 0 or trainer.done:
-            save_checkpoint()
-        if args.max_minutes and elapsed > 60 * args.max_minutes and not trainer.done:
-            truncated = True
-            save_checkpoint()
-            print(f"[{name}] stopped by --max-minutes {args.max_minutes} at step {trainer.step_count}")
-            break
-    bar.close()
+        print(f"[{name}] resuming from {ckpt}")
+    res = train(config, frames, iters=args.iters, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                checkpoint=ckpt, resume=args.resume, ckpt_every=args.ckpt_every, max_minutes=args.max_minutes,
+                progress=f"train [{name} head]")
+    trainer, elapsed, truncated = res.trainer, res.elapsed_s, res.truncated
+    if truncated:
+        print(f"[{name}] stopped by --max-minutes {args.max_minutes} at step {trainer.step_count}")
     det = trainer.detector
     det.meta.update(
         {

@@ -8,7 +8,7 @@ from simvis.detect import Detector, DetectorConfig, PillarNet
 from simvis.detect.decode import decode
 from simvis.detect.synthetic import synthetic_frame
 from simvis.detect.targets import frame_targets
-from simvis.detect.training import Trainer, prepare_frames
+from simvis.detect.training import Trainer, prepare_frames, train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -113,6 +113,23 @@ def test_resume_continues_exactly():
     for k in a:
         torch.testing.assert_close(a[k], b[k], msg=k)
     assert [h["loss"] for h in straight.history] == pytest.approx([h["loss"] for h in resumed.history])
+
+
+def test_train_stops_at_the_time_budget_and_resumes_exactly(tmp_path):
+    cfg = DetectorConfig(**TINY)
+    frames = prepare_frames(_frames(3, seed=2), cfg)
+    straight = train(cfg, frames, iters=4, batch_size=2, seed=5)
+    assert not straight.truncated and straight.trainer.step_count == 4
+    ckpt = tmp_path / "ckpt.pt"
+    cut = train(cfg, frames, iters=4, batch_size=2, seed=5, checkpoint=ckpt, ckpt_every=1, max_minutes=1e-9)
+    assert cut.truncated and cut.trainer.step_count == 1 and ckpt.is_file()
+    done = train(cfg, frames, iters=4, batch_size=2, seed=5, checkpoint=ckpt, resume=True)
+    assert not done.truncated and done.trainer.step_count == 4 and done.elapsed_s >= cut.elapsed_s
+    a, b = straight.detector.model.state_dict(), done.detector.model.state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], msg=k)
+    with pytest.raises(ValueError, match="ckpt_every"):
+        train(cfg, frames, iters=4, ckpt_every=0)
 
 
 def test_save_load_predict_round_trip(tmp_path):

@@ -40,12 +40,17 @@ def test_train_resume_evaluate(tmp_path, monkeypatch):
     assert det.meta["steps"] == 3 and not det.meta["truncated"] and det.config.vis_head
     assert 0 <= det.meta["train_visibility_mean"]["all"] <= 1
     out = tmp_path / "results"
-    _run("evaluate_detector.py", ["--runs", str(runs), "--synthetic", "2", "--out", str(out), "--threads", "1",
-                                  "--scaling-sizes", "3,6", "--scaling-repeats", "1"], monkeypatch)
+    _run("evaluate_detector.py", ["--model", str(tmp_path / "m.pt"), "--without-model",
+                                  str(runs / "without" / "detector.pt"), "--synthetic", "6", "--out", str(out),
+                                  "--threads", "1", "--timing-frames", "2", "--scaling-sizes", "3,6",
+                                  "--scaling-repeats", "1"], monkeypatch)
     m = json.loads((out / "metrics.json").read_text())
-    assert set(m["models"]) == {"with", "without"}
-    assert set(m["models"]["with"]["ap"]["3d"]) == {"car", "truck", "motorcycle"}
+    assert set(m["models"]) == {"Pillars + Visibility", "Pillars"}
+    for part in ("val", "test"):
+        ap = m["models"]["Pillars"]["ap"][part]
+        assert set(ap["ap"]["3d"]) == set(ap["ap_r11"]["bev"]) == {"car", "truck", "motorcycle"}
+    assert m["timing"]["models"]["Pillars + Visibility"]["frames"] == 2
     assert len(m["scaling"]["n_boxes"]) == 2 and all(t > 0 for t in m["scaling"]["algorithm_ms"])
     text = (out / "summary.md").read_text()
-    assert "Table 1" in text and "Table 2" in text
+    assert "Official AP on the test part" in text and "AP\\|R11" in text and "Load average" in text
     assert (out / "visibility_time.png").stat().st_size > 1000

@@ -37,7 +37,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..boxes import validate_boxes
+from ..boxes import validate_boxes, wrap_angle
 from .evaluation import bev_iou, greedy_match
 
 #: Visibility bin edges: bins ``[e_i, e_{i+1})``, the last one closed.
@@ -61,8 +61,7 @@ def wrap_half_turn(angle: ArrayLike) -> NDArray[np.float64]:
     >>> wrap_half_turn([0.1, np.pi - 0.1, -np.pi / 2, 3 * np.pi / 2]).round(3).tolist()
     [0.1, -0.1, 1.571, 1.571]
     """
-    a = np.asarray(angle, dtype=np.float64)
-    return np.pi / 2 - np.mod(np.pi / 2 - a, np.pi)
+    return np.asarray(wrap_angle(2.0 * np.asarray(angle, dtype=np.float64)), dtype=np.float64) / 2.0
 
 
 def bin_index(values: ArrayLike, edges: Sequence[float], *, last: str, name: str = "values") -> NDArray[np.intp]:

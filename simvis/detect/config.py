@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..classes import CLASS_NAMES
+
 #: Regression heads of the detector: name -> number of output channels. The class heatmap ("hm") is separate
 #: (one channel per class). Each head needs a target encoder in ``simvis.detect.targets.REGRESSION_TARGETS``.
 DEFAULT_HEADS: dict[str, int] = {"center": 2, "center_z": 1, "dim": 3, "rot": 2}
@@ -31,7 +33,7 @@ class DetectorConfig:
     either side of the ego's), i.e. a 240 x 72 canvas of 0.4 m pillars.
     """
 
-    classes: tuple[str, ...] = ("car", "truck", "motorcycle")
+    classes: tuple[str, ...] = CLASS_NAMES
     point_range: tuple[float, float, float, float, float, float] = (-32.0, -14.4, -1.0, 64.0, 14.4, 4.0)
     pillar_size: tuple[float, float] = (0.4, 0.4)
     # pillar encoder; a pillar keeps at most ``max_points_per_pillar`` points (a random subset: fresh in

@@ -22,18 +22,20 @@ def crop_points(points: NDArray, config: DetectorConfig) -> NDArray[np.float32]:
 def ground_truth(frame: Mapping[str, NDArray], config: DetectorConfig, min_points: int = 1) -> dict[str, NDArray]:
     """Evaluation / training ground truth of a frame.
 
-    Keeps the boxes whose centre lies on the detector's grid; of those, the ones with fewer than ``min_points``
-    lidar points (``num_points``) are flagged ``ignore`` (don't care: neither to be found nor a false positive
-    when found). Returns ``boxes`` (N, 7) float64, ``labels`` (N,), ``visibility`` (N,), ``ignore`` (N,) bool.
+    Every box is kept; the ones whose centre lies off the detector's grid, and the ones with fewer than
+    ``min_points`` lidar points (``num_points``), are flagged ``ignore`` (don't care: neither to be found nor a
+    false positive when found; no training target). Returns ``boxes`` (N, 7) float64, ``labels`` (N,),
+    ``visibility`` (N,), ``ignore`` (N,) bool and ``on_grid`` (N,) bool.
     """
     boxes = np.asarray(frame["boxes"], np.float64).reshape(-1, 7)
     _, on = object_cells(boxes, config)
     num = np.asarray(frame.get("num_points", np.full(len(boxes), min_points)))
     return {
-        "boxes": boxes[on],
-        "labels": np.asarray(frame["labels"], np.int64)[on],
-        "visibility": np.asarray(frame["visibility"], np.float64)[on],
-        "ignore": (num < min_points)[on],
+        "boxes": boxes,
+        "labels": np.asarray(frame["labels"], np.int64),
+        "visibility": np.asarray(frame["visibility"], np.float64),
+        "ignore": ~on | (num < min_points),
+        "on_grid": on,
     }
 
 

@@ -47,11 +47,21 @@ class Detector:
     trained without it computes ``simvis.visibility`` on its predicted boxes instead (the post-prediction workflow),
     unless ``visibility="none"``.
 
-    Example::
+    Examples
+    --------
+    A car 15 m ahead and a truck beside it, scanned by the simulated HDL-64E from the roof (1.8 m):
 
-        det = Detector.load("models/detector.pt")
-        out = det.predict(points)          # points: (P, 3) metres, ego frame
-        out["boxes"], out["visibility"]
+    >>> import numpy as np
+    >>> from simvis.lidar import scan
+    >>> scene = np.array([[15.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [25.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0]])
+    >>> points = scan(scene, origin=(0, 0, 1.8), rng=0).points
+    >>> det = Detector.load("models/detector.pt")     # the shipped model (paths relative to the repository)
+    >>> out = det.predict(points)
+    >>> keep = out["scores"] >= 0.3
+    >>> sorted((det.config.classes[k], round(float(x))) for k, x in zip(out["labels"][keep], out["boxes"][keep, 0]))
+    [('car', 15), ('truck', 25)]
+    >>> bool(np.all(out["visibility"][keep] > 0.8))
+    True
     """
 
     def __init__(self, config: DetectorConfig | None = None, model: PillarNet | None = None,
@@ -136,16 +146,11 @@ class Detector:
 
 
 def algorithm_visibility(boxes: NDArray[np.float64], origin: ArrayLike) -> NDArray[np.float64]:
-    """Exact ``simvis.visibility`` of predicted boxes seen from ``origin`` (boxes containing it get 0)."""
+    """Exact ``simvis.visibility`` of predicted boxes seen from ``origin``; a box containing the sensor (a
+    detection on the ego itself) gets 0 and hides nothing (``contains_sensor="zero"``)."""
     from .. import visibility as exact_visibility
-    from ..boxes import points_in_boxes
 
     b = validate_boxes(boxes, "predicted boxes")
-    out = np.zeros(len(b))
     if len(b) == 0:
-        return out
-    o = np.asarray(origin, dtype=np.float64)
-    ok = ~points_in_boxes(o[None], b)[:, 0]
-    if ok.any():
-        out[ok] = exact_visibility(b[ok], o)
-    return out
+        return np.zeros(0)
+    return np.asarray(exact_visibility(b, np.asarray(origin, dtype=np.float64), contains_sensor="zero"), float)

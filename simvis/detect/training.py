@@ -1,15 +1,20 @@
-"""Training loop pieces: batches from in-memory frames, one optimisation step, resumable state."""
+"""Training: batches from in-memory frames, one optimisation step, resumable state, and the resumable,
+time-budgeted loop (:func:`train`) that ``scripts/train_detector.py`` runs."""
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from ..io import write_atomic
 from .config import DetectorConfig
 from .data import augment, crop_points, ground_truth
 from .detector import Detector
@@ -134,3 +139,86 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.step_count = int(state["step"])
         self.history = list(state["history"])
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the trained detector, whether the time budget cut it short, and the time."""
+
+    detector: Detector
+    trainer: Trainer
+    truncated: bool
+    elapsed_s: float
+
+
+def train(
+    config: DetectorConfig,
+    frames: Sequence[TrainFrame],
+    *,
+    iters: int,
+    batch_size: int = 4,
+    lr: float = 3e-3,
+    seed: int = 0,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    ckpt_every: int = 100,
+    max_minutes: float = 0.0,
+    progress: str | None = None,
+) -> TrainResult:
+    """Train a detector with resumable checkpoints and an optional time budget.
+
+    Parameters
+    ----------
+    config, frames : the model's config and its training frames (:func:`prepare_frames`).
+    iters, batch_size, lr, seed : the schedule (:class:`Trainer`).
+    checkpoint : file of the full training state, written atomically every ``ckpt_every`` steps, at the end and
+        when the budget stops the run (``None``: no checkpoints).
+    resume : continue from ``checkpoint`` if it exists (exactly: same batches, same schedule).
+    max_minutes : stop after this much training time (counted across resumes; 0: no budget); the result is
+        then ``truncated`` and the run can be resumed.
+    progress : a tqdm description to show a progress bar (``None``: silent).
+
+    Returns
+    -------
+    TrainResult
+    """
+    if ckpt_every <= 0:
+        raise ValueError(f"ckpt_every: {ckpt_every} must be positive")
+    trainer = Trainer(config, frames, iters=iters, batch_size=batch_size, lr=lr, seed=seed)
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    elapsed = 0.0
+    if resume and ckpt is not None and ckpt.is_file():
+        state = torch.load(ckpt, map_location="cpu", weights_only=True)
+        trainer.load_state_dict(state)
+        elapsed = float(state.get("elapsed_s", 0.0))
+
+    def save() -> None:
+        if ckpt is None:
+            return
+        state = trainer.state_dict()
+        state["elapsed_s"] = elapsed
+        write_atomic(ckpt, lambda f: torch.save(state, f), mode="wb")
+
+    bar = None
+    if progress is not None:
+        from tqdm import tqdm
+
+        bar = tqdm(total=trainer.iters, initial=trainer.step_count, desc=progress, unit="step")
+    start = time.perf_counter() - elapsed
+    truncated = False
+    while not trainer.done:
+        rec = trainer.step()
+        elapsed = time.perf_counter() - start
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{rec['loss']:.3f}", hm=f"{rec['hm']:.3f}",
+                            **({"vis": f"{rec['vis']:.3f}"} if "vis" in rec else {}))
+        if trainer.step_count % ckpt_every == 0 or trainer.done:
+            save()
+        if max_minutes and elapsed > 60 * max_minutes and not trainer.done:
+            truncated = True
+            save()
+            break
+    if bar is not None:
+        bar.close()
+    return TrainResult(trainer.detector, trainer, truncated, elapsed)
