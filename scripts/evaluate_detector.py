@@ -59,6 +59,13 @@ def timed(fn, *a, **kw):
     return r, 1000 * (time.perf_counter() - t)
 
 
+def timed_cpu(fn, *a, **kw):
+    """(result, wall ms, this thread's CPU ms): the CPU time is less stretched by other jobs on the machine."""
+    t, c = time.perf_counter(), time.thread_time()
+    r = fn(*a, **kw)
+    return r, 1000 * (time.perf_counter() - t), 1000 * (time.thread_time() - c)
+
+
 def load_frames(args) -> tuple[list[dict], list[dict], dict]:
     """(validation frames, test frames, description)."""
     if args.synthetic:
@@ -131,18 +138,22 @@ def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, cl
 
 
 def alternated_timing(det: Detector, clouds, n: int) -> dict:
-    """Median ms per frame of predict with the head and with it skipped, alternated on the same frames (the
-    order flips every frame), after a warm-up."""
+    """Median ms per frame (wall and thread CPU) of predict with the head and with it skipped, alternated on the
+    same frames (the order flips every frame), after a warm-up."""
     for c in clouds[:3]:
         det.predict(c, visibility="none")
-    head, skip = [], []
+    acc: dict = {"head": ([], []), "none": ([], [])}
     for i, c in enumerate(clouds[:n]):
-        runs = (("head", head), ("none", skip)) if i % 2 == 0 else (("none", skip), ("head", head))
-        for mode, acc in runs:
-            acc.append(timed(det.predict, c, visibility=mode)[1])
-    return {"frames": len(head), "with_head_ms": float(np.median(head)), "head_skipped_ms": float(np.median(skip)),
-            "with_head_p90_ms": float(np.percentile(head, 90)), "head_skipped_p90_ms": float(np.percentile(skip, 90)),
-            "paired_difference_ms": float(np.median(np.array(head) - np.array(skip)))}
+        for mode in (("head", "none") if i % 2 == 0 else ("none", "head")):
+            _, wall, cpu = timed_cpu(det.predict, c, visibility=mode)
+            acc[mode][0].append(wall)
+            acc[mode][1].append(cpu)
+    (hw, hc), (sw, sc) = acc["head"], acc["none"]
+    return {"frames": len(hw), "with_head_ms": float(np.median(hw)), "head_skipped_ms": float(np.median(sw)),
+            "with_head_p90_ms": float(np.percentile(hw, 90)), "head_skipped_p90_ms": float(np.percentile(sw, 90)),
+            "with_head_cpu_ms": float(np.median(hc)), "head_skipped_cpu_ms": float(np.median(sc)),
+            "paired_difference_ms": float(np.median(np.array(hw) - np.array(sw))),
+            "paired_difference_cpu_ms": float(np.median(np.array(hc) - np.array(sc)))}
 
 
 def vis_head_ms(det: Detector, points: np.ndarray, repeats: int = 20) -> float:
@@ -230,18 +241,22 @@ def summary(metrics: dict) -> str:
     lines += [f"## Inference time (ms per frame, {t['threads']} torch thread(s), test frames)", "",
               f"Load average (1, 5, 15 min) before {t['load_before']}, after {t['load_after']}; "
               f"{os.cpu_count()} cores shared with other jobs.", "",
-              "| | median | p90 |", "|---|---|---|"]
+              "| | median wall | p90 wall | median thread CPU |", "|---|---|---|---|"]
     for name, r in t["models"].items():
-        lines.append(f"| {name}, head on | {r['with_head_ms']:.2f} | {r['with_head_p90_ms']:.2f} |")
-        lines.append(f"| {name}, head skipped | {r['head_skipped_ms']:.2f} | {r['head_skipped_p90_ms']:.2f} |")
+        lines.append(f"| {name}, head on | {r['with_head_ms']:.2f} | {r['with_head_p90_ms']:.2f} | "
+                     f"{r['with_head_cpu_ms']:.2f} |")
+        lines.append(f"| {name}, head skipped | {r['head_skipped_ms']:.2f} | {r['head_skipped_p90_ms']:.2f} | "
+                     f"{r['head_skipped_cpu_ms']:.2f} |")
     for name, r in t["models"].items():
         lines.append(f"| {name}: paired difference (head on - skipped), median over {r['frames']} frames, "
-                     f"alternated | {r['paired_difference_ms']:.2f} | |")
+                     f"alternated | {r['paired_difference_ms']:.2f} | | {r['paired_difference_cpu_ms']:.2f} |")
+    for name, r in t.get("without_head", {}).items():
+        lines.append(f"| {name} (no head), same frames | {r['ms']:.2f} | {r['p90_ms']:.2f} | {r['cpu_ms']:.2f} |")
     if "algorithm_ms" in t:
         lines.append(f"| exact algorithm on the NMS'd detections (median) | {t['algorithm_ms']:.2f} | "
-                     f"{t['algorithm_p90_ms']:.2f} |")
+                     f"{t['algorithm_p90_ms']:.2f} | |")
     if "vis_head_only_ms" in t:
-        lines.append(f"| the visibility head alone | {t['vis_head_only_ms']:.2f} | |")
+        lines.append(f"| the visibility head alone | {t['vis_head_only_ms']:.2f} | | |")
     lines.append("")
     if "scaling" in metrics:
         sc = metrics["scaling"]
@@ -355,6 +370,14 @@ def main(argv=None) -> int:
     for name, d in dets.items():
         if d.has_vis_head:
             t["models"][name] = alternated_timing(d, clouds["test"], args.timing_frames)
+        else:
+            for c in clouds["test"][:3]:
+                d.predict(c, visibility="none")
+            runs = [timed_cpu(d.predict, c, visibility="none")[1:] for c in clouds["test"][: args.timing_frames]]
+            wall, cpu = np.array(runs).reshape(-1, 2).T
+            t.setdefault("without_head", {})[name] = {"ms": float(np.median(wall)),
+                                                      "p90_ms": float(np.percentile(wall, 90)),
+                                                      "cpu_ms": float(np.median(cpu))}
     alg_ms = [timed(algorithm_on_detections, p, best, origin)[1] for p in preds[main_name]["test"][: args.timing_frames]]
     t["algorithm_ms"], t["algorithm_p90_ms"] = float(np.median(alg_ms)), float(np.percentile(alg_ms, 90))
     head_ms = [vis_head_ms(det, c, repeats=3) for c in clouds["test"][:100]]

@@ -47,21 +47,7 @@ class Detector:
     trained without it computes ``simvis.visibility`` on its predicted boxes instead (the post-prediction workflow),
     unless ``visibility="none"``.
 
-    Examples
-    --------
-    A car 15 m ahead and a truck beside it, scanned by the simulated HDL-64E from the roof (1.8 m):
-
-    >>> import numpy as np
-    >>> from simvis.lidar import scan
-    >>> scene = np.array([[15.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [25.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0]])
-    >>> points = scan(scene, origin=(0, 0, 1.8), rng=0).points
-    >>> det = Detector.load("models/detector.pt")     # the shipped model (paths relative to the repository)
-    >>> out = det.predict(points)
-    >>> keep = out["scores"] >= 0.3
-    >>> sorted((det.config.classes[k], round(float(x))) for k, x in zip(out["labels"][keep], out["boxes"][keep, 0]))
-    [('car', 15), ('truck', 25)]
-    >>> bool(np.all(out["visibility"][keep] > 0.8))
-    True
+    See :meth:`predict` for an example.
     """
 
     def __init__(self, config: DetectorConfig | None = None, model: PillarNet | None = None,
@@ -133,14 +119,35 @@ class Detector:
     def predict(self, points: ArrayLike, visibility: str = "auto") -> dict[str, NDArray]:
         """Detect objects in one point cloud.
 
-        Args:
-            points: (P, 3) lidar points ``x, y, z`` in metres, ego frame (extra columns are ignored).
-            visibility: ``"auto"`` (head if present, else the algorithm), ``"head"``, ``"algorithm"``
-                (``simvis.visibility`` on the predicted boxes), or ``"none"`` (no visibility key).
+        Parameters
+        ----------
+        points : array_like
+            (P, 3) lidar points ``x, y, z`` in metres, ego frame (extra columns are ignored).
+        visibility : {"auto", "head", "algorithm", "none"}
+            ``"auto"``: the head if present, else the algorithm; ``"algorithm"``: ``simvis.visibility`` on the
+            predicted boxes; ``"none"``: no visibility key (skips the head).
 
-        Returns:
-            dict with ``boxes`` (K, 7) float64, ``labels`` (K,) int64, ``scores`` (K,) float64 and
-            ``visibility`` (K,) float64, sorted by decreasing score.
+        Returns
+        -------
+        dict
+            ``boxes`` (K, 7) float64, ``labels`` (K,) int64, ``scores`` (K,) float64 and ``visibility`` (K,)
+            float64, sorted by decreasing score.
+
+        Examples
+        --------
+        A car 15 m ahead and a truck beside it, scanned by the simulated HDL-64E from the roof (1.8 m):
+
+        >>> import numpy as np
+        >>> from simvis.lidar import scan
+        >>> scene = np.array([[15.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [25.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0]])
+        >>> points = scan(scene, origin=(0, 0, 1.8), rng=0).points
+        >>> det = Detector.load("models/detector.pt")     # the shipped model (paths relative to the repository)
+        >>> out = det.predict(points)
+        >>> keep = out["scores"] >= 0.3
+        >>> sorted((det.config.classes[k], round(float(x))) for k, x in zip(out["labels"][keep], out["boxes"][keep, 0]))
+        [('car', 15), ('truck', 25)]
+        >>> bool(np.all(out["visibility"][keep] > 0.8))
+        True
         """
         return self.predict_batch([points], visibility)[0]
 

@@ -24,11 +24,16 @@ def pillar_indices(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Concatenate a batch of point clouds and find each point's pillar.
 
-    Args:
-        points: per frame a float tensor (P_i, 3) of ``x, y, z`` (metres, ego frame).
-        config: grid definition.
+    Parameters
+    ----------
+    points : sequence of Tensor
+        Per frame a float tensor (P_i, 3) of ``x, y, z`` (metres, ego frame).
+    config : DetectorConfig
+        The grid definition.
 
-    Returns:
+    Returns
+    -------
+    tuple of Tensor
         ``(pts, keys, cells)``: the points inside ``point_range`` (P, 3); their flat pillar key
         ``b * ny * nx + iy * nx + ix`` (P,) int64; and ``(ix, iy)`` (P, 2) int64.
     """

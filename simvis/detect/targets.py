@@ -79,12 +79,19 @@ def frame_targets(
 ) -> dict[str, NDArray]:
     """Targets of one frame.
 
-    Args:
-        boxes: (N, 7) ground-truth boxes (ego frame).
-        labels: (N,) class indices into ``config.classes``.
-        attrs: per-object extras needed by the heads, e.g. ``{"visibility": (N,)}`` for ``vis``.
+    Parameters
+    ----------
+    boxes : ndarray
+        (N, 7) ground-truth boxes (ego frame).
+    labels : ndarray
+        (N,) class indices into ``config.classes``.
+    config : DetectorConfig
+    attrs : mapping, optional
+        Per-object extras needed by the heads, e.g. ``{"visibility": (N,)}`` for ``vis``.
 
-    Returns:
+    Returns
+    -------
+    dict
         ``hm`` (n_classes, ny, nx) float32, ``ind`` (M,) flat cell index, and per regression head (M, C)
         float32, for the M objects whose centre lies on the grid.
     """
