@@ -41,6 +41,7 @@ __all__ = [
     "SURFACE_OCCLUDER",
 ]
 
+
 class Surface(IntEnum):
     """What a lidar point lies on: the values of ``LidarScan.surface`` (``SURFACE_*`` are aliases).
 
