@@ -161,10 +161,12 @@ def read_episodes(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def write_outputs(out: Path, rows: list[dict], meta: str) -> list[dict]:
-    """Write ``episodes.csv``, ``tuning.csv`` and ``tuning.md`` under ``out`` atomically; returns the summary."""
+def write_outputs(out: Path, rows: list[dict], meta: str, seeds: list[int] | None = None) -> list[dict]:
+    """Write ``episodes.csv`` (every row), ``tuning.csv`` and ``tuning.md`` (summaries over ``seeds``, default all)
+    under ``out`` atomically; returns the summary."""
     write_atomic(out / "episodes.csv", lambda f: f.write(_csv_text(rows, EPISODE_FIELDS)))
-    summary = summarize(rows)
+    keep = None if seeds is None else set(seeds)
+    summary = summarize([r for r in rows if keep is None or int(r["seed"]) in keep])
     if summary:
         write_atomic(out / "tuning.csv", lambda f: f.write(_csv_text(summary, summary[0].keys())))
         write_atomic(out / "tuning.md", lambda f: f.write(meta + "\n" + markdown_table(summary)))
@@ -193,10 +195,10 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
                 continue
             t0 = time.time()
             rows += run_point(scen, perception, k, s, todo)
-            summary = write_outputs(out, rows, meta)
+            summary = write_outputs(out, rows, meta, seeds)
             progress(f"{scen} {point_name(k, s)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
                      f"(load {os.getloadavg()[0]:.1f})")
-    return summary or write_outputs(out, rows, meta)
+    return summary or write_outputs(out, rows, meta, seeds)
 
 
 def _commit() -> str:

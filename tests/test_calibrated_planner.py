@@ -215,3 +215,24 @@ def test_reads_track_memory_from_the_env():
     e = gym.make(ENV, config={"perception": "calibrated", "perception_config": {"track_memory_s": 0.5}})
     assert make_calibrated_planner(e).track_memory_s == 0.5
     assert make_calibrated_planner(e, track_memory_s=2.0).track_memory_s == 2.0
+
+
+def test_tuning_summary_pairs_on_seeds():
+    from agents.planner_tuning import summarize, tuning_seeds
+
+    def row(point, seed, outcome, tta=""):
+        return {"scenario": "s", "perception": "calibrated", "point": point, "margin_k": "", "phantom_s": "",
+                "seed": seed, "outcome": outcome, "collided": int(outcome == "crash"), "duration_s": 10.0,
+                "time_to_arrival_s": tta, "mean_speed": 5.0, "cpu_s": 0.1}
+
+    rows = [row("idm-mobil", 0, "crash"), row("idm-mobil", 1, "arrival", 12.0), row("idm-mobil", 2, "crash"),
+            row("k=2|phantom=2", 0, "arrival", 14.0), row("k=2|phantom=2", 1, "crash"),
+            row("k=2|phantom=2", 2, "timeout")]
+    by = {s["point"]: s for s in summarize(rows)}
+    assert by["idm-mobil"]["crashes"] == 2 and by["idm-mobil"]["median_tta_s"] == 12.0
+    pt = by["k=2|phantom=2"]
+    assert (pt["crashes"], pt["arrivals"], pt["timeouts"]) == (1, 1, 1)
+    assert (pt["only_idm_crashed"], pt["only_point_crashed"]) == (2, 1)
+    assert tuning_seeds(2, 5) == [5, 6]
+    with pytest.raises(ValueError, match="training range"):
+        tuning_seeds(10, 995)
