@@ -44,6 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -79,6 +80,44 @@ def kitti_thresholds(tp_scores: ArrayLike, n_gt: int, n_sample_points: int = N_S
     return np.array(kept, dtype=np.float64)
 
 
+@numba.njit(cache=True)
+def _frame_statistics(overlaps, scores, gt_state, min_overlap, threshold, counting):  # pragma: no cover (numba)
+    n_gt, n_det = overlaps.shape
+    taken = np.zeros(n_det, dtype=np.bool_)
+    if counting:
+        for j in range(n_det):
+            if scores[j] < threshold:
+                taken[j] = True  # dropped detections: never taken, never false positives
+    pairs = np.empty((n_gt, 2), dtype=np.intp)
+    tp = 0
+    fn = 0
+    for i in range(n_gt):
+        if gt_state[i] == OTHER:
+            continue
+        best = -1
+        best_key = -np.inf
+        for j in range(n_det):
+            if taken[j] or not overlaps[i, j] > min_overlap:
+                continue
+            key = overlaps[i, j] if counting else scores[j]
+            if key > best_key:  # strict: the first of equal keys wins, as in the devkit
+                best, best_key = j, key
+        if best >= 0:
+            taken[best] = True
+            if gt_state[i] == COUNTS:
+                pairs[tp, 0] = i
+                pairs[tp, 1] = best
+                tp += 1
+        elif gt_state[i] == COUNTS:
+            fn += 1
+    fp = 0
+    if counting:
+        for j in range(n_det):
+            if not taken[j]:
+                fp += 1
+    return tp, fp, fn, pairs[:tp]
+
+
 def frame_statistics(
     overlaps: NDArray[np.float64],
     scores: NDArray[np.float64],
@@ -93,28 +132,13 @@ def frame_statistics(
     score wins, false positives not counted: returned as 0); a number is step 3 (detections below it dropped,
     highest IoU wins). ``pairs`` (T, 2): (ground-truth row, detection column) of each true positive.
     """
-    n_gt, n_det = overlaps.shape
-    taken = np.zeros(n_det, dtype=bool)
-    if threshold is not None:
-        taken |= scores < threshold  # dropped detections: never taken, never false positives
-    tp = fn = 0
-    pairs = []
-    for i in range(n_gt):
-        if gt_state[i] == OTHER:
-            continue
-        ok = ~taken & (overlaps[i] > min_overlap)
-        if ok.any():
-            key = scores if threshold is None else overlaps[i]
-            cand = np.flatnonzero(ok)
-            j = int(cand[np.argmax(key[cand])])  # first of equal keys, as the devkit's strict '>'
-            taken[j] = True
-            if gt_state[i] == COUNTS:
-                tp += 1
-                pairs.append((i, j))
-        elif gt_state[i] == COUNTS:
-            fn += 1
-    fp = 0 if threshold is None else int((~taken).sum())
-    return tp, fp, fn, np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    ov = np.ascontiguousarray(overlaps, dtype=np.float64)
+    sc = np.ascontiguousarray(scores, dtype=np.float64).reshape(-1)
+    st = np.ascontiguousarray(gt_state, dtype=np.int64).reshape(-1)
+    counting = threshold is not None
+    tp, fp, fn, pairs = _frame_statistics(ov.reshape(len(st), len(sc)), sc, st, float(min_overlap),
+                                          float(threshold) if counting else 0.0, counting)
+    return int(tp), int(fp), int(fn), pairs
 
 
 def kitti_ap(
