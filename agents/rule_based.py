@@ -52,7 +52,7 @@ that tells whether V3's conditions matter at all.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -165,7 +165,7 @@ class IDMMobilPlanner:
         cand["IDLE"] = speeds[int(getattr(ego, "speed_index", idx_now))] if speeds.size else v
         if "FASTER" in actions:
             cand["FASTER"] = speeds[min(idx_now + 1, speeds.size - 1)]
-        cap = self._speed_cap(u, ego, per)
+        cap = self.speed_cap(u, ego, per)
         safe = {
             k: s for k, s in cand.items()
             if (s <= cap + 1e-6 or k == "SLOWER") and self._no_conflict(ego, per, s)
@@ -176,7 +176,9 @@ class IDMMobilPlanner:
         best = min(safe.items(), key=lambda kv: (abs(kv[1] - want), kv[1]))
         return actions[best[0]]
 
-    def _speed_cap(self, u, ego, per: Perceived) -> float:
+    def speed_cap(self, u, ego, per: Perceived) -> float:
+        """The highest target speed allowed now [m/s] (IDM+MOBIL: none, ``inf``; the creep rules cap it near an
+        intersection). ``u``: the unwrapped env, ``ego``: its ego vehicle, ``per``: what the observation lists."""
         return np.inf
 
     def _route_path(self, u, ego, speed: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -417,7 +419,7 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         return not bool(np.any(shade & ~occupied))
 
     # V3
-    def _speed_cap(self, u, ego, per: Perceived) -> float:
+    def speed_cap(self, u, ego, per: Perceived) -> float:
         creep = approach_creep_speed(u, ego, self.v.approach_distance)
         if creep is None:
             return np.inf
@@ -439,6 +441,24 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         return creep if bool(np.any(shade)) else np.inf
 
 
+class ShadowRulesPlanner(VisibilityAwarePlanner):
+    """The visibility rule with its shadow rules only (V2b, V3a): ``VisibilityParams(column_rules=False)``."""
+
+    name = "visibility-shadow-only"
+
+    def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
+        super().__init__(env, params, replace(vis or VisibilityParams(), column_rules=False))
+
+
+class ColumnRulesPlanner(VisibilityAwarePlanner):
+    """The visibility rule with its column rules only (V1, V2a, V3b, V4): ``VisibilityParams(shadow_rules=False)``."""
+
+    name = "visibility-column-only"
+
+    def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
+        super().__init__(env, params, replace(vis or VisibilityParams(), shadow_rules=False))
+
+
 class CreepIDMPlanner(IDMMobilPlanner):
     """IDM + MOBIL that always creeps into the intersection: the control for rule V3 without any condition.
 
@@ -452,7 +472,7 @@ class CreepIDMPlanner(IDMMobilPlanner):
         super().__init__(env, params)
         self.v = vis or VisibilityParams()
 
-    def _speed_cap(self, u, ego, per: Perceived) -> float:
+    def speed_cap(self, u, ego, per: Perceived) -> float:
         creep = approach_creep_speed(u, ego, self.v.approach_distance)
         return np.inf if creep is None else creep
 
@@ -483,8 +503,8 @@ def _incoming_lanes(u) -> list:
     return out
 
 
-PLANNERS = {IDMMobilPlanner.name: IDMMobilPlanner, CreepIDMPlanner.name: CreepIDMPlanner,
-            VisibilityAwarePlanner.name: VisibilityAwarePlanner}
+PLANNERS = {cls.name: cls for cls in (IDMMobilPlanner, CreepIDMPlanner, VisibilityAwarePlanner, ShadowRulesPlanner,
+                                      ColumnRulesPlanner)}
 """Rule-based planners by study name."""
 
 
@@ -496,7 +516,8 @@ def static_occluders(u) -> np.ndarray:
 
 
 def make_planner(name: str, env, **kwargs):
-    """A rule-based planner by name (``"idm-mobil"``, ``"idm-creep"`` or ``"visibility-rule"``) for ``env``.
+    """A rule-based planner by name (a key of :data:`PLANNERS`: ``"idm-mobil"``, ``"idm-creep"``,
+    ``"visibility-rule"``, ``"visibility-shadow-only"``, ``"visibility-column-only"``) for ``env``.
 
     ``kwargs`` go to the planner (``params=IDMParams(...)``, ``vis=VisibilityParams(...)``).
 
@@ -514,6 +535,7 @@ def make_planner(name: str, env, **kwargs):
 
 
 __all__ = [
-    "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "approach_creep_speed", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
+    "ColumnRulesPlanner", "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "ShadowRulesPlanner",
+    "approach_creep_speed", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
     "idm_acceleration", "make_planner", "shadowed", "static_occluders",
 ]

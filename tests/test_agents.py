@@ -146,3 +146,30 @@ def test_visibility_rule_refuses_lane_change_into_shadow():
     # A listed object with low visibility inside the stretch of the target lane blocks the change (rule V2a).
     assert not vp.lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
     assert IDMMobilPlanner(env).lane_change_allowed(u, ego, one(x0 - 10.0, lane.position(0, 0)[1], 0.2), left)
+
+
+def test_ablations_and_creep_control():
+    from agents.observation import Perceived
+    from agents.rule_based import ColumnRulesPlanner, CreepIDMPlanner, ShadowRulesPlanner, VisibilityParams
+
+    env = gym.make("simvis/intersection-v0", config=env_config("simvis/intersection-v0", "on", "occluded"))
+    obs, _ = env.reset(seed=0)
+    per = Perceived(np.array([[30.0, 0.0]]), np.array([[20.0, 0.0]]), np.zeros(1), np.array([5.0]),
+                    np.array([2.0]), np.array([0.3]), True)
+    # Shadow rules only: a barely visible leader gets IDM's plain terms; column rules only: V1/V4 apply.
+    assert ShadowRulesPlanner(env).leader_terms(per, 0, 25.0) == IDMMobilPlanner(env).leader_terms(per, 0, 25.0)
+    assert ColumnRulesPlanner(env).leader_terms(per, 0, 25.0) == VisibilityAwarePlanner(env).leader_terms(per, 0, 25.0)
+    with pytest.raises(ValueError, match="both off"):
+        VisibilityParams(shadow_rules=False, column_rules=False)
+    # The creep control: the ego drives until it is within 30 m of the junction, then never above the creep speed.
+    creep = CreepIDMPlanner(env)
+    u = env.unwrapped
+    capped = []
+    for _ in range(30):
+        obs, _, term, trunc, _ = env.step(creep.act(obs))
+        capped.append(np.isfinite(creep.speed_cap(u, u.vehicle, per)))
+        if capped[-1]:
+            assert u.vehicle.target_speed <= min(s for s in u.vehicle.target_speeds if s > 0) + 1e-6
+        if term or trunc:
+            break
+    assert any(capped), "the ego never got within 30 m of the junction"

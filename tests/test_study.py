@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from agents import study
@@ -19,7 +20,8 @@ def test_quick_path_end_to_end(tmp_path):
                  "partner_visibility.png", "time_to_arrival.png", "pareto.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "episodes.csv")))
-    arms = {a.name for a in study.rule_arms("simvis/merge-v0")}
+    arms = {a.name for a in study.rule_arms("simvis/merge-v0", controls=("constant", "shuffled"))}
+    assert "visibility-rule|vis=shuffled|occluded" in arms
     assert {r["arm"] for r in rows} == arms and len(rows) == 2 * len(arms)
     assert {r["outcome"] for r in rows} <= {"crash", "arrival", "timeout"}
     # every arm ran on the same evaluation seeds, disjoint from training seeds
@@ -122,10 +124,10 @@ def test_add_to_merges_earlier_parts_with_their_provenance(tmp_path):
     cli.main([*common, "--planners", "", "--out", str(out), "--add-to", str(out), str(tmp_path / "t")])
     rows, arms = study.read_episodes(out / "episodes.csv")
     assert {a.name for a in arms} == {"idm-mobil|vis=off|occluded", "visibility-rule|vis=on|occluded",
-                                      "visibility-rule|vis=constant|occluded"}
+                                      "visibility-rule|vis=constant|occluded", "visibility-rule|vis=shuffled|occluded"}
     assert isinstance(rows[0]["collided"], bool) and isinstance(rows[0]["eval_seed"], int)
     summ = json.loads((out / "summary.json").read_text())
-    assert len(summ["arms"]) == 3 and any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"])
+    assert len(summ["arms"]) == 4 and any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"])
     parts = summ["meta"]["parts"]
     assert [p["config"]["planners"] for p in parts] == [["idm-mobil"], ["visibility-rule"], []]
     assert all(p["commit"] and p["command"].startswith("scripts/compare_planners.py") for p in parts)
@@ -190,3 +192,27 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
     arm = next(a for a in summ["arms"] if a["arm"] == rule.name)
     assert arm["time_to_arrival"]["median"] == 10.0 and arm["collision_partner"]["collisions"] == 2
     assert arm["collision_partner"]["hidden_at_last_avoidable_decision"] == 1
+
+
+def test_shuffled_column_permutes_values_among_listed_rows():
+    from agents.study.backends import ShuffledColumn
+
+    seen = []
+    pol = ShuffledColumn(lambda obs: seen.append(obs) or 0, ["presence", "x", "y", "vx", "vy", "visibility"])
+    obs = np.zeros((6, 6))
+    obs[:4, 0] = 1.0  # ego + 3 listed rows; rows 4, 5 are padding
+    obs[:, -1] = [1.0, 0.1, 0.5, 0.9, 0.0, 0.0]
+    for _ in range(20):
+        pol(obs)
+    out = np.array(seen)
+    np.testing.assert_array_equal(out[:, 0, -1], 1.0)  # the ego row keeps its own value
+    np.testing.assert_array_equal(out[:, 4:, -1], 0.0)  # padding stays padding
+    assert all(sorted(o[1:4, -1]) == [0.1, 0.5, 0.9] for o in out)
+    assert len({tuple(o[1:4, -1]) for o in out}) > 1  # really shuffled
+    np.testing.assert_array_equal(out[:, :, :-1], np.broadcast_to(obs[:, :-1], out[:, :, :-1].shape))
+    pol.reset()
+    seen.clear()
+    pol(obs)
+    assert tuple(seen[0][1:4, -1]) == tuple(out[0, 1:4, -1])  # seeded from the episode's first observation
+    with pytest.raises(ValueError, match="last 'visibility'"):
+        ShuffledColumn(lambda obs: 0, ["presence", "x", "y"])

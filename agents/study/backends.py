@@ -8,10 +8,13 @@ the arm, the seeds and the cause.
 from __future__ import annotations
 
 import os
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
 
-from .grid import Arm
+import numpy as np
+
+from .grid import VISIBILITY_PLANNERS, Arm
 
 BACKENDS = ("serial", "process", "ray")
 
@@ -67,11 +70,46 @@ def planner_for(arm: Arm, env, run: str | None = None):
         raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown}; known: "
                          f"{sorted(idm_keys | vis_keys)}")
     kwargs = {"params": IDMParams(**idm)}
-    if arm.planner in ("visibility-rule", "idm-creep"):
+    if arm.planner in (*VISIBILITY_PLANNERS, "idm-creep"):
         kwargs["vis"] = VisibilityParams(**vis)
     elif vis:
         raise ValueError(f"arm {arm.name}: {arm.planner} takes no visibility parameters, got {sorted(vis)}")
-    return make_planner(arm.planner, env, **kwargs)
+    planner = make_planner(arm.planner, env, **kwargs)
+    if arm.visibility == "shuffled":
+        from agents.observation import kinematics_settings
+
+        return ShuffledColumn(planner, kinematics_settings(env)["features"])
+    return planner
+
+
+class ShuffledColumn:
+    """A policy wrapper that permutes the observation's visibility column (its last) among the listed rows.
+
+    The planner gets the same visibility values, but no longer attached to the objects they belong to: the
+    control for "the column carries information about *that* object". Seeded from each episode's first
+    observation, so every backend shuffles alike.
+    """
+
+    def __init__(self, policy, features: list[str]) -> None:
+        if not features or features[-1] != "visibility" or "presence" not in features:
+            raise ValueError(f"a shuffled column needs 'presence' and a last 'visibility' feature, got {features}")
+        self._presence = features.index("presence")
+        self.policy = policy
+        self.name = f"{getattr(policy, 'name', 'policy')}+shuffled"
+        self._rng = None
+
+    def reset(self) -> None:
+        self._rng = None
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
+
+    def __call__(self, obs) -> int:
+        obs = np.array(obs, dtype=np.float64, copy=True)
+        if self._rng is None:
+            self._rng = np.random.default_rng(zlib.crc32(obs.tobytes()))
+        rows = np.flatnonzero(obs[1:, self._presence] > 0.5) + 1  # row 0 is the ego
+        obs[rows, -1] = obs[self._rng.permutation(rows), -1]
+        return self.policy(obs)
 
 
 def episode_row(arm: Arm, train_index: int, run: str | None, log) -> dict:
@@ -81,7 +119,8 @@ def episode_row(arm: Arm, train_index: int, run: str | None, log) -> dict:
     return {
         "scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
         "visibility": arm.visibility, "perception": arm.perception,
-        "params": ";".join(f"{k}={v!r}" for k, v in arm.params), "train_index": train_index, "run": run or "",
+        "params": ";".join(f"{k}={v!r}" for k, v in arm.params), "env_extra": arm.env_extra,
+        "train_index": train_index, "run": run or "",
         "eval_seed": int(log.meta["seed"]), "steps": log.meta["steps"], "wall_s": log.meta["wall_s"],
         **episode_metrics(log),
     }

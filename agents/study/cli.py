@@ -61,6 +61,16 @@ def _sweep(text: str) -> dict:
     return out
 
 
+def _json_dict(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"--scenario-config: not valid JSON at column {e.colno}: {e.msg}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"--scenario-config must be a JSON object, got {text!r}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="compare_planners.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -74,6 +84,8 @@ def parser() -> argparse.ArgumentParser:
                     help=f"comma-separated, of {', '.join(grid.PLANNER_NAMES)}")
     ap.add_argument("--sweep", type=_sweep, default={},
                     help="Pareto sweep: planner:param=v1/v2,... (IDMParams / VisibilityParams fields)")
+    ap.add_argument("--scenario-config", type=_json_dict, default={},
+                    help='per-scenario env config as JSON, e.g. \'{"simvis/intersection-v0": {"duration": 40}}\'')
     ap.add_argument("--ppo-scenarios", help="scenarios that get PPO arms")
     ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
     ap.add_argument("--ppo-steps", type=int, help="training steps for missing PPO runs (0: do not train)")
@@ -114,7 +126,7 @@ def config_from_args(argv=None) -> StudyConfig:
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or ("results/demo" if a.quick else "results/study")),
             add_to=tuple(str(p) for p in a.add_to or ()), quick=a.quick, progress=not a.no_progress,
-            ppo_overrides=QUICK_PPO if a.quick else {},
+            ppo_overrides=QUICK_PPO if a.quick else {}, scenario_config=a.scenario_config,
         )
     except ValueError as e:
         ap.error(str(e))

@@ -7,11 +7,18 @@ training seed. Every arm of a scenario is evaluated on the same evaluation seeds
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 
 from agents.ppo import EVAL_SEED_BASE, env_config
 
-PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "ppo")
+PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
+                 "ppo")
+#: Rule planners that read the visibility column (visibility on, constant or shuffled).
+VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only")
+#: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
+#: listed rows before the planner sees it: same values, no link to the objects).
+VISIBILITY_ARMS = ("off", "on", "constant", "shuffled")
 SCENARIOS = ("simvis/highway-fast-v0", "simvis/merge-v0", "simvis/intersection-v0", "simvis/highway-v0")
 
 #: Study-wide env config per scenario, merged over each arm's config (PPO runs must have been trained with it).
@@ -38,7 +45,8 @@ class Arm:
 
     ``ppo_runs``: PPO run directories (one per training seed), empty for rule planners. ``params``: planner
     parameter overrides as sorted ``(name, value)`` pairs (``IDMParams`` / ``VisibilityParams`` fields), used by
-    the Pareto sweeps; empty at the defaults.
+    the Pareto sweeps; empty at the defaults. ``env_extra``: the scenario's study-wide env config as JSON (None:
+    :data:`SCENARIO_CONFIG`'s entry), e.g. a longer horizon.
 
     >>> Arm("simvis/merge-v0", "idm-mobil", "off", "oracle", params=(("time_gap", 1.0),)).name
     'idm-mobil|vis=off|oracle|time_gap=1'
@@ -50,15 +58,29 @@ class Arm:
     perception: str
     ppo_runs: tuple[str, ...] = field(default=())
     params: tuple[tuple[str, float], ...] = field(default=())
+    env_extra: str | None = None
 
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
         if self.planner not in PLANNER_NAMES:
             raise ValueError(f"arm planner must be one of {PLANNER_NAMES}, got {self.planner!r}")
+        if self.visibility not in VISIBILITY_ARMS:
+            raise ValueError(f"arm visibility must be one of {VISIBILITY_ARMS}, got {self.visibility!r}")
+        if self.visibility == "shuffled" and self.planner == "ppo":
+            raise ValueError("the shuffled column is a control of the rule planners (PPO would need its own runs)")
         if self.planner == "ppo" and not self.ppo_runs:
             raise ValueError(f"PPO arm {self.name} on {self.scenario} needs at least one trained run")
         object.__setattr__(self, "ppo_runs", tuple(str(r) for r in self.ppo_runs))
         object.__setattr__(self, "params", tuple(sorted((str(k), float(v)) for k, v in self.params)))
+        extra = SCENARIO_CONFIG.get(self.scenario, {}) if self.env_extra in (None, "") else self.env_extra
+        if not isinstance(extra, str):
+            extra = json.dumps(extra, sort_keys=True)
+        try:
+            if not isinstance(json.loads(extra), dict):
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"arm env_extra must be a JSON object, got {self.env_extra!r}") from None
+        object.__setattr__(self, "env_extra", extra)
 
     @property
     def name(self) -> str:
@@ -72,7 +94,8 @@ class Arm:
 
     def env_config(self) -> dict:
         """The env config this arm is evaluated on (and its PPO runs must have been trained on)."""
-        return env_config(self.scenario, self.visibility, self.perception, SCENARIO_CONFIG.get(self.scenario))
+        vis = "on" if self.visibility == "shuffled" else self.visibility
+        return env_config(self.scenario, vis, self.perception, json.loads(self.env_extra))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -114,22 +137,29 @@ def check_perceptions(names) -> tuple[str, ...]:
     return tuple(out)
 
 
-def rule_arms(scenario: str, perceptions=("oracle", "occluded"), planners=("idm-mobil", "visibility-rule")
-              ) -> list[Arm]:
+def rule_arms(scenario: str, perceptions=("oracle", "occluded"), planners=("idm-mobil", "visibility-rule"),
+              env_extra: dict | None = None, controls=("constant",)) -> list[Arm]:
     """The rule-based arms of a scenario that make sense.
 
     ``idm-mobil`` and ``idm-creep`` ignore the visibility column: one arm per perception with it off
     (``idm-creep`` only where there is a junction to creep into: elsewhere it is ``idm-mobil``).
-    ``visibility-rule`` uses it: on, under every perception, plus the "constant" control under every non-oracle
-    perception (under oracle perception nothing is hidden, so the control adds nothing).
+    ``visibility-rule`` uses it: on, under every perception, plus the column controls ``controls`` ("constant",
+    "shuffled") under every non-oracle perception (under oracle perception nothing is hidden, so the controls add
+    nothing). The ablations ``visibility-shadow-only`` / ``visibility-column-only`` get one arm (column on) per
+    non-oracle perception.
     """
+    x = None if env_extra is None else json.dumps(env_extra, sort_keys=True)
     arms = []
     for planner in ("idm-mobil", "idm-creep"):
         if planner in planners and (planner != "idm-creep" or has_junction(scenario)):
-            arms += [Arm(scenario, planner, "off", p) for p in perceptions]
+            arms += [Arm(scenario, planner, "off", p, env_extra=x) for p in perceptions]
     if "visibility-rule" in planners:
-        arms += [Arm(scenario, "visibility-rule", "on", p) for p in perceptions]
-        arms += [Arm(scenario, "visibility-rule", "constant", p) for p in perceptions if p != "oracle"]
+        arms += [Arm(scenario, "visibility-rule", "on", p, env_extra=x) for p in perceptions]
+        arms += [Arm(scenario, "visibility-rule", vis, p, env_extra=x) for p in perceptions if p != "oracle"
+                 for vis in ("constant", "shuffled") if vis in controls]
+    for ablation in ("visibility-shadow-only", "visibility-column-only"):
+        if ablation in planners:
+            arms += [Arm(scenario, ablation, "on", p, env_extra=x) for p in perceptions if p != "oracle"]
     return arms
 
 
@@ -157,6 +187,12 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                 (f"idm-creep|vis=off|{p}", f"idm-mobil|vis=off|{p}", "unconditional creep vs IDM+MOBIL"),
                 (f"visibility-rule|vis=on|{p}", f"visibility-rule|vis=constant|{p}",
                  "visibility column vs constant column (rules)"),
+                (f"visibility-rule|vis=on|{p}", f"visibility-rule|vis=shuffled|{p}",
+                 "visibility column vs shuffled column (rules)"),
+                (f"visibility-rule|vis=on|{p}", f"visibility-shadow-only|vis=on|{p}",
+                 "all visibility rules vs shadow rules only (what the column rules add)"),
+                (f"visibility-rule|vis=on|{p}", f"visibility-column-only|vis=on|{p}",
+                 "all visibility rules vs column rules only (what the shadow rules add)"),
                 (f"ppo|vis=on|{p}", f"ppo|vis=off|{p}", "PPO with vs without visibility"),
                 (f"ppo|vis=on|{p}", f"ppo|vis=constant|{p}", "PPO visibility vs constant column"),
                 (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),

@@ -22,8 +22,8 @@ from simvis.io import write_atomic, write_json_atomic
 from .grid import Arm
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
-STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "run", "outcome",
-               "lad_status"}
+STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra", "run",
+               "outcome", "lad_status"}
 
 
 def _pct(r: dict) -> str:
@@ -136,11 +136,12 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
     runs: dict[tuple, dict[int, str]] = defaultdict(dict)
     for r in rows:
         r.setdefault("params", "")
+        r.setdefault("env_extra", "")
         r.setdefault("family", f"{r['planner']}|vis={r['visibility']}|{r['perception']}")
-        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "")
+        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "")
         runs[key][r["train_index"]] = r["run"]
-    arms = [Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params))
-            for (sc, pl, vis, per, params), rr in runs.items()]
+    arms = [Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params), extra or "{}")
+            for (sc, pl, vis, per, params, extra), rr in runs.items()]
     return rows, arms
 
 

@@ -7,6 +7,7 @@ an arm only if its env id and exact env config (scenario config, perception, vis
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from agents.ppo import read_run_config
@@ -22,25 +23,27 @@ def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, see
 
 def find_or_train(root: Path, scenario: str, visibility: str, perception: str, seeds: int, steps: int,
                   n_envs: int = 1, progress: bool = True, log: list | None = None,
-                  overrides: dict | None = None) -> Arm | None:
+                  overrides: dict | None = None, env_extra: dict | None = None) -> Arm | None:
     """The PPO arm of (scenario, visibility, perception) with a run per training seed ``0 .. seeds - 1``.
 
     A missing run is trained for ``steps`` env steps (``steps <= 0``: left out); a run that exists but does not
     serve the arm raises ``ValueError`` with the reason. None when no run is found or trained. ``overrides``:
-    further ``PPOConfig`` fields of the runs trained here (the quick size evaluates the curve on 1 episode).
+    further ``PPOConfig`` fields of the runs trained here (the quick size evaluates the curve on 1 episode);
+    ``env_extra``: the scenario's study-wide env config (default :data:`SCENARIO_CONFIG`'s entry).
     """
     from agents.ppo import PPOConfig, PPORun
 
+    extra = dict(SCENARIO_CONFIG.get(scenario, {}) if env_extra is None else env_extra)
     runs = []
     for seed in range(int(seeds)):
         d = ppo_run_dir(root, scenario, visibility, perception, seed)
-        probe = Arm(scenario, "ppo", visibility, perception, (str(d),))
+        probe = Arm(scenario, "ppo", visibility, perception, (str(d),), env_extra=json.dumps(extra, sort_keys=True))
         if not (d / "model.zip").exists():
             if steps <= 0:
                 continue
             cfg = PPOConfig(env_id=scenario, visibility=visibility, perception=perception, seed=seed, steps=steps,
                             n_envs=max(1, int(n_envs)), vec_backend="subproc" if n_envs > 1 else "dummy",
-                            env_extra=dict(SCENARIO_CONFIG.get(scenario, {})), **(overrides or {}))
+                            env_extra=extra, **(overrides or {}))
             print(f"training PPO {cfg.name} ({steps} steps, {cfg.n_envs} envs) in {d}", flush=True)
             run = PPORun.train(cfg, d, resume=True, progress=progress)
             if log is not None:
@@ -49,17 +52,20 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
         if why:
             raise ValueError(f"PPO run {d} cannot serve arm {probe.name} on {scenario}: {why}")
         runs.append(str(d))
-    return Arm(scenario, "ppo", visibility, perception, tuple(runs)) if runs else None
+    return Arm(scenario, "ppo", visibility, perception, tuple(runs), env_extra=probe.env_extra) if runs else None
 
 
 def ppo_arms(root: Path, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
              n_envs: int = 1, progress: bool = True, log: list | None = None,
-             overrides: dict | None = None) -> list[Arm]:
-    """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained."""
+             overrides: dict | None = None, env_extra: dict | None = None) -> list[Arm]:
+    """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained.
+
+    ``env_extra``: per-scenario env config ``{scenario: dict}`` (default :data:`SCENARIO_CONFIG`)."""
     arms = []
     for sc in scenarios:
         for vis, per in specs:
-            arm = find_or_train(root, sc, vis, per, seeds, steps, n_envs, progress, log, overrides)
+            arm = find_or_train(root, sc, vis, per, seeds, steps, n_envs, progress, log, overrides,
+                                (env_extra or {}).get(sc))
             if arm is not None:
                 arms.append(arm)
     if not arms and scenarios and specs and seeds > 0:

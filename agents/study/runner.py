@@ -6,6 +6,7 @@ the rows, the meta data (with the provenance of every merged part) and the paths
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -27,7 +28,9 @@ class StudyConfig:
     every perception, visibility on for the visibility rule); PPO: ``ppo_scenarios`` get PPO arms ``ppo_specs``
     (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir``, missing ones trained for ``ppo_steps``
     (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
-    directories merged in; ``quick``: a pipeline check, said so in the outputs.
+    directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
+    env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
+    {"duration": 40}}``).
     """
 
     scenarios: tuple[str, ...] = ("simvis/intersection-v0",)
@@ -41,6 +44,8 @@ class StudyConfig:
     ppo_steps: int = 0
     ppo_dir: str = "runs/ppo"
     ppo_overrides: dict = field(default_factory=dict)
+    scenario_config: dict = field(default_factory=dict)
+    column_controls: tuple[str, ...] = ("constant", "shuffled")
     workers: int | None = None
     backend: str = "process"
     chunk: int | None = None
@@ -68,6 +73,10 @@ class StudyConfig:
                 raise ValueError(f"sweep: {planner!r} is not a rule planner of {grid.PLANNER_NAMES[:3]}")
             if not isinstance(params, dict) or not all(isinstance(v, (list, tuple)) and v for v in params.values()):
                 raise ValueError(f"sweep[{planner!r}] must map parameter names to non-empty lists, got {params!r}")
+        for sc, extra in self.scenario_config.items():
+            grid.check_scenario(sc)
+            if not isinstance(extra, dict):
+                raise ValueError(f"scenario_config[{sc!r}] must be a dict of env config keys, got {extra!r}")
         if self.ppo_specs is not None:
             for spec in self.ppo_specs:
                 if len(spec) != 2:
@@ -78,13 +87,14 @@ class StudyConfig:
         return output.jsonable(asdict(self))
 
 
-def sweep_arms(scenario: str, perceptions, sweep: dict) -> list[Arm]:
+def sweep_arms(scenario: str, perceptions, sweep: dict, env_extra: dict | None = None) -> list[Arm]:
     """The Pareto sweep's arms: one per (planner, parameter, value, perception); visibility on for the rule."""
+    x = None if env_extra is None else json.dumps(env_extra, sort_keys=True)
     arms = []
     for planner, params in sweep.items():
         vis = "on" if planner == "visibility-rule" else "off"
         for name, values in params.items():
-            arms += [grid.Arm(scenario, planner, vis, p, params=((name, float(v)),)) for v in values
+            arms += [grid.Arm(scenario, planner, vis, p, params=((name, float(v)),), env_extra=x) for v in values
                      for p in perceptions]
     return arms
 
@@ -92,15 +102,17 @@ def sweep_arms(scenario: str, perceptions, sweep: dict) -> list[Arm]:
 
 def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
     """Every arm of this part: rule arms, sweep arms, PPO arms (found or trained)."""
-    arms = [arm for sc in cfg.scenarios for arm in grid.rule_arms(sc, cfg.perceptions, cfg.planners)]
+    extra = {sc: cfg.scenario_config.get(sc, grid.SCENARIO_CONFIG.get(sc, {})) for sc in cfg.scenarios}
+    arms = [arm for sc in cfg.scenarios
+            for arm in grid.rule_arms(sc, cfg.perceptions, cfg.planners, extra[sc], cfg.column_controls)]
     for sc in cfg.scenarios:
-        arms += sweep_arms(sc, cfg.perceptions, cfg.sweep)
+        arms += sweep_arms(sc, cfg.perceptions, cfg.sweep, extra[sc])
     if "ppo" in cfg.planners and cfg.ppo_seeds > 0:
         specs = list(cfg.ppo_specs) if cfg.ppo_specs is not None else grid.ppo_arm_specs(cfg.perceptions)
         scenarios = [s for s in cfg.ppo_scenarios if s in cfg.scenarios]
         arms += ppo_runs.ppo_arms(Path(cfg.ppo_dir), scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
                                   n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
-                                  log=train_log, overrides=cfg.ppo_overrides)
+                                  log=train_log, overrides=cfg.ppo_overrides, env_extra=extra)
     return arms
 
 
@@ -139,7 +151,7 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
     summary = statistics.summarize(rows, arms)
     meta = {
         "size": size_note, "quick": cfg.quick, "eval_seed_base": EVAL_SEED_BASE,
-        "scenario_config": {sc: grid.SCENARIO_CONFIG.get(sc, {}) for sc in sorted({a.scenario for a in arms})},
+        "scenario_config": {f"{a.scenario} {a.name}": json.loads(a.env_extra) for a in arms if a.env_extra != "{}"},
         "parts": [*earlier, this_part], "timing": statistics.timing(rows), "eval_wall_s": eval_wall,
         "total_wall_s": time.perf_counter() - t_start, "workers": workers, "backend": cfg.backend,
         "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_average": list(load)},
