@@ -165,3 +165,53 @@ def test_cutout_hazard_hidden_then_revealed():
 def test_cutout_bad_config_names_the_key(key, value, match):
     with pytest.raises(ValueError, match=match):
         gym.make(CUTOUT, config={key: value})
+
+
+# ----------------------------------------------------------------------------------------------- occluded merge
+MERGE = "simvis/occluded-merge-v0"
+
+
+def test_merge_drawn_parameters_seeded_and_barrier_built():
+    env = gym.make(MERGE)
+    _, a = env.reset(seed=5)
+    u = env.unwrapped
+    sc = a["scenario"]
+    assert 235.0 <= sc["merge_start"] <= 260.0 and sc["barrier_end"] <= sc["merge_start"]
+    assert 15.0 <= sc["ramp_speed"] <= 20.0 and u.vehicle.lane_index[0] == "j"
+    wall = u.static_occluders[-1]
+    assert wall[0] + wall[3] / 2 == pytest.approx(sc["barrier_end"]) and wall[5] == pytest.approx(sc["barrier_height"])
+    lane = u.road.network.get_lane(("b", "c", 2))
+    assert lane.start[0] == pytest.approx(sc["merge_start"])  # the acceleration lane begins at the drawn x
+    _, b = env.reset(seed=5)
+    assert b["scenario"] == sc
+    _, c = env.reset(seed=6)
+    assert c["scenario"] != sc
+
+
+def test_merge_same_seed_same_trajectory():
+    env = gym.make(MERGE)
+    a = rollout(env, 3, lambda k: 1, 25)
+    b = rollout(env, 3, lambda k: 1, 25)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[2], b[2])
+
+
+def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
+    """The conflict car on main lane 1 is in range but hidden (true visibility ~0) while the ego drives beside the
+    barrier, and seen once the ego is on the acceleration lane."""
+    env = gym.make(MERGE, config={"perception": "occluded"})
+    _, info = env.reset(seed=0)
+    hid = info["scenario"]["hazard_id"]
+    assert hid >= 0
+    u = env.unwrapped
+    beside, after = [], []
+    for _ in range(100):
+        _, _, term, trunc, info = env.step(1)
+        v = _row(info, hid)
+        x = float(u.vehicle.position[0])
+        if v is not None:
+            (beside if x < info["scenario"]["barrier_end"] - 20 else after).append(v)
+        if term or trunc:
+            break
+    assert beside and max(beside) < 0.1
+    assert after and max(after) > 0.5

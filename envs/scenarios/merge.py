@@ -1,40 +1,56 @@
-"""``simvis/occluded-merge-v0``: the ego enters the highway from the on-ramp; a barrier along the ramp hides the
-main road until the ramp's last stretch.
+"""``simvis/occluded-merge-v0``: the ego enters the highway from an on-ramp; a barrier between the ramp and the
+main road hides the main road until the ramp's last stretch, the acceleration lane.
 
-Road: highway-env's ``merge-v0`` (two main lanes, an on-ramp ``j -> k -> b`` joining an 80 m acceleration lane
-``b -> c`` that ends at an obstacle), 5 Hz simulation and policy, only the ego checks collisions. Scenario:
+Road (built here, shaped like highway-env's ``merge-v0``): two main lanes (y = 0 and 4 m, from x = -400 m); an on-ramp: 150 m
+straight at y = 14.5, an 80 m converging sine part down to y = 8 (x = 230), then a straight stretch beside the
+main road up to the drawn ``merge_start`` (x, m), where the 80 m acceleration lane ``("b", "c", 2)`` begins; it
+ends at an obstacle. The main lanes' ``b -> c`` segment starts at x = 10 m, so a vehicle coming up behind the
+merging ego is on the same lane segment (planners looking for the new follower find it). 5 Hz simulation and
+policy; only the ego checks collisions.
 
 * the **ego** starts on the ramp at a drawn position and speed (highway-env's MDP vehicle, braking capped at
   ``ego_max_braking``);
-* a **barrier** (a noise wall, a static occluder ``barrier_height`` m high) runs between the ramp and the main
-  road from the start of the road to a drawn ``barrier_end`` (x, m); the acceleration lane starts at x = 230 m, so
-  the wall ends 18-50 m before it and the ego sees the main road behind it only over the last stretch;
-* **main-road traffic** on both lanes (IDM, no lane changes) at drawn lane speeds and bumper gaps (the density);
-  lane 1 (next to the ramp) is laid out around its *conflict vehicle*, the one that will be ``conflict_gap`` m
-  behind the ego when the ego reaches the acceleration lane (at the ego's initial target speed) -- the car a
-  merging ego without sight of the main road cuts in front of.
+* a **barrier** (a concrete wall on the line between main lane 1 and the ramp, ``barrier_height`` m high, a
+  static occluder) runs from x = 0 to ``barrier_gap`` m before the acceleration lane: while the ego is beside it
+  the main road next to and behind it is hidden; from the acceleration lane on the view opens backwards as the
+  ego moves on;
+* **main-road traffic** on both lanes (IDM, no lane changes) at drawn lane speeds and time headways (density);
+  lane 1 is laid out around its *conflict vehicle*, the car that will be ``conflict_gap`` m (bumper to bumper)
+  behind the ego when the ego reaches the acceleration lane (at the ego's initial target speed).
 
 ``info["scenario"]`` holds the drawn numbers and ``hazard_id`` (the conflict vehicle's ``simvis_id``). Episodes end
-at a collision, at x > 370 m (highway-env's merge end) or after ``duration`` seconds (merge-v0 never truncates).
+at a collision, 60 m past the acceleration lane's end, or after ``duration`` seconds.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import AbstractLane
+from highway_env.road.lane import LineType, SineLane, StraightLane
+from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Obstacle
 
 from envs.core import SimvisMergeEnv
 from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
 
-from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, make_ego
+from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
 
-#: x where the acceleration lane starts (highway-env's merge: 150 m straight ramp + 80 m converging part).
-MERGE_START = 230.0
-#: The barrier: start x, lateral centre (world y; the main road's edge is y = 6), thickness, metres.
-BARRIER_START = 0.0
-BARRIER_Y = 6.45
-BARRIER_THICKNESS = 0.4
+#: Ramp geometry (highway-env's merge): straight part length, converging part length, ramp y, metres.
+RAMP_STRAIGHT = 150.0
+RAMP_CONVERGE = 80.0
+RAMP_Y = 14.5
+ACCEL_LANE = 80.0
+MAIN_START = 10.0  # x where the main lanes' b -> c segment starts
+MAIN_BEGIN = -400.0  # x where the main lanes begin (room for traffic that reaches the merge with the ego)
+#: Lane speed limits, m/s (highway-env's IDM clips its target speed to them; StraightLane's default is 20).
+MAIN_SPEED_LIMIT = 40.0
+RAMP_SPEED_LIMIT = 30.0
+AFTER = 150.0  # main road after the acceleration lane, m
+#: The barrier: lateral centre (world y, on the line between main lane 1 and the ramp), thickness, metres.
+BARRIER_Y = 6.0
+BARRIER_THICKNESS = 0.3
+#: The conflict vehicle's size: a car (a truck would be seen over the barrier).
+CONFLICT_CAR = (4.6, 1.9, 1.5)
 
 MERGE_DEFAULTS = {
     "duration": 20,
@@ -43,12 +59,13 @@ MERGE_DEFAULTS = {
     "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
     "ego_max_braking": EGO_MAX_BRAKING,
     "ego_start": [60.0, 110.0],
-    "ramp_speed": [12.0, 20.0],
-    "barrier_end": [180.0, 212.0],
+    "ramp_speed": [15.0, 20.0],  # drawn among the ego's target speeds in this range
+    "merge_start": [235.0, 260.0],
+    "barrier_gap": [0.0, 8.0],
     "barrier_height": [2.0, 3.5],
-    "main_speed": [24.0, 32.0],
-    "main_gap": [12.0, 45.0],
-    "conflict_gap": [10.0, 50.0],
+    "main_speed": [26.0, 32.0],
+    "main_headway": [2.5, 6.0],
+    "conflict_gap": [0.0, 20.0],
 }
 
 
@@ -57,12 +74,13 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
 
     SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
     SCENARIO_RANGES = {
-        "ego_start": (0.0, 150.0),
+        "ego_start": (0.0, RAMP_STRAIGHT),
         "ramp_speed": (0.0, 40.0),
-        "barrier_end": (0.0, 213.0),  # further on, the wall would cut the converging ramp
+        "merge_start": (RAMP_STRAIGHT + RAMP_CONVERGE, 400.0),
+        "barrier_gap": (0.0, 100.0),
         "barrier_height": (0.1, 10.0),
         "main_speed": (0.0, 40.0),
-        "main_gap": (3.0, 300.0),
+        "main_headway": (0.5, 20.0),
         "conflict_gap": (-20.0, 200.0),
     }
 
@@ -76,87 +94,134 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
 
+    def _is_terminated(self) -> bool:
+        return bool(self.vehicle.crashed or self.vehicle.position[0] > self.merge_start + ACCEL_LANE + 60.0)
+
+    # ---------------------------------------------------------------- road
+    def _make_road(self) -> None:
+        rng = self.simvis_rng
+        r = self.scenario_ranges
+        self.merge_start = draw(rng, r["merge_start"])
+        x0, x1 = self.merge_start, self.merge_start + ACCEL_LANE
+        net = RoadNetwork()
+        c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+        w = StraightLane.DEFAULT_WIDTH
+        for i, lt in enumerate(([c, s], [n, c])):
+            net.add_lane("a", "b", StraightLane([MAIN_BEGIN, i * w], [MAIN_START, i * w], line_types=lt,
+                                                     speed_limit=MAIN_SPEED_LIMIT))
+            net.add_lane("b", "c", StraightLane([MAIN_START, i * w], [x1, i * w], line_types=[lt[0], s],
+                                                     speed_limit=MAIN_SPEED_LIMIT))
+            net.add_lane("c", "d", StraightLane([x1, i * w], [x1 + AFTER, i * w], line_types=lt,
+                                                     speed_limit=MAIN_SPEED_LIMIT))
+        amplitude = 0.5 * (RAMP_Y - 2 * w)
+        ljk = StraightLane([0.0, RAMP_Y], [RAMP_STRAIGHT, RAMP_Y], line_types=[c, c], forbidden=True,
+                           speed_limit=RAMP_SPEED_LIMIT)
+        lkm = SineLane(
+            ljk.position(RAMP_STRAIGHT, -amplitude), ljk.position(RAMP_STRAIGHT + RAMP_CONVERGE, -amplitude),
+            amplitude, 2 * np.pi / (2 * RAMP_CONVERGE), np.pi / 2, line_types=[c, c], forbidden=True,
+            speed_limit=RAMP_SPEED_LIMIT,
+        )
+        end_converge = lkm.position(RAMP_CONVERGE, 0.0)
+        lmb = StraightLane(end_converge, [x0, end_converge[1]], line_types=[c, c], forbidden=True,
+                           speed_limit=RAMP_SPEED_LIMIT)
+        lbc = StraightLane([x0, end_converge[1]], [x1, end_converge[1]], line_types=[n, c], forbidden=True,
+                           speed_limit=RAMP_SPEED_LIMIT)
+        net.add_lane("j", "k", ljk)
+        net.add_lane("k", "m", lkm)
+        net.add_lane("m", "b", lmb)
+        net.add_lane("b", "c", lbc)
+        road = Road(network=net, np_random=self.np_random, record_history=self.config["show_trajectories"])
+        road.objects.append(Obstacle(road, lbc.position(ACCEL_LANE, 0.0)))
+        self.road = road
+
+    # ---------------------------------------------------------------- traffic
     def _make_vehicles(self) -> None:
         rng = self.simvis_rng
         r = self.scenario_ranges
         road = self.road
         s_ego = draw(rng, r["ego_start"])
-        v_ego = draw(rng, r["ramp_speed"])
+        v_ego = grid_speed(rng, r["ramp_speed"], self.config["action"].get("target_speeds"))
         ego = make_ego(self, ("j", "k", 0), s_ego, v_ego, self.config["ego_max_braking"])
         road.vehicles.append(ego)
         self.vehicle = ego
-        self.barrier = (draw(rng, r["barrier_end"]), draw(rng, r["barrier_height"]))
+        gap = draw(rng, r["barrier_gap"])
+        self.barrier = (self.merge_start - gap, draw(rng, r["barrier_height"]))
 
-        # When the ego reaches the acceleration lane, driving at its initial target speed.
-        x_ego = float(ego.position[0])
-        t_merge = (MERGE_START - x_ego) / max(float(ego.target_speed), 1.0)
+        # When the ego reaches the acceleration lane (ramp length along the path, at its initial target speed).
+        path = self._ramp_length_to(self.merge_start) - s_ego
+        t_merge = path / max(float(ego.target_speed), 1.0)
         speeds = [draw(rng, r["main_speed"]) for _ in range(2)]
         conflict_gap = draw(rng, r["conflict_gap"])
         mix = parse_vehicle_mix(self.config["vehicle_mix"])
         conflict = None
         for lane_id in (0, 1):
             v_lane = speeds[lane_id]
-            if lane_id == 1:  # anchor: the conflict vehicle's start x, then neighbours both ways at drawn gaps
-                x_anchor = MERGE_START - conflict_gap - 0.5 * ego.LENGTH - v_lane * t_merge
+            if lane_id == 1:  # anchor: the conflict vehicle, neighbours both ways at drawn headways
+                x_anchor = self.merge_start - conflict_gap - 0.5 * (ego.LENGTH + CONFLICT_CAR[0]) - v_lane * t_merge
             else:
                 x_anchor = draw(rng, (0.0, 40.0))
-            placed = self._lane_traffic(lane_id, x_anchor, v_lane, r["main_gap"], mix, rng)
+            placed = self._lane_traffic(lane_id, x_anchor, v_lane, r["main_headway"], mix, rng, lane_id == 1)
             if lane_id == 1:
-                conflict = placed.get("anchor")
+                conflict = placed
         for v in road.vehicles:
             if v is not ego:
                 v.check_collisions = False
         self._conflict = conflict
         self.scenario = {
-            "ego_start": s_ego, "ramp_speed": v_ego, "barrier_end": self.barrier[0],
+            "ego_start": s_ego, "ramp_speed": v_ego, "merge_start": self.merge_start, "barrier_end": self.barrier[0],
             "barrier_height": self.barrier[1], "main_speed_0": speeds[0], "main_speed_1": speeds[1],
-            "conflict_gap": conflict_gap,
+            "conflict_gap": conflict_gap, "merge_time": t_merge,
         }
 
-    def _lane_traffic(self, lane_id: int, x_anchor: float, speed: float, gap_range, mix, rng) -> dict:
-        """IDM vehicles on main lane ``lane_id`` at ``x_anchor`` and at drawn bumper gaps before and after it."""
+    def _ramp_length_to(self, x: float) -> float:
+        net = self.road.network
+        return (net.get_lane(("j", "k", 0)).length + net.get_lane(("k", "m", 0)).length
+                + (x - (RAMP_STRAIGHT + RAMP_CONVERGE)))
+
+    def _lane_traffic(self, lane_id: int, x_anchor: float, speed: float, headway_range, mix, rng, anchored: bool):
+        """IDM vehicles on main lane ``lane_id`` around ``x_anchor`` at drawn time headways; returns the anchor car
+        (the conflict vehicle) when ``anchored``."""
         road = self.road
-        placed = {}
-        xs = [(x_anchor, True)]
+        x_end = self.merge_start + ACCEL_LANE + AFTER - 10.0
+        xs = [x_anchor]
         x = x_anchor
-        while x < 400.0:
-            x += draw(rng, gap_range) + 6.0
-            xs.append((x, False))
+        while x < x_end:
+            x += 8.0 + speed * draw(rng, headway_range)
+            xs.append(x)
         x = x_anchor
-        while x > 0.0:
-            x -= draw(rng, gap_range) + 6.0
-            xs.append((x, False))
-        for x, anchor in xs:
-            if not 5.0 <= x <= 440.0:
+        while x > MAIN_BEGIN:
+            x -= 8.0 + speed * draw(rng, headway_range)
+            xs.append(x)
+        anchor = None
+        for k, x in enumerate(xs):
+            if not MAIN_BEGIN + 2.0 <= x <= x_end:
                 continue
-            seg = ("a", "b", lane_id) if x < 230.0 else ("b", "c", lane_id) if x < 310.0 else ("c", "d", lane_id)
+            seg = ("a", "b", lane_id) if x < MAIN_START else (
+                ("b", "c", lane_id) if x < self.merge_start + ACCEL_LANE else ("c", "d", lane_id))
             lane = road.network.get_lane(seg)
-            s = lane.local_coordinates(np.array([x, 0.0]))[0]
-            if mix is None:
-                c, ln, wd, ht = "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
+            s = lane.local_coordinates(np.array([x, lane_id * 4.0]))[0]
+            is_anchor = anchored and k == 0
+            if is_anchor:
+                cls, ln, wd, ht = "car", *CONFLICT_CAR
+            elif mix is None:
+                cls, ln, wd, ht = "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
             else:
-                c, ln, wd, ht = sample_sizes(mix, rng)
-            if anchor:  # the conflict vehicle is a car: a truck would be seen over the barrier
-                c, ln, wd, ht = "car", 4.6, 1.9, 1.5
-            v_i = max(speed + float(rng.uniform(-1.0, 1.0)), 0.0) if not anchor else speed
+                cls, ln, wd, ht = sample_sizes(mix, rng)
+            v_i = speed if is_anchor else max(speed + float(rng.uniform(-1.0, 1.0)), 0.0)
             v = LengthAwareIDMVehicle(road, lane.position(s, 0.0), lane.heading_at(s), v_i)
-            set_size(v, ln, wd, ht, c)
+            set_size(v, ln, wd, ht, cls)
             v.target_speed = v_i
             v.enable_lane_change = False
             road.vehicles.append(v)
-            if anchor:
-                placed["anchor"] = v
-        return placed
+            if is_anchor:
+                anchor = v
+        return anchor
 
     def make_static_occluders(self) -> np.ndarray:
         end, height = self.barrier
-        wall = np.array([[
-            0.5 * (BARRIER_START + end), BARRIER_Y, 0.5 * height,
-            end - BARRIER_START, BARRIER_THICKNESS, height, 0.0,
-        ]])
+        wall = np.array([[0.5 * end, BARRIER_Y, 0.5 * height, end, BARRIER_THICKNESS, height, 0.0]])
         return np.concatenate([super().make_static_occluders(), wall], axis=0)
 
     def _reset(self) -> None:
         super()._reset()
         self.scenario["hazard_id"] = float(self._conflict.simvis_id) if self._conflict is not None else -1.0
-        self.scenario["lane_width"] = AbstractLane.DEFAULT_WIDTH
