@@ -3,7 +3,8 @@
 
     python scripts/bench_ppo.py [--steps 1024] [--envs simvis/intersection-fast-v0,simvis/highway-fast-v0]
 
-Training steps/s are wall clock over rollouts + PPO updates (no evaluation), one torch thread, the PPOConfig
+Start-up: building 2 env workers and their first reset; "again" = a second start in the same process (the
+forkserver is then already up). Training steps/s are wall clock over rollouts + PPO updates (no evaluation), one torch thread, the PPOConfig
 defaults otherwise. Prints a table and writes results/ppo/bench_ppo.json (medians of --repeats, with the load).
 """
 
@@ -52,10 +53,12 @@ def main(argv: list[str] | None = None) -> dict:
     for env_id in [e for e in a.envs.split(",") if e]:
         two = PPOConfig(env_id=env_id, perception="calibrated", n_envs=2, vec_backend="subproc", steps=a.steps,
                         eval_every=0)
-        for method in ("spawn", "forkserver"):
-            times = [startup_s(two, method) for _ in range(a.repeats)]
-            rows.append({"env": env_id, "what": f"start 2 workers ({method})", "value": statistics.median(times),
-                         "unit": "s"})
+        for method in ("spawn", "forkserver", "fork"):
+            # first start in this process, then a second one (what the next run of a grid in one process pays)
+            times = [(startup_s(two, method), startup_s(two, method)) for _ in range(a.repeats)]
+            for k, label in enumerate(("first", "again")):
+                rows.append({"env": env_id, "what": f"start 2 workers ({method}, {label})",
+                             "value": statistics.median(t[k] for t in times), "unit": "s"})
         for n_envs, backend in ((1, "dummy"), (2, "dummy"), (2, "subproc")):
             cfg = two.replace(n_envs=n_envs, vec_backend=backend)
             rates = [train_rate(cfg) for _ in range(a.repeats)]
@@ -72,5 +75,5 @@ def main(argv: list[str] | None = None) -> dict:
     return out
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # the guard matters: spawn / forkserver workers re-import this module
     main()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -23,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.ppo import (  # noqa: E402
     GRID_BACKENDS,
     VEC_BACKENDS,
+    VISIBILITY_MODES,
     PPOConfig,
     PPORun,
     TrainingInterrupted,
@@ -49,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default=d.env_id, help="simvis env id")
     ap.add_argument("--arms", default=f"{d.visibility}:{d.perception}", help="visibility:perception,...")
+    ap.add_argument("--visibility", choices=sorted(VISIBILITY_MODES), help="one arm: with --perception, for --arms")
+    ap.add_argument("--perception", help="one arm: the perception mode (with --visibility)")
     ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
+    ap.add_argument("--seed", type=int, help="one training seed (for --seeds)")
     ap.add_argument("--steps", type=int, default=d.steps, help="total environment steps per run")
     ap.add_argument("--root", type=Path, default=Path("runs/ppo"), help="parent folder of the runs")
     ap.add_argument("--out", type=Path, default=None, help="folder of a single run (instead of --root/<name>)")
@@ -71,10 +76,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--summarize", action="store_true",
                     help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
     a = ap.parse_args(argv)
+    # Ctrl-C (even where a background shell set SIGINT to ignored) and SIGTERM both stop with a checkpoint.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     if a.summarize:
         s = summarize_runs(a.root)
         print((a.root / "summary.md").read_text())
         return 0 if s["runs"] else 1
+    if a.visibility or a.perception:
+        a.arms = f"{a.visibility or d.visibility}:{a.perception or d.perception}"
+    if a.seed is not None:
+        a.seeds = str(a.seed)
     try:
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
     except ValueError:

@@ -87,11 +87,11 @@ def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
 
     fns = [_EnvFn(cfg) for _ in range(cfg.n_envs)]
     if cfg.vec_backend == "subproc" and cfg.n_envs > 1:
-        if start_method == "forkserver" and "forkserver" in mp.get_all_start_methods():
+        if start_method not in mp.get_all_start_methods():
+            raise ValueError(f"start_method must be one of {mp.get_all_start_methods()}, got {start_method!r}")
+        if start_method == "forkserver":
             mp.set_forkserver_preload(FORKSERVER_PRELOAD)
-            vec = SubprocVecEnv(fns, start_method="forkserver")
-        else:
-            vec = SubprocVecEnv(fns, start_method="spawn")
+        vec = SubprocVecEnv(fns, start_method=start_method)
     else:
         vec = DummyVecEnv(fns)
     vec.seed(cfg.seed * 1000)
