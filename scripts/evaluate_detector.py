@@ -45,6 +45,7 @@ from simvis.detect.baselines import (  # noqa: E402
     select_detections,
 )
 from simvis.detect.data import crop_points, ground_truth  # noqa: E402
+from simvis.detect.detector import algorithm_visibility  # noqa: E402
 from simvis.detect.evaluation import DEFAULT_IOU_THRESHOLDS, evaluate, uniform_random_error  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
 
@@ -106,8 +107,9 @@ def tp_errors(gts, preds, classes, threshold) -> dict:
     return evaluate(gts, preds, classes, kinds=("bev",), tp_score_threshold=threshold)["tp_visibility"]
 
 
-def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, classes) -> dict:
-    """AE of head, algorithm, median, 1.0, training mean, random per class and level (same true positives)."""
+def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, classes, tv_gt_alg: dict) -> dict:
+    """AE of head, algorithm, median, 1.0, training mean, random per class and level (same true positives);
+    ``tv_gt_alg[c]["gt"]``: the algorithm on the ground-truth vehicle boxes alone, in ``tv_head``'s order."""
     out = {}
     for c in classes:
         if c not in tv_head or not len(tv_head[c]["gt"]):
@@ -117,7 +119,7 @@ def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, cl
         if not np.array_equal(np.sort(g), np.sort(ga)):
             raise RuntimeError(f"{c}: head and algorithm were not scored on the same true positives")
         order_h, order_a = np.argsort(g, kind="stable"), np.argsort(ga, kind="stable")
-        g, h, a = g[order_h], h[order_h], a[order_a]
+        g, h, a, ag = g[order_h], h[order_h], a[order_a], tv_gt_alg[c]["gt"][order_h]
         lv = visibility_level(g)
         rows = {}
         for key, sel in [("all", np.ones(len(g), bool))] + [(k, lv == int(k[1])) for k in LEVELS]:
@@ -128,6 +130,7 @@ def error_table(tv_head: dict, tv_alg: dict, medians: dict, train_mean: dict, cl
                 "n": n,
                 "head": float(np.abs(h[sel] - g[sel]).mean()),
                 "algorithm": float(np.abs(a[sel] - g[sel]).mean()),
+                "algorithm_on_gt": float(np.abs(ag[sel] - g[sel]).mean()),
                 "median": float(np.abs(medians[c] - g[sel]).mean()),
                 "one": float(np.abs(1.0 - g[sel]).mean()),
                 "train_mean": float(np.abs(train_mean.get(c, train_mean.get("all", 0.5)) - g[sel]).mean()),
@@ -222,15 +225,17 @@ def summary(metrics: dict) -> str:
         lines += [f"## Visibility absolute error on true positives, {vis['title']}", "",
                   f"Score threshold {vis['score_threshold']:.2f} ({vis['threshold_from']}), class-agnostic NMS at "
                   f"BEV IoU > {vis['nms_iou']}; the head and the algorithm are scored on the same boxes and the "
-                  "same true positives (official BEV matching). Median: per-class median true visibility of the "
-                  "validation true positives.", "",
-                  "| class | level | n | head | algorithm on detections | median | 1.0 | training mean | random |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "same true positives (official BEV matching). Algorithm on GT vehicles: the exact algorithm on the "
+                  "ground-truth vehicle boxes alone, blind to static occluders (the paper's reference). Median: "
+                  "per-class median true visibility of the validation true positives.", "",
+                  "| class | level | n | head | algorithm on detections | algorithm on GT vehicles | median | 1.0 | "
+                  "training mean | random |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for c in classes:
             for lv, row in vis["errors"].get(c, {}).items():
                 name = "all" if lv == "all" else LEVELS[lv]
                 lines.append(f"| {c} | {name} | {row['n']} | {fmt(row['head'], 3)} | {fmt(row['algorithm'], 3)} | "
-                             f"{fmt(row['median'], 3)} | {fmt(row['one'], 3)} | {fmt(row['train_mean'], 3)} | "
+                             f"{fmt(row['algorithm_on_gt'], 3)} | {fmt(row['median'], 3)} | {fmt(row['one'], 3)} | {fmt(row['train_mean'], 3)} | "
                              f"{fmt(row['random'], 3)} |")
         lines.append("")
     if "threshold_search" in metrics:
@@ -346,6 +351,9 @@ def main(argv=None) -> int:
 
     # visibility: the head against the algorithm on the same detections, threshold chosen on validation
     origin = cfg.sensor_origin
+    # the paper's post-prediction reference: the exact algorithm on the ground-truth vehicle boxes alone, blind
+    # to static occluders (buildings, barriers) and non-vehicle objects, carried in the "visibility" slot
+    gts_vehicles_only = [{**g, "visibility": algorithm_visibility(g["boxes"], origin)} for g in gts["test"]]
     best, search = choose_score_threshold(gts["val"], preds[main_name]["val"], classes, origin)
     metrics["threshold_search"] = {f"{t:.2f}": e for t, e in search.items()}
     train_mean = det.meta.get("train_visibility_mean", {})
@@ -359,7 +367,8 @@ def main(argv=None) -> int:
         medians = {c: float(np.median(tv_val[c]["gt"])) if c in tv_val and len(tv_val[c]["gt"]) else 1.0
                    for c in classes}
         errs = error_table(tp_errors(gts["test"], sel["test"], classes, thr),
-                           tp_errors(gts["test"], alg["test"], classes, thr), medians, train_mean, classes)
+                           tp_errors(gts["test"], alg["test"], classes, thr), medians, train_mean, classes,
+                           tp_errors(gts_vehicles_only, sel["test"], classes, thr))
         metrics["visibility"][key] = {"title": f"test part, score >= {thr:.2f} ({src})", "score_threshold": thr,
                                       "threshold_from": src, "nms_iou": NMS_IOU, "medians": medians,
                                       "errors": errs}
