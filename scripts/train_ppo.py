@@ -46,6 +46,13 @@ def parse_arms(text: str) -> list[tuple[str, str]]:
     return arms
 
 
+def parse_ints(flag: str, text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise SystemExit(f"{flag}: not a comma-separated list of integers: {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     d = PPOConfig()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -68,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gamma", type=float, default=d.gamma)
     ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
     ap.add_argument("--batch-size", type=int, default=d.batch_size)
+    ap.add_argument("--net-arch", default=",".join(map(str, d.net_arch)), help="hidden layer sizes, e.g. 64,64")
     ap.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     ap.add_argument("--eval-every", type=int, default=d.eval_every)
     ap.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
@@ -87,14 +95,11 @@ def main(argv: list[str] | None = None) -> int:
         a.arms = f"{a.visibility or d.visibility}:{a.perception or d.perception}"
     if a.seed is not None:
         a.seeds = str(a.seed)
-    try:
-        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
-    except ValueError:
-        raise SystemExit(f"--seeds: not a comma-separated list of integers: {a.seeds!r}") from None
+    seeds = list(parse_ints("--seeds", a.seeds))
     base = PPOConfig(
         env_id=a.env, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend, frame_stack=a.frame_stack,
         reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma, n_steps=a.n_steps,
-        batch_size=a.batch_size, checkpoint_every=a.checkpoint_every, eval_every=a.eval_every,
+        batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch), checkpoint_every=a.checkpoint_every, eval_every=a.eval_every,
         eval_episodes=a.eval_episodes, torch_threads=a.torch_threads,
     )
     configs = grid_configs(base, parse_arms(a.arms), seeds)
