@@ -26,9 +26,11 @@ from numpy.typing import NDArray
 MAXV = 16
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+#: Helpers only called from compiled code: no Python wrapper to build (a share of the compile time).
+_INNER = {**_JIT, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _shoelace(u, v, n):
     a = 0.0
     for i in range(n):
@@ -37,7 +39,7 @@ def _shoelace(u, v, n):
     return 0.5 * a
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _clip(su, sv, n, a, b, c, eps, du, dv):
     """Part of the convex polygon ``(su, sv)[:n]`` where ``a u + b v + c >= 0`` into ``du, dv``; its count.
 
@@ -72,7 +74,7 @@ def _clip(su, sv, n, a, b, c, eps, du, dv):
     return m
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
     """Signed solid angle of the spherical triangle (a, b, c), Van Oosterom & Strackee (1983)."""
     la = np.sqrt(ax * ax + ay * ay + az * az)
@@ -84,7 +86,7 @@ def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
     return 2.0 * np.arctan2(num, den)
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _lifted_area(u, v, n, fr):
     """Unsigned solid angle of the convex chart polygon ``(u, v)[:n]`` on the face with frame ``fr`` (3, 3)."""
     if n < 3:
@@ -105,6 +107,47 @@ def _lifted_area(u, v, n, fr):
     return abs(total)
 
 
+@njit(**_INNER)
+def _clip_square(planes, f, frames, bu, bv, cu, cv):
+    """The chart square of face ``f`` clipped by the half-planes of cone planes ``planes`` (L, 3) into
+    ``bu, bv``; the vertex count (0 when the cone misses the face)."""
+    bu[0], bv[0], bu[1], bv[1], bu[2], bv[2], bu[3], bv[3] = -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0
+    n = 4
+    for r in range(planes.shape[0]):
+        px, py, pz = planes[r, 0], planes[r, 1], planes[r, 2]
+        a = px * frames[f, 0, 0] + py * frames[f, 0, 1] + pz * frames[f, 0, 2]
+        b = px * frames[f, 1, 0] + py * frames[f, 1, 1] + pz * frames[f, 1, 2]
+        c = px * frames[f, 2, 0] + py * frames[f, 2, 1] + pz * frames[f, 2, 2]
+        h = np.sqrt(a * a + b * b)
+        if h == 0.0 and c == 0.0:
+            continue  # no plane
+        if h <= 1e-15 * abs(c):
+            if c < 0.0:
+                return 0  # the whole face lies outside
+            continue
+        if n + 1 > MAXV:
+            return 0
+        n = _clip(bu, bv, n, a / h, b / h, c / h, 0.0, cu, cv)
+        for i in range(n):
+            bu[i] = cu[i]
+            bv[i] = cv[i]
+        if n < 3:
+            return 0
+    return n
+
+
+@njit(**_INNER)
+def _store(bu, bv, n, out_uv, k):
+    """Write polygon ``(bu, bv)[:n]`` counter-clockwise into ``out_uv[k]``, padded with its last vertex."""
+    flip = _shoelace(bu, bv, n) < 0.0
+    for i in range(MAXV):
+        src = min(i, n - 1)
+        if flip:
+            src = n - 1 - src
+        out_uv[k, i, 0] = bu[src]
+        out_uv[k, i, 1] = bv[src]
+
+
 @njit(**_JIT)
 def cones_to_polygons(planes, faces, frames, out_uv, out_n, out_area):
     """Chart polygons of the convex cones ``{d : planes[k] . d >= 0}`` (K, L, 3) on faces ``faces`` (K,): the
@@ -116,47 +159,151 @@ def cones_to_polygons(planes, faces, frames, out_uv, out_n, out_area):
     cv = np.empty(MAXV)
     for k in range(planes.shape[0]):
         f = faces[k]
-        bu[0], bv[0], bu[1], bv[1], bu[2], bv[2], bu[3], bv[3] = -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0
-        n = 4
-        for r in range(planes.shape[1]):
-            px, py, pz = planes[k, r, 0], planes[k, r, 1], planes[k, r, 2]
-            a = px * frames[f, 0, 0] + py * frames[f, 0, 1] + pz * frames[f, 0, 2]
-            b = px * frames[f, 1, 0] + py * frames[f, 1, 1] + pz * frames[f, 1, 2]
-            c = px * frames[f, 2, 0] + py * frames[f, 2, 1] + pz * frames[f, 2, 2]
-            h = np.sqrt(a * a + b * b)
-            if h == 0.0 and c == 0.0:
-                continue  # no plane
-            if h <= 1e-15 * abs(c):
-                if c < 0.0:
-                    n = 0  # the whole face lies outside
-                    break
-                continue
-            if n + 1 > MAXV:
-                n = 0
-                break
-            n = _clip(bu, bv, n, a / h, b / h, c / h, 0.0, cu, cv)
-            for i in range(n):
-                bu[i] = cu[i]
-                bv[i] = cv[i]
-            if n < 3:
-                n = 0
-                break
+        n = _clip_square(planes[k], f, frames, bu, bv, cu, cv)
         if n < 3:
             out_n[k] = 0
             out_area[k] = 0.0
             continue
         out_area[k] = _lifted_area(bu, bv, n, frames[f])
-        flip = _shoelace(bu, bv, n) < 0.0
-        for i in range(MAXV):
-            src = min(i, n - 1)  # padded with the last vertex
-            if flip:
-                src = n - 1 - src
-            out_uv[k, i, 0] = bu[src]
-            out_uv[k, i, 1] = bv[src]
+        _store(bu, bv, n, out_uv, k)
         out_n[k] = n
 
 
 @njit(**_JIT)
+def chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_tol, ahead_tol, face_cap):
+    """Every box's cone as chart polygons, in one pass over the boxes (the logic of
+    ``simvis.spherical.chart_plan`` and ``box_chart_polygons``): returns ``(box, face, uv, nv, area)`` with
+    up to 6 entries per box, only polygons of positive solid angle.
+
+    Per box: its corners relative to its origin, its front faces (with the tolerance of
+    ``simvis.boxes.front_faces``), its silhouette loop from the table; per cube face: if every corner is
+    clearly in front of the face's plane, the projected loop (the box on that face alone) or the square clipped
+    by the loop's planes; if the face's plane cuts the box and its bounding cap reaches the face, the square
+    clipped by the loop's planes.
+    """
+    nb = boxes.shape[0]
+    out_box = np.empty(6 * nb, dtype=np.int64)
+    out_face = np.empty(6 * nb, dtype=np.int64)
+    out_uv = np.empty((6 * nb, MAXV, 2))
+    out_n = np.empty(6 * nb, dtype=np.int64)
+    out_area = np.empty(6 * nb)
+    cor = np.empty((8, 3))
+    loop = np.empty((6, 3))
+    planes = np.zeros((6, 3))
+    bu, bv, cu, cv = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
+    k = 0
+    for n in range(nb):
+        cx, cy, cz = boxes[n, 0] - origins[n, 0], boxes[n, 1] - origins[n, 1], boxes[n, 2] - origins[n, 2]
+        hx, hy, hz = 0.5 * boxes[n, 3], 0.5 * boxes[n, 4], 0.5 * boxes[n, 5]
+        c, s = np.cos(boxes[n, 6]), np.sin(boxes[n, 6])
+        for q in range(8):
+            lx, ly, lz = signs[q, 0] * hx, signs[q, 1] * hy, signs[q, 2] * hz
+            cor[q, 0] = c * lx - s * ly + cx
+            cor[q, 1] = s * lx + c * ly + cy
+            cor[q, 2] = lz + cz
+        # front faces: the origin in the box's frame beyond a face's plane (within a relative tolerance)
+        ox, oy = -(c * cx + s * cy), -(-s * cx + c * cy)
+        oz = -cz
+        scale = surface_tol * max(abs(boxes[n, 0]), max(abs(boxes[n, 1]), abs(boxes[n, 2])))
+        tx, ty, tz = hx * (1.0 + surface_tol) + scale, hy * (1.0 + surface_tol) + scale, hz * (1.0 + surface_tol) + scale
+        mask = 0
+        if ox < -tx:
+            mask |= 1
+        if ox > tx:
+            mask |= 2
+        if oy < -ty:
+            mask |= 4
+        if oy > ty:
+            mask |= 8
+        if oz < -tz:
+            mask |= 16
+        if oz > tz:
+            mask |= 32
+        n_loop = sil_len[mask]
+        if n_loop == 0:
+            continue  # contains the origin (refused before)
+        for q in range(6):
+            loop[q, 0], loop[q, 1], loop[q, 2] = cor[sil_table[mask, q], 0], cor[sil_table[mask, q], 1], \
+                cor[sil_table[mask, q], 2]
+        # the loop's planes through the origin, into the cone (towards the box centre)
+        have_planes = False
+        # which face each corner's direction lies on; single: all on one
+        f0 = -1
+        single = True
+        for q in range(8):
+            ax = 0
+            best = abs(cor[q, 0])
+            if abs(cor[q, 1]) > best:
+                ax, best = 1, abs(cor[q, 1])
+            if abs(cor[q, 2]) > best:
+                ax = 2
+            fq = 2 * ax + (1 if cor[q, ax] < 0.0 else 0)
+            if q == 0:
+                f0 = fq
+            elif fq != f0:
+                single = False
+        dist = np.sqrt(cx * cx + cy * cy + cz * cz)
+        radius = np.sqrt(hx * hx + hy * hy + hz * hz)
+        half = np.arcsin(min(radius / dist, 1.0)) if dist > radius else np.pi
+        for f in range(6):
+            ex, ey, ez = frames[f, 2, 0], frames[f, 2, 1], frames[f, 2, 2]
+            ahead = True
+            anyfront = False
+            for q in range(8):
+                al = cor[q, 0] * ex + cor[q, 1] * ey + cor[q, 2] * ez
+                if not (al > ahead_tol * np.sqrt(cor[q, 0] ** 2 + cor[q, 1] ** 2 + cor[q, 2] ** 2)):
+                    ahead = False
+                if al > 0.0:
+                    anyfront = True
+            project = ahead and (not single or f == f0)
+            cut = anyfront and not ahead
+            if cut:
+                cosang = min(max((cx * ex + cy * ey + cz * ez) / dist, -1.0), 1.0)
+                if np.arccos(cosang) > half + face_cap + 1e-9:
+                    cut = False
+            if not (project or cut):
+                continue
+            m = 0
+            area = 0.0
+            if project and single:
+                for q in range(n_loop):
+                    dx = loop[q, 0] * frames[f, 0, 0] + loop[q, 1] * frames[f, 0, 1] + loop[q, 2] * frames[f, 0, 2]
+                    dy = loop[q, 0] * frames[f, 1, 0] + loop[q, 1] * frames[f, 1, 1] + loop[q, 2] * frames[f, 1, 2]
+                    dz = loop[q, 0] * ex + loop[q, 1] * ey + loop[q, 2] * ez
+                    bu[q], bv[q] = dx / dz, dy / dz
+                m = n_loop
+                for q in range(1, n_loop - 1):
+                    area += _tri(loop[0, 0], loop[0, 1], loop[0, 2], loop[q, 0], loop[q, 1], loop[q, 2],
+                                 loop[q + 1, 0], loop[q + 1, 1], loop[q + 1, 2])
+                area = abs(area)
+            else:
+                if not have_planes:
+                    inner2 = cx * cx + cy * cy + cz * cz
+                    for q in range(6):
+                        a0, a1, a2 = loop[q, 0], loop[q, 1], loop[q, 2]
+                        b0, b1, b2 = loop[(q + 1) % 6, 0], loop[(q + 1) % 6, 1], loop[(q + 1) % 6, 2]
+                        p0, p1, p2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+                        d = p0 * cx + p1 * cy + p2 * cz
+                        sg = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
+                        p0, p1, p2 = sg * p0, sg * p1, sg * p2
+                        nrm = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+                        if nrm > 1e-12 * inner2:
+                            planes[q, 0], planes[q, 1], planes[q, 2] = p0 / nrm, p1 / nrm, p2 / nrm
+                        else:
+                            planes[q, 0], planes[q, 1], planes[q, 2] = 0.0, 0.0, 0.0
+                    have_planes = True
+                m = _clip_square(planes, f, frames, bu, bv, cu, cv)
+                if m >= 3:
+                    area = _lifted_area(bu, bv, m, frames[f])
+            if m < 3 or not (area > 0.0):
+                continue
+            _store(bu, bv, m, out_uv, k)
+            out_box[k], out_face[k], out_n[k], out_area[k] = n, f, m, area
+            k += 1
+    return out_box[:k], out_face[:k], out_uv[:k], out_n[:k], out_area[:k]
+
+
+@njit(**_INNER)
 def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv):
     """Visible solid angle of target polygon ``t`` minus the polygons ``occ``; -1.0 where the buffers are too
     small (the caller retries with larger ones)."""

@@ -28,6 +28,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from .boxes import (
+    CORNER_SIGNS,
     EDGE_FACES,
     EDGES,
     FACES,
@@ -43,11 +44,7 @@ from .spherical import (
     FACE_FRAMES,
     box_chart_polygons,
     chart_area,
-    chart_plan,
     cone_polygons,
-    loop_planes,
-    to_chart,
-    triangle_solid_angle,
 )
 
 Ordering = Literal["depth", "center"]
@@ -746,35 +743,17 @@ def _drop_redundant(
 
 
 def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
-    """Every box's chart polygons as padded vertex arrays: ``(box, face, uv, nv, area)`` (see ``chart_plan``).
-
-    A box on one face alone is its projected silhouette loop; any other is the chart square clipped by its
-    cone's planes (the loop's, or those of ``chart_plan`` where a face plane cuts the box)."""
+    """Every box's chart polygons as padded vertex arrays: ``(box, face, uv, nv, area)``, built by
+    ``simvis.kernel.chart_polygons`` (the geometry of ``chart_plan``)."""
     from . import kernel
+    from .boxes import _SURFACE_TOL
+    from .spherical import _AHEAD_TOL, _FACE_CAP, _SIL_LEN, _SIL_TABLE
 
-    plan = chart_plan(allb, origin)
-    whole = np.flatnonzero(plan.whole)
-    part = np.flatnonzero(~plan.whole)
-    n_loop = np.where(plan.six[whole], 6, 4).astype(np.int64)
-    loops = plan.loops[whole]
-    uv_whole = kernel.padded_polygons(to_chart(loops, plan.faces[whole, None]), n_loop)
-    # exact solid angle of a whole convex loop: a triangle fan from its first corner (repeats add zero)
-    area_whole = np.abs(triangle_solid_angle(loops[:, :1], loops[:, 1:-1], loops[:, 2:]).sum(axis=1))
-    inner = allb[plan.rows[part], :3] - _per_box(origin, plan.rows[part])
-    planes = np.concatenate([loop_planes(plan.loops[part], inner), plan.cut_planes])
-    faces_c = np.concatenate([plan.faces[part], plan.cut_faces])
-    uv_c = np.empty((len(planes), kernel.MAXV, 2))
-    n_c = np.empty(len(planes), dtype=np.int64)
-    area_c = np.empty(len(planes))
-    if len(planes):
-        kernel.cones_to_polygons(planes, faces_c, FACE_FRAMES, uv_c, n_c, area_c)
-    box = np.concatenate([plan.rows[whole], plan.rows[part], plan.cut_rows])
-    face = np.concatenate([plan.faces[whole], faces_c])
-    uv = np.concatenate([uv_whole, uv_c])
-    nv = np.concatenate([n_loop, n_c])
-    area = np.concatenate([area_whole, area_c])
-    ok = (nv >= 3) & (area > 0)
-    return box[ok], face[ok], uv[ok], nv[ok], area[ok]
+    origins = np.ascontiguousarray(np.broadcast_to(origin, (len(allb), 3)), dtype=np.float64)
+    box, face, uv, nv, area = kernel.chart_polygons(
+        np.ascontiguousarray(allb), origins, _SIL_TABLE.astype(np.int64), _SIL_LEN.astype(np.int64),
+        CORNER_SIGNS, FACE_FRAMES, _SURFACE_TOL, _AHEAD_TOL, float(_FACE_CAP))
+    return box.astype(np.intp), face.astype(np.intp), uv, nv, area
 
 
 def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
