@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from simvis.boxes import bev_corners, check_origin_outside, to_local, validate_boxes, validate_origin
-from simvis.raycast import ray_box_entry, rotate_to_local, slab_interval
+from simvis.raycast import ray_box_entry, rotate_to_local, slab_bounds, slab_interval
 
 __all__ = [
     "BeamPattern",
@@ -497,9 +497,9 @@ def _reference_cast(all_boxes, o, pattern, prep):
     for m in np.unique(ids[on]):  # per box hit: the rays' directions in its frame and the slab they enter last
         rays = on[ids[on] == m]
         box = all_boxes[m : m + 1]
-        o_local = to_local(o, box)[0]
+        lo, hi = slab_bounds(o, box)
         dl = rotate_to_local(d[rays], box)[0]
-        t_enter, _ = slab_interval(-0.5 * box[0, 3:6] - o_local, 0.5 * box[0, 3:6] - o_local, dl)
+        t_enter, _ = slab_interval(lo, hi, dl)
         face = np.argmax(t_enter, axis=1)  # ties: x, then y, then z (as ``_cast``)
         inten[rays] = np.abs(dl[np.arange(len(rays)), face])
     rho = (t * np.repeat(prep.cos, A)).reshape(E, A)  # horizontal distance

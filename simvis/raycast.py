@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from simvis.boxes import to_local, validate_boxes, validate_origin
 
-__all__ = ["ray_box_entry", "rotate_to_local", "slab_interval"]
+__all__ = ["ray_box_entry", "rotate_to_local", "slab_bounds", "slab_interval"]
 
 
 def slab_interval(
@@ -53,6 +53,27 @@ def slab_interval(
         t_lo = np.where(parallel, np.where(inside, -np.inf, np.inf), t_lo)
         t_hi = np.where(parallel, np.where(inside, np.inf, -np.inf), t_hi)
     return t_lo, t_hi
+
+
+def slab_bounds(origin: ArrayLike, boxes: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Each box's three slabs relative to ``origin``, in the box's frame: ``(lo - o, hi - o)``, each (M, 3).
+
+    x and y: ``-+half size - origin_local`` (``simvis.boxes.to_local``); z, which the heading does not rotate:
+    ``(bottom or top) - origin z``, the arithmetic of ``simvis.lidar``'s fast path, so that the brute force and
+    the fast path decide alike whether a level ray lies in a bottom or top plane (1 ulp decides it).
+
+    >>> lo, hi = slab_bounds([0.0, 0.0, 1.5], [[10.0, 0.0, 2.0, 4.0, 2.0, 1.0, 0.0]])
+    >>> lo.tolist(), hi.tolist()
+    ([[8.0, -1.0, 0.0]], [[12.0, 1.0, 1.0]])
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    o_local = to_local(o, b)
+    half = 0.5 * b[:, 3:6]
+    lo, hi = -half - o_local, half - o_local
+    lo[:, 2] = b[:, 2] - half[:, 2] - o[2]
+    hi[:, 2] = b[:, 2] + half[:, 2] - o[2]
+    return lo, hi
 
 
 def rotate_to_local(vectors: ArrayLike, boxes: ArrayLike) -> NDArray[np.float64]:
@@ -112,10 +133,7 @@ def ray_box_entry(
     out = np.full((len(d), len(b)), np.inf)
     if len(b) == 0 or len(d) == 0:
         return out
-    o_local = to_local(o, b)  # (M, 3)
-    half = 0.5 * b[:, 3:6]
-    lo_num = -half - o_local  # (M, 3)
-    hi_num = half - o_local
+    lo_num, hi_num = slab_bounds(o, b)  # (M, 3) each
     for start in range(0, len(d), int(chunk)):
         dc = d[start : start + int(chunk)]
         dl = rotate_to_local(dc, b).transpose(1, 0, 2)  # (r, M, 3) directions in each box's frame

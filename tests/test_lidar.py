@@ -535,3 +535,43 @@ def test_a_lattice_of_touching_boxes_is_one_solid_block():
         np.testing.assert_array_equal(s.box_index >= 0, expect.box_index >= 0)
         np.testing.assert_allclose(s.intensity, expect.intensity, atol=1e-6)
     _assert_same_scan(scan(lattice, origin, pattern=pat, **EXACT), scan_reference(lattice, origin, pattern=pat))
+
+
+def _touching_scene(rng: np.random.Generator) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """Two or three boxes sharing face planes that contain the sensor (x, y or z level with it), headings that
+    are exact multiples of pi / 2 so the shared planes hold rays of some columns exactly."""
+    origin = (0.0, 0.0, float(rng.choice([1.5, 1.8])))
+    az = rng.choice([0.0, 0.5, 1.0, 1.5]) * np.pi  # along +x, +y, -x or -y
+    d = rng.uniform(8.0, 30.0)
+    cx, cy = d * np.cos(az), d * np.sin(az)
+    length, width, height = rng.uniform(2, 6), rng.uniform(1, 3), rng.uniform(0.5, 1.5)
+    along = np.array([np.cos(az), np.sin(az)])
+    across = np.array([-along[1], along[0]])
+    boxes = []
+    for k in (-1, 1):  # a pair whose shared plane (across = 0) contains the sensor's ray
+        c = np.array([cx, cy]) + k * across * width / 2
+        boxes.append([c[0], c[1], height / 2, length, width, height, az])
+    if rng.random() < 0.5:  # a third box stacked on one, its bottom level with the sensor
+        b = list(boxes[0])
+        b[2] = origin[2] + height / 2
+        boxes.append(b)
+    return np.round(np.array(boxes), 12), origin
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_touching_boxes_fuzz_fast_equals_brute_force(seed):
+    pat = BeamPattern(elevations_deg=(-12.0, -6.0, -2.0, 0.0, 2.0), azimuth_steps=360, max_range=80.0)
+    rng = np.random.default_rng(seed)
+    for _ in range(5):
+        boxes, origin = _touching_scene(rng)
+        _assert_same_scan(scan(boxes, origin, pattern=pat, **EXACT), scan_reference(boxes, origin, pattern=pat))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(40))
+def test_touching_boxes_fuzz_fast_equals_brute_force_long(seed):
+    pat = BeamPattern(elevations_deg=tuple(np.linspace(-15, 3, 19)), azimuth_steps=720, max_range=80.0)
+    rng = np.random.default_rng(1000 + seed)
+    for _ in range(10):
+        boxes, origin = _touching_scene(rng)
+        _assert_same_scan(scan(boxes, origin, pattern=pat, **EXACT), scan_reference(boxes, origin, pattern=pat))
