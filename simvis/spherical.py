@@ -49,7 +49,9 @@ _PYRAMID_PLANES = np.stack(
     ]
 )  # (6, 4, 3)
 
-_TOL = 1e-9
+#: Inside-test tolerance of ``cone_polygons`` on unit vectors. It must stay far below the angular size of the
+#: smallest cones: at 1e-9 rad a car 2 km away (a cone of ~1e-3 rad) was off by 1e-7 in visibility.
+_TOL = 1e-13
 
 _POLYGON = int(shapely.GeometryType.POLYGON)
 
