@@ -1,7 +1,9 @@
-"""The training and evaluation scripts end to end on a few simulated frames with a tiny network."""
+"""The training and evaluation scripts end to end (as a user runs them, in a subprocess) on a few simulated
+frames with a tiny network. The logic they front is tested through the library in the other detect tests."""
 
 import json
-import runpy
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -19,23 +21,22 @@ TINY = {
 }
 
 
-def _run(script, args, monkeypatch):
-    monkeypatch.setattr(sys, "argv", [script, *args])
-    with pytest.raises(SystemExit) as e:
-        runpy.run_path(str(ROOT / "scripts" / script), run_name="__main__")
-    assert e.value.code == 0
+def _run(script, args):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, f"{script} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
 
 
-def test_train_resume_evaluate(tmp_path, monkeypatch):
+def test_train_resume_evaluate(tmp_path):
     runs = tmp_path / "runs"
     common = ["--synthetic", "4", "--batch-size", "2", "--out", str(runs), "--config", json.dumps(TINY),
               "--threads", "1", "--ckpt-every", "1"]
-    _run("train_detector.py", [*common, "--iters", "3", "--max-minutes", "1e-9"], monkeypatch)
+    _run("train_detector.py", [*common, "--iters", "3", "--max-minutes", "1e-9"])
     for v in ("with", "without"):
         det = Detector.load(runs / v / "detector.pt")
         assert det.meta["truncated"] and det.meta["steps"] == 1 and det.config.vis_head == (v == "with")
-    _run("train_detector.py", [*common, "--iters", "3", "--resume", "--export", str(tmp_path / "m.pt")],
-         monkeypatch)
+    _run("train_detector.py", [*common, "--iters", "3", "--resume", "--export", str(tmp_path / "m.pt")])
     det = Detector.load(tmp_path / "m.pt")
     assert det.meta["steps"] == 3 and not det.meta["truncated"] and det.config.vis_head
     assert 0 <= det.meta["train_visibility_mean"]["all"] <= 1
@@ -43,7 +44,7 @@ def test_train_resume_evaluate(tmp_path, monkeypatch):
     _run("evaluate_detector.py", ["--model", str(tmp_path / "m.pt"), "--without-model",
                                   str(runs / "without" / "detector.pt"), "--synthetic", "6", "--out", str(out),
                                   "--threads", "1", "--timing-frames", "2", "--scaling-sizes", "3,6",
-                                  "--scaling-repeats", "1"], monkeypatch)
+                                  "--scaling-repeats", "1"])
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["models"]) == {"Pillars + Visibility", "Pillars"}
     for part in ("val", "test"):
