@@ -397,10 +397,34 @@ def _candidate_pair_chunks(
             yield a[keep], b[keep]
 
 
-def _candidate_pairs(
-    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets
+def candidate_pairs(
+    poly_box: ArrayLike, poly_face: ArrayLike, bounds: ArrayLike, n_targets
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """All of ``_candidate_pair_chunks`` at once (for tests and small scenes)."""
+    """The exact method's broad phase: unordered pairs of chart polygons on the same face whose bounds overlap
+    (strictly), at least one of them a target's.
+
+    Parameters
+    ----------
+    poly_box, poly_face : array_like of int, shape (P,)
+        The box and the cube face (or any group key) of each polygon.
+    bounds : array_like, shape (P, 4)
+        Chart bounds ``[u_min, v_min, u_max, v_max]``.
+    n_targets : int or bool array
+        Boxes ``< n_targets`` are scored (or a mask over the boxes).
+
+    Returns
+    -------
+    (a, b) : ndarrays of int
+        Polygon indices of each pair, each pair once.
+
+    Examples
+    --------
+    >>> a, b = candidate_pairs([0, 1, 2], [0, 0, 1], [[0, 0, 1, 1], [0.5, 0.5, 2, 2], [0, 0, 1, 1]], 3)
+    >>> a.tolist(), b.tolist()
+    ([0], [1])
+    """
+    poly_box, poly_face = np.asarray(poly_box, dtype=np.intp), np.asarray(poly_face, dtype=np.intp)
+    bounds = np.asarray(bounds, dtype=np.float64)
     chunks = list(_candidate_pair_chunks(poly_box, poly_face, bounds, n_targets))
     if not chunks:
         e = np.zeros(0, dtype=np.intp)

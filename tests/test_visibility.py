@@ -276,7 +276,7 @@ def test_visibility_level_bins():
 
 
 def test_broad_phase_finds_exactly_the_overlapping_bounds():
-    from simvis.occlusion import _candidate_pairs
+    from simvis.occlusion import candidate_pairs
     from simvis.spherical import box_chart_polygons
 
     rng = np.random.default_rng(4)
@@ -286,7 +286,7 @@ def test_broad_phase_finds_exactly_the_overlapping_bounds():
     import shapely
 
     bounds = shapely.bounds(polys)
-    pa, pq = _candidate_pairs(pb, pf, bounds, n_targets)
+    pa, pq = candidate_pairs(pb, pf, bounds, n_targets)
     got = {frozenset(x) for x in zip(pa.tolist(), pq.tolist())}
     want = {
         frozenset((p, q))
