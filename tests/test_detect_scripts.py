@@ -28,6 +28,20 @@ def _run(script, args):
     assert r.returncode == 0, f"{script} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
 
 
+def test_evaluate_runs_on_a_saved_model(tmp_path):
+    """Fast twin of the slow end-to-end test: one evaluation of an untrained tiny model, no training run."""
+    from simvis.detect import DetectorConfig
+
+    Detector(DetectorConfig.from_dict({**DetectorConfig().to_dict(), **TINY})).save(tmp_path / "m.pt")
+    out = tmp_path / "results"
+    _run("evaluate_detector.py", ["--model", str(tmp_path / "m.pt"), "--synthetic", "3", "--out", str(out),
+                                  "--timing-frames", "1", "--scaling-sizes", ""])
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["models"]) == {"Pillars + Visibility"} and m["paths"]["Pillars + Visibility"] == str(tmp_path / "m.pt")
+    assert "Official AP on the test part" in (out / "summary.md").read_text()
+
+
+@pytest.mark.slow
 def test_train_resume_evaluate(tmp_path):
     runs = tmp_path / "runs"
     common = ["--synthetic", "4", "--batch-size", "2", "--out", str(runs), "--config", json.dumps(TINY),
