@@ -83,12 +83,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--summarize", action="store_true",
                     help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
+    ap.add_argument("--reference", default="", help="with --summarize: a rule planner evaluated on the same "
+                    "held-out seeds, e.g. idm-mobil")
     a = ap.parse_args(argv)
     # Ctrl-C (even where a background shell set SIGINT to ignored) and SIGTERM both stop with a checkpoint.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     if a.summarize:
-        s = summarize_runs(a.root)
+        s = summarize_runs(a.root, reference=a.reference or None)
         print((a.root / "summary.md").read_text())
         return 0 if s["runs"] else 1
     if a.visibility or a.perception:

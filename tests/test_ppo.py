@@ -18,6 +18,7 @@ from agents.ppo import (
     make_env,
     make_train_env,
     read_curve,
+    summarize_runs,
 )
 from agents.reward import RewardConfig
 
@@ -154,3 +155,14 @@ def test_config_round_trip_and_frozen():
         PPOConfig.from_dict({"lr": 1e-3})
     with pytest.raises(ValueError, match="training seed"):
         check_train_seed(5000)
+
+
+def test_summary_table_with_a_rule_planner_reference(run_dir, tmp_path):
+    s = summarize_runs(run_dir.parent, out=tmp_path, reference="idm-mobil")
+    md = (tmp_path / "summary.md").read_text()
+    rows = [line for line in md.splitlines() if line.startswith("| merge-v0 | vis=on occluded | 3 |")]
+    assert [line.split("|")[4].strip() for line in rows] == ["0", "64", "128"]
+    assert "| idm-mobil | merge-v0 | occluded | 1 |" in md and len(s["reference"]) == 1
+    assert (tmp_path / "curves-merge-v0.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match=f"no PPO runs .* under {tmp_path.resolve()}"):
+        summarize_runs(tmp_path)

@@ -35,7 +35,7 @@ from .config import (
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import HIGHWAY_TARGET_SPEEDS, MERGE_MAX_STEPS, env_config, make_env, make_train_env, make_vec_env
 from .policy import PPOPolicy
-from .report import find_runs, summarize_runs
+from .report import find_runs, planner_reference, summarize_runs
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config
 
 
@@ -65,6 +65,6 @@ __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
     "atomic_write_text", "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
-    "make_train_env", "make_vec_env", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train", "train_grid",
+    "make_train_env", "make_vec_env", "planner_reference", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train", "train_grid",
     "validation_seeds",
 ]

@@ -29,16 +29,19 @@ def validation_seeds(n: int) -> list[int]:
     return [VALIDATION_SEED_BASE + i for i in range(int(n))]
 
 
-def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int]) -> dict:
+def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
+             reset: Callable[[], None] | None = None) -> dict:
     """Run one episode per seed with ``predict(obs) -> action``; the rates and means of :data:`CURVE_COLUMNS`.
 
     ``env``: the run's training env without ``Monitor`` (``make_train_env(cfg, monitor=False)``), so the return
     is the safety-first reward. An episode counts as arrived if it ends with the arrival flag and no crash, as a
-    timeout if it is truncated without either.
+    timeout if it is truncated without either. ``reset()`` (if given) is called before each episode.
     """
     crashed, arrived, timeout, returns, steps, speeds = [], [], [], [], [], []
     for s in seeds:
         obs, info = env.reset(seed=int(s))
+        if reset is not None:
+            reset()
         done, ret, n, crash, arr, trunc, v = False, 0.0, 0, False, False, False, []
         while not done:
             obs, r, terminated, truncated, info = env.step(predict(obs))

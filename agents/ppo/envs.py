@@ -17,7 +17,9 @@ HIGHWAY_TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
 MERGE_MAX_STEPS = 60
 
 #: Modules the forkserver imports once, so each env worker forks ready instead of importing torch/highway-env.
-FORKSERVER_PRELOAD = ["envs", "agents.reward", "agents.frame_stack", "stable_baselines3.common.monitor"]
+#: Neither torch nor stable-baselines3: the workers only step envs (episode statistics come from ``VecMonitor``
+#: in the learner's process).
+FORKSERVER_PRELOAD = ["envs", "agents.reward", "agents.frame_stack", "agents.ppo.envs"]
 
 __all__ = [
     "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "env_config", "make_env", "make_train_env", "make_vec_env",
@@ -73,17 +75,18 @@ class _EnvFn:
         self.cfg = cfg
 
     def __call__(self):
-        return make_train_env(self.cfg)
+        return make_train_env(self.cfg, monitor=False)
 
 
 def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
     """``cfg.n_envs`` training envs: in-process (``DummyVecEnv``) or one forkserver subprocess each.
 
-    The forkserver imports :data:`FORKSERVER_PRELOAD` once; workers fork from it already initialised (spawn
-    re-imported torch and highway-env in every worker: ~27 s to start 2 workers on the shared 2 cores).
+    The forkserver imports :data:`FORKSERVER_PRELOAD` once (no torch: workers only step envs, ``VecMonitor``
+    keeps the episode statistics in the learner); workers fork from it already initialised (spawn re-imported
+    torch and highway-env in every worker: ~27 s to start 2 workers on the shared 2 cores).
     First resets use the seeds ``cfg.seed * 1000 + rank``. ``start_method="spawn"`` is the old way (benchmarks).
     """
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
     fns = [_EnvFn(cfg) for _ in range(cfg.n_envs)]
     if cfg.vec_backend == "subproc" and cfg.n_envs > 1:
@@ -95,4 +98,4 @@ def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
     else:
         vec = DummyVecEnv(fns)
     vec.seed(cfg.seed * 1000)
-    return vec
+    return VecMonitor(vec)

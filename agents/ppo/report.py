@@ -2,16 +2,34 @@
 
 from __future__ import annotations
 
+import json
 import os
 from collections import defaultdict
 from pathlib import Path
 
 from simvis.io import write_atomic, write_json_atomic
 
-from .curve import plot_curves, read_curve
+from .config import PPOConfig
+from .curve import evaluate, plot_curves, read_curve, validation_seeds
+from .envs import make_train_env
 from .run import read_run_config
 
-__all__ = ["find_runs", "summarize_runs"]
+__all__ = ["find_runs", "planner_reference", "summarize_runs"]
+
+
+def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
+    """A rule planner (``agents.rule_based``) evaluated like a learning-curve point of ``config``: same env,
+    perception, reward and held-out seeds, so its row can stand beside the PPO curves."""
+    from ..rule_based import make_planner
+
+    env = make_train_env(config, monitor=False)
+    try:
+        pol = make_planner(planner, env)
+        # the planner decodes the env's own observation: the newest frame of the stack
+        return {"planner": planner, **evaluate(lambda obs: pol(obs[-1]), env, validation_seeds(config.eval_episodes),
+                                               reset=pol.reset)}
+    finally:
+        env.close()
 
 
 def find_runs(root: str | os.PathLike) -> list[Path]:
@@ -23,9 +41,14 @@ def find_runs(root: str | os.PathLike) -> list[Path]:
     return runs
 
 
-def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict:
+def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None,
+                   reference: str | None = None) -> dict:
     """Collect the curves of the runs under ``root``; write ``summary.md``, ``summary.json`` and per-env
-    ``curves-<env>.png`` into ``out`` (default ``root``). Returns the summary dict."""
+    ``curves-<env>.png`` into ``out`` (default ``root``). Returns the summary dict.
+
+    ``reference``: a rule planner (``"idm-mobil"``) evaluated once per (env, perception) on the runs' held-out
+    seeds (:func:`planner_reference`), kept in ``out/reference.json`` and listed under the table.
+    """
     root = Path(root)
     out = Path(out) if out is not None else root
     runs = []
@@ -53,7 +76,25 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
               f"{total / 3600:.2f} h of training wall time; training steps/s per session: "
               f"{', '.join(f'{x:.1f}' for x in rates) or 'n/a'}. Evaluation: {runs[0]['curve'][0]['episodes'] if runs[0]['curve'] else 0} "
               "held-out episodes per point (seeds 5,000,000...)."]
-    summary = {"runs": runs, "compute_s": total}
+    refs = {}
+    if reference:
+        ref_path = out / "reference.json"
+        refs = json.loads(ref_path.read_text()) if ref_path.exists() else {}
+        for d in find_runs(root):
+            cfg = PPOConfig.from_dict(read_run_config(d)["ppo_config"])
+            key = f"{reference}|{cfg.env_id}|{cfg.perception}|{json.dumps(cfg.env_extra, sort_keys=True)}|{cfg.eval_episodes}"
+            if key not in refs:
+                refs[key] = planner_reference(cfg.replace(visibility="off", seed=0), reference)
+                write_json_atomic(ref_path, refs)
+        lines += ["", "Reference on the same held-out seeds, env and reward:", "",
+                  "| planner | env | perception | episodes | collision rate | arrival rate | timeout rate | return |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for key, r in sorted(refs.items()):
+            name, env_id, perception = key.split("|")[:3]
+            lines.append(f"| {name} | {env_id.split('/')[-1]} | {perception} | {r['episodes']} | "
+                         f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['timeout_rate']:.2f} | "
+                         f"{r['mean_return']:.2f} |")
+    summary = {"runs": runs, "compute_s": total, "reference": refs}
     write_atomic(out / "summary.md", lambda f: f.write("\n".join(lines) + "\n"))
     write_json_atomic(out / "summary.json", summary)
     by_env: dict[str, dict] = defaultdict(dict)

@@ -4,7 +4,8 @@ A run directory holds::
 
     run_dir/
       config.json     -- {"ppo_config": PPOConfig.to_dict(), "env_config": the exact env config, "sessions": [...],
-                         "trained_steps", "versions"}; every training session appends its steps, wall time, steps/s
+                         "trained_steps", "compute_s", "versions"}; every training session appends its steps, wall
+                         time, training steps/s (wall time without evaluations), updated at each checkpoint
       model.zip       -- the final model (atomic)
       checkpoints/    -- ppo_<steps>.zip every ``checkpoint_every`` steps and at an interrupt (atomic)
       curve.csv       -- learning curve: held-out evaluations every ``eval_every`` steps (atomic)
@@ -80,7 +81,7 @@ def _check_resumable(old: PPOConfig, new: PPOConfig, path: Path) -> None:
             raise ValueError(f"--resume: {key} differs from {path} ({a[key]!r} != {b[key]!r})")
 
 
-def _callbacks(run: PPORun, done: int, progress: bool, extra: Sequence):
+def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: Sequence):
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     cfg = run.config
@@ -116,6 +117,7 @@ def _callbacks(run: PPORun, done: int, progress: bool, extra: Sequence):
             n = self.num_timesteps
             if n >= self.next_ck:
                 atomic_save(self.model, run.run_dir / "checkpoints" / f"ppo_{n}.zip")
+                run._write_meta(done, startup_s, self, interrupted=False, closed=False)
                 self.next_ck = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
             if self.next_eval is not None and n >= self.next_eval:
                 t = time.perf_counter()
@@ -144,7 +146,8 @@ class PPORun:
         self.model = model
         self.meta = meta or {}
         self._eval_env = None
-        self._wall_before = float(sum(s.get("wall_s", 0.0) for s in self.meta.get("sessions", [])))
+        self._sessions_before = list(self.meta.get("sessions", []))
+        self._wall_before = float(sum(s.get("wall_s", 0.0) for s in self._sessions_before))
         self._t_session = None
 
     # ------------------------------------------------------------------ public
@@ -215,7 +218,7 @@ class PPORun:
             write_curve(run_dir / "curve.csv", rows)
             run._t_session = time.perf_counter()
             run._write_meta(done, startup_s, book=None, interrupted=False)
-            book, cb = _callbacks(run, done, progress, callbacks)
+            book, cb = _callbacks(run, done, startup_s, progress, callbacks)
             if ck is None and config.eval_every:
                 run.evaluate_now(model, 0, None)
             remaining = config.steps - done
@@ -302,22 +305,23 @@ class PPORun:
             self._eval_env = None
 
     # ------------------------------------------------------------------ private
-    def _write_meta(self, done: int, startup_s: float, book, interrupted: bool) -> None:
-        sessions = list(self.meta.get("sessions", []))
+    def _write_meta(self, done: int, startup_s: float, book, interrupted: bool, closed: bool = True) -> None:
+        """Write config.json; the current session (if ``book``) replaces its earlier record, so a run killed hard
+        keeps the account up to its last checkpoint (``closed: false``)."""
+        sessions = list(self._sessions_before)
         wall = time.perf_counter() - self._t_session
         steps = self.trained_steps - done
         if book is not None:
-            roll = getattr(book, "rollout_s", 0.0)
+            roll, ev = getattr(book, "rollout_s", 0.0), getattr(book, "eval_s", 0.0)
             sessions.append({
                 "from_step": int(done), "to_step": self.trained_steps, "wall_s": round(wall, 1),
-                "startup_s": round(startup_s, 2), "rollout_s": round(roll, 1),
-                "eval_s": round(getattr(book, "eval_s", 0.0), 1),
-                "steps_per_s": round(steps / wall, 2) if steps and wall > 0 else None,
+                "startup_s": round(startup_s, 2), "rollout_s": round(roll, 1), "eval_s": round(ev, 1),
+                "steps_per_s": round(steps / (wall - ev), 2) if steps and wall > ev else None,
                 "rollout_steps_per_s": round(steps / roll, 2) if steps and roll > 0 else None,
                 "n_envs": self.config.n_envs, "vec_backend": self.config.vec_backend,
-                "loadavg_1m": round(os.getloadavg()[0], 2), "interrupted": interrupted,
+                "loadavg_1m": round(os.getloadavg()[0], 2), "interrupted": interrupted, "closed": closed,
             })
-            self.meta["sessions"] = sessions
+        self.meta["sessions"] = sessions
         cfg = self.config
         out = {
             "ppo_config": cfg.to_dict(),
