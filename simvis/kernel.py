@@ -333,12 +333,16 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
         ou0 = ou1 = uv[o, 0, 0]
         ov0 = ov1 = uv[o, 0, 1]
         for i in range(m):
+            ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
+            ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
+        # an edge much shorter than the polygon has a direction fixed by rounding: its line is left out (the
+        # lines of its neighbours meet within rounding of it, so the polygon is unchanged but for a sliver)
+        short = 1e-7 * max(ou1 - ou0, ov1 - ov0)
+        for i in range(m):
             j = i + 1 if i + 1 < m else 0
             eu, ev = uv[o, j, 0] - uv[o, i, 0], uv[o, j, 1] - uv[o, i, 1]
             h = np.sqrt(eu * eu + ev * ev)
-            ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
-            ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
-            if h <= 1e-300:
+            if h <= short or h <= 1e-300:
                 continue
             la[n_l], lb[n_l] = -ev / h, eu / h
             lc[n_l] = -(la[n_l] * uv[o, i, 0] + lb[n_l] * uv[o, i, 1])

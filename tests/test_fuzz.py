@@ -118,6 +118,19 @@ def test_three_car_crash_with_one_heading_and_crash_pairs():
         both_routes_match_mc(pair, SENSOR, hits=60_000, atol=0.008)
 
 
+def test_crashed_scene_rotated_keeps_its_values():
+    # found by the slow fuzz: at some headings an interpenetration piece had an edge of rounding length, and
+    # the kernel cut along its arbitrary direction (box 0 was off by 7.5e-5)
+    b = np.array([[-14.38895911226912, 5.512473059413402, 0.75, 4.5, 1.9, 1.5, -0.6374469891856882],
+                  [-16.369950602587807, 5.4079889617083525, 0.75, 4.5, 1.9, 1.5, -2.8260654560276306],
+                  [-15.23389820010752, 2.311679555507391, 0.75, 4.5, 1.9, 1.5, -1.5635352713213861]])
+    v = simvis.visibility(b, SENSOR)
+    for angle in (0.49432960404235393, 0.5560618996853934, 1.9268958540792998, 2.0491038083039426):
+        rb = rotate_about_z(b, angle)
+        for method in ROUTES:
+            np.testing.assert_allclose(simvis.visibility(rb, SENSOR, method=method), v, atol=1e-9)
+
+
 def test_400_identical_boxes():
     # 145 s in a Python loop over interpenetrating pairs before; now coincident pairs tie at once
     v = simvis.visibility(np.tile(car(10.0, 0.0), (400, 1)), SENSOR)

@@ -136,3 +136,23 @@ def test_kernel_buffers_grow_for_many_pieces():
     gaps = np.concatenate([[-a], xs, [a]]).reshape(-1, 2)
     direct = sum(_subtract(_square(g0, -a, g1, a), [])[0] for g0, g1 in gaps)
     assert seen == pytest.approx(direct, rel=1e-10)
+
+
+def test_kernel_ignores_the_direction_of_an_edge_of_rounding_length():
+    # found by the slow fuzz (a crashed scene, rotated): an interpenetration piece with two vertices 1.4e-17
+    # apart; the line through them points anywhere, and the kernel cut the target along it
+    import shapely
+
+    from simvis.spherical import chart_area
+
+    target = np.array([[0.3118229158576269, -0.02313826380514637], [0.21071561053950813, -0.01719134498149348],
+                       [0.10311013323378967, -0.017344869787670386], [0.10311013323378967, -0.1040692187260223],
+                       [0.1677642334362542, -0.1405034282488147], [0.3118229158576269, -0.13882958283087818]])
+    piece = np.array([[0.12046104037922949, -0.018974481790538567], [0.12046104037922947, -0.018974481790538567],
+                      [0.1068831867684931, -0.018706503797148725], [0.10688318676849318, -0.11223902278289234],
+                      [0.12046104037922949, -0.11384689074323139]])
+    seen, whole = _subtract(target, [piece], face=1)
+    want = chart_area(np.array([shapely.Polygon(target).difference(shapely.Polygon(piece))], dtype=object),
+                      np.array([1]))[0]
+    assert seen == pytest.approx(want, rel=1e-12)
+    assert whole - seen > 1e-3  # the piece does hide part of the target
