@@ -215,3 +215,50 @@ def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
             break
     assert beside and max(beside) < 0.1
     assert after and max(after) > 0.5
+
+
+# ----------------------------------------------------------------------------------------------- left turn
+LEFT = "simvis/left-turn-v0"
+
+
+def test_left_turn_drawn_parameters_seeded_and_occluders_built():
+    env = gym.make(LEFT)
+    _, a = env.reset(seed=2)
+    u = env.unwrapped
+    sc = a["scenario"]
+    assert u.vehicle.route[-1][1] == "o1"  # the ego turns left (south -> west)
+    assert 2 <= sc["turner_count"] <= 3 and 0 <= sc["parked_count"] <= 4
+    # 4 corner buildings + the queued turners + the parked vehicles
+    assert len(u.static_occluders) == 4 + int(sc["turner_count"]) + int(sc["parked_count"])
+    _, b = env.reset(seed=2)
+    assert b["scenario"] == sc
+    np.testing.assert_array_equal(env.unwrapped.static_occluders, u.static_occluders)
+    counts = set()
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        counts.add(info["scenario"]["parked_count"])
+    assert len(counts) > 1  # the occlusion level is randomized
+
+
+def test_left_turn_same_seed_same_trajectory():
+    env = gym.make(LEFT)
+    a = rollout(env, 7, lambda k: 1, 25)
+    b = rollout(env, 7, lambda k: 1, 25)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[2], b[2])
+
+
+def test_left_turn_through_car_hidden_then_revealed():
+    """The oncoming conflict car is in range but hidden behind the queued turners, then seen as it passes them."""
+    env = gym.make(LEFT, config={"perception": "occluded", "conflict_offset": [1.0, 1.0]})
+    _, info = env.reset(seed=3)
+    hid = info["scenario"]["hazard_id"]
+    vis = [_row(info, hid)]
+    for _ in range(40):
+        _, _, term, trunc, info = env.step(1)
+        vis.append(_row(info, hid))
+        if term or trunc:
+            break
+    vis = [v for v in vis if v is not None]
+    assert vis[0] < 0.1
+    assert max(vis) > 0.9

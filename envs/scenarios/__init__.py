@@ -10,5 +10,6 @@ from __future__ import annotations
 SCENARIO_IDS: dict[str, str] = {
     "simvis/cutout-v0": "envs.scenarios.cutout:SimvisCutOutEnv",
     "simvis/occluded-merge-v0": "envs.scenarios.merge:SimvisOccludedMergeEnv",
+    "simvis/left-turn-v0": "envs.scenarios.left_turn:SimvisLeftTurnEnv",
     "simvis/intersection-fast-v0": "envs.scenarios.intersection_fast:SimvisIntersectionFastEnv",
 }
