@@ -42,7 +42,9 @@ def test_train_saves_model_config_checkpoints_and_curve(run_dir):
     assert cfg.env_id == ENV and cfg.seed == 3 and cfg.visibility == "on" and cfg.n_envs == 2
     assert raw["env_config"]["visibility_feature"] is True and raw["env_config"]["perception"] == "occluded"
     assert raw["trained_steps"] == 128 and len(raw["sessions"]) == 1 and raw["sessions"][0]["to_step"] == 128
-    assert raw["sessions"][0]["steps_per_s"] > 0
+    s = raw["sessions"][0]
+    assert s["steps_per_s"] > 0 and s["eval_s"] > 0 and s["rollout_s"] > 0
+    assert s["rollout_s"] + s["eval_s"] <= s["wall_s"] + 0.1, s  # evaluations are not counted as rollouts
     assert (run_dir / "model.zip").exists() and latest_checkpoint(run_dir)[1] == 128
     assert {p.name for p in (run_dir / "checkpoints").glob("*.zip")} >= {"ppo_64.zip", "ppo_128.zip"}
     assert [r["step"] for r in read_curve(run_dir / "curve.csv")] == [0, 64, 128]

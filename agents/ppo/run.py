@@ -89,12 +89,15 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
     class Bookkeeping(BaseCallback):
         """Checkpoints, learning-curve evaluations, rollout timing and the progress bar."""
 
+        def __init__(self) -> None:
+            super().__init__()
+            self.rollout_s = 0.0  # collecting rollouts, evaluations inside them excluded
+            self.eval_s = 0.0  # learning-curve evaluations, the one before training included
+
         def _on_training_start(self) -> None:
             self.next_ck = (self.num_timesteps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
             every = cfg.eval_every
             self.next_eval = (self.num_timesteps // every + 1) * every if every else None
-            self.rollout_s = 0.0
-            self.eval_s = 0.0
             self.bar = None
             if progress:
                 from tqdm import tqdm
@@ -108,10 +111,10 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
                 self.last = self.num_timesteps
 
         def _on_rollout_start(self) -> None:
-            self.t_roll = time.perf_counter()
+            self.t_roll, self.eval_at_roll = time.perf_counter(), self.eval_s
 
         def _on_rollout_end(self) -> None:
-            self.rollout_s += time.perf_counter() - self.t_roll
+            self.rollout_s += time.perf_counter() - self.t_roll - (self.eval_s - self.eval_at_roll)
 
         def _on_step(self) -> bool:
             n = self.num_timesteps
@@ -220,7 +223,9 @@ class PPORun:
             run._write_meta(done, startup_s, book=None, interrupted=False)
             book, cb = _callbacks(run, done, startup_s, progress, callbacks)
             if ck is None and config.eval_every:
+                t = time.perf_counter()
                 run.evaluate_now(model, 0, None)
+                book.eval_s += time.perf_counter() - t
             remaining = config.steps - done
             interrupted = False
             try:
