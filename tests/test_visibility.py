@@ -440,3 +440,15 @@ def test_origin_refuses_complex_and_masked():
         simvis.visibility([[10, 0, 0, 1, 1, 1, 0]], origin=np.array([0, 0, 1j]))
     with pytest.raises(ValueError, match="origin: entry"):
         simvis.visibility([[10, 0, 0, 1, 1, 1, 0]], origin=np.ma.masked_array([0.0, 0, 0], mask=[0, 1, 0]))
+
+
+def test_import_simvis_and_visibility_need_no_heavy_dependencies():
+    import subprocess
+    import sys
+
+    code = ("import sys, simvis; simvis.visibility([[10, 0, 0, 1, 1, 1, 0], [20, 0, 0, 2, 2, 2, 0]]); "
+            "simvis.visibility_many([[[10, 0, 0, 1, 1, 1, 0]]]); "
+            "print(sorted(m for m in ('torch', 'highway_env', 'gymnasium', 'matplotlib', 'simvis.plot', "
+            "'simvis.lidar', 'simvis.detect', 'stable_baselines3') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
