@@ -144,3 +144,38 @@ def table(results: dict) -> str:
 def machine() -> dict:
     """Load and CPU count, to read the CPU figures against."""
     return {"loadavg": list(os.getloadavg()), "cpu_count": os.cpu_count()}
+
+
+def run(scenarios=SCENARIOS, perceptions=PERCEPTIONS, n_episodes: int = 200, seed_base: int = SEED_BASE,
+        cache_dir=None, log=print) -> dict:
+    """Run every (scenario, perception) arm and summarize; with ``cache_dir`` each finished arm is stored there
+    (JSON, atomically) and reused, so an interrupted run resumes where it stopped."""
+    import json
+    from pathlib import Path
+
+    from simvis.io import write_json_atomic
+
+    out = {"scenarios": {}, "episodes": {}}
+    for env_id in scenarios:
+        arms, rows_by = {}, {}
+        for perc in perceptions:
+            path = None
+            if cache_dir is not None:
+                path = Path(cache_dir) / f"{env_id.replace('/', '_')}-{perc}-{n_episodes}-{seed_base}.json"
+            if path is not None and path.exists():
+                rows = json.loads(path.read_text())
+                log(f"{env_id} {perc}: {len(rows)} episodes from {path}")
+            else:
+                t0 = time.perf_counter()
+                rows = run_arm(env_id, perc, n_episodes, seed_base)
+                log(f"{env_id} {perc}: {n_episodes} episodes in {time.perf_counter() - t0:.0f} s wall")
+                if path is not None:
+                    write_json_atomic(path, rows)
+            arms[perc] = summarize_arm(rows)
+            rows_by[perc] = rows
+        sc = {"arms": arms}
+        if "oracle" in arms and "occluded" in arms:
+            sc["bar"] = bar(arms)
+        out["scenarios"][env_id] = sc
+        out["episodes"][env_id] = rows_by
+    return out

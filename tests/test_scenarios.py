@@ -262,3 +262,73 @@ def test_left_turn_through_car_hidden_then_revealed():
     vis = [v for v in vis if v is not None]
     assert vis[0] < 0.1
     assert max(vis) > 0.9
+
+
+# ----------------------------------------------------------------------------------------------- bench library
+def _rows(collided, hidden, cpu=0.5):
+    return [{"seed": i, "collided": c, "partner": 1 if c else None, "lad_status": "avoidable" if c else "no_collision",
+             "hidden_hazard": h, "partner_visibility": 0.0, "steps": 10, "cpu_s": cpu}
+            for i, (c, h) in enumerate(zip(collided, hidden))]
+
+
+def test_summarize_arm_rates_and_wilson_interval_match_the_reference():
+    from agents.scenario_bench import summarize_arm
+    from agents.stats import wilson_interval
+
+    s = summarize_arm(_rows([True] * 7 + [False] * 13, [True] * 3 + [False] * 17, cpu=0.25))
+    assert s["episodes"] == 20 and s["collisions"] == 7 and s["hidden_hazard"] == 3
+    assert s["collision_rate"] == pytest.approx(0.35) and s["hidden_hazard_share"] == pytest.approx(0.15)
+    np.testing.assert_allclose(s["collision_ci95"], wilson_interval(7, 20), atol=1e-9)  # statsmodels vs scipy route
+    np.testing.assert_allclose(s["hidden_hazard_ci95"], wilson_interval(3, 20), atol=1e-9)
+    assert s["cpu_s_median"] == 0.25 and s["lad_status"] == {"avoidable": 7, "no_collision": 13}
+
+
+def test_bar_hand_worked():
+    from agents.scenario_bench import bar, summarize_arm
+
+    ora = summarize_arm(_rows([True] * 2 + [False] * 18, [False] * 20))  # 10 %
+    occ = summarize_arm(_rows([True] * 6 + [False] * 14, [True] * 5 + [False] * 15))  # 30 %, hidden 25 %
+    b = bar({"oracle": ora, "occluded": occ})
+    assert b["rate_ratio"] == pytest.approx(3.0) and b["rate_ratio_ok"] and b["hidden_share_ok"] and b["met"]
+    occ_low = summarize_arm(_rows([True] * 6 + [False] * 14, [True] * 4 + [False] * 16))  # hidden 20 %
+    assert not bar({"oracle": ora, "occluded": occ_low})["met"]
+    occ_close = summarize_arm(_rows([True] * 3 + [False] * 17, [True] * 3 + [False] * 17))  # 15 % = 1.5 x
+    assert not bar({"oracle": ora, "occluded": occ_close})["rate_ratio_ok"]
+    none = summarize_arm(_rows([False] * 20, [False] * 20))
+    b0 = bar({"oracle": none, "occluded": occ})  # oracle never collides: any occluded collision rate is > 2 x
+    assert b0["rate_ratio"] is None and b0["rate_ratio_ok"]
+    assert not bar({"oracle": none, "occluded": none})["rate_ratio_ok"]
+    slow = summarize_arm(_rows([True] * 6 + [False] * 14, [True] * 5 + [False] * 15, cpu=2.0))
+    assert not bar({"oracle": ora, "occluded": slow})["cpu_ok"]
+
+
+def test_run_episode_records_outcome_and_cpu():
+    from agents.rule_based import make_planner
+    from agents.scenario_bench import run_episode
+
+    env = gym.make(LEFT, config={"perception": "occluded"})
+    row = run_episode(env, make_planner("idm-mobil", env), 9_000_003)
+    assert set(row) >= {"seed", "collided", "lad_status", "hidden_hazard", "cpu_s", "steps"}
+    assert row["cpu_s"] > 0 and row["steps"] >= 1
+    assert row["hidden_hazard"] <= row["collided"]  # no hidden hazard without a collision partner
+
+
+def test_every_scenario_key_is_documented():
+    from pathlib import Path
+
+    from envs.scenarios.cutout import SimvisCutOutEnv
+    from envs.scenarios.left_turn import SimvisLeftTurnEnv
+    from envs.scenarios.merge import SimvisOccludedMergeEnv
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    for cls in (SimvisCutOutEnv, SimvisOccludedMergeEnv, SimvisLeftTurnEnv):
+        for key in [*cls.SCENARIO_RANGES, *cls.SCENARIO_NUMBERS]:
+            assert f"| `{key}` |" in text, f"{cls.__name__}: config key {key!r} missing from docs/scenarios.md"
+    assert "| `turner_classes` |" in text
+
+
+def test_left_turn_bad_turner_classes_named():
+    with pytest.raises(ValueError, match="'turner_classes'"):
+        gym.make(LEFT, config={"turner_classes": {"bus": 1.0}})
+    with pytest.raises(ValueError, match="'turner_count'"):
+        gym.make(LEFT, config={"turner_count": [3, 2]})
