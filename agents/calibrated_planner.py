@@ -75,8 +75,9 @@ LEADER_ANGLE = np.deg2rad(45.0)
 class CalibratedParams:
     """Parameters of :class:`CalibratedVisibilityPlanner` (module docstring; metres, seconds, m/s^2).
 
-    ``margin_k`` (2.0)
-        Margins are ``margin_k`` standard deviations of a row's error in excess of a fully visible row's.
+    ``margin_k`` (1.0)
+        Margins are ``margin_k`` standard deviations of a row's error in excess of a fully visible row's. The
+        default is the tuning grid's best point (docs/planners.md, ``results/planner_tuning``).
     ``phantom_s`` (2.0)
         How long a vanished row is kept as a phantom after it left the observation.
     ``phantom_visibility`` (0.4)
@@ -96,7 +97,7 @@ class CalibratedParams:
         None: the env's ``perception_config`` values under ``calibrated``, else ``envs.calibrated``'s defaults.
     """
 
-    margin_k: float = 2.0
+    margin_k: float = 1.0
     phantom_s: float = 2.0
     phantom_visibility: float = 0.4
     accel_sigma: float = 2.0
