@@ -367,9 +367,28 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
 
     name = "visibility-rule"
 
+    #: The rules whose condition is counted per decision (:attr:`rule_counts`).
+    RULES = ("V1", "V2a", "V2b", "V3a", "V3b", "V4")
+
     def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
         super().__init__(env, params)
         self.v = vis or VisibilityParams()
+        self.rule_counts: dict[str, int] = dict.fromkeys(("decisions", *self.RULES), 0)
+        self._fired: set = set()
+
+    def reset(self) -> None:
+        super().reset()
+        self.rule_counts = dict.fromkeys(("decisions", *self.RULES), 0)
+
+    def act(self, obs) -> int:
+        """The action; also counts, per decision, which rules' conditions held (``rule_counts``: a rule that
+        holds at every decision is an unconditional rule and needs that control)."""
+        self._fired = set()
+        action = super().act(obs)
+        self.rule_counts["decisions"] += 1
+        for r in self._fired:
+            self.rule_counts[r] += 1
+        return action
 
     def _occluder_corners(self, u, per: Perceived, exclude: np.ndarray | None = None) -> np.ndarray:
         keep = np.ones(len(per), bool) if exclude is None else ~exclude
@@ -388,7 +407,10 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         tg = self.p.time_gap * (1.0 + self.v.gap_gain * (1.0 - vis))
         s0 = self.p.s0 + self.v.gap_extra * (1.0 - vis)
         vl = float(per.speed[lead])
+        if vis < 1.0:
+            self._fired.add("V1")
         if vis < self.v.low_visibility:
+            self._fired.add("V4")
             # V4: a stopped phantom could sit right in front of a barely visible leader: measure the gap to
             # its rear (minus a margin) and assume the leader's speed at most ... the phantom's (0 would be a stop
             # in free traffic; the leader's own speed is the defensible middle ground).
@@ -402,6 +424,7 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         s, inside = self._in_lane(lane, per.xy)
         near = inside & (s >= s_ego - self.v.lane_check_back) & (s <= s_ego + self.v.lane_check_front)
         if self.v.column_rules and np.any(near & (per.visibility < self.v.low_visibility)):
+            self._fired.add("V2a")
             return False
         if not self.v.shadow_rules:
             return True
@@ -416,7 +439,10 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         for i in np.flatnonzero(inside):
             occupied |= np.abs(ss - s[i]) <= 0.5 * per.length[i] + 1.0
         shade = shadowed(pts, np.asarray(ego.position, float), corners)
-        return not bool(np.any(shade & ~occupied))
+        if np.any(shade & ~occupied):
+            self._fired.add("V2b")
+            return False
+        return True
 
     # V3
     def speed_cap(self, u, ego, per: Perceived) -> float:
@@ -425,6 +451,7 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
             return np.inf
         li = ego.lane_index
         if self.v.column_rules and len(per) and np.any(per.visibility < self.v.low_visibility):
+            self._fired.add("V3b")
             return creep
         if not self.v.shadow_rules:
             return np.inf
@@ -438,7 +465,10 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         if not pts:
             return np.inf
         shade = shadowed(np.array(pts), np.asarray(ego.position, float), self._occluder_corners(u, per))
-        return creep if bool(np.any(shade)) else np.inf
+        if np.any(shade):
+            self._fired.add("V3a")
+            return creep
+        return np.inf
 
 
 class ShadowRulesPlanner(VisibilityAwarePlanner):
@@ -477,6 +507,120 @@ class CreepIDMPlanner(IDMMobilPlanner):
         return np.inf if creep is None else creep
 
 
+@dataclass(frozen=True)
+class CalibratedParams:
+    """Parameters of :class:`CalibratedVisibilityPlanner` (metres, seconds).
+
+    ``calibration``: the perception calibration table (None: the shipped ``models/perception_calibration.json``).
+    ``k_sigma``: position margin in standard deviations of the row's (visibility, range) bin. ``miss_buffer``:
+    extra conflict buffer [m] per unit of miss probability ``1 - recall``. ``miss_gap_gain``: IDM time gap factor
+    ``1 + miss_gap_gain * (1 - recall)``. ``speed_gain``: a row's speed is taken as ``v * (1 + speed_gain *
+    (1 - recall))``. ``phantom_s``: a track that vanished is kept, at constant velocity, this long.
+    ``match_radius``: a new row continues a track whose prediction lies within this distance.
+    Defaults are untuned: tune them on training seeds (``--seed-base`` below the evaluation seeds).
+    """
+
+    calibration: str | None = None
+    k_sigma: float = 2.0
+    miss_buffer: float = 4.0
+    miss_gap_gain: float = 1.0
+    speed_gain: float = 0.3
+    phantom_s: float = 2.0
+    match_radius: float = 4.0
+
+
+class CalibratedVisibilityPlanner(IDMMobilPlanner):
+    """IDM + MOBIL whose margins come from the perception calibration, per row, through its visibility column.
+
+    Under ``calibrated`` perception a row's visibility tells how far its position can be trusted and how likely it
+    is to vanish (the calibration's position error and recall per (visibility, range) bin). For every listed row:
+
+    * *nearer*: its position is moved towards the ego by ``k_sigma * sigma_position`` of its bin;
+    * *bigger*: its footprint grows by that margin plus ``miss_buffer * (1 - recall)`` on every side (the conflict
+      check's buffer), and the IDM time gap behind it by the factor ``1 + miss_gap_gain * (1 - recall)``;
+    * *faster*: its speed is scaled by ``1 + speed_gain * (1 - recall)``;
+    * *phantom*: a track that was listed at the previous decision and is missing now is kept for ``phantom_s``
+      seconds at its last velocity, as a row of visibility 0.
+
+    Only the column carries per-object information here: under ``visibility="constant"`` every row reads as fully
+    visible (smallest margins), which is what the column-vs-constant comparison measures.
+    """
+
+    name = "visibility-calibrated"
+
+    def __init__(self, env, params: IDMParams | None = None, cal: CalibratedParams | None = None) -> None:
+        super().__init__(env, params)
+        self.c = cal or CalibratedParams()
+        from envs.calibrated import load_calibration
+
+        self.table = load_calibration(self.c.calibration)
+        self._tracks: list[dict] = []
+        self._miss = np.zeros(0)
+
+    def reset(self) -> None:
+        super().reset()
+        self._tracks = []
+
+    def act(self, obs) -> int:
+        u = self.env.unwrapped
+        if self._settings is None:
+            self._settings = kinematics_settings(u)
+        ego = u.vehicle
+        per = decode(obs, self._settings, ego.position, ego.velocity)
+        dt = 1.0 / float(u.config.get("policy_frequency", 1))
+        per = self.adjust(self.with_phantoms(per, dt), np.asarray(ego.position, float))
+        return self._decide(u, ego, per)
+
+    def with_phantoms(self, per: Perceived, dt: float) -> Perceived:
+        """``per`` plus the tracks that vanished within ``phantom_s`` (visibility 0); updates the track memory."""
+        tracks = []
+        for tr in self._tracks:
+            tr = {**tr, "xy": tr["xy"] + dt * tr["vxy"], "age": tr["age"] + dt}
+            if len(per):
+                d = np.hypot(*(per.xy - tr["xy"]).T)
+                if d.min() <= self.c.match_radius:
+                    continue  # still listed: the current row continues it
+            if tr["age"] <= self.c.phantom_s + 1e-9:
+                tracks.append(tr)
+        phantoms = tracks
+        self._tracks = [{"xy": per.xy[i].copy(), "vxy": per.vxy[i].copy(), "heading": float(per.heading[i]),
+                         "length": float(per.length[i]), "width": float(per.width[i]), "age": 0.0}
+                        for i in range(len(per))] + [{**t} for t in phantoms]
+        if not phantoms:
+            return per
+        cat = np.concatenate
+        return Perceived(
+            cat([per.xy, np.array([t["xy"] for t in phantoms])]), cat([per.vxy, np.array([t["vxy"] for t in phantoms])]),
+            cat([per.heading, [t["heading"] for t in phantoms]]), cat([per.length, [t["length"] for t in phantoms]]),
+            cat([per.width, [t["width"] for t in phantoms]]), cat([per.visibility, np.zeros(len(phantoms))]),
+            per.has_visibility,
+        )
+
+    def adjust(self, per: Perceived, ego_xy: np.ndarray) -> Perceived:
+        """The rows made nearer, bigger and faster by their calibration bin (class docstring)."""
+        if len(per) == 0:
+            self._miss = np.zeros(0)
+            return per
+        rel = per.xy - ego_xy
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        iv, ir = self.table.bins(per.visibility, dist)
+        sigma = self.table.position_sigma_m[iv, ir]
+        miss = 1.0 - self.table.recall[iv, ir]
+        self._miss = miss
+        margin = self.c.k_sigma * sigma
+        towards = -rel / np.maximum(dist, 1e-6)[:, None]
+        xy = per.xy + np.minimum(margin, np.maximum(dist - 0.5, 0.0))[:, None] * towards
+        grow = 2.0 * (margin + self.c.miss_buffer * miss)
+        vxy = per.vxy * (1.0 + self.c.speed_gain * miss)[:, None]
+        return Perceived(xy, vxy, per.heading, per.length + grow, per.width + grow, per.visibility, per.has_visibility)
+
+    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+        """IDM terms with the time gap grown by the leader's miss probability (class docstring)."""
+        gap, vl, tg, s0 = super().leader_terms(per, lead, gap)
+        miss = float(self._miss[lead]) if lead < self._miss.size else 0.0
+        return gap, vl, tg * (1.0 + self.c.miss_gap_gain * miss), s0
+
+
 def approach_creep_speed(u, ego, approach_distance: float) -> float | None:
     """The creep speed (lowest non-zero target speed) if ``ego`` is on an incoming lane of the intersection within
     ``approach_distance`` metres of its end, else None."""
@@ -504,7 +648,7 @@ def _incoming_lanes(u) -> list:
 
 
 PLANNERS = {cls.name: cls for cls in (IDMMobilPlanner, CreepIDMPlanner, VisibilityAwarePlanner, ShadowRulesPlanner,
-                                      ColumnRulesPlanner)}
+                                      ColumnRulesPlanner, CalibratedVisibilityPlanner)}
 """Rule-based planners by study name."""
 
 
@@ -517,7 +661,8 @@ def static_occluders(u) -> np.ndarray:
 
 def make_planner(name: str, env, **kwargs):
     """A rule-based planner by name (a key of :data:`PLANNERS`: ``"idm-mobil"``, ``"idm-creep"``,
-    ``"visibility-rule"``, ``"visibility-shadow-only"``, ``"visibility-column-only"``) for ``env``.
+    ``"visibility-rule"``, ``"visibility-shadow-only"``, ``"visibility-column-only"``,
+    ``"visibility-calibrated"``) for ``env``.
 
     ``kwargs`` go to the planner (``params=IDMParams(...)``, ``vis=VisibilityParams(...)``).
 
@@ -535,7 +680,7 @@ def make_planner(name: str, env, **kwargs):
 
 
 __all__ = [
-    "ColumnRulesPlanner", "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "ShadowRulesPlanner",
+    "CalibratedParams", "CalibratedVisibilityPlanner", "ColumnRulesPlanner", "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "ShadowRulesPlanner",
     "approach_creep_speed", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
     "idm_acceleration", "make_planner", "shadowed", "static_occluders",
 ]

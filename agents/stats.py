@@ -265,16 +265,19 @@ def mcnemar_pairs_needed(p_a_only: float, p_b_only: float, power: float = 0.8, a
     raise ValueError(f"more than n_max = {n_max} pairs needed")
 
 
-def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidence: float = 0.95) -> dict:
+def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidence: float = 0.95,
+                 horizon: float | None = None) -> dict:
     """Kaplan-Meier estimate of the time to an event with censoring (``lifelines.KaplanMeierFitter``).
 
     ``durations[i]``: time of the event, or of censoring where ``observed[i]`` is False. Returns
     ``{"timeline", "survival", "lo", "hi"}`` (lists: P(no event yet) at each time, with lifelines'
     exponential Greenwood interval), ``"median"``, ``"median_lo"``, ``"median_hi"`` (``inf`` where the curve never
-    falls to 0.5), ``"n"`` and ``"events"``.
+    falls to 0.5), ``"restricted_mean"`` (the area under the curve up to ``horizon``, default the longest
+    duration: the mean time to the event counting "not by the horizon" as the horizon -- finite even when the
+    median is not), ``"n"`` and ``"events"``.
     """
     from lifelines import KaplanMeierFitter
-    from lifelines.utils import median_survival_times
+    from lifelines.utils import median_survival_times, restricted_mean_survival_time
 
     t = _as_1d("durations", durations)
     e = _as_1d("observed", observed, dtype=bool)
@@ -296,6 +299,7 @@ def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidenc
         "median": float(km.median_survival_time_),
         "median_lo": float(med_ci.iloc[0, 0]),
         "median_hi": float(med_ci.iloc[0, 1]),
+        "restricted_mean": float(restricted_mean_survival_time(km, t=float(t.max() if horizon is None else horizon))),
         "n": int(t.size),
         "events": int(e.sum()),
     }

@@ -95,6 +95,8 @@ def test_kaplan_meier_hand_computed():
     surv = dict(zip(km["timeline"], km["survival"]))
     assert surv == pytest.approx({0.0: 1.0, 2.0: 0.8, 3.0: 0.6, 5.0: 0.3, 8.0: 0.3})
     assert km["median"] == 5.0 and km["n"] == 5 and km["events"] == 3
+    # Area under the curve to t = 8: 2 * 1 + 1 * 0.8 + 2 * 0.6 + 3 * 0.3 = 4.9.
+    assert km["restricted_mean"] == pytest.approx(4.9)
     assert all(lo <= s <= hi for lo, s, hi in zip(km["lo"], km["survival"], km["hi"]))
     # Nothing ever observed: the curve stays at 1 and the median is infinite.
     assert stats.kaplan_meier([4.0, 4.0], [False, False])["median"] == np.inf

@@ -20,8 +20,7 @@ def test_quick_path_end_to_end(tmp_path):
                  "partner_visibility.png", "time_to_arrival.png", "pareto.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "episodes.csv")))
-    arms = {a.name for a in study.rule_arms("simvis/merge-v0", controls=("constant", "shuffled"))}
-    assert "visibility-rule|vis=shuffled|occluded" in arms
+    arms = {a.name for a in study.rule_arms("simvis/merge-v0", controls=("constant",))}  # --quick: constant only
     assert {r["arm"] for r in rows} == arms and len(rows) == 2 * len(arms)
     assert {r["outcome"] for r in rows} <= {"crash", "arrival", "timeout"}
     # every arm ran on the same evaluation seeds, disjoint from training seeds
@@ -178,7 +177,10 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
     matched = [c for c in summ["comparisons"] if c["question"].endswith("at matched progress")]
     assert len(matched) == 1
     m = matched[0]
-    assert m["b"] == "idm-creep|vis=off|calibrated|approach_distance=20"  # median 10.5 s, nearest to 10 s
+    # Restricted mean time-to-arrival to the 16 s horizon (crashes never arrive): rule 10 + 2/40 * 6 = 10.3 s;
+    # sweep points 8 + 6/40 * 8 = 9.2, 10.5 + 6/40 * 5.5 = 11.325, 14 + 6/40 * 2 = 14.3: the nearest is 11.325.
+    assert m["progress_a"] == pytest.approx(10.3) and m["progress_b"] == pytest.approx(11.325)
+    assert m["b"] == "idm-creep|vis=off|calibrated|approach_distance=20"
     col = m["tests"]["collided"]
     assert (col["a_only"], col["b_only"]) == (0, 4)
     assert col["difference"]["diff"] == pytest.approx(-0.1) and col["difference"]["lo"] < -0.1 < 0

@@ -59,21 +59,20 @@ def planner_for(arm: Arm, env, run: str | None = None):
         if why:
             raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
         return pol
-    from agents.rule_based import IDMParams, VisibilityParams, make_planner
+    from agents.rule_based import CalibratedParams, IDMParams, VisibilityParams, make_planner
 
     idm_keys = {f.name for f in fields(IDMParams)}
-    vis_keys = {f.name for f in fields(VisibilityParams)}
-    idm = {k: v for k, v in arm.params if k in idm_keys}
-    vis = {k: v for k, v in arm.params if k in vis_keys}
-    unknown = sorted({k for k, _ in arm.params} - idm_keys - vis_keys)
+    extra_cls, extra_arg = ((CalibratedParams, "cal") if arm.planner == "visibility-calibrated"
+                            else (VisibilityParams, "vis") if arm.planner in (*VISIBILITY_PLANNERS, "idm-creep")
+                            else (None, None))
+    extra_keys = {f.name for f in fields(extra_cls)} if extra_cls else set()
+    unknown = sorted({k for k, _ in arm.params} - idm_keys - extra_keys)
     if unknown:
-        raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown}; known: "
-                         f"{sorted(idm_keys | vis_keys)}")
-    kwargs = {"params": IDMParams(**idm)}
-    if arm.planner in (*VISIBILITY_PLANNERS, "idm-creep"):
-        kwargs["vis"] = VisibilityParams(**vis)
-    elif vis:
-        raise ValueError(f"arm {arm.name}: {arm.planner} takes no visibility parameters, got {sorted(vis)}")
+        raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown} for {arm.planner}; known: "
+                         f"{sorted(idm_keys | extra_keys)}")
+    kwargs = {"params": IDMParams(**{k: v for k, v in arm.params if k in idm_keys})}
+    if extra_cls:
+        kwargs[extra_arg] = extra_cls(**{k: v for k, v in arm.params if k in extra_keys})
     planner = make_planner(arm.planner, env, **kwargs)
     if arm.visibility == "shuffled":
         from agents.observation import kinematics_settings
@@ -112,17 +111,23 @@ class ShuffledColumn:
         return self.policy(obs)
 
 
-def episode_row(arm: Arm, train_index: int, run: str | None, log) -> dict:
-    """One row of episodes.csv: the arm, the seed and :func:`agents.metrics.episode_metrics`."""
+def episode_row(arm: Arm, train_index: int, run: str | None, log, policy=None) -> dict:
+    """One row of episodes.csv: the arm, the seed, :func:`agents.metrics.episode_metrics` and, for the visibility
+    rules, the share of decisions at which each rule's condition held (``rule_V1`` ...)."""
     from agents.metrics import episode_metrics
 
+    counts = getattr(getattr(policy, "policy", policy), "rule_counts", None)
+    rules = {}
+    if counts:
+        n = max(counts["decisions"], 1)
+        rules = {f"rule_{k}": counts[k] / n for k in counts if k != "decisions"}
     return {
         "scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
         "visibility": arm.visibility, "perception": arm.perception,
         "params": ";".join(f"{k}={v!r}" for k, v in arm.params), "env_extra": arm.env_extra,
         "train_index": train_index, "run": run or "",
         "eval_seed": int(log.meta["seed"]), "steps": log.meta["steps"], "wall_s": log.meta["wall_s"],
-        **episode_metrics(log),
+        **episode_metrics(log), **rules,
     }
 
 
@@ -137,7 +142,7 @@ def run_job(job: dict) -> list[dict]:
     env = make_env_for(arm)
     try:
         policy = planner_for(arm, env, job["run"])
-        return [episode_row(arm, job["train_index"], job["run"], record_episode(env, policy, seed))
+        return [episode_row(arm, job["train_index"], job["run"], record_episode(env, policy, seed), policy)
                 for seed in job["seeds"]]
     finally:
         env.close()

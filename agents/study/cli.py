@@ -15,24 +15,31 @@ from . import grid, output
 from .runner import StudyConfig, run_study
 
 QUICK = {
-    "episodes": 4,
+    "episodes": 3,
+    "planners": "idm-mobil,idm-creep,visibility-rule,visibility-calibrated,ppo",
+    "column_controls": "constant",
     "scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
     "ppo_scenarios": "simvis/intersection-v0",
     "ppo_seeds": 1,
     "ppo_steps": 512,
     "ppo_specs": "off:occluded,on:occluded",
 }
-#: PPO runs trained at the quick size: a learning-curve point on 1 episode, at the end only.
-QUICK_PPO = {"eval_every": 0, "eval_episodes": 1}
+#: PPO runs trained at the quick size: in-process (no env subprocesses to start), a learning-curve point on 1
+#: episode at the end only.
+QUICK_PPO = {"eval_every": 0, "eval_episodes": 1, "n_envs": 1, "vec_backend": "dummy"}
 FULL = {
     "episodes": 600,
+    "planners": "idm-mobil,idm-creep,visibility-rule,visibility-shadow-only,visibility-column-only,"
+                "visibility-calibrated,ppo",
+    "column_controls": "constant,shuffled",
     "scenarios": ",".join(grid.SCENARIOS),
     "ppo_scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
     "ppo_seeds": 5,
     "ppo_steps": 100_000,
     "ppo_specs": "",
 }
-DEFAULT = {**QUICK, "episodes": 50, "ppo_seeds": 2, "ppo_steps": 8_000, "ppo_specs": ""}
+DEFAULT = {**QUICK, "episodes": 50, "ppo_seeds": 2, "ppo_steps": 8_000, "ppo_specs": "",
+           "column_controls": "constant,shuffled"}
 
 
 def _positive(name: str):
@@ -80,8 +87,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=_positive("--episodes"), help="evaluation episodes per arm (and PPO seed)")
     ap.add_argument("--scenarios", help="comma-separated simvis env ids")
     ap.add_argument("--perceptions", default="oracle,occluded", help="comma-separated perception modes")
-    ap.add_argument("--planners", default="idm-mobil,idm-creep,visibility-rule,ppo",
-                    help=f"comma-separated, of {', '.join(grid.PLANNER_NAMES)}")
+    ap.add_argument("--planners", help=f"comma-separated, of {', '.join(grid.PLANNER_NAMES)}")
+    ap.add_argument("--column-controls", help="visibility-column controls of the visibility planners: "
+                    "constant, shuffled (comma-separated; '' for none)")
     ap.add_argument("--sweep", type=_sweep, default={},
                     help="Pareto sweep: planner:param=v1/v2,... (IDMParams / VisibilityParams fields)")
     ap.add_argument("--scenario-config", type=_json_dict, default={},
@@ -99,6 +107,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--add-to", type=Path, nargs="+", default=None,
                     help="merge with earlier results directories (their arms not re-run here are kept); "
                     "with --planners '' only merges")
+    ap.add_argument("--seed-base", type=int, default=None,
+                    help="first seed (default: the evaluation seeds 10,000,000..; tune on seeds below them)")
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -127,6 +137,8 @@ def config_from_args(argv=None) -> StudyConfig:
             out=str(a.out or ("results/demo" if a.quick else "results/study")),
             add_to=tuple(str(p) for p in a.add_to or ()), quick=a.quick, progress=not a.no_progress,
             ppo_overrides=QUICK_PPO if a.quick else {}, scenario_config=a.scenario_config,
+            column_controls=split(a.column_controls),
+            **({"seed_base": a.seed_base} if a.seed_base is not None else {}),
         )
     except ValueError as e:
         ap.error(str(e))

@@ -13,17 +13,21 @@ from dataclasses import asdict, dataclass, field
 from agents.ppo import EVAL_SEED_BASE, env_config
 
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
-                 "ppo")
+                 "visibility-calibrated", "ppo")
 #: Rule planners that read the visibility column (visibility on, constant or shuffled).
-VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only")
+VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only", "visibility-calibrated")
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
 #: listed rows before the planner sees it: same values, no link to the objects).
 VISIBILITY_ARMS = ("off", "on", "constant", "shuffled")
 SCENARIOS = ("simvis/highway-fast-v0", "simvis/merge-v0", "simvis/intersection-v0", "simvis/highway-v0")
 
 #: Study-wide env config per scenario, merged over each arm's config (PPO runs must have been trained with it).
-#: Empty until the horizons are measured (issue 12: at most 10 % IDM+MOBIL oracle timeouts).
-SCENARIO_CONFIG: dict[str, dict] = {}
+#: Intersection: 30 s instead of highway-env's 13 s. Measured (results/study/horizons/intersection-v0-40s, 40
+#: IDM+MOBIL oracle episodes at 40 s): every arrival by 22 s, every crash by 12.2 s, so 30 s keeps the whole
+#: split (crash 12.5 %, arrival 67.5 %, timeout 20 %); at 13 s 52.5 % timed out. The remaining 20 % timeouts stand
+#: (mean speed < 1.2 m/s over 40 s): a gap-acceptance deadlock of the planner, not a short horizon -- the
+#: issue's target of <= 10 % is not met by any horizon.
+SCENARIO_CONFIG: dict[str, dict] = {"simvis/intersection-v0": {"duration": 30}}
 
 #: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
 ARRIVAL_SCENARIOS = ("merge", "intersection", "left-turn", "occluded-merge")
@@ -153,10 +157,11 @@ def rule_arms(scenario: str, perceptions=("oracle", "occluded"), planners=("idm-
     for planner in ("idm-mobil", "idm-creep"):
         if planner in planners and (planner != "idm-creep" or has_junction(scenario)):
             arms += [Arm(scenario, planner, "off", p, env_extra=x) for p in perceptions]
-    if "visibility-rule" in planners:
-        arms += [Arm(scenario, "visibility-rule", "on", p, env_extra=x) for p in perceptions]
-        arms += [Arm(scenario, "visibility-rule", vis, p, env_extra=x) for p in perceptions if p != "oracle"
-                 for vis in ("constant", "shuffled") if vis in controls]
+    for rule in ("visibility-rule", "visibility-calibrated"):
+        if rule in planners:
+            arms += [Arm(scenario, rule, "on", p, env_extra=x) for p in perceptions]
+            arms += [Arm(scenario, rule, vis, p, env_extra=x) for p in perceptions if p != "oracle"
+                     for vis in ("constant", "shuffled") if vis in controls]
     for ablation in ("visibility-shadow-only", "visibility-column-only"):
         if ablation in planners:
             arms += [Arm(scenario, ablation, "on", p, env_extra=x) for p in perceptions if p != "oracle"]
@@ -193,6 +198,12 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                  "all visibility rules vs shadow rules only (what the column rules add)"),
                 (f"visibility-rule|vis=on|{p}", f"visibility-column-only|vis=on|{p}",
                  "all visibility rules vs column rules only (what the shadow rules add)"),
+                (f"visibility-calibrated|vis=on|{p}", f"idm-mobil|vis=off|{p}", "calibrated margins vs IDM+MOBIL"),
+                (f"visibility-calibrated|vis=on|{p}", f"idm-creep|vis=off|{p}", "calibrated margins vs IDM+creep"),
+                (f"visibility-calibrated|vis=on|{p}", f"visibility-calibrated|vis=constant|{p}",
+                 "visibility column vs constant column (calibrated margins)"),
+                (f"visibility-calibrated|vis=on|{p}", f"visibility-calibrated|vis=shuffled|{p}",
+                 "visibility column vs shuffled column (calibrated margins)"),
                 (f"ppo|vis=on|{p}", f"ppo|vis=off|{p}", "PPO with vs without visibility"),
                 (f"ppo|vis=on|{p}", f"ppo|vis=constant|{p}", "PPO visibility vs constant column"),
                 (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),

@@ -39,7 +39,7 @@ def _mean(r: dict | None, digits: int = 2) -> str:
 def _km(r: dict | None) -> str:
     if r is None:
         return "-"
-    return f"{r['median']:.1f} [{r['median_lo']:.1f}, {r['median_hi']:.1f}]"
+    return f"{r['median']:.1f} [{r['median_lo']:.1f}, {r['median_hi']:.1f}]; RMST {r['restricted_mean']:.1f}"
 
 
 def _p(t: dict) -> str:
@@ -54,7 +54,7 @@ def summary_markdown(summary: dict, header: str = "") -> str:
         goal = any("arrival" in a for a in arms)
         lines += ["", f"### {sc}", ""]
         cols = ["arm", "n", "crash % [95% CI]"]
-        cols += ["arrival % [95% CI]", "timeout %", "time-to-arrival median s (KM) [95% CI]"] if goal else []
+        cols += ["arrival % [95% CI]", "timeout %", "time-to-arrival s: KM median [95% CI]; restricted mean"] if goal else []
         cols += ["collisions: hidden / visible at last avoidable decision / unavoidable / unknown partner",
                  "min TTC 2D s", "min TTC path s", "min PET s", "headway<1 s %", "mean speed m/s (pre-crash)"]
         lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -69,6 +69,14 @@ def summary_markdown(summary: dict, header: str = "") -> str:
                       f"{100 * a['share_headway_below_1']['mean']:.1f}" if "share_headway_below_1" in a else "-",
                       _mean(a.get("mean_speed"))]
             lines.append("| " + " | ".join(cells) + " |")
+        ruled = [a for a in arms if "rule_V3a" in a]
+        if ruled:
+            rules = ("V1", "V2a", "V2b", "V3a", "V3b", "V4")
+            lines += ["", "Share of decisions at which each visibility rule's condition held (mean over episodes, %):",
+                      "", "| arm | " + " | ".join(rules) + " |", "|" + "---|" * (len(rules) + 1)]
+            for a in ruled:
+                lines.append(f"| {a['arm']} | " + " | ".join(f"{100 * a['rule_' + r]['mean']:.1f}" for r in rules)
+                             + " |")
     if summary["comparisons"]:
         lines += ["", f"### Paired comparisons (same evaluation seeds; p raw / Holm over all "
                   f"{summary.get('family_size', '?')} tests of this summary)", "",
@@ -235,9 +243,9 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
                 ax.fill_between(km["timeline"], 1 - np.array(km["lo"]), 1 - np.array(km["hi"]), step="post",
                                 alpha=0.12, color=line[0].get_color())
             ax.set_xlabel("time since reset (s)")
-            ax.set_ylabel("share arrived (1 - Kaplan-Meier; timeouts censored, crashes never arrive)")
+            ax.set_ylabel("share arrived (1 - Kaplan-Meier)")
             ax.set_ylim(0, 1)
-            ax.set_title(sc.split("/")[-1])
+            ax.set_title(f"{sc.split('/')[-1]}: timeouts censored, crashes never arrive")
             ax.legend(fontsize=6)
         fig.tight_layout()
         paths.append(_save(fig, out / "time_to_arrival.png"))
@@ -254,9 +262,10 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
             for a in arms:
                 if "time_to_arrival" in a:
                     km = a["time_to_arrival"]
-                    xs.append(km["median"])
-                    xlo.append(km["median_lo"])
-                    xhi.append(km["median_hi"])
+                    end = km["timeline"][-1]  # a median not reached is drawn at the horizon
+                    xs.append(min(km["median"], end))
+                    xlo.append(min(km["median_lo"], end))
+                    xhi.append(min(km["median_hi"], end))
                 else:
                     xs.append(a["mean_speed"]["mean"])
                     xlo.append(a["mean_speed"]["lo"])
@@ -274,7 +283,8 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
                         yerr=[np.clip(ylo[finite][order], 0, None), np.clip(yhi[finite][order], 0, None)],
                         marker="o", ms=4, capsize=3, lw=1, label=fam)
         goal_sc = any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)
-        ax.set_xlabel("median time-to-arrival, s (Kaplan-Meier)" if goal_sc else "mean speed before any crash, m/s")
+        ax.set_xlabel("median time-to-arrival, s (Kaplan-Meier; at the horizon if fewer than half arrive)"
+                      if goal_sc else "mean speed before any crash, m/s")
         ax.set_ylabel("collision rate % (Wilson 95 %)")
         ax.set_title(f"{sc.split('/')[-1]}: safety vs progress")
         ax.legend(fontsize=6)

@@ -41,9 +41,10 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
         if not (d / "model.zip").exists():
             if steps <= 0:
                 continue
-            cfg = PPOConfig(env_id=scenario, visibility=visibility, perception=perception, seed=seed, steps=steps,
-                            n_envs=max(1, int(n_envs)), vec_backend="subproc" if n_envs > 1 else "dummy",
-                            env_extra=extra, **(overrides or {}))
+            fields = {"env_id": scenario, "visibility": visibility, "perception": perception, "seed": seed,
+                      "steps": steps, "n_envs": max(1, int(n_envs)),
+                      "vec_backend": "subproc" if n_envs > 1 else "dummy", "env_extra": extra}
+            cfg = PPOConfig(**{**fields, **(overrides or {})})
             print(f"training PPO {cfg.name} ({steps} steps, {cfg.n_envs} envs) in {d}", flush=True)
             run = PPORun.train(cfg, d, resume=True, progress=progress)
             if log is not None:

@@ -27,7 +27,8 @@ class StudyConfig:
     training seed); ``sweep``: Pareto sweep, ``{planner: {parameter: [values]}}`` (one extra arm per value, under
     every perception, visibility on for the visibility rule); PPO: ``ppo_scenarios`` get PPO arms ``ppo_specs``
     (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir``, missing ones trained for ``ppo_steps``
-    (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
+    (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``seed_base``: first evaluation seed
+    (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
     env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
     {"duration": 40}}``).
@@ -46,6 +47,7 @@ class StudyConfig:
     ppo_overrides: dict = field(default_factory=dict)
     scenario_config: dict = field(default_factory=dict)
     column_controls: tuple[str, ...] = ("constant", "shuffled")
+    seed_base: int = EVAL_SEED_BASE
     workers: int | None = None
     backend: str = "process"
     chunk: int | None = None
@@ -58,10 +60,16 @@ class StudyConfig:
         for sc in self.scenarios:
             grid.check_scenario(sc)
         grid.check_perceptions(self.perceptions)
+        bad_controls = set(self.column_controls) - {"constant", "shuffled"}
+        if bad_controls:
+            raise ValueError(f"column_controls: unknown control(s) {sorted(bad_controls)}; known: constant, shuffled")
         bad = set(self.planners) - set(grid.PLANNER_NAMES)
         if bad:
             raise ValueError(f"planners: unknown planner(s) {sorted(bad)}; known: {grid.PLANNER_NAMES}")
-        grid.eval_seeds(self.episodes)
+        grid.eval_seeds(self.episodes, self.seed_base)
+        if self.seed_base != EVAL_SEED_BASE and self.seed_base + self.episodes > EVAL_SEED_BASE:
+            raise ValueError(f"seed_base {self.seed_base}: tuning seeds must stay below the evaluation seeds "
+                             f"({EVAL_SEED_BASE}..); with {self.episodes} episodes they would reach them")
         if self.chunk is not None and (int(self.chunk) != self.chunk or self.chunk < 1):
             raise ValueError(f"chunk (episodes per job) must be a positive integer, got {self.chunk!r}")
         if self.backend not in backends.BACKENDS:
@@ -92,7 +100,7 @@ def sweep_arms(scenario: str, perceptions, sweep: dict, env_extra: dict | None =
     x = None if env_extra is None else json.dumps(env_extra, sort_keys=True)
     arms = []
     for planner, params in sweep.items():
-        vis = "on" if planner == "visibility-rule" else "off"
+        vis = "on" if planner in grid.VISIBILITY_PLANNERS else "off"
         for name, values in params.items():
             arms += [grid.Arm(scenario, planner, vis, p, params=((name, float(v)),), env_extra=x) for v in values
                      for p in perceptions]
@@ -125,9 +133,9 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
     units = sum(max(1, len(arm.ppo_runs)) for arm in arms)  # (arm, training seed) pairs
     splits = max(1, -(-2 * workers // max(1, units)))  # at least ~2 jobs per worker
     chunk = cfg.chunk or max(1, -(-cfg.episodes // splits))
-    jobs = grid.make_jobs(arms, cfg.episodes, chunk) if arms else []
+    jobs = grid.make_jobs(arms, cfg.episodes, chunk, cfg.seed_base) if arms else []
     n_eps = sum(len(j["seeds"]) for j in jobs)
-    seeds = grid.eval_seeds(cfg.episodes)
+    seeds = grid.eval_seeds(cfg.episodes, cfg.seed_base)
     size_note = (f"{'QUICK (pipeline check, far too small for conclusions): ' if cfg.quick else ''}"
                  f"{len(arms)} arms over {len(cfg.scenarios)} scenario(s), {cfg.episodes} evaluation episodes per "
                  f"arm and training seed, {n_eps} episodes in all, seeds {seeds[0]}..{seeds[-1]}, "
@@ -150,7 +158,8 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
                      f"(this part ran {n_eps}; merged with {len(earlier)} earlier part(s))")
     summary = statistics.summarize(rows, arms)
     meta = {
-        "size": size_note, "quick": cfg.quick, "eval_seed_base": EVAL_SEED_BASE,
+        "size": size_note, "quick": cfg.quick, "eval_seed_base": cfg.seed_base,
+        "tuning_seeds": cfg.seed_base != EVAL_SEED_BASE,
         "scenario_config": {f"{a.scenario} {a.name}": json.loads(a.env_extra) for a in arms if a.env_extra != "{}"},
         "parts": [*earlier, this_part], "timing": statistics.timing(rows), "eval_wall_s": eval_wall,
         "total_wall_s": time.perf_counter() - t_start, "workers": workers, "backend": cfg.backend,

@@ -25,7 +25,7 @@ from .grid import Arm, comparisons, has_goal
 MEAN_METRICS = (
     "min_ttc_long", "min_ttc_leader", "min_ttc_follower", "min_ttc_2d", "min_ttc_path", "min_pet",
     "share_ttc_below_1.5", "share_ttc2d_below_1.5", "share_headway_below_1", "hard_brake_events", "mean_speed",
-    "duration", "return", "wall_s",
+    "duration", "return", "wall_s", "rule_V1", "rule_V2a", "rule_V2b", "rule_V3a", "rule_V3b", "rule_V4",
 )
 #: Continuous metrics compared pairwise with Wilcoxon.
 TESTED_METRICS = ("min_ttc_2d", "min_ttc_path", "share_headway_below_1", "mean_speed", "duration")
@@ -64,12 +64,13 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
     if has_goal(arm.scenario):
         ent["arrival"] = stats.rate([o == "arrival" for o in outcomes])
         durations = [float(r["duration"]) if o != "crash" else float(horizon) for r, o in zip(rs, outcomes)]
-        ent["time_to_arrival"] = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes])
+        ent["time_to_arrival"] = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes],
+                                                    horizon=float(horizon))
     groups = defaultdict(list)
     for r in rs:
         groups[r["train_index"]].append(r)
     for m in MEAN_METRICS:
-        if m not in rs[0]:
+        if any(r.get(m) is None for r in rs):  # not measured for this arm (e.g. rule shares of IDM)
             continue
         if len(groups) > 1:
             ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r in g] for g in groups.values()])
@@ -107,7 +108,7 @@ def compare(ra: dict, rb: dict) -> dict:
         t["pairs_for_80pct_power"] = pairs_for_power(t["a_only"], t["b_only"], n)
         tests[m] = t
     for m in TESTED_METRICS:
-        if m not in next(iter(ra.values())):
+        if any(ra[k].get(m) is None or rb[k].get(m) is None for k in keys):
             continue
         a = [float(ra[k][m]) for k in keys]
         b = [float(rb[k][m]) for k in keys]
@@ -146,14 +147,17 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
 MATCHED = (
     ("visibility-rule|vis=on|{p}", "idm-creep|vis=off|{p}", "visibility rules vs IDM+creep at matched progress"),
     ("visibility-rule|vis=on|{p}", "idm-mobil|vis=off|{p}", "visibility rules vs IDM+MOBIL at matched progress"),
+    ("visibility-calibrated|vis=on|{p}", "idm-creep|vis=off|{p}", "calibrated margins vs IDM+creep at matched progress"),
+    ("visibility-calibrated|vis=on|{p}", "idm-mobil|vis=off|{p}",
+     "calibrated margins vs IDM+MOBIL at matched progress"),
 )
 
 
 def progress(arm_summary_: dict) -> float:
-    """An arm's progress: median time-to-arrival (KM) where the scenario has a goal (lower is faster), else minus
-    the mean speed; ``inf`` where the median is not reached."""
+    """An arm's progress, lower = faster: the restricted mean time-to-arrival (KM, up to the scenario's horizon;
+    finite even where fewer than half arrive) where the scenario has a goal, else minus the mean speed."""
     if "time_to_arrival" in arm_summary_:
-        return float(arm_summary_["time_to_arrival"]["median"])
+        return float(arm_summary_["time_to_arrival"]["restricted_mean"])
     return -float(arm_summary_["mean_speed"]["mean"])
 
 
