@@ -107,7 +107,7 @@ def make_episode(job: tuple) -> dict:
     policy_rng = np.random.default_rng([seed, 1])
     env.reset(seed=int(seed))
     index = dict(env.unwrapped.action_type.actions_indexes)
-    frames, steps = [], []
+    scenes, steps = [], []
     step = 0
     while True:
         if step % args.every == 0:
@@ -121,23 +121,10 @@ def make_episode(job: tuple) -> dict:
             if len(scene.boxes):
                 known &= ~simvis.contains_origin(scene.boxes, origin)
             boxes = scene.boxes[known]
-            vis = simvis.visibility(boxes, origin, ordering="depth", occluders=occluders, contains_sensor="drop")
-            near = np.hypot(boxes[:, 0], boxes[:, 1]) <= args.keep_range
             labels = np.array([CLASS_NAMES.index(c) for c in scene.classes[known]], dtype=np.int64)
-            frames.append(
-                make_frame(
-                    boxes[near],
-                    labels[near],
-                    sensor_height=float(origin[2]),
-                    occluders=occluders,
-                    ids=scene.ids[known][near],
-                    pattern=pattern,
-                    rng=np.random.default_rng([seed, step, int(round(density * 1000)), 7]),
-                    visibility=vis[near],
-                )
-            )
+            scenes.append((boxes, labels, scene.ids[known], occluders, origin))
             steps.append(step)
-            if len(frames) >= args.frames:
+            if len(scenes) >= args.frames:
                 break
         action = cautious_action(envs.scene_boxes(env).boxes, float(env.unwrapped.vehicle.speed), policy_rng)
         action = index.get(META_ACTIONS[action], index["IDLE"])  # e.g. no lane changes in the intersection
@@ -145,6 +132,26 @@ def make_episode(job: tuple) -> dict:
         step += 1
         if terminated or truncated:
             break
+    # the episode's labels in one call (equal to a visibility call per frame, the per-call cost paid once)
+    vis_all = simvis.visibility_many(
+        [s[0] for s in scenes], [s[4] for s in scenes], occluders=[s[3] for s in scenes], ordering="depth",
+        contains_sensor="drop",
+    )
+    frames = []
+    for (boxes, labels, ids, occluders, origin), vis, step in zip(scenes, vis_all, steps):
+        near = np.hypot(boxes[:, 0], boxes[:, 1]) <= args.keep_range
+        frames.append(
+            make_frame(
+                boxes[near],
+                labels[near],
+                sensor_height=float(origin[2]),
+                occluders=occluders,
+                ids=ids[near],
+                pattern=pattern,
+                rng=np.random.default_rng([seed, step, int(round(density * 1000)), 7]),
+                visibility=vis[near],
+            )
+        )
     env.close()
     meta = {
         "env": env_id,

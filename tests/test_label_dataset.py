@@ -180,3 +180,15 @@ def test_one_sensor_per_output_file(tmp_path):
     assert {r["sensor"] for r in run.rows} == {"camera"}
     with pytest.raises(ValueError, match=r"holds visibility seen from \['camera'\]"):
         label_dataset("kitti", root, out)
+
+
+def test_batched_labelling_equals_frame_by_frame(tmp_path):
+    from simvis.datasets.kitti import iter_frames, label_frame, label_paths
+
+    root = make_kitti_tree(tmp_path / "kitti")
+    for batch in (1, 3, 64):
+        got = list(iter_frames(root, batch=batch))
+        assert [fid for fid, _ in got] == ["000000", "000001", "000002", "000003"]
+        for fid, rows in got:
+            assert rows == label_frame(*label_paths(root, fid))
+    assert [fid for fid, _ in iter_frames(root, skip={"000001"}, batch=2)] == ["000000", "000002", "000003"]

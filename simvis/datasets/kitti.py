@@ -34,7 +34,8 @@ Objects and the rule for ``DontCare`` and ``Misc`` (``OBJECT_RULE``):
   simvis class (``simvis_class == ""``); ``Car`` and ``Van`` are ``car``, ``Truck`` is ``truck``, ``Cyclist``
   (a two-wheeler with its rider) is ``motorcycle``.
 
-Visibility is simvis's exact spherical visibility from the velodyne (``simvis.visibility``, depth ordering),
+Visibility is simvis's exact spherical visibility from the velodyne (``simvis.visibility_many`` over a batch of
+frames, equal to ``simvis.visibility`` per frame; depth ordering),
 over every object of the frame; KITTI's ``occluded`` is judged by annotators in the left colour image, and
 ``truncated`` is about the image border, which simvis's all-round sensor does not have.
 """
@@ -52,7 +53,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from simvis.boxes import wrap_angle
-from simvis.occlusion import visibility, visibility_level
+from simvis.occlusion import visibility_level, visibility_many
 
 __all__ = [
     "KITTI_TYPES",
@@ -70,6 +71,7 @@ __all__ = [
     "velodyne_to_camera",
     "difficulty",
     "label_frame",
+    "label_frames",
     "frame_ids",
     "label_paths",
     "iter_frames",
@@ -519,26 +521,54 @@ def label_frame(
         camera's centre (``KittiCalib.camera_centre(2)``, where KITTI's ``occluded`` was judged). The boxes and
         ``distance`` stay in the velodyne frame either way.
     """
+    return label_frames([(label_path, calib_path, frame)], contains_sensor=contains_sensor, sensor=sensor)[0]
+
+
+def label_frames(
+    frames: Sequence[tuple[str | os.PathLike, str | os.PathLike, str | None]],
+    *,
+    contains_sensor: str = "zero",
+    sensor: str = "velodyne",
+) -> list[list[dict[str, Any]]]:
+    """``label_frame`` of many frames ``(label path, calib path, frame id or None)``, the visibility of all
+    of them in one ``simvis.visibility_many`` call (equal to one call per frame); one list of rows per frame."""
     if contains_sensor not in ("zero", "one", "raise"):
         raise ValueError(f"contains_sensor = {contains_sensor!r}: must be 'zero', 'one' or 'raise'")
     if sensor not in SENSORS:
         raise ValueError(f"sensor = {sensor!r}: must be one of {SENSORS}")
-    labels = read_labels(label_path)
-    calib = read_calib(calib_path)
+    parsed = []
+    for label_path, calib_path, frame in frames:
+        labels = read_labels(label_path)
+        calib = read_calib(calib_path)
+        try:
+            origin = np.zeros(3) if sensor == "velodyne" else calib.camera_centre(2)
+        except ValueError as exc:
+            raise ValueError(f"{calib_path}: sensor 'camera': {exc}") from None
+        idx = np.flatnonzero([OBJECT_RULE[t] == "scored" for t in labels.type])
+        boxes = camera_to_velodyne(labels.dims[idx], labels.location[idx], labels.rotation_y[idx], calib)
+        fid = Path(label_path).stem if frame is None else str(frame)
+        parsed.append((label_path, labels, idx, boxes, origin, fid))
     try:
-        origin = np.zeros(3) if sensor == "velodyne" else calib.camera_centre(2)
-    except ValueError as exc:
-        raise ValueError(f"{calib_path}: sensor 'camera': {exc}") from None
-    keep = np.array([OBJECT_RULE[t] == "scored" for t in labels.type], dtype=bool)
-    idx = np.flatnonzero(keep)
-    boxes = camera_to_velodyne(labels.dims[idx], labels.location[idx], labels.rotation_y[idx], calib)
-    try:
-        vis = visibility(boxes, origin, contains_sensor=contains_sensor) if len(idx) else np.zeros(0)
-    except ValueError as exc:
-        raise ValueError(f"{label_path}: {exc}") from None
+        vis_all = visibility_many(
+            [p[3] for p in parsed], [p[4] for p in parsed], contains_sensor=contains_sensor
+        ) if parsed else []
+    except ValueError as exc:  # "scenes[k] ...": name the frame's label file instead
+        k = _frame_index(str(exc))
+        where = parsed[k][0] if k is not None and k < len(parsed) else "frames"
+        raise ValueError(f"{where}: {exc}") from None
+    return [_rows(sensor, *p[1:3], p[3], vis, p[5]) for p, vis in zip(parsed, vis_all)]
+
+
+def _frame_index(message: str) -> int | None:
+    import re
+
+    m = re.match(r"(?:scenes|origins)\[(\d+)\]", message)
+    return int(m.group(1)) if m else None
+
+
+def _rows(sensor, labels, idx, boxes, vis, fid) -> list[dict[str, Any]]:
     levels = visibility_level(vis) if len(idx) else np.zeros(0, dtype=np.int64)
     diff = difficulty(labels.bbox[idx], labels.occluded[idx], labels.truncated[idx])
-    fid = Path(label_path).stem if frame is None else str(frame)
     rows = []
     for k, i in enumerate(idx):
         b = boxes[k]
@@ -590,11 +620,16 @@ def label_paths(root: str | os.PathLike, frame: str) -> tuple[Path, Path]:
 
 
 def iter_frames(
-    root: str | os.PathLike, skip: set[str] | frozenset[str] = frozenset(), *, sensor: str = "velodyne"
+    root: str | os.PathLike,
+    skip: set[str] | frozenset[str] = frozenset(),
+    *,
+    sensor: str = "velodyne",
+    batch: int = 64,
 ) -> Iterator[tuple[str, list[dict]]]:
-    """``(frame id, rows)`` for every frame of a KITTI root not in ``skip``, in sorted order."""
-    for fid in frame_ids(root):
-        if fid in skip:
-            continue
-        label, calib = label_paths(root, fid)
-        yield fid, label_frame(label, calib, frame=fid, sensor=sensor)
+    """``(frame id, rows)`` for every frame of a KITTI root not in ``skip``, in sorted order; ``batch`` frames
+    at a time go through one ``label_frames`` (one ``visibility_many`` call)."""
+    todo = [fid for fid in frame_ids(root) if fid not in skip]
+    for start in range(0, len(todo), batch):
+        ids = todo[start : start + batch]
+        rows = label_frames([(*label_paths(root, fid), fid) for fid in ids], sensor=sensor)
+        yield from zip(ids, rows)
