@@ -34,6 +34,10 @@ observation itself:
    within ``match_gate_m``). A row whose last reported visibility was below ``phantom_visibility`` and that is
    no longer listed stays in the belief as a *phantom* for ``phantom_s`` seconds: constant-velocity prediction,
    visibility 0, staleness growing with its age (so do its margins, up to ``max_margin_m``).
+6. **Only more cautious** (``cautious_only``): bigger footprints can make IDM + MOBIL's conflict check reject
+   the slower candidates and keep a faster one (passing ahead of a crossing vehicle). With ``cautious_only`` the
+   action is never bolder than the one IDM + MOBIL takes on the raw observation (:func:`no_bolder`): uncertainty
+   may take options away, never add a faster one.
 
 With ``visibility_feature="constant"`` or ``False`` the column carries no information and the planner is IDM +
 MOBIL exactly (same actions on the same seeds; tested): the control arm of the study.
@@ -95,6 +99,8 @@ class CalibratedParams:
         Calibration file; None: the env's ``perception_config["calibration"]`` (itself None: the shipped one).
     ``track_memory_s``, ``speed_noise_gain`` (None)
         None: the env's ``perception_config`` values under ``calibrated``, else ``envs.calibrated``'s defaults.
+    ``cautious_only`` (False)
+        Never act bolder than IDM + MOBIL on the raw observation would (module docstring, step 6).
     """
 
     margin_k: float = 1.0
@@ -106,10 +112,15 @@ class CalibratedParams:
     calibration: str | None = None
     track_memory_s: float | None = None
     speed_noise_gain: float | None = None
+    cautious_only: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "cautious_only":
+                if not isinstance(v, bool):
+                    raise ValueError(f"CalibratedParams.cautious_only = {v!r}: must be True or False")
+                continue
             if f.name == "calibration":
                 if v is not None and not isinstance(v, str):
                     raise ValueError(f"CalibratedParams.calibration = {v!r}: must be a file path or None")
@@ -375,7 +386,10 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
             return super().act(obs)
         dt = 1.0 / float(u.config.get("policy_frequency", 1))
         self.last_belief = self.belief(per, float(u.time), dt, np.asarray(ego.position, float), float(ego.heading))
-        return self._decide(u, ego, self.last_belief)
+        action = self._decide(u, ego, self.last_belief)
+        if self.params.cautious_only:
+            action = no_bolder(action, self._decide(u, ego, per), dict(u.action_type.actions_indexes))
+        return action
 
     def belief(self, per: Perceived, t: float, dt: float, ego_xy: NDArray, ego_heading: float) -> Belief:
         """The belief (module docstring) from the rows ``per`` observed at time ``t`` (policy period ``dt``)."""
@@ -411,6 +425,25 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
         return g, vl, tg, s0
 
 
+#: How bold each meta-action is, for :func:`no_bolder` (a lane change keeps the speed).
+BOLDNESS = {"SLOWER": 0, "IDLE": 1, "LANE_LEFT": 1, "LANE_RIGHT": 1, "FASTER": 2}
+
+
+def no_bolder(action: int, reference: int, actions: dict) -> int:
+    """``action`` unless it is bolder (faster) than ``reference``; then ``reference`` if that is longitudinal, else
+    ``IDLE`` (module docstring, step 6). ``actions``: meta-action name -> index.
+
+    >>> acts = {"LANE_LEFT": 0, "IDLE": 1, "LANE_RIGHT": 2, "FASTER": 3, "SLOWER": 4}
+    >>> no_bolder(3, 1, acts), no_bolder(4, 1, acts), no_bolder(3, 0, acts), no_bolder(0, 3, acts)
+    (1, 4, 1, 0)
+    """
+    names = {v: k for k, v in actions.items()}
+    a, r = names[int(action)], names[int(reference)]
+    if BOLDNESS.get(a, 1) <= BOLDNESS.get(r, 1):
+        return int(action)
+    return int(reference) if r in ("SLOWER", "IDLE", "FASTER") else int(actions["IDLE"])
+
+
 def make_calibrated_planner(env, idm: IDMParams | None = None, **params) -> CalibratedVisibilityPlanner:
     """A :class:`CalibratedVisibilityPlanner` for ``env``; ``params`` are :class:`CalibratedParams` fields.
 
@@ -424,6 +457,6 @@ def make_calibrated_planner(env, idm: IDMParams | None = None, **params) -> Cali
 
 
 __all__ = [
-    "Belief", "CalibratedParams", "CalibratedVisibilityPlanner", "LEADER_ANGLE", "PhantomTracker", "closing_velocity",
-    "error_sd", "listed_staleness", "make_calibrated_planner", "margins", "staleness",
+    "BOLDNESS", "Belief", "CalibratedParams", "CalibratedVisibilityPlanner", "LEADER_ANGLE", "PhantomTracker", "closing_velocity",
+    "error_sd", "listed_staleness", "make_calibrated_planner", "margins", "no_bolder", "staleness",
 ]

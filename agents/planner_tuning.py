@@ -67,26 +67,27 @@ def tuning_seeds(n: int, base: int = TUNING_SEED_BASE) -> list[int]:
     return seeds
 
 
-def point_name(margin_k: float | None, phantom_s: float | None) -> str:
-    """``"idm-mobil"`` for the baseline (None, None), else ``"k=<k>|phantom=<s>"``.
+def point_name(margin_k: float | None, phantom_s: float | None, cautious: bool = False) -> str:
+    """``"idm-mobil"`` for the baseline (None, None), else ``"k=<k>|phantom=<s>"`` (``"|cautious"`` appended with
+    ``cautious_only``).
 
-    >>> point_name(2.0, 1.0), point_name(None, None)
-    ('k=2|phantom=1', 'idm-mobil')
+    >>> point_name(2.0, 1.0), point_name(None, None), point_name(1.0, 2.0, True)
+    ('k=2|phantom=1', 'idm-mobil', 'k=1|phantom=2|cautious')
     """
     if margin_k is None:
         return "idm-mobil"
-    return f"k={margin_k:g}|phantom={phantom_s:g}"
+    return f"k={margin_k:g}|phantom={phantom_s:g}" + ("|cautious" if cautious else "")
 
 
 def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s: float | None,
-              seeds: list[int]) -> list[dict]:
+              seeds: list[int], cautious: bool = False) -> list[dict]:
     """Episodes of one grid point (``margin_k=None``: the IDM + MOBIL baseline) on ``seeds``."""
     cfg = dict(SCENARIO_CONFIG.get(scenario, {}), perception=perception)
     env = gym.make(scenario, config=cfg)
     if margin_k is None:
         planner = make_planner("idm-mobil", env)
     else:
-        planner = make_calibrated_planner(env, margin_k=margin_k, phantom_s=phantom_s)
+        planner = make_calibrated_planner(env, margin_k=margin_k, phantom_s=phantom_s, cautious_only=cautious)
     rows = []
     for seed in seeds:
         t0 = time.process_time()
@@ -95,7 +96,7 @@ def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s:
         tta = metrics.time_to_arrival(log)
         out = metrics.outcome(log)
         rows.append({
-            "scenario": scenario, "perception": perception, "point": point_name(margin_k, phantom_s),
+            "scenario": scenario, "perception": perception, "point": point_name(margin_k, phantom_s, cautious),
             "margin_k": "" if margin_k is None else margin_k, "phantom_s": "" if phantom_s is None else phantom_s,
             "seed": int(seed), "outcome": out, "collided": int(out == "crash"),
             "duration_s": round(metrics.duration(log), 3), "time_to_arrival_s": "" if tta is None else round(tta, 3),
@@ -174,29 +175,30 @@ def write_outputs(out: Path, rows: list[dict], meta: str, seeds: list[int] | Non
 
 
 def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n_episodes: int,
-             seed_base: int = TUNING_SEED_BASE, progress=print) -> list[dict]:
+             seed_base: int = TUNING_SEED_BASE, progress=print, cautious=(False,)) -> list[dict]:
     """The baseline and every (k, phantom_s) point on every scenario; resumable (module docstring)."""
     out = Path(out)
     seeds = tuning_seeds(n_episodes, seed_base)
     rows = read_episodes(out / "episodes.csv")
     done = {(r["scenario"], r["perception"], r["point"], int(r["seed"])) for r in rows}
-    points = [(None, None)] + [(float(k), float(s)) for k in ks for s in phantoms]
+    points = [(None, None, False)] + [(float(k), float(s), bool(c)) for c in cautious for k in ks for s in phantoms]
     meta = (f"Tuning of visibility-calibrated vs idm-mobil, perception={perception!r}, training seeds "
             f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). "
             f"Scenario config: {SCENARIO_CONFIG}. Commit {_commit()}; command: "
             f"`python -m agents.planner_tuning --episodes {n_episodes} --k {' '.join(f'{k:g}' for k in ks)} "
-            f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --perception {perception} "
+            f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --cautious {' '.join(str(int(c)) for c in cautious)} "
+            f"--perception {perception} "
             f"--scenarios {' '.join(scenarios)}`.\n")
     summary = []
     for scen in scenarios:
-        for k, s in points:
-            todo = [x for x in seeds if (scen, perception, point_name(k, s), x) not in done]
+        for k, s, c in points:
+            todo = [x for x in seeds if (scen, perception, point_name(k, s, c), x) not in done]
             if not todo:
                 continue
             t0 = time.time()
-            rows += run_point(scen, perception, k, s, todo)
+            rows += run_point(scen, perception, k, s, todo, c)
             summary = write_outputs(out, rows, meta, seeds)
-            progress(f"{scen} {point_name(k, s)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
+            progress(f"{scen} {point_name(k, s, c)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
                      f"(load {os.getloadavg()[0]:.1f})")
     return summary or write_outputs(out, rows, meta, seeds)
 
@@ -217,12 +219,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--perception", default="calibrated")
     ap.add_argument("--k", nargs="+", type=float, default=list(DEFAULT_K))
     ap.add_argument("--phantom-s", nargs="+", type=float, default=list(DEFAULT_PHANTOM_S))
+    ap.add_argument("--cautious", nargs="+", type=int, choices=(0, 1), default=[0],
+                    help="cautious_only values to grid over (0, 1)")
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE)
     a = ap.parse_args(argv)
     if a.episodes <= 0:
         ap.error(f"--episodes must be > 0, got {a.episodes}")
-    run_grid(a.out, a.scenarios, a.perception, a.k, a.phantom_s, a.episodes, a.seed_base)
+    run_grid(a.out, a.scenarios, a.perception, a.k, a.phantom_s, a.episodes, a.seed_base,
+             cautious=[bool(c) for c in a.cautious])
 
 
 if __name__ == "__main__":

@@ -236,3 +236,23 @@ def test_tuning_summary_pairs_on_seeds():
     assert tuning_seeds(2, 5) == [5, 6]
     with pytest.raises(ValueError, match="training range"):
         tuning_seeds(10, 995)
+
+
+def test_cautious_only_is_never_bolder_than_idm_mobil(env):
+    from agents.calibrated_planner import BOLDNESS
+
+    cal = make_calibrated_planner(env, margin_k=4.0, phantom_s=2.0, cautious_only=True)
+    idm = IDMMobilPlanner(env)
+    names = {v: k for k, v in env.unwrapped.action_type.actions_indexes.items()}
+    changed = 0
+    for seed in (2, 3):
+        obs, _ = env.reset(seed=seed)
+        cal.reset()
+        for _ in range(30):
+            a, ref = cal(obs), idm(obs)  # the same observation, the same env state
+            assert BOLDNESS[names[a]] <= BOLDNESS[names[ref]], (seed, names[a], names[ref])
+            changed += a != ref
+            obs, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                break
+    assert changed > 0  # it still uses the column (more cautious somewhere)
