@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--envs", default="simvis/intersection-fast-v0,simvis/highway-fast-v0")
     ap.add_argument("--steps", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--startup-only", action="store_true", help="only the worker start-up rows")
     ap.add_argument("--out", type=Path, default=Path("results/ppo/bench_ppo.json"))
     a = ap.parse_args(argv)
     rows = []
@@ -59,13 +60,13 @@ def main(argv: list[str] | None = None) -> dict:
             for k, label in enumerate(("first", "again")):
                 rows.append({"env": env_id, "what": f"start 2 workers ({method}, {label})",
                              "value": statistics.median(t[k] for t in times), "unit": "s"})
-        for n_envs, backend in ((1, "dummy"), (2, "dummy"), (2, "subproc")):
+        for n_envs, backend in () if a.startup_only else ((1, "dummy"), (2, "dummy"), (2, "subproc")):
             cfg = two.replace(n_envs=n_envs, vec_backend=backend)
             rates = [train_rate(cfg) for _ in range(a.repeats)]
             for key in ("steps_per_s", "rollout_steps_per_s"):
                 rows.append({"env": env_id, "what": f"train {key} n_envs={n_envs} {backend}",
                              "value": statistics.median(r[key] for r in rates), "unit": "steps/s"})
-    out = {"rows": rows, "steps": a.steps, "repeats": a.repeats, "cpu_count": os.cpu_count(),
+    out = {"rows": rows, "steps": None if a.startup_only else a.steps, "repeats": a.repeats, "cpu_count": os.cpu_count(),
            "loadavg_1m_start": load0, "loadavg_1m_end": os.getloadavg()[0]}
     print(f"{'env':28s} {'measure':48s} {'median':>9s}")
     for r in rows:

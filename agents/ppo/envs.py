@@ -17,9 +17,10 @@ HIGHWAY_TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
 MERGE_MAX_STEPS = 60
 
 #: Modules the forkserver imports once, so each env worker forks ready instead of importing torch/highway-env.
-#: Neither torch nor stable-baselines3: the workers only step envs (episode statistics come from ``VecMonitor``
-#: in the learner's process).
-FORKSERVER_PRELOAD = ["envs", "agents.reward", "agents.frame_stack", "agents.ppo.envs"]
+#: SB3's worker loop lives in ``subproc_vec_env`` (importing it imports torch): preloaded, a worker forks ready.
+#: Episode statistics come from ``VecMonitor`` in the learner's process, so workers wrap no ``Monitor``.
+FORKSERVER_PRELOAD = ["stable_baselines3.common.vec_env.subproc_vec_env", "envs", "agents.reward",
+                      "agents.frame_stack", "agents.ppo.envs"]
 
 __all__ = [
     "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "env_config", "make_env", "make_train_env", "make_vec_env",
@@ -81,9 +82,10 @@ class _EnvFn:
 def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
     """``cfg.n_envs`` training envs: in-process (``DummyVecEnv``) or one forkserver subprocess each.
 
-    The forkserver imports :data:`FORKSERVER_PRELOAD` once (no torch: workers only step envs, ``VecMonitor``
-    keeps the episode statistics in the learner); workers fork from it already initialised (spawn re-imported
-    torch and highway-env in every worker: ~27 s to start 2 workers on the shared 2 cores).
+    The forkserver imports :data:`FORKSERVER_PRELOAD` once (SB3's worker loop, hence torch, and the envs);
+    workers fork from it already initialised, and a second vectorised env of the same process forks from the
+    running forkserver (spawn re-imports torch and highway-env in every worker: ~27 s to start 2 workers on the
+    shared 2 cores).
     First resets use the seeds ``cfg.seed * 1000 + rank``. ``start_method="spawn"`` is the old way (benchmarks).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
