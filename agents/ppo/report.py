@@ -64,12 +64,13 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
             "compute_s": raw.get("compute_s", 0.0), "steps_per_s": rates, "curve": read_curve(d / "curve.csv"),
         })
     lines = ["| env | arm (visibility, perception) | seed | steps | eval collision rate | eval arrival rate | "
-             "eval timeout rate | eval return | finished |", "|---|---|---|---|---|---|---|---|---|"]
+             "eval timeout rate | eval mean speed (m/s) | eval return | finished |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         for row in r["curve"]:
             lines.append(f"| {r['env_id'].split('/')[-1]} | {r['arm']} | {r['seed']} | {row['step']} | "
                          f"{row['collision_rate']:.2f} | {row['arrival_rate']:.2f} | {row['timeout_rate']:.2f} | "
-                         f"{row['mean_return']:.2f} | {'yes' if r['finished'] else 'no'} |")
+                         f"{row['mean_speed']:.1f} | {row['mean_return']:.2f} | {'yes' if r['finished'] else 'no'} |")
     total = sum(r["compute_s"] for r in runs)
     rates = [x for r in runs for x in r["steps_per_s"]]
     lines += ["", f"{len(runs)} runs, {sum(r['trained_steps'] for r in runs)} env steps, "
@@ -87,13 +88,13 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
                 refs[key] = planner_reference(cfg.replace(visibility="off", seed=0), reference)
                 write_json_atomic(ref_path, refs)
         lines += ["", "Reference on the same held-out seeds, env and reward:", "",
-                  "| planner | env | perception | episodes | collision rate | arrival rate | timeout rate | return |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| planner | env | perception | episodes | collision rate | arrival rate | timeout rate | mean speed | "
+                  "return |", "|---|---|---|---|---|---|---|---|---|"]
         for key, r in sorted(refs.items()):
             name, env_id, perception = key.split("|")[:3]
             lines.append(f"| {name} | {env_id.split('/')[-1]} | {perception} | {r['episodes']} | "
                          f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['timeout_rate']:.2f} | "
-                         f"{r['mean_return']:.2f} |")
+                         f"{r['mean_speed']:.1f} | {r['mean_return']:.2f} |")
     summary = {"runs": runs, "compute_s": total, "reference": refs}
     write_atomic(out / "summary.md", lambda f: f.write("\n".join(lines) + "\n"))
     write_json_atomic(out / "summary.json", summary)
