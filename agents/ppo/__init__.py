@@ -46,25 +46,12 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return write_atomic(path, lambda f: f.write(text))
 
 
-def train(env_id: str, visibility: str, perception: str, seed: int, steps: int, run_dir, *, n_envs: int | None = None,
-          resume: bool = False, checkpoint_every: int = 2048, ppo: dict | None = None, env_extra: dict | None = None,
-          progress: bool = True, subprocess: bool = True, torch_threads: int = 1) -> dict:
-    """Deprecated front door of the first version (scripts/compare_planners.py): builds a :class:`PPOConfig`
-    and calls :meth:`PPORun.train`; returns ``config.json`` as a dict with ``last_session``."""
-    n = int(n_envs or os.cpu_count() or 1)
-    cfg = PPOConfig(env_id=env_id, visibility=visibility, perception=perception, seed=seed, steps=steps, n_envs=n,
-                    vec_backend="subproc" if subprocess and n > 1 else "dummy", env_extra=dict(env_extra or {}),
-                    checkpoint_every=checkpoint_every, torch_threads=torch_threads, **(ppo or {}))
-    run = PPORun.train(cfg, run_dir, resume=resume, progress=progress)
-    return {**run.meta, "last_session": run.last_session}
-
-
 from .grid import GRID_BACKENDS, grid_configs, train_grid  # noqa: E402
 
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
     "atomic_write_text", "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
-    "make_train_env", "make_vec_env", "planner_reference", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train", "train_grid",
+    "make_train_env", "make_vec_env", "planner_reference", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
     "validation_seeds",
 ]
