@@ -422,9 +422,13 @@ def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MA
         ego_v = max(float(np.hypot(*log.ego_vxy[t])), 0.0)
         ego_path = (log.ego_xy[t:end], log.ego_heading[t:end], ego_v)
         for m in np.flatnonzero(log.present[t]):
+            v_o = float(np.hypot(*log.vxy[t, m]))
+            reach = 0.5 * float(np.hypot(*log.ego_size) + np.hypot(*log.size[m]))
+            if np.hypot(*(log.xy[t, m] - log.ego_xy[t])) > (ego_v + v_o) * max_ttc + reach:
+                continue  # cannot meet within max_ttc along any paths at these speeds
             alive = log.present[t:end, m]
             n = int(np.argmin(alive)) if not alive.all() else alive.size  # contiguous presence from t
-            oth_path = (log.xy[t: t + n, m], log.heading[t: t + n, m], float(np.hypot(*log.vxy[t, m])))
+            oth_path = (log.xy[t: t + n, m], log.heading[t: t + n, m], v_o)
             ttc = _first_contact(ego_path, log.ego_size, oth_path, log.size[m], taus)
             out[i] = min(out[i], ttc)
     return out
