@@ -9,7 +9,7 @@ Seeds: training seeds only, ``TUNING_SEED_BASE + i`` with ``TUNING_SEED_BASE = 0
 Per episode (:func:`agents.rollout.record_episode`): outcome (crash / arrival / timeout), time to arrival, mean
 pre-crash speed. Per point: collision rate with its Wilson 95 % interval, arrival and timeout counts, median
 time to arrival over arrivals, mean speed, and the paired discordant counts against IDM + MOBIL (episodes only the
-baseline crashed / only the point crashed).
+baseline crashed / only the point crashed) with the exact McNemar p (``scipy.stats.binomtest`` on them).
 
 Resumable: episode rows go to ``<out>/episodes.csv`` (rewritten atomically after each point); a rerun skips the
 (scenario, point, seed) rows already there. ``python -m agents.planner_tuning --help``.
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from scipy.stats import binomtest
 from statsmodels.stats.proportion import proportion_confint
 
 import envs  # noqa: F401  (registers the ids)
@@ -119,6 +120,10 @@ def summarize(rows: list[dict]) -> list[dict]:
         lo, hi = proportion_confint(k, n, alpha=0.05, method="wilson")
         tta = [float(r["time_to_arrival_s"]) for r in rs if r["time_to_arrival_s"] not in ("", None)]
         paired = [(base[int(r["seed"])], int(r["collided"])) for r in rs if int(r["seed"]) in base]
+        b_only = sum(b == 1 and c == 0 for b, c in paired)
+        p_only = sum(b == 0 and c == 1 for b, c in paired)
+        # exact McNemar: the discordant pairs split 50/50 if the point and the baseline crash alike
+        p_mcnemar = binomtest(b_only, b_only + p_only, 0.5).pvalue if b_only + p_only else 1.0
         out.append({
             "scenario": scen, "perception": perc, "point": point,
             "margin_k": rs[0]["margin_k"], "phantom_s": rs[0]["phantom_s"], "episodes": n, "crashes": k,
@@ -127,8 +132,9 @@ def summarize(rows: list[dict]) -> list[dict]:
             "timeouts": sum(r["outcome"] == "timeout" for r in rs),
             "median_tta_s": round(float(np.median(tta)), 2) if tta else "",
             "mean_speed": round(float(np.mean([float(r["mean_speed"]) for r in rs])), 3),
-            "only_idm_crashed": sum(b == 1 and c == 0 for b, c in paired),
-            "only_point_crashed": sum(b == 0 and c == 1 for b, c in paired),
+            "only_idm_crashed": b_only,
+            "only_point_crashed": p_only,
+            "mcnemar_p": round(float(p_mcnemar), 4),
             "cpu_s_per_episode": round(float(np.mean([float(r["cpu_s"]) for r in rs])), 3),
         })
     return out
@@ -145,13 +151,13 @@ def _csv_text(rows: list[dict], fieldnames) -> str:
 def markdown_table(summary: list[dict]) -> str:
     """The summary as a Markdown table."""
     head = ("scenario", "point", "episodes", "crashes", "collision rate [95 % CI]", "arrivals", "timeouts",
-            "median TTA s", "mean speed", "only IDM crashed", "only point crashed")
+            "median TTA s", "mean speed", "only IDM crashed", "only point crashed", "exact McNemar p")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for s in summary:
         lines.append("| " + " | ".join(str(x) for x in (
             s["scenario"], s["point"], s["episodes"], s["crashes"],
             f"{s['collision_rate']:.3f} [{s['ci95_lo']:.3f}, {s['ci95_hi']:.3f}]", s["arrivals"], s["timeouts"],
-            s["median_tta_s"], s["mean_speed"], s["only_idm_crashed"], s["only_point_crashed"])) + " |")
+            s["median_tta_s"], s["mean_speed"], s["only_idm_crashed"], s["only_point_crashed"], s["mcnemar_p"])) + " |")
     return "\n".join(lines) + "\n"
 
 

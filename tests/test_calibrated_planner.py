@@ -233,6 +233,7 @@ def test_tuning_summary_pairs_on_seeds():
     pt = by["k=2|phantom=2"]
     assert (pt["crashes"], pt["arrivals"], pt["timeouts"]) == (1, 1, 1)
     assert (pt["only_idm_crashed"], pt["only_point_crashed"]) == (2, 1)
+    assert pt["mcnemar_p"] == 1.0 and by["idm-mobil"]["mcnemar_p"] == 1.0  # 2 vs 1 discordant: p = 1
     assert tuning_seeds(2, 5) == [5, 6]
     with pytest.raises(ValueError, match="training range"):
         tuning_seeds(10, 995)
@@ -256,3 +257,17 @@ def test_cautious_only_is_never_bolder_than_idm_mobil(env):
             if term or trunc:
                 break
     assert changed > 0  # it still uses the column (more cautious somewhere)
+
+
+def test_tuning_summary_exact_mcnemar_hand_worked():
+    from agents.planner_tuning import summarize
+
+    def row(point, seed, crash):
+        return {"scenario": "s", "perception": "calibrated", "point": point, "margin_k": "", "phantom_s": "",
+                "seed": seed, "outcome": "crash" if crash else "timeout", "collided": int(crash),
+                "duration_s": 10.0, "time_to_arrival_s": "", "mean_speed": 5.0, "cpu_s": 0.1}
+
+    rows = [row("idm-mobil", s, True) for s in range(6)] + [row("k=1|phantom=2", s, False) for s in range(6)]
+    pt = {s["point"]: s for s in summarize(rows)}["k=1|phantom=2"]
+    assert (pt["only_idm_crashed"], pt["only_point_crashed"]) == (6, 0)
+    assert pt["mcnemar_p"] == round(2 * 0.5**6, 4)  # two-sided exact binomial, 6 of 6 discordant one way
