@@ -444,16 +444,35 @@ def no_bolder(action: int, reference: int, actions: dict) -> int:
     return int(reference) if r in ("SLOWER", "IDLE", "FASTER") else int(actions["IDLE"])
 
 
-def make_calibrated_planner(env, idm: IDMParams | None = None, **params) -> CalibratedVisibilityPlanner:
-    """A :class:`CalibratedVisibilityPlanner` for ``env``; ``params`` are :class:`CalibratedParams` fields.
+def make_calibrated_planner(env, idm: IDMParams | None = None, *, params: IDMParams | None = None,
+                            calibrated: CalibratedParams | None = None, **fields_) -> CalibratedVisibilityPlanner:
+    """A :class:`CalibratedVisibilityPlanner` for ``env``.
 
-    An unknown key is a ``ValueError`` naming it.
+    ``idm`` (or ``params``, the keyword the other rule planners take): :class:`agents.rule_based.IDMParams`;
+    ``calibrated``: a whole :class:`CalibratedParams`, or its fields as keywords (over it). An unknown key is a
+    ``ValueError`` naming it.
     """
     known = {f.name for f in fields(CalibratedParams)}
-    bad = sorted(set(params) - known)
+    bad = sorted(set(fields_) - known)
     if bad:
         raise ValueError(f"make_calibrated_planner: unknown parameter(s) {bad}; known: {sorted(known)}")
-    return CalibratedVisibilityPlanner(env, idm, CalibratedParams(**params))
+    if idm is not None and params is not None:
+        raise ValueError("make_calibrated_planner: give the IDMParams once (idm= or params=), not both")
+    base = calibrated or CalibratedParams()
+    return CalibratedVisibilityPlanner(env, idm or params, replace(base, **fields_) if fields_ else base)
+
+
+def _register() -> None:
+    """Register ``"visibility-calibrated"`` with :func:`agents.rule_based.make_planner` where it offers
+    ``register_planner`` (the hook the study engineer adds); a no-op before."""
+    from . import rule_based
+
+    register = getattr(rule_based, "register_planner", None)
+    if register is not None and CalibratedVisibilityPlanner.name not in getattr(rule_based, "PLANNERS", {}):
+        register(CalibratedVisibilityPlanner.name, make_calibrated_planner)
+
+
+_register()
 
 
 __all__ = [

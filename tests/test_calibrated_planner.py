@@ -271,3 +271,13 @@ def test_tuning_summary_exact_mcnemar_hand_worked():
     pt = {s["point"]: s for s in summarize(rows)}["k=1|phantom=2"]
     assert (pt["only_idm_crashed"], pt["only_point_crashed"]) == (6, 0)
     assert pt["mcnemar_p"] == round(2 * 0.5**6, 4)  # two-sided exact binomial, 6 of 6 discordant one way
+
+
+def test_factory_takes_whole_params_and_the_rule_planners_keyword(env):
+    from agents.rule_based import IDMParams
+
+    pl = make_calibrated_planner(env, params=IDMParams(time_gap=2.0), calibrated=CalibratedParams(phantom_s=1.0),
+                                 margin_k=3.0)
+    assert pl.p.time_gap == 2.0 and pl.params.phantom_s == 1.0 and pl.params.margin_k == 3.0
+    with pytest.raises(ValueError, match="once"):
+        make_calibrated_planner(env, IDMParams(), params=IDMParams())
