@@ -168,3 +168,21 @@ def test_summary_table_with_a_rule_planner_reference(run_dir, tmp_path):
     assert (tmp_path / "curves-merge-v0.png").stat().st_size > 1000
     with pytest.raises(ValueError, match=f"no PPO runs .* under {tmp_path.resolve()}"):
         summarize_runs(tmp_path)
+
+
+def test_policy_stacks_frames_like_training(tmp_path):
+    cfg = PPOConfig(**{**SMALL, "eval_every": 0}, steps=32, n_envs=1, frame_stack=2)
+    run = PPORun.train(cfg, tmp_path / "run", progress=False)
+    assert run.model.observation_space.shape[0] == 2
+    env, twin = make_env(ENV, env_config(ENV, "on", "occluded")), make_train_env(cfg, monitor=False)
+    obs, _ = env.reset(seed=5)
+    stacked, _ = twin.reset(seed=5)  # the training wrapper on the same episode
+    pol = PPOPolicy(tmp_path / "run")
+    pol.reset()
+    for _ in range(3):
+        a = pol(obs)
+        assert a == run.predict(stacked)
+        obs, *_ = env.step(a)
+        stacked, *_ = twin.step(a)
+    with pytest.raises(ValueError, match="observation of shape"):
+        run.predict(obs)  # a single frame is not the model's input when frames are stacked
