@@ -479,12 +479,21 @@ def _per_box(origin: NDArray[np.float64], rows) -> NDArray[np.float64]:
 
 
 def _coincident(bi: NDArray[np.float64], bj: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Whether box pairs have the same 8 corners within ``1e-9`` of their distance scale (the same box in any
-    spelling: heading + k pi, or dx and dy swapped with heading + pi/2)."""
-    ci, cj = box_corners(bi), box_corners(bj)  # (P, 8, 3)
+    """Whether box pairs are the same box within ``1e-9`` of their distance scale, in any spelling (heading
+    + k pi, or dx and dy swapped with heading + pi/2): the same centre and height, and the same half-axis
+    vectors ``{+-a, +-b}`` of the footprint (so the same 8 corners)."""
     tol = 1e-9 * np.maximum(1.0, np.maximum(np.abs(bi[:, :3]).max(axis=1), np.abs(bj[:, :3]).max(axis=1)))
-    gap = np.abs(ci[:, :, None, :] - cj[:, None, :, :]).max(axis=-1)  # (P, 8, 8) Chebyshev distances
-    return (gap.min(axis=2).max(axis=1) <= tol) & (gap.min(axis=1).max(axis=1) <= tol)
+
+    def axes(b):
+        c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+        return np.stack([0.5 * b[:, 3] * c, 0.5 * b[:, 3] * s], 1), np.stack([-0.5 * b[:, 4] * s, 0.5 * b[:, 4] * c], 1)
+
+    def same(p, q):  # p = +-q
+        return (np.abs(p - q).max(axis=1) <= tol) | (np.abs(p + q).max(axis=1) <= tol)
+
+    (ai, bi_), (aj, bj_) = axes(bi), axes(bj)
+    centre = (np.abs(bi[:, :3] - bj[:, :3]).max(axis=1) <= tol) & (np.abs(bi[:, 5] - bj[:, 5]) <= 2 * tol)
+    return centre & ((same(ai, aj) & same(bi_, bj_)) | (same(ai, bj_) & same(bi_, aj)))
 
 
 def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
