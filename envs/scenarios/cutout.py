@@ -133,8 +133,9 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
     def default_config(cls) -> dict:
         cfg = super().default_config()
         cfg.update(CUTOUT_DEFAULTS)
-        # 10 rows: the adjacent traffic must not crowd the stopped vehicle out of the observation.
-        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10}
+        # 10 rows, and vehicles behind the ego too (highway-env's default see_behind=False hides every follower
+        # from the planner, which then changes lanes in front of cars it was never shown).
+        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True}
         return cfg
 
     def configure(self, config: dict | None) -> None:

@@ -61,6 +61,7 @@ MERGE_DEFAULTS = {
     "ego_start": [60.0, 110.0],
     "ramp_speed": [15.0, 20.0],  # drawn among the ego's target speeds in this range
     "merge_start": [235.0, 260.0],
+    "accel_lane_length": ACCEL_LANE,
     "barrier_gap": [0.0, 8.0],
     "barrier_height": [2.0, 3.5],
     "main_speed": [26.0, 32.0],
@@ -72,7 +73,7 @@ MERGE_DEFAULTS = {
 class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     """On-ramp merge behind a barrier that hides the main road until the last stretch (module docstring)."""
 
-    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
+    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "accel_lane_length": (20.0, 500.0)}
     SCENARIO_RANGES = {
         "ego_start": (0.0, RAMP_STRAIGHT),
         "ramp_speed": (0.0, 40.0),
@@ -88,21 +89,24 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     def default_config(cls) -> dict:
         cfg = super().default_config()
         cfg.update(MERGE_DEFAULTS)
-        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10}
+        # 10 rows, and vehicles behind the ego too (highway-env's default see_behind=False hides every follower
+        # from the planner, which then changes lanes in front of cars it was never shown).
+        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True}
         return cfg
 
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
 
     def _is_terminated(self) -> bool:
-        return bool(self.vehicle.crashed or self.vehicle.position[0] > self.merge_start + ACCEL_LANE + 60.0)
+        return bool(self.vehicle.crashed or self.vehicle.position[0] > self.merge_start + self.accel_length + 60.0)
 
     # ---------------------------------------------------------------- road
     def _make_road(self) -> None:
         rng = self.simvis_rng
         r = self.scenario_ranges
         self.merge_start = draw(rng, r["merge_start"])
-        x0, x1 = self.merge_start, self.merge_start + ACCEL_LANE
+        self.accel_length = float(self.config["accel_lane_length"])
+        x0, x1 = self.merge_start, self.merge_start + self.accel_length
         net = RoadNetwork()
         c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
         w = StraightLane.DEFAULT_WIDTH
@@ -131,7 +135,7 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
         net.add_lane("m", "b", lmb)
         net.add_lane("b", "c", lbc)
         road = Road(network=net, np_random=self.np_random, record_history=self.config["show_trajectories"])
-        road.objects.append(Obstacle(road, lbc.position(ACCEL_LANE, 0.0)))
+        road.objects.append(Obstacle(road, lbc.position(self.accel_length, 0.0)))
         self.road = road
 
     # ---------------------------------------------------------------- traffic
@@ -182,7 +186,7 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
         """IDM vehicles on main lane ``lane_id`` around ``x_anchor`` at drawn time headways; returns the anchor car
         (the conflict vehicle) when ``anchored``."""
         road = self.road
-        x_end = self.merge_start + ACCEL_LANE + AFTER - 10.0
+        x_end = self.merge_start + self.accel_length + AFTER - 10.0
         xs = [x_anchor]
         x = x_anchor
         while x < x_end:
@@ -197,7 +201,7 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
             if not MAIN_BEGIN + 2.0 <= x <= x_end:
                 continue
             seg = ("a", "b", lane_id) if x < MAIN_START else (
-                ("b", "c", lane_id) if x < self.merge_start + ACCEL_LANE else ("c", "d", lane_id))
+                ("b", "c", lane_id) if x < self.merge_start + self.accel_length else ("c", "d", lane_id))
             lane = road.network.get_lane(seg)
             s = lane.local_coordinates(np.array([x, lane_id * 4.0]))[0]
             is_anchor = anchored and k == 0
