@@ -507,120 +507,6 @@ class CreepIDMPlanner(IDMMobilPlanner):
         return np.inf if creep is None else creep
 
 
-@dataclass(frozen=True)
-class CalibratedParams:
-    """Parameters of :class:`CalibratedVisibilityPlanner` (metres, seconds).
-
-    ``calibration``: the perception calibration table (None: the shipped ``models/perception_calibration.json``).
-    ``k_sigma``: position margin in standard deviations of the row's (visibility, range) bin. ``miss_buffer``:
-    extra conflict buffer [m] per unit of miss probability ``1 - recall``. ``miss_gap_gain``: IDM time gap factor
-    ``1 + miss_gap_gain * (1 - recall)``. ``speed_gain``: a row's speed is taken as ``v * (1 + speed_gain *
-    (1 - recall))``. ``phantom_s``: a track that vanished is kept, at constant velocity, this long.
-    ``match_radius``: a new row continues a track whose prediction lies within this distance.
-    Defaults are untuned: tune them on training seeds (``--seed-base`` below the evaluation seeds).
-    """
-
-    calibration: str | None = None
-    k_sigma: float = 2.0
-    miss_buffer: float = 4.0
-    miss_gap_gain: float = 1.0
-    speed_gain: float = 0.3
-    phantom_s: float = 2.0
-    match_radius: float = 4.0
-
-
-class CalibratedVisibilityPlanner(IDMMobilPlanner):
-    """IDM + MOBIL whose margins come from the perception calibration, per row, through its visibility column.
-
-    Under ``calibrated`` perception a row's visibility tells how far its position can be trusted and how likely it
-    is to vanish (the calibration's position error and recall per (visibility, range) bin). For every listed row:
-
-    * *nearer*: its position is moved towards the ego by ``k_sigma * sigma_position`` of its bin;
-    * *bigger*: its footprint grows by that margin plus ``miss_buffer * (1 - recall)`` on every side (the conflict
-      check's buffer), and the IDM time gap behind it by the factor ``1 + miss_gap_gain * (1 - recall)``;
-    * *faster*: its speed is scaled by ``1 + speed_gain * (1 - recall)``;
-    * *phantom*: a track that was listed at the previous decision and is missing now is kept for ``phantom_s``
-      seconds at its last velocity, as a row of visibility 0.
-
-    Only the column carries per-object information here: under ``visibility="constant"`` every row reads as fully
-    visible (smallest margins), which is what the column-vs-constant comparison measures.
-    """
-
-    name = "visibility-calibrated"
-
-    def __init__(self, env, params: IDMParams | None = None, cal: CalibratedParams | None = None) -> None:
-        super().__init__(env, params)
-        self.c = cal or CalibratedParams()
-        from envs.calibrated import load_calibration
-
-        self.table = load_calibration(self.c.calibration)
-        self._tracks: list[dict] = []
-        self._miss = np.zeros(0)
-
-    def reset(self) -> None:
-        super().reset()
-        self._tracks = []
-
-    def act(self, obs) -> int:
-        u = self.env.unwrapped
-        if self._settings is None:
-            self._settings = kinematics_settings(u)
-        ego = u.vehicle
-        per = decode(obs, self._settings, ego.position, ego.velocity)
-        dt = 1.0 / float(u.config.get("policy_frequency", 1))
-        per = self.adjust(self.with_phantoms(per, dt), np.asarray(ego.position, float))
-        return self._decide(u, ego, per)
-
-    def with_phantoms(self, per: Perceived, dt: float) -> Perceived:
-        """``per`` plus the tracks that vanished within ``phantom_s`` (visibility 0); updates the track memory."""
-        tracks = []
-        for tr in self._tracks:
-            tr = {**tr, "xy": tr["xy"] + dt * tr["vxy"], "age": tr["age"] + dt}
-            if len(per):
-                d = np.hypot(*(per.xy - tr["xy"]).T)
-                if d.min() <= self.c.match_radius:
-                    continue  # still listed: the current row continues it
-            if tr["age"] <= self.c.phantom_s + 1e-9:
-                tracks.append(tr)
-        phantoms = tracks
-        self._tracks = [{"xy": per.xy[i].copy(), "vxy": per.vxy[i].copy(), "heading": float(per.heading[i]),
-                         "length": float(per.length[i]), "width": float(per.width[i]), "age": 0.0}
-                        for i in range(len(per))] + [{**t} for t in phantoms]
-        if not phantoms:
-            return per
-        cat = np.concatenate
-        return Perceived(
-            cat([per.xy, np.array([t["xy"] for t in phantoms])]), cat([per.vxy, np.array([t["vxy"] for t in phantoms])]),
-            cat([per.heading, [t["heading"] for t in phantoms]]), cat([per.length, [t["length"] for t in phantoms]]),
-            cat([per.width, [t["width"] for t in phantoms]]), cat([per.visibility, np.zeros(len(phantoms))]),
-            per.has_visibility,
-        )
-
-    def adjust(self, per: Perceived, ego_xy: np.ndarray) -> Perceived:
-        """The rows made nearer, bigger and faster by their calibration bin (class docstring)."""
-        if len(per) == 0:
-            self._miss = np.zeros(0)
-            return per
-        rel = per.xy - ego_xy
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        iv, ir = self.table.bins(per.visibility, dist)
-        sigma = self.table.position_sigma_m[iv, ir]
-        miss = 1.0 - self.table.recall[iv, ir]
-        self._miss = miss
-        margin = self.c.k_sigma * sigma
-        towards = -rel / np.maximum(dist, 1e-6)[:, None]
-        xy = per.xy + np.minimum(margin, np.maximum(dist - 0.5, 0.0))[:, None] * towards
-        grow = 2.0 * (margin + self.c.miss_buffer * miss)
-        vxy = per.vxy * (1.0 + self.c.speed_gain * miss)[:, None]
-        return Perceived(xy, vxy, per.heading, per.length + grow, per.width + grow, per.visibility, per.has_visibility)
-
-    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
-        """IDM terms with the time gap grown by the leader's miss probability (class docstring)."""
-        gap, vl, tg, s0 = super().leader_terms(per, lead, gap)
-        miss = float(self._miss[lead]) if lead < self._miss.size else 0.0
-        return gap, vl, tg * (1.0 + self.c.miss_gap_gain * miss), s0
-
-
 def approach_creep_speed(u, ego, approach_distance: float) -> float | None:
     """The creep speed (lowest non-zero target speed) if ``ego`` is on an incoming lane of the intersection within
     ``approach_distance`` metres of its end, else None."""
@@ -648,8 +534,22 @@ def _incoming_lanes(u) -> list:
 
 
 PLANNERS = {cls.name: cls for cls in (IDMMobilPlanner, CreepIDMPlanner, VisibilityAwarePlanner, ShadowRulesPlanner,
-                                      ColumnRulesPlanner, CalibratedVisibilityPlanner)}
-"""Rule-based planners by study name."""
+                                      ColumnRulesPlanner)}
+"""Rule-based planners by study name: ``name -> factory(env, **kwargs)`` (a class or a function)."""
+
+#: Planners living in their own module, imported (and so registered) on first use.
+LAZY_PLANNERS = {"visibility-calibrated": "agents.calibrated_planner"}
+
+
+def register_planner(name: str, factory, overwrite: bool = False) -> None:
+    """Make ``factory(env, **kwargs)`` the planner ``name`` of :func:`make_planner` (and of the study)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"planner name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"planner {name!r}: factory must be callable, got {factory!r}")
+    if name in PLANNERS and not overwrite and PLANNERS[name] is not factory:
+        raise ValueError(f"planner {name!r} is already registered (pass overwrite=True to replace it)")
+    PLANNERS[name] = factory
 
 
 def static_occluders(u) -> np.ndarray:
@@ -661,8 +561,8 @@ def static_occluders(u) -> np.ndarray:
 
 def make_planner(name: str, env, **kwargs):
     """A rule-based planner by name (a key of :data:`PLANNERS`: ``"idm-mobil"``, ``"idm-creep"``,
-    ``"visibility-rule"``, ``"visibility-shadow-only"``, ``"visibility-column-only"``,
-    ``"visibility-calibrated"``) for ``env``.
+    ``"visibility-rule"``, ``"visibility-shadow-only"``, ``"visibility-column-only"``; or of
+    :data:`LAZY_PLANNERS`: ``"visibility-calibrated"``, :mod:`agents.calibrated_planner`) for ``env``.
 
     ``kwargs`` go to the planner (``params=IDMParams(...)``, ``vis=VisibilityParams(...)``).
 
@@ -674,13 +574,17 @@ def make_planner(name: str, env, **kwargs):
     >>> planner(obs) in env.unwrapped.action_type.actions_indexes.values()
     True
     """
+    if name not in PLANNERS and name in LAZY_PLANNERS:
+        import importlib
+
+        importlib.import_module(LAZY_PLANNERS[name])  # registers itself on import
     if name not in PLANNERS:
-        raise ValueError(f"unknown planner {name!r}; known: {sorted(PLANNERS)}")
+        raise ValueError(f"unknown planner {name!r}; known: {sorted(set(PLANNERS) | set(LAZY_PLANNERS))}")
     return PLANNERS[name](env, **kwargs)
 
 
 __all__ = [
-    "CalibratedParams", "CalibratedVisibilityPlanner", "ColumnRulesPlanner", "CreepIDMPlanner", "IDMMobilPlanner", "IDMParams", "ShadowRulesPlanner",
+    "ColumnRulesPlanner", "CreepIDMPlanner", "LAZY_PLANNERS", "register_planner", "IDMMobilPlanner", "IDMParams", "ShadowRulesPlanner",
     "approach_creep_speed", "PLANNERS", "VisibilityAwarePlanner", "VisibilityParams",
     "idm_acceleration", "make_planner", "shadowed", "static_occluders",
 ]

@@ -175,48 +175,22 @@ def test_ablations_and_creep_control():
     assert any(capped), "the ego never got within 30 m of the junction"
 
 
-def test_calibrated_planner_margins_phantoms_and_gaps():
-    import json
-    from pathlib import Path
+def test_planner_registry_and_lazy_calibrated_planner():
+    from agents.rule_based import PLANNERS, register_planner
 
-    from agents.observation import Perceived
-    from agents.rule_based import CalibratedParams, CalibratedVisibilityPlanner
-
-    table = json.loads((Path(__file__).resolve().parents[1] / "models" / "perception_calibration.json").read_text())
     env = gym.make("simvis/intersection-v0", config=env_config("simvis/intersection-v0", "on", "calibrated"))
-    obs, _ = env.reset(seed=0)
-    pl = CalibratedVisibilityPlanner(env, cal=CalibratedParams(k_sigma=2.0, miss_buffer=4.0, speed_gain=0.3))
-    # Two rows 30 m ahead of an ego at the origin: visibility 0.1 (bin 0) and 0.9 (bin 4); range bin [20, 40).
-    per = Perceived(np.array([[30.0, 0.0], [0.0, 30.0]]), np.array([[-10.0, 0.0], [0.0, -10.0]]), np.zeros(2),
-                    np.array([5.0, 5.0]), np.array([2.0, 2.0]), np.array([0.1, 0.9]), True)
-    adj = pl.adjust(per, np.zeros(2))
-    for i, vbin in enumerate((0, 4)):
-        sigma, recall = table["position_sigma_m"][vbin][1], table["recall"][vbin][1]
-        margin, miss = 2.0 * sigma, 1.0 - recall
-        dist_after = np.hypot(*adj.xy[i])
-        assert dist_after == pytest.approx(30.0 - margin)  # nearer, along the line of sight
-        assert adj.length[i] == pytest.approx(5.0 + 2 * (margin + 4.0 * miss))  # bigger
-        assert np.hypot(*adj.vxy[i]) == pytest.approx(10.0 * (1 + 0.3 * miss))  # faster
-    assert adj.length[0] > adj.length[1]  # the barely visible row gets the larger buffer
-    _, _, tg, _ = pl.leader_terms(adj, 0, 20.0)
-    assert tg == pytest.approx(1.5 * (1 + 1.0 * (1 - table["recall"][0][1])))
-    # Phantoms: a row listed now and missing at the next decision is kept at its velocity, visibility 0.
-    empty = Perceived(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), True)
-    pl.reset()
-    assert len(pl.with_phantoms(per, 1.0)) == 2
-    ph = pl.with_phantoms(empty, 1.0)
-    assert len(ph) == 2 and np.allclose(ph.xy, [[20.0, 0.0], [0.0, 20.0]]) and np.all(ph.visibility == 0.0)
-    assert len(pl.with_phantoms(empty, 1.0)) == 2  # 2 s old: still kept (phantom_s = 2)
-    assert len(pl.with_phantoms(empty, 1.0)) == 0  # 3 s: gone
-    # It drives the intersection under calibrated perception.
-    allowed = set(env.unwrapped.action_type.actions_indexes.values())
-    pl.reset()
-    for _ in range(3):
-        a = pl.act(obs)
-        assert a in allowed
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            break
+    env.reset(seed=0)
+    pl = make_planner("visibility-calibrated", env)  # imported and registered on first use
+    assert pl.name == "visibility-calibrated" and "visibility-calibrated" in PLANNERS
+    register_planner("test-idm", IDMMobilPlanner)
+    try:
+        assert isinstance(make_planner("test-idm", env), IDMMobilPlanner)
+        with pytest.raises(ValueError, match="already registered"):
+            register_planner("test-idm", VisibilityAwarePlanner)
+    finally:
+        del PLANNERS["test-idm"]
+    with pytest.raises(ValueError, match="visibility-calibrated"):
+        make_planner("nope", env)
 
 
 def test_visibility_rule_counts_which_rules_held():

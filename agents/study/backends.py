@@ -59,12 +59,17 @@ def planner_for(arm: Arm, env, run: str | None = None):
         if why:
             raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
         return pol
-    from agents.rule_based import CalibratedParams, IDMParams, VisibilityParams, make_planner
+    from agents.rule_based import IDMParams, VisibilityParams, make_planner
 
     idm_keys = {f.name for f in fields(IDMParams)}
-    extra_cls, extra_arg = ((CalibratedParams, "cal") if arm.planner == "visibility-calibrated"
-                            else (VisibilityParams, "vis") if arm.planner in (*VISIBILITY_PLANNERS, "idm-creep")
-                            else (None, None))
+    if arm.planner == "visibility-calibrated":
+        from agents.calibrated_planner import CalibratedParams
+
+        extra_cls, extra_arg = CalibratedParams, "calibrated"
+    elif arm.planner in (*VISIBILITY_PLANNERS, "idm-creep"):
+        extra_cls, extra_arg = VisibilityParams, "vis"
+    else:
+        extra_cls, extra_arg = None, None
     extra_keys = {f.name for f in fields(extra_cls)} if extra_cls else set()
     unknown = sorted({k for k, _ in arm.params} - idm_keys - extra_keys)
     if unknown:
