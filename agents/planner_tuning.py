@@ -191,7 +191,7 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
     meta = (f"Tuning of visibility-calibrated vs idm-mobil, perception={perception!r}, training seeds "
             f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). "
             f"Scenario config: {SCENARIO_CONFIG}. Commit {_commit()}; command: "
-            f"`python -m agents.planner_tuning --episodes {n_episodes} --k {' '.join(f'{k:g}' for k in ks)} "
+            f"`python -m agents.planner_tuning --out {out} --episodes {n_episodes} --seed-base {seed_base} --k {' '.join(f'{k:g}' for k in ks)} "
             f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --cautious {' '.join(str(int(c)) for c in cautious)} "
             f"--perception {perception} "
             f"--scenarios {' '.join(scenarios)}`.\n")
