@@ -34,7 +34,8 @@ def test_evaluate_runs_on_a_saved_model(tmp_path):
 
     Detector(DetectorConfig.from_dict({**DetectorConfig().to_dict(), **TINY})).save(tmp_path / "m.pt")
     out = tmp_path / "results"
-    _run("evaluate_detector.py", ["--model", str(tmp_path / "m.pt"), "--synthetic", "3", "--out", str(out),
+    _run("evaluate_detector.py", ["--model", str(tmp_path / "m.pt"), "--without-model", "", "--synthetic", "3",
+                                  "--out", str(out),
                                   "--timing-frames", "1", "--scaling-sizes", ""])
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["models"]) == {"Pillars + Visibility"} and m["paths"]["Pillars + Visibility"] == str(tmp_path / "m.pt")
