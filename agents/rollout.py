@@ -25,30 +25,6 @@ from .metrics import EpisodeLog
 Policy = Callable[[np.ndarray], int]
 
 
-def add_frame_callback(u, fn: Callable) -> Callable[[], None]:
-    """Call ``fn(u)`` after every simulation frame of the unwrapped env ``u``; returns the function that stops it.
-
-    The env's own ``add_frame_callback``; the fallback (wrapping this episode's ``road.step``) serves envs from
-    before that hook.
-    """
-    if hasattr(u, "add_frame_callback"):
-        return u.add_frame_callback(fn)
-    road = u.road
-    original = road.step
-
-    def stepped(dt, *args, **kwargs):
-        out = original(dt, *args, **kwargs)
-        fn(u)
-        return out
-
-    road.step = stepped
-
-    def remove() -> None:
-        road.step = original
-
-    return remove
-
-
 def simvis_id(o) -> int:
     """The episode-unique id of a road object; ``ValueError`` for an object a simvis env did not adopt."""
     sid = getattr(o, "simvis_id", None)
@@ -60,11 +36,7 @@ def simvis_id(o) -> int:
 
 def collision_partner(info: dict) -> int | None:
     """The simvis id of the object the ego hit in this step (``info["collision_id"]``, -1: none), or None."""
-    if "collision_id" in info:
-        pid = int(info["collision_id"])
-    else:  # envs before the vector-env change: a 0-or-1-long array
-        ids = np.asarray(info.get("collision_ids", []), dtype=np.int64).reshape(-1)
-        pid = int(ids[0]) if ids.size else -1
+    pid = int(info.get("collision_id", -1))
     return pid if pid >= 0 else None
 
 
@@ -129,7 +101,7 @@ def record_episode(env, policy: Policy, seed: int, meta: dict | None = None, res
         raise ValueError(f"record_episode needs a simvis env (ids 'simvis/...'), got {type(u).__name__}")
     rec = _Recorder(u)
     rec.frame()
-    remove = add_frame_callback(u, rec.frame)
+    remove = u.add_frame_callback(rec.frame)
     rewards: list[float] = []
     partner = None
     try:

@@ -554,9 +554,7 @@ def register_planner(name: str, factory, overwrite: bool = False) -> None:
 
 def static_occluders(u) -> np.ndarray:
     """The static occluders (buildings, parked trucks) of the unwrapped env ``u``: (M, 7) world-frame boxes."""
-    if hasattr(u, "static_occluders"):
-        return np.asarray(u.static_occluders, float).reshape(-1, 7)
-    return np.asarray(getattr(u, "simvis_occluders_world", np.zeros((0, 7))), float).reshape(-1, 7)  # older envs
+    return np.asarray(u.static_occluders, float).reshape(-1, 7)
 
 
 def make_planner(name: str, env, **kwargs):

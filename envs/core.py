@@ -66,9 +66,6 @@ class SimvisEnvMixin:
         self._static_occluders = validate_boxes(boxes, name="static_occluders")
         self._simvis_tick += 1  # the cached state saw the old ones
 
-    # deprecated spelling of ``static_occluders`` (kept until every caller has moved)
-    simvis_occluders_world = static_occluders
-
     @property
     def simvis_rng(self) -> np.random.Generator:
         """simvis's own generator, seeded from the reset seed (never highway-env's traffic RNG).

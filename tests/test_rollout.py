@@ -81,7 +81,6 @@ def test_collision_partner_from_info():
 
     assert collision_partner({"collision_id": 7}) == 7
     assert collision_partner({"collision_id": -1}) is None
-    assert collision_partner({"collision_ids": np.array([3])}) == 3  # envs before the vector-env change
     assert collision_partner({}) is None
 
 
