@@ -281,3 +281,10 @@ def test_factory_takes_whole_params_and_the_rule_planners_keyword(env):
     assert pl.p.time_gap == 2.0 and pl.params.phantom_s == 1.0 and pl.params.margin_k == 3.0
     with pytest.raises(ValueError, match="once"):
         make_calibrated_planner(env, IDMParams(), params=IDMParams())
+
+
+def test_registered_with_make_planner(env):
+    from agents.rule_based import make_planner
+
+    pl = make_planner("visibility-calibrated", env, margin_k=3.0)
+    assert isinstance(pl, CalibratedVisibilityPlanner) and pl.params.margin_k == 3.0
