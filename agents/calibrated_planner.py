@@ -42,6 +42,10 @@ observation itself:
 With ``visibility_feature="constant"`` or ``False`` the column carries no information and the planner is IDM +
 MOBIL exactly (same actions on the same seeds; tested): the control arm of the study.
 
+Tuned on training seeds (docs/planners.md, ``results/planner_tuning``): no point of the grid is measurably safer
+than IDM + MOBIL on ``simvis/intersection-fast-v0`` or ``simvis/cutout-v0`` under ``calibrated``; the defaults
+(``margin_k=1``, ``phantom_s=2``) are its best point, not worse on 80 fresh seeds.
+
 >>> import gymnasium as gym
 >>> import envs
 >>> env = gym.make("simvis/intersection-fast-v0", config={"perception": "calibrated"})
@@ -386,6 +390,7 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
             return super().act(obs)
         dt = 1.0 / float(u.config.get("policy_frequency", 1))
         self.last_belief = self.belief(per, float(u.time), dt, np.asarray(ego.position, float), float(ego.heading))
+        # IDMMobilPlanner's decision on an already decoded Perceived (asked to be made public as ``decide``)
         action = self._decide(u, ego, self.last_belief)
         if self.params.cautious_only:
             action = no_bolder(action, self._decide(u, ego, per), dict(u.action_type.actions_indexes))
