@@ -20,7 +20,8 @@ def test_quick_path_end_to_end(tmp_path):
                  "partner_visibility.png", "time_to_arrival.png", "pareto.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "episodes.csv")))
-    arms = {a.name for a in study.rule_arms("simvis/merge-v0", controls=("constant",))}  # --quick: constant only
+    quick = ("oracle", "occluded", "calibrated")  # --quick's perceptions, column control constant only
+    arms = {a.name for a in study.rule_arms("simvis/merge-v0", perceptions=quick, controls=("constant",))}
     assert {r["arm"] for r in rows} == arms and len(rows) == 2 * len(arms)
     assert {r["outcome"] for r in rows} <= {"crash", "arrival", "timeout"}
     # every arm ran on the same evaluation seeds, disjoint from training seeds

@@ -17,12 +17,13 @@ from .runner import StudyConfig, run_study
 QUICK = {
     "episodes": 3,
     "planners": "idm-mobil,idm-creep,visibility-rule,visibility-calibrated,ppo",
+    "perceptions": "oracle,occluded,calibrated",
     "column_controls": "constant",
-    "scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
-    "ppo_scenarios": "simvis/intersection-v0",
+    "scenarios": "simvis/cutout-v0,simvis/intersection-fast-v0",
+    "ppo_scenarios": "simvis/cutout-v0",
     "ppo_seeds": 1,
     "ppo_steps": 512,
-    "ppo_specs": "off:occluded,on:occluded",
+    "ppo_specs": "off:calibrated,on:calibrated",
 }
 #: PPO runs trained at the quick size: in-process (no env subprocesses to start), a learning-curve point on 1
 #: episode at the end only.
@@ -31,9 +32,10 @@ FULL = {
     "episodes": 600,
     "planners": "idm-mobil,idm-creep,visibility-rule,visibility-shadow-only,visibility-column-only,"
                 "visibility-calibrated,ppo",
+    "perceptions": "oracle,occluded,calibrated",
     "column_controls": "constant,shuffled",
     "scenarios": ",".join(grid.SCENARIOS),
-    "ppo_scenarios": "simvis/highway-fast-v0,simvis/merge-v0,simvis/intersection-v0",
+    "ppo_scenarios": "simvis/cutout-v0,simvis/intersection-fast-v0",
     "ppo_seeds": 5,
     "ppo_steps": 100_000,
     "ppo_specs": "",
@@ -86,7 +88,7 @@ def parser() -> argparse.ArgumentParser:
     size.add_argument("--full", action="store_true", help=f"the powered study: {FULL}; see docs/study.md, Cost")
     ap.add_argument("--episodes", type=_positive("--episodes"), help="evaluation episodes per arm (and PPO seed)")
     ap.add_argument("--scenarios", help="comma-separated simvis env ids")
-    ap.add_argument("--perceptions", default="oracle,occluded", help="comma-separated perception modes")
+    ap.add_argument("--perceptions", help="comma-separated perception modes (default: oracle,occluded,calibrated)")
     ap.add_argument("--planners", help=f"comma-separated, of {', '.join(grid.PLANNER_NAMES)}")
     ap.add_argument("--column-controls", help="visibility-column controls of the visibility planners: "
                     "constant, shuffled (comma-separated; '' for none)")

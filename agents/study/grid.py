@@ -19,7 +19,12 @@ VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
 #: listed rows before the planner sees it: same values, no link to the objects).
 VISIBILITY_ARMS = ("off", "on", "constant", "shuffled")
-SCENARIOS = ("simvis/highway-fast-v0", "simvis/merge-v0", "simvis/intersection-v0", "simvis/highway-v0")
+#: The study's scenarios: the occlusion scenarios of envs v2 and the intersection, where what decides the outcome
+#: can be hidden, then highway-fast and merge as controls where occlusion should change nothing.
+SCENARIOS = (
+    "simvis/cutout-v0", "simvis/occluded-merge-v0", "simvis/left-turn-v0", "simvis/intersection-v0",
+    "simvis/highway-fast-v0", "simvis/merge-v0",
+)
 
 #: Study-wide env config per scenario, merged over each arm's config (PPO runs must have been trained with it).
 #: Intersection: 30 s instead of highway-env's 13 s. Measured (results/study/horizons/intersection-v0-40s, 40
@@ -27,7 +32,10 @@ SCENARIOS = ("simvis/highway-fast-v0", "simvis/merge-v0", "simvis/intersection-v
 #: split (crash 12.5 %, arrival 67.5 %, timeout 20 %); at 13 s 52.5 % timed out. The remaining 20 % timeouts stand
 #: (mean speed < 1.2 m/s over 40 s): a gap-acceptance deadlock of the planner, not a short horizon -- the
 #: issue's target of <= 10 % is not met by any horizon.
-SCENARIO_CONFIG: dict[str, dict] = {"simvis/intersection-v0": {"duration": 30}}
+SCENARIO_CONFIG: dict[str, dict] = {
+    "simvis/intersection-v0": {"duration": 30},
+    "simvis/intersection-fast-v0": {"duration": 30},  # the same junction at 5 Hz: the same horizon
+}
 
 #: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
 ARRIVAL_SCENARIOS = ("merge", "intersection", "left-turn", "occluded-merge")
