@@ -122,8 +122,10 @@ class CalibratedParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "cautious_only":
-                if not isinstance(v, bool):
-                    raise ValueError(f"CalibratedParams.cautious_only = {v!r}: must be True or False")
+                if not isinstance(v, bool) and v in (0, 1):  # the study's arm parameters are floats
+                    object.__setattr__(self, "cautious_only", bool(v))
+                elif not isinstance(v, bool):
+                    raise ValueError(f"CalibratedParams.cautious_only = {v!r}: must be True or False (or 1 / 0)")
                 continue
             if f.name == "calibration":
                 if v is not None and not isinstance(v, str):

@@ -205,6 +205,9 @@ def test_params_checked():
         CalibratedParams(margin_k=-1.0)
     with pytest.raises(ValueError, match="match_gate_m"):
         CalibratedParams(match_gate_m=0.0)
+    with pytest.raises(ValueError, match="cautious_only"):
+        CalibratedParams(cautious_only=0.5)
+    assert CalibratedParams(cautious_only=1.0).cautious_only is True  # the study's float arm parameters
     e = gym.make(ENV, config={"perception": "calibrated"})
     with pytest.raises(ValueError, match="margn_k"):
         make_calibrated_planner(e, margn_k=1.0)
