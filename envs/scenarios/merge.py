@@ -25,8 +25,10 @@ at a collision, 60 m past the acceleration lane's end, or after ``duration`` sec
 from __future__ import annotations
 
 import numpy as np
+from highway_env import utils
 from highway_env.road.lane import LineType, SineLane, StraightLane
 from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
@@ -93,6 +95,18 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
         # from the planner, which then changes lanes in front of cars it was never shown).
         cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True}
         return cfg
+
+    def _rewards(self, action) -> dict:
+        # merge-v0's altruistic term divides by each merging controlled vehicle's target speed: inf for an ego
+        # waiting at the end of the acceleration lane (target 0). Same term, with a zero target counted as 0.1 m/s.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = super()._rewards(action)
+        out["merging_speed_reward"] = sum(
+            (v.target_speed - v.speed) / utils.not_zero(v.target_speed, 0.1)
+            for v in self.road.vehicles
+            if v.lane_index == ("b", "c", 2) and isinstance(v, ControlledVehicle)
+        )
+        return out
 
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
