@@ -393,9 +393,9 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
         dt = 1.0 / float(u.config.get("policy_frequency", 1))
         self.last_belief = self.belief(per, float(u.time), dt, np.asarray(ego.position, float), float(ego.heading))
         # IDMMobilPlanner's decision on an already decoded Perceived (asked to be made public as ``decide``)
-        action = self._decide(u, ego, self.last_belief)
+        action = self.decide(u, ego, self.last_belief)
         if self.params.cautious_only:
-            action = no_bolder(action, self._decide(u, ego, per), dict(u.action_type.actions_indexes))
+            action = no_bolder(action, self.decide(u, ego, per), dict(u.action_type.actions_indexes))
         return action
 
     def belief(self, per: Perceived, t: float, dt: float, ego_xy: NDArray, ego_heading: float) -> Belief:

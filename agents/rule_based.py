@@ -139,13 +139,16 @@ class IDMMobilPlanner:
             self._settings = kinematics_settings(u)
         ego = u.vehicle
         per = decode(obs, self._settings, ego.position, ego.velocity)
-        return self._decide(u, ego, per)
+        return self.decide(u, ego, per)
 
     # -- decision -------------------------------------------------------------------------------------------
     def _actions(self, u) -> dict:
         return dict(u.action_type.actions_indexes)
 
-    def _decide(self, u, ego, per: Perceived) -> int:
+    def decide(self, u, ego, per: Perceived) -> int:
+        """The meta-action index from an already decoded observation ``per`` (the unwrapped env ``u`` gives the
+        map, the ego's own state and the action table). Planners that build their own belief over the
+        observation (``agents.calibrated_planner``) call this on it."""
         actions = self._actions(u)
         dt = 1.0 / float(u.config.get("policy_frequency", 1))
         speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
