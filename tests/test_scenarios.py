@@ -332,3 +332,19 @@ def test_left_turn_bad_turner_classes_named():
         gym.make(LEFT, config={"turner_classes": {"bus": 1.0}})
     with pytest.raises(ValueError, match="'turner_count'"):
         gym.make(LEFT, config={"turner_count": [3, 2]})
+
+
+def test_merge_reward_finite_with_ego_waiting_at_the_lane_end():
+    """merge-v0's altruistic reward term divides by the target speed: it must stay finite for an ego at 0 m/s."""
+    env = gym.make(MERGE, config={"perception": "oracle"})
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    lane = u.road.network.get_lane(("b", "c", 2))
+    ego.position = lane.position(lane.length - 12.0, 0.0)
+    ego.heading, ego.speed = 0.0, 0.0
+    ego.speed_index, ego.target_speed = 0, 0.0
+    u.simvis_refresh()
+    _, reward, _, _, info = env.step(1)
+    assert u.vehicle.lane_index == ("b", "c", 2) and np.isfinite(reward)
+    assert all(np.isfinite(v) for v in info["rewards"].values())

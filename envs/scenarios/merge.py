@@ -97,16 +97,20 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
         return cfg
 
     def _rewards(self, action) -> dict:
-        # merge-v0's altruistic term divides by each merging controlled vehicle's target speed: inf for an ego
-        # waiting at the end of the acceleration lane (target 0). Same term, with a zero target counted as 0.1 m/s.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out = super()._rewards(action)
-        out["merging_speed_reward"] = sum(
-            (v.target_speed - v.speed) / utils.not_zero(v.target_speed, 0.1)
-            for v in self.road.vehicles
-            if v.lane_index == ("b", "c", 2) and isinstance(v, ControlledVehicle)
-        )
-        return out
+        """merge-v0's reward terms; its altruistic term divides by each merging controlled vehicle's target speed,
+        which is 0 for an ego waiting at the end of the acceleration lane: here a zero target counts as 0.1 m/s."""
+        ego = self.vehicle
+        return {
+            "collision_reward": ego.crashed,
+            "right_lane_reward": ego.lane_index[2] / 1,
+            "high_speed_reward": utils.lmap(ego.speed, self.config["reward_speed_range"], [0, 1]),
+            "lane_change_reward": action in [0, 2],
+            "merging_speed_reward": sum(
+                (v.target_speed - v.speed) / utils.not_zero(v.target_speed, 0.1)
+                for v in self.road.vehicles
+                if v.lane_index == ("b", "c", 2) and isinstance(v, ControlledVehicle)
+            ),
+        }
 
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
