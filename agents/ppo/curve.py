@@ -91,27 +91,35 @@ def write_curve(path: str | os.PathLike, rows: Sequence[dict]) -> Path:
 
 
 def plot_curves(path: str | os.PathLike, curves: dict[str, Sequence[dict]], title: str = "") -> Path:
-    """One PNG: eval collision rate and arrival rate against env steps, one line per named curve."""
+    """One PNG: eval collision rate, arrival rate, mean speed and return against env steps, one line per named
+    curve. Names ``"<arm> s<seed>"`` share a colour per arm and a line style per seed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
+    keys = ("collision_rate", "arrival_rate", "mean_speed", "mean_return")
+    titles = ("eval collision rate", "eval arrival rate", "eval mean speed (m/s)", "eval return (safety-first reward)")
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), constrained_layout=True)
+    arms = sorted({name.rsplit(" s", 1)[0] for name in curves})
+    styles = ("-", "--", ":", "-.")
     for name, rows in sorted(curves.items()):
         if not rows:
             continue
+        arm, _, seed = name.rpartition(" s")
+        color = f"C{arms.index(arm) % 10}" if arm in arms else None
+        ls = styles[int(seed) % len(styles)] if seed.isdigit() else "-"
         x = [r["step"] for r in rows]
-        for ax, key in zip(axes, ("collision_rate", "arrival_rate", "mean_return")):
-            ax.plot(x, [r[key] for r in rows], marker="o", ms=3, label=name)
-    for ax, key in zip(axes, ("eval collision rate", "eval arrival rate", "eval return (safety-first reward)")):
+        for ax, key in zip(axes, keys):
+            ax.plot(x, [r[key] for r in rows], marker="o", ms=3, color=color, ls=ls, label=name)
+    for ax, t in zip(axes, titles):
         ax.set_xlabel("env steps")
-        ax.set_title(key, fontsize=10)
+        ax.set_title(t, fontsize=10)
         ax.grid(alpha=0.3)
     for ax in axes[:2]:
         ax.set_ylim(-0.03, 1.03)
     if len(curves) > 1 or title:
-        axes[0].legend(fontsize=7)
+        axes[0].legend(fontsize=6)
     if title:
         fig.suptitle(title, fontsize=10)
     buf = io.BytesIO()
