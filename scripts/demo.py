@@ -4,7 +4,8 @@ Part 1 (core): the visibility of a sample highway scene with a truck, as a table
 (panorama of the unit sphere beside a bird's-eye view) in ``results/demo/scene.png``.
 
 Part 2 (the study, quick size): does knowing what is occluded make a planner safer? Rule-based planners (and a
-tiny PPO, for the pipeline only) on highway-fast, merge and intersection, every arm on the same evaluation seeds;
+tiny PPO, for the pipeline only) on the cut-out and the intersection under oracle, occluded and calibrated
+perception, every arm on the same evaluation seeds;
 table with intervals and paired tests, plots and episodes.csv in ``results/demo/`` (a few minutes on 2 cores;
 ``scripts/compare_planners.py --full`` is the real study, see docs/study.md).
 """
