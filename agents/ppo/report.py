@@ -83,7 +83,8 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
         refs = json.loads(ref_path.read_text()) if ref_path.exists() else {}
         for d in find_runs(root):
             cfg = PPOConfig.from_dict(read_run_config(d)["ppo_config"])
-            key = f"{reference}|{cfg.env_id}|{cfg.perception}|{json.dumps(cfg.env_extra, sort_keys=True)}|{cfg.eval_episodes}"
+            key = (f"{reference}|{cfg.env_id}|{cfg.perception}|{json.dumps(cfg.env_extra, sort_keys=True)}|"
+                   f"{cfg.eval_episodes}|collision_penalty={cfg.reward.collision_penalty:g}")
             if key not in refs:
                 refs[key] = planner_reference(cfg.replace(visibility="off", seed=0), reference)
                 write_json_atomic(ref_path, refs)
