@@ -132,7 +132,12 @@ def table(results: dict) -> str:
             a = sc["arms"][perc]
             cr, hh = a["collision_ci95"], a["hidden_hazard_ci95"]
             b = sc["bar"]
-            mark = ("met" if b["met"] else "not met") if perc == "occluded" else ""
+            mark = ""
+            if perc == "occluded":
+                ratio = "inf" if b["rate_ratio"] is None else f"{b['rate_ratio']:.1f}"
+                mark = (f"{'met' if b['met'] else 'not met'}: hidden {'ok' if b['hidden_share_ok'] else 'short'}, "
+                        f"ratio {ratio} {'ok' if b['rate_ratio_ok'] else 'short'}, "
+                        f"CPU {'ok' if b['cpu_ok'] else 'over'}")
             lines.append(
                 f"| {env_id} | {perc} | {a['episodes']} | {a['collision_rate']:.1%} [{cr[0]:.1%}, {cr[1]:.1%}] | "
                 f"{a['hidden_hazard_share']:.1%} [{hh[0]:.1%}, {hh[1]:.1%}] | "
