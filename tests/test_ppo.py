@@ -45,6 +45,7 @@ def test_train_saves_model_config_checkpoints_and_curve(run_dir):
     s = raw["sessions"][0]
     assert s["steps_per_s"] > 0 and s["eval_s"] > 0 and s["rollout_s"] > 0
     assert s["rollout_s"] + s["eval_s"] <= s["wall_s"] + 0.1, s  # evaluations are not counted as rollouts
+    assert len(s["env_config_digest"]) == 12 and "git_head" in s  # what the session trained on, beyond config.json
     assert (run_dir / "model.zip").exists() and latest_checkpoint(run_dir)[1] == 128
     assert {p.name for p in (run_dir / "checkpoints").glob("*.zip")} >= {"ppo_64.zip", "ppo_128.zip"}
     assert [r["step"] for r in read_curve(run_dir / "curve.csv")] == [0, 64, 128]

@@ -140,6 +140,33 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
     return book, CallbackList([book, *extra])
 
 
+def _provenance(vec) -> dict:
+    """What a session trained on beyond config.json: the git commit of the code and a digest of the env's full
+    effective config (its defaults can change in code without ``env_config`` changing)."""
+    import hashlib
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                              cwd=Path(__file__).resolve().parent).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "envs", "agents"], capture_output=True,
+                                    text=True, timeout=10, cwd=Path(__file__).resolve().parent).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        head, dirty = None, None
+    full = vec.get_attr("config", [0])[0] if hasattr(vec, "get_attr") else {}
+    digest = hashlib.sha1(json.dumps(full, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return {"git_head": head, "code_dirty": dirty, "env_config_digest": digest}
+
+
+def _warn_if_env_changed(before: list, now: dict, run_dir: Path) -> None:
+    old = next((s.get("env_config_digest") for s in reversed(before) if s.get("env_config_digest")), None)
+    if old and old != now["env_config_digest"]:
+        import warnings
+
+        warnings.warn(f"{run_dir}: the env's effective config changed since the last session "
+                      f"({old} -> {now['env_config_digest']}): the resumed policy sees a different env", stacklevel=3)
+
+
 class PPORun:
     """A PPO planner and its run directory (module docstring). Make one with :meth:`train` or :meth:`load`."""
 
@@ -150,6 +177,7 @@ class PPORun:
         self.meta = meta or {}
         self._eval_env = None
         self._sessions_before = list(self.meta.get("sessions", []))
+        self._provenance: dict = {}
         self._wall_before = float(sum(s.get("wall_s", 0.0) for s in self._sessions_before))
         self._t_session = None
 
@@ -216,6 +244,8 @@ class PPORun:
                     seed=config.seed, device="cpu", verbose=0,
                 )
             run = cls(config, run_dir, model, meta)
+            run._provenance = _provenance(vec)
+            _warn_if_env_changed(run._sessions_before, run._provenance, run_dir)
             done = run.trained_steps
             rows = [r for r in run.curve if r["step"] <= done]  # later rows are re-made by this session
             write_curve(run_dir / "curve.csv", rows)
@@ -325,6 +355,7 @@ class PPORun:
                 "rollout_steps_per_s": round(steps / roll, 2) if steps and roll > 0 else None,
                 "n_envs": self.config.n_envs, "vec_backend": self.config.vec_backend,
                 "loadavg_1m": round(os.getloadavg()[0], 2), "interrupted": interrupted, "closed": closed,
+                **self._provenance,
             })
         self.meta["sessions"] = sessions
         cfg = self.config
