@@ -198,7 +198,8 @@ def test_merge_same_seed_same_trajectory():
 
 def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
     """The conflict car on main lane 1 is in range but hidden (true visibility ~0) while the ego drives beside the
-    barrier, and seen once the ego is on the acceleration lane."""
+    barrier (from the converging part on; from the straight ramp the main road far behind the wall's start at x = 0
+    is in sight), and seen once the ego is on the acceleration lane."""
     env = gym.make(MERGE, config={"perception": "occluded"})
     _, info = env.reset(seed=0)
     hid = info["scenario"]["hazard_id"]
@@ -210,7 +211,10 @@ def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
         v = _row(info, hid)
         x = float(u.vehicle.position[0])
         if v is not None:
-            (beside if x < info["scenario"]["barrier_end"] - 20 else after).append(v)
+            if 150.0 <= x < info["scenario"]["barrier_end"] - 15:  # converging / parallel part, wall in between
+                beside.append(v)
+            elif x >= info["scenario"]["merge_start"]:
+                after.append(v)
         if term or trunc:
             break
     assert beside and max(beside) < 0.1

@@ -61,14 +61,14 @@ MERGE_DEFAULTS = {
     "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
     "ego_max_braking": EGO_MAX_BRAKING,
     "ego_start": [60.0, 110.0],
-    "ramp_speed": [15.0, 20.0],  # drawn among the ego's target speeds in this range
+    "ramp_speed": [15.0, 15.0],  # drawn among the ego's target speeds in this range
     "merge_start": [235.0, 260.0],
     "accel_lane_length": ACCEL_LANE,
-    "barrier_gap": [0.0, 8.0],
+    "barrier_gap": [0.0, 4.0],
     "barrier_height": [2.0, 3.5],
     "main_speed": [26.0, 32.0],
     "main_headway": [2.5, 6.0],
-    "conflict_gap": [0.0, 20.0],
+    "conflict_gap": [0.0, 12.0],
 }
 
 
