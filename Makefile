@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
 
-.PHONY: demo test test-slow lint bench bench-env bench-lidar dataset study detector clean-venv
+.PHONY: demo test test-slow lint bench bench-env bench-lidar bench-scenarios dataset study detector calibration clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,8 +43,13 @@ bench-env: $(STAMP)
 bench-lidar: $(STAMP)
 	nice -n 10 $(PY) scripts/bench_lidar.py --closed-loop
 
+# IDM+MOBIL under oracle and occluded perception on each occlusion scenario, 200 episodes per arm (resumable)
+bench-scenarios: $(STAMP)
+	nice -n 10 $(PY) scripts/bench_scenarios.py --episodes 200
+
+# the powered study (docs/study.md, "Cost": days here; run it in parts merged with --add-to)
 study: $(STAMP)
-	nice -n 10 $(PY) scripts/compare_planners.py --episodes 120 --out results/study
+	nice -n 10 $(PY) scripts/compare_planners.py --full --out results/study
 
 dataset: $(STAMP)
 	nice -n 10 $(PY) scripts/make_lidar_dataset.py
@@ -53,6 +58,10 @@ dataset: $(STAMP)
 detector: $(STAMP)
 	nice -n 10 $(PY) scripts/train_detector.py --threads 1 --export models/detector.pt
 	nice -n 10 $(PY) scripts/evaluate_detector.py --threads 1
+
+# the calibrated perception's table from the shipped detector's evaluation
+calibration: $(STAMP)
+	nice -n 10 $(PY) scripts/calibrate_perception.py
 
 clean-venv:
 	rm -rf $(VENV)
