@@ -31,31 +31,25 @@ def step_vector(vec, steps: int = 50) -> None:
     assert seen_counts  # the tables reached the caller
 
 
-@pytest.mark.parametrize("env_id", FAST_IDS)
-def test_sync_vector_env_steps_every_id(env_id):
-    vec = gym.vector.SyncVectorEnv([lambda: gym.make(env_id) for _ in range(3)])
-    try:
-        step_vector(vec)
-    finally:
-        vec.close()
-
-
-@pytest.mark.parametrize("env_id", ["simvis/intersection-fast-v0"])
-def test_async_vector_env(env_id):
-    vec = gym.vector.AsyncVectorEnv([lambda: gym.make(env_id) for _ in range(3)])
-    try:
-        step_vector(vec)
-    finally:
-        vec.close()
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("env_id", list(envs.ENV_IDS))
-@pytest.mark.parametrize("vector", ["sync", "async"])
-def test_vector_env_every_id_slow(env_id, vector):
-    cls = gym.vector.SyncVectorEnv if vector == "sync" else gym.vector.AsyncVectorEnv
+def step_vector_of(kind: str, env_id: str) -> None:
+    """Build a Sync or Async vector env of 3 sub-envs of ``env_id``, step it, close it."""
+    cls = gym.vector.SyncVectorEnv if kind == "sync" else gym.vector.AsyncVectorEnv
     vec = cls([lambda: gym.make(env_id) for _ in range(3)])
     try:
         step_vector(vec)
     finally:
         vec.close()
+
+
+@pytest.mark.parametrize(
+    ("kind", "env_id"), [("sync", i) for i in FAST_IDS] + [("async", "simvis/intersection-fast-v0")]
+)
+def test_vector_env_steps(kind, env_id):
+    step_vector_of(kind, env_id)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", list(envs.ENV_IDS))
+@pytest.mark.parametrize("kind", ["sync", "async"])
+def test_vector_env_every_id_slow(env_id, kind):
+    step_vector_of(kind, env_id)
