@@ -56,6 +56,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from simvis.boxes import wrap_angle
+
 from .metrics import constant_velocity_ttc, footprints
 from .observation import Perceived, decode, kinematics_settings
 
@@ -354,12 +356,12 @@ def shadowed(points: np.ndarray, origin: np.ndarray, corners: np.ndarray) -> np.
     centre = rel_c.mean(axis=1)
     base = np.arctan2(centre[:, 1], centre[:, 0])  # (K,)
     ang_c = np.arctan2(rel_c[..., 1], rel_c[..., 0]) - base[:, None]
-    ang_c = (ang_c + np.pi) % (2 * np.pi) - np.pi
+    ang_c = wrap_angle(ang_c)
     lo, hi = ang_c.min(1), ang_c.max(1)
     near = np.linalg.norm(rel_c, axis=-1).min(1)
     rel_p = points - origin
     ang_p = np.arctan2(rel_p[:, 1], rel_p[:, 0])[None, :] - base[:, None]
-    ang_p = (ang_p + np.pi) % (2 * np.pi) - np.pi
+    ang_p = wrap_angle(ang_p)
     dist_p = np.linalg.norm(rel_p, axis=-1)[None, :]
     inside = (ang_p >= lo[:, None]) & (ang_p <= hi[:, None]) & (dist_p > near[:, None])
     return inside.any(axis=0)

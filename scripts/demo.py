@@ -26,8 +26,9 @@ import simvis  # noqa: E402
 
 
 def scene_demo(out: Path) -> None:
-    from simvis.plot import CLASS_NAMES, plot_scene, sample_highway_scene
-    from simvis.scenes import DEFAULT_SENSOR
+    from simvis.classes import CLASS_NAMES
+    from simvis.plot import plot_scene
+    from simvis.scenes import DEFAULT_SENSOR, sample_highway_scene
 
     boxes, classes = sample_highway_scene()
     depth = simvis.visibility(boxes, DEFAULT_SENSOR)

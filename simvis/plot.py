@@ -18,7 +18,6 @@ from .boxes import bev_corners, box_corners, validate_boxes, validate_origin
 from .classes import CLASS_NAMES
 from .occlusion import visibility as _visibility
 from .occlusion import visible_regions
-from .scenes import sample_highway_scene  # noqa: F401  (moved to simvis.scenes; kept for old imports)
 from .spherical import from_chart
 
 
