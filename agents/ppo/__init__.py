@@ -17,12 +17,6 @@ chain; learning curves use seeds from :data:`VALIDATION_SEED_BASE`, the study's 
 
 from __future__ import annotations
 
-import os
-import warnings
-from pathlib import Path
-
-from simvis.io import write_atomic
-
 from .config import (
     EVAL_SEED_BASE,
     TRAIN_SEED_LIMIT,
@@ -34,24 +28,15 @@ from .config import (
 )
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import HIGHWAY_TARGET_SPEEDS, MERGE_MAX_STEPS, env_config, make_env, make_train_env, make_vec_env
+from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .policy import PPOPolicy
 from .report import find_runs, planner_reference, summarize_runs
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config
 
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Deprecated: use ``simvis.io.write_atomic`` (kept until agents.study stops importing it)."""
-    warnings.warn("agents.ppo.atomic_write_text is deprecated; use simvis.io.write_atomic", DeprecationWarning,
-                  stacklevel=2)
-    return write_atomic(path, lambda f: f.write(text))
-
-
-from .grid import GRID_BACKENDS, grid_configs, train_grid  # noqa: E402
-
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
-    "atomic_write_text", "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
+    "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "make_train_env", "make_vec_env", "planner_reference", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
     "validation_seeds",
 ]
