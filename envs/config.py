@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from highway_env.envs.common.observation import KinematicObservation
 
+from .checks import is_int, is_number
 from .occluders import DEFAULT_OCCLUDERS, parse_occluders
 from .perception import get_perception, resolve_perception_config
 from .vehicles import DEFAULT_VEHICLE_MIX, parse_vehicle_mix
@@ -52,14 +53,14 @@ class ConfigKey:
 
 def _positive(key: str) -> Callable[[object, dict, str], None]:
     def check(v: object, cfg: dict, kind: str) -> None:
-        if not _is_number(v) or not np.isfinite(v) or v <= 0:
+        if not is_number(v) or not np.isfinite(v) or v <= 0:
             raise ValueError(f"config key {key!r}: expected a finite number > 0, got {v!r}")
 
     return check
 
 
 def _check_min_visibility(v: object, cfg: dict, kind: str) -> None:
-    if not _is_number(v) or not 0 <= v <= 1:
+    if not is_number(v) or not 0 <= v <= 1:
         raise ValueError(f"config key 'min_visibility': expected a number in [0, 1], got {v!r}")
 
 
@@ -210,18 +211,10 @@ def simvis_defaults(kind: str) -> dict[str, object]:
     return {k.name: k.default_for(kind) for k in SIMVIS_KEYS}
 
 
-def _is_number(x: object) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
-def _is_int(x: object) -> bool:
-    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
-
-
 def _type_name(default: object) -> str:
     if isinstance(default, bool):
         return "a bool"
-    if _is_number(default):
+    if is_number(default):
         return "a number"
     if isinstance(default, str):
         return "a string"
@@ -236,19 +229,19 @@ def _check_highway_key(key: str, value: object, default: object) -> None:
     if value is None and key in NULLABLE_KEYS:
         return
     if default is None:
-        if key == "initial_lane_id" and value is not None and not _is_int(value):
+        if key == "initial_lane_id" and value is not None and not is_int(value):
             raise ValueError(f"config key {key!r}: expected an integer lane id or None, got {value!r}")
         return
     if key in INTEGER_KEYS:
-        ok = _is_int(value) and (value > 0 if key in POSITIVE_KEYS else value >= 0)
+        ok = is_int(value) and (value > 0 if key in POSITIVE_KEYS else value >= 0)
         if not ok:
             sign = "> 0" if key in POSITIVE_KEYS else ">= 0"
             raise ValueError(f"config key {key!r}: expected an integer {sign}, got {value!r}")
         return
     if isinstance(default, bool):
         ok = isinstance(value, (bool, np.bool_))
-    elif _is_number(default):
-        ok = _is_number(value) and bool(np.isfinite(value))
+    elif is_number(default):
+        ok = is_number(value) and bool(np.isfinite(value))
     elif isinstance(default, str):
         ok = isinstance(value, str)
     elif isinstance(default, (list, tuple)):
@@ -283,7 +276,7 @@ def _check_kinematics(obs: dict) -> None:
                 f"known: {sorted(KINEMATICS_FEATURES)}"
             )
     count = obs.get("vehicles_count", 5)
-    if not _is_int(count) or count < 1:
+    if not is_int(count) or count < 1:
         raise ValueError(f"config key 'observation', field 'vehicles_count': expected an integer >= 1, got {count!r}")
     order = obs.get("order", "sorted")
     if order not in ("sorted", "shuffled"):
@@ -293,7 +286,7 @@ def _check_kinematics(obs: dict) -> None:
         if not isinstance(fr, dict):
             raise ValueError(f"config key 'observation', field 'features_range': expected a dict, got {fr!r}")
         for name, rng in fr.items():
-            ok = isinstance(rng, (list, tuple)) and len(rng) == 2 and all(_is_number(r) for r in rng)
+            ok = isinstance(rng, (list, tuple)) and len(rng) == 2 and all(is_number(r) for r in rng)
             if not ok or not rng[0] < rng[1]:
                 raise ValueError(
                     f"config key 'observation', field 'features_range', feature {name!r}: expected [low, high] "

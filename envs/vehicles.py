@@ -21,6 +21,8 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from simvis.classes import DEFAULT_VEHICLE_SIZE, vehicle_mix
 
+from .checks import is_number, parse_range
+
 #: Height given to vehicles when no mix is used (highway-env's 5 x 2 m car), and to the ego, metres.
 DEFAULT_HEIGHT = DEFAULT_VEHICLE_SIZE[2]
 
@@ -70,11 +72,11 @@ def parse_vehicle_mix(mix: object, key: str = "vehicle_mix") -> tuple[VehicleCla
         if missing:
             raise ValueError(f"{where}: missing field(s) {missing}")
         share = spec["share"]
-        if not _is_number(share) or not np.isfinite(share) or share < 0:
+        if not is_number(share) or not np.isfinite(share) or share < 0:
             raise ValueError(f"{where}: 'share' must be a number >= 0, got {share!r}")
         ranges = {}
         for dim in _DIMS:
-            ranges[dim] = _parse_range(spec[dim], f"{where}, field {dim!r}")
+            ranges[dim] = parse_range(spec[dim], f"{where}, field {dim!r}", positive=True, what="a size in metres")
         classes.append((name, float(share), ranges))
     total = sum(c[1] for c in classes)
     if total <= 0:
@@ -84,20 +86,6 @@ def parse_vehicle_mix(mix: object, key: str = "vehicle_mix") -> tuple[VehicleCla
     )
 
 
-def _is_number(x: object) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
-def _parse_range(value: object, where: str) -> tuple[float, float]:
-    if _is_number(value):
-        lo = hi = float(value)
-    elif isinstance(value, (list, tuple)) and len(value) == 2 and all(_is_number(v) for v in value):
-        lo, hi = float(value[0]), float(value[1])
-    else:
-        raise ValueError(f"{where}: expected a size in metres or a [low, high] range, got {value!r}")
-    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
-        raise ValueError(f"{where}: need 0 < low <= high (finite metres), got {value!r}")
-    return lo, hi
 
 
 def sample_sizes(

@@ -11,32 +11,13 @@ from __future__ import annotations
 import numpy as np
 from highway_env.vehicle.controller import MDPVehicle
 
+from ..checks import is_number, parse_range
+
 #: How hard the scenario egos can brake, m/s^2 (highway-env's MDPVehicle has no limit: its speed controller can
 #: command 25 m/s^2 and more, which no car does and which would make any hazard avoidable at the last moment).
 EGO_MAX_BRAKING = 6.0
 
 
-def _is_number(x: object) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
-def parse_range(value: object, key: str, lo: float, hi: float) -> tuple[float, float]:
-    """Validate a ``[low, high]`` config range with ``lo <= low <= high <= hi``; raises ``ValueError`` naming ``key``.
-
-    >>> parse_range([1.5, 4.0], "cutout_ttc", 0.0, 20.0)
-    (1.5, 4.0)
-    >>> parse_range(3, "cutout_ttc", 0.0, 20.0)
-    (3.0, 3.0)
-    """
-    if _is_number(value):
-        low = high = float(value)
-    elif isinstance(value, (list, tuple)) and len(value) == 2 and all(_is_number(v) for v in value):
-        low, high = float(value[0]), float(value[1])
-    else:
-        raise ValueError(f"config key {key!r}: expected a number or a [low, high] range, got {value!r}")
-    if not (np.isfinite(low) and np.isfinite(high) and lo <= low <= high <= hi):
-        raise ValueError(f"config key {key!r}: need {lo} <= low <= high <= {hi}, got {value!r}")
-    return low, high
 
 
 def draw(rng: np.random.Generator, rng_range: tuple[float, float]) -> float:
@@ -73,11 +54,11 @@ class ScenarioMixin:
     def configure(self, config: dict | None) -> None:
         super().configure(config)
         self.scenario_ranges = {
-            key: parse_range(self.config[key], key, lo, hi) for key, (lo, hi) in self.SCENARIO_RANGES.items()
+            key: parse_range(self.config[key], f"config key {key!r}", lo=lo, hi=hi) for key, (lo, hi) in self.SCENARIO_RANGES.items()
         }
         for key, (lo, hi) in self.SCENARIO_NUMBERS.items():
             value = self.config[key]
-            if not _is_number(value) or not (np.isfinite(value) and lo <= value <= hi):
+            if not is_number(value) or not (np.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"config key {key!r}: expected a number in [{lo}, {hi}], got {value!r}")
         self.scenario: dict[str, float] = {}
 
