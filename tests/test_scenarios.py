@@ -79,6 +79,8 @@ def test_gymnasium_checker(env_id, perception):
 
 # ----------------------------------------------------------------------------------------------- cut-out
 CUTOUT = "simvis/cutout-v0"
+MERGE = "simvis/occluded-merge-v0"
+LEFT = "simvis/left-turn-v0"
 
 
 def _row(info, oid):
@@ -108,10 +110,11 @@ def test_cutout_drawn_parameters_within_their_ranges_and_seeded():
     assert again["scenario"]["cutout_ttc"] == draws[2]
 
 
-def test_cutout_same_seed_same_trajectory():
-    env = gym.make(CUTOUT)
-    a = rollout(env, 4, lambda k: 1, 30)
-    b = rollout(env, 4, lambda k: 1, 30)
+@pytest.mark.parametrize(("env_id", "seed", "steps"), [(CUTOUT, 4, 30), (MERGE, 3, 25), (LEFT, 7, 25)])
+def test_same_seed_same_trajectory(env_id, seed, steps):
+    env = gym.make(env_id)
+    a = rollout(env, seed, lambda k: 1, steps)
+    b = rollout(env, seed, lambda k: 1, steps)
     np.testing.assert_array_equal(a[1], b[1])
     np.testing.assert_array_equal(a[2], b[2])
     assert a[0][-1]["scenario"] == b[0][-1]["scenario"]
@@ -168,7 +171,6 @@ def test_cutout_bad_config_names_the_key(key, value, match):
 
 
 # ----------------------------------------------------------------------------------------------- occluded merge
-MERGE = "simvis/occluded-merge-v0"
 
 
 def test_merge_drawn_parameters_seeded_and_barrier_built():
@@ -186,14 +188,6 @@ def test_merge_drawn_parameters_seeded_and_barrier_built():
     assert b["scenario"] == sc
     _, c = env.reset(seed=6)
     assert c["scenario"] != sc
-
-
-def test_merge_same_seed_same_trajectory():
-    env = gym.make(MERGE)
-    a = rollout(env, 3, lambda k: 1, 25)
-    b = rollout(env, 3, lambda k: 1, 25)
-    np.testing.assert_array_equal(a[1], b[1])
-    np.testing.assert_array_equal(a[2], b[2])
 
 
 def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
@@ -222,7 +216,6 @@ def test_merge_conflict_vehicle_hidden_by_barrier_then_revealed():
 
 
 # ----------------------------------------------------------------------------------------------- left turn
-LEFT = "simvis/left-turn-v0"
 
 
 def test_left_turn_drawn_parameters_seeded_and_occluders_built():
@@ -242,14 +235,6 @@ def test_left_turn_drawn_parameters_seeded_and_occluders_built():
         _, info = env.reset(seed=seed)
         counts.add(info["scenario"]["parked_count"])
     assert len(counts) > 1  # the occlusion level is randomized
-
-
-def test_left_turn_same_seed_same_trajectory():
-    env = gym.make(LEFT)
-    a = rollout(env, 7, lambda k: 1, 25)
-    b = rollout(env, 7, lambda k: 1, 25)
-    np.testing.assert_array_equal(a[1], b[1])
-    np.testing.assert_array_equal(a[2], b[2])
 
 
 def test_left_turn_through_car_hidden_then_revealed():
