@@ -18,6 +18,7 @@ from agents.ppo import (
     make_env,
     make_train_env,
     read_curve,
+    resume_point,
     summarize_runs,
 )
 from agents.reward import RewardConfig
@@ -111,6 +112,26 @@ def test_resume_after_interrupt_continues_steps_and_curve(tmp_path):
     raw = json.loads((d / "config.json").read_text())
     assert [(s["from_step"], s["to_step"], s["interrupted"]) for s in raw["sessions"]] == [(0, 80, True), (80, 208, False)]
     assert curve[-1]["train_wall_s"] >= curve[1]["train_wall_s"]
+
+
+def test_resume_in_a_fresh_clone_continues_from_the_committed_model(run_dir, tmp_path):
+    """Checkpoints are not committed: a clone holds config.json, curve.csv and model.zip only."""
+    import shutil
+
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    for name in ("config.json", "curve.csv", "model.zip"):
+        shutil.copy(run_dir / name, clone / name)
+    assert latest_checkpoint(clone) is None and resume_point(clone) == (clone / "model.zip", 128)
+    cfg = PPOConfig(**SMALL, steps=192, n_envs=1)
+    with pytest.raises(ValueError, match="gamma differs"):
+        PPORun.train(cfg.replace(gamma=0.9), clone, resume=True, progress=False)
+    run = PPORun.train(cfg, clone, resume=True, progress=False)
+    assert run.trained_steps == 192
+    steps = [r["step"] for r in read_curve(clone / "curve.csv")]
+    assert steps == [0, 64, 128, 192]
+    raw = json.loads((clone / "config.json").read_text())
+    assert [(s["from_step"], s["to_step"]) for s in raw["sessions"]] == [(0, 128), (128, 192)]
 
 
 def test_progress_bar_is_sane_below_one_rollout(tmp_path, capsys):

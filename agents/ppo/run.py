@@ -12,8 +12,9 @@ A run directory holds::
       curve.png       -- the same, plotted
       tb/             -- TensorBoard (``tensorboard --logdir run_dir/tb``; eval/* scalars are the curve)
 
-``--resume`` (``resume=True``) continues from the newest checkpoint: the step count, the TensorBoard run and the
-curve (rows after the checkpoint's step are dropped: they are re-made by the resumed training). Ctrl-C saves a
+``--resume`` (``resume=True``) continues from the newest checkpoint (or, where ``checkpoints/`` is absent -- a fresh
+clone keeps only the committed ``model.zip`` -- from ``model.zip``, which holds the optimiser state and step count
+too): the step count, the TensorBoard run and the curve (rows after the checkpoint's step are dropped: they are re-made by the resumed training). Ctrl-C saves a
 checkpoint and raises :class:`TrainingInterrupted` ("interrupted at step N; rerun with --resume").
 """
 
@@ -34,7 +35,7 @@ from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds, write_curve
 from .envs import env_config, make_train_env, make_vec_env
 
-__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint"]
+__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint", "resume_point"]
 
 
 class TrainingInterrupted(Exception):
@@ -61,6 +62,22 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
         if m and (best is None or int(m.group(1)) > best[1]):
             best = (p, int(m.group(1)))
     return best
+
+
+def resume_point(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
+    """Where ``--resume`` continues a run: its newest checkpoint, else its ``model.zip`` (the steps ``config.json``
+    records for it), else None.
+
+    Checkpoints are local (not committed); the final ``model.zip`` of every finished session is, so a run trained in
+    parts across machines continues from the last finished part.
+    """
+    ck = latest_checkpoint(run_dir)
+    if ck is not None:
+        return ck
+    model = Path(run_dir) / "model.zip"
+    if model.exists() and (Path(run_dir) / "config.json").exists():
+        return model, int(read_run_config(run_dir).get("trained_steps", 0))
+    return None
 
 
 def read_run_config(run_dir: str | os.PathLike) -> dict:
@@ -214,7 +231,7 @@ class PPORun:
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
         meta: dict = {"sessions": []}
-        ck = latest_checkpoint(run_dir)
+        ck = resume_point(run_dir) if resume else latest_checkpoint(run_dir)
         if resume and cfg_path.exists():
             old = read_run_config(run_dir)
             if "ppo_config" not in old:
