@@ -219,3 +219,23 @@ def test_shuffled_column_permutes_values_among_listed_rows():
     assert tuple(seen[0][1:4, -1]) == tuple(out[0, 1:4, -1])  # seeded from the episode's first observation
     with pytest.raises(ValueError, match="last 'visibility'"):
         ShuffledColumn(lambda obs: 0, ["presence", "x", "y"])
+
+
+def test_ppo_arm_rates_get_the_hierarchical_interval_over_training_seeds():
+    """Seed 0 never crashes, seed 1 always does: pooled over 40 episodes Wilson says 0.5 [0.35, 0.65], but with
+    two training seeds the policy's crash rate may be anything from 0 to 1 (a resample draws seed 0 twice, or
+    seed 1 twice): the interval must say so."""
+    sc = "simvis/intersection-v0"
+    arm = study.Arm(sc, "ppo", "on", "calibrated", ("run-s0", "run-s1"))
+    rows = []
+    for seed in (0, 1):
+        for r in synthetic_rows(arm, [10.0] * 20, [seed == 1] * 20):
+            rows.append({**r, "train_index": seed})
+    a = study.summarize(rows, [arm])["arms"][0]
+    col = a["collision"]
+    assert col["rate"] == pytest.approx(0.5) and (col["k"], col["n"]) == (20, 40)
+    assert col["wilson"][0] == pytest.approx(0.352, abs=1e-3) and col["wilson"][1] == pytest.approx(0.648, abs=1e-3)
+    assert (col["lo"], col["hi"]) == (0.0, 1.0) and "2 training seeds" in col["interval"]
+    assert a["arrival"]["lo"] == 0.0 and a["arrival"]["hi"] == 1.0
+    one = study.summarize([r for r in rows if r["train_index"] == 1], [arm])["arms"][0]["collision"]
+    assert "interval" not in one and one["rate"] == 1.0  # one seed: Wilson as for a rule arm

@@ -1,8 +1,8 @@
 """The study's statistics: per-arm summaries with intervals, paired comparisons, Holm over the whole family.
 
-Per arm: outcome shares (crash / arrival / timeout) with Wilson intervals; collisions by what the partner was
-(hidden at the last avoidable decision, poorly visible in the 2 s before, unknown partner); Kaplan-Meier
-time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
+Per arm: outcome shares (crash / arrival / timeout) with Wilson intervals (PPO arms with several training seeds:
+a hierarchical bootstrap over seeds, then episodes); collisions by what the partner was (hidden at the last
+avoidable decision, poorly visible in the 2 s before, unknown partner); Kaplan-Meier time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
 censored at the scenario's horizon); bootstrap means of the continuous metrics (hierarchical over PPO seeds).
 
 Per comparison (same evaluation seeds): McNemar on collisions and arrivals with the paired difference and
@@ -48,8 +48,22 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
            "n_train_seeds": len({r["train_index"] for r in rs})}
     outcomes = [r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
                 for r in rs]
-    ent["collision"] = stats.rate([o == "crash" for o in outcomes])
-    ent["timeout"] = stats.rate([o == "timeout" for o in outcomes])
+    groups = defaultdict(list)
+    for r, o in zip(rs, outcomes):
+        groups[r["train_index"]].append((r, o))
+
+    def rate(flag) -> dict:
+        """Wilson over the episodes; for an arm with several training seeds (PPO) the interval is the
+        hierarchical bootstrap over seeds, then episodes: the seeds are a level of variation Wilson ignores."""
+        out = stats.rate([flag(r, o) for r, o in zip(rs, outcomes)])
+        if len(groups) > 1:
+            h = stats.hierarchical_bootstrap_mean([[float(flag(r, o)) for r, o in g] for g in groups.values()])
+            out = {**out, "rate": h["mean"], "lo": h["lo"], "hi": h["hi"], "wilson": [out["lo"], out["hi"]],
+                   "interval": f"hierarchical bootstrap over {len(groups)} training seeds"}
+        return out
+
+    ent["collision"] = rate(lambda r, o: o == "crash")
+    ent["timeout"] = rate(lambda r, o: o == "timeout")
     crashed = [r for r in rs if r["collided"]]
     ent["collision_partner"] = {
         "hidden_at_last_avoidable_decision": sum(_flag(r, "lad_partner_hidden") for r in crashed),
@@ -60,20 +74,17 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
         "unknown_partner": sum(r.get("partner_known") is False for r in crashed),
         "collisions": len(crashed),
     }
-    ent["collision_hidden_at_lad"] = stats.rate([_flag(r, "lad_partner_hidden") for r in rs])
+    ent["collision_hidden_at_lad"] = rate(lambda r, o: _flag(r, "lad_partner_hidden"))
     if has_goal(arm.scenario):
-        ent["arrival"] = stats.rate([o == "arrival" for o in outcomes])
+        ent["arrival"] = rate(lambda r, o: o == "arrival")
         durations = [float(r["duration"]) if o != "crash" else float(horizon) for r, o in zip(rs, outcomes)]
         ent["time_to_arrival"] = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes],
                                                     horizon=float(horizon))
-    groups = defaultdict(list)
-    for r in rs:
-        groups[r["train_index"]].append(r)
     for m in MEAN_METRICS:
         if any(r.get(m) is None for r in rs):  # not measured for this arm (e.g. rule shares of IDM)
             continue
         if len(groups) > 1:
-            ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r in g] for g in groups.values()])
+            ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r, _ in g] for g in groups.values()])
         else:
             ent[m] = stats.bootstrap_mean([float(r[m]) for r in rs])
     ent["partner_visibility"] = [float(r["partner_min_visibility"]) for r in crashed
