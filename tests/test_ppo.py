@@ -208,3 +208,30 @@ def test_policy_stacks_frames_like_training(tmp_path):
         stacked, *_ = twin.step(a)
     with pytest.raises(ValueError, match="observation of shape"):
         run.predict(obs)  # a single frame is not the model's input when frames are stacked
+
+
+def test_collision_penalty_sweep_one_directory_per_penalty(run_dir, tmp_path):
+    """The study's PPO Pareto sweep: each --ppo-dir holds one collision penalty; the non-default one becomes the
+    arm's parameter (one family), and an arm is served only by runs trained with its penalty."""
+    import shutil
+
+    from agents.study import ppo_runs
+
+    name = "merge-v0-on-occluded-s0"
+    shutil.copytree(run_dir, tmp_path / "p10" / name)
+    shutil.copytree(run_dir, tmp_path / "p3" / name)
+    cfg_path = tmp_path / "p3" / name / "config.json"
+    raw = json.loads(cfg_path.read_text())
+    raw["ppo_config"]["reward"]["collision_penalty"] = 3.0  # stands for a run trained with penalty 3
+    cfg_path.write_text(json.dumps(raw))
+    roots = f"{tmp_path / 'p10'},{tmp_path / 'p3'}"
+    arms = ppo_runs.ppo_arms(roots, [ENV], [("on", "occluded")], seeds=1, steps=0)
+    assert [a.name for a in arms] == ["ppo|vis=on|occluded", "ppo|vis=on|occluded|collision_penalty=3"]
+    assert len({a.family for a in arms}) == 1
+    rows = study.run_jobs(study.make_jobs(arms[1:], 1, 1), backend="serial", progress=False)
+    assert rows[0]["arm"] == "ppo|vis=on|occluded|collision_penalty=3"
+    wrong = study.Arm(ENV, "ppo", "on", "occluded", arms[0].ppo_runs, params=(("collision_penalty", 3.0),))
+    with pytest.raises(ValueError, match="trained with collision_penalty=10, the arm wants 3"):
+        study.run_jobs(study.make_jobs([wrong], 1, 1), backend="serial", progress=False)
+    with pytest.raises(ValueError, match="served by two directories"):
+        ppo_runs.ppo_arms(f"{tmp_path / 'p10'},{tmp_path / 'p10'}", [ENV], [("on", "occluded")], seeds=1, steps=0)

@@ -49,13 +49,29 @@ def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     return None
 
 
+def run_collision_penalty(run_config: dict) -> float:
+    """The collision penalty a PPO run was trained with (from its ``config.json``)."""
+    from agents.reward import RewardConfig
+
+    reward = (run_config.get("ppo_config") or {}).get("reward") or {}
+    return float(reward.get("collision_penalty", RewardConfig().collision_penalty))
+
+
 def planner_for(arm: Arm, env, run: str | None = None):
     """The policy of an arm: a rule planner with the arm's parameters, or the PPO run ``run`` (checked to match)."""
     if arm.planner == "ppo":
         from agents.ppo import PPOPolicy
+        from agents.reward import RewardConfig
 
         pol = PPOPolicy(run)
         why = run_serves_arm(pol.config, arm)
+        unknown = sorted({k for k, _ in arm.params} - {"collision_penalty"})
+        if unknown:
+            raise ValueError(f"arm {arm.name}: a PPO arm's only parameter is its training collision_penalty, "
+                             f"got {unknown}")
+        want = dict(arm.params).get("collision_penalty", RewardConfig().collision_penalty)
+        if not why and run_collision_penalty(pol.config) != want:
+            why = f"trained with collision_penalty={run_collision_penalty(pol.config):g}, the arm wants {want:g}"
         if why:
             raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
         return pol

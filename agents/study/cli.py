@@ -100,7 +100,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
     ap.add_argument("--ppo-steps", type=int, help="training steps for missing PPO runs (0: do not train)")
     ap.add_argument("--ppo-specs", help="PPO arms as visibility:perception pairs (default: all that make sense)")
-    ap.add_argument("--ppo-dir", type=Path, default=Path("runs/ppo"))
+    ap.add_argument("--ppo-dir", default="runs/ppo",
+                    help="PPO runs; comma-separated directories for the collision-penalty sweep (one per penalty)")
     ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
     ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
     ap.add_argument("--chunk", type=_positive("--chunk"), default=None,

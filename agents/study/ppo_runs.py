@@ -3,6 +3,11 @@
 Runs live in ``<ppo_dir>/<env>-<visibility>-<perception>-s<seed>`` (``agents.ppo.PPOConfig.name``). A run serves
 an arm only if its env id and exact env config (scenario config, perception, visibility) match the arm's
 (:func:`agents.study.backends.run_serves_arm`).
+
+The Pareto sweep of PPO is over its training reward's collision penalty: each penalty's runs live in their own
+directory (several ``ppo_dir``), and an arm whose runs were trained with a penalty other than the default
+(:class:`agents.reward.RewardConfig`) carries it as its parameter, ``ppo|vis=on|calibrated|collision_penalty=3``:
+one family, one line on the Pareto plot.
 """
 
 from __future__ import annotations
@@ -12,13 +17,27 @@ from pathlib import Path
 
 from agents.ppo import read_run_config
 
-from .backends import run_serves_arm
+from .backends import run_collision_penalty, run_serves_arm
 from .grid import SCENARIO_CONFIG, Arm
 
 
 def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int) -> Path:
     """The directory of one PPO run of the study."""
     return Path(root) / f"{scenario.split('/')[-1]}-{visibility}-{perception}-s{seed}"
+
+
+def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, float], ...]:
+    """The arm parameters of PPO runs: ``(("collision_penalty", p),)`` unless ``p`` is the default; the runs of
+    one arm must share it (``ValueError`` naming ``where`` otherwise)."""
+    from agents.reward import RewardConfig
+
+    penalties = sorted({run_collision_penalty(c) for c in run_configs})
+    if len(penalties) > 1:
+        raise ValueError(f"{where}: the PPO runs of one arm were trained with different collision penalties "
+                         f"{penalties}; put each penalty's runs in its own --ppo-dir")
+    if not penalties or penalties[0] == RewardConfig().collision_penalty:
+        return ()
+    return (("collision_penalty", penalties[0]),)
 
 
 def find_or_train(root: Path, scenario: str, visibility: str, perception: str, seeds: int, steps: int,
@@ -53,25 +72,38 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
         if why:
             raise ValueError(f"PPO run {d} cannot serve arm {probe.name} on {scenario}: {why}")
         runs.append(str(d))
-    return Arm(scenario, "ppo", visibility, perception, tuple(runs), env_extra=probe.env_extra) if runs else None
+    if not runs:
+        return None
+    params = penalty_params([read_run_config(r) for r in runs], f"{root} ({visibility}, {perception})")
+    return Arm(scenario, "ppo", visibility, perception, tuple(runs), params=params, env_extra=probe.env_extra)
 
 
-def ppo_arms(root: Path, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
+def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
              n_envs: int = 1, progress: bool = True, log: list | None = None,
              overrides: dict | None = None, env_extra: dict | None = None) -> list[Arm]:
     """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained.
 
-    ``env_extra``: per-scenario env config ``{scenario: dict}`` (default :data:`SCENARIO_CONFIG`)."""
-    arms = []
-    for sc in scenarios:
-        for vis, per in specs:
-            arm = find_or_train(root, sc, vis, per, seeds, steps, n_envs, progress, log, overrides,
-                                (env_extra or {}).get(sc))
-            if arm is not None:
+    ``root``: one directory of runs, or several (a list, or a comma-separated string): the collision-penalty
+    sweep, one directory per penalty (missing runs are trained in the first only). ``env_extra``: per-scenario
+    env config ``{scenario: dict}`` (default :data:`SCENARIO_CONFIG`)."""
+    roots = [Path(r) for r in (root.split(",") if isinstance(root, str) else root if isinstance(root, list)
+                               else [root]) if str(r).strip()]
+    arms: list[Arm] = []
+    for i, r in enumerate(roots):
+        for sc in scenarios:
+            for vis, per in specs:
+                arm = find_or_train(r, sc, vis, per, seeds, steps if i == 0 else 0, n_envs, progress, log,
+                                    overrides, (env_extra or {}).get(sc))
+                if arm is None:
+                    continue
+                twin = next((a for a in arms if (a.scenario, a.name) == (arm.scenario, arm.name)), None)
+                if twin is not None:
+                    raise ValueError(f"PPO arm {arm.name} on {sc} is served by two directories, {twin.ppo_runs[0]} "
+                                     f"and {arm.ppo_runs[0]}: each --ppo-dir must hold another collision penalty")
                 arms.append(arm)
     if not arms and scenarios and specs and seeds > 0:
-        wanted = ", ".join(ppo_run_dir(root, sc, v, p, 0).name for sc in scenarios for v, p in specs)
-        raise ValueError(f"no PPO run found in {Path(root).resolve()} (looked for {wanted} and their other seeds) "
-                         "and --ppo-steps 0 trains none: train them (scripts/train_ppo.py), point --ppo-dir at "
-                         "them, or leave ppo out of --planners")
+        wanted = ", ".join(ppo_run_dir(roots[0], sc, v, p, 0).name for sc in scenarios for v, p in specs)
+        raise ValueError(f"no PPO run found in {', '.join(str(r.resolve()) for r in roots)} (looked for {wanted} "
+                         "and their other seeds) and --ppo-steps 0 trains none: train them (scripts/train_ppo.py), "
+                         "point --ppo-dir at them, or leave ppo out of --planners")
     return arms

@@ -26,7 +26,8 @@ class StudyConfig:
     ``scenarios``, ``perceptions``, ``planners``: the grid; ``episodes``: evaluation seeds per arm (and per PPO
     training seed); ``sweep``: Pareto sweep, ``{planner: {parameter: [values]}}`` (one extra arm per value, under
     every perception, visibility on for the visibility rule); PPO: ``ppo_scenarios`` get PPO arms ``ppo_specs``
-    (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir``, missing ones trained for ``ppo_steps``
+    (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir`` (comma-separated directories: the
+    collision-penalty sweep, one directory per penalty), missing ones trained for ``ppo_steps``
     (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``seed_base``: first evaluation seed
     (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
@@ -118,7 +119,7 @@ def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
     if "ppo" in cfg.planners and cfg.ppo_seeds > 0:
         specs = list(cfg.ppo_specs) if cfg.ppo_specs is not None else grid.ppo_arm_specs(cfg.perceptions)
         scenarios = [s for s in cfg.ppo_scenarios if s in cfg.scenarios]
-        arms += ppo_runs.ppo_arms(Path(cfg.ppo_dir), scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
+        arms += ppo_runs.ppo_arms(cfg.ppo_dir, scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
                                   n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
                                   log=train_log, overrides=cfg.ppo_overrides, env_extra=extra)
     return arms
