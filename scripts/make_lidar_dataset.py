@@ -1,11 +1,24 @@
 """Make the lidar dataset: roll out simvis envs and store lidar frames with boxes, classes and visibility.
 
-Each shard is one episode (one env, one traffic density, one seed) written to
-``<out>/<split>/<env>_d<density>_s<seed>.npz`` (format: docs/lidar.md, reader: ``simvis.dataset``). Train and
-validation differ by seed (train: ``--train-seeds`` from 0, validation: ``--val-seeds`` from 100000), so no
-episode is in both. Per frame: an HDL-64E-like scan (2 cm noise, 5 % drop) from the sensor at
+Each shard is one episode (one scenario, one traffic density, one seed) written to
+``<out>/<split>/<scenario>_d<density>_s<seed>.npz`` (format: docs/lidar.md, reader: ``simvis.dataset``). The
+splits differ by seed (train: ``--train-seeds`` from 0, validation: ``--val-seeds`` from 100000, test:
+``--test-seeds`` from 200000), so no episode is in two. The scenario is the env id's short name
+(``highway-fast-v0``), with ``+parked<S>`` when ``--parked-truck-spacing S`` put parked trucks on the shoulders
+of a plain highway / merge env; it is in each shard's ``meta`` and, one row per frame, in ``<out>/frames.csv``
+(split, scenario, env, density, seed, step, shard). Only the highway envs have a traffic density: the other envs
+run one episode per seed (named with the first ``--densities`` value). Per frame: an HDL-64E-like scan (2 cm noise, 5 % drop) from the sensor at
 ``sensor_height``, every vehicle within ``--keep-range`` metres with its class (car, truck, motorcycle), and
-its exact visibility (``simvis.visibility``, depth ordering, occluders and road obstacles included).
+its exact visibility (``simvis.visibility``, depth ordering, occluders and road obstacles included). The env's
+static occluders (``env.unwrapped.static_occluders``: corner buildings, the merge's barrier, parked trucks, the
+left turn's queued turners and parked vans) block the lidar rays and enter the visibility labels, but are never
+labelled: they are background, stored per frame under ``occluders``.
+
+Mixed data (issue 10, item 3)::
+
+    nice -n 12 python scripts/make_lidar_dataset.py --out data/mixed --envs simvis/highway-fast-v0 \
+        simvis/merge-v0 simvis/intersection-fast-v0 simvis/cutout-v0 simvis/occluded-merge-v0 \
+        simvis/left-turn-v0 --densities 2 3 --frame-interval 1.0 --test-seeds 4
 
 The ego drives a seeded random policy that mostly keeps its lane (70 % IDLE, 10 % each lane change, 5 % each
 of faster and slower), follows the vehicle ahead like a crude cruise control and changes lane only into a free
@@ -32,6 +45,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 VAL_SEED_START = 100_000
+TEST_SEED_START = 200_000
+#: simvis's scenario envs (envs v2): they keep their own action, duration and layout.
+SCENARIO_ENVS = ("simvis/cutout-v0", "simvis/occluded-merge-v0", "simvis/left-turn-v0")
+#: The plain envs that can carry parked trucks on the shoulder (``--parked-truck-spacing``).
+PARKED_ENVS = ("simvis/highway-fast-v0", "simvis/highway-v0", "simvis/merge-v0")
 META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 #: Action probabilities of the ego's random policy, in ``META_ACTIONS`` order.
 POLICY = (0.1, 0.7, 0.1, 0.05, 0.05)
@@ -57,8 +75,23 @@ def cautious_action(boxes: np.ndarray, speed: float, rng: np.random.Generator) -
     return action
 
 
-def shard_name(env_id: str, density: float, seed: int) -> str:
-    return f"{env_id.split('/')[-1]}_d{density:g}_s{seed}.npz"
+def scenario_name(env_id: str, parked_truck_spacing: float = 0.0) -> str:
+    """The scenario tag of an env's episodes: the id's short name, ``+parked<S>`` with parked trucks.
+
+    >>> scenario_name("simvis/merge-v0"), scenario_name("simvis/merge-v0", 40), scenario_name("simvis/cutout-v0", 40)
+    ('merge-v0', 'merge-v0+parked40', 'cutout-v0')
+    """
+    short = env_id.split("/")[-1]
+    return f"{short}+parked{parked_truck_spacing:g}" if parked_truck_spacing > 0 and env_id in PARKED_ENVS else short
+
+
+def has_density(env_id: str) -> bool:
+    """Whether the env has a traffic-density knob (the highway envs); the others run one episode per seed."""
+    return "highway" in env_id
+
+
+def shard_name(env_id: str, density: float, seed: int, parked_truck_spacing: float = 0.0) -> str:
+    return f"{scenario_name(env_id, parked_truck_spacing)}_d{density:g}_s{seed}.npz"
 
 
 def episode_config(env_id: str, density: float, seed: int, args) -> dict:
@@ -70,6 +103,10 @@ def episode_config(env_id: str, density: float, seed: int, args) -> dict:
         "perception_range": 1.0,
         "sensor_height": args.sensor_height,
     }
+    if env_id in PARKED_ENVS and args.parked_truck_spacing > 0:
+        cfg["occluders"] = {"parked_truck_spacing": float(args.parked_truck_spacing)}
+    if env_id in SCENARIO_ENVS:  # the scenarios keep their own actions, duration and layout
+        return cfg
     if "intersection" not in env_id:  # (the intersection keeps its own longitudinal-only actions)
         # SLOWER must be able to brake below highway-env's default minimum of 20 m/s behind slow trucks
         cfg["action"] = {
@@ -81,7 +118,7 @@ def episode_config(env_id: str, density: float, seed: int, args) -> dict:
             vehicles_density=float(density),
             vehicles_count=int(args.vehicles_count),
             lanes_count=int(3 + seed % 2),
-            duration=int(args.frames * args.every + 1),
+            duration=int(args.frames * (args.frame_interval if args.frame_interval > 0 else args.every) + 1),
         )
     return cfg
 
@@ -101,16 +138,17 @@ def make_episode(job: tuple) -> dict:
     pattern = dataclasses.replace(
         PATTERNS[args.pattern], grazing_drop=float(args.grazing_drop), range_drop=float(args.range_drop)
     )
-    path = Path(args.out) / split / shard_name(env_id, density, seed)
+    path = Path(args.out) / split / shard_name(env_id, density, seed, args.parked_truck_spacing)
     cfg = episode_config(env_id, density, seed, args)
     env = gym.make(env_id, config=cfg)
     policy_rng = np.random.default_rng([seed, 1])
     env.reset(seed=int(seed))
+    every = frame_every(args, float(env.unwrapped.config["policy_frequency"]))
     index = dict(env.unwrapped.action_type.actions_indexes)
     scenes, steps = [], []
     step = 0
     while True:
-        if step % args.every == 0:
+        if step % every == 0:
             scene = envs.scene_boxes(env)
             known = np.isin(scene.classes, CLASS_NAMES)
             # road obstacles and other non-vehicle objects block sight like occluders
@@ -155,6 +193,8 @@ def make_episode(job: tuple) -> dict:
     env.close()
     meta = {
         "env": env_id,
+        "scenario": scenario_name(env_id, args.parked_truck_spacing),
+        "every": every,
         "config": cfg,
         "seed": int(seed),
         "density": float(density),
@@ -176,6 +216,12 @@ def make_episode(job: tuple) -> dict:
     write_shard(path, frames, meta, steps=steps, compresslevel=args.compresslevel)
     return {
         "shard": str(path),
+        "split": split,
+        "scenario": meta["scenario"],
+        "env": env_id,
+        "density": float(density),
+        "seed": int(seed),
+        "steps": [int(x) for x in steps],
         "frames": len(frames),
         "boxes": int(sum(len(f["labels"]) for f in frames)),
         "points": int(sum(len(f["points"]) for f in frames)),
@@ -184,14 +230,56 @@ def make_episode(job: tuple) -> dict:
     }
 
 
+def frame_every(args, policy_frequency: float) -> int:
+    """Env steps between kept frames: ``--every``, or ``--frame-interval`` seconds at the env's policy rate.
+
+    >>> import argparse
+    >>> frame_every(argparse.Namespace(every=1, frame_interval=1.0), 5.0), frame_every(argparse.Namespace(
+    ...     every=2, frame_interval=0.0), 5.0)
+    (5, 2)
+    """
+    if args.frame_interval > 0:
+        return max(1, int(round(args.frame_interval * policy_frequency)))
+    return int(args.every)
+
+
+SPLITS = (("train", 0, "train_seeds"), ("val", VAL_SEED_START, "val_seeds"), ("test", TEST_SEED_START, "test_seeds"))
+
+
 def jobs(args) -> list[tuple]:
+    """(split, env, density, seed, args) per episode; seeds 0.. (train), 100000.. (val), 200000.. (test)."""
     out = []
-    for split, start, count in (("train", 0, args.train_seeds), ("val", VAL_SEED_START, args.val_seeds)):
+    for split, start, key in SPLITS:
+        count = getattr(args, key)
         for env_id in args.envs:
-            for density in args.densities:
+            for density in (args.densities if has_density(env_id) else args.densities[:1]):
                 for seed in range(start, start + count):
                     out.append((split, env_id, float(density), int(seed), args))
     return out
+
+
+def write_frame_index(out: Path) -> int:
+    """``<out>/frames.csv``: one row per stored frame (split, scenario, env, density, seed, step, shard), from the
+    shards' metadata; returns the row count."""
+    import csv
+    import io
+
+    from simvis.io import write_atomic
+
+    rows = []
+    for split, _, _ in SPLITS:
+        for f in sorted((out / split).glob("*.npz")) if (out / split).is_dir() else []:
+            with np.load(f) as z:
+                meta = json.loads(str(z["meta"]))
+                steps = z["steps"].tolist()
+            scen = meta.get("scenario", meta["env"].split("/")[-1])
+            rows += [(split, scen, meta["env"], meta["density"], meta["seed"], s, f.name) for s in steps]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("split", "scenario", "env", "density", "seed", "step", "shard"))
+    w.writerows(rows)
+    write_atomic(out / "frames.csv", lambda fh: fh.write(buf.getvalue()))
+    return len(rows)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -201,8 +289,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--densities", type=float, nargs="+", default=[2.0, 3.0, 4.0])
     ap.add_argument("--train-seeds", type=int, default=32, help="episodes per env and density, seeds 0..")
     ap.add_argument("--val-seeds", type=int, default=6, help="episodes per env and density, seeds 100000..")
+    ap.add_argument("--test-seeds", type=int, default=0, help="episodes per env and density, seeds 200000..")
     ap.add_argument("--frames", type=int, default=30, help="at most this many frames per episode")
     ap.add_argument("--every", type=int, default=1, help="keep one frame every this many env steps")
+    ap.add_argument("--frame-interval", type=float, default=0.0,
+                    help="keep one frame every this many seconds of the env's policy clock (overrides --every)")
+    ap.add_argument("--parked-truck-spacing", type=float, default=0.0,
+                    help="parked trucks (unlabelled static occluders) every ~S m on the shoulder of the plain "
+                         "highway / merge envs (scenario name +parked<S>); 0: the env's default (none)")
     ap.add_argument("--vehicles-count", type=int, default=25)
     ap.add_argument("--sensor-height", type=float, default=1.8)
     ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
@@ -217,8 +311,12 @@ def main(argv: list[str] | None = None) -> dict:
             raise SystemExit(f"--{key} must be >= 1, got {getattr(args, key)}")
     if not (args.grazing_drop >= 0 and args.range_drop >= 0):
         raise SystemExit("--grazing-drop and --range-drop must be >= 0")
-    if args.train_seeds < 0 or args.val_seeds < 0:
-        raise SystemExit("--train-seeds and --val-seeds must be >= 0")
+    if args.train_seeds < 0 or args.val_seeds < 0 or args.test_seeds < 0:
+        raise SystemExit("--train-seeds, --val-seeds and --test-seeds must be >= 0")
+    if not (args.frame_interval >= 0 and np.isfinite(args.frame_interval)):
+        raise SystemExit(f"--frame-interval must be >= 0, got {args.frame_interval}")
+    if not (args.parked_truck_spacing >= 0 and np.isfinite(args.parked_truck_spacing)):
+        raise SystemExit(f"--parked-truck-spacing must be >= 0, got {args.parked_truck_spacing}")
     from simvis.lidar import PATTERNS
 
     if args.pattern not in PATTERNS:
@@ -237,7 +335,8 @@ def main(argv: list[str] | None = None) -> dict:
     from simvis.io import write_json_atomic
 
     todo = jobs(args)
-    pending = [j for j in todo if not (args.out / j[0] / shard_name(j[1], j[2], j[3])).exists()]
+    pending = [j for j in todo
+               if not (args.out / j[0] / shard_name(j[1], j[2], j[3], args.parked_truck_spacing)).exists()]
     print(
         f"{len(todo)} shards, {len(todo) - len(pending)} already done, {len(pending)} to make -> {args.out}"
     )
@@ -253,7 +352,7 @@ def main(argv: list[str] | None = None) -> dict:
             bar.set_postfix(frames=sum(d["frames"] for d in done))
     wall = time.perf_counter() - t0
     totals = {}
-    for split in ("train", "val"):
+    for split, _, _ in SPLITS:
         files = sorted((args.out / split).glob("*.npz")) if (args.out / split).is_dir() else []
         frames = 0
         for f in files:
@@ -275,6 +374,7 @@ def main(argv: list[str] | None = None) -> dict:
         "totals": totals,
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
     }
+    info["frame_index_rows"] = write_frame_index(args.out)
     write_json_atomic(args.out / "info.json", info)
     print(json.dumps(info["made_now"]), json.dumps(totals))
     return info

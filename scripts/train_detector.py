@@ -9,7 +9,9 @@ Examples::
 
 Writes per variant ``<out>/<variant>/checkpoint.pt`` (full training state, every ``--ckpt-every`` steps, atomic),
 ``<out>/<variant>/detector.pt`` (the final model, loadable with ``simvis.detect.Detector.load``) and
-``<out>/<variant>/train_log.json``. ``--export`` copies the final model with the head to ``models/detector.pt``.
+``<out>/<variant>/train_log.json``. ``--export`` copies the final model with the head to ``models/detector.pt``,
+``--export-without`` the one without it (e.g. the mixed-scenario models of docs/detector.md:
+``--data data/mixed --out runs/detector_mixed --export models/detector_mixed.pt``).
 """
 
 from __future__ import annotations
@@ -122,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop a variant after this many minutes")
     ap.add_argument("--config", default="", help="JSON object of DetectorConfig fields to change, or a .json file")
     ap.add_argument("--export", default="", help="copy the final with-head model here (e.g. models/detector.pt)")
+    ap.add_argument("--export-without", default="",
+                    help="copy the final no-head model here (e.g. models/detector_mixed_no_head.pt)")
     args = ap.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in VARIANTS]
@@ -143,13 +147,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(frames)} training frames ({time.perf_counter() - t0:.1f} s to load), grid {base.grid_size}, "
           f"{torch.get_num_threads()} threads")
     metas = {v: train_variant(v, args, frames, base) for v in variants}
-    if args.export and "with" in metas:
-        dst = Path(args.export)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dst.with_name(dst.name + ".tmp")
-        shutil.copyfile(Path(args.out) / "with" / "detector.pt", tmp)
-        os.replace(tmp, dst)
-        print(f"exported {dst} ({dst.stat().st_size / 1e6:.1f} MB)")
+    for variant, target in (("with", args.export), ("without", args.export_without)):
+        if target and variant in metas:
+            dst = Path(target)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(dst.name + ".tmp")
+            shutil.copyfile(Path(args.out) / variant / "detector.pt", tmp)
+            os.replace(tmp, dst)
+            print(f"exported {dst} ({dst.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 
