@@ -25,6 +25,27 @@ What they know:
        change to the adjacent lane with the best incentive ``a_new - a_old > a_threshold`` (politeness 0) if the
        new follower would not brake harder than ``b_safe`` (2 m/s^2), the ego would not either, and the longitudinal
        gaps to the listed objects of that lane are positive.
+    6. *Start-up* (``standstill_speed``, 1 m/s): waiting below it, the ego takes ``FASTER`` when IDM's acceleration is
+       positive and the first speed step passes the conflict check (gap acceptance, twice the horizon). Without it
+       the speed choice of rule 4 never leaves standstill at 5 Hz (``v + a dt`` <= 0.6 m/s rounds to 0 against a
+       first step of 4.5-5 m/s), and the left-turn ego stood at the stop line after the stream had gone.
+    7. *Dropping lanes* (an acceleration lane: the map's next road has no lane of its index; a road that simply
+       ends is none). Listed objects slower than ``stationary_speed`` with their centre within ``lane_end_zone`` of
+       its end are the lane's end (highway-env's lane-end obstacle): neither IDM leaders nor conflicts. Instead
+       the target speed is capped at ``sqrt(2 lane_end_decel (gap - s0))``, the speed from which braking at
+       ``lane_end_decel`` stops ``s0`` before the end: the ego brakes for the end only once it must. Nothing
+       drives on past the end (the leader search and the conflict check's path stop there). On the dropping lane
+       and on the way into it (the ramp), the acceleration is at most the best, over the lanes beside it that go
+       on, of IDM to that lane's leader (the ego matches the main road's speed and keeps a gap it can merge into);
+       while that lane's follower is faster than the ego and too close for MOBIL's safety check, that follower
+       is the leader at the jam gap (the ego lets it pass and falls in behind it). For MOBIL's incentive the end
+       stays a stopped leader (the lane has to be left, and no lane change goes back into it). During the lane
+       change out of it: IDM on the target lane.
+
+    The driving lane is the ego's target lane where that lies on another road than ``ego.lane_index`` (inside a
+    junction the straight and the turning lanes overlap and the closest one may be off the route).
+    Rules 6-7 act only at standstill and on dropping lanes: on ``simvis/cutout-v0`` (no lane drop, no stop) the
+    actions are the same as before them (checked on 20 seeds x 2 planners, calibrated perception).
 
 :class:`VisibilityAwarePlanner` (``"visibility-rule"``) adds, on top of the above:
     V1. *Larger gap behind partly visible objects*: for a leader with observed visibility ``v``, the IDM time gap
@@ -76,6 +97,15 @@ class IDMParams:
     conflict_horizon: float = 3.0
     conflict_margin: float = 1.0
     lane_margin: float = 0.5
+    #: Below this speed [m/s] the ego is waiting: gap acceptance (doubled conflict horizon) and start-up (rule 6).
+    standstill_speed: float = 1.0
+    #: Deceleration [m/s^2] at which the ego plans its stop at the end of a dropping lane (rule 7): the lane end
+    #: becomes an IDM leader once its bumper gap minus the jam gap is within ``v^2 / (2 lane_end_decel)``.
+    lane_end_decel: float = 5.0
+    #: Listed objects slower than ``stationary_speed`` [m/s] whose centre lies within ``lane_end_zone`` [m] of the
+    #: end of a dropping lane are that lane's end (highway-env's lane-end obstacle), not IDM leaders (rule 7).
+    lane_end_zone: float = 3.0
+    stationary_speed: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -156,7 +186,11 @@ class IDMMobilPlanner:
         speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
         v = float(ego.speed)
         v0 = float(speeds.max())
-        a_lon = self._lane_acceleration(u, ego, per, ego.lane_index, v, v0)
+        lane = self.driving_lane(ego)
+        a_lon = self._lane_acceleration(u, ego, per, lane, v, v0)
+        drop = self._drop_ahead(u, ego)
+        if drop is not None:
+            a_lon = min(a_lon, self._merge_acceleration(u, ego, per, v, v0, drop))
         # MOBIL
         if "LANE_LEFT" in actions and "LANE_RIGHT" in actions and ego.lane_index == ego.target_lane_index:
             choice = self._mobil(u, ego, per, v, v0, a_lon)
@@ -170,13 +204,18 @@ class IDMMobilPlanner:
         cand["IDLE"] = speeds[int(getattr(ego, "speed_index", idx_now))] if speeds.size else v
         if "FASTER" in actions:
             cand["FASTER"] = speeds[min(idx_now + 1, speeds.size - 1)]
-        cap = self.speed_cap(u, ego, per)
+        cap = min(self.speed_cap(u, ego, per), self.lane_end_cap(u, ego, per))
         safe = {
             k: s for k, s in cand.items()
             if (s <= cap + 1e-6 or k == "SLOWER") and self._no_conflict(ego, per, s)
         }
         if not safe:
             return actions["SLOWER"] if "SLOWER" in actions else actions["IDLE"]
+        # Rule 6, start-up: waiting with IDM asking to go and the first speed step accepted by gap acceptance, go.
+        # (From standstill v + a dt can never round to the first non-zero target speed when a_max dt is below half
+        # its step -- 5 Hz: 0.6 m/s against 2.25-2.5 m/s -- so without this the ego waits forever on a clear road.)
+        if v < self.p.standstill_speed and a_lon > 0 and "FASTER" in safe and safe["FASTER"] > v + 1e-6:
+            return actions["FASTER"]
         want = v + a_lon * dt
         best = min(safe.items(), key=lambda kv: (abs(kv[1] - want), kv[1]))
         return actions[best[0]]
@@ -186,9 +225,19 @@ class IDMMobilPlanner:
         intersection). ``u``: the unwrapped env, ``ego``: its ego vehicle, ``per``: what the observation lists."""
         return np.inf
 
+    @staticmethod
+    def driving_lane(ego):
+        """The lane the ego drives on: its target lane where that lies on another road than ``ego.lane_index``
+        (the closest lane: inside a junction the straight and the turning lanes overlap, and the closest one may
+        not be on the route, which would send the conflict check and the leader search down the wrong arm), else
+        ``ego.lane_index`` (during a lane change: the lane it is still on)."""
+        li = ego.lane_index
+        tli = getattr(ego, "target_lane_index", None) or li
+        return tli if tuple(tli[:2]) != tuple(li[:2]) else li
+
     def _route_path(self, u, ego, speed: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ego positions (K, 2) and headings (K,) at ``times`` driving its lane / route at constant ``speed``."""
-        lanes = self._lanes_ahead(u, ego, ego.lane_index, depth=3)
+        lanes = self._lanes_ahead(u, ego, self.driving_lane(ego), depth=3)
         s0 = lanes[0][0].local_coordinates(ego.position)[0]
         pos = np.zeros((times.size, 2))
         head = np.zeros(times.size)
@@ -209,7 +258,7 @@ class IDMMobilPlanner:
             return True
         u = self.env.unwrapped
         # Gap acceptance: starting from (nearly) standstill needs a clear path for twice the horizon.
-        horizon = self.p.conflict_horizon * (2.0 if ego.speed < 1.0 and speed > 0 else 1.0)
+        horizon = self.p.conflict_horizon * (2.0 if ego.speed < self.p.standstill_speed and speed > 0 else 1.0)
         times = np.arange(0.0, horizon + 1e-9, 0.25)
         path, head = self._route_path(u, ego, speed, times)
         oth = per.xy[None] + times[:, None, None] * per.vxy[None]  # (K, N, 2)
@@ -226,25 +275,43 @@ class IDMMobilPlanner:
         lon = rel @ d
         lat = rel @ np.array([-d[1], d[0]])
         behind = (lon < -0.5 * ego.LENGTH) & (np.abs(lat) < 2.0)
-        return not bool(np.any(overlap[:, ~behind]))
+        # The end of a dropping lane on the way is rule 7's business (an IDM leader once the ego must stop for it).
+        ignore = behind | self._lane_end_mask(u, ego, per)
+        return not bool(np.any(overlap[:, ~ignore]))
+
+    def _lane_end_mask(self, u, ego, per: Perceived) -> np.ndarray:
+        """Which listed objects are the end of a dropping lane on the ego's way (rule 7)."""
+        mask = np.zeros(len(per), bool)
+        for li, lane, _ in self._lanes_ahead_idx(u, ego, self.driving_lane(ego), depth=3):
+            if self.lane_drop(u, li):
+                s, inside = self._in_lane(lane, per.xy)
+                mask |= self._lane_end_rows(lane, per, s, inside)
+        return mask
 
     # -- lanes ----------------------------------------------------------------------------------------------
     def _lanes_ahead(self, u, ego, lane_index, depth: int = 2) -> list:
         """(lane, offset) pairs: the lane and, on a route, the next ones; offset = s at which that lane starts."""
+        return [(lane, offset) for _, lane, offset in self._lanes_ahead_idx(u, ego, lane_index, depth)]
+
+    def _lanes_ahead_idx(self, u, ego, lane_index, depth: int = 2) -> list:
+        """(index, lane, offset) triples of :meth:`_lanes_ahead`. A dropping lane (rule 7) has no next lane: nothing
+        drives on past its end."""
         net = u.road.network
         lane = net.get_lane(lane_index)
-        out = [(lane, 0.0)]
+        out = [(tuple(lane_index), lane, 0.0)]
         route = list(getattr(ego, "route", None) or [])
         cur, offset = lane_index, float(lane.length)
         for _ in range(depth - 1):
+            if self.lane_drop(u, cur):
+                break
             try:
-                nxt = net.next_lane(cur, route=route, position=out[-1][0].position(out[-1][0].length, 0.0))
+                nxt = net.next_lane(cur, route=route, position=out[-1][1].position(out[-1][1].length, 0.0))
             except (KeyError, IndexError, ValueError):
                 break
             if nxt is None or nxt == cur:
                 break
             nl = net.get_lane(nxt)
-            out.append((nl, offset))
+            out.append((tuple(nxt), nl, offset))
             offset += float(nl.length)
             cur = nxt
         return out
@@ -259,13 +326,17 @@ class IDMMobilPlanner:
         return sr[:, 0], inside
 
     def _neighbours(self, u, ego, per: Perceived, lane_index, s_ego_override: float | None = None):
-        """Leader and follower (indices into ``per`` or None) and their bumper gaps on ``lane_index``."""
-        lanes = self._lanes_ahead(u, ego, lane_index)
-        lane0 = lanes[0][0]
+        """Leader and follower (indices into ``per`` or None) and their bumper gaps on ``lane_index``.
+
+        On a dropping lane (rule 7) only that lane is searched, and its lane-end objects are not leaders."""
+        lanes = self._lanes_ahead_idx(u, ego, lane_index)
+        lane0 = lanes[0][1]
         s_ego = lane0.local_coordinates(ego.position)[0] if s_ego_override is None else s_ego_override
         lead, lead_gap, foll, foll_gap = None, np.inf, None, np.inf
-        for lane, offset in lanes:
+        for li, lane, offset in lanes:
             s, inside = self._in_lane(lane, per.xy)
+            if self.lane_drop(u, li):
+                inside = inside & ~self._lane_end_rows(lane, per, s, inside)
             for i in np.flatnonzero(inside):
                 ds = s[i] + offset - s_ego
                 half = 0.5 * (ego.LENGTH + per.length[i])
@@ -283,12 +354,87 @@ class IDMMobilPlanner:
         """
         return gap, float(per.speed[lead]), self.p.time_gap, self.p.s0
 
-    def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float) -> float:
+    def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float,
+                           lane_end: str = "never") -> float:
+        """IDM acceleration on ``lane_index`` to its leader; with ``lane_end="always"`` (MOBIL's incentive: the
+        lane has to be left) also to the end of a dropping lane as a stopped leader. The longitudinal control
+        stops for a lane end through :meth:`lane_end_cap` instead (rule 7)."""
         lead, gap, _, _ = self._neighbours(u, ego, per, lane_index)
         if lead is None:
-            return idm_acceleration(v, v0, np.inf, None, self.p)
-        g, vl, tg, s0 = self.leader_terms(per, lead, gap)
-        return idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+            a = idm_acceleration(v, v0, np.inf, None, self.p)
+        else:
+            g, vl, tg, s0 = self.leader_terms(per, lead, gap)
+            a = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+        end = None if lane_end == "never" else self._lane_end_gap(u, ego, per, lane_index)
+        if end is not None:
+            a = min(a, idm_acceleration(v, v0, end, 0.0, self.p))
+        return a
+
+    def lane_end_cap(self, u, ego, per: Perceived) -> float:
+        """Rule 7's stop: on a dropping lane, the highest target speed from which braking at ``lane_end_decel``
+        stops the ego ``s0`` before the lane's end, ``sqrt(2 lane_end_decel (gap - s0))`` (``inf`` elsewhere)."""
+        end = self._lane_end_gap(u, ego, per, self.driving_lane(ego))
+        if end is None:
+            return np.inf
+        return float(np.sqrt(2.0 * self.p.lane_end_decel * max(end - self.p.s0, 0.0)))
+
+    # -- lane drops (rule 7) --------------------------------------------------------------------------------
+    @staticmethod
+    def lane_drop(u, lane_index) -> bool:
+        """Whether ``lane_index`` ends while its road goes on with fewer lanes (an acceleration lane): the map says
+        so (the next road has no lane of that index); a road that simply ends is no lane drop."""
+        _from, _to, _id = lane_index
+        nxt = u.road.network.graph.get(_to, {})
+        return bool(nxt) and all(int(_id) >= len(lanes) for lanes in nxt.values())
+
+    def _lane_end_rows(self, lane, per: Perceived, s: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """Which listed objects are the end of the dropping ``lane`` (stationary, centre within ``lane_end_zone``
+        of its end; ``s``, ``inside``: their coordinates on it, :meth:`_in_lane`)."""
+        if len(per) == 0:
+            return np.zeros(0, bool)
+        return inside & (per.speed < self.p.stationary_speed) & (s >= lane.length - self.p.lane_end_zone)
+
+    def _lane_end_gap(self, u, ego, per: Perceived, lane_index) -> float | None:
+        """Bumper gap [m] from the ego to the end of ``lane_index`` if it is a dropping lane (the lane's end, or the
+        rear of a lane-end object if nearer), else None."""
+        if not self.lane_drop(u, lane_index):
+            return None
+        lane = u.road.network.get_lane(lane_index)
+        end = float(lane.length)
+        s, inside = self._in_lane(lane, per.xy)
+        for i in np.flatnonzero(self._lane_end_rows(lane, per, s, inside)):
+            end = min(end, float(s[i] - 0.5 * per.length[i]))
+        return end - float(lane.local_coordinates(ego.position)[0]) - 0.5 * ego.LENGTH
+
+    def _drop_ahead(self, u, ego):
+        """The dropping lane the ego drives on or is heading into (the ramp before an acceleration lane), or None."""
+        for li, _, _ in self._lanes_ahead_idx(u, ego, self.driving_lane(ego), depth=3):
+            if self.lane_drop(u, li):
+                return li
+        return None
+
+    def _merge_acceleration(self, u, ego, per: Perceived, v: float, v0: float, drop) -> float:
+        """Rule 7's gap selection on (or on the way into) the dropping lane ``drop``: the best, over the lanes beside
+        it that go on, of IDM to that lane's leader (the ego matches the main road's speed and keeps a gap it can
+        merge into); while that lane's follower is faster than the ego and too close for MOBIL's safety check, that
+        follower is the leader at the jam gap (the ego lets it pass and falls in behind it instead of racing it to
+        the lane's end). During the lane change: the target lane only."""
+        if ego.target_lane_index != ego.lane_index and tuple(ego.target_lane_index[:2]) == tuple(ego.lane_index[:2]):
+            targets = [ego.target_lane_index]
+        else:
+            _from, _to, _id = drop
+            targets = [(_from, _to, k) for k in (_id - 1, _id + 1)
+                       if 0 <= k < len(u.road.network.graph[_from][_to]) and not self.lane_drop(u, (_from, _to, k))]
+        best = None
+        for li in targets:
+            a = self._lane_acceleration(u, ego, per, li, v, v0)
+            _, _, foll, foll_gap = self._neighbours(u, ego, per, li)
+            if foll is not None and float(per.speed[foll]) > v:
+                vf = float(per.speed[foll])
+                if idm_acceleration(vf, v0, foll_gap, v, self.p) < -self.p.b_safe:
+                    a = min(a, idm_acceleration(v, v0, self.p.s0, vf, self.p))
+            best = a if best is None else max(best, a)
+        return idm_acceleration(v, v0, np.inf, None, self.p) if best is None else best
 
     def _side_lanes(self, u, ego) -> dict:
         net = u.road.network
@@ -312,6 +458,8 @@ class IDMMobilPlanner:
 
     def _mobil(self, u, ego, per: Perceived, v: float, v0: float, a_old: float) -> str | None:
         best, best_gain = None, self.p.a_threshold
+        if self.lane_drop(u, ego.lane_index):  # rule 7: for the incentive, the lane's end is a stopped leader
+            a_old = min(a_old, self._lane_acceleration(u, ego, per, ego.lane_index, v, v0, lane_end="always"))
         for name, li in self._side_lanes(u, ego).items():
             lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
             if lead_gap <= 1.0 or foll_gap <= 1.0:
@@ -323,6 +471,8 @@ class IDMMobilPlanner:
                 a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
             if a_new < -self.p.b_safe:
                 continue
+            if self.lane_drop(u, li):  # into a dropping lane: its end counts too (incentive only)
+                a_new = min(a_new, idm_acceleration(v, v0, self._lane_end_gap(u, ego, per, li), 0.0, self.p))
             if foll is not None:
                 vf = float(per.speed[foll])
                 a_f = idm_acceleration(vf, v0, foll_gap, v, self.p)
