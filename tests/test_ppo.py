@@ -235,3 +235,26 @@ def test_collision_penalty_sweep_one_directory_per_penalty(run_dir, tmp_path):
         study.run_jobs(study.make_jobs([wrong], 1, 1), backend="serial", progress=False)
     with pytest.raises(ValueError, match="served by two directories"):
         ppo_runs.ppo_arms(f"{tmp_path / 'p10'},{tmp_path / 'p10'}", [ENV], [("on", "occluded")], seeds=1, steps=0)
+
+
+def test_study_envs_keep_their_own_horizon_and_junction_speeds():
+    """Only highway-env's merge (no ``duration``) is cut at MERGE_MAX_STEPS; the occluded merge keeps the horizon
+    the study sets (it was cut at 60 steps = 12 s whatever its duration). Junction scenarios keep their slow
+    target speeds (the left turn got the highway's 0..30 m/s)."""
+    from agents.ppo import MERGE_MAX_STEPS
+
+    env = make_env("simvis/occluded-merge-v0", env_config("simvis/occluded-merge-v0", "off", "oracle",
+                                                           {"duration": 30}))
+    env.reset(seed=0)
+    steps, done = 0, False
+    while not done and steps < MERGE_MAX_STEPS + 5:
+        _, _, term, trunc, _ = env.step(0 if steps % 2 else 1)  # LANE_LEFT / IDLE: stays on the ramp, no goal
+        steps, done = steps + 1, term or trunc
+    assert steps > MERGE_MAX_STEPS or env.unwrapped.vehicle.crashed, steps
+    env.close()
+    merge = make_env("simvis/merge-v0", env_config("simvis/merge-v0", "off", "oracle"))
+    assert merge.spec.max_episode_steps == MERGE_MAX_STEPS
+    merge.close()
+    turn = make_env("simvis/left-turn-v0", env_config("simvis/left-turn-v0", "off", "oracle"))
+    assert list(turn.unwrapped.config["action"]["target_speeds"]) == [0, 4.5, 9]
+    turn.close()
