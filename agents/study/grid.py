@@ -35,6 +35,10 @@ SCENARIOS = (
 SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/intersection-v0": {"duration": 30},
     "simvis/intersection-fast-v0": {"duration": 30},  # the same junction at 5 Hz: the same horizon
+    "simvis/left-turn-v0": {"duration": 60, "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 4.5, 9]}},
+    "simvis/occluded-merge-v0": {"duration": 60},
+    "simvis/highway-fast-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
+    "simvis/merge-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
 }
 
 #: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
