@@ -31,11 +31,13 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from simvis import visibility_level  # noqa: E402
 from simvis.detect import Detector  # noqa: E402
 from simvis.detect.data import ground_truth  # noqa: E402
 from simvis.detect.scenarios import (  # noqa: E402
     RANGE_EDGES,
     UNLABELED_MIN,
+    bootstrap_difference,
     choose_threshold,
     class_medians,
     collect,
@@ -50,6 +52,9 @@ from simvis.io import write_atomic, write_json_atomic  # noqa: E402
 OPERATING_THRESHOLD = 0.3
 LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
 GOAL_ALL, GOAL_23 = 0.05, 0.10
+#: The looser matching of the visibility tables beside the official one: BEV IoU above this for every class
+#: (the calibration's and the detector perception's "found" rule is 0.5, class-agnostic).
+LOOSE_IOU = 0.5
 
 
 def scenario_of(frame: dict) -> str:
@@ -118,19 +123,35 @@ def evaluate_model(name: str, det: Detector, path: str, frames: dict, args) -> d
             "scen": [scenario_of(f) for f in fr],
         }
     v, t = parts["val"], parts["test"]
-    best, search = choose_threshold(v["gts"], v["preds"], v["occ"], v["origins"], classes)
-    entry: dict = {"model": path, "meta": det.meta, "has_vis_head": det.has_vis_head,
-                   "threshold_search": {f"{k:.2f}": e for k, e in search.items()}, "chosen_threshold": best,
+    shards = np.array([f["shard"] for f in frames["test"]], dtype=object)
+    entry: dict = {"model": path, "meta": det.meta, "has_vis_head": det.has_vis_head, "threshold_search": {},
                    "ap": {s: scenario_ap(p["gts"], p["preds"], p["occ"], p["scen"], classes)
                           for s, p in parts.items()},
                    "visibility": {}}
-    for key, thr in (("chosen", best), ("operating", OPERATING_THRESHOLD)):
-        val_tp = collect(v["gts"], v["preds"], v["occ"], v["origins"], v["scen"], classes, thr)["tp"]
-        medians = class_medians(val_tp, classes)
-        rec = collect(t["gts"], t["preds"], t["occ"], t["origins"], t["scen"], classes, thr)
-        entry["visibility"][key] = {"score_threshold": thr, "medians": medians,
-                                    "errors": error_tables(rec["tp"], medians, classes),
-                                    "recall": recall_table(rec["objects"])}
+    for match, ious in (("official", None), (f"iou{LOOSE_IOU:g}", {c: LOOSE_IOU for c in classes})):
+        best, search = choose_threshold(v["gts"], v["preds"], v["occ"], v["origins"], classes,
+                                        iou_thresholds=ious)
+        entry["threshold_search"][match] = {f"{k:.2f}": e for k, e in search.items()}
+        for which, thr in (("chosen", best), ("operating", OPERATING_THRESHOLD)):
+            val_tp = collect(v["gts"], v["preds"], v["occ"], v["origins"], v["scen"], classes, thr,
+                             iou_thresholds=ious)["tp"]
+            medians = class_medians(val_tp, classes)
+            rec = collect(t["gts"], t["preds"], t["occ"], t["origins"], t["scen"], classes, thr, iou_thresholds=ious)
+            tp = rec["tp"]
+            res = {"match": match, "iou_thresholds": ious or "official", "which": which, "score_threshold": thr,
+                   "medians": medians, "errors": error_tables(tp, medians, classes),
+                   "recall": recall_table(rec["objects"])}
+            if det.has_vis_head and len(tp["truth"]):
+                ea, eh = np.abs(tp["algorithm"] - tp["truth"]), np.abs(tp["head"] - tp["truth"])
+                lv = visibility_level(tp["truth"])
+                groups = shards[tp["frame"]]
+                subsets = {"all": np.ones(len(ea), bool), "levels 2-3": (lv == 2) | (lv == 3),
+                           "unlabelled-occluded": tp["unlabeled"] >= UNLABELED_MIN}
+                for s in sorted(set(tp["scenario"].tolist())):
+                    subsets[f"unlabelled-occluded, {s}"] = (tp["unlabeled"] >= UNLABELED_MIN) & (tp["scenario"] == s)
+                res["algorithm_minus_head"] = {k: bootstrap_difference(ea[m], eh[m], groups[m])
+                                               for k, m in subsets.items() if m.any()}
+            entry["visibility"][f"{which}_{match}"] = res
     return entry
 
 
@@ -165,12 +186,20 @@ def summary(metrics: dict) -> str:
                   f"{meta.get('train_frames', '?')} frames of `{meta.get('data', '?')}`"
                   + (" (truncated by the time budget)" if meta.get("truncated") else "") + ".", ""]
         lines += ["### Official AP|R40 (%), test", "", *ap_lines(m["ap"]["test"], classes), ""]
-        for key, vis in m["visibility"].items():
+        for vis in m["visibility"].values():
             thr = vis["score_threshold"]
-            src = "chosen on validation" if key == "chosen" else "the detector perception's operating point"
+            src = "chosen on validation" if vis["which"] == "chosen" else "the detector perception's operating point"
+            match = ("official KITTI matching (IoU above 0.7 car / truck, 0.5 motorcycle)" if vis["match"] == "official"
+                     else f"KITTI's matching rule at BEV IoU above {LOOSE_IOU:g} for every class")
             e = vis["errors"]
-            lines += [f"### Visibility AE on true positives, score >= {thr:.2f} ({src})", ""]
-            if m["has_vis_head"]:
+            lines += [f"### Visibility AE on true positives, score >= {thr:.2f} ({src}), {match}", ""]
+            if "algorithm_minus_head" in vis:
+                lines += ["Algorithm on detections AE minus head AE (positive: the head is better), mean and 95 % "
+                          "bootstrap interval over episodes:", ""]
+                lines += [f"* {k}: {r['mean']:+.3f} [{r['lo']:+.3f}, {r['hi']:+.3f}] (n {r['n']}, {r['groups']} "
+                          "episodes)" for k, r in vis["algorithm_minus_head"].items()]
+                lines.append("")
+            if m["has_vis_head"] and e["all"]["n"]:
                 a, l23 = e["all"], e["levels_2_3"]
                 ok = a["head"] <= GOAL_ALL and l23["head"] <= GOAL_23
                 lines += [f"Goal (head AE <= {GOAL_ALL} overall and <= {GOAL_23} on levels 2-3): "
@@ -199,8 +228,9 @@ def summary(metrics: dict) -> str:
                                                                                   "unlabeled")]
                 lines.append(f"| {s} | " + " | ".join(cells) + " |")
             lines.append("")
-        lines += ["Validation search (algorithm on detections, mean AE): " +
-                  ", ".join(f"{k}: {v:.4f}" for k, v in m["threshold_search"].items()), ""]
+        for match, search in m["threshold_search"].items():
+            lines += [f"Validation search ({match} matching; algorithm on detections, mean AE): " +
+                      ", ".join(f"{k}: {v:.4f}" for k, v in search.items()), ""]
     return "\n".join(lines)
 
 

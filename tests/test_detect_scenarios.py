@@ -114,6 +114,16 @@ def test_medians_recall_and_unlabeled_split():
     assert set(e["scenario"]) == {"a", "b"} and e["range"]["20-40 m"]["n"] == 2 and e["range"]["0-20 m"]["n"] == 0
 
 
+def test_bootstrap_difference_resamples_groups():
+    from simvis.detect.scenarios import bootstrap_difference
+
+    r = bootstrap_difference([0.5] * 4 + [0.0] * 4, [0.0] * 8, [0] * 4 + [1] * 4, n_boot=500)
+    assert r["mean"] == 0.25 and r["groups"] == 2 and r["lo"] == 0.0 and r["hi"] == 0.5
+    assert np.isnan(bootstrap_difference([], [], [])["mean"])
+    with pytest.raises(ValueError, match="groups"):
+        bootstrap_difference([0.1, 0.2], [0.0, 0.0], [0])
+
+
 def test_bad_input_names_the_item():
     gt = _gt([CAR], [])
     with pytest.raises(ValueError, match="occluders"):
@@ -181,5 +191,7 @@ def test_mixed_dataset_and_scenario_evaluation_end_to_end(tmp_path):
                                                        "highway-fast-v0+parked20"}
     ent = m["models"]["tiny"]
     assert set(ent["ap"]["test"]) == {"all", "intersection-fast-v0", "left-turn-v0", "highway-fast-v0+parked20"}
-    assert ent["chosen_threshold"] in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
+    assert set(ent["visibility"]) == {"chosen_official", "operating_official", "chosen_iou0.5", "operating_iou0.5"}
+    assert ent["visibility"]["chosen_official"]["score_threshold"] in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
+    assert ent["visibility"]["operating_iou0.5"]["iou_thresholds"] == {c: 0.5 for c in CLASSES}
     assert "## tiny" in (out / "summary.md").read_text()

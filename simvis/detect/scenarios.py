@@ -180,6 +180,7 @@ def collect(
     classes: Sequence[str],
     score_threshold: float,
     nms_iou: float | None = NMS_IOU,
+    iou_thresholds: Mapping[str, float] | None = None,
 ) -> dict[str, dict[str, NDArray]]:
     """:func:`frame_records` over frames, concatenated: ``{"tp": {column: (T,)}, "objects": {column: (N,)}}``,
     each with a ``scenario`` column (str) and a ``frame`` column."""
@@ -190,7 +191,8 @@ def collect(
     tp: dict[str, list] = {}
     obj: dict[str, list] = {}
     for f in range(n):
-        r = frame_records(gts[f], preds[f], occluders[f], origins[f], classes, score_threshold, nms_iou)
+        r = frame_records(gts[f], preds[f], occluders[f], origins[f], classes, score_threshold, nms_iou,
+                          iou_thresholds)
         objects = r.pop("objects")
         for dst, src in ((tp, r), (obj, objects)):
             m = len(next(iter(src.values())))
@@ -272,16 +274,44 @@ def choose_threshold(
     classes: Sequence[str],
     candidates: Sequence[float] = CANDIDATE_THRESHOLDS,
     nms_iou: float | None = NMS_IOU,
+    iou_thresholds: Mapping[str, float] | None = None,
 ) -> tuple[float, dict[float, float]]:
     """The score threshold (of ``candidates``) at which the algorithm on detections has the lowest mean AE over
     the true positives of these frames -- meant to be validation frames. Returns ``(best, {threshold: AE})``."""
     errs: dict[float, float] = {}
     scen = ["-"] * len(gts)
     for t in candidates:
-        tp = collect(gts, preds, occluders, origins, scen, classes, t, nms_iou)["tp"]
+        tp = collect(gts, preds, occluders, origins, scen, classes, t, nms_iou, iou_thresholds)["tp"]
         e = np.abs(tp["algorithm"] - tp["truth"])
         errs[float(t)] = float(e.mean()) if len(e) else float("inf")
     return min(errs, key=lambda k: (errs[k], k)), errs
+
+
+def bootstrap_difference(a: ArrayLike, b: ArrayLike, groups: ArrayLike, n_boot: int = 2000,
+                         seed: int = 0, level: float = 0.95) -> dict[str, float]:
+    """Mean of ``a - b`` (paired per-sample values, e.g. the algorithm's and the head's absolute errors) with a
+    percentile bootstrap interval that resamples whole ``groups`` (e.g. episodes: their frames are correlated).
+    Returns ``{"n", "groups", "mean", "lo", "hi"}`` (NaN where there is no sample).
+
+    >>> r = bootstrap_difference([0.3, 0.2, 0.4, 0.3], [0.1, 0.1, 0.2, 0.1], [0, 0, 1, 2])
+    >>> round(r["mean"], 3), r["groups"], r["lo"] > 0
+    (0.175, 3, True)
+    """
+    d = np.asarray(a, float) - np.asarray(b, float)
+    g = np.asarray(groups).reshape(-1)
+    if d.shape != g.shape:
+        raise ValueError(f"bootstrap_difference: {d.shape} differences but {g.shape} groups")
+    if len(d) == 0:
+        return {"n": 0, "groups": 0, "mean": float("nan"), "lo": float("nan"), "hi": float("nan")}
+    uniq, inv = np.unique(g, return_inverse=True)
+    sums = np.bincount(inv, weights=d, minlength=len(uniq))
+    counts = np.bincount(inv, minlength=len(uniq)).astype(float)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(uniq), size=(n_boot, len(uniq)))
+    means = sums[pick].sum(1) / counts[pick].sum(1)
+    alpha = (1 - level) / 2
+    return {"n": int(len(d)), "groups": int(len(uniq)), "mean": float(d.mean()),
+            "lo": float(np.quantile(means, alpha)), "hi": float(np.quantile(means, 1 - alpha))}
 
 
 def without_background(pred: Mapping[str, NDArray], occluders: ArrayLike) -> dict[str, NDArray]:
