@@ -30,23 +30,22 @@ SCENARIOS = (
 #: Horizons: at most 10 % of IDM+MOBIL oracle episodes may time out (issue 12), measured with 40 such episodes on
 #: training seeds 2000000.. at 60 s (results/study/horizons/<scenario>-60s, after the planner's deadlock fixes,
 #: docs/study.md "Horizons"); Wilson 95 % intervals:
-#: * left-turn 30 s: crash 0 % [0, 8.8], arrival 100 % [91.2, 100], timeout 0 % [0, 8.8]; every arrival by 28.2 s.
-#:   It also keeps its own junction target speeds [0, 4.5, 9] (agents.ppo.env_config gives every id without
-#:   "intersection" the highway grid [0..30]).
+#: * left-turn 30 s: crash 0 % [0, 8.8], arrival 100 % [91.2, 100], timeout 0 % [0, 8.8]; every arrival by 28.2 s
+#:   (with its own junction target speeds [0, 4.5, 9], which agents.ppo.env_config keeps since 0c6c6f2).
 #: * intersection 40 s (and intersection-fast, the same junction at 5 Hz): crash 20.0 % [10.5, 34.8], arrival
 #:   65.0 % [49.5, 77.9], timeout 15.0 % [7.1, 29.1]; every arrival by 37 s, every crash by 25 s. Target NOT met:
 #:   all 6 timeouts stand behind other vehicles crashed into each other inside the junction (crashed
 #:   LengthAwareIDMVehicles that never move, 2-9 per episode): an env traffic matter, no horizon fixes it.
 #: * occluded-merge 50 s: crash 2.5 % [0.4, 12.9], arrival 50.0 % [35.2, 64.8], timeout 47.5 % [32.9, 62.5];
 #:   every arrival by 47 s. Target NOT met: the ego still stops at the acceleration lane's end in about half the
-#:   episodes and MOBIL accepts no gap from standstill. NB: agents.ppo.make_env caps every "merge" id at 60
-#:   steps (12 s here, 5 Hz) whatever the duration; the measurement lifted that cap.
+#:   episodes and MOBIL accepts no gap from standstill. (Measured with agents.ppo.make_env's 60-step merge cap
+#:   lifted, as make_env itself does for this env since 0c6c6f2.)
 #: Controls: highway-env's Kinematics default see_behind=False would hide every follower from MOBIL; configure()
 #: replaces the whole "observation" dict, so the entry is the envs' default ({"type": "Kinematics"}) plus it.
 SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/intersection-v0": {"duration": 40},
     "simvis/intersection-fast-v0": {"duration": 40},  # the same junction at 5 Hz: the same horizon
-    "simvis/left-turn-v0": {"duration": 30, "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 4.5, 9]}},
+    "simvis/left-turn-v0": {"duration": 30},
     "simvis/occluded-merge-v0": {"duration": 50},
     "simvis/highway-fast-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
     "simvis/merge-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
