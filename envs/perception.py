@@ -232,7 +232,8 @@ def _checked(name: str, field_name: str, value, shape: tuple, listed: np.ndarray
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
         raise ValueError(f"perception {name!r}: {field_name!r} has shape {arr.shape}, expected {shape}")
-    bad = ~np.isfinite(arr).reshape(len(arr), -1).all(axis=1) & listed
+    # reshape to (rows, values per row) explicitly: -1 cannot be inferred when there are no rows
+    bad = ~np.isfinite(arr).reshape(len(arr), int(np.prod(shape[1:], dtype=int))).all(axis=1) & listed
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         raise ValueError(f"perception {name!r}: {field_name!r} row {row} is not finite: {arr[row]}")

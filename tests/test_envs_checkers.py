@@ -213,3 +213,22 @@ def test_perception_config_is_validated_once_per_configure():
 def test_bad_types_and_modes_name_the_value(cfg, message):
     with pytest.raises(ValueError, match=message):
         gym.make("simvis/highway-fast-v0", config=cfg)
+
+
+def test_perception_answer_with_no_objects_in_the_scene():
+    """A mode that returns boxes for an empty scene (the left turn's calibrated perception once every other road user
+    had left, seed 10000070 of the study) got a reshape error from the answer's check instead of an empty answer."""
+    from envs.perception import Perception, register_perception, unregister_perception
+
+    register_perception(
+        "test-empty",
+        lambda ctx: Perception(listed=np.ones(len(ctx.scene.boxes), bool), boxes=np.array(ctx.scene.boxes)),
+    )
+    try:
+        env = gym.make("simvis/highway-fast-v0", config={"perception": "test-empty", "vehicles_count": 0})
+        env.reset(seed=0)
+        assert len(env.unwrapped.simvis_state().scene.boxes) == 0
+        env.step(1)
+        env.close()
+    finally:
+        unregister_perception("test-empty")
