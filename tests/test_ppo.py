@@ -122,6 +122,8 @@ def test_resume_in_a_fresh_clone_continues_from_the_committed_model(run_dir, tmp
     clone.mkdir()
     for name in ("config.json", "curve.csv", "model.zip"):
         shutil.copy(run_dir / name, clone / name)
+    raw = json.loads((clone / "config.json").read_text())
+    (clone / "config.json").write_text(json.dumps({**raw, "trained_steps": 160}))  # copied mid-session: ahead
     assert latest_checkpoint(clone) is None and resume_point(clone) == (clone / "model.zip", 128)
     cfg = PPOConfig(**SMALL, steps=192, n_envs=1)
     with pytest.raises(ValueError, match="gamma differs"):

@@ -65,8 +65,8 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
 
 
 def resume_point(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
-    """Where ``--resume`` continues a run: its newest checkpoint, else its ``model.zip`` (the steps ``config.json``
-    records for it), else None.
+    """Where ``--resume`` continues a run: its newest checkpoint, else its ``model.zip`` (with the steps saved in
+    it), else None.
 
     Checkpoints are local (not committed); the final ``model.zip`` of every finished session is, so a run trained in
     parts across machines continues from the last finished part.
@@ -76,8 +76,20 @@ def resume_point(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
         return ck
     model = Path(run_dir) / "model.zip"
     if model.exists() and (Path(run_dir) / "config.json").exists():
-        return model, int(read_run_config(run_dir).get("trained_steps", 0))
+        return model, saved_steps(model)
     return None
+
+
+def saved_steps(model_zip: str | os.PathLike) -> int:
+    """The env steps an SB3 model file was trained for (its own ``num_timesteps``: config.json may be ahead of it
+    while a session is running)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(model_zip) as z:
+            return int(json.loads(z.read("data"))["num_timesteps"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{model_zip}: not a stable-baselines3 model file ({e})") from None
 
 
 def read_run_config(run_dir: str | os.PathLike) -> dict:
