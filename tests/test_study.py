@@ -239,3 +239,22 @@ def test_ppo_arm_rates_get_the_hierarchical_interval_over_training_seeds():
     assert a["arrival"]["lo"] == 0.0 and a["arrival"]["hi"] == 1.0
     one = study.summarize([r for r in rows if r["train_index"] == 1], [arm])["arms"][0]["collision"]
     assert "interval" not in one and one["rate"] == 1.0  # one seed: Wilson as for a rule arm
+
+
+def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
+    sc, p = "simvis/intersection-v0", "calibrated"
+    cal = study.Arm(sc, "visibility-calibrated", "on", p)
+    base = study.Arm(sc, "idm-creep", "off", p)
+    near = study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 20.0),))
+    n = 40
+    rows = synthetic_rows(cal, [10.0] * n, [i < 2 for i in range(n)])
+    rows += synthetic_rows(base, [16.0] * n, [i < 8 for i in range(n)])
+    alone = study.summarize(rows, [cal, base])["primary"]
+    assert [(e["b"], e["matched"], e["a_only"], e["b_only"]) for e in alone] == [(base.name, False, 0, 6)]
+    rows += synthetic_rows(near, [10.5] * n, [i < 6 for i in range(n)])
+    summ = study.summarize(rows, [cal, base, near])
+    (e,) = summ["primary"]
+    assert e["b"] == near.name and e["matched"] and (e["a_only"], e["b_only"]) == (0, 4)
+    assert e["difference"]["diff"] == pytest.approx(-0.1) and e["p_holm"] >= e["p"]
+    md = study.summary_markdown(summ)
+    assert "### Primary endpoints" in md and f"| {sc} | {cal.name} | {near.name} | yes | 40 | 0/4 |" in md

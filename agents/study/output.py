@@ -49,6 +49,17 @@ def _p(t: dict) -> str:
 def summary_markdown(summary: dict, header: str = "") -> str:
     """The study tables (intervals in brackets) and the paired comparisons, as Markdown."""
     lines = [header] if header else []
+    if summary.get("primary"):
+        lines += ["", "### Primary endpoints (collision rate, A - B; fixed in docs/study.md before the run)", "",
+                  "| scenario | A | B | matched progress | pairs | crashes A-only/B-only | crash rate A-B [95% CI, "
+                  f"Newcombe] | p (exact McNemar) | p Holm (all {summary.get('family_size', '?')} tests) |",
+                  "|" + "---|" * 9]
+        for e in summary["primary"]:
+            d = e["difference"]
+            matched = "yes" if e["matched"] else "no: B at its defaults (its sweep has not run)"
+            lines.append(f"| {e['scenario']} | {e['a']} | {e['b']} | {matched} | {e['n_pairs']} | "
+                         f"{e['a_only']}/{e['b_only']} | {100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, "
+                         f"{100 * d['hi']:+.1f}] % | {e['p']:.2g} | {e['p_holm']:.2g} |")
     for sc in sorted({a["scenario"] for a in summary["arms"]}):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         goal = any("arrival" in a for a in arms)

@@ -151,7 +151,38 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
     for t, p in zip(family, stats.holm([t["p"] for t in family])):
         t["p_holm"] = p
     summary["family_size"] = len(family)
+    summary["primary"] = primary_endpoints(summary["comparisons"])
     return summary
+
+
+#: The primary endpoint of each scenario, fixed in docs/study.md before the powered run: collision rate of arm A
+#: against family B under ``calibrated`` perception, at matched progress (B's sweep point nearest A's progress).
+PRIMARY = {
+    "simvis/intersection-v0": ("visibility-calibrated|vis=on|calibrated", "idm-creep|vis=off|calibrated"),
+    "simvis/cutout-v0": ("visibility-calibrated|vis=on|calibrated", "idm-mobil|vis=off|calibrated"),
+    "simvis/occluded-merge-v0": ("visibility-calibrated|vis=on|calibrated", "idm-mobil|vis=off|calibrated"),
+    "simvis/left-turn-v0": ("visibility-calibrated|vis=on|calibrated", "idm-mobil|vis=off|calibrated"),
+}
+
+
+def primary_endpoints(comparisons_: list[dict]) -> list[dict]:
+    """Each scenario's primary comparison among ``comparisons_`` (:data:`PRIMARY`): the one at matched progress
+    where B's sweep ran, else the one at B's default parameters, marked ``matched: False`` (not yet the
+    pre-registered comparison). Holm-adjusted p is over the whole family, as everywhere."""
+    out = []
+    for sc, (a, b) in PRIMARY.items():
+        cands = [c for c in comparisons_ if c["scenario"] == sc and c["a"] == a
+                 and (c["b"] == b or c["b"].startswith(b + "|"))]
+        matched = [c for c in cands if "progress_b" in c]
+        pick = matched[0] if matched else next((c for c in cands if c["b"] == b), None)
+        if pick is None:
+            continue
+        col = pick["tests"]["collided"]
+        out.append({"scenario": sc, "a": a, "b": pick["b"], "matched": bool(matched), "n_pairs": pick["n_pairs"],
+                    "a_only": col["a_only"], "b_only": col["b_only"], "difference": col["difference"],
+                    "p": col["p"], "p_holm": col["p_holm"], "progress_a": pick.get("progress_a"),
+                    "progress_b": pick.get("progress_b")})
+    return out
 
 
 #: (arm A, family B) pairs compared at matched progress when B's family was swept; ``{p}``: the perception.
