@@ -38,16 +38,16 @@ from .calibrated_planner import make_calibrated_planner
 from .ppo import EVAL_SEED_BASE, TRAIN_SEED_LIMIT
 from .rollout import record_episode
 from .rule_based import make_planner
+from .study.grid import SCENARIO_CONFIG as STUDY_SCENARIO_CONFIG
 
 TUNING_SEED_BASE = 0
 """First tuning seed; tuning seeds are ``TUNING_SEED_BASE + i``, all below ``TRAIN_SEED_LIMIT``."""
 
-#: Env config per tuning scenario (merged under ``perception``). The intersection runs 30 s instead of 13 s
-#: so that arrivals are measured instead of cut off (issue 12: it needs about 30-40 s).
-SCENARIO_CONFIG = {
-    "simvis/intersection-fast-v0": {"duration": 30},
-    "simvis/cutout-v0": {},
-}
+#: The tuning scenarios; each runs with the study's env config (:data:`agents.study.grid.SCENARIO_CONFIG`, the
+#: horizons), merged under ``perception``. The committed tuning (results/planner_tuning/) ran the intersection
+#: at 30 s, the study's horizon then.
+TUNING_SCENARIOS = ("simvis/intersection-fast-v0", "simvis/cutout-v0")
+SCENARIO_CONFIG = {sc: dict(STUDY_SCENARIO_CONFIG.get(sc, {})) for sc in TUNING_SCENARIOS}
 
 DEFAULT_K = (0.0, 1.0, 2.0, 4.0)
 DEFAULT_PHANTOM_S = (0.0, 1.0, 3.0)

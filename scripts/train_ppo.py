@@ -33,6 +33,7 @@ from agents.ppo import (  # noqa: E402
     train_grid,
 )
 from agents.reward import RewardConfig  # noqa: E402
+from agents.study.grid import SCENARIO_CONFIG  # noqa: E402
 
 
 def parse_arms(text: str) -> list[tuple[str, str]]:
@@ -80,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-every", type=int, default=d.eval_every)
     ap.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     ap.add_argument("--torch-threads", type=int, default=d.torch_threads)
+    ap.add_argument("--env-extra", default=None,
+                    help="env config merged over the arm's, as JSON; default: the study's SCENARIO_CONFIG entry for "
+                         "--env (agents.study.grid), so that the run serves the study's arm")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--summarize", action="store_true",
                     help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
@@ -98,12 +102,23 @@ def main(argv: list[str] | None = None) -> int:
     if a.seed is not None:
         a.seeds = str(a.seed)
     seeds = list(parse_ints("--seeds", a.seeds))
-    base = PPOConfig(
-        env_id=a.env, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend, frame_stack=a.frame_stack,
-        reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma, n_steps=a.n_steps,
-        batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch), checkpoint_every=a.checkpoint_every, eval_every=a.eval_every,
-        eval_episodes=a.eval_episodes, torch_threads=a.torch_threads,
-    )
+    if a.env_extra is None:
+        env_extra = dict(SCENARIO_CONFIG.get(a.env, {}))
+    else:
+        try:
+            env_extra = json.loads(a.env_extra)
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"--env-extra: not JSON ({e.msg} at column {e.colno}): {a.env_extra!r}") from None
+    try:
+        base = PPOConfig(
+            env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,
+            frame_stack=a.frame_stack, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
+            n_steps=a.n_steps, batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch),
+            checkpoint_every=a.checkpoint_every, eval_every=a.eval_every, eval_episodes=a.eval_episodes,
+            torch_threads=a.torch_threads,
+        )
+    except ValueError as e:  # PPOConfig / RewardConfig name the field and the value
+        raise SystemExit(f"train_ppo.py: {e}") from None
     configs = grid_configs(base, parse_arms(a.arms), seeds)
     try:
         if a.out is not None:

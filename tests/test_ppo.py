@@ -25,7 +25,8 @@ from agents.reward import RewardConfig
 
 ENV = "simvis/merge-v0"
 SMALL = dict(env_id=ENV, visibility="on", perception="occluded", seed=3, n_steps=32, batch_size=32, n_epochs=1,
-             net_arch=(16, 16), checkpoint_every=64, eval_every=64, eval_episodes=1)
+             net_arch=(16, 16), checkpoint_every=64, eval_every=64, eval_episodes=1,
+             env_extra=study.SCENARIO_CONFIG.get(ENV, {}))  # the study's env config, so the run serves its arms
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +70,7 @@ def test_load_predicts_deterministically_in_the_action_space(run_dir):
 
 def test_policy_of_the_study_acts_like_the_run(run_dir):
     run, pol = PPORun.load(run_dir), PPOPolicy(run_dir)
-    env = make_env(ENV, env_config(ENV, "on", "occluded"))  # what the study evaluates on: no wrapper
+    env = make_env(ENV, env_config(ENV, "on", "occluded", SMALL["env_extra"]))  # what the study evaluates on
     obs, _ = env.reset(seed=1)
     pol.reset()
     for _ in range(3):
@@ -198,7 +199,8 @@ def test_policy_stacks_frames_like_training(tmp_path):
     cfg = PPOConfig(**{**SMALL, "eval_every": 0}, steps=32, n_envs=1, frame_stack=2)
     run = PPORun.train(cfg, tmp_path / "run", progress=False)
     assert run.model.observation_space.shape[0] == 2
-    env, twin = make_env(ENV, env_config(ENV, "on", "occluded")), make_train_env(cfg, monitor=False)
+    env = make_env(ENV, env_config(ENV, "on", "occluded", SMALL["env_extra"]))
+    twin = make_train_env(cfg, monitor=False)
     obs, _ = env.reset(seed=5)
     stacked, _ = twin.reset(seed=5)  # the training wrapper on the same episode
     pol = PPOPolicy(tmp_path / "run")

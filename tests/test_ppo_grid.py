@@ -88,3 +88,17 @@ def test_ctrl_c_on_the_command_line_says_how_to_resume(tmp_path):
                          capture_output=True, text=True, cwd=repo, timeout=120)
     assert res.returncode == 0, res.stderr
     assert PPORun.load(out).trained_steps >= step + 32
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("{bad", r"--env-extra: not JSON"),
+    ("[1, 2]", r"PPOConfig.env_extra must be a dict of env config keys"),
+])
+def test_train_ppo_refuses_a_bad_env_extra_in_one_line(extra, message, tmp_path):
+    repo = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, str(repo / "scripts/train_ppo.py"), "--env", "simvis/merge-v0",
+                        "--env-extra", extra, "--root", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    import re
+
+    assert re.search(message, p.stderr), p.stderr
