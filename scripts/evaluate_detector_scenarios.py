@@ -166,6 +166,26 @@ def ap_lines(ap: dict, classes) -> list[str]:
     return lines
 
 
+def overview(metrics: dict) -> list[str]:
+    """One row per model and visibility setting: mAP, and the AE of head / algorithm on detections overall, on
+    levels 2-3 and on the unlabelled-occluded true positives, with the bootstrap of their difference there."""
+    lines = ["## Overview (test)", "",
+             "| model | mAP BEV / 3D | setting | n | head / algorithm, all | levels 2-3 (n) | unlabelled-occluded (n) "
+             "| algorithm - head, unlabelled-occluded [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for name, m in metrics["models"].items():
+        ap = m["ap"]["test"]["all"]
+        for vis in m["visibility"].values():
+            e = vis["errors"]
+            a, l23, u = e["all"], e["levels_2_3"], e["unlabeled"]["all"]
+            d = vis.get("algorithm_minus_head", {}).get("unlabelled-occluded")
+            diff = f"{d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]" if d else "-"
+            lines.append(f"| {name} | {fmt(ap['map']['bev'], 1)} / {fmt(ap['map']['3d'], 1)} | score >= "
+                         f"{vis['score_threshold']:.2f}, {vis['match']} | {a['n']} | {fmt(a['head'])} / "
+                         f"{fmt(a['algorithm'])} | {fmt(l23['head'])} / {fmt(l23['algorithm'])} ({l23['n']}) | "
+                         f"{fmt(u['head'])} / {fmt(u['algorithm'])} ({u['n']}) | {diff} |")
+    return [*lines, ""]
+
+
 def summary(metrics: dict) -> str:
     classes = metrics["classes"]
     d = metrics["frames"]
@@ -179,6 +199,7 @@ def summary(metrics: dict) -> str:
              "occluder (a parked truck, a queued turner) are don't care. 'unlabelled-occluded': true positives "
              f"whose visibility the static occluders lower by at least {UNLABELED_MIN}.", "",
              "Frames per scenario (test): " + ", ".join(f"{s} {n}" for s, n in d["test_per_scenario"].items()), ""]
+    lines += overview(metrics)
     for name, m in metrics["models"].items():
         lines += [f"## {name} (`{m['model']}`)", ""]
         meta = m["meta"]
