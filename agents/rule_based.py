@@ -73,7 +73,7 @@ that tells whether V3's conditions matter at all.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -106,6 +106,18 @@ class IDMParams:
     #: end of a dropping lane are that lane's end (highway-env's lane-end obstacle), not IDM leaders (rule 7).
     lane_end_zone: float = 3.0
     stationary_speed: float = 0.5
+
+    #: Fields that divide or set a scale: they must be > 0; every other field must be >= 0.
+    _POSITIVE = ("a_max", "b_comfort", "delta", "lane_end_decel")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ValueError(f"IDMParams.{f.name} must be a finite number, got {v!r}")
+            if v < 0 or (v == 0 and f.name in self._POSITIVE):
+                need = "> 0" if f.name in self._POSITIVE else ">= 0"
+                raise ValueError(f"IDMParams.{f.name} must be {need}, got {v!r}")
 
 
 @dataclass(frozen=True)

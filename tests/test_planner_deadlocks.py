@@ -89,7 +89,7 @@ def test_start_up_from_standstill_on_a_clear_road():
     actions = u.action_type.actions_indexes
     assert pl.decide(u, ego, _nobody()) == actions["FASTER"]
     # Far below the standstill threshold only: a slow-moving ego keeps the ordinary speed choice.
-    slow = make_planner("idm-mobil", env, params=IDMParams(standstill_speed=-1.0))
+    slow = make_planner("idm-mobil", env, params=IDMParams(standstill_speed=0.0))  # v < 0 never: rule 6 off
     assert slow.decide(u, ego, _nobody()) != actions["FASTER"]
     env.close()
 

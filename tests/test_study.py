@@ -258,3 +258,20 @@ def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
     assert e["difference"]["diff"] == pytest.approx(-0.1) and e["p_holm"] >= e["p"]
     md = study.summary_markdown(summ)
     assert "### Primary endpoints" in md and f"| {sc} | {cal.name} | {near.name} | yes | 40 | 0/4 |" in md
+
+
+def test_bad_sweep_value_is_one_line_before_any_episode(capsys):
+    """A negative time gap was accepted and run; now IDMParams refuses it and the CLI says so in one line."""
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--episodes", "1", "--scenarios", "simvis/merge-v0", "--perceptions", "oracle", "--planners", "",
+                  "--sweep", "idm-mobil:time_gap=-1", "--workers", "1", "--backend", "serial", "--no-progress",
+                  "--out", "/nonexistent/never-written"])
+    msg = str(e.value)
+    assert msg.startswith("compare_planners.py: arm idm-mobil|vis=off|oracle|time_gap=-1: ") and "\n" not in msg
+    assert "IDMParams.time_gap must be >= 0, got -1" in msg
+    from agents.rule_based import IDMParams
+
+    with pytest.raises(ValueError, match=r"IDMParams.a_max must be > 0, got 0"):
+        IDMParams(a_max=0)
+    with pytest.raises(ValueError, match=r"IDMParams.s0 must be a finite number, got nan"):
+        IDMParams(s0=float("nan"))

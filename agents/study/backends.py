@@ -57,6 +57,35 @@ def run_collision_penalty(run_config: dict) -> float:
     return float(reward.get("collision_penalty", RewardConfig().collision_penalty))
 
 
+def planner_kwargs(arm: Arm) -> dict:
+    """The parameter objects of a rule arm's planner (``params=IDMParams(...)`` plus ``vis=`` or ``calibrated=``),
+    built from ``arm.params``: an unknown name or a bad value raises ``ValueError`` naming the arm, so the study
+    can check a sweep before any worker starts."""
+    from agents.rule_based import IDMParams, VisibilityParams
+
+    idm_keys = {f.name for f in fields(IDMParams)}
+    if arm.planner == "visibility-calibrated":
+        from agents.calibrated_planner import CalibratedParams
+
+        extra_cls, extra_arg = CalibratedParams, "calibrated"
+    elif arm.planner in (*VISIBILITY_PLANNERS, "idm-creep"):
+        extra_cls, extra_arg = VisibilityParams, "vis"
+    else:
+        extra_cls, extra_arg = None, None
+    extra_keys = {f.name for f in fields(extra_cls)} if extra_cls else set()
+    unknown = sorted({k for k, _ in arm.params} - idm_keys - extra_keys)
+    if unknown:
+        raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown} for {arm.planner}; known: "
+                         f"{sorted(idm_keys | extra_keys)}")
+    try:
+        kwargs = {"params": IDMParams(**{k: v for k, v in arm.params if k in idm_keys})}
+        if extra_cls:
+            kwargs[extra_arg] = extra_cls(**{k: v for k, v in arm.params if k in extra_keys})
+    except ValueError as e:
+        raise ValueError(f"arm {arm.name}: {e}") from None
+    return kwargs
+
+
 def planner_for(arm: Arm, env, run: str | None = None):
     """The policy of an arm: a rule planner with the arm's parameters, or the PPO run ``run`` (checked to match)."""
     if arm.planner == "ppo":
@@ -75,26 +104,9 @@ def planner_for(arm: Arm, env, run: str | None = None):
         if why:
             raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
         return pol
-    from agents.rule_based import IDMParams, VisibilityParams, make_planner
+    from agents.rule_based import make_planner
 
-    idm_keys = {f.name for f in fields(IDMParams)}
-    if arm.planner == "visibility-calibrated":
-        from agents.calibrated_planner import CalibratedParams
-
-        extra_cls, extra_arg = CalibratedParams, "calibrated"
-    elif arm.planner in (*VISIBILITY_PLANNERS, "idm-creep"):
-        extra_cls, extra_arg = VisibilityParams, "vis"
-    else:
-        extra_cls, extra_arg = None, None
-    extra_keys = {f.name for f in fields(extra_cls)} if extra_cls else set()
-    unknown = sorted({k for k, _ in arm.params} - idm_keys - extra_keys)
-    if unknown:
-        raise ValueError(f"arm {arm.name}: unknown planner parameter(s) {unknown} for {arm.planner}; known: "
-                         f"{sorted(idm_keys | extra_keys)}")
-    kwargs = {"params": IDMParams(**{k: v for k, v in arm.params if k in idm_keys})}
-    if extra_cls:
-        kwargs[extra_arg] = extra_cls(**{k: v for k, v in arm.params if k in extra_keys})
-    planner = make_planner(arm.planner, env, **kwargs)
+    planner = make_planner(arm.planner, env, **planner_kwargs(arm))
     if arm.visibility == "shuffled":
         from agents.observation import kinematics_settings
 

@@ -151,7 +151,10 @@ def main(argv=None) -> dict:
     """Parse, run one part, print the tables and the timing / paths as JSON; returns :func:`run_study`'s dict."""
     argv = list(sys.argv[1:] if argv is None else argv)
     cfg = config_from_args(argv)
-    res = run_study(cfg, command=["scripts/compare_planners.py", *argv])
+    try:
+        res = run_study(cfg, command=["scripts/compare_planners.py", *argv])
+    except ValueError as e:  # a bad sweep value, a PPO run that cannot serve, a failed job: one line, no traceback
+        raise SystemExit(f"compare_planners.py: {e}") from None
     print(output.summary_markdown(res["summary"], res["header"]))
     print(json.dumps(output.jsonable({"timing": res["meta"]["timing"],
                                       "total_wall_s": round(res["meta"]["total_wall_s"], 1),

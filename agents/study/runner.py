@@ -105,6 +105,8 @@ def sweep_arms(scenario: str, perceptions, sweep: dict, env_extra: dict | None =
         for name, values in params.items():
             arms += [grid.Arm(scenario, planner, vis, p, params=((name, float(v)),), env_extra=x) for v in values
                      for p in perceptions]
+    for arm in arms:  # a bad name or value fails here, in the calling process, not in a worker
+        backends.planner_kwargs(arm)
     return arms
 
 
