@@ -27,14 +27,22 @@ from .config import (
     check_train_seed,
 )
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
-from .envs import HIGHWAY_TARGET_SPEEDS, MERGE_MAX_STEPS, env_config, make_env, make_train_env, make_vec_env
+from .envs import (
+    HIGHWAY_TARGET_SPEEDS,
+    MERGE_MAX_STEPS,
+    env_config,
+    has_junction,
+    make_env,
+    make_train_env,
+    make_vec_env,
+)
 from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .policy import PPOPolicy
 from .report import find_runs, planner_reference, summarize_runs
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
 
 __all__ = [
-    "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "PPOConfig", "PPOPolicy", "PPORun",
+    "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
     "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",

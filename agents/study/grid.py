@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 
-from agents.ppo import EVAL_SEED_BASE, env_config
+from agents.ppo import EVAL_SEED_BASE, env_config, has_junction  # has_junction: where idm-creep acts
 
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
                  "visibility-calibrated", "ppo")
@@ -53,11 +53,6 @@ SCENARIO_CONFIG: dict[str, dict] = {
 
 #: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
 ARRIVAL_SCENARIOS = ("merge", "intersection", "left-turn", "occluded-merge")
-
-
-def has_junction(scenario: str) -> bool:
-    """Whether ``scenario`` has an intersection approach (where rule V3 and ``idm-creep`` act)."""
-    return "intersection" in scenario or "left-turn" in scenario
 
 
 def has_goal(scenario: str) -> bool:
