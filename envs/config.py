@@ -36,7 +36,7 @@ class ConfigKey:
     the parsed value where there is one (the vehicle mix, the occluder spec, the perception config); ``config``
     is the full merged config (for keys whose meaning depends on another), ``kind`` the env kind
     (``SimvisEnvMixin.SIMVIS_KIND``). ``default_doc`` is the default as docs/envs.md shows it when the default
-    itself is too long to print.
+    itself is too long to print. ``kind_defaults``: env kind -> default where it differs from ``default``.
     """
 
     name: str
@@ -44,10 +44,13 @@ class ConfigKey:
     doc: str
     check: Callable[[object, dict, str], object]
     default_doc: str | None = None
+    kind_defaults: dict[str, object] | None = None
 
     def default_for(self, kind: str) -> object:
         if self.name == "occluders":
             return {**DEFAULT_OCCLUDERS, "buildings": kind == "intersection"}
+        if self.kind_defaults and kind in self.kind_defaults:
+            return copy.deepcopy(self.kind_defaults[kind])
         return copy.deepcopy(self.default)
 
 
@@ -62,6 +65,11 @@ def _positive(key: str) -> Callable[[object, dict, str], None]:
 def _check_min_visibility(v: object, cfg: dict, kind: str) -> None:
     if not is_number(v) or not 0 <= v <= 1:
         raise ValueError(f"config key 'min_visibility': expected a number in [0, 1], got {v!r}")
+
+
+def _check_clear_crashed_after(v: object, cfg: dict, kind: str) -> None:
+    if v is not None and (not is_number(v) or not np.isfinite(v) or v < 0):
+        raise ValueError(f"config key 'clear_crashed_after': expected None or a finite number of seconds >= 0, got {v!r}")
 
 
 def _check_perception(v: object, cfg: dict, kind: str) -> None:
@@ -157,6 +165,17 @@ SIMVIS_KEYS: tuple[ConfigKey, ...] = (
         "defaults, or `None`",
         _check_occluders,
         default_doc="highway/merge: none; intersection: `{\"buildings\": True}`",
+    ),
+    ConfigKey(
+        "clear_crashed_after",
+        None,
+        "seconds after which other vehicles that crashed without the ego (into each other) are removed from the "
+        "road, checked at policy steps (a crashed highway-env vehicle never moves again: at the junction the wreck "
+        "blocked the ego for good). Never the ego, and nothing once the ego has crashed (its partner stays, the "
+        "episode ends as before). `None`: never removed (highway-env)",
+        _check_clear_crashed_after,
+        default_doc="highway/merge: `None`; intersection: `5.0`",
+        kind_defaults={"intersection": 5.0},
     ),
 )
 

@@ -50,6 +50,7 @@ class SimvisEnvMixin:
         self._perception_rng = None
         self._perception_memory: dict = {}
         self._simvis_collision = (-1, False)
+        self._crash_times: dict = {}
         self._static_occluders = np.zeros((0, 7))
         self._frame_callbacks: list = []
         super().__init__(config, render_mode)
@@ -137,6 +138,7 @@ class SimvisEnvMixin:
         self._listed_before = set()
         self._perception_memory = {}
         self._simvis_collision = (-1, False)
+        self._crash_times = {}
         return super().reset(seed=seed, options=options)
 
     def _reset(self) -> None:
@@ -168,6 +170,7 @@ class SimvisEnvMixin:
         self._simvis_steps += 1
         self._simvis_tick += 1
         self._find_collision(crashed_before)
+        self._clear_crashed()
 
     def _simvis_adopt(self, at_reset: bool = False) -> None:
         """Give every new road object an id, a class and a 3D size (ego: 5 x 2 x 1.5 m 'car', id 0)."""
@@ -276,6 +279,32 @@ class SimvisEnvMixin:
         partner = min(new, key=lambda o: ego_poly.distance(Polygon(o.polygon())))
         pid = int(getattr(partner, "simvis_id", -1))
         self._simvis_collision = (pid, pid not in self._listed_before)
+
+    def _clear_crashed(self) -> None:
+        """Remove the other vehicles that crashed without the ego at least ``clear_crashed_after`` s ago.
+
+        A crashed highway-env vehicle brakes to a stop and never moves again; at the junction two NPCs that crashed
+        into each other blocked the ego until the horizon (issue 12). Crash times are taken at the end of the
+        policy step in which a vehicle is first seen crashed, so removal is deterministic (``reset(seed=)``
+        reproduces it) and only ``road.vehicles`` changes: the remaining vehicles keep their ``simvis_id``. Once a
+        controlled vehicle has crashed nothing is removed, so the ego's partner stays on the road and the ego's
+        collision is found and attributed as without this rule.
+        """
+        delay = self.config["clear_crashed_after"]
+        if delay is None or any(c.crashed for c in self.controlled_vehicles):
+            return
+        now = self._simvis_steps / float(self.config["policy_frequency"])
+        gone = []
+        for v in self.road.vehicles:
+            if not v.crashed or v is self.vehicle or v in self.controlled_vehicles:
+                continue
+            since = self._crash_times.setdefault(getattr(v, "simvis_id", id(v)), now)
+            if now - since >= float(delay) - 1e-9:
+                gone.append(v)
+        if gone:
+            # in place: whoever holds the road's list sees the same list
+            self.road.vehicles[:] = [v for v in self.road.vehicles if all(v is not g for g in gone)]
+            self._simvis_tick += 1
 
     # ---------------------------------------------------------------- render
     def render(self):

@@ -32,10 +32,12 @@ SCENARIOS = (
 #: docs/study.md "Horizons"); Wilson 95 % intervals:
 #: * left-turn 30 s: crash 0 % [0, 8.8], arrival 100 % [91.2, 100], timeout 0 % [0, 8.8]; every arrival by 28.2 s
 #:   (with its own junction target speeds [0, 4.5, 9], which agents.ppo.env_config keeps since 0c6c6f2).
-#: * intersection 40 s (and intersection-fast, the same junction at 5 Hz): crash 20.0 % [10.5, 34.8], arrival
-#:   65.0 % [49.5, 77.9], timeout 15.0 % [7.1, 29.1]; every arrival by 37 s, every crash by 25 s. Target NOT met:
-#:   all 6 timeouts stand behind other vehicles crashed into each other inside the junction (crashed
-#:   LengthAwareIDMVehicles that never move, 2-9 per episode): an env traffic matter, no horizon fixes it.
+#: * intersection 40 s (and intersection-fast, the same junction at 5 Hz): with the envs' clear_crashed_after (5 s,
+#:   on at junctions: NPC wrecks are removed) at 60 s: crash 30.0 % [18.1, 45.4], arrival 70.0 % [54.6, 81.9],
+#:   timeout 0 % [0, 8.8]; cut at 40 s: crash 25.0 % [14.2, 40.2], arrival 67.5 % [52.0, 79.9], timeout 7.5 %
+#:   [2.6, 19.9] (one arrival at 56 s, two crashes at 46-47 s). Before it (beb73b0): timeout 15.0 % [7.1, 29.1], all
+#:   6 behind NPC wrecks in the junction; 4 of those 6 now crash further on, 2 arrive. intersection-fast: only the
+#:   ego checks collisions there (no wrecks), not measured.
 #: * occluded-merge 50 s: crash 2.5 % [0.4, 12.9], arrival 50.0 % [35.2, 64.8], timeout 47.5 % [32.9, 62.5];
 #:   every arrival by 47 s. Target NOT met: the ego still stops at the acceleration lane's end in about half the
 #:   episodes and MOBIL accepts no gap from standstill. (Measured with agents.ppo.make_env's 60-step merge cap
