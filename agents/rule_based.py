@@ -36,16 +36,25 @@ What they know:
        ``lane_end_decel`` stops ``s0`` before the end: the ego brakes for the end only once it must. Nothing
        drives on past the end (the leader search and the conflict check's path stop there). On the dropping lane
        and on the way into it (the ramp), the acceleration is at most the best, over the lanes beside it that go
-       on, of IDM to that lane's leader (the ego matches the main road's speed and keeps a gap it can merge into);
-       while that lane's follower is faster than the ego and too close for MOBIL's safety check, that follower
-       is the leader at the jam gap (the ego lets it pass and falls in behind it). For MOBIL's incentive the end
-       stays a stopped leader (the lane has to be left, and no lane change goes back into it). During the lane
-       change out of it: IDM on the target lane.
+       on, of IDM to that lane's leader (the ego matches the main road's speed and keeps a gap it can merge into;
+       before the lane change, to the gap that leader will have after ``lane_change_time``, not to the gap
+       beside it: a faster car that has just passed pulls away and is no reason to brake). *Gap choice*: while
+       that lane's follower is faster than the ego and too close for the safety check, the ego speeds up into
+       the gap ahead of it if a forward simulation (IDM free or to that lane's leader, others at constant speed,
+       ``merge_lookahead`` s) gets it far enough ahead before the lane's end (``lane_change_time`` of driving
+       left); else that follower is the leader at the jam gap (the ego lets it pass and falls in behind it).
+       Letting every faster follower pass from the ramp's 15 m/s never ended on ``simvis/occluded-merge-v0``:
+       the ego stopped at the lane's end in half the episodes and no gap is acceptable from standstill there.
+       The lane change out of a dropping lane is mandatory: its safety limit (new follower's and the ego's
+       braking) is ``b_safe_mandatory`` (4 m/s^2, MOBIL's paper) instead of ``b_safe`` (2, highway-env's
+       discretionary value). For MOBIL's incentive the end stays a stopped leader (the lane has to be left, and
+       no lane change goes back into it). During the lane change out of it: IDM on the target lane.
 
     The driving lane is the ego's target lane where that lies on another road than ``ego.lane_index`` (inside a
     junction the straight and the turning lanes overlap and the closest one may be off the route).
     Rules 6-7 act only at standstill and on dropping lanes: on ``simvis/cutout-v0`` (no lane drop, no stop) the
-    actions are the same as before them (checked on 20 seeds x 2 planners, calibrated perception).
+    actions are the same as before them (checked on 20 seeds x 2 planners, calibrated perception; again after
+    rule 7's gap choice: 20 seeds x 2 planners, 2710 decisions, none changed).
 
 :class:`VisibilityAwarePlanner` (``"visibility-rule"``) adds, on top of the above:
     V1. *Larger gap behind partly visible objects*: for a leader with observed visibility ``v``, the IDM time gap
@@ -106,6 +115,13 @@ class IDMParams:
     #: end of a dropping lane are that lane's end (highway-env's lane-end obstacle), not IDM leaders (rule 7).
     lane_end_zone: float = 3.0
     stationary_speed: float = 0.5
+    #: Rule 7's gap choice beside a dropping lane: how far ahead [s] the ego looks for getting ahead of a faster
+    #: follower, and how long [s] a lane change needs before the lane's end.
+    merge_lookahead: float = 8.0
+    lane_change_time: float = 1.5
+    #: MOBIL's safety limit [m/s^2] for a lane change out of a dropping lane, which is mandatory (rule 7): the
+    #: value of MOBIL's paper (Kesting, Treiber, Helbing 2007: b_safe = 4) instead of highway-env's discretionary 2.
+    b_safe_mandatory: float = 4.0
 
     #: Fields that divide or set a scale: they must be > 0; every other field must be >= 0.
     _POSITIVE = ("a_max", "b_comfort", "delta", "lane_end_decel")
@@ -438,15 +454,55 @@ class IDMMobilPlanner:
             targets = [(_from, _to, k) for k in (_id - 1, _id + 1)
                        if 0 <= k < len(u.road.network.graph[_from][_to]) and not self.lane_drop(u, (_from, _to, k))]
         best = None
+        end = self._lane_end_gap(u, ego, per, drop)
+        changing = len(targets) == 1 and targets[0] == ego.target_lane_index
+        b_safe = self.p.b_safe_mandatory
         for li in targets:
-            a = self._lane_acceleration(u, ego, per, li, v, v0)
-            _, _, foll, foll_gap = self._neighbours(u, ego, per, li)
+            lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
+            if lead is None:
+                a = idm_acceleration(v, v0, np.inf, None, self.p)
+            else:
+                g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
+                if not changing:  # the gap it will have by the time the ego is in that lane, not the gap beside it
+                    g += max(vl - v, 0.0) * self.p.lane_change_time
+                a = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
             if foll is not None and float(per.speed[foll]) > v:
                 vf = float(per.speed[foll])
-                if idm_acceleration(vf, v0, foll_gap, v, self.p) < -self.p.b_safe:
+                if (idm_acceleration(vf, v0, foll_gap, v, self.p) < -b_safe
+                        and not self._gap_ahead_reachable(per, v, v0, lead, lead_gap, vf, foll_gap, end)):
                     a = min(a, idm_acceleration(v, v0, self.p.s0, vf, self.p))
             best = a if best is None else max(best, a)
         return idm_acceleration(v, v0, np.inf, None, self.p) if best is None else best
+
+    def _gap_ahead_reachable(self, per: Perceived, v: float, v0: float, lead, lead_gap: float, vf: float,
+                             foll_gap: float, end: float | None) -> bool:
+        """Rule 7's gap choice: whether the ego, accelerating by IDM (free road, or to the target lane's leader
+        ``lead`` at constant speed), gets far enough ahead of the faster follower (speed ``vf``, bumper gap
+        ``foll_gap``, constant speed) for MOBIL's safety check (its IDM braking at most ``b_safe``) while
+        ``lane_change_time`` seconds of driving still fit before the dropping lane's end (``end``: bumper gap to
+        it, None if unknown). If so the ego speeds up into the gap ahead of the follower; if not it lets the
+        follower pass and falls in behind it. (Letting every faster follower pass from a low speed never ends: the
+        ego entered at 15 m/s, 30 m/s traffic kept coming, and the ego stopped at the lane's end.)"""
+        p = self.p
+        dt = 0.25
+        vl = None if lead is None else float(per.speed[lead])
+        gap_f, gap_l, x = float(foll_gap), float(lead_gap), 0.0
+        for _ in range(int(p.merge_lookahead / dt)):
+            a = idm_acceleration(v, v0, np.inf, None, p)
+            if vl is not None:
+                a = min(a, idm_acceleration(v, v0, gap_l, vl, p))
+            v_new = max(v + a * dt, 0.0)
+            step = 0.5 * (v + v_new) * dt
+            x += step
+            gap_f += step - vf * dt
+            if vl is not None:
+                gap_l += vl * dt - step
+            v = v_new
+            if gap_f <= 0.0 or (end is not None and x + v * p.lane_change_time > end - p.s0):
+                return False
+            if idm_acceleration(vf, v0, gap_f, v, p) >= -p.b_safe_mandatory:
+                return True
+        return False
 
     def _side_lanes(self, u, ego) -> dict:
         net = u.road.network
@@ -470,8 +526,10 @@ class IDMMobilPlanner:
 
     def _mobil(self, u, ego, per: Perceived, v: float, v0: float, a_old: float) -> str | None:
         best, best_gain = None, self.p.a_threshold
+        b_safe = self.p.b_safe
         if self.lane_drop(u, ego.lane_index):  # rule 7: for the incentive, the lane's end is a stopped leader
             a_old = min(a_old, self._lane_acceleration(u, ego, per, ego.lane_index, v, v0, lane_end="always"))
+            b_safe = self.p.b_safe_mandatory  # the lane has to be left: a mandatory lane change
         for name, li in self._side_lanes(u, ego).items():
             lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
             if lead_gap <= 1.0 or foll_gap <= 1.0:
@@ -481,14 +539,14 @@ class IDMMobilPlanner:
             else:
                 g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
                 a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
-            if a_new < -self.p.b_safe:
+            if a_new < -b_safe:
                 continue
             if self.lane_drop(u, li):  # into a dropping lane: its end counts too (incentive only)
                 a_new = min(a_new, idm_acceleration(v, v0, self._lane_end_gap(u, ego, per, li), 0.0, self.p))
             if foll is not None:
                 vf = float(per.speed[foll])
                 a_f = idm_acceleration(vf, v0, foll_gap, v, self.p)
-                if a_f < -self.p.b_safe:
+                if a_f < -b_safe:
                     continue
             gain = a_new - a_old
             if gain > best_gain and self.lane_change_allowed(u, ego, per, li):

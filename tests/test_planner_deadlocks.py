@@ -18,11 +18,14 @@ from agents import metrics
 from agents.observation import Perceived
 from agents.rollout import record_episode
 from agents.rule_based import IDMParams, make_planner
-from agents.study.grid import Arm
+from agents.study.grid import SCENARIO_CONFIG, Arm
 
 
 def _study_env(scenario: str, duration: float = 60.0):
-    cfg = Arm(scenario, "idm-mobil", "off", "oracle", env_extra=json.dumps({"duration": duration})).env_config()
+    """The scenario with the study's config (:data:`SCENARIO_CONFIG`'s entry, e.g. the occluded merge's observation
+    range) at ``duration`` seconds."""
+    extra = {**SCENARIO_CONFIG.get(scenario, {}), "duration": duration}
+    cfg = Arm(scenario, "idm-mobil", "off", "oracle", env_extra=json.dumps(extra)).env_config()
     return gym.make(scenario, config=cfg)
 
 
@@ -115,3 +118,42 @@ def test_driving_lane_is_the_route_lane_inside_the_junction():
     assert IDMMobilPlanner.driving_lane(Ego()) == ("ir0", "il1", 0)
     Ego.target_lane_index = ("ir0", "il2", 1)  # a lane change on the same road: still the lane it is on
     assert IDMMobilPlanner.driving_lane(Ego()) == ("ir0", "il2", 0)
+
+
+def test_occluded_merge_study_observation_keeps_the_two_main_lanes_apart():
+    """highway-env sets the y range of the observation once, from the ego's first lane: on the one-lane ramp that
+    is +-4 m, so both main lanes (4-14.5 m away) were clipped onto one line and lane 0's cars were taken for lane
+    1's: the ego saw half the gaps there are. The study's config gives the range; decoded = true positions."""
+    from agents.observation import decode, kinematics_settings
+
+    env = _study_env("simvis/occluded-merge-v0")
+    obs, _ = env.reset(seed=2_000_000)
+    u = env.unwrapped
+    for _ in range(30):
+        obs, *_ = env.step(u.action_type.actions_indexes["IDLE"])
+    per = decode(obs, kinematics_settings(u), u.vehicle.position, u.vehicle.velocity)
+    true = [o.position for o in list(u.road.vehicles) + list(u.road.objects) if o is not u.vehicle]
+    assert len(per) > 2
+    for xy in per.xy:
+        assert min(np.hypot(*(t - xy)) for t in true) < 0.1
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [2_000_000, 2_000_020])
+def test_occluded_merge_ego_speeds_into_a_gap_instead_of_stopping(seed):
+    """Before rule 7's gap choice the ego let every faster main-road car pass from 15 m/s, stopped at the lane's end
+    and found no gap from standstill for 60 s on these training seeds (with the study's observation range too)."""
+    env = _study_env("simvis/occluded-merge-v0")
+    log = record_episode(env, make_planner("idm-mobil", env), seed=seed)
+    env.close()
+    assert metrics.outcome(log) == "arrival"
+
+
+def test_gap_ahead_reachable_when_the_follower_is_far_enough():
+    """Rule 7's gap choice on its own: from 15 m/s a 30 m/s follower 150 m back can be outrun on a free road with
+    300 m of lane left, one 20 m back cannot, and nothing is reachable without room before the lane's end."""
+    pl = make_planner("idm-mobil", None)
+    per = _nobody()
+    assert pl._gap_ahead_reachable(per, 15.0, 30.0, None, np.inf, 30.0, 150.0, 300.0)
+    assert not pl._gap_ahead_reachable(per, 15.0, 30.0, None, np.inf, 30.0, 20.0, 300.0)
+    assert not pl._gap_ahead_reachable(per, 15.0, 30.0, None, np.inf, 30.0, 150.0, 20.0)
