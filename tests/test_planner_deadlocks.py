@@ -22,8 +22,7 @@ from agents.study.grid import SCENARIO_CONFIG, Arm
 
 
 def _study_env(scenario: str, duration: float = 60.0):
-    """The scenario with the study's config (:data:`SCENARIO_CONFIG`'s entry, e.g. the occluded merge's observation
-    range) at ``duration`` seconds."""
+    """The scenario with the study's config (:data:`SCENARIO_CONFIG`'s entry: the horizon) at ``duration`` seconds."""
     extra = {**SCENARIO_CONFIG.get(scenario, {}), "duration": duration}
     cfg = Arm(scenario, "idm-mobil", "off", "oracle", env_extra=json.dumps(extra)).env_config()
     return gym.make(scenario, config=cfg)
@@ -120,13 +119,16 @@ def test_driving_lane_is_the_route_lane_inside_the_junction():
     assert IDMMobilPlanner.driving_lane(Ego()) == ("ir0", "il2", 0)
 
 
-def test_occluded_merge_study_observation_keeps_the_two_main_lanes_apart():
+@pytest.mark.parametrize("study", [True, False])
+def test_occluded_merge_observation_keeps_the_two_main_lanes_apart(study):
     """highway-env sets the y range of the observation once, from the ego's first lane: on the one-lane ramp that
     is +-4 m, so both main lanes (4-14.5 m away) were clipped onto one line and lane 0's cars were taken for lane
-    1's: the ego saw half the gaps there are. The study's config gives the range; decoded = true positions."""
+    1's: the ego saw half the gaps there are. The env's own default gives the range (``gym.make`` without the
+    study's config too); decoded = true positions."""
     from agents.observation import decode, kinematics_settings
 
-    env = _study_env("simvis/occluded-merge-v0")
+    env = (_study_env("simvis/occluded-merge-v0") if study
+           else gym.make("simvis/occluded-merge-v0", config={"perception": "oracle"}))
     obs, _ = env.reset(seed=2_000_000)
     u = env.unwrapped
     for _ in range(30):

@@ -43,11 +43,8 @@ def test_controls_see_behind_and_keep_the_rest_of_the_observation(scenario):
 @pytest.mark.parametrize("scenario", ["simvis/cutout-v0", "simvis/occluded-merge-v0", "simvis/left-turn-v0",
                                       "simvis/intersection-v0"])
 def test_study_scenarios_keep_their_observation(scenario):
-    """The study config of the scenarios leaves their observation alone (they set see_behind themselves), except
-    for the occluded merge's y range (highway-env's, set from the one-lane ramp, clips both main lanes onto one)."""
+    """The study config of the scenarios leaves their observation alone (they set see_behind and, the occluded
+    merge, the y range themselves)."""
     default = gym.make(scenario).unwrapped.config["observation"]
     cfg = Arm(scenario, "idm-mobil", "off", "oracle").env_config()
-    got = dict(cfg.get("observation", default))
-    if scenario == "simvis/occluded-merge-v0":
-        assert got.pop("features_range")["y"] == [-16, 16]
-    assert got == default
+    assert dict(cfg.get("observation", default)) == default

@@ -39,7 +39,8 @@ SCENARIOS = (
 #:   6 behind NPC wrecks in the junction; 4 of those 6 now crash further on, 2 arrive. intersection-fast: only the
 #:   ego checks collisions there (no wrecks), not measured.
 #: * occluded-merge 30 s: crash 0 % [0, 8.8], arrival 92.5 % [80.1, 97.4], timeout 7.5 % [2.6, 19.9]; every
-#:   arrival by 25.4 s (the same split at any horizon from 26 s to 60 s). With the observation's y range below and
+#:   arrival by 25.4 s (the same split at any horizon from 26 s to 60 s). With the observation's y range (envs.scenarios.merge.OBSERVATION_RANGE, the env's own default since
+#:   this session; the study parts of 8625e96 gave the same range through this table) and
 #:   rule 7's gap choice (agents.rule_based). Before both (beb73b0, 50 s): crash 2.5 %, arrival 50.0 %, timeout
 #:   47.5 % [32.9, 62.5]: highway-env fixes the y range at reset from the ego's one-lane ramp (+-4 m), which clipped
 #:   both main lanes onto one (the planner saw lane 0's cars in lane 1's gaps), and the ego let every faster
@@ -51,9 +52,7 @@ SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/intersection-v0": {"duration": 40},
     "simvis/intersection-fast-v0": {"duration": 40},  # the same junction at 5 Hz: the same horizon
     "simvis/left-turn-v0": {"duration": 30},
-    "simvis/occluded-merge-v0": {"duration": 30, "observation": {
-        "type": "Kinematics", "vehicles_count": 10, "see_behind": True,  # the scenario's own, plus the y range
-        "features_range": {"x": [-200, 200], "y": [-16, 16], "vx": [-80, 80], "vy": [-80, 80]}}},
+    "simvis/occluded-merge-v0": {"duration": 30},
     "simvis/highway-fast-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
     "simvis/merge-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
 }

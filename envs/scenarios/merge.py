@@ -37,6 +37,14 @@ from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_m
 
 from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
 
+#: The observation's normalisation ranges (m, m/s, ego-relative): highway-env's defaults (x +-5, vx and vy +-2 times
+#: ``Vehicle.MAX_SPEED``) except y, which highway-env sets once at reset from the ego's own road: +-4 m on the
+#: one-lane ramp, which clipped both main lanes (4-14.5 m away) onto one line, so a planner took lane 0's cars for
+#: lane 1's and saw half the gaps there are. +-16 m spans the ramp and both main lanes.
+OBSERVATION_RANGE = {"x": [-5 * Vehicle.MAX_SPEED, 5 * Vehicle.MAX_SPEED], "y": [-16, 16],
+                     "vx": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
+                     "vy": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED]}
+
 #: Ramp geometry (highway-env's merge): straight part length, converging part length, ramp y, metres.
 RAMP_STRAIGHT = 150.0
 RAMP_CONVERGE = 80.0
@@ -93,7 +101,8 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
         cfg.update(MERGE_DEFAULTS)
         # 10 rows, and vehicles behind the ego too (highway-env's default see_behind=False hides every follower
         # from the planner, which then changes lanes in front of cars it was never shown).
-        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True}
+        cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True,
+                              "features_range": OBSERVATION_RANGE}
         return cfg
 
     def _rewards(self, action) -> dict:
