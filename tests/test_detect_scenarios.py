@@ -132,6 +132,132 @@ def test_bad_input_names_the_item():
         collect([gt], [gt, gt], [[]], [ORIGIN], ["a"], CLASSES, 0.3)
 
 
+def _frame(boxes, occluders, shard, labels=None):
+    gt = _gt(boxes, occluders, labels)
+    return {"boxes": gt["boxes"], "labels": gt["labels"], "visibility": gt["visibility"],
+            "num_points": np.full(len(gt["boxes"]), 20), "occluders": np.asarray(occluders, float).reshape(-1, 7),
+            "sensor_height": ORIGIN[2], "shard": shard}
+
+
+def _two_scenarios():
+    """A validation and a test split: a car half hidden by a building (left turn), a car behind a car (highway)."""
+    front = [12.0, 1.0, 0.8, 4.5, 1.9, 1.6, 0.0]
+    f1 = _frame([CAR], [HALF_BUILDING], "left-turn-v0_d2_s200000.npz")
+    f2 = _frame([front, CAR], [], "highway-fast-v0_d2_s200001.npz")
+    p1 = _pred([CAR], [0], [0.9], [0.45])
+    p2 = _pred([front, CAR], [0, 0], [0.9, 0.8], [1.0, 0.9])
+    return {"val": [f1, f2], "test": [f1, f2]}, {"val": [p1, p2], "test": [p1, p2]}
+
+
+def test_scenario_of_frames_per_scenario_and_header():
+    from simvis.detect.scenarios import frames_per_scenario, metrics_header, scenario_of
+
+    assert scenario_of("highway-fast-v0+parked25_d3_s200001.npz") == "highway-fast-v0+parked25"
+    frames, _ = _two_scenarios()
+    assert frames_per_scenario(frames["test"]) == {"highway-fast-v0": 1, "left-turn-v0": 1}
+    h = metrics_header(frames, "data/x", CLASSES)
+    assert h["frames"] == {"data": "data/x", "val": 2, "test": 2,
+                           "test_per_scenario": {"highway-fast-v0": 1, "left-turn-v0": 1}}
+    assert h["range_bins"] == ["0-20 m", "20-40 m", "40-60 m", ">= 60 m"] and h["unlabeled_min"] == UNLABELED_MIN
+
+
+def test_evaluate_scenario_model_on_hand_built_frames():
+    """The library behind scripts/evaluate_detector_scenarios.py: every setting, the head beats the algorithm
+    exactly where the building hides the car, and the no-head model gets no head columns."""
+    from simvis.detect import Detector, DetectorConfig
+    from simvis.detect.scenarios import OPERATING_THRESHOLD, evaluate_scenario_model
+
+    frames, preds = _two_scenarios()
+    det = Detector(DetectorConfig())
+    m = evaluate_scenario_model(det, "m.pt", frames, preds)
+    assert list(m) == ["model", "meta", "has_vis_head", "threshold_search", "ap", "visibility"]
+    assert set(m["ap"]["test"]) == {"all", "highway-fast-v0", "left-turn-v0"}
+    assert m["ap"]["test"]["all"]["n_gt"] == {"car": 3, "truck": 0, "motorcycle": 0}
+    assert list(m["visibility"]) == ["chosen_official", "operating_official", "chosen_iou0.5", "operating_iou0.5"]
+    vis = m["visibility"]["operating_iou0.5"]
+    assert vis["score_threshold"] == OPERATING_THRESHOLD and vis["iou_thresholds"] == {c: 0.5 for c in CLASSES}
+    unl = vis["errors"]["unlabeled"]["all"]
+    truth = frames["test"][0]["visibility"][0]
+    assert unl["n"] == 1 and unl["head"] == pytest.approx(abs(0.45 - truth))
+    assert unl["algorithm"] == pytest.approx(1.0 - truth)
+    d = vis["algorithm_minus_head"]
+    assert d["unlabelled-occluded, left-turn-v0"]["mean"] == pytest.approx((1.0 - truth) - abs(0.45 - truth))
+    assert d["all"]["n"] == 3 and d["all"]["groups"] == 2  # groups: the test shards (episodes)
+    assert set(m["threshold_search"]["official"]) == {"0.10", "0.15", "0.20", "0.25", "0.30", "0.35", "0.40",
+                                                       "0.50", "0.60"}
+    assert vis["recall"]["all"]["all"] == {"n": 3, "recall": 1.0}
+    no_head = Detector(DetectorConfig(vis_head=False))
+    m2 = evaluate_scenario_model(no_head, "n.pt", frames, preds)
+    assert not m2["has_vis_head"] and "algorithm_minus_head" not in m2["visibility"]["chosen_official"]
+    with pytest.raises(ValueError, match="2 frames but 1 predictions"):
+        evaluate_scenario_model(det, "m.pt", frames, {"val": preds["val"][:1], "test": preds["test"]})
+    with pytest.raises(ValueError, match="'val' and 'test'"):
+        evaluate_scenario_model(det, "m.pt", {"test": frames["test"]}, {"test": preds["test"]})
+
+
+def test_summary_markdown_has_every_section():
+    from simvis.detect import Detector, DetectorConfig
+    from simvis.detect.scenario_report import summary_markdown
+    from simvis.detect.scenarios import evaluate_scenario_model, metrics_header
+
+    frames, preds = _two_scenarios()
+    metrics = {**metrics_header(frames, "data/x", CLASSES), "models": {
+        "with": evaluate_scenario_model(Detector(DetectorConfig()), "m.pt", frames, preds),
+        "without": evaluate_scenario_model(Detector(DetectorConfig(vis_head=False)), "n.pt", frames, preds)}}
+    text = summary_markdown(metrics)
+    assert text.count("## with (`m.pt`)") == 1 and text.count("## without (`n.pt`)") == 1
+    assert text.count("### Visibility AE on true positives") == 8 and text.count("Goal (head AE") == 4
+    assert "Frames per scenario (test): highway-fast-v0 1, left-turn-v0 1" in text
+    assert sum(line.startswith("| with |") for line in text.splitlines()) == 4
+    assert "| unlabelled-occluded | all | 1 |" in text
+
+
+def test_cached_predictions_hit_and_miss(tmp_path):
+    import os
+
+    from simvis.detect import Detector, DetectorConfig
+    from simvis.detect.scenarios import cached_predictions
+
+    det = Detector(DetectorConfig())
+    det.save(tmp_path / "m.pt")
+    frames = [{"points": np.array([[10.0, 0.0, 0.5], [10.2, 0.3, 0.9]], np.float32)}]
+    first = cached_predictions(det, tmp_path / "m.pt", frames, "val", tmp_path / "c", tmp_path, progress=False)
+    assert "visibility" in first[0]
+    again = cached_predictions(None, tmp_path / "m.pt", frames, "val", tmp_path / "c", tmp_path)
+    assert np.array_equal(again[0]["scores"], first[0]["scores"])
+    st = (tmp_path / "m.pt").stat()
+    os.utime(tmp_path / "m.pt", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a retrained model: a miss
+    with pytest.raises(ValueError, match="no cache file"):
+        cached_predictions(None, tmp_path / "m.pt", frames, "val", tmp_path / "c", tmp_path)
+    assert len(list((tmp_path / "c").glob("m_val_*.pkl"))) == 1
+
+
+def test_load_split_names_the_missing_directory_and_caps_frames(tmp_path):
+    from simvis.dataset import make_frame, write_shard
+    from simvis.detect.scenarios import FRAME_KEYS, load_split
+    from simvis.lidar import VLP16
+
+    with pytest.raises(FileNotFoundError, match="no shards at .*val"):
+        load_split(tmp_path, "val")
+    fr = [make_frame([CAR], [0], occluders=[HALF_BUILDING], pattern=VLP16, rng=i) for i in range(3)]
+    write_shard(tmp_path / "val" / "left-turn-v0_d2_s100000.npz", fr)
+    frames = load_split(tmp_path, "val", point_range=(-32, -14.4, -1, 64, 14.4, 4), max_frames=2, progress=False)
+    assert len(frames) == 2 and set(frames[0]) == set(FRAME_KEYS)
+    assert frames[0]["shard"] == "left-turn-v0_d2_s100000.npz" and len(frames[0]["occluders"]) == 1
+    assert len(load_split(tmp_path, "val", progress=False)) == 3
+    with pytest.raises(ValueError, match="max_frames"):
+        load_split(tmp_path, "val", max_frames=-1)
+
+
+def test_head_differences_needs_one_group_per_true_positive():
+    from simvis.detect.scenarios import head_differences
+
+    tp = {"truth": np.array([0.5]), "head": np.array([0.5]), "algorithm": np.array([1.0]),
+          "unlabeled": np.array([0.5]), "scenario": np.array(["a"], dtype=object)}
+    with pytest.raises(ValueError, match="1 true positives but 2 groups"):
+        head_differences(tp, ["e1", "e2"])
+
+
 def _run(script, args, timeout=600):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=ROOT, env=env,

@@ -40,7 +40,11 @@ A building hides the left half of a car 20 m ahead (the truth 0.5); the detector
 
 from __future__ import annotations
 
+import hashlib
+import os
+import pickle
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,8 +52,11 @@ from numpy.typing import ArrayLike, NDArray
 from .. import visibility as exact_visibility
 from .. import visibility_level
 from ..boxes import validate_boxes
+from ..io import write_atomic
 from .baselines import NMS_IOU, select_detections
-from .detector import algorithm_visibility
+from .config import DetectorConfig
+from .data import ground_truth
+from .detector import Detector, algorithm_visibility
 from .evaluation import DEFAULT_IOU_THRESHOLDS, bev_intersection, bev_iou, evaluate, gt_states
 from .kitti import frame_statistics
 
@@ -336,3 +343,282 @@ def scenario_ap(
         ev = evaluate([gts[i] for i in idx], [clean[i] for i in idx], classes)
         out[s] = {k: ev[k] for k in ("ap", "ap_r11", "map", "map_r11", "n_gt")}
     return out
+
+
+# --- one model on a mixed dataset: the library side of scripts/evaluate_detector_scenarios.py -----------------
+
+#: The ``detector`` perception's operating point, reported beside the score threshold chosen on validation.
+OPERATING_THRESHOLD = 0.3
+#: The looser matching of the visibility tables beside the official one: BEV IoU above this for every class
+#: (the calibration's and the detector perception's "found" rule is 0.5, class-agnostic).
+LOOSE_IOU = 0.5
+#: The dataset frame keys the evaluation keeps (the rest of a shard's frame is dropped to save memory).
+FRAME_KEYS = ("points", "boxes", "labels", "visibility", "num_points", "occluders", "sensor_height", "seed",
+              "shard", "step")
+
+
+def scenario_of(shard: str) -> str:
+    """The scenario of a dataset frame from its shard's name: the part before ``_d``.
+
+    Parameters
+    ----------
+    shard : the shard file name (``frame["shard"]``), as written by ``scripts/make_lidar_dataset.py``.
+
+    Returns
+    -------
+    str : the scenario, e.g. the env id's name with a ``+parked<S>`` suffix for parked trucks.
+
+    Examples
+    --------
+    >>> scenario_of("highway-fast-v0+parked25_d3_s200001.npz")
+    'highway-fast-v0+parked25'
+    >>> scenario_of("merge-v0_d2_s5.npz")
+    'merge-v0'
+    """
+    return str(shard).split("_d")[0]
+
+
+def load_split(root: str | os.PathLike, split: str, point_range: Sequence[float] | None = None,
+               max_frames: int = 0, progress: bool = True) -> list[dict]:
+    """The frames of ``<root>/<split>`` (``simvis.dataset`` shards), each reduced to ``FRAME_KEYS``.
+
+    Parameters
+    ----------
+    root : the dataset directory (with ``train/``, ``val/``, ``test/``).
+    split : the sub-directory to read.
+    point_range : crop the points to the detector's grid (``DetectorConfig.point_range``) while loading.
+    max_frames : stop after this many frames (0: all).
+    progress : show a tqdm bar.
+
+    Raises
+    ------
+    FileNotFoundError : naming the directory, if there is none.
+
+    Examples
+    --------
+    >>> load_split("no/such/dataset", "val")
+    Traceback (most recent call last):
+    ...
+    FileNotFoundError: no shards at no/such/dataset/val: make them with scripts/make_lidar_dataset.py (see docs/detector.md)
+    """
+    from ..dataset import load_shards
+
+    d = Path(root) / split
+    if not d.is_dir():
+        raise FileNotFoundError(f"no shards at {d}: make them with scripts/make_lidar_dataset.py "
+                                "(see docs/detector.md)")
+    if max_frames < 0:
+        raise ValueError(f"max_frames must be >= 0 (0: all), got {max_frames}")
+    it = load_shards(d, point_range=point_range)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=f"loading {d}", leave=False)
+    frames = []
+    for f in it:
+        frames.append({k: f[k] for k in FRAME_KEYS})
+        if max_frames and len(frames) >= max_frames:
+            break
+    return frames
+
+
+def frames_per_scenario(frames: Sequence[Mapping]) -> dict[str, int]:
+    """How many frames each scenario has (:func:`scenario_of` their shards), sorted by scenario.
+
+    >>> frames_per_scenario([{"shard": "merge-v0_d2_s1.npz"}, {"shard": "cutout-v0_d2_s3.npz"},
+    ...                      {"shard": "merge-v0_d2_s2.npz"}])
+    {'cutout-v0': 1, 'merge-v0': 2}
+    """
+    per: dict[str, int] = {}
+    for f in frames:
+        s = scenario_of(f["shard"])
+        per[s] = per.get(s, 0) + 1
+    return dict(sorted(per.items()))
+
+
+def cached_predictions(det: Detector | None, model_path: str | os.PathLike, frames: Sequence[Mapping], split: str,
+                       cache: str | os.PathLike, data: str | os.PathLike, progress: bool = True) -> list[dict]:
+    """``det.predict`` on every frame's points (the head's visibility if it has one, else none), cached.
+
+    The cache file is ``<cache>/<model stem>_<split>_<key>.pkl``, the key a hash of the model file's resolved
+    path, size and modification time, the dataset's resolved path, the split and the number of frames: a
+    retrained model or another dataset misses the cache, the same ones hit it. Written atomically.
+
+    Parameters
+    ----------
+    det : the detector loaded from ``model_path``.
+    model_path : its file (the cache key).
+    frames : the frames (``points``).
+    split, data : the split's name and the dataset root (the cache key).
+    cache : the cache directory.
+    progress : show a tqdm bar while predicting.
+
+    Returns
+    -------
+    list of dict : one ``Detector.predict`` output per frame.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from simvis.detect import DetectorConfig
+    >>> tmp = Path(tempfile.mkdtemp())
+    >>> det = Detector(DetectorConfig())
+    >>> _ = det.save(tmp / "m.pt")
+    >>> frames = [{"points": np.array([[10.0, 0.0, 0.5], [10.2, 0.3, 0.9]], np.float32)}]
+    >>> first = cached_predictions(det, tmp / "m.pt", frames, "val", tmp / "cache", tmp, progress=False)
+    >>> again = cached_predictions(None, tmp / "m.pt", frames, "val", tmp / "cache", tmp)  # from the cache
+    >>> sorted(first[0]) == sorted(again[0]), len(list((tmp / "cache").glob("m_val_*.pkl")))
+    (True, 1)
+    """
+    path = Path(model_path)
+    st = path.stat()
+    key = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{Path(data).resolve()}|{split}|"
+                       f"{len(frames)}".encode()).hexdigest()[:16]
+    file = Path(cache) / f"{path.stem}_{split}_{key}.pkl"
+    if file.is_file():
+        with open(file, "rb") as fh:
+            return pickle.load(fh)
+    if det is None:
+        raise ValueError(f"cached_predictions: no cache file {file} and no detector to predict with")
+    mode = "head" if det.has_vis_head else "none"
+    it = frames
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, desc=f"{path.name} [{split}]", leave=False)
+    out = [det.predict(f["points"], visibility=mode) for f in it]
+    write_atomic(file, lambda fh: pickle.dump(out, fh, protocol=pickle.HIGHEST_PROTOCOL), mode="wb")
+    return out
+
+
+def _split_inputs(frames: Sequence[Mapping], preds: Sequence[Mapping], config: DetectorConfig,
+                  min_points: int) -> dict[str, list]:
+    if len(frames) != len(preds):
+        raise ValueError(f"{len(frames)} frames but {len(preds)} predictions")
+    return {
+        "gts": [ground_truth(f, config, min_points) for f in frames],
+        "preds": list(preds),
+        "occ": [np.asarray(f["occluders"], np.float64).reshape(-1, 7) for f in frames],
+        "origins": [(0.0, 0.0, float(f["sensor_height"])) for f in frames],
+        "scen": [scenario_of(f["shard"]) for f in frames],
+    }
+
+
+def evaluate_scenario_model(
+    det: Detector,
+    model_path: str,
+    frames: Mapping[str, Sequence[Mapping]],
+    preds: Mapping[str, Sequence[Mapping]],
+    min_points: int = 1,
+) -> dict:
+    """Everything the per-scenario evaluation reports for one model.
+
+    The ``val`` frames choose the algorithm's score threshold (:func:`choose_threshold`) and the per-class median
+    constants; everything reported is on the ``test`` frames: the official AP per scenario
+    (:func:`scenario_ap`, both splits) and, for each matching (``official`` and ``iou0.5``: BEV IoU above
+    ``LOOSE_IOU`` for every class) and each threshold (``chosen`` on validation and ``operating``, the detector
+    perception's ``OPERATING_THRESHOLD``), the AE tables (:func:`error_tables`), the recall
+    (:func:`recall_table`) and, with a head, the algorithm-minus-head AE difference with a bootstrap over
+    episodes (shards) overall, on levels 2-3 and on the unlabelled-occluded true positives (all and per
+    scenario).
+
+    Parameters
+    ----------
+    det : the detector (its ``config`` gives the classes and the grid of the ground truth; ``meta`` and
+        ``has_vis_head`` are reported).
+    model_path : the model's file, reported as given.
+    frames : ``{"val": [...], "test": [...]}`` dataset frames (``boxes``, ``labels``, ``visibility``,
+        ``num_points``, ``occluders``, ``sensor_height``, ``shard``).
+    preds : the same keys: one ``Detector.predict`` output per frame (:func:`cached_predictions`).
+    min_points : ground truth with fewer lidar points is don't care.
+
+    Returns
+    -------
+    dict : ``model``, ``meta``, ``has_vis_head``, ``threshold_search`` (per matching: ``{"0.10": AE, ...}``),
+        ``ap`` (per split and scenario), ``visibility`` (``"<chosen|operating>_<matching>"`` -> results).
+
+    Examples
+    --------
+    The building that hides half a car (module docstring), as a validation and a test frame:
+
+    >>> from simvis.detect import DetectorConfig
+    >>> car = np.array([[20.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+    >>> building = np.array([[15.0, 3.0, 3.0, 2.0, 6.0, 6.0, 0.0]])
+    >>> truth = exact_visibility(car, (0.0, 0.0, 1.8), occluders=building)
+    >>> frame = {"boxes": car, "labels": np.array([0]), "visibility": truth, "num_points": np.array([50]),
+    ...          "occluders": building, "sensor_height": 1.8, "shard": "intersection-fast-v0_d2_s1.npz"}
+    >>> pred = {"boxes": car.copy(), "labels": np.array([0]), "scores": np.array([0.9]), "visibility": truth}
+    >>> det = Detector(DetectorConfig())
+    >>> m = evaluate_scenario_model(det, "m.pt", {"val": [frame], "test": [frame]}, {"val": [pred], "test": [pred]})
+    >>> m["ap"]["test"]["intersection-fast-v0"]["n_gt"]["car"], m["visibility"]["chosen_official"]["score_threshold"]
+    (1, 0.1)
+    >>> e = m["visibility"]["operating_official"]["errors"]["unlabeled"]["all"]
+    >>> e["n"], round(e["head"], 3), round(e["algorithm"], 2)
+    (1, 0.0, 0.5)
+    """
+    classes = list(det.config.classes)
+    if set(frames) != {"val", "test"} or set(preds) != {"val", "test"}:
+        raise ValueError(f"frames and preds need the splits 'val' and 'test', got {sorted(frames)} and "
+                         f"{sorted(preds)}")
+    parts = {split: _split_inputs(frames[split], preds[split], det.config, min_points) for split in frames}
+    v, t = parts["val"], parts["test"]
+    shards = np.array([f["shard"] for f in frames["test"]], dtype=object)
+    entry: dict = {"model": model_path, "meta": det.meta, "has_vis_head": det.has_vis_head, "threshold_search": {},
+                   "ap": {s: scenario_ap(p["gts"], p["preds"], p["occ"], p["scen"], classes)
+                          for s, p in parts.items()},
+                   "visibility": {}}
+    for match, ious in (("official", None), (f"iou{LOOSE_IOU:g}", {c: LOOSE_IOU for c in classes})):
+        best, search = choose_threshold(v["gts"], v["preds"], v["occ"], v["origins"], classes,
+                                        iou_thresholds=ious)
+        entry["threshold_search"][match] = {f"{k:.2f}": e for k, e in search.items()}
+        for which, thr in (("chosen", best), ("operating", OPERATING_THRESHOLD)):
+            val_tp = collect(v["gts"], v["preds"], v["occ"], v["origins"], v["scen"], classes, thr,
+                             iou_thresholds=ious)["tp"]
+            medians = class_medians(val_tp, classes)
+            rec = collect(t["gts"], t["preds"], t["occ"], t["origins"], t["scen"], classes, thr, iou_thresholds=ious)
+            tp = rec["tp"]
+            res = {"match": match, "iou_thresholds": ious or "official", "which": which, "score_threshold": thr,
+                   "medians": medians, "errors": error_tables(tp, medians, classes),
+                   "recall": recall_table(rec["objects"])}
+            if det.has_vis_head and len(tp["truth"]):
+                res["algorithm_minus_head"] = head_differences(tp, shards[tp["frame"]])
+            entry["visibility"][f"{which}_{match}"] = res
+    return entry
+
+
+def head_differences(tp: Mapping[str, NDArray], groups: ArrayLike) -> dict[str, dict[str, float]]:
+    """The algorithm's AE minus the head's on true positives (positive: the head is better), with
+    :func:`bootstrap_difference` over ``groups`` (one per true positive, e.g. its episode), on ``all``,
+    ``levels 2-3``, ``unlabelled-occluded`` and ``unlabelled-occluded, <scenario>``; empty subsets left out.
+
+    >>> tp = {"truth": np.array([0.5, 1.0]), "head": np.array([0.5, 1.0]), "algorithm": np.array([1.0, 1.0]),
+    ...       "unlabeled": np.array([0.5, 0.0]), "scenario": np.array(["a", "a"], dtype=object)}
+    >>> d = head_differences(tp, ["e1", "e2"])
+    >>> list(d), d["unlabelled-occluded"]["mean"]
+    (['all', 'levels 2-3', 'unlabelled-occluded', 'unlabelled-occluded, a'], 0.5)
+    """
+    ea, eh = np.abs(tp["algorithm"] - tp["truth"]), np.abs(tp["head"] - tp["truth"])
+    g = np.asarray(groups, dtype=object).reshape(-1)
+    if len(g) != len(ea):
+        raise ValueError(f"head_differences: {len(ea)} true positives but {len(g)} groups")
+    lv = visibility_level(tp["truth"])
+    unl = tp["unlabeled"] >= UNLABELED_MIN
+    subsets = {"all": np.ones(len(ea), bool), "levels 2-3": (lv == 2) | (lv == 3), "unlabelled-occluded": unl}
+    for s in sorted(set(tp["scenario"].tolist())):
+        subsets[f"unlabelled-occluded, {s}"] = unl & (tp["scenario"] == s)
+    return {k: bootstrap_difference(ea[m], eh[m], g[m]) for k, m in subsets.items() if m.any()}
+
+
+def metrics_header(frames: Mapping[str, Sequence[Mapping]], data: str, classes: Sequence[str]) -> dict:
+    """The model-independent part of the evaluation's ``metrics.json``: classes, range bins, the unlabelled
+    threshold, and the frames (dataset, counts per split, test frames per scenario).
+
+    >>> h = metrics_header({"val": [{"shard": "a_d2_s1.npz"}], "test": [{"shard": "b_d2_s2.npz"}] * 2}, "data/x",
+    ...                    ("car",))
+    >>> h["frames"], h["range_bins"][-1]
+    ({'data': 'data/x', 'val': 1, 'test': 2, 'test_per_scenario': {'b': 2}}, '>= 60 m')
+    """
+    return {"classes": list(classes), "range_edges": list(RANGE_EDGES), "range_bins": range_names(),
+            "unlabeled_min": UNLABELED_MIN,
+            "frames": {"data": data, "val": len(frames["val"]), "test": len(frames["test"]),
+                       "test_per_scenario": frames_per_scenario(frames["test"])}}
