@@ -154,6 +154,20 @@ def test_ppo_arm_in_the_study(run_dir):
         study.run_jobs(study.make_jobs([wrong], 1, 1), backend="serial", progress=False)
 
 
+def test_study_part_records_each_ppo_run_with_its_steps_and_model_digest(run_dir):
+    """A grid trained in rungs replaces model.zip under the same directory: the part says which model it saw."""
+    import hashlib
+
+    from agents.study.parts import part_record
+
+    arm = study.Arm(ENV, "ppo", "on", "occluded", (str(run_dir),))
+    rec = part_record({}, [arm, study.Arm(ENV, "idm-mobil", "off", "occluded")], [1], 1, ["x"])
+    steps = json.loads((run_dir / "config.json").read_text())["trained_steps"]
+    digest = hashlib.sha256((run_dir / "model.zip").read_bytes()).hexdigest()
+    assert rec["ppo_runs"] == [{"arm": f"{ENV} ppo|vis=on|occluded", "run": str(run_dir), "trained_steps": steps,
+                                "model_sha256": digest}]
+
+
 @pytest.mark.parametrize("change, message", [
     ({"gamma": 1.5}, r"PPOConfig.gamma must be a number in \(0, 1\], got 1.5"),
     ({"visibility": "maybe"}, r"PPOConfig.visibility must be one of .*got 'maybe'"),

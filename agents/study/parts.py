@@ -7,6 +7,7 @@ every part merged into the directory, each with its own command, commit, config 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import os
 import subprocess
 import sys
@@ -29,9 +30,25 @@ def git_commit(root: Path | None = None) -> str:
     return head + ("+dirty" if dirty else "")
 
 
+def ppo_run_records(arms: list[Arm]) -> list[dict]:
+    """What each PPO run serving an arm was when it was evaluated: its directory, trained steps and the sha256 of
+    its ``model.zip`` (a grid trained on in rungs changes the model under the same directory)."""
+    from agents.ppo import read_run_config
+
+    out = []
+    for arm in arms:
+        for run in arm.ppo_runs:
+            model = Path(run) / "model.zip"
+            out.append({"arm": f"{arm.scenario} {arm.name}", "run": str(run),
+                        "trained_steps": read_run_config(run).get("trained_steps"),
+                        "model_sha256": hashlib.sha256(model.read_bytes()).hexdigest() if model.exists() else None})
+    return out
+
+
 def part_record(config: dict, arms: list[Arm], seeds: list[int], n_episodes: int, command: list[str] | None = None,
                 extra: dict | None = None) -> dict:
-    """The provenance of one part: command, commit, config, arms, seeds, episodes and when it finished."""
+    """The provenance of one part: command, commit, config, arms, seeds, episodes, the PPO runs (steps, model
+    digest) and when it finished."""
     return {
         "command": " ".join(command if command is not None else [os.path.basename(sys.argv[0]), *sys.argv[1:]]),
         "commit": git_commit(),
@@ -39,6 +56,7 @@ def part_record(config: dict, arms: list[Arm], seeds: list[int], n_episodes: int
         "arms": [f"{a.scenario} {a.name}" for a in arms],
         "seeds": [int(seeds[0]), int(seeds[-1])] if seeds else [],
         "episodes": int(n_episodes),
+        "ppo_runs": ppo_run_records(arms),
         "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **(extra or {}),
     }
