@@ -50,11 +50,16 @@ def circle_nms(centres: NDArray, scores: NDArray, labels: NDArray, distance: flo
     return order[keep]
 
 
+#: The heads that make the box (the others are returned under their own names).
+BOX_HEADS = ("center", "center_z", "dim", "rot")
+
+
 @torch.no_grad()
-def decode(preds: Mapping[str, Tensor], config: DetectorConfig) -> list[dict[str, NDArray]]:
-    """Per frame a dict of ``boxes`` (K, 7) float64, ``labels`` (K,) int64, ``scores`` (K,) float64, and one
-    array (K,) per extra head (``visibility`` for the vis head), sorted by decreasing score."""
-    hm = torch.sigmoid(preds["hm"])
+def select_peaks(hm_logits: Tensor, config: DetectorConfig) -> list[tuple[Tensor, Tensor, Tensor]]:
+    """The detections of each frame on the heatmap logits (B, classes, ny, nx): sigmoid, 3x3 max-pool peaks, the
+    ``config.top_k`` best, those scoring above ``config.score_threshold``. Per frame ``(scores, labels, cells)``
+    (K,) each, by decreasing score; ``cells`` index the flattened ``ny * nx`` map."""
+    hm = torch.sigmoid(hm_logits)
     peaks = F.max_pool2d(hm, 3, stride=1, padding=1)
     hm = hm * (peaks == hm)
     b, ncls, ny, nx = hm.shape
@@ -62,25 +67,42 @@ def decode(preds: Mapping[str, Tensor], config: DetectorConfig) -> list[dict[str
     scores, idx = hm.reshape(b, -1).topk(k)
     labels = idx // (ny * nx)
     cell = idx % (ny * nx)
-    ys, xs = cell // nx, cell % nx
     out = []
-    extra = [n for n in preds if n not in ("hm", "center", "center_z", "dim", "rot")]
     for i in range(b):
         keep = scores[i] > config.score_threshold
-        ci = cell[i][keep]
-        vals = {}
-        for name, p in preds.items():
-            if name == "hm":
-                continue
-            v = p[i].reshape(p.shape[1], -1)[:, ci].T
-            vals[name] = torch.sigmoid(v) if name in SIGMOID_HEADS else v
-        boxes = _boxes_from(vals, xs[i][keep], ys[i][keep], config).double().numpy()
-        sc = scores[i][keep].double().numpy()
-        lab = labels[i][keep].numpy().astype(np.int64)
-        order = circle_nms(boxes[:, :2], sc, lab, config.nms_distance)
-        frame = {"boxes": boxes[order], "labels": lab[order], "scores": sc[order]}
-        for name in extra:
-            v = vals[name].double().numpy()[order]
+        out.append((scores[i][keep], labels[i][keep], cell[i][keep]))
+    return out
+
+
+@torch.no_grad()
+def frame_detections(values: Mapping[str, Tensor], scores: Tensor, labels: Tensor, cells: Tensor,
+                     config: DetectorConfig) -> dict[str, NDArray]:
+    """One frame's output from the raw head values at its peak cells (name -> (K, C), as the heads give them:
+    logits for the sigmoid heads): boxes, circle NMS, sorted by decreasing score; see :func:`decode`."""
+    nx = config.out_size[0]
+    vals = {name: torch.sigmoid(v) if name in SIGMOID_HEADS else v for name, v in values.items()}
+    boxes = _boxes_from(vals, cells % nx, cells // nx, config).double().numpy()
+    sc = scores.double().numpy()
+    lab = labels.numpy().astype(np.int64)
+    order = circle_nms(boxes[:, :2], sc, lab, config.nms_distance)
+    frame = {"boxes": boxes[order], "labels": lab[order], "scores": sc[order]}
+    for name, v in vals.items():
+        if name not in BOX_HEADS:
+            v = v.double().numpy()[order]
             frame[OUTPUT_NAMES.get(name, name)] = v[:, 0] if v.shape[1] == 1 else v
-        out.append(frame)
+    return frame
+
+
+@torch.no_grad()
+def decode(preds: Mapping[str, Tensor], config: DetectorConfig) -> list[dict[str, NDArray]]:
+    """Per frame a dict of ``boxes`` (K, 7) float64, ``labels`` (K,) int64, ``scores`` (K,) float64, and one
+    array (K,) per extra head (``visibility`` for the vis head), sorted by decreasing score.
+
+    ``preds``: the network's maps, name -> (B, C, ny, nx) (``hm``: class logits). :func:`select_peaks` finds the
+    detections; :func:`frame_detections` reads the other maps at their cells.
+    """
+    out = []
+    for i, (scores, labels, cells) in enumerate(select_peaks(preds["hm"], config)):
+        values = {name: p[i].reshape(p.shape[1], -1)[:, cells].T for name, p in preds.items() if name != "hm"}
+        out.append(frame_detections(values, scores, labels, cells, config))
     return out

@@ -14,7 +14,6 @@ from numpy.typing import ArrayLike, NDArray
 from ..boxes import validate_boxes
 from ..io import write_atomic
 from .config import DetectorConfig
-from .decode import decode
 from .network import PillarNet
 
 CHECKPOINT_FORMAT = "simvis-detector/1"
@@ -107,7 +106,7 @@ class Detector:
         skip = ("vis",) if self.has_vis_head and visibility in ("algorithm", "none") else ()
         self.model.eval()
         with torch.inference_mode():
-            frames = decode(self.model(clouds, skip=skip), self.config)
+            frames = self.model.detect(clouds, skip=skip)
         use_algo = visibility == "algorithm" or (visibility == "auto" and not self.has_vis_head)
         for f in frames:
             if use_algo:

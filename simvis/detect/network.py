@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import DetectorConfig
+from .decode import frame_detections, select_peaks
 from .pillars import PillarEncoder
 
 
@@ -80,6 +81,20 @@ class CenterHead(nn.Module):
         x = self.shared(x).permute(0, 2, 3, 1)  # (B, H, W, C)
         return {name: head(x).permute(0, 3, 1, 2) for name, head in self.heads.items() if name not in skip}
 
+    def detect(self, x: Tensor, config: DetectorConfig, skip: Sequence[str] = ()) -> list[dict]:
+        """:func:`~simvis.detect.decode.decode` of :meth:`forward` without the maps nobody reads: the heatmap
+        on every cell, the other heads only on the cells of its detections (at most ``top_k`` of the
+        ``ny * nx / 4`` cells; the per-cell MLPs give the same values there)."""
+        feats = self.shared(x).permute(0, 2, 3, 1).contiguous()  # (B, H, W, C), one copy for every head
+        b, h, w, c = feats.shape
+        hm = self.heads["hm"](feats).permute(0, 3, 1, 2).contiguous()  # max-pooling a channels-last map: slower
+        out = []
+        for i, (scores, labels, cells) in enumerate(select_peaks(hm, config)):
+            rows = feats[i].view(h * w, c).index_select(0, cells)
+            values = {name: head(rows) for name, head in self.heads.items() if name != "hm" and name not in skip}
+            out.append(frame_detections(values, scores, labels, cells, config))
+        return out
+
 
 class PillarNet(nn.Module):
     """Points -> per-head maps: PillarEncoder -> BEVBackbone -> CenterHead, all from one ``DetectorConfig``."""
@@ -94,3 +109,9 @@ class PillarNet(nn.Module):
     def forward(self, points: Sequence[Tensor], skip: Sequence[str] = ()) -> dict[str, Tensor]:
         """``points``: per frame (P_i, 3) float32. Returns name -> (B, C, ny/out_stride, nx/out_stride)."""
         return self.head(self.backbone(self.encoder(points)), skip)
+
+    @torch.no_grad()
+    def detect(self, points: Sequence[Tensor], skip: Sequence[str] = ()) -> list[dict]:
+        """Per frame the decoded detections (``simvis.detect.decode.decode`` of :meth:`forward`), computing the
+        regression heads only where there are detections (:meth:`CenterHead.detect`)."""
+        return self.head.detect(self.backbone(self.encoder(points)), self.config, skip)

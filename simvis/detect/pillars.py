@@ -2,9 +2,11 @@
 
 Per point the features are ``[x, y, z, offsets to the pillar's point mean (3), offsets to the pillar centre (3)]``
 (9 numbers; the simulated lidar has no intensity). They go through Linear -> BatchNorm -> ReLU, and each pillar
-keeps the channel-wise maximum over its points. Pillars are found with ``torch.unique(return_inverse=True)``,
-means with ``index_add_`` and maxima with ``scatter_reduce(reduce="amax")``: no CUDA ops, no fixed
-points-per-pillar cap.
+keeps the channel-wise maximum over its points. Pillars are found by counting the points' pillar keys
+(:func:`unique_keys`, what ``torch.unique(return_inverse=True)`` gives, without its sort), means with
+``index_add_`` and maxima with ``scatter_reduce(reduce="amax")``: no CUDA ops, no fixed points-per-pillar tensor.
+At inference the maximum is taken before the (then fixed, affine) normalisation and the canvas is handed over
+channels-last; ``simvis.detect.reference`` is the plain pass it reproduces (the same canvas to the bit).
 """
 
 from __future__ import annotations
@@ -81,32 +83,108 @@ class PillarEncoder(nn.Module):
         self.linear = nn.Linear(N_POINT_FEATURES, c, bias=False)
         self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
 
-    def _linear(self, feats: Tensor) -> Tensor:
-        # the same product as self.linear(feats), with features and weights zero-padded to 16 columns: MKL's
-        # GEMM with an inner size of 9 took 2-3x longer here (forward and backward)
-        pad = (-feats.shape[1]) % 16
-        return nn.functional.linear(nn.functional.pad(feats, (0, pad)), nn.functional.pad(self.linear.weight, (0, pad)))
-
     def forward(self, points: Sequence[Tensor]) -> Tensor:
         cfg = self.config
         nx, ny = cfg.grid_size
         c = cfg.vfe_channels
         batch = len(points)
-        pts, keys, cells = pillar_indices(points, cfg)
+        pts, keys = pillar_keys(points, cfg)
         canvas = pts.new_zeros(batch * ny * nx, c)
         if len(pts):
-            uniq, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+            uniq, inverse, counts = unique_keys(keys, batch * ny * nx)
             if cfg.max_points_per_pillar and int(counts.max()) > cfg.max_points_per_pillar:
-                keep = cap_points(inverse, counts, cfg.max_points_per_pillar, shuffle=self.training)
-                pts, cells, inverse = pts[keep], cells[keep], inverse[keep]
+                keep = torch.nonzero(cap_points(inverse, counts, cfg.max_points_per_pillar, shuffle=self.training))
+                keep = keep.squeeze(1)
+                pts, inverse = pts.index_select(0, keep), inverse.index_select(0, keep)
                 counts = counts.clamp(max=cfg.max_points_per_pillar)
-            feats = point_features(pts, inverse, counts, cells, cfg)
-            h = torch.relu(self.norm(self._linear(feats)))
-            pillars = h.new_zeros(len(uniq), c).scatter_reduce(
-                0, inverse[:, None].expand(-1, c), h, reduce="amax", include_self=False
-            )
-            canvas[uniq] = pillars
-        return canvas.view(batch, ny, nx, c).permute(0, 3, 1, 2).contiguous()
+            feats = pillar_point_features(pts, inverse, counts, uniq, cfg)
+            weight = nn.functional.pad(self.linear.weight, (0, feats.shape[1] - self.linear.weight.shape[1]))
+            index = inverse[:, None].expand(-1, c)
+            if self.training:  # batch statistics: the normalisation needs every point
+                h = torch.relu(self.norm(nn.functional.linear(feats, weight)))
+                pillars = h.new_zeros(len(uniq), c).scatter_reduce(0, index, h, reduce="amax", include_self=False)
+            else:
+                # with its running statistics BN is a fixed per-channel affine map and ReLU is monotone, so the max
+                # over a pillar's points can be taken first -- of the negated outputs for channels of negative
+                # scale, whose max is the min -- and the pillars (~6k) normalised instead of the points (~50k);
+                # the rounded affine map is monotone too, so the result is the same to the bit
+                sign = torch.where(self.norm.weight < 0, -1.0, 1.0)
+                h = nn.functional.linear(feats, weight * sign[:, None])
+                top = h.new_zeros(len(uniq), c).scatter_reduce(0, index, h, reduce="amax", include_self=False)
+                pillars = torch.relu(self.norm(top * sign))
+            canvas.index_copy_(0, uniq, pillars)
+        canvas = canvas.view(batch, ny, nx, c).permute(0, 3, 1, 2)
+        # at inference the canvas goes to the backbone as it is, channels-last (no copy): torch's CPU convolutions
+        # are ~20 % faster on it here, and the values differ only by float32 round-off; training keeps the
+        # contiguous channels-first layout its models were trained with
+        return canvas.contiguous() if self.training else canvas
+
+
+def pillar_keys(points: Sequence[Tensor], config: DetectorConfig) -> tuple[Tensor, Tensor]:
+    """:func:`pillar_indices` without the cells: the points inside ``point_range`` (P, 3) and their flat pillar
+    keys (P,) int64 (the same values; a frame with every point inside is not copied)."""
+    x0, y0, z0, x1, y1, z1 = config.point_range
+    vx, vy = config.pillar_size
+    nx, ny = config.grid_size
+    pts_all, keys_all = [], []
+    for b, p in enumerate(points):
+        p = p[:, :3]
+        inside = (p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1)
+        inside &= (p[:, 2] >= z0) & (p[:, 2] < z1)
+        if not bool(inside.all()):
+            p = p[inside]
+        ix = ((p[:, 0] - x0) / vx).floor().long().clamp_(0, nx - 1)
+        iy = ((p[:, 1] - y0) / vy).floor().long().clamp_(0, ny - 1)
+        pts_all.append(p)
+        keys_all.append(iy.mul_(nx).add_(ix).add_(b * (nx * ny)))
+    if len(pts_all) == 1:
+        return pts_all[0], keys_all[0]
+    return torch.cat(pts_all), torch.cat(keys_all)
+
+
+def unique_keys(keys: Tensor, n_keys: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``torch.unique(keys, return_inverse=True, return_counts=True)`` for integer keys in ``[0, n_keys)``, by
+    counting instead of sorting (the pillar keys of a frame are bounded by the grid; a sort of ~10^5 keys was
+    a sixth of the forward pass).
+
+    >>> uniq, inverse, counts = unique_keys(torch.tensor([5, 2, 5, 7]), 8)
+    >>> uniq.tolist(), inverse.tolist(), counts.tolist()
+    ([2, 5, 7], [1, 0, 1, 2], [1, 2, 1])
+    """
+    all_counts = torch.bincount(keys, minlength=n_keys)
+    if len(all_counts) > n_keys:
+        raise ValueError(f"unique_keys: a key is {int(keys.max())}, outside [0, {n_keys})")
+    uniq = torch.nonzero(all_counts).squeeze(1)
+    # index_select / index_copy_ rather than ``t[idx]``: several times faster on CPU for 1-D integer indices
+    lookup = torch.empty(n_keys, dtype=torch.long, device=keys.device)
+    lookup.index_copy_(0, uniq, torch.arange(len(uniq), device=keys.device))
+    return uniq, lookup.index_select(0, keys), all_counts.index_select(0, uniq)
+
+
+def pillar_point_features(pts: Tensor, inverse: Tensor, counts: Tensor, uniq: Tensor,
+                          config: DetectorConfig) -> Tensor:
+    """:func:`point_features` zero-padded to 16 columns (P, 16), the pillar centres taken from the pillars' keys
+    ``uniq`` (one per pillar, not per point). The padding is for MKL's GEMM: with an inner size of 9 it took
+    2-3x longer here (forward and backward); written in place, without the concatenation and the pad copies."""
+    x0, y0, z0, _, _, z1 = config.point_range
+    vx, vy = config.pillar_size
+    nx, ny = config.grid_size
+    sums = torch.zeros(len(counts), 3, dtype=pts.dtype, device=pts.device).index_add_(0, inverse, pts)
+    mean = sums / counts.to(pts.dtype)[:, None]
+    cell = uniq % (nx * ny)
+    centre = torch.stack(
+        [
+            ((cell % nx).to(pts.dtype) + 0.5) * vx + x0,
+            ((cell // nx).to(pts.dtype) + 0.5) * vy + y0,
+            torch.full((len(uniq),), 0.5 * (z0 + z1), dtype=pts.dtype, device=pts.device),
+        ],
+        1,
+    )
+    feats = pts.new_zeros(len(pts), 16)
+    feats[:, :3] = pts
+    torch.sub(pts, mean.index_select(0, inverse), out=feats[:, 3:6])
+    torch.sub(pts, centre.index_select(0, inverse), out=feats[:, 6:9])
+    return feats
 
 
 #: Seed of the fixed random subset of a crowded pillar's points at inference.
@@ -124,9 +202,20 @@ def cap_points(inverse: Tensor, counts: Tensor, cap: int, shuffle: bool = False)
         prio = torch.rand(n)
     else:
         prio = torch.rand(n, generator=torch.Generator().manual_seed(CAP_SEED))
-    # sort by (pillar, priority): rank of each point within its pillar
-    order = torch.argsort(inverse.to(torch.float64) + prio.to(torch.float64) * 0.5)
-    starts = torch.cumsum(counts, 0) - counts
-    rank = torch.empty_like(inverse)
-    rank[order] = torch.arange(n) - starts[inverse[order]]
-    return rank < cap
+    # rank of each point within its pillar by (pillar, priority); only the points of pillars over the cap need
+    # one, and sorting just those gives them the same ranks as sorting all points (pillars do not interleave)
+    over = counts > cap
+    keep = torch.ones(n, dtype=torch.bool)
+    sub = torch.nonzero(over.index_select(0, inverse)).squeeze(1)
+    if len(sub) == 0:
+        return keep
+    inv = inverse.index_select(0, sub)
+    # the order of (pillar, priority) as one int64 key: a priority in [0, 1) is a non-negative float32, whose
+    # bit pattern orders as its value; torch sorts int64 by radix sort, 2x faster here than the float64 key
+    # ``inverse + 0.5 * prio`` of the same order
+    order = torch.argsort((inv << 31) | prio.index_select(0, sub).view(torch.int32).to(torch.int64), stable=True)
+    size = torch.where(over, counts, 0)
+    starts = torch.cumsum(size, 0) - size
+    rank = torch.empty_like(inv)
+    rank.index_copy_(0, order, torch.arange(len(sub)) - starts.index_select(0, inv.index_select(0, order)))
+    return keep.index_copy_(0, sub, rank < cap)

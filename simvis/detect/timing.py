@@ -1,0 +1,128 @@
+"""Timing the detector's inference, stage by stage, against the plain forward pass (``scripts/bench_detector.py``).
+
+:func:`alternated_times` times several ways of predicting on the same frames, alternating their order frame by
+frame so that a change in the machine's load hits them alike; :func:`stage_times` splits the model's own path
+into its stages; :func:`detections_difference` says whether two ways give the same detections.
+
+Examples
+--------
+>>> import numpy as np
+>>> from simvis.detect import Detector, DetectorConfig
+>>> from simvis.detect.reference import reference_predict
+>>> det = Detector(DetectorConfig())
+>>> clouds = [np.random.default_rng(i).uniform([0, -10, -1], [60, 10, 3], (3000, 3)).astype(np.float32)
+...           for i in range(3)]
+>>> t = alternated_times({"model": det.predict, "reference": lambda p: reference_predict(det, p)}, clouds, warmup=1)
+>>> sorted(t), len(t["model"]["cpu_ms"])
+(['model', 'reference'], 3)
+>>> sorted(stage_times(det, clouds[:1])) == sorted(stage_times(det, clouds[:1], plain=True))
+True
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
+
+from .detector import Detector, validate_points
+
+
+def alternated_times(predictors: Mapping[str, Callable[[ArrayLike], Any]], clouds: Sequence[ArrayLike],
+                     warmup: int = 3) -> dict[str, dict[str, list]]:
+    """Per predictor and frame: wall and thread-CPU milliseconds of one call, and its output.
+
+    The predictors run on every frame, in an order rotated by one each frame (two predictors: alternated), after
+    ``warmup`` untimed calls each on the first frames.
+
+    Returns
+    -------
+    dict : name -> ``{"wall_ms": [...], "cpu_ms": [...], "outputs": [...]}``, one entry per frame.
+    """
+    if not predictors:
+        raise ValueError("alternated_times: no predictors")
+    names = list(predictors)
+    for c in clouds[:warmup]:
+        for n in names:
+            predictors[n](c)
+    out: dict[str, dict[str, list]] = {n: {"wall_ms": [], "cpu_ms": [], "outputs": []} for n in names}
+    for i, c in enumerate(clouds):
+        for n in names[i % len(names):] + names[: i % len(names)]:
+            t, cpu = time.perf_counter(), time.thread_time()
+            r = predictors[n](c)
+            out[n]["wall_ms"].append(1000 * (time.perf_counter() - t))
+            out[n]["cpu_ms"].append(1000 * (time.thread_time() - cpu))
+            out[n]["outputs"].append(r)
+    return out
+
+
+def stage_times(det: Detector, clouds: Sequence[ArrayLike], plain: bool = False) -> dict[str, float]:
+    """Median thread-CPU milliseconds per frame of the stages of ``det``'s inference with the head: ``input
+    check`` (validation, to torch), ``encoder`` (pillars, point features, scatter), ``backbone``, ``heads and
+    decode`` (shared conv, heads, peaks, boxes, circle NMS), and ``total``. ``plain``: the stages of the plain
+    pass (``simvis.detect.reference``: its encoder, the backbone on a channels-first canvas, every head on
+    every cell, ``decode``) instead of the model's own."""
+    from .decode import decode
+    from .reference import reference_encode
+
+    m = det.model.eval()
+    acc: dict[str, list[float]] = {k: [] for k in ("input check", "encoder", "backbone", "heads and decode", "total")}
+    with torch.inference_mode():
+        for c in clouds:
+            t0 = time.thread_time()
+            x = [torch.from_numpy(validate_points(c))]
+            t1 = time.thread_time()
+            canvas = reference_encode(m.encoder, x) if plain else m.encoder(x)
+            t2 = time.thread_time()
+            feats = m.backbone(canvas)
+            t3 = time.thread_time()
+            if plain:
+                decode(m.head(feats), det.config)
+            else:
+                m.head.detect(feats, det.config)
+            t4 = time.thread_time()
+            for k, v in zip(acc, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
+                acc[k].append(1000 * v)
+    return {k: float(np.median(v)) for k, v in acc.items()}
+
+
+def detections_difference(a: Mapping[str, NDArray], b: Mapping[str, NDArray]) -> dict[str, Any]:
+    """How far two predictions of one frame are apart: ``same`` (the same number of detections and the same
+    labels once matched), and, over the matched pairs, the largest box difference relative to ``max(1, |b|)``
+    (``box_rel``), the largest absolute score and visibility differences, and ``reordered`` (the score order
+    differs: near-equal scores swapped). Detections are matched per label by BEV centre distance (optimal
+    assignment), so an order swap of two near-equal scores is not a difference.
+
+    >>> p = {"boxes": np.array([[10.0, 0, 0, 4, 2, 1.5, 0], [20.0, 3, 0, 4, 2, 1.5, 0]]),
+    ...      "labels": np.array([0, 0]), "scores": np.array([0.5, 0.5])}
+    >>> q = {k: v[::-1].copy() for k, v in p.items()}
+    >>> r = detections_difference(p, q)
+    >>> r["same"], r["box_rel"], r["reordered"]
+    (True, 0.0, True)
+    """
+    la, lb = np.asarray(a["labels"]), np.asarray(b["labels"])
+    res: dict[str, Any] = {"same": len(la) == len(lb) and np.array_equal(np.sort(la), np.sort(lb)),
+                           "box_rel": 0.0, "score_abs": 0.0, "visibility_abs": 0.0, "reordered": False}
+    if not res["same"]:
+        return res
+    ia, ib = [], []
+    for lab in np.unique(la):
+        pa, pb = np.flatnonzero(la == lab), np.flatnonzero(lb == lab)
+        d = np.linalg.norm(a["boxes"][pa, None, :2] - b["boxes"][None, pb, :2], axis=2)
+        r, c = linear_sum_assignment(d)
+        ia += pa[r].tolist()
+        ib += pb[c].tolist()
+    ia, ib = np.array(ia, int), np.array(ib, int)
+    ba, bb = np.asarray(a["boxes"])[ia], np.asarray(b["boxes"])[ib]
+    res["box_rel"] = float((np.abs(ba - bb) / np.maximum(1.0, np.abs(bb))).max(initial=0.0))
+    res["score_abs"] = float(np.abs(np.asarray(a["scores"])[ia] - np.asarray(b["scores"])[ib]).max(initial=0.0))
+    if "visibility" in a and "visibility" in b:
+        res["visibility_abs"] = float(np.abs(np.asarray(a["visibility"])[ia] - np.asarray(b["visibility"])[ib])
+                                      .max(initial=0.0))
+    res["reordered"] = not np.array_equal(ia, ib)
+    return res
