@@ -265,6 +265,27 @@ def mcnemar_pairs_needed(p_a_only: float, p_b_only: float, power: float = 0.8, a
     raise ValueError(f"more than n_max = {n_max} pairs needed")
 
 
+def _rmst_variance(km, tau: float) -> float:
+    """Variance of the Kaplan-Meier restricted mean up to ``tau`` (the Greenwood-type estimator of Klein &
+    Moeschberger, eq. 4.5.2): sum over event times t_j <= tau of A_j**2 d_j / (n_j (n_j - d_j)), A_j the area under
+    the curve from t_j to tau. lifelines' ``return_variance`` is the variance of min(T, tau) itself, not of its
+    estimate, so it cannot give the interval."""
+    sf = km.survival_function_.iloc[:, 0]
+    times = np.append(sf.index.to_numpy(float), np.inf)
+    surv = sf.to_numpy(float)
+    widths = np.clip(np.minimum(times[1:], tau) - np.minimum(times[:-1], tau), 0.0, None)
+    area_from = np.cumsum((surv * widths)[::-1])[::-1]  # area from times[k] to tau
+    table = km.event_table
+    var = 0.0
+    for k, tj in enumerate(sf.index.to_numpy(float)):
+        if tj > tau or tj not in table.index:
+            continue
+        d, n = float(table.loc[tj, "observed"]), float(table.loc[tj, "at_risk"])
+        if d > 0 and n > d:
+            var += area_from[k] ** 2 * d / (n * (n - d))
+    return var
+
+
 def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidence: float = 0.95,
                  horizon: float | None = None) -> dict:
     """Kaplan-Meier estimate of the time to an event with censoring (``lifelines.KaplanMeierFitter``).
@@ -274,7 +295,8 @@ def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidenc
     exponential Greenwood interval), ``"median"``, ``"median_lo"``, ``"median_hi"`` (``inf`` where the curve never
     falls to 0.5), ``"restricted_mean"`` (the area under the curve up to ``horizon``, default the longest
     duration: the mean time to the event counting "not by the horizon" as the horizon -- finite even when the
-    median is not), ``"n"`` and ``"events"``.
+    median is not) with ``"restricted_mean_lo"`` / ``"_hi"`` (normal interval from its Greenwood-type variance),
+    ``"n"`` and ``"events"``.
     """
     from lifelines import KaplanMeierFitter
     from lifelines.utils import median_survival_times, restricted_mean_survival_time
@@ -291,6 +313,9 @@ def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidenc
     km = KaplanMeierFitter(alpha=1 - confidence).fit(t, e)
     ci = km.confidence_interval_
     med_ci = median_survival_times(ci)
+    tau = float(t.max() if horizon is None else horizon)
+    rmst = float(restricted_mean_survival_time(km, t=tau))
+    half = float(stats.norm.ppf(0.5 + confidence / 2)) * float(np.sqrt(_rmst_variance(km, tau)))
     return {
         "timeline": [float(v) for v in km.survival_function_.index],
         "survival": [float(v) for v in km.survival_function_.iloc[:, 0]],
@@ -299,7 +324,9 @@ def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidenc
         "median": float(km.median_survival_time_),
         "median_lo": float(med_ci.iloc[0, 0]),
         "median_hi": float(med_ci.iloc[0, 1]),
-        "restricted_mean": float(restricted_mean_survival_time(km, t=float(t.max() if horizon is None else horizon))),
+        "restricted_mean": rmst,
+        "restricted_mean_lo": rmst - half,
+        "restricted_mean_hi": rmst + half,
         "n": int(t.size),
         "events": int(e.sum()),
     }

@@ -88,6 +88,24 @@ def test_scipy_reference_for_wilcoxon_sample():
     assert stats.wilcoxon(a, b)["p"] == pytest.approx(sps.wilcoxon(a, b).pvalue)
 
 
+def test_restricted_mean_interval_against_the_sample_mean_and_the_bootstrap():
+    """Without censoring the restricted mean is the mean of min(T, tau) and its standard error that of a sample
+    mean (population SD / sqrt(n)); with censoring it agrees with a bootstrap of the KM fit (lifelines)."""
+    rng = np.random.default_rng(0)
+    t, tau = rng.exponential(10.0, size=400), 15.0
+    x = np.minimum(t, tau)
+    km = stats.kaplan_meier(x, t < tau, horizon=tau)
+    se = (km["restricted_mean_hi"] - km["restricted_mean_lo"]) / (2 * 1.959964)
+    assert km["restricted_mean"] == pytest.approx(x.mean()) and se == pytest.approx(x.std() / np.sqrt(x.size))
+    c = rng.uniform(0.0, 30.0, size=400)
+    obs, ev = np.minimum(np.minimum(t, c), tau), (t <= c) & (t < tau)
+    km = stats.kaplan_meier(obs, ev, horizon=tau)
+    se = (km["restricted_mean_hi"] - km["restricted_mean_lo"]) / (2 * 1.959964)
+    idx = rng.integers(0, obs.size, size=(150, obs.size))
+    boot = np.std([stats.kaplan_meier(obs[i], ev[i], horizon=tau)["restricted_mean"] for i in idx])
+    assert se == pytest.approx(boot, rel=0.2)
+
+
 def test_kaplan_meier_hand_computed():
     """Times 2, 3, 3+, 5, 8+ (+ = censored). By hand: S(2) = 4/5; at 3, 4 at risk, 1 event: S = 0.8 * 3/4 = 0.6;
     the censored 3 leaves; at 5, 2 at risk, 1 event: S = 0.3; 8 is censored. Median: first t with S <= 0.5: 5."""
@@ -98,6 +116,10 @@ def test_kaplan_meier_hand_computed():
     # Area under the curve to t = 8: 2 * 1 + 1 * 0.8 + 2 * 0.6 + 3 * 0.3 = 4.9.
     assert km["restricted_mean"] == pytest.approx(4.9)
     assert all(lo <= s <= hi for lo, s, hi in zip(km["lo"], km["survival"], km["hi"]))
+    # Its interval by hand (Greenwood-type variance: areas from each event time to 8 are 2.9, 2.1, 0.9):
+    # 2.9**2 / (5 * 4) + 2.1**2 / (4 * 3) + 0.9**2 / (2 * 1) = 1.193, half width 1.95996 * sqrt(1.193).
+    half = 1.959964 * np.sqrt(2.9**2 / 20 + 2.1**2 / 12 + 0.9**2 / 2)
+    assert (km["restricted_mean_lo"], km["restricted_mean_hi"]) == pytest.approx((4.9 - half, 4.9 + half))
     # Nothing ever observed: the curve stays at 1 and the median is infinite.
     assert stats.kaplan_meier([4.0, 4.0], [False, False])["median"] == np.inf
     with pytest.raises(ValueError, match=r"durations\[1\]"):

@@ -2,8 +2,8 @@
 
 Plots: ``collision_rate.png`` (Wilson bars), ``min_ttc.png`` (distributions), ``partner_visibility.png``,
 ``time_to_arrival.png`` (Kaplan-Meier curves, where the scenario has a goal) and ``pareto.png`` (collision rate
-against median time-to-arrival, or mean speed without a goal, with intervals on both axes; one line per planner
-family through its parameter sweep).
+against the Kaplan-Meier restricted mean time-to-arrival, or mean speed without a goal, with intervals on both
+axes; one line per planner family through its parameter sweep).
 """
 
 from __future__ import annotations
@@ -272,11 +272,12 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
             xs, xlo, xhi = [], [], []
             for a in arms:
                 if "time_to_arrival" in a:
+                    # the restricted mean (the matched-progress measure): finite where fewer than half arrive, and
+                    # not stepped by the policy period as the median is
                     km = a["time_to_arrival"]
-                    end = km["timeline"][-1]  # a median not reached is drawn at the horizon
-                    xs.append(min(km["median"], end))
-                    xlo.append(min(km["median_lo"], end))
-                    xhi.append(min(km["median_hi"], end))
+                    xs.append(km["restricted_mean"])
+                    xlo.append(km.get("restricted_mean_lo", np.nan))
+                    xhi.append(km.get("restricted_mean_hi", np.nan))
                 else:
                     xs.append(a["mean_speed"]["mean"])
                     xlo.append(a["mean_speed"]["lo"])
@@ -294,7 +295,7 @@ def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
                         yerr=[np.clip(ylo[finite][order], 0, None), np.clip(yhi[finite][order], 0, None)],
                         marker="o", ms=4, capsize=3, lw=1, label=fam)
         goal_sc = any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)
-        ax.set_xlabel("median time-to-arrival, s (Kaplan-Meier; at the horizon if fewer than half arrive)"
+        ax.set_xlabel("time-to-arrival, s: Kaplan-Meier restricted mean to the horizon (95 %)"
                       if goal_sc else "mean speed before any crash, m/s")
         ax.set_ylabel("collision rate % (Wilson 95 %)")
         ax.set_title(f"{sc.split('/')[-1]}: safety vs progress")
