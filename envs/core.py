@@ -298,7 +298,9 @@ class SimvisEnvMixin:
         for v in self.road.vehicles:
             if not v.crashed or v is self.vehicle or v in self.controlled_vehicles:
                 continue
-            since = self._crash_times.setdefault(getattr(v, "simvis_id", id(v)), now)
+            # keyed on the vehicle itself: a vehicle spawned this step has no simvis_id yet, and id(v) is
+            # reused by CPython once a vehicle is freed (the rollout id bug of issue 12)
+            since = self._crash_times.setdefault(v, now)
             if now - since >= float(delay) - 1e-9:
                 gone.append(v)
         if gone:
