@@ -382,17 +382,23 @@ class IDMMobilPlanner:
         """
         return gap, float(per.speed[lead]), self.p.time_gap, self.p.s0
 
+    def _leader_acceleration(self, per: Perceived, v: float, v0: float, lead: int | None, gap: float,
+                             opening_time: float = 0.0) -> float:
+        """IDM acceleration to the listed object ``lead`` at bumper ``gap`` (free road if None), through
+        :meth:`leader_terms`; the gap is first widened by what a faster leader opens in ``opening_time`` s."""
+        if lead is None:
+            return idm_acceleration(v, v0, np.inf, None, self.p)
+        g, vl, tg, s0 = self.leader_terms(per, lead, gap)
+        g += max(vl - v, 0.0) * opening_time
+        return idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+
     def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float,
                            lane_end: str = "never") -> float:
         """IDM acceleration on ``lane_index`` to its leader; with ``lane_end="always"`` (MOBIL's incentive: the
         lane has to be left) also to the end of a dropping lane as a stopped leader. The longitudinal control
         stops for a lane end through :meth:`lane_end_cap` instead (rule 7)."""
         lead, gap, _, _ = self._neighbours(u, ego, per, lane_index)
-        if lead is None:
-            a = idm_acceleration(v, v0, np.inf, None, self.p)
-        else:
-            g, vl, tg, s0 = self.leader_terms(per, lead, gap)
-            a = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+        a = self._leader_acceleration(per, v, v0, lead, gap)
         end = None if lane_end == "never" else self._lane_end_gap(u, ego, per, lane_index)
         if end is not None:
             a = min(a, idm_acceleration(v, v0, end, 0.0, self.p))
@@ -459,13 +465,9 @@ class IDMMobilPlanner:
         b_safe = self.p.b_safe_mandatory
         for li in targets:
             lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
-            if lead is None:
-                a = idm_acceleration(v, v0, np.inf, None, self.p)
-            else:
-                g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
-                if not changing:  # the gap it will have by the time the ego is in that lane, not the gap beside it
-                    g += max(vl - v, 0.0) * self.p.lane_change_time
-                a = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+            # Not yet changing: the gap it will have by the time the ego is in that lane, not the gap beside it.
+            a = self._leader_acceleration(per, v, v0, lead, lead_gap,
+                                          opening_time=0.0 if changing else self.p.lane_change_time)
             if foll is not None and float(per.speed[foll]) > v:
                 vf = float(per.speed[foll])
                 if (idm_acceleration(vf, v0, foll_gap, v, self.p) < -b_safe
