@@ -29,8 +29,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simvis.detect import Detector  # noqa: E402
+from simvis.detect.scenario_data import cached_predictions, load_split  # noqa: E402
 from simvis.detect.scenario_report import summary_markdown  # noqa: E402
-from simvis.detect.scenarios import cached_predictions, evaluate_scenario_model, load_split, metrics_header  # noqa: E402
+from simvis.detect.scenarios import evaluate_scenario_model, metrics_header  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
 
 #: The models evaluated without ``--model``: those of these files that exist (docs/detector.md, the mixed models).

@@ -150,7 +150,8 @@ def _two_scenarios():
 
 
 def test_scenario_of_frames_per_scenario_and_header():
-    from simvis.detect.scenarios import frames_per_scenario, metrics_header, scenario_of
+    from simvis.detect.scenario_data import frames_per_scenario, scenario_of
+    from simvis.detect.scenarios import metrics_header
 
     assert scenario_of("highway-fast-v0+parked25_d3_s200001.npz") == "highway-fast-v0+parked25"
     frames, _ = _two_scenarios()
@@ -216,7 +217,7 @@ def test_cached_predictions_hit_and_miss(tmp_path):
     import os
 
     from simvis.detect import Detector, DetectorConfig
-    from simvis.detect.scenarios import cached_predictions
+    from simvis.detect.scenario_data import cached_predictions
 
     det = Detector(DetectorConfig())
     det.save(tmp_path / "m.pt")
@@ -234,7 +235,7 @@ def test_cached_predictions_hit_and_miss(tmp_path):
 
 def test_load_split_names_the_missing_directory_and_caps_frames(tmp_path):
     from simvis.dataset import make_frame, write_shard
-    from simvis.detect.scenarios import FRAME_KEYS, load_split
+    from simvis.detect.scenario_data import FRAME_KEYS, load_split
     from simvis.lidar import VLP16
 
     with pytest.raises(FileNotFoundError, match="no shards at .*val"):
