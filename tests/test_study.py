@@ -197,6 +197,27 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
     assert arm["collision_partner"]["hidden_at_last_avoidable_decision"] == 1
 
 
+def test_a_matched_pair_equal_to_the_default_pair_is_one_test_in_the_family():
+    # The sweep point nearest the rule in progress is the creep's default: the default comparison and the
+    # matched one are the same two arms on the same pairs, so Holm must count that test once, not twice.
+    sc, p = "simvis/intersection-v0", "calibrated"
+    rule = study.Arm(sc, "visibility-rule", "on", p)
+    base = study.Arm(sc, "idm-creep", "off", p)
+    far = study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 60),))
+    n = 40
+    rows = synthetic_rows(rule, [10.0] * n, [i < 2 for i in range(n)])
+    rows += synthetic_rows(base, [10.5] * n, [i < 6 for i in range(n)])
+    rows += synthetic_rows(far, [15.0] * n, [i < 1 for i in range(n)])
+    summ = study.summarize(rows, [rule, base, far])
+    pairs = [(c["a"], c["b"]) for c in summ["comparisons"]]
+    assert len(pairs) == len(set(pairs))
+    c = next(c for c in summ["comparisons"] if (c["a"], c["b"]) == (rule.name, base.name))
+    assert c["question"] == "visibility rules vs IDM+creep, at matched progress" and "progress_b" in c
+    assert summ["family_size"] == sum(len(c["tests"]) for c in summ["comparisons"])
+    prim = [e for e in summ["primary"] if e["scenario"] == sc]
+    assert prim == [] or prim[0]["b"] == base.name
+
+
 def test_shuffled_column_permutes_values_among_listed_rows():
     from agents.study.backends import ShuffledColumn
 

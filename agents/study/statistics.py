@@ -146,7 +146,14 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
         if not set(ra) & set(rb):
             continue
         summary["comparisons"].append({"scenario": sc, "a": a, "b": b, "question": question, **compare(ra, rb)})
-    summary["comparisons"] += matched_progress(summary["arms"], by_arm)
+    by_pair = {(c["scenario"], c["a"], c["b"]): c for c in summary["comparisons"]}
+    for m in matched_progress(summary["arms"], by_arm):
+        twin = by_pair.get((m["scenario"], m["a"], m["b"]))
+        if twin is None:
+            summary["comparisons"].append(m)
+        else:  # the nearest sweep point is B's default: the same hypothesis on the same pairs, tested once
+            twin.update(question=f"{twin['question']}, at matched progress", progress_a=m["progress_a"],
+                        progress_b=m["progress_b"])
     family = [t for c in summary["comparisons"] for t in c["tests"].values()]
     for t, p in zip(family, stats.holm([t["p"] for t in family])):
         t["p_holm"] = p
