@@ -201,13 +201,11 @@ def test_a_matched_pair_equal_to_the_default_pair_is_one_test_in_the_family():
     # The sweep point nearest the rule in progress is the creep's default: the default comparison and the
     # matched one are the same two arms on the same pairs, so Holm must count that test once, not twice.
     sc, p = "simvis/intersection-v0", "calibrated"
-    rule = study.Arm(sc, "visibility-rule", "on", p)
-    base = study.Arm(sc, "idm-creep", "off", p)
-    far = study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 60),))
-    n = 40
-    rows = synthetic_rows(rule, [10.0] * n, [i < 2 for i in range(n)])
-    rows += synthetic_rows(base, [10.5] * n, [i < 6 for i in range(n)])
-    rows += synthetic_rows(far, [15.0] * n, [i < 1 for i in range(n)])
+    rule, base, far = (study.Arm(sc, "visibility-rule", "on", p), study.Arm(sc, "idm-creep", "off", p),
+                       study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 60),)))
+    # (arm, time-to-arrival of every episode, crashes among the 40): the default creep is nearest the rule
+    rows = [r for arm, d, k in ((rule, 10.0, 2), (base, 10.5, 6), (far, 15.0, 1))
+            for r in synthetic_rows(arm, [d] * 40, [i < k for i in range(40)])]
     summ = study.summarize(rows, [rule, base, far])
     pairs = [(c["a"], c["b"]) for c in summ["comparisons"]]
     assert len(pairs) == len(set(pairs))
