@@ -271,19 +271,13 @@ def _rmst_variance(km, tau: float) -> float:
     the curve from t_j to tau. lifelines' ``return_variance`` is the variance of min(T, tau) itself, not of its
     estimate, so it cannot give the interval."""
     sf = km.survival_function_.iloc[:, 0]
-    times = np.append(sf.index.to_numpy(float), np.inf)
-    surv = sf.to_numpy(float)
-    widths = np.clip(np.minimum(times[1:], tau) - np.minimum(times[:-1], tau), 0.0, None)
-    area_from = np.cumsum((surv * widths)[::-1])[::-1]  # area from times[k] to tau
-    table = km.event_table
-    var = 0.0
-    for k, tj in enumerate(sf.index.to_numpy(float)):
-        if tj > tau or tj not in table.index:
-            continue
-        d, n = float(table.loc[tj, "observed"]), float(table.loc[tj, "at_risk"])
-        if d > 0 and n > d:
-            var += area_from[k] ** 2 * d / (n * (n - d))
-    return var
+    t = sf.index.to_numpy(float)
+    widths = np.clip(np.minimum(np.append(t[1:], np.inf), tau) - np.minimum(t, tau), 0.0, None)
+    area_from = np.cumsum((sf.to_numpy(float) * widths)[::-1])[::-1]  # area from t[k] to tau
+    table = km.event_table.reindex(sf.index, fill_value=0)
+    d, n = table["observed"].to_numpy(float), table["at_risk"].to_numpy(float)
+    ok = (t <= tau) & (d > 0) & (n > d)
+    return float(np.sum(area_from[ok] ** 2 * d[ok] / (n[ok] * (n[ok] - d[ok]))))
 
 
 def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidence: float = 0.95,

@@ -306,6 +306,8 @@ class SimvisEnvMixin:
         if gone:
             # in place: whoever holds the road's list sees the same list
             self.road.vehicles[:] = [v for v in self.road.vehicles if all(v is not g for g in gone)]
+            for g in gone:  # no reference kept to a vehicle that left the road
+                del self._crash_times[g]
             self._simvis_tick += 1
 
     # ---------------------------------------------------------------- render

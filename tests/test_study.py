@@ -198,22 +198,22 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
 
 
 def test_a_matched_pair_equal_to_the_default_pair_is_one_test_in_the_family():
-    # The sweep point nearest the rule in progress is the creep's default: the default comparison and the
+    # The sweep point nearest the planner in progress is the creep's default: the default comparison and the
     # matched one are the same two arms on the same pairs, so Holm must count that test once, not twice.
     sc, p = "simvis/intersection-v0", "calibrated"
-    rule, base, far = (study.Arm(sc, "visibility-rule", "on", p), study.Arm(sc, "idm-creep", "off", p),
-                       study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 60),)))
-    # (arm, time-to-arrival of every episode, crashes among the 40): the default creep is nearest the rule
-    rows = [r for arm, d, k in ((rule, 10.0, 2), (base, 10.5, 6), (far, 15.0, 1))
+    cal, base, far = (study.Arm(sc, "visibility-calibrated", "on", p), study.Arm(sc, "idm-creep", "off", p),
+                      study.Arm(sc, "idm-creep", "off", p, params=(("approach_distance", 60),)))
+    # (arm, time-to-arrival of every episode, crashes among the 40): the default creep is nearest the planner
+    rows = [r for arm, d, k in ((cal, 10.0, 2), (base, 10.5, 6), (far, 15.0, 1))
             for r in synthetic_rows(arm, [d] * 40, [i < k for i in range(40)])]
-    summ = study.summarize(rows, [rule, base, far])
+    summ = study.summarize(rows, [cal, base, far])
     pairs = [(c["a"], c["b"]) for c in summ["comparisons"]]
     assert len(pairs) == len(set(pairs))
-    c = next(c for c in summ["comparisons"] if (c["a"], c["b"]) == (rule.name, base.name))
-    assert c["question"] == "visibility rules vs IDM+creep, at matched progress" and "progress_b" in c
+    c = next(c for c in summ["comparisons"] if (c["a"], c["b"]) == (cal.name, base.name))
+    assert c["question"] == "calibrated margins vs IDM+creep, at matched progress" and "progress_b" in c
     assert summ["family_size"] == sum(len(c["tests"]) for c in summ["comparisons"])
-    prim = [e for e in summ["primary"] if e["scenario"] == sc]
-    assert prim == [] or prim[0]["b"] == base.name
+    (prim,) = [e for e in summ["primary"] if e["scenario"] == sc]
+    assert prim["b"] == base.name and prim["matched"]
 
 
 def test_shuffled_column_permutes_values_among_listed_rows():

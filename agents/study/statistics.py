@@ -146,14 +146,7 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
         if not set(ra) & set(rb):
             continue
         summary["comparisons"].append({"scenario": sc, "a": a, "b": b, "question": question, **compare(ra, rb)})
-    by_pair = {(c["scenario"], c["a"], c["b"]): c for c in summary["comparisons"]}
-    for m in matched_progress(summary["arms"], by_arm):
-        twin = by_pair.get((m["scenario"], m["a"], m["b"]))
-        if twin is None:
-            summary["comparisons"].append(m)
-        else:  # the nearest sweep point is B's default: the same hypothesis on the same pairs, tested once
-            twin.update(question=f"{twin['question']}, at matched progress", progress_a=m["progress_a"],
-                        progress_b=m["progress_b"])
+    summary["comparisons"] += matched_progress(summary["arms"], by_arm, summary["comparisons"])
     family = [t for c in summary["comparisons"] for t in c["tests"].values()]
     for t, p in zip(family, stats.holm([t["p"] for t in family])):
         t["p_holm"] = p
@@ -210,9 +203,14 @@ def progress(arm_summary_: dict) -> float:
     return -float(arm_summary_["mean_speed"]["mean"])
 
 
-def matched_progress(arm_summaries: list[dict], by_arm: dict) -> list[dict]:
+def matched_progress(arm_summaries: list[dict], by_arm: dict, existing: list[dict] = ()) -> list[dict]:
     """Comparisons at matched progress: arm A against the member of B's swept family whose progress
-    (:func:`progress`) is nearest to A's. Only where B's family has more than one member (a sweep ran)."""
+    (:func:`progress`) is nearest to A's. Only where B's family has more than one member (a sweep ran).
+
+    Where that member is B's default, the pair is already among ``existing`` (the default comparisons): that
+    comparison is marked matched in place (question, ``progress_a`` / ``progress_b``) instead of testing the same
+    hypothesis on the same pairs a second time, so the Holm family counts it once. Returns the new comparisons."""
+    by_pair = {(c["scenario"], c["a"], c["b"]): c for c in existing}
     out = []
     for a in arm_summaries:
         for a_name, b_family, question in MATCHED:
@@ -224,6 +222,11 @@ def matched_progress(arm_summaries: list[dict], by_arm: dict) -> list[dict]:
             if len(members) < 2 or not finite or not np.isfinite(progress(a)):
                 continue
             b = min(finite, key=lambda m: abs(progress(m) - progress(a)))
+            twin = by_pair.get((a["scenario"], a["arm"], b["arm"]))
+            if twin is not None:
+                twin.update(question=f"{twin['question']}, at matched progress", progress_a=progress(a),
+                            progress_b=progress(b))
+                continue
             ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((a["scenario"], a["arm"]), [])}
             rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((b["scenario"], b["arm"]), [])}
             if set(ra) & set(rb):

@@ -13,8 +13,6 @@ import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import numpy as np  # noqa: F401  (the doctests' np)
-
 from ..io import write_atomic
 from .detector import Detector
 
@@ -126,6 +124,7 @@ def cached_predictions(det: Detector | None, model_path: str | os.PathLike, fram
     Examples
     --------
     >>> import tempfile
+    >>> import numpy as np
     >>> from simvis.detect import DetectorConfig
     >>> tmp = Path(tempfile.mkdtemp())
     >>> det = Detector(DetectorConfig())
