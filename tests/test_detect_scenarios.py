@@ -250,6 +250,47 @@ def test_load_split_names_the_missing_directory_and_caps_frames(tmp_path):
         load_split(tmp_path, "val", max_frames=-1)
 
 
+def test_fused_takes_the_building_from_the_head_and_the_vehicle_shadow_from_the_algorithm():
+    """Two cars, each hidden by a different kind of occluder: the first by a building only the head can know
+    of, the second by a detected car in front whose shadow the head gets wrong. min(head, algorithm) is right on
+    both, where each alone is wrong on one."""
+    front = [12.0, -5.0, 0.8, 4.5, 1.9, 1.6, 0.0]
+    behind = [24.0, -10.0, 0.8, 4.5, 1.9, 1.6, 0.0]
+    gt = _gt([CAR, front, behind], [HALF_BUILDING])
+    v = gt["visibility"]
+    assert v[0] == pytest.approx(0.5, abs=0.03) and v[2] < 0.9 and v[1] == pytest.approx(1.0)
+    # the head: right about the building, blind to the front car's shadow on the car behind it
+    pred = _pred([CAR, front, behind], [0, 0, 0], [0.9, 0.9, 0.9], [v[0], 1.0, 1.0])
+    r = frame_records(gt, pred, [HALF_BUILDING], ORIGIN, CLASSES, score_threshold=0.3)
+    by_gt = {int(g): i for i, g in enumerate(r["gt_index"])}
+    car, back = by_gt[0], by_gt[2]
+    assert r["algorithm"][car] == 1.0 and r["head"][back] == 1.0  # each alone is wrong once
+    assert r["fused"][car] == pytest.approx(v[0]) and r["fused"][back] == pytest.approx(v[2])
+    tp = collect([gt], [pred], [[HALF_BUILDING]], [ORIGIN], ["s"], CLASSES, 0.3)["tp"]
+    e = error_tables(tp, {c: 1.0 for c in CLASSES}, CLASSES)["all"]
+    assert e["fused"] == pytest.approx(0.0, abs=1e-9)
+    assert e["head"] > 0.02 and e["algorithm"] > 0.1
+
+
+def test_fused_visibility_refuses_mismatched_shapes():
+    from simvis.detect.scenarios import fused_visibility
+
+    with pytest.raises(ValueError, match=r"head has shape \(2,\), algorithm \(3,\)"):
+        fused_visibility([0.1, 0.2], [0.1, 0.2, 0.3])
+
+
+def test_head_differences_compares_any_two_columns():
+    from simvis.detect.scenarios import head_differences
+
+    tp = {"truth": np.array([0.5, 0.6]), "head": np.array([0.7, 0.6]), "fused": np.array([0.5, 0.6]),
+          "algorithm": np.array([1.0, 0.6]), "unlabeled": np.array([0.0, 0.0]),
+          "scenario": np.array(["a", "a"], dtype=object)}
+    d = head_differences(tp, ["e1", "e2"], worse="head", better="fused")
+    assert d["all"]["mean"] == pytest.approx(0.1)  # (0.2 + 0) / 2
+    with pytest.raises(KeyError, match="no column 'nope'"):
+        head_differences(tp, ["e1", "e2"], worse="nope")
+
+
 def test_head_differences_needs_one_group_per_true_positive():
     from simvis.detect.scenarios import head_differences
 

@@ -24,8 +24,8 @@ LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4":
 #: The issue's goal for the head's AE: overall, and on levels 2-3.
 GOAL_ALL, GOAL_23 = 0.05, 0.10
 #: The header of every AE table.
-AE_HEAD = ["| scenario | subset | n | head | algorithm on detections | algorithm on GT vehicles | median | 1.0 |",
-           "|---|---|---|---|---|---|---|---|"]
+AE_HEAD = ["| scenario | subset | n | head | algorithm on detections | min(head, algorithm) | algorithm on GT vehicles "
+           "| median | 1.0 |", "|---|---|---|---|---|---|---|---|---|"]
 
 
 def fmt(v: float | None, nd: int = 3) -> str:
@@ -40,12 +40,12 @@ def fmt(v: float | None, nd: int = 3) -> str:
 def ae_row(label: str, sub: str, e: Mapping[str, float]) -> str:
     """One row of an AE table from :func:`simvis.detect.scenarios.errors`' output.
 
-    >>> ae_row("all", "all", {"n": 2, "head": 0.1, "algorithm": 0.2, "algorithm_gt": 0.0, "median": 0.3,
-    ...                       "one": 0.3})
-    '| all | all | 2 | 0.100 | 0.200 | 0.000 | 0.300 | 0.300 |'
+    >>> ae_row("all", "all", {"n": 2, "head": 0.1, "algorithm": 0.2, "fused": 0.08, "algorithm_gt": 0.0,
+    ...                       "median": 0.3, "one": 0.3})
+    '| all | all | 2 | 0.100 | 0.200 | 0.080 | 0.000 | 0.300 | 0.300 |'
     """
-    return (f"| {label} | {sub} | {e['n']} | {fmt(e['head'])} | {fmt(e['algorithm'])} | {fmt(e['algorithm_gt'])} | "
-            f"{fmt(e['median'])} | {fmt(e['one'])} |")
+    return (f"| {label} | {sub} | {e['n']} | {fmt(e['head'])} | {fmt(e['algorithm'])} | {fmt(e.get('fused'))} | "
+            f"{fmt(e['algorithm_gt'])} | {fmt(e['median'])} | {fmt(e['one'])} |")
 
 
 def ap_lines(ap: Mapping[str, Mapping], classes: Sequence[str]) -> list[str]:
@@ -66,12 +66,21 @@ def ap_lines(ap: Mapping[str, Mapping], classes: Sequence[str]) -> list[str]:
     return lines
 
 
+def triple(e: Mapping[str, float]) -> str:
+    """``head / algorithm / fused`` AE of one :func:`simvis.detect.scenarios.errors` row (``-`` for a missing one).
+
+    >>> triple({"head": 0.2, "algorithm": 0.3, "fused": 0.1})
+    '0.200 / 0.300 / 0.100'
+    """
+    return f"{fmt(e['head'])} / {fmt(e['algorithm'])} / {fmt(e.get('fused'))}"
+
+
 def overview_lines(metrics: Mapping) -> list[str]:
     """One row per model and visibility setting: mAP, and the AE of head / algorithm on detections overall, on
     levels 2-3 and on the unlabelled-occluded true positives, with the bootstrap of their difference there."""
     lines = ["## Overview (test)", "",
-             "| model | mAP BEV / 3D | setting | n | head / algorithm, all | levels 2-3 (n) | unlabelled-occluded (n) "
-             "| algorithm - head, unlabelled-occluded [95 %] |", "|---|---|---|---|---|---|---|---|"]
+             "| model | mAP BEV / 3D | setting | n | head / algorithm / min, all | levels 2-3 (n) | "
+             "unlabelled-occluded (n) | algorithm - head, unlabelled-occluded [95 %] |", "|---|---|---|---|---|---|---|---|"]
     for name, m in metrics["models"].items():
         ap = m["ap"]["test"]["all"]
         for vis in m["visibility"].values():
@@ -80,9 +89,8 @@ def overview_lines(metrics: Mapping) -> list[str]:
             d = vis.get("algorithm_minus_head", {}).get("unlabelled-occluded")
             diff = f"{d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]" if d else "-"
             lines.append(f"| {name} | {fmt(ap['map']['bev'], 1)} / {fmt(ap['map']['3d'], 1)} | score >= "
-                         f"{vis['score_threshold']:.2f}, {vis['match']} | {a['n']} | {fmt(a['head'])} / "
-                         f"{fmt(a['algorithm'])} | {fmt(l23['head'])} / {fmt(l23['algorithm'])} ({l23['n']}) | "
-                         f"{fmt(u['head'])} / {fmt(u['algorithm'])} ({u['n']}) | {diff} |")
+                         f"{vis['score_threshold']:.2f}, {vis['match']} | {a['n']} | {triple(a)} | {triple(l23)} "
+                         f"({l23['n']}) | {triple(u)} ({u['n']}) | {diff} |")
     return [*lines, ""]
 
 
@@ -93,18 +101,22 @@ def _visibility_lines(vis: Mapping, has_vis_head: bool) -> list[str]:
              else f"KITTI's matching rule at BEV IoU above {LOOSE_IOU:g} for every class")
     e = vis["errors"]
     lines = [f"### Visibility AE on true positives, score >= {thr:.2f} ({src}), {match}", ""]
-    if "algorithm_minus_head" in vis:
-        lines += ["Algorithm on detections AE minus head AE (positive: the head is better), mean and 95 % "
-                  "bootstrap interval over episodes:", ""]
-        lines += [f"* {k}: {r['mean']:+.3f} [{r['lo']:+.3f}, {r['hi']:+.3f}] (n {r['n']}, {r['groups']} "
-                  "episodes)" for k, r in vis["algorithm_minus_head"].items()]
-        lines.append("")
+    for key, what in (("algorithm_minus_head", "Algorithm on detections AE minus head AE (positive: the head is "
+                                               "better)"),
+                      ("head_minus_fused", "Head AE minus min(head, algorithm) AE (positive: the minimum is better)")):
+        if key in vis:
+            lines += [f"{what}, mean and 95 % bootstrap interval over episodes:", ""]
+            lines += [f"* {k}: {r['mean']:+.3f} [{r['lo']:+.3f}, {r['hi']:+.3f}] (n {r['n']}, {r['groups']} "
+                      "episodes)" for k, r in vis[key].items()]
+            lines.append("")
     if has_vis_head and e["all"]["n"]:
         a, l23 = e["all"], e["levels_2_3"]
         ok = a["head"] <= GOAL_ALL and l23["head"] <= GOAL_23
+        fused_ok = a["fused"] <= GOAL_ALL and l23["fused"] <= GOAL_23
         lines += [f"Goal (head AE <= {GOAL_ALL} overall and <= {GOAL_23} on levels 2-3): "
                   f"**{'met' if ok else 'not met'}** -- overall {fmt(a['head'])}, levels 2-3 "
-                  f"{fmt(l23['head'])} (n {l23['n']}).", ""]
+                  f"{fmt(l23['head'])} (n {l23['n']}); min(head, algorithm): "
+                  f"{'met' if fused_ok else 'not met'}, {fmt(a['fused'])} and {fmt(l23['fused'])}.", ""]
     lines += ["#### Overall, per level and per range", "", *AE_HEAD]
     for label, block in (("all", e), ("unlabelled-occluded", e["unlabeled"]), ("vehicles only", e["vehicles_only"])):
         lines.append(ae_row(label, "all", block["all"]))
@@ -153,7 +165,7 @@ def summary_markdown(metrics: Mapping) -> str:
     ...                                                    {"val": [pred], "test": [pred]})}}
     >>> text = summary_markdown(metrics)
     >>> [line for line in text.splitlines() if line.startswith("| m |")][0]
-    '| m | 0.0 / 0.0 | score >= 0.10, official | 1 | 0.000 / 0.500 | 0.000 / 0.500 (1) | 0.000 / 0.500 (1) | +0.500 [+0.500, +0.500] |'
+    '| m | 0.0 / 0.0 | score >= 0.10, official | 1 | 0.000 / 0.500 / 0.000 | 0.000 / 0.500 / 0.000 (1) | 0.000 / 0.500 / 0.000 (1) | +0.500 [+0.500, +0.500] |'
 
     (AP|R40 is 0 with one box: by the devkit's rule it is at most 100 (n_tp - 1) / 40, see ``simvis.detect.kitti``.)
     """
@@ -163,7 +175,8 @@ def summary_markdown(metrics: Mapping) -> str:
              f"Data {d['data']}: validation {d['val']} frames (score threshold, median constants), test {d['test']} "
              "frames (everything below). Truth: the exact visibility with every occluder, static ones included. "
              "Head / algorithm on detections: on the same true positives (official KITTI BEV matching, "
-             "class-agnostic NMS at the score threshold); algorithm on GT vehicles: the exact algorithm on the "
+             "class-agnostic NMS at the score threshold); min(head, algorithm): the smaller of the two per "
+             "detection; algorithm on GT vehicles: the exact algorithm on the "
              "ground-truth vehicle boxes alone (no static occluders: the paper's reference); median: per-class "
              "median true visibility of the validation true positives. Detections lying mostly inside a static "
              "occluder (a parked truck, a queued turner) are don't care. 'unlabelled-occluded': true positives "

@@ -10,7 +10,10 @@ them, while the head sees them in the points. Per frame this module compares, on
 * ``algorithm_gt`` -- the exact visibility on the frame's ground-truth *vehicle* boxes alone, ignoring the static
   occluders (the paper's reference: perfect boxes, no background);
 * ``median`` -- the per-class median true visibility of the validation true positives (the best constant for
-  absolute error).
+  absolute error);
+* ``fused`` -- ``min(head, algorithm)`` (:func:`fused_visibility`): the algorithm sees only the occluders the
+  detector output, so with good boxes it can only overstate the truth, while the head sees every occluder in the
+  points but blurs the shadows of the detected ones; the smaller of the two keeps what each knows.
 
 The truth is the label: ``simvis.visibility`` with every occluder (static occluders included). ``unlabeled`` is
 how much visibility the static occluders take: ``algorithm_gt - truth`` (0 where only vehicles occlude).
@@ -34,8 +37,8 @@ A building hides the left half of a car 20 m ahead (the truth 0.5); the detector
 >>> rec = frame_records(gt, pred, building, origin, ("car", "truck", "motorcycle"), score_threshold=0.3)
 >>> round(float(rec["truth"][0]), 2), float(rec["head"][0]), float(rec["algorithm"][0])
 (0.5, 0.5, 1.0)
->>> round(float(rec["unlabeled"][0]), 2)
-0.5
+>>> round(float(rec["unlabeled"][0]), 2), float(rec["fused"][0])
+(0.5, 0.5)
 """
 
 from __future__ import annotations
@@ -65,7 +68,24 @@ UNLABELED_MIN = 0.05
 #: Score thresholds searched on validation for the algorithm on detections.
 CANDIDATE_THRESHOLDS: tuple[float, ...] = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
 #: The record columns of :func:`frame_records` (one row per true positive).
-RECORD_KEYS = ("cls", "truth", "head", "algorithm", "algorithm_gt", "range", "unlabeled", "score")
+RECORD_KEYS = ("cls", "truth", "head", "algorithm", "algorithm_gt", "fused", "range", "unlabeled", "score")
+
+
+def fused_visibility(head: ArrayLike, algorithm: ArrayLike) -> NDArray[np.float64]:
+    """The head's and the algorithm's visibility of the same detections combined: their element-wise minimum.
+
+    The exact algorithm on the detected boxes knows only the occluders the detector output, so it can only
+    overstate a visibility that unlabelled occluders (buildings, background trucks) lower; the head sees those in
+    the points but is less precise about the shadows of the detected vehicles. A missing head (NaN) gives NaN.
+
+    >>> fused_visibility([0.5, 0.9, float("nan")], [1.0, 0.4, 0.7]).tolist()
+    [0.5, 0.4, nan]
+    """
+    h = np.asarray(head, dtype=np.float64)
+    a = np.asarray(algorithm, dtype=np.float64)
+    if h.shape != a.shape:
+        raise ValueError(f"fused_visibility: head has shape {h.shape}, algorithm {a.shape}")
+    return np.minimum(h, a)
 
 
 def background_detections(boxes: ArrayLike, occluders: ArrayLike, ioa: float = BACKGROUND_IOA) -> NDArray[np.bool_]:
@@ -163,7 +183,8 @@ def frame_records(
         g, d = pairs[:, 0], pi[pairs[:, 1]]
         matched[g] = True
         for key, val in (("cls", np.full(len(g), c)), ("truth", truth[g]), ("head", head[d]),
-                         ("algorithm", alg[d]), ("algorithm_gt", alg_gt[g]), ("range", rng[g]),
+                         ("algorithm", alg[d]), ("algorithm_gt", alg_gt[g]),
+                         ("fused", fused_visibility(head[d], alg[d])), ("range", rng[g]),
                          ("unlabeled", unl[g]), ("score", ps[d]), ("gt_index", g)):
             rows[key].append(val)
     out = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in rows.items()}
@@ -215,14 +236,15 @@ def class_medians(tp: Mapping[str, NDArray], classes: Sequence[str]) -> dict[str
 
 def errors(tp: Mapping[str, NDArray], medians: Mapping[str, float], classes: Sequence[str],
            select: NDArray[np.bool_] | None = None) -> dict[str, float]:
-    """Mean absolute error of ``head``, ``algorithm``, ``algorithm_gt``, ``median`` and ``one`` (1.0) over the
-    selected true positives; ``n`` their count (NaN errors where 0)."""
+    """Mean absolute error of ``head``, ``algorithm``, ``algorithm_gt``, ``fused``, ``median`` and ``one`` (1.0)
+    over the selected true positives; ``n`` their count (NaN errors where 0)."""
     sel = np.ones(len(tp["truth"]), bool) if select is None else np.asarray(select, bool)
     t = tp["truth"][sel]
     med = np.array([medians[classes[c]] for c in tp["cls"][sel]], float)
     out: dict[str, float] = {"n": int(sel.sum())}
     for key, v in (("head", tp["head"][sel]), ("algorithm", tp["algorithm"][sel]),
-                   ("algorithm_gt", tp["algorithm_gt"][sel]), ("median", med), ("one", np.ones(len(t)))):
+                   ("algorithm_gt", tp["algorithm_gt"][sel]), ("fused", tp["fused"][sel]), ("median", med),
+                   ("one", np.ones(len(t)))):
         out[key] = float(np.abs(v - t).mean()) if len(t) else float("nan")
     return out
 
@@ -439,14 +461,17 @@ def evaluate_scenario_model(
                    "recall": recall_table(rec["objects"])}
             if det.has_vis_head and len(tp["truth"]):
                 res["algorithm_minus_head"] = head_differences(tp, shards[tp["frame"]])
+                res["head_minus_fused"] = head_differences(tp, shards[tp["frame"]], worse="head", better="fused")
             entry["visibility"][f"{which}_{match}"] = res
     return entry
 
 
-def head_differences(tp: Mapping[str, NDArray], groups: ArrayLike) -> dict[str, dict[str, float]]:
-    """The algorithm's AE minus the head's on true positives (positive: the head is better), with
-    :func:`bootstrap_difference` over ``groups`` (one per true positive, e.g. its episode), on ``all``,
-    ``levels 2-3``, ``unlabelled-occluded`` and ``unlabelled-occluded, <scenario>``; empty subsets left out.
+def head_differences(tp: Mapping[str, NDArray], groups: ArrayLike, worse: str = "algorithm",
+                     better: str = "head") -> dict[str, dict[str, float]]:
+    """The AE of column ``worse`` minus that of column ``better`` on true positives (by default the algorithm's
+    minus the head's: positive when the head is better), with :func:`bootstrap_difference` over ``groups`` (one
+    per true positive, e.g. its episode), on ``all``, ``levels 2-3``, ``unlabelled-occluded`` and
+    ``unlabelled-occluded, <scenario>``; empty subsets left out.
 
     >>> tp = {"truth": np.array([0.5, 1.0]), "head": np.array([0.5, 1.0]), "algorithm": np.array([1.0, 1.0]),
     ...       "unlabeled": np.array([0.5, 0.0]), "scenario": np.array(["a", "a"], dtype=object)}
@@ -454,7 +479,10 @@ def head_differences(tp: Mapping[str, NDArray], groups: ArrayLike) -> dict[str, 
     >>> list(d), d["unlabelled-occluded"]["mean"]
     (['all', 'levels 2-3', 'unlabelled-occluded', 'unlabelled-occluded, a'], 0.5)
     """
-    ea, eh = np.abs(tp["algorithm"] - tp["truth"]), np.abs(tp["head"] - tp["truth"])
+    for key in (worse, better):
+        if key not in tp:
+            raise KeyError(f"head_differences: no column {key!r} in the true positives (have {sorted(tp)})")
+    ea, eh = np.abs(tp[worse] - tp["truth"]), np.abs(tp[better] - tp["truth"])
     g = np.asarray(groups, dtype=object).reshape(-1)
     if len(g) != len(ea):
         raise ValueError(f"head_differences: {len(ea)} true positives but {len(g)} groups")
