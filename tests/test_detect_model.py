@@ -211,3 +211,22 @@ def test_vis_bce_term_keeps_a_gradient_where_the_sigmoid_saturates():
         assert parts["vis"] == pytest.approx(0.8, abs=1e-4)
     assert grads[0.0] < 1e-4  # L1 through a saturated sigmoid: no signal
     assert grads[1.0] == pytest.approx(0.8, abs=1e-3)  # BCE: sigmoid(z) - v
+
+
+def test_vis_occlusion_weight_weights_partly_hidden_objects_by_hand():
+    """Two objects, visibility 0.2 and 1.0, the head saying 1.0 for both: unweighted the L1 is (0.8 + 0) / 2;
+    with vis_occlusion_weight 3 the weights are 1 + 3 * 0.8 = 3.4 and 1, so (3.4 * 0.8 + 0) / 4.4."""
+    from simvis.detect.targets import collate_targets, detection_loss
+
+    cfg = DetectorConfig(**TINY)
+    nx, ny = cfg.out_size
+    boxes = np.array([[5.3, 1.7, 0.8, 4.6, 1.9, 1.6, 0.1], [12.1, -3.3, 0.8, 4.6, 1.9, 1.6, 0.0]])
+    targets = collate_targets([frame_targets(boxes, np.array([0, 0]), cfg, {"visibility": np.array([0.2, 1.0])})],
+                              cfg)
+    preds = {"hm": torch.zeros(1, 3, ny, nx), **{k: torch.zeros(1, ch, ny, nx) for k, ch in cfg.all_heads.items()}}
+    preds["vis"] = torch.full((1, 1, ny, nx), 30.0)  # sigmoid = 1.0 to float32
+    for weight, expected in ((0.0, 0.4), (3.0, 3.4 * 0.8 / 4.4)):
+        c = cfg.replace(vis_occlusion_weight=weight)
+        assert detection_loss(preds, targets, c)[1]["vis"] == pytest.approx(expected, abs=1e-5)
+    with pytest.raises(ValueError, match="vis_occlusion_weight: -1"):
+        cfg.replace(vis_occlusion_weight=-1.0)

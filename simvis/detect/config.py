@@ -61,6 +61,9 @@ class DetectorConfig:
             "hm": 1.0, "center": 1.0, "center_z": 1.0, "dim": 1.0, "rot": 1.0, "vis": 1.0, "vis_bce": 1.0
         }
     )  # "vis": L1 on the sigmoid at object centres; "vis_bce": soft-label BCE on its logit (0 switches it off)
+    # each object's weight in the visibility losses is ``1 + vis_occlusion_weight * (1 - visibility)``: ~90 % of
+    # the objects are fully visible, so unweighted the head regresses partly hidden ones towards 1 (0 = unweighted)
+    vis_occlusion_weight: float = 0.0
     # decoding
     top_k: int = 100
     score_threshold: float = 0.1
@@ -105,6 +108,8 @@ class DetectorConfig:
         for name, ch in self.all_heads.items():
             if int(ch) <= 0:
                 raise ValueError(f"heads[{name!r}]: {ch} channels must be positive")
+        if not (math.isfinite(self.vis_occlusion_weight) and self.vis_occlusion_weight >= 0):
+            raise ValueError(f"vis_occlusion_weight: {self.vis_occlusion_weight} must be finite and >= 0")
         if not 0 <= self.score_threshold < 1:
             raise ValueError(f"score_threshold: {self.score_threshold} must be in [0, 1)")
         if self.top_k <= 0:

@@ -156,21 +156,26 @@ def gather(feat: Tensor, ind: Tensor) -> Tensor:
 def detection_loss(
     preds: Mapping[str, Tensor], targets: Mapping[str, Tensor], config: DetectorConfig
 ) -> tuple[Tensor, dict[str, float]]:
-    """Total loss and its parts: focal loss on ``hm`` + per head L1 (summed over channels) at object centres."""
+    """Total loss and its parts: focal loss on ``hm`` + per head L1 (summed over channels) at object centres;
+    the ``vis`` terms weight each object by ``1 + config.vis_occlusion_weight * (1 - visibility)``."""
     parts = {"hm": focal_loss(preds["hm"], targets["hm"])}
     mask = targets["mask"][..., None]
     n = mask.sum().clamp(min=1)
     for name in config.all_heads:
         p = gather(preds[name], targets["ind"])
+        w, n_w = mask, n
+        if name == "vis" and config.vis_occlusion_weight:
+            w = mask * (1.0 + config.vis_occlusion_weight * (1.0 - targets[name]))
+            n_w = w.sum().clamp(min=1e-6)
         if name in SIGMOID_HEADS:
             bce_w = config.loss_weights.get(f"{name}_bce", 0.0)
             if bce_w:
                 # soft-label BCE on the logit: its gradient (p - target) does not vanish where the sigmoid
                 # saturates, which pure L1 through a sigmoid does (it stuck at "all visible" on highway data)
                 bce = F.binary_cross_entropy_with_logits(p, targets[name], reduction="none")
-                parts[f"{name}_bce"] = (bce * mask).sum() / n
+                parts[f"{name}_bce"] = (bce * w).sum() / n_w
             p = torch.sigmoid(p)
-        parts[name] = ((p - targets[name]).abs() * mask).sum() / n
+        parts[name] = ((p - targets[name]).abs() * w).sum() / n_w
     total = sum(config.loss_weights.get(k, 1.0) * v for k, v in parts.items())
     return total, {k: float(v.detach()) for k, v in parts.items()}
 
