@@ -268,8 +268,10 @@ def test_fused_takes_the_building_from_the_head_and_the_vehicle_shadow_from_the_
     assert r["fused"][car] == pytest.approx(v[0]) and r["fused"][back] == pytest.approx(v[2])
     tp = collect([gt], [pred], [[HALF_BUILDING]], [ORIGIN], ["s"], CLASSES, 0.3)["tp"]
     e = error_tables(tp, {c: 1.0 for c in CLASSES}, CLASSES)["all"]
-    assert e["fused"] == pytest.approx(0.0, abs=1e-9)
+    assert e["fused"] == pytest.approx(0.0, abs=1e-9) and e["fused_bias"] == pytest.approx(0.0, abs=1e-9)
     assert e["head"] > 0.02 and e["algorithm"] > 0.1
+    # both errors are overstatements: the signed error equals the absolute one
+    assert e["head_bias"] == pytest.approx(e["head"]) and e["algorithm_bias"] == pytest.approx(e["algorithm"])
 
 
 def test_fused_visibility_refuses_mismatched_shapes():

@@ -123,6 +123,11 @@ def _visibility_lines(vis: Mapping, has_vis_head: bool) -> list[str]:
         lines += [ae_row(label, LEVELS[k], r) for k, r in block["level"].items() if r["n"]]
         lines.append(ae_row(label, "levels 2-3", block["levels_2_3"]))
         lines += [ae_row(label, k, r) for k, r in block["range"].items() if r["n"]]
+    lines += ["", "#### Signed error (estimate - truth) per level: the bias", "",
+              "| subset | n | head | algorithm on detections | min(head, algorithm) |", "|---|---|---|---|---|"]
+    for k, r in (("all", e["all"]), *((LEVELS[k], r) for k, r in e["level"].items() if r["n"])):
+        lines.append(f"| {k} | {r['n']} | " + " | ".join(f"{r[f'{c}_bias']:+.3f}" if np.isfinite(r[f"{c}_bias"])
+                                                       else "-" for c in ("head", "algorithm", "fused")) + " |")
     lines += ["", "#### Per scenario x level", "", *AE_HEAD]
     for s, block in e["scenario"].items():
         lines.append(ae_row(s, "all", block["all"]))

@@ -237,7 +237,8 @@ def class_medians(tp: Mapping[str, NDArray], classes: Sequence[str]) -> dict[str
 def errors(tp: Mapping[str, NDArray], medians: Mapping[str, float], classes: Sequence[str],
            select: NDArray[np.bool_] | None = None) -> dict[str, float]:
     """Mean absolute error of ``head``, ``algorithm``, ``algorithm_gt``, ``fused``, ``median`` and ``one`` (1.0)
-    over the selected true positives; ``n`` their count (NaN errors where 0)."""
+    over the selected true positives; ``n`` their count (NaN errors where 0); ``<key>_bias`` the mean signed
+    error (estimate - truth) of ``head``, ``algorithm`` and ``fused``."""
     sel = np.ones(len(tp["truth"]), bool) if select is None else np.asarray(select, bool)
     t = tp["truth"][sel]
     med = np.array([medians[classes[c]] for c in tp["cls"][sel]], float)
@@ -246,6 +247,8 @@ def errors(tp: Mapping[str, NDArray], medians: Mapping[str, float], classes: Seq
                    ("algorithm_gt", tp["algorithm_gt"][sel]), ("fused", tp["fused"][sel]), ("median", med),
                    ("one", np.ones(len(t)))):
         out[key] = float(np.abs(v - t).mean()) if len(t) else float("nan")
+        if key in ("head", "algorithm", "fused"):
+            out[f"{key}_bias"] = float((v - t).mean()) if len(t) else float("nan")
     return out
 
 
