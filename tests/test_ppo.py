@@ -205,6 +205,9 @@ def test_summary_table_with_a_rule_planner_reference(run_dir, tmp_path):
     assert [line.split("|")[4].strip() for line in rows] == ["0", "64", "128"]
     assert "| idm-mobil | merge-v0 | occluded | 1 |" in md and len(s["reference"]) == 1
     assert (tmp_path / "curves-merge-v0.png").stat().st_size > 1000
+    # two trained evaluations per run: too few for the plateau check, which says so
+    (plateau,) = s["plateau"].values()
+    assert plateau["flat"] is None and "not yet: run 0 has 2 trained evaluations, fewer than 2 x 3" in md
     with pytest.raises(ValueError, match=f"no PPO runs .* under {tmp_path.resolve()}"):
         summarize_runs(tmp_path)
 

@@ -12,6 +12,7 @@ from simvis.io import write_atomic, write_json_atomic
 from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import make_train_env
+from .plateau import plateau_check
 from .run import read_run_config
 
 __all__ = ["find_runs", "planner_reference", "summarize_runs"]
@@ -77,6 +78,24 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
               f"{total / 3600:.2f} h of training wall time; training steps/s per session: "
               f"{', '.join(f'{x:.1f}' for x in rates) or 'n/a'}. Evaluation: {runs[0]['curve'][0]['episodes'] if runs[0]['curve'] else 0} "
               "held-out episodes per point (seeds 5,000,000...)."]
+    arms: dict[tuple[str, str], list[list[dict]]] = defaultdict(list)
+    for r in runs:
+        arms[(r["env_id"], r["arm"])].append(r["curve"])
+    plateaus = {f"{env_id}|{arm}": plateau_check(curves) for (env_id, arm), curves in sorted(arms.items())}
+    lines += ["", "Plateau check per arm (`agents.ppo.plateau`): per run the newest 3 evaluations against the 3 "
+              "before them, seeds pooled; flat when the 95 % interval of the change in collision rate (Newcombe) "
+              "lies inside +-0.10:", "",
+              "| env | arm | runs | steps of the last window | collision rate, previous -> last | change [95 %] | "
+              "mean speed, previous -> last | flat |", "|---|---|---|---|---|---|---|---|"]
+    for key, p in plateaus.items():
+        env_id, arm = key.split("|")
+        if p["flat"] is None:
+            lines.append(f"| {env_id.split('/')[-1]} | {arm} | {p['runs']} | - | - | - | - | not yet: {p['reason']} |")
+            continue
+        lines.append(f"| {env_id.split('/')[-1]} | {arm} | {p['runs']} | {p['steps_last'][0]}-{p['steps_last'][1]} | "
+                     f"{p['previous']:.3f} -> {p['last']:.3f} ({p['n_previous']} / {p['n_last']} episodes) | "
+                     f"{p['diff']:+.3f} [{p['lo']:+.3f}, {p['hi']:+.3f}] | {p['speed_previous']:.1f} -> "
+                     f"{p['speed_last']:.1f} m/s | {'yes' if p['flat'] else 'no'} |")
     refs = {}
     if reference:
         ref_path = out / "reference.json"
@@ -96,7 +115,7 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
             lines.append(f"| {name} | {env_id.split('/')[-1]} | {perception} | {r['episodes']} | "
                          f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['timeout_rate']:.2f} | "
                          f"{r['mean_speed']:.1f} | {r['mean_return']:.2f} |")
-    summary = {"runs": runs, "compute_s": total, "reference": refs}
+    summary = {"runs": runs, "compute_s": total, "reference": refs, "plateau": plateaus}
     write_atomic(out / "summary.md", lambda f: f.write("\n".join(lines) + "\n"))
     write_json_atomic(out / "summary.json", summary)
     by_env: dict[str, dict] = defaultdict(dict)
