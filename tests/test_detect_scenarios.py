@@ -211,6 +211,13 @@ def test_summary_markdown_has_every_section():
     assert "Frames per scenario (test): highway-fast-v0 1, left-turn-v0 1" in text
     assert sum(line.startswith("| with |") for line in text.splitlines()) == 4
     assert "| unlabelled-occluded | all | 1 |" in text
+    # validation chose the operating point itself: that setting is reported once, and says so
+    vis = metrics["models"]["with"]["visibility"]
+    vis["chosen_official"] = {**vis["operating_official"], "which": "chosen"}
+    text = summary_markdown(metrics)
+    assert text.count("### Visibility AE on true positives") == 7
+    assert sum(line.startswith("| with |") for line in text.splitlines()) == 3
+    assert text.count("(chosen on validation, also the detector perception's operating point)") == 1
 
 
 def test_cached_predictions_hit_and_miss(tmp_path):

@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .scenarios import LOOSE_IOU, UNLABELED_MIN
+from .scenarios import LOOSE_IOU, OPERATING_THRESHOLD, UNLABELED_MIN
 
 #: The visibility levels' labels in the tables.
 LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
@@ -35,6 +35,24 @@ def fmt(v: float | None, nd: int = 3) -> str:
     ('0.333', '-')
     """
     return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
+
+
+def distinct_settings(visibility: Mapping[str, Mapping]) -> list[Mapping]:
+    """The visibility settings of one model, without an ``operating`` setting that repeats the ``chosen`` one.
+
+    When the threshold chosen on validation is the detector perception's operating point, both settings hold
+    the same numbers; the report shows them once.
+
+    >>> vis = {"chosen_official": {"which": "chosen", "match": "official", "score_threshold": 0.3},
+    ...        "operating_official": {"which": "operating", "match": "official", "score_threshold": 0.3},
+    ...        "chosen_iou0.5": {"which": "chosen", "match": "iou0.5", "score_threshold": 0.25},
+    ...        "operating_iou0.5": {"which": "operating", "match": "iou0.5", "score_threshold": 0.3}}
+    >>> [(v["which"], v["match"]) for v in distinct_settings(vis)]
+    [('chosen', 'official'), ('chosen', 'iou0.5'), ('operating', 'iou0.5')]
+    """
+    chosen = {v["match"]: v["score_threshold"] for v in visibility.values() if v["which"] == "chosen"}
+    return [v for v in visibility.values()
+            if v["which"] == "chosen" or chosen.get(v["match"]) != v["score_threshold"]]
 
 
 def ae_row(label: str, sub: str, e: Mapping[str, float]) -> str:
@@ -83,7 +101,7 @@ def overview_lines(metrics: Mapping) -> list[str]:
              "unlabelled-occluded (n) | algorithm - head, unlabelled-occluded [95 %] |", "|---|---|---|---|---|---|---|---|"]
     for name, m in metrics["models"].items():
         ap = m["ap"]["test"]["all"]
-        for vis in m["visibility"].values():
+        for vis in distinct_settings(m["visibility"]):
             e = vis["errors"]
             a, l23, u = e["all"], e["levels_2_3"], e["unlabeled"]["all"]
             d = vis.get("algorithm_minus_head", {}).get("unlabelled-occluded")
@@ -97,6 +115,8 @@ def overview_lines(metrics: Mapping) -> list[str]:
 def _visibility_lines(vis: Mapping, has_vis_head: bool) -> list[str]:
     thr = vis["score_threshold"]
     src = "chosen on validation" if vis["which"] == "chosen" else "the detector perception's operating point"
+    if vis["which"] == "chosen" and np.isclose(thr, OPERATING_THRESHOLD):
+        src += ", also the detector perception's operating point"
     match = ("official KITTI matching (IoU above 0.7 car / truck, 0.5 motorcycle)" if vis["match"] == "official"
              else f"KITTI's matching rule at BEV IoU above {LOOSE_IOU:g} for every class")
     e = vis["errors"]
@@ -195,7 +215,7 @@ def summary_markdown(metrics: Mapping) -> str:
                   f"{meta.get('train_frames', '?')} frames of `{meta.get('data', '?')}`"
                   + (" (truncated by the time budget)" if meta.get("truncated") else "") + ".", ""]
         lines += ["### Official AP|R40 (%), test", "", *ap_lines(m["ap"]["test"], classes), ""]
-        for vis in m["visibility"].values():
+        for vis in distinct_settings(m["visibility"]):
             lines += _visibility_lines(vis, m["has_vis_head"])
         for match, search in m["threshold_search"].items():
             lines += [f"Validation search ({match} matching; algorithm on detections, mean AE): " +
