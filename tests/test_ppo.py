@@ -129,10 +129,11 @@ def test_resume_in_a_fresh_clone_continues_from_the_committed_model(run_dir, tmp
     cfg = PPOConfig(**SMALL, steps=192, n_envs=1)
     with pytest.raises(ValueError, match="gamma differs"):
         PPORun.train(cfg.replace(gamma=0.9), clone, resume=True, progress=False)
-    run = PPORun.train(cfg, clone, resume=True, progress=False)
+    run = PPORun.train(cfg.replace(eval_episodes=2), clone, resume=True, progress=False)  # more held-out seeds
     assert run.trained_steps == 192
-    steps = [r["step"] for r in read_curve(clone / "curve.csv")]
-    assert steps == [0, 64, 128, 192]
+    curve = read_curve(clone / "curve.csv")
+    assert [r["step"] for r in curve] == [0, 64, 128, 192]
+    assert [r["episodes"] for r in curve] == [1, 1, 1, 2], "each point keeps its own episode count"
     raw = json.loads((clone / "config.json").read_text())
     assert [(s["from_step"], s["to_step"]) for s in raw["sessions"]] == [(0, 128), (128, 192)]
 

@@ -191,5 +191,7 @@ class PPOConfig:
         """The run's directory name: ``<env>-<visibility>-<perception>-s<seed>``."""
         return f"{self.env_id.split('/')[-1]}-{self.visibility}-{self.perception}-s{self.seed}"
 
-    #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism); all others must match.
-    RESUMABLE_CHANGES = ("steps", "n_envs", "vec_backend", "checkpoint_every", "eval_every", "torch_threads")
+    #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism, evaluation: it does not
+    #: touch training, and each curve row records its own episode count); all others must match.
+    RESUMABLE_CHANGES = ("steps", "n_envs", "vec_backend", "checkpoint_every", "eval_every", "eval_episodes",
+                         "torch_threads")
