@@ -12,7 +12,7 @@ from simvis.io import write_atomic, write_json_atomic
 from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import make_train_env
-from .plateau import plateau_check
+from .plateau import PLATEAU_MARGIN, PLATEAU_WINDOW, plateau_check
 from .run import read_run_config
 
 __all__ = ["find_runs", "planner_reference", "summarize_runs"]
@@ -81,14 +81,13 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
     arms: dict[tuple[str, str], list[list[dict]]] = defaultdict(list)
     for r in runs:
         arms[(r["env_id"], r["arm"])].append(r["curve"])
-    plateaus = {f"{env_id}|{arm}": plateau_check(curves) for (env_id, arm), curves in sorted(arms.items())}
-    lines += ["", "Plateau check per arm (`agents.ppo.plateau`): per run the newest 3 evaluations against the 3 "
-              "before them, seeds pooled; flat when the 95 % interval of the change in collision rate (Newcombe) "
-              "lies inside +-0.10:", "",
+    plateaus = {key: plateau_check(curves) for key, curves in sorted(arms.items())}
+    lines += ["", f"Plateau check per arm (`agents.ppo.plateau`): per run the newest {PLATEAU_WINDOW} evaluations "
+              f"against the {PLATEAU_WINDOW} before them, seeds pooled; flat when the 95 % interval of the change in "
+              f"collision rate (Newcombe) lies inside +-{PLATEAU_MARGIN:.2f}:", "",
               "| env | arm | runs | steps of the last window | collision rate, previous -> last | change [95 %] | "
               "mean speed, previous -> last | flat |", "|---|---|---|---|---|---|---|---|"]
-    for key, p in plateaus.items():
-        env_id, arm = key.split("|")
+    for (env_id, arm), p in plateaus.items():
         if p["flat"] is None:
             lines.append(f"| {env_id.split('/')[-1]} | {arm} | {p['runs']} | - | - | - | - | not yet: {p['reason']} |")
             continue
@@ -115,7 +114,8 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
             lines.append(f"| {name} | {env_id.split('/')[-1]} | {perception} | {r['episodes']} | "
                          f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['timeout_rate']:.2f} | "
                          f"{r['mean_speed']:.1f} | {r['mean_return']:.2f} |")
-    summary = {"runs": runs, "compute_s": total, "reference": refs, "plateau": plateaus}
+    summary = {"runs": runs, "compute_s": total, "reference": refs,
+               "plateau": {f"{env_id}|{arm}": p for (env_id, arm), p in plateaus.items()}}
     write_atomic(out / "summary.md", lambda f: f.write("\n".join(lines) + "\n"))
     write_json_atomic(out / "summary.json", summary)
     by_env: dict[str, dict] = defaultdict(dict)

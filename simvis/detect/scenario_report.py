@@ -52,7 +52,11 @@ def distinct_settings(visibility: Mapping[str, Mapping]) -> list[Mapping]:
     """
     chosen = {v["match"]: v["score_threshold"] for v in visibility.values() if v["which"] == "chosen"}
     return [v for v in visibility.values()
-            if v["which"] == "chosen" or chosen.get(v["match"]) != v["score_threshold"]]
+            if v["which"] == "chosen" or not _same_threshold(chosen.get(v["match"]), v["score_threshold"])]
+
+
+def _same_threshold(a: float | None, b: float | None) -> bool:
+    return a is not None and b is not None and bool(np.isclose(a, b))
 
 
 def ae_row(label: str, sub: str, e: Mapping[str, float]) -> str:
@@ -115,7 +119,7 @@ def overview_lines(metrics: Mapping) -> list[str]:
 def _visibility_lines(vis: Mapping, has_vis_head: bool) -> list[str]:
     thr = vis["score_threshold"]
     src = "chosen on validation" if vis["which"] == "chosen" else "the detector perception's operating point"
-    if vis["which"] == "chosen" and np.isclose(thr, OPERATING_THRESHOLD):
+    if vis["which"] == "chosen" and _same_threshold(thr, OPERATING_THRESHOLD):
         src += ", also the detector perception's operating point"
     match = ("official KITTI matching (IoU above 0.7 car / truck, 0.5 motorcycle)" if vis["match"] == "official"
              else f"KITTI's matching rule at BEV IoU above {LOOSE_IOU:g} for every class")
