@@ -73,6 +73,10 @@ class EpisodeLog:
         arrived: the ego reached its goal (merge: passed the ramp; intersection: left on its exit lane).
         meta: free-form strings (env id, planner, seed, ...), copied into the episode table.
         decisions (P,) int: frame of each policy decision, increasing; None (hand-built logs): every frame.
+        roles: id -> the scenario's name for that road user (the ``<role>_id`` entries of ``info["scenario"]``,
+            e.g. ``{1: "lead", 2: "hazard"}`` in the cut-out); empty where the scenario names none.
+        ego_lane_change (T,) bool: at this frame the ego's centre is in another lane of the same road segment than
+            at the frame before (a lane change, not a new segment of its route); None (hand-built logs): none.
     """
 
     dt: float
@@ -99,6 +103,8 @@ class EpisodeLog:
     arrived: bool = False
     meta: dict = field(default_factory=dict)
     decisions: NDArray[np.int64] | None = None
+    roles: dict[int, str] = field(default_factory=dict)
+    ego_lane_change: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -156,6 +162,16 @@ class EpisodeLog:
         d = self.decisions
         if d.size and (d.min() < 0 or d.max() >= n_t or np.any(np.diff(d) <= 0)):
             raise ValueError(f"EpisodeLog.decisions must be increasing frame indices in [0, {n_t}), got {d.tolist()}")
+        logged = set(self.ids.tolist())
+        for oid, role in dict(self.roles).items():
+            if not isinstance(role, str) or isinstance(oid, bool) or int(oid) != oid or int(oid) not in logged:
+                raise ValueError(f"EpisodeLog.roles[{oid!r}] = {role!r}: expected a logged id and a role name")
+        self.roles = {int(oid): role for oid, role in self.roles.items()}
+        if self.ego_lane_change is None:
+            self.ego_lane_change = np.zeros(n_t, bool)
+        self.ego_lane_change = _arr("ego_lane_change", self.ego_lane_change, bool)
+        if self.ego_lane_change.shape != (n_t,):
+            raise ValueError(f"EpisodeLog.ego_lane_change must have shape ({n_t},), got {self.ego_lane_change.shape}")
 
     @property
     def n_frames(self) -> int:
@@ -235,7 +251,8 @@ def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float 
     ``collided`` (bool), ``collision_time`` (s or None), ``partner`` (id or None),
     ``partner_hidden`` (hidden from perception at some frame of the window), ``partner_min_visibility``
     (minimum true visibility in the window), ``partner_low_visibility`` (that minimum below ``low``, or hidden),
-    ``partner_known`` (the env identified the partner).
+    ``partner_known`` (the env identified the partner), ``partner_role`` (the partner's name in the scenario,
+    ``log.roles``, or ``"other"``).
     Without a collision the partner fields are None; a collision whose partner the env could not identify has
     ``partner_known=False`` and the visibility fields None: it counts as *unknown*, never as "not low visibility".
     """
@@ -248,6 +265,7 @@ def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float 
         "partner_hidden": None,
         "partner_min_visibility": None,
         "partner_low_visibility": None,
+        "partner_role": None,
     }
     if k is None or log.partner is None:
         return out
@@ -255,6 +273,7 @@ def collision(log: EpisodeLog, window: float = PRE_COLLISION_WINDOW, low: float 
     t = log.t
     frames = (t >= t[k] - window - 1e-9) & (t <= t[k] + 1e-9) & log.present[:, m]
     out["partner"] = int(log.partner)
+    out["partner_role"] = log.roles.get(int(log.partner), "other")
     if not frames.any():
         # Never on the road in the window (cannot happen for a real collision): count it as unseen.
         out.update(partner_hidden=True, partner_min_visibility=0.0, partner_low_visibility=True)
@@ -591,6 +610,20 @@ def last_avoidable_decision(log: EpisodeLog, deceleration: float = AVOIDANCE_DEC
     return out
 
 
+# --------------------------------------------------------------------------------------------- lane changes
+
+
+def lane_changes(log: EpisodeLog) -> dict:
+    """The ego's lane changes: ``{"lane_changes": count, "first_lane_change_time": s since the reset or None}``.
+
+    A lane change is a frame at which the ego's centre has crossed into another lane of the same road segment
+    (``log.ego_lane_change``, set by the recorder), so the time is when it crossed, not when it decided.
+    """
+    frames = np.flatnonzero(log.ego_lane_change)
+    return {"lane_changes": int(frames.size),
+            "first_lane_change_time": float(frames[0] * log.dt) if frames.size else None}
+
+
 # --------------------------------------------------------------------------------------------- headway, braking
 
 
@@ -684,6 +717,7 @@ def episode_metrics(log: EpisodeLog) -> dict:
         "hard_brake_events": brk["events"],
         "hard_brake_share": brk["share"],
         "max_deceleration": brk["max_deceleration"],
+        **lane_changes(log),
         "mean_speed": mean_speed(log),
         "arrived": arrival(log),
         "return": episode_return(log),

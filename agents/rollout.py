@@ -52,6 +52,8 @@ class _Recorder:
         self.hidden: dict[int, bool] = {}
         self.sizes: dict[int, tuple[float, float]] = {}
         self.decisions: list[int] = []
+        self.lane_change: list[bool] = []
+        self.lane_index = None
 
     def decision(self) -> None:
         """A policy decision is taken on the current (last recorded) frame: store what perception reported."""
@@ -73,6 +75,9 @@ class _Recorder:
         ego_v = np.asarray(ego.velocity, float)
         self.ego.append((*ego.position, *ego_v, ego.heading, ego.speed, float(ego_v @ d)))
         self.crashed.append(bool(ego.crashed))
+        li = ego.lane_index  # (from node, to node, lane id): a new lane id on the same segment is a lane change
+        prev, self.lane_index = self.lane_index, li
+        self.lane_change.append(prev is not None and prev[:2] == li[:2] and prev[2] != li[2])
         row = {}
         for o in scene_objects(u):
             oid = simvis_id(o)
@@ -119,7 +124,7 @@ def record_episode(env, policy: Policy, seed: int, meta: dict | None = None, res
             _merge_arrived(u))
     finally:
         remove()
-    log = _build(rec, u, partner, rewards, arrived)
+    log = _build(rec, u, partner, rewards, arrived, scenario_roles(info))
     log.meta = {**(meta or {}), "seed": int(seed), "steps": len(rewards), "wall_s": time.perf_counter() - t0}
     return log
 
@@ -129,7 +134,18 @@ def _merge_arrived(u) -> bool:
     return bool(not u.vehicle.crashed and "merge" in type(u).__name__.lower() and u.vehicle.position[0] > 370)
 
 
-def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
+def scenario_roles(info: dict) -> dict[int, str]:
+    """Id -> role of the road users a scenario names in ``info["scenario"]`` (its ``<role>_id`` entries; -1: none).
+
+    >>> scenario_roles({"scenario": {"speed": 25.0, "lead_id": 1.0, "hazard_id": 2.0}})
+    {1: 'lead', 2: 'hazard'}
+    >>> scenario_roles({"scenario": {"hazard_id": -1.0}}), scenario_roles({})
+    ({}, {})
+    """
+    return {int(v): k[: -len("_id")] for k, v in info.get("scenario", {}).items() if k.endswith("_id") and v >= 0}
+
+
+def _build(rec: _Recorder, u, partner, rewards, arrived, roles: dict[int, str]) -> EpisodeLog:
     n_t = len(rec.rows)
     all_ids = sorted({oid for row, _, _ in rec.rows for oid in row})
     col = {oid: j for j, oid in enumerate(all_ids)}
@@ -167,4 +183,6 @@ def _build(rec: _Recorder, u, partner, rewards, arrived) -> EpisodeLog:
         same_lane=same, s=s, vs=vs, visibility=np.clip(vis, 0.0, 1.0), hidden=hid,
         crashed=np.array(rec.crashed, bool), partner=partner, rewards=np.array(rewards, float), arrived=arrived,
         decisions=np.array(rec.decisions, dtype=np.int64),
+        roles={oid: role for oid, role in roles.items() if oid in col},
+        ego_lane_change=np.array(rec.lane_change, bool),
     )

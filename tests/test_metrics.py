@@ -92,8 +92,41 @@ def test_no_collision_fields():
     col = metrics.collision(log)
     assert col == {
         "collided": False, "collision_time": None, "partner": None, "partner_hidden": None,
-        "partner_min_visibility": None, "partner_low_visibility": None, "partner_known": None,
+        "partner_min_visibility": None, "partner_low_visibility": None, "partner_known": None, "partner_role": None,
     }
+
+
+def test_partner_role_from_the_scenario_roles():
+    log = rear_end()
+    assert metrics.collision(log)["partner_role"] == "other"  # no roles named: every partner is "other"
+    log.roles = {7: "hazard"}
+    assert metrics.collision(log)["partner_role"] == "hazard"
+    log.roles = {3: "lead"}  # a role on someone else
+    assert metrics.collision(log)["partner_role"] == "other"
+
+
+def test_roles_must_name_logged_ids():
+    log = rear_end()
+    kwargs = {f: getattr(log, f) for f in log.__dataclass_fields__}
+    with pytest.raises(ValueError, match=r"roles\[9\] = 'hazard'"):
+        EpisodeLog(**{**kwargs, "roles": {9: "hazard"}})
+    with pytest.raises(ValueError, match="roles"):
+        EpisodeLog(**{**kwargs, "roles": {7: 3}})
+
+
+def test_lane_changes_count_and_first_time():
+    t = np.arange(20) * 0.1
+    log = make_log(t, 25 * t, 25.0, [{"x": 80 + 25 * t, "v": 25.0}])
+    assert metrics.lane_changes(log) == {"lane_changes": 0, "first_lane_change_time": None}  # not recorded: none
+    change = np.zeros(20, bool)
+    change[[4, 15]] = True  # crossed into another lane at 0.4 s and back at 1.5 s
+    log.ego_lane_change = change
+    assert metrics.lane_changes(log) == {"lane_changes": 2, "first_lane_change_time": pytest.approx(0.4)}
+    row = metrics.episode_metrics(log)
+    assert row["lane_changes"] == 2 and row["first_lane_change_time"] == pytest.approx(0.4)
+    kwargs = {f: getattr(log, f) for f in log.__dataclass_fields__}
+    with pytest.raises(ValueError, match="ego_lane_change must have shape"):
+        EpisodeLog(**{**kwargs, "ego_lane_change": np.zeros(5, bool)})
 
 
 def test_crossing_ttc_2d():

@@ -93,3 +93,23 @@ def test_crash_partner_is_logged():
     assert log.crashed.any() and log.partner is not None and log.partner in log.ids.tolist()
     row = metrics.episode_metrics(log)
     assert row["outcome"] == "crash" and row["partner_known"] is True and row["lad_status"] != "unknown_partner"
+
+
+def test_cutout_roles_and_lane_changes_are_logged():
+    """The cut-out names its lead and its first stopped car. Keeping the lane at constant speed runs into the
+    stopped car once the lead has cut out (a crash with the ``hazard``, no lane change); one LANE_LEFT at the first
+    decision crosses into the left lane within the first 1.5 s and never meets it."""
+    env = make_env("simvis/cutout-v0", env_config("simvis/cutout-v0", "off", "oracle"))
+    a = env.unwrapped.action_type.actions_indexes
+    idle = record_episode(env, lambda obs: a["IDLE"], seed=3)
+    info_roles = {int(env.unwrapped.scenario["lead_id"]): "lead", int(env.unwrapped.scenario["hazard_id"]): "hazard"}
+    steps = iter(range(10_000))
+    left = record_episode(env, lambda obs: a["LANE_LEFT"] if next(steps) == 0 else a["IDLE"], seed=3)
+    env.close()
+    assert idle.roles == info_roles and left.roles == info_roles
+    row = metrics.episode_metrics(idle)
+    assert row["collided"] and row["partner_role"] == "hazard"
+    assert row["lane_changes"] == 0 and row["first_lane_change_time"] is None
+    row = metrics.episode_metrics(left)
+    assert row["partner_role"] != "hazard" and row["lane_changes"] == 1
+    assert 0.0 < row["first_lane_change_time"] < 1.5

@@ -294,3 +294,28 @@ def test_bad_sweep_value_is_one_line_before_any_episode(capsys):
         IDMParams(a_max=0)
     with pytest.raises(ValueError, match=r"IDMParams.s0 must be a finite number, got nan"):
         IDMParams(s0=float("nan"))
+
+
+def test_collisions_by_partner_role_and_lane_changes_in_the_summary():
+    """Hand-counted: 10 episodes, 3 crashes (2 into the hazard, 1 into other traffic), lane changes in 4 episodes
+    at 0.4, 0.4, 1.0 and 2.0 s. A second arm from a part written before roles existed reads "not recorded"."""
+    sc = "simvis/cutout-v0"
+    new, old = study.Arm(sc, "ppo", "on", "calibrated", ("run-s0",)), study.Arm(sc, "idm-mobil", "off", "calibrated")
+    crashes = [i < 3 for i in range(10)]
+    rows = synthetic_rows(new, [14.0] * 10, crashes)
+    firsts = [0.4, None, 0.4, None, 1.0, None, None, 2.0, None, None]
+    for i, r in enumerate(rows):
+        r.update(partner_role=("hazard", "hazard", "other")[i] if i < 3 else None,
+                 lane_changes=0 if firsts[i] is None else 1 + (i == 4), first_lane_change_time=firsts[i])
+    rows += synthetic_rows(old, [14.0] * 10, crashes)  # no partner_role, no lane_changes
+    a, b = study.summarize(rows, [new, old])["arms"]
+    assert a["collision_partner"]["by_role"] == {"hazard": 2, "other": 1}
+    assert b["collision_partner"]["by_role"] == {"not recorded": 3} and "lane_change" not in b
+    assert (a["lane_change"]["k"], a["lane_change"]["n"]) == (4, 10)
+    assert a["first_lane_change_time"] == {"n": 4, "median": pytest.approx(0.7), "q25": pytest.approx(0.4),
+                                           "q75": pytest.approx(1.25)}
+    assert a["lane_changes"]["mean"] == pytest.approx(0.5)  # 1 + 1 + 2 + 1 changes over 10 episodes
+    md = study.summary_markdown(study.summarize(rows, [new, old]))
+    assert "| arm | collisions | hazard | other | not recorded |" in md
+    assert f"| {new.name} | 3 | 2 | 1 | 0 | 40.0 [" in md and "| 0.7 (0.4-1.2) |" in md
+    assert f"| {old.name} | 3 | 0 | 0 | 3 | - | - |" in md

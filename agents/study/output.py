@@ -23,7 +23,7 @@ from .grid import Arm
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
 STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra", "run",
-               "outcome", "lad_status"}
+               "outcome", "lad_status", "partner_role"}
 
 
 def _pct(r: dict) -> str:
@@ -44,6 +44,30 @@ def _km(r: dict | None) -> str:
 
 def _p(t: dict) -> str:
     return f"{t['p']:.2g} / {t['p_holm']:.2g}"
+
+
+def _partner_role_table(arms: list[dict]) -> list[str]:
+    """Whom each arm's collisions hit (the partner's role in the scenario) and its lane changes; empty where no
+    arm of the scenario recorded roles or lane changes (parts written before they existed)."""
+    def recorded(a: dict) -> bool:
+        return "lane_change" in a or set(a["collision_partner"].get("by_role", {})) - {"not recorded"}
+
+    shown = [a for a in arms if recorded(a)]
+    if not shown:
+        return []
+    roles = sorted({r for a in arms for r in a["collision_partner"].get("by_role", {})} - {"not recorded"})
+    roles += ["not recorded"] if any("not recorded" in a["collision_partner"].get("by_role", {}) for a in arms) else []
+    lines = ["", "Collisions by the partner's role in the scenario, and the ego's lane changes:", "",
+             "| arm | collisions | " + " | ".join(roles) + " | episodes with a lane change % [95% CI] | "
+             "first lane change s: median (quartiles) |", "|" + "---|" * (len(roles) + 4)]
+    for a in arms:
+        by = a["collision_partner"].get("by_role", {})
+        first = a.get("first_lane_change_time") or {}
+        when = "-" if not first.get("n") else f"{first['median']:.1f} ({first['q25']:.1f}-{first['q75']:.1f})"
+        lines.append(f"| {a['arm']} | {a['collision_partner']['collisions']} | "
+                     + " | ".join(str(by.get(r, 0)) for r in roles)
+                     + f" | {_pct(a['lane_change']) if 'lane_change' in a else '-'} | {when} |")
+    return lines
 
 
 def summary_markdown(summary: dict, header: str = "") -> str:
@@ -80,6 +104,7 @@ def summary_markdown(summary: dict, header: str = "") -> str:
                       f"{100 * a['share_headway_below_1']['mean']:.1f}" if "share_headway_below_1" in a else "-",
                       _mean(a.get("mean_speed"))]
             lines.append("| " + " | ".join(cells) + " |")
+        lines += _partner_role_table(arms)
         ruled = [a for a in arms if "rule_V3a" in a]
         if ruled:
             rules = ("V1", "V2a", "V2b", "V3a", "V3b", "V4")

@@ -2,7 +2,9 @@
 
 Per arm: outcome shares (crash / arrival / timeout) with Wilson intervals (PPO arms with several training seeds:
 a hierarchical bootstrap over seeds, then episodes); collisions by what the partner was (hidden at the last
-avoidable decision, poorly visible in the 2 s before, unknown partner); Kaplan-Meier time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
+avoidable decision, poorly visible in the 2 s before, unknown partner) and by the partner's role in the scenario
+(the cut-out's ``hazard`` and ``lead``, or ``other``); the share of episodes with a lane change and when the first
+one happened; Kaplan-Meier time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
 censored at the scenario's horizon); bootstrap means of the continuous metrics (hierarchical over PPO seeds).
 
 Per comparison (same evaluation seeds): McNemar on collisions and arrivals with the paired difference and
@@ -13,7 +15,7 @@ the summary (``p_holm``), the size of that family in ``summary["family_size"]``.
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 
@@ -25,7 +27,7 @@ from .grid import Arm, comparisons, has_goal
 MEAN_METRICS = (
     "min_ttc_long", "min_ttc_leader", "min_ttc_follower", "min_ttc_2d", "min_ttc_path", "min_pet",
     "share_ttc_below_1.5", "share_ttc2d_below_1.5", "share_headway_below_1", "hard_brake_events", "mean_speed",
-    "duration", "return", "wall_s", "rule_V1", "rule_V2a", "rule_V2b", "rule_V3a", "rule_V3b", "rule_V4",
+    "duration", "return", "wall_s", "lane_changes", "rule_V1", "rule_V2a", "rule_V2b", "rule_V3a", "rule_V3b", "rule_V4",
 )
 #: Continuous metrics compared pairwise with Wilcoxon.
 TESTED_METRICS = ("min_ttc_2d", "min_ttc_path", "share_headway_below_1", "mean_speed", "duration")
@@ -73,6 +75,8 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
         "low_visibility_in_window": sum(_flag(r, "partner_low_visibility") for r in crashed),
         "unknown_partner": sum(r.get("partner_known") is False for r in crashed),
         "collisions": len(crashed),
+        # Parts recorded before partner roles existed have none: "not recorded", never guessed from the id.
+        "by_role": dict(Counter(r.get("partner_role") or "not recorded" for r in crashed)),
     }
     ent["collision_hidden_at_lad"] = rate(lambda r, o: _flag(r, "lad_partner_hidden"))
     if has_goal(arm.scenario):
@@ -87,6 +91,12 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
             ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r, _ in g] for g in groups.values()])
         else:
             ent[m] = stats.bootstrap_mean([float(r[m]) for r in rs])
+    if all(r.get("lane_changes") is not None for r in rs):
+        ent["lane_change"] = rate(lambda r, o: r["lane_changes"] > 0)
+        times = [float(r["first_lane_change_time"]) for r in rs if r.get("first_lane_change_time") is not None]
+        ent["first_lane_change_time"] = ({"n": len(times), "median": float(np.median(times)),
+                                          "q25": float(np.quantile(times, 0.25)), "q75": float(np.quantile(times, 0.75))}
+                                         if times else {"n": 0, "median": None, "q25": None, "q75": None})
     ent["partner_visibility"] = [float(r["partner_min_visibility"]) for r in crashed
                                  if r["partner_min_visibility"] is not None]
     return ent
