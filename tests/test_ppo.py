@@ -204,6 +204,8 @@ def test_summary_table_with_a_rule_planner_reference(run_dir, tmp_path):
     md = (tmp_path / "summary.md").read_text()
     rows = [line for line in md.splitlines() if line.startswith("| merge-v0 | vis=on occluded | 3 |")]
     assert [line.split("|")[4].strip() for line in rows] == ["0", "64", "128"]
+    episodes = {line.split("|")[5].strip() for line in rows}  # each point's own episode count
+    assert len(episodes) == 1 and f"Evaluation: {episodes.pop()} held-out episodes per point" in md
     assert "| idm-mobil | merge-v0 | occluded | 1 |" in md and len(s["reference"]) == 1
     assert (tmp_path / "curves-merge-v0.png").stat().st_size > 1000
     # two trained evaluations per run: too few for the plateau check, which says so

@@ -7,6 +7,8 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from simvis.io import write_atomic, write_json_atomic
 
 from .config import PPOConfig
@@ -64,20 +66,24 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
             "finished": (d / "model.zip").exists() and raw.get("trained_steps", 0) >= cfg["steps"],
             "compute_s": raw.get("compute_s", 0.0), "steps_per_s": rates, "curve": read_curve(d / "curve.csv"),
         })
-    lines = ["| env | arm (visibility, perception) | seed | steps | eval collision rate | eval arrival rate | "
+    lines = ["| env | arm (visibility, perception) | seed | steps | episodes | eval collision rate | eval arrival rate | "
              "eval timeout rate | eval mean speed (m/s) | eval return | finished |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         for row in r["curve"]:
-            lines.append(f"| {r['env_id'].split('/')[-1]} | {r['arm']} | {r['seed']} | {row['step']} | "
+            lines.append(f"| {r['env_id'].split('/')[-1]} | {r['arm']} | {r['seed']} | {row['step']} | {row['episodes']} | "
                          f"{row['collision_rate']:.2f} | {row['arrival_rate']:.2f} | {row['timeout_rate']:.2f} | "
                          f"{row['mean_speed']:.1f} | {row['mean_return']:.2f} | {'yes' if r['finished'] else 'no'} |")
     total = sum(r["compute_s"] for r in runs)
     rates = [x for r in runs for x in r["steps_per_s"]]
+    speed = (f"median {np.median(rates):.1f} ({min(rates):.1f}-{max(rates):.1f}) over {len(rates)} sessions"
+             if rates else "n/a")
+    counts = sorted({row["episodes"] for r in runs for row in r["curve"]})
+    episodes = "-".join(str(c) for c in counts[:: max(len(counts) - 1, 1)]) if counts else "0"
     lines += ["", f"{len(runs)} runs, {sum(r['trained_steps'] for r in runs)} env steps, "
-              f"{total / 3600:.2f} h of training wall time; training steps/s per session: "
-              f"{', '.join(f'{x:.1f}' for x in rates) or 'n/a'}. Evaluation: {runs[0]['curve'][0]['episodes'] if runs[0]['curve'] else 0} "
-              "held-out episodes per point (seeds 5,000,000...)."]
+              f"{total / 3600:.2f} h of training wall time; training steps/s per session: {speed}. "
+              f"Evaluation: {episodes} held-out episodes per point (seeds 5,000,000...; the count of each point in "
+              "its row)."]
     arms: dict[tuple[str, str], list[list[dict]]] = defaultdict(list)
     for r in runs:
         arms[(r["env_id"], r["arm"])].append(r["curve"])
