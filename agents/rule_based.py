@@ -195,11 +195,7 @@ class IDMMobilPlanner:
     def act(self, obs) -> int:
         """The meta-action index for one observation (the array the env returned)."""
         u = self.env.unwrapped
-        if self._settings is None:
-            self._settings = kinematics_settings(u)
-        ego = u.vehicle
-        per = decode(obs, self._settings, ego.position, ego.velocity)
-        return self.decide(u, ego, per)
+        return self.decide(u, u.vehicle, self.perceive(obs))
 
     # -- decision -------------------------------------------------------------------------------------------
     def _actions(self, u) -> dict:
@@ -506,6 +502,40 @@ class IDMMobilPlanner:
                 return True
         return False
 
+    def _lane_change_terms(self, u, ego, per: Perceived, li, v: float, v0: float) -> tuple[float, float] | None:
+        """MOBIL's safety terms for moving into lane ``li`` now: the ego's IDM acceleration behind its new leader
+        and its new follower's behind the ego (``inf`` without one); None when either bumper gap is under 1 m."""
+        lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
+        if lead_gap <= 1.0 or foll_gap <= 1.0:
+            return None
+        if lead is None:
+            a_new = idm_acceleration(v, v0, np.inf, None, self.p)
+        else:
+            g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
+            a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
+        a_f = np.inf if foll is None else idm_acceleration(float(per.speed[foll]), v0, foll_gap, v, self.p)
+        return a_new, a_f
+
+    def lane_change_safe(self, u, ego, per: Perceived, action: str) -> bool:
+        """Whether the lane change ``action`` (``"LANE_LEFT"`` / ``"LANE_RIGHT"``) passes MOBIL's safety test on
+        what ``per`` lists: both bumper gaps over 1 m, neither the ego behind its new leader nor its new follower
+        behind it braking harder than ``b_safe``. A side lane that does not exist is safe (the env ignores the
+        action). ``u``: the unwrapped env, ``ego``: its ego vehicle."""
+        li = self._side_lanes(u, ego).get(action)
+        if li is None:
+            return True
+        speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
+        terms = self._lane_change_terms(u, ego, per, li, float(ego.speed), float(speeds.max()))
+        return terms is not None and min(terms) >= -self.p.b_safe
+
+    def perceive(self, obs) -> Perceived:
+        """The objects one observation (the array the env returned) lists, decoded in the world frame."""
+        u = self.env.unwrapped
+        if self._settings is None:
+            self._settings = kinematics_settings(u)
+        ego = u.vehicle
+        return decode(obs, self._settings, ego.position, ego.velocity)
+
     def _side_lanes(self, u, ego) -> dict:
         net = u.road.network
         _from, _to, _id = ego.lane_index
@@ -533,23 +563,14 @@ class IDMMobilPlanner:
             a_old = min(a_old, self._lane_acceleration(u, ego, per, ego.lane_index, v, v0, lane_end="always"))
             b_safe = self.p.b_safe_mandatory  # the lane has to be left: a mandatory lane change
         for name, li in self._side_lanes(u, ego).items():
-            lead, lead_gap, foll, foll_gap = self._neighbours(u, ego, per, li)
-            if lead_gap <= 1.0 or foll_gap <= 1.0:
+            terms = self._lane_change_terms(u, ego, per, li, v, v0)
+            if terms is None:
                 continue
-            if lead is None:
-                a_new = idm_acceleration(v, v0, np.inf, None, self.p)
-            else:
-                g, vl, tg, s0 = self.leader_terms(per, lead, lead_gap)
-                a_new = idm_acceleration(v, v0, g, vl, self.p, tg, s0)
-            if a_new < -b_safe:
+            a_new, a_f = terms
+            if a_new < -b_safe or a_f < -b_safe:
                 continue
             if self.lane_drop(u, li):  # into a dropping lane: its end counts too (incentive only)
                 a_new = min(a_new, idm_acceleration(v, v0, self._lane_end_gap(u, ego, per, li), 0.0, self.p))
-            if foll is not None:
-                vf = float(per.speed[foll])
-                a_f = idm_acceleration(vf, v0, foll_gap, v, self.p)
-                if a_f < -b_safe:
-                    continue
             gain = a_new - a_old
             if gain > best_gain and self.lane_change_allowed(u, ego, per, li):
                 best, best_gain = name, gain

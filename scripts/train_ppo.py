@@ -72,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel envs of one run")
     ap.add_argument("--vec-backend", choices=VEC_BACKENDS, default=d.vec_backend)
     ap.add_argument("--frame-stack", type=int, default=d.frame_stack)
+    ap.add_argument("--lane-change-guard", choices=["SLOWER", "IDLE"], default=d.lane_change_guard,
+                    help="replace a lane change that fails MOBIL's safety test by this action (agents.lane_change_guard)")
     ap.add_argument("--collision-penalty", type=float, default=RewardConfig().collision_penalty)
     ap.add_argument("--gamma", type=float, default=d.gamma)
     ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
@@ -112,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         base = PPOConfig(
             env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,
-            frame_stack=a.frame_stack, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
+            frame_stack=a.frame_stack, lane_change_guard=a.lane_change_guard, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
             n_steps=a.n_steps, batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch),
             checkpoint_every=a.checkpoint_every, eval_every=a.eval_every, eval_episodes=a.eval_episodes,
             torch_threads=a.torch_threads,

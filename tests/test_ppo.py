@@ -1,6 +1,7 @@
 """PPO runs: typed config, train/load/predict/save, atomic checkpoints, learning curve, resume after Ctrl-C, study."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -109,7 +110,9 @@ def test_resume_after_interrupt_continues_steps_and_curve(tmp_path):
     curve = read_curve(d / "curve.csv")
     steps = [r["step"] for r in curve]
     assert steps[:2] == [0, 64] and curve[:2] == first, "resume rewrote the earlier curve"
-    assert steps == sorted(set(steps)) and steps[-1] == 208 and 128 in steps and 192 in steps
+    # Evaluations happen between rollouts (after the policy's update): resumed at 80, the rollouts start at 112,
+    # 144, 176, so the point due at 128 is made at 144; 192 falls in the last rollout, whose end (208) is evaluated.
+    assert steps == [0, 64, 144, 208]
     raw = json.loads((d / "config.json").read_text())
     assert [(s["from_step"], s["to_step"], s["interrupted"]) for s in raw["sessions"]] == [(0, 80, True), (80, 208, False)]
     assert curve[-1]["train_wall_s"] >= curve[1]["train_wall_s"]
@@ -282,3 +285,26 @@ def test_study_envs_keep_their_own_horizon_and_junction_speeds():
     turn = make_env("simvis/left-turn-v0", env_config("simvis/left-turn-v0", "off", "oracle"))
     assert list(turn.unwrapped.config["action"]["target_speeds"]) == [0, 4.5, 9]
     turn.close()
+
+
+def test_evaluate_run_reproduces_the_curve_and_sets_the_guard(run_dir, capsys):
+    """Without a guard the final model on its own held-out seeds is the curve's last point, to the digit; the
+    script prints one row per run and guard and refuses a guard name it does not know."""
+    from agents.ppo import evaluate_run
+
+    cfg = PPOConfig.from_dict(json.loads((run_dir / "config.json").read_text())["ppo_config"])
+    last = read_curve(run_dir / "curve.csv")[-1]
+    plain = evaluate_run(run_dir, cfg.eval_episodes, None)
+    for k in ("collision_rate", "arrival_rate", "mean_return", "mean_steps", "mean_speed"):
+        assert plain[k] == pytest.approx(last[k], abs=1e-9), k
+    guarded = evaluate_run(run_dir, 1, "IDLE")
+    assert guarded["lane_change_guard"] == "IDLE" and guarded["trained_with_guard"] is None and guarded["episodes"] == 1
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("evaluate_ppo", Path(__file__).parents[1] / "scripts" / "evaluate_ppo.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit, match="--guards: expected"):
+        script.main(["--runs", str(run_dir), "--guards", "none,BRAKE"])
+    assert script.main(["--runs", str(run_dir), "--episodes", "1", "--guards", "none"]) == 0
+    assert f"| {cfg.name} | 128 | none | 1 |" in capsys.readouterr().out

@@ -98,6 +98,9 @@ def test_ppo_run_serves_only_a_matching_arm():
     assert "trained with visibility_feature='constant'" in study.run_serves_arm(vis, arm)
     extra = {**good, "env_config": {**arm.env_config(), "duration": 99}}
     assert "duration=99" in study.run_serves_arm(extra, arm)
+    guarded = {**good, "ppo_config": {"lane_change_guard": "SLOWER"}}  # the study evaluates in the bare env
+    assert "lane_change_guard='SLOWER'" in study.run_serves_arm(guarded, arm)
+    assert study.run_serves_arm({**good, "ppo_config": {"lane_change_guard": None}}, arm) is None
 
 
 def test_ray_backend_matches_serial():

@@ -39,13 +39,13 @@ from .envs import (
 from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .plateau import plateau_check
 from .policy import PPOPolicy
-from .report import find_runs, planner_reference, summarize_runs
+from .report import evaluate_run, find_runs, planner_reference, summarize_runs
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
 
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
-    "check_train_seed", "env_config", "evaluate", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
+    "check_train_seed", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",
     "make_train_env", "make_vec_env", "planner_reference", "plateau_check", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
     "validation_seeds",

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from ..lane_change_guard import VETO_ACTIONS
 from ..reward import RewardConfig
 
 #: Training seeds must stay below this; the vectorised envs' first resets use ``seed * 1000 + rank``.
@@ -73,6 +74,9 @@ class PPOConfig:
         The safety-first reward (:mod:`agents.reward`), the same for every arm.
     frame_stack : int
         Observations stacked for the policy (1: the current one only).
+    lane_change_guard : {None, "SLOWER", "IDLE"}
+        Replace a lane change that fails MOBIL's safety test on the perceived objects by this action
+        (:mod:`agents.lane_change_guard`); None: no guard. Part of the env, so of the run's name (``-guard``).
     learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef : float / int
         stable-baselines3 PPO hyper-parameters (``n_steps`` per env per rollout).
     net_arch : tuple of int
@@ -109,6 +113,7 @@ class PPOConfig:
     env_extra: dict = field(default_factory=dict)
     reward: RewardConfig = field(default_factory=RewardConfig)
     frame_stack: int = 1
+    lane_change_guard: str | None = None
     learning_rate: float = 3e-4
     n_steps: int = 256
     batch_size: int = 64
@@ -138,6 +143,8 @@ class PPOConfig:
                           ("n_epochs", 1), ("checkpoint_every", 1), ("eval_every", 0), ("eval_episodes", 1),
                           ("torch_threads", 1)):
             _int(name, getattr(self, name), low)
+        if self.lane_change_guard is not None and self.lane_change_guard not in VETO_ACTIONS:
+            raise _bad("lane_change_guard", self.lane_change_guard, f"None or one of {list(VETO_ACTIONS)}")
         if self.vec_backend not in VEC_BACKENDS:
             raise _bad("vec_backend", self.vec_backend, f"one of {list(VEC_BACKENDS)}")
         if not isinstance(self.env_extra, Mapping):
@@ -188,8 +195,10 @@ class PPOConfig:
 
     @property
     def name(self) -> str:
-        """The run's directory name: ``<env>-<visibility>-<perception>-s<seed>``."""
-        return f"{self.env_id.split('/')[-1]}-{self.visibility}-{self.perception}-s{self.seed}"
+        """The run's directory name: ``<env>-<visibility>-<perception>-s<seed>``, with ``-guard-<veto>`` before
+        the seed for a run with a lane-change guard."""
+        guard = f"-guard-{self.lane_change_guard.lower()}" if self.lane_change_guard else ""
+        return f"{self.env_id.split('/')[-1]}-{self.visibility}-{self.perception}{guard}-s{self.seed}"
 
     #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism, evaluation: it does not
     #: touch training, and each curve row records its own episode count); all others must match.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import multiprocessing as mp
 
 from ..frame_stack import FrameStack
+from ..lane_change_guard import LaneChangeGuard
 from ..reward import SafetyReward
 from .config import VISIBILITY_MODES, PPOConfig
 
@@ -33,7 +34,7 @@ def has_junction(env_id: str) -> bool:
 #: SB3's worker loop lives in ``subproc_vec_env`` (importing it imports torch): preloaded, a worker forks ready.
 #: Episode statistics come from ``VecMonitor`` in the learner's process, so workers wrap no ``Monitor``.
 FORKSERVER_PRELOAD = ["stable_baselines3.common.vec_env.subproc_vec_env", "envs", "agents.reward",
-                      "agents.frame_stack", "agents.ppo.envs"]
+                      "agents.frame_stack", "agents.lane_change_guard", "agents.ppo.envs"]
 
 __all__ = [
     "HIGHWAY_TARGET_SPEEDS", "JUNCTION_SCENARIOS", "MERGE_MAX_STEPS", "env_config", "has_junction", "make_env", "make_train_env", "make_vec_env",
@@ -78,8 +79,11 @@ def make_env(env_id: str, config: dict):
 
 
 def make_train_env(cfg: PPOConfig, monitor: bool = True):
-    """The env a PPO run trains and is evaluated on: arm config, :class:`SafetyReward`, :class:`FrameStack`."""
+    """The env a PPO run trains and is evaluated on: arm config, the lane-change guard if the config has one,
+    :class:`SafetyReward`, :class:`FrameStack`."""
     env = make_env(cfg.env_id, env_config(cfg.env_id, cfg.visibility, cfg.perception, cfg.env_extra))
+    if cfg.lane_change_guard is not None:
+        env = LaneChangeGuard(env, cfg.lane_change_guard)
     env = FrameStack(SafetyReward(env, cfg.reward), cfg.frame_stack)
     if monitor:
         from stable_baselines3.common.monitor import Monitor

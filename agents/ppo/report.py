@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +16,9 @@ from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import make_train_env
 from .plateau import PLATEAU_MARGIN, PLATEAU_WINDOW, plateau_check
-from .run import read_run_config
+from .run import PPORun, read_run_config
 
-__all__ = ["find_runs", "planner_reference", "summarize_runs"]
+__all__ = ["evaluate_run", "find_runs", "planner_reference", "summarize_runs"]
 
 
 def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
@@ -33,6 +34,22 @@ def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
                                                reset=pol.reset)}
     finally:
         env.close()
+
+
+def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: str | None = None) -> dict:
+    """A run's final model on the first ``episodes`` held-out seeds of its curve, in its own env except for the
+    lane-change guard (``agents.lane_change_guard``: None or a veto action), which this call sets: a policy
+    trained without the guard evaluated behind one, or the reverse. Returns the curve's columns plus the run's
+    name, trained steps and the guard."""
+    run = PPORun.load(run_dir)
+    cfg = replace(run.config, lane_change_guard=lane_change_guard)
+    env = make_train_env(cfg, monitor=False)
+    try:
+        res = evaluate(run.predict, env, validation_seeds(episodes))
+    finally:
+        env.close()
+    return {"run": run.config.name, "trained_steps": run.trained_steps,
+            "trained_with_guard": run.config.lane_change_guard, "lane_change_guard": lane_change_guard, **res}
 
 
 def find_runs(root: str | os.PathLike) -> list[Path]:

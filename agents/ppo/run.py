@@ -140,12 +140,10 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
                 self.last = self.num_timesteps
 
         def _on_rollout_start(self) -> None:
-            self.t_roll, self.eval_at_roll = time.perf_counter(), self.eval_s
-
-        def _on_rollout_end(self) -> None:
-            self.rollout_s += time.perf_counter() - self.t_roll - (self.eval_s - self.eval_at_roll)
-
-        def _on_step(self) -> bool:
+            # Checkpoints and evaluations happen here, between two rollouts: SB3 updates the policy after each
+            # rollout, so this is the policy trained on every one of the n steps collected (in _on_step, during
+            # the rollout, it would be the policy before the last update, and the run's final model.zip would
+            # differ from its curve's last point).
             n = self.num_timesteps
             if n >= self.next_ck:
                 atomic_save(self.model, run.run_dir / "checkpoints" / f"ppo_{n}.zip")
@@ -156,6 +154,13 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
                 run.evaluate_now(self.model, n, self.logger)
                 self.eval_s += time.perf_counter() - t
                 self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every
+            self.t_roll, self.eval_at_roll = time.perf_counter(), self.eval_s
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_s += time.perf_counter() - self.t_roll - (self.eval_s - self.eval_at_roll)
+
+        def _on_step(self) -> bool:
+            n = self.num_timesteps
             if self.bar is not None:
                 self.bar.update(n - self.last)
                 self.last = n

@@ -34,8 +34,11 @@ def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     """Why the PPO run with this ``config.json`` cannot serve ``arm``, or None if it can.
 
     A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility)
-    equal the arm's.
+    equal the arm's, and it was trained without a lane-change guard (the study evaluates in the bare env).
     """
+    guard = (run_config.get("ppo_config") or {}).get("lane_change_guard")
+    if guard is not None:
+        return f"trained with lane_change_guard={guard!r}; the study's PPO arms run without one"
     want = arm.env_config()
     got_id = run_config.get("env_id", (run_config.get("ppo_config") or {}).get("env_id"))
     if got_id != arm.scenario:

@@ -1,0 +1,81 @@
+"""The lane-change guard: MOBIL's safety test on the perceived objects, in front of a policy's lane changes."""
+
+import pytest
+
+from agents import metrics
+from agents.lane_change_guard import LaneChangeGuard
+from agents.ppo import PPOConfig, env_config, make_env, make_train_env
+from agents.rollout import record_episode
+
+CUTOUT = "simvis/cutout-v0"
+
+
+def always_left(env):
+    a = env.unwrapped.action_type.actions_indexes
+    return lambda obs: a["LANE_LEFT"]
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    """Always LANE_LEFT in the cut-out under oracle perception, with and without the guard, seeds 0-11."""
+    out = {}
+    for guarded in (False, True):
+        env = make_env(CUTOUT, env_config(CUTOUT, "off", "oracle"))
+        if guarded:
+            env = LaneChangeGuard(env, "SLOWER")
+        out[guarded] = [metrics.episode_metrics(record_episode(env, always_left(env), seed)) for seed in range(12)]
+        env.close()
+    return out
+
+
+def test_guard_stops_the_lane_changes_into_traffic(episodes):
+    """Unguarded, pressing LANE_LEFT from the first decision runs into left-lane traffic in some of these seeds;
+    guarded, no collision is with other traffic (a guarded ego may still meet the hazard or the lead)."""
+    plain = [r["partner_role"] for r in episodes[False] if r["collided"]]
+    assert plain.count("other") >= 2, plain  # the reference: the unguarded habit does crash into traffic
+    guarded = [r["partner_role"] for r in episodes[True] if r["collided"]]
+    assert "other" not in guarded, guarded
+
+
+def test_guard_lets_safe_lane_changes_through(episodes):
+    """The guard vetoes, it does not forbid: guarded episodes still change lane where the gap is there (a guard
+    that vetoed every lane change would leave all 12 in the middle lane). Pressing LANE_LEFT while every veto
+    slows the ego down makes the gap rarer, so only some do."""
+    changed = [r["lane_changes"] > 0 for r in episodes[True]]
+    assert sum(changed) >= 2, changed
+    assert all(r["lane_changes"] > 0 for r in episodes[False])
+
+
+def test_guard_reports_vetoes_and_passes_other_actions():
+    env = LaneChangeGuard(make_env(CUTOUT, env_config(CUTOUT, "off", "oracle")), "IDLE")
+    a = env.unwrapped.action_type.actions_indexes
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(a["IDLE"])
+    env.reset(seed=0)
+    for name in ("IDLE", "FASTER", "SLOWER"):
+        assert env.guarded(a[name]) == a[name]
+    _, _, _, _, info = env.step(a["SLOWER"])
+    assert info["lane_change_vetoed"] is False
+    env.close()
+
+
+def test_bad_veto_and_config_are_named():
+    env = make_env(CUTOUT, env_config(CUTOUT, "off", "oracle"))
+    with pytest.raises(ValueError, match="veto must be one of"):
+        LaneChangeGuard(env, "BRAKE")
+    env.close()
+    with pytest.raises(ValueError, match=r"PPOConfig.lane_change_guard must be None or one of \['SLOWER', 'IDLE'\]"):
+        PPOConfig(lane_change_guard="slower")
+
+
+def test_config_puts_the_guard_in_the_env_and_the_name():
+    cfg = PPOConfig(env_id=CUTOUT, visibility="on", perception="calibrated", lane_change_guard="SLOWER")
+    assert cfg.name == "cutout-v0-on-calibrated-guard-slower-s0"
+    assert PPOConfig(env_id=CUTOUT, visibility="on", perception="calibrated").name == "cutout-v0-on-calibrated-s0"
+    env = make_train_env(cfg, monitor=False)
+    inner, found = env, False
+    while hasattr(inner, "env"):
+        found = found or isinstance(inner, LaneChangeGuard)
+        inner = inner.env
+    env.close()
+    assert found
