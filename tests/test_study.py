@@ -322,3 +322,11 @@ def test_collisions_by_partner_role_and_lane_changes_in_the_summary():
     assert "| arm | collisions | hazard | other | not recorded |" in md
     assert f"| {new.name} | 3 | 2 | 1 | 0 | 40.0 [" in md and "| 0.7 (0.4-1.2) |" in md
     assert f"| {old.name} | 3 | 0 | 0 | 3 | - | - |" in md
+    # No collision anywhere: no role columns, and the rows as wide as the header.
+    calm = [{**r, "collided": False, "outcome": "arrival", "partner_role": None} for r in rows if r["arm"] == new.name]
+    md = study.summary_markdown(study.summarize(calm, [new]))
+    table = md[md.index("| arm | collisions |"):].split("\n\n")[0].splitlines()
+    assert table[0] == ("| arm | collisions | episodes with a lane change % [95% CI] | first lane change s: median "
+                        "(quartiles) |")
+    assert table[1] == "|---|---|---|---|"
+    assert table[2].startswith(f"| {new.name} | 0 | 40.0 [") and table[2].endswith(" | 0.7 (0.4-1.2) |")

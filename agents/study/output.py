@@ -57,16 +57,17 @@ def _partner_role_table(arms: list[dict]) -> list[str]:
         return []
     roles = sorted({r for a in arms for r in a["collision_partner"].get("by_role", {})} - {"not recorded"})
     roles += ["not recorded"] if any("not recorded" in a["collision_partner"].get("by_role", {}) for a in arms) else []
+    cols = ["arm", "collisions", *roles, "episodes with a lane change % [95% CI]",
+            "first lane change s: median (quartiles)"]
     lines = ["", "Collisions by the partner's role in the scenario, and the ego's lane changes:", "",
-             "| arm | collisions | " + " | ".join(roles) + " | episodes with a lane change % [95% CI] | "
-             "first lane change s: median (quartiles) |", "|" + "---|" * (len(roles) + 4)]
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for a in arms:
         by = a["collision_partner"].get("by_role", {})
         first = a.get("first_lane_change_time") or {}
         when = "-" if not first.get("n") else f"{first['median']:.1f} ({first['q25']:.1f}-{first['q75']:.1f})"
-        lines.append(f"| {a['arm']} | {a['collision_partner']['collisions']} | "
-                     + " | ".join(str(by.get(r, 0)) for r in roles)
-                     + f" | {_pct(a['lane_change']) if 'lane_change' in a else '-'} | {when} |")
+        cells = [a["arm"], str(a["collision_partner"]["collisions"]), *(str(by.get(r, 0)) for r in roles),
+                 _pct(a["lane_change"]) if "lane_change" in a else "-", when]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
