@@ -207,7 +207,7 @@ class IDMMobilPlanner:
         observation (``agents.calibrated_planner``) call this on it."""
         actions = self._actions(u)
         dt = 1.0 / float(u.config.get("policy_frequency", 1))
-        speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
+        speeds = self.target_speeds(ego)
         v = float(ego.speed)
         v0 = float(speeds.max())
         lane = self.driving_lane(ego)
@@ -524,9 +524,14 @@ class IDMMobilPlanner:
         li = self._side_lanes(u, ego).get(action)
         if li is None:
             return True
-        speeds = np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
-        terms = self._lane_change_terms(u, ego, per, li, float(ego.speed), float(speeds.max()))
+        terms = self._lane_change_terms(u, ego, per, li, float(ego.speed), float(self.target_speeds(ego).max()))
         return terms is not None and min(terms) >= -self.p.b_safe
+
+    @staticmethod
+    def target_speeds(ego) -> np.ndarray:
+        """The ego's meta-action target speeds [m/s] (its current speed for an ego without them); IDM's desired
+        speed is their maximum."""
+        return np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
 
     def perceive(self, obs) -> Perceived:
         """The objects one observation (the array the env returned) lists, decoded in the world frame."""
