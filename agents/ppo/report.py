@@ -21,19 +21,28 @@ from .run import PPORun, read_run_config
 __all__ = ["evaluate_run", "find_runs", "planner_reference", "summarize_runs"]
 
 
+def _evaluate_in(config: PPOConfig, build, episodes: int) -> dict:
+    """:func:`agents.ppo.curve.evaluate` on the first ``episodes`` held-out seeds, in ``config``'s training env
+    (wrappers included); ``build(env) -> (policy, reset)`` makes the policy for that env."""
+    env = make_train_env(config, monitor=False)
+    try:
+        policy, reset = build(env)
+        return evaluate(policy, env, validation_seeds(episodes), reset=reset)
+    finally:
+        env.close()
+
+
 def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
     """A rule planner (``agents.rule_based``) evaluated like a learning-curve point of ``config``: same env,
     perception, reward and held-out seeds, so its row can stand beside the PPO curves."""
     from ..rule_based import make_planner
 
-    env = make_train_env(config, monitor=False)
-    try:
+    def build(env):
         pol = make_planner(planner, env)
         # the planner decodes the env's own observation: the newest frame of the stack
-        return {"planner": planner, **evaluate(lambda obs: pol(obs[-1]), env, validation_seeds(config.eval_episodes),
-                                               reset=pol.reset)}
-    finally:
-        env.close()
+        return (lambda obs: pol(obs[-1])), pol.reset
+
+    return {"planner": planner, **_evaluate_in(config, build, config.eval_episodes)}
 
 
 def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: str | None = None) -> dict:
@@ -43,11 +52,7 @@ def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: s
     name, trained steps and the guard."""
     run = PPORun.load(run_dir)
     cfg = replace(run.config, lane_change_guard=lane_change_guard)
-    env = make_train_env(cfg, monitor=False)
-    try:
-        res = evaluate(run.predict, env, validation_seeds(episodes))
-    finally:
-        env.close()
+    res = _evaluate_in(cfg, lambda env: (run.predict, None), episodes)
     return {"run": run.config.name, "trained_steps": run.trained_steps,
             "trained_with_guard": run.config.lane_change_guard, "lane_change_guard": lane_change_guard, **res}
 
