@@ -13,6 +13,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 
 import envs  # noqa: F401  (registers the ids)
 from envs.scenarios import SCENARIO_IDS
+from envs.scenarios.cutout import CutOutVehicle
 
 IF = "simvis/intersection-fast-v0"
 
@@ -158,12 +159,68 @@ def test_cutout_hazard_hidden_then_revealed():
     assert info["scenario"]["cutout_time"] > 0
 
 
+def _scene(env):
+    """(x, y, speed, length) of every road vehicle, in road order."""
+    return [(float(v.position[0]), float(v.position[1]), float(v.speed), float(v.LENGTH))
+            for v in env.unwrapped.road.vehicles]
+
+
+def test_cutout_default_episodes_unchanged_draw_for_draw():
+    """hazard_probability's default draws nothing: seeds 0 and 7 give the scenes of the release before it
+    (numbers recorded from commit d8f9647)."""
+    env = gym.make(CUTOUT)
+    for seed, ttc, n, x_sum in ((0, 3.7575749751174783, 33, 11024.616602111777),
+                                (7, 2.879685370092872, 27, 8301.111109240288)):
+        _, info = env.reset(seed=seed)
+        assert info["scenario"]["cutout_ttc"] == ttc and info["scenario"]["hazard_present"] == 1.0
+        assert len(env.unwrapped.road.vehicles) == n
+        assert sum(v.position[0] for v in env.unwrapped.road.vehicles) == pytest.approx(x_sum, abs=1e-9)
+
+
+def test_cutout_hazard_probability_removes_only_the_jam():
+    """Presence is the reset's last draw: an episode without the jam is the full scene minus the stopped cars, one
+    with it is the full scene; about half the episodes have it at 0.5; none at 0."""
+    full, half, none = (gym.make(CUTOUT, config={"hazard_probability": p}) for p in (1.0, 0.5, 0.0))
+    present = []
+    for seed in range(40):
+        _, info_full = full.reset(seed=seed)
+        _, info = half.reset(seed=seed)
+        sc = info["scenario"]
+        stopped = [r for r in _scene(full) if r[2] == 0.0]
+        assert len(stopped) == int(info_full["scenario"]["jam_length"]) >= 1
+        if sc["hazard_present"]:
+            assert _scene(half) == _scene(full) and sc["hazard_id"] >= 0
+        else:
+            assert _scene(half) == [r for r in _scene(full) if r[2] != 0.0]
+            assert sc["hazard_id"] == -1.0 and sc["jam_length"] == 0.0
+        others = {k: v for k, v in sc.items() if k not in ("hazard_present", "hazard_id", "jam_length", "lead_id")}
+        assert others == {k: info_full["scenario"][k] for k in others}
+        present.append(sc["hazard_present"])
+        _, info_none = none.reset(seed=seed)
+        assert info_none["scenario"]["hazard_present"] == 0.0
+    # Binomial(40, 0.5): 10..30 holds with probability > 0.998
+    assert 10 <= sum(present) <= 30
+
+
+def test_cutout_without_the_jam_the_lead_never_cuts_and_following_is_safe():
+    env = gym.make(CUTOUT, config={"hazard_probability": 0.0})
+    for seed in range(3):
+        env.reset(seed=seed)
+        lead = [v for v in env.unwrapped.road.vehicles if isinstance(v, CutOutVehicle)][0]
+        term = trunc = False
+        while not (term or trunc):
+            _, _, term, trunc, info = env.step(1)  # IDLE: hold the lead's speed in its lane
+        assert trunc and not info["crashed"] and not lead.cut_started
+        assert info["scenario"]["cutout_time"] == -1.0
+
+
 @pytest.mark.parametrize("key,value,match", [
     ("cutout_ttc", [4.0, 1.5], "'cutout_ttc'"),
     ("lead_height", "tall", "'lead_height'"),
     ("speed", [20.0, 90.0], "'speed'"),
     ("ego_max_braking", [6.0, 7.0], "'ego_max_braking'"),
     ("lanes_count", 4, "'lanes_count'"),
+    ("hazard_probability", 1.5, "'hazard_probability'"),
 ])
 def test_cutout_bad_config_names_the_key(key, value, match):
     with pytest.raises(ValueError, match=match):

@@ -6,6 +6,10 @@ Layout (highway-env's straight 3-lane road, highway-fast's 5 Hz dynamics, only t
   (:class:`CutOutVehicle`), at a drawn time headway;
 * ahead of the lead, in the same lane, stands a **stopped vehicle** or the **tail of a jam** (1-3 stopped cars),
   centred in the lane by default (``hazard_offset`` m toward the cut-out side, e.g. a car half on the lane line);
+* with ``hazard_probability`` < 1 the stopped vehicles are there only in that share of episodes (drawn last at
+  reset, so an episode without them is the same scene minus the jam); without them the lead never cuts out, and
+  staying behind it is safe -- the default 1.0 is the protocol's test, where every episode hides a hazard and
+  leaving the lead's lane at once is right without looking;
 * the lead cruises without braking for it (the stopped vehicle is ignored until the cut) and changes to a drawn
   side lane when its time-to-collision with the stopped vehicle falls below a drawn threshold (1.5-4 s), keeping
   its speed and drifting over with a drawn lateral time constant (1-1.6 s; highway-env's cars use 0.6 s) -- the
@@ -16,8 +20,8 @@ Layout (highway-env's straight 3-lane road, highway-fast's 5 Hz dynamics, only t
 
 The ego is highway-env's MDP vehicle with braking capped at ``ego_max_braking`` (6 m/s^2). Every randomized number
 is drawn from ``env.simvis_rng`` at reset and reported in ``info["scenario"]`` (floats; ``hazard_id`` is the
-``simvis_id`` of the stopped vehicle the ego meets first, ``lead_id`` that of the lead, ``cutout_time`` the time the
-lead started its lane change, -1 before).
+``simvis_id`` of the stopped vehicle the ego meets first, -1 in an episode without one, ``hazard_present`` 1 or 0,
+``lead_id`` that of the lead, ``cutout_time`` the time the lead started its lane change, -1 before).
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ CUTOUT_DEFAULTS = {
     "jam_length": [1, 3],
     "adjacent_speed": [-8.0, -2.0],
     "adjacent_gap": [15.0, 40.0],
+    "hazard_probability": 1.0,
 }
 
 
@@ -115,7 +120,7 @@ class CutOutVehicle(LengthAwareIDMVehicle):
 class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
     """Euro NCAP-style cut-out with a view-blocking lead (module docstring)."""
 
-    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
+    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "hazard_probability": (0.0, 1.0)}
     SCENARIO_RANGES = {
         "cutout_ttc": (0.5, 10.0),
         "cruise_time": (0.0, 10.0),
@@ -215,20 +220,29 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
                     v.enable_lane_change = False
                     road.vehicles.append(v)
                 s += ln + draw(rng, r["adjacent_gap"])
+        # Drawn last so that the rest of the scene does not depend on it; no draw at 1.0 (the default's episodes
+        # stay those of every earlier release).
+        p_hazard = float(self.config["hazard_probability"])
+        present = p_hazard >= 1.0 or bool(rng.uniform() < p_hazard)
+        if not present:
+            for v in jam:
+                road.vehicles.remove(v)
+            jam, lead.hazard = [], None
         for v in road.vehicles:
             if v is not ego:
                 v.check_collisions = False
         self._lead, self._jam = lead, jam
         self.scenario = {
             "speed": speed, "lead_headway": headway, "lead_height": height, "lead_length": length,
-            "cutout_ttc": ttc, "cutout_lateral_time": lateral_time, "hazard_offset": offset, "cruise_time": cruise, "jam_length": float(n_jam), "cut_side": float(side),
+            "cutout_ttc": ttc, "cutout_lateral_time": lateral_time, "hazard_offset": offset, "cruise_time": cruise, "jam_length": float(len(jam)), "cut_side": float(side),
+            "hazard_present": float(present),
             "lane_width": lane_w,
         }
 
     def _reset(self) -> None:
         super()._reset()
         self.scenario["lead_id"] = float(self._lead.simvis_id)
-        self.scenario["hazard_id"] = float(self._jam[0].simvis_id)
+        self.scenario["hazard_id"] = float(self._jam[0].simvis_id) if self._jam else -1.0
         self.scenario["cutout_time"] = -1.0
 
     def _simulate(self, action=None) -> None:
