@@ -308,3 +308,20 @@ def test_evaluate_run_reproduces_the_curve_and_sets_the_guard(run_dir, capsys):
         script.main(["--runs", str(run_dir), "--guards", "none,BRAKE"])
     assert script.main(["--runs", str(run_dir), "--episodes", "1", "--guards", "none"]) == 0
     assert f"| {cfg.name} | 128 | none | 1 |" in capsys.readouterr().out
+    # env_extra goes over the run's own env config: merge-v0 has no cut-out key, and the env says which
+    with pytest.raises(ValueError, match="'hazard_probability'"):
+        evaluate_run(run_dir, 1, None, {"hazard_probability": 0.5})
+    same = evaluate_run(run_dir, cfg.eval_episodes, None, dict(cfg.env_extra))
+    assert same["env_extra"] == cfg.env_extra and same["collision_rate"] == plain["collision_rate"]
+    for bad, match in ((["--env-extra", "[1]"], "expected a JSON object"), (["--env-extra", "{"], "not JSON"),
+                       (["--reference", "idm-mobil:sideways"], "visibility 'sideways'"),
+                       (["--reference", "rrt"], "unknown planner 'rrt'")):
+        with pytest.raises(SystemExit, match=match):
+            script.main(["--runs", str(run_dir), *bad])
+    # the reference is the rule planner on the same seeds and env: summarize_runs' reference row, to the digit
+    from agents.ppo import planner_reference
+
+    assert script.main(["--runs", str(run_dir), "--episodes", "1", "--guards", "none", "--reference", "idm-mobil"]) == 0
+    ref = planner_reference(cfg.replace(visibility="off", seed=0, eval_episodes=1), "idm-mobil")
+    assert f"| idm-mobil (vis=off, {cfg.perception}) | - | none | 1 | {ref['collision_rate']:.2f} | {ref['mean_speed']:.1f} |" \
+        in capsys.readouterr().out

@@ -45,16 +45,21 @@ def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
     return {"planner": planner, **_evaluate_in(config, build, config.eval_episodes)}
 
 
-def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: str | None = None) -> dict:
+def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: str | None = None,
+                 env_extra: dict | None = None) -> dict:
     """A run's final model on the first ``episodes`` held-out seeds of its curve, in its own env except for the
     lane-change guard (``agents.lane_change_guard``: None or a veto action), which this call sets: a policy
-    trained without the guard evaluated behind one, or the reverse. Returns the curve's columns plus the run's
-    name, trained steps and the guard."""
+    trained without the guard evaluated behind one, or the reverse; and ``env_extra``, env config merged over the
+    run's own (a policy evaluated on a variant of the scene it was trained on, e.g. ``{"hazard_probability":
+    0.5}`` for the cut-out). Returns the curve's columns plus the run's name, trained steps, the guard and the
+    env config changes."""
     run = PPORun.load(run_dir)
-    cfg = replace(run.config, lane_change_guard=lane_change_guard)
+    extra = dict(env_extra or {})
+    cfg = replace(run.config, lane_change_guard=lane_change_guard, env_extra={**run.config.env_extra, **extra})
     res = _evaluate_in(cfg, lambda env: (run.predict, None), episodes)
     return {"run": run.config.name, "trained_steps": run.trained_steps,
-            "trained_with_guard": run.config.lane_change_guard, "lane_change_guard": lane_change_guard, **res}
+            "trained_with_guard": run.config.lane_change_guard, "lane_change_guard": lane_change_guard,
+            "env_extra": extra, **res}
 
 
 def find_runs(root: str | os.PathLike) -> list[Path]:
