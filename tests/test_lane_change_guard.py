@@ -1,9 +1,10 @@
 """The lane-change guard: MOBIL's safety test on the perceived objects, in front of a policy's lane changes."""
 
+import numpy as np
 import pytest
 
 from agents import metrics
-from agents.lane_change_guard import LaneChangeGuard
+from agents.lane_change_guard import GuardedPolicy, LaneChangeGuard
 from agents.ppo import PPOConfig, env_config, make_env, make_train_env
 from agents.rollout import record_episode
 
@@ -79,3 +80,25 @@ def test_config_puts_the_guard_in_the_env_and_the_name():
         inner = inner.env
     env.close()
     assert found
+
+
+def test_guarded_policy_on_the_bare_env_is_the_wrapper():
+    """The study steps the bare env with GuardedPolicy; training stepped LaneChangeGuard: same actions reach the
+    env, so the same episodes (always LANE_LEFT, calibrated perception, seeds 0-5; the fixture's seeds show that
+    the guard vetoes there)."""
+    cfg = env_config(CUTOUT, "on", "calibrated")
+    wrapped = LaneChangeGuard(make_env(CUTOUT, cfg), "SLOWER")
+    bare = make_env(CUTOUT, cfg)
+    policy = GuardedPolicy(always_left(bare), bare, "SLOWER")
+    assert policy.name == "policy+guard-slower"
+    vetoes = 0
+    for seed in range(6):
+        a = record_episode(wrapped, always_left(wrapped), seed)
+        b = record_episode(bare, policy, seed)
+        np.testing.assert_array_equal(a.ego_xy, b.ego_xy)
+        np.testing.assert_array_equal(a.rewards, b.rewards)
+        assert a.partner == b.partner
+        vetoes += metrics.episode_metrics(a)["lane_changes"] == 0
+    assert vetoes >= 1  # some episode where every LANE_LEFT was vetoed: the check is not vacuous
+    wrapped.close()
+    bare.close()

@@ -98,9 +98,37 @@ def test_ppo_run_serves_only_a_matching_arm():
     assert "trained with visibility_feature='constant'" in study.run_serves_arm(vis, arm)
     extra = {**good, "env_config": {**arm.env_config(), "duration": 99}}
     assert "duration=99" in study.run_serves_arm(extra, arm)
-    guarded = {**good, "ppo_config": {"lane_change_guard": "SLOWER"}}  # the study evaluates in the bare env
+    guarded = {**good, "ppo_config": {"lane_change_guard": "SLOWER"}}  # a ppo arm runs the bare env
     assert "lane_change_guard='SLOWER'" in study.run_serves_arm(guarded, arm)
     assert study.run_serves_arm({**good, "ppo_config": {"lane_change_guard": None}}, arm) is None
+    behind = study.Arm("simvis/intersection-v0", "ppo-guard", "on", "occluded", ("r",))
+    assert study.run_serves_arm(guarded, behind) is None
+    assert "trained without a lane-change guard" in study.run_serves_arm(good, behind)
+
+
+def test_ppo_guard_arm_finds_trains_and_evaluates_behind_the_guard(tmp_path):
+    """A ppo-guard arm's runs are trained behind the guard (their -guard-<veto> directory), evaluated through
+    GuardedPolicy with the run's veto, and the unguarded arm of the same folder does not pick them up."""
+    from agents.lane_change_guard import GuardedPolicy
+
+    sc = "simvis/cutout-v0"
+    tiny = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "net_arch": (8,), "eval_every": 10_000, "eval_episodes": 1,
+            "checkpoint_every": 32}
+    (arm,) = study.ppo_arms(tmp_path, [sc], [("on", "calibrated")], seeds=1, steps=32, progress=False,
+                            overrides=tiny, guard="IDLE")
+    assert arm.name == "ppo-guard|vis=on|calibrated" and arm.ppo_runs[0].endswith("cutout-v0-on-calibrated-guard-idle-s0")
+    cfg = json.loads((tmp_path / "cutout-v0-on-calibrated-guard-idle-s0" / "config.json").read_text())
+    assert cfg["ppo_config"]["lane_change_guard"] == "IDLE"
+    env = study.make_env_for(arm)
+    pol = study.planner_for(arm, env, arm.ppo_runs[0])
+    assert isinstance(pol, GuardedPolicy) and pol.check.veto == "IDLE"
+    env.close()
+    with pytest.raises(ValueError, match="no PPO run found"):
+        study.ppo_arms(tmp_path, [sc], [("on", "calibrated")], seeds=1, steps=0)
+    (row,) = study.run_jobs(study.make_jobs([arm], 1, 1), backend="serial", progress=False)
+    assert row["arm"] == arm.name and row["planner"] == "ppo-guard"
+    pairs = study.comparisons([arm, study.Arm(sc, "idm-mobil", "off", "calibrated")])
+    assert [(a, b) for _, a, b, _ in pairs] == [(arm.name, "idm-mobil|vis=off|calibrated")]
 
 
 def test_ray_backend_matches_serial():

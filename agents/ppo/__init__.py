@@ -25,6 +25,7 @@ from .config import (
     VISIBILITY_MODES,
     PPOConfig,
     check_train_seed,
+    run_name,
 )
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import (
@@ -44,7 +45,7 @@ from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, re
 
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
-    "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save",
+    "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
     "check_train_seed", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",
     "make_train_env", "make_vec_env", "planner_reference", "plateau_check", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",

@@ -48,6 +48,17 @@ def _float(name: str, value: Any, low: float, high: float, low_open: bool = True
         raise _bad(name, value, f"a number in {'(' if low_open else '['}{low:g}, {high:g}]")
 
 
+def run_name(env_id: str, visibility: str, perception: str, seed: int, lane_change_guard: str | None = None) -> str:
+    """A run's directory name (:attr:`PPOConfig.name`): ``<env>-<visibility>-<perception>-s<seed>``, with
+    ``-guard-<veto>`` before the seed for a run behind a lane-change guard.
+
+    >>> run_name("simvis/cutout-v0", "on", "calibrated", 2, "SLOWER")
+    'cutout-v0-on-calibrated-guard-slower-s2'
+    """
+    guard = f"-guard-{lane_change_guard.lower()}" if lane_change_guard else ""
+    return f"{env_id.split('/')[-1]}-{visibility}-{perception}{guard}-s{seed}"
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """Everything one PPO run depends on; ``config.json`` of a run is :meth:`to_dict`.
@@ -197,8 +208,7 @@ class PPOConfig:
     def name(self) -> str:
         """The run's directory name: ``<env>-<visibility>-<perception>-s<seed>``, with ``-guard-<veto>`` before
         the seed for a run with a lane-change guard."""
-        guard = f"-guard-{self.lane_change_guard.lower()}" if self.lane_change_guard else ""
-        return f"{self.env_id.split('/')[-1]}-{self.visibility}-{self.perception}{guard}-s{self.seed}"
+        return run_name(self.env_id, self.visibility, self.perception, self.seed, self.lane_change_guard)
 
     #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism, evaluation: it does not
     #: touch training, and each curve row records its own episode count); all others must match.

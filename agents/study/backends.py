@@ -14,7 +14,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from .grid import VISIBILITY_PLANNERS, Arm
+from .grid import PPO_PLANNERS, VISIBILITY_PLANNERS, Arm
 
 BACKENDS = ("serial", "process", "ray")
 
@@ -34,11 +34,14 @@ def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     """Why the PPO run with this ``config.json`` cannot serve ``arm``, or None if it can.
 
     A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility)
-    equal the arm's, and it was trained without a lane-change guard (the study evaluates in the bare env).
+    equal the arm's, and it was trained behind a lane-change guard exactly when the arm is ``ppo-guard`` (which
+    evaluates it behind the same guard; ``ppo`` arms run the bare env).
     """
     guard = (run_config.get("ppo_config") or {}).get("lane_change_guard")
-    if guard is not None:
-        return f"trained with lane_change_guard={guard!r}; the study's PPO arms run without one"
+    if arm.planner == "ppo" and guard is not None:
+        return f"trained with lane_change_guard={guard!r}; a ppo arm runs without one (the ppo-guard arms use it)"
+    if arm.planner == "ppo-guard" and guard is None:
+        return "trained without a lane-change guard; a ppo-guard arm evaluates a policy behind the guard it learned with"
     want = arm.env_config()
     got_id = run_config.get("env_id", (run_config.get("ppo_config") or {}).get("env_id"))
     if got_id != arm.scenario:
@@ -91,7 +94,7 @@ def planner_kwargs(arm: Arm) -> dict:
 
 def planner_for(arm: Arm, env, run: str | None = None):
     """The policy of an arm: a rule planner with the arm's parameters, or the PPO run ``run`` (checked to match)."""
-    if arm.planner == "ppo":
+    if arm.planner in PPO_PLANNERS:
         from agents.ppo import PPOPolicy
         from agents.reward import RewardConfig
 
@@ -106,6 +109,10 @@ def planner_for(arm: Arm, env, run: str | None = None):
             why = f"trained with collision_penalty={run_collision_penalty(pol.config):g}, the arm wants {want:g}"
         if why:
             raise ValueError(f"PPO run {run} cannot serve arm {arm.name} on {arm.scenario}: {why}")
+        if arm.planner == "ppo-guard":
+            from agents.lane_change_guard import GuardedPolicy
+
+            return GuardedPolicy(pol, env, pol.config["ppo_config"]["lane_change_guard"])
         return pol
     from agents.rule_based import make_planner
 

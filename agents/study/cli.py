@@ -100,6 +100,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
     ap.add_argument("--ppo-steps", type=int, help="training steps for missing PPO runs (0: do not train)")
     ap.add_argument("--ppo-specs", help="PPO arms as visibility:perception pairs (default: all that make sense)")
+    ap.add_argument("--ppo-guard", default="SLOWER",
+                    help="veto action of the ppo-guard arms' lane-change guard (their runs' -guard-<veto> names)")
     ap.add_argument("--ppo-dir", default="runs/ppo",
                     help="PPO runs; comma-separated directories for the collision-penalty sweep (one per penalty)")
     ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
@@ -135,7 +137,8 @@ def config_from_args(argv=None) -> StudyConfig:
         return StudyConfig(
             scenarios=split(a.scenarios), perceptions=split(a.perceptions), planners=split(a.planners),
             episodes=a.episodes, sweep=a.sweep, ppo_scenarios=split(a.ppo_scenarios), ppo_specs=specs,
-            ppo_seeds=a.ppo_seeds, ppo_steps=a.ppo_steps, ppo_dir=str(a.ppo_dir), workers=a.workers,
+            ppo_seeds=a.ppo_seeds, ppo_steps=a.ppo_steps, ppo_dir=str(a.ppo_dir), ppo_guard=a.ppo_guard,
+            workers=a.workers,
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or ("results/demo" if a.quick else "results/study")),
             add_to=tuple(str(p) for p in a.add_to or ()), quick=a.quick, progress=not a.no_progress,

@@ -13,7 +13,11 @@ from dataclasses import asdict, dataclass, field
 from agents.ppo import EVAL_SEED_BASE, env_config, has_junction  # has_junction: where idm-creep acts
 
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
-                 "visibility-calibrated", "ppo")
+                 "visibility-calibrated", "ppo", "ppo-guard")
+#: Learned planners, each arm one trained run per training seed: ``ppo`` in the bare env; ``ppo-guard`` runs
+#: trained behind the lane-change guard (``PPOConfig.lane_change_guard``), evaluated behind the same guard
+#: (``agents.lane_change_guard.GuardedPolicy``): PPO plus MOBIL's safety test on its lane changes.
+PPO_PLANNERS = ("ppo", "ppo-guard")
 #: Rule planners that read the visibility column (visibility on, constant or shuffled).
 VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only", "visibility-calibrated")
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
@@ -93,9 +97,9 @@ class Arm:
             raise ValueError(f"arm planner must be one of {PLANNER_NAMES}, got {self.planner!r}")
         if self.visibility not in VISIBILITY_ARMS:
             raise ValueError(f"arm visibility must be one of {VISIBILITY_ARMS}, got {self.visibility!r}")
-        if self.visibility == "shuffled" and self.planner == "ppo":
+        if self.visibility == "shuffled" and self.planner in PPO_PLANNERS:
             raise ValueError("the shuffled column is a control of the rule planners (PPO would need its own runs)")
-        if self.planner == "ppo" and not self.ppo_runs:
+        if self.planner in PPO_PLANNERS and not self.ppo_runs:
             raise ValueError(f"PPO arm {self.name} on {self.scenario} needs at least one trained run")
         object.__setattr__(self, "ppo_runs", tuple(str(r) for r in self.ppo_runs))
         object.__setattr__(self, "params", tuple(sorted((str(k), float(v)) for k, v in self.params)))
@@ -230,6 +234,10 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                 (f"ppo|vis=on|{p}", f"ppo|vis=off|{p}", "PPO with vs without visibility"),
                 (f"ppo|vis=on|{p}", f"ppo|vis=constant|{p}", "PPO visibility vs constant column"),
                 (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),
+                (f"ppo-guard|vis=on|{p}", f"ppo-guard|vis=off|{p}", "guarded PPO with vs without visibility"),
+                (f"ppo-guard|vis=on|{p}", f"idm-mobil|vis=off|{p}", "guarded PPO with visibility vs IDM+MOBIL"),
+                (f"ppo-guard|vis=off|{p}", f"ppo|vis=off|{p}", "PPO behind the lane-change guard vs without"),
+                (f"ppo-guard|vis=on|{p}", f"ppo|vis=on|{p}", "PPO behind the lane-change guard vs without (visibility on)"),
             ]
             out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
     return out

@@ -1,8 +1,9 @@
 """PPO runs for the study's arms: find the trained runs of an arm, train the missing ones.
 
-Runs live in ``<ppo_dir>/<env>-<visibility>-<perception>-s<seed>`` (``agents.ppo.PPOConfig.name``). A run serves
-an arm only if its env id and exact env config (scenario config, perception, visibility) match the arm's
-(:func:`agents.study.backends.run_serves_arm`).
+Runs live in ``<ppo_dir>/<env>-<visibility>-<perception>-s<seed>`` (``agents.ppo.PPOConfig.name``; runs behind
+a lane-change guard, the ``ppo-guard`` arms, in ``...-<perception>-guard-<veto>-s<seed>``). A run serves an arm
+only if its env id and exact env config (scenario config, perception, visibility) match the arm's and it was
+trained behind a guard exactly when the arm is ``ppo-guard`` (:func:`agents.study.backends.run_serves_arm`).
 
 The Pareto sweep of PPO is over its training reward's collision penalty: each penalty's runs live in their own
 directory (several ``ppo_dir``), and an arm whose runs were trained with a penalty other than the default
@@ -15,15 +16,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agents.ppo import read_run_config
+from agents.ppo import read_run_config, run_name
 
 from .backends import run_collision_penalty, run_serves_arm
 from .grid import SCENARIO_CONFIG, Arm
 
 
-def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int) -> Path:
-    """The directory of one PPO run of the study."""
-    return Path(root) / f"{scenario.split('/')[-1]}-{visibility}-{perception}-s{seed}"
+def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int,
+                guard: str | None = None) -> Path:
+    """The directory of one PPO run of the study (``guard``: the veto action of a run behind the lane-change
+    guard, None for the bare ``ppo`` arms)."""
+    return Path(root) / run_name(scenario, visibility, perception, seed, guard)
 
 
 def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, float], ...]:
@@ -42,8 +45,10 @@ def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, floa
 
 def find_or_train(root: Path, scenario: str, visibility: str, perception: str, seeds: int, steps: int,
                   n_envs: int = 1, progress: bool = True, log: list | None = None,
-                  overrides: dict | None = None, env_extra: dict | None = None) -> Arm | None:
-    """The PPO arm of (scenario, visibility, perception) with a run per training seed ``0 .. seeds - 1``.
+                  overrides: dict | None = None, env_extra: dict | None = None,
+                  guard: str | None = None) -> Arm | None:
+    """The PPO arm of (scenario, visibility, perception) with a run per training seed ``0 .. seeds - 1``;
+    with ``guard`` (a veto action) the ``ppo-guard`` arm, whose runs train behind the lane-change guard.
 
     A missing run is trained for ``steps`` env steps (``steps <= 0``: left out); a run that exists but does not
     serve the arm raises ``ValueError`` with the reason. None when no run is found or trained. ``overrides``:
@@ -53,16 +58,18 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
     from agents.ppo import PPOConfig, PPORun
 
     extra = dict(SCENARIO_CONFIG.get(scenario, {}) if env_extra is None else env_extra)
+    planner = "ppo-guard" if guard else "ppo"
     runs = []
     for seed in range(int(seeds)):
-        d = ppo_run_dir(root, scenario, visibility, perception, seed)
-        probe = Arm(scenario, "ppo", visibility, perception, (str(d),), env_extra=json.dumps(extra, sort_keys=True))
+        d = ppo_run_dir(root, scenario, visibility, perception, seed, guard)
+        probe = Arm(scenario, planner, visibility, perception, (str(d),), env_extra=json.dumps(extra, sort_keys=True))
         if not (d / "model.zip").exists():
             if steps <= 0:
                 continue
             fields = {"env_id": scenario, "visibility": visibility, "perception": perception, "seed": seed,
                       "steps": steps, "n_envs": max(1, int(n_envs)),
-                      "vec_backend": "subproc" if n_envs > 1 else "dummy", "env_extra": extra}
+                      "vec_backend": "subproc" if n_envs > 1 else "dummy", "env_extra": extra,
+                      "lane_change_guard": guard}
             cfg = PPOConfig(**{**fields, **(overrides or {})})
             print(f"training PPO {cfg.name} ({steps} steps, {cfg.n_envs} envs) in {d}", flush=True)
             run = PPORun.train(cfg, d, resume=True, progress=progress)
@@ -75,13 +82,15 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
     if not runs:
         return None
     params = penalty_params([read_run_config(r) for r in runs], f"{root} ({visibility}, {perception})")
-    return Arm(scenario, "ppo", visibility, perception, tuple(runs), params=params, env_extra=probe.env_extra)
+    return Arm(scenario, planner, visibility, perception, tuple(runs), params=params, env_extra=probe.env_extra)
 
 
 def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
              n_envs: int = 1, progress: bool = True, log: list | None = None,
-             overrides: dict | None = None, env_extra: dict | None = None) -> list[Arm]:
+             overrides: dict | None = None, env_extra: dict | None = None,
+             guard: str | None = None) -> list[Arm]:
     """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained.
+    ``guard``: the ``ppo-guard`` arms instead, runs behind the lane-change guard with this veto action.
 
     ``root``: one directory of runs, or several (a list, or a comma-separated string): the collision-penalty
     sweep, one directory per penalty (missing runs are trained in the first only). ``env_extra``: per-scenario
@@ -93,7 +102,7 @@ def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[st
         for sc in scenarios:
             for vis, per in specs:
                 arm = find_or_train(r, sc, vis, per, seeds, steps if i == 0 else 0, n_envs, progress, log,
-                                    overrides, (env_extra or {}).get(sc))
+                                    overrides, (env_extra or {}).get(sc), guard)
                 if arm is None:
                     continue
                 twin = next((a for a in arms if (a.scenario, a.name) == (arm.scenario, arm.name)), None)
@@ -102,7 +111,7 @@ def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[st
                                      f"and {arm.ppo_runs[0]}: each --ppo-dir must hold another collision penalty")
                 arms.append(arm)
     if not arms and scenarios and specs and seeds > 0:
-        wanted = ", ".join(ppo_run_dir(roots[0], sc, v, p, 0).name for sc in scenarios for v, p in specs)
+        wanted = ", ".join(ppo_run_dir(roots[0], sc, v, p, 0, guard).name for sc in scenarios for v, p in specs)
         raise ValueError(f"no PPO run found in {', '.join(str(r.resolve()) for r in roots)} (looked for {wanted} "
                          "and their other seeds) and --ppo-steps 0 trains none: train them (scripts/train_ppo.py), "
                          "point --ppo-dir at them, or leave ppo out of --planners")

@@ -28,7 +28,8 @@ class StudyConfig:
     every perception, visibility on for the visibility rule); PPO: ``ppo_scenarios`` get PPO arms ``ppo_specs``
     (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir`` (comma-separated directories: the
     collision-penalty sweep, one directory per penalty), missing ones trained for ``ppo_steps``
-    (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; ``seed_base``: first evaluation seed
+    (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; the planner ``ppo-guard`` gets the same arms
+    from runs trained behind the lane-change guard with veto action ``ppo_guard``; ``seed_base``: first evaluation seed
     (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
     env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
@@ -46,6 +47,7 @@ class StudyConfig:
     ppo_steps: int = 0
     ppo_dir: str = "runs/ppo"
     ppo_overrides: dict = field(default_factory=dict)
+    ppo_guard: str = "SLOWER"
     scenario_config: dict = field(default_factory=dict)
     column_controls: tuple[str, ...] = ("constant", "shuffled")
     seed_base: int = EVAL_SEED_BASE
@@ -78,7 +80,7 @@ class StudyConfig:
         if self.workers is not None and (int(self.workers) != self.workers or self.workers < 1):
             raise ValueError(f"workers must be a positive integer, got {self.workers!r}")
         for planner, params in self.sweep.items():
-            if planner not in grid.PLANNER_NAMES or planner == "ppo":
+            if planner not in grid.PLANNER_NAMES or planner in grid.PPO_PLANNERS:
                 raise ValueError(f"sweep: {planner!r} is not a rule planner of {grid.PLANNER_NAMES[:3]}")
             if not isinstance(params, dict) or not all(isinstance(v, (list, tuple)) and v for v in params.values()):
                 raise ValueError(f"sweep[{planner!r}] must map parameter names to non-empty lists, got {params!r}")
@@ -86,6 +88,10 @@ class StudyConfig:
             grid.check_scenario(sc)
             if not isinstance(extra, dict):
                 raise ValueError(f"scenario_config[{sc!r}] must be a dict of env config keys, got {extra!r}")
+        from agents.lane_change_guard import VETO_ACTIONS
+
+        if self.ppo_guard not in VETO_ACTIONS:
+            raise ValueError(f"ppo_guard: the lane-change guard's veto must be one of {VETO_ACTIONS}, got {self.ppo_guard!r}")
         if self.ppo_specs is not None:
             for spec in self.ppo_specs:
                 if len(spec) != 2:
@@ -118,12 +124,14 @@ def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
             for arm in grid.rule_arms(sc, cfg.perceptions, cfg.planners, extra[sc], cfg.column_controls)]
     for sc in cfg.scenarios:
         arms += sweep_arms(sc, cfg.perceptions, cfg.sweep, extra[sc])
-    if "ppo" in cfg.planners and cfg.ppo_seeds > 0:
-        specs = list(cfg.ppo_specs) if cfg.ppo_specs is not None else grid.ppo_arm_specs(cfg.perceptions)
-        scenarios = [s for s in cfg.ppo_scenarios if s in cfg.scenarios]
-        arms += ppo_runs.ppo_arms(cfg.ppo_dir, scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
-                                  n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
-                                  log=train_log, overrides=cfg.ppo_overrides, env_extra=extra)
+    specs = list(cfg.ppo_specs) if cfg.ppo_specs is not None else grid.ppo_arm_specs(cfg.perceptions)
+    scenarios = [s for s in cfg.ppo_scenarios if s in cfg.scenarios]
+    for planner in grid.PPO_PLANNERS:
+        if planner in cfg.planners and cfg.ppo_seeds > 0:
+            arms += ppo_runs.ppo_arms(cfg.ppo_dir, scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
+                                      n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
+                                      log=train_log, overrides=cfg.ppo_overrides, env_extra=extra,
+                                      guard=cfg.ppo_guard if planner == "ppo-guard" else None)
     return arms
 
 
