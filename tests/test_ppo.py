@@ -118,6 +118,29 @@ def test_resume_after_interrupt_continues_steps_and_curve(tmp_path):
     assert curve[-1]["train_wall_s"] >= curve[1]["train_wall_s"]
 
 
+def test_an_evaluation_cut_by_an_interrupt_is_made_on_resume(tmp_path, monkeypatch):
+    """Ctrl-C during the evaluation at 64 (its checkpoint is saved just before it): the resumed run starts from
+    that checkpoint and makes the missing point first, instead of waiting for the next one (the intersection grid
+    lost its 35,840 point this way)."""
+    d = tmp_path / "run"
+    cfg = PPOConfig(**SMALL, steps=128, n_envs=1)
+    real = PPORun.evaluate_now
+
+    def cut_at_64(self, model, step, logger):
+        if step == 64:
+            raise KeyboardInterrupt
+        return real(self, model, step, logger)
+
+    monkeypatch.setattr(PPORun, "evaluate_now", cut_at_64)
+    with pytest.raises(TrainingInterrupted):
+        PPORun.train(cfg, d, progress=False)
+    assert [r["step"] for r in read_curve(d / "curve.csv")] == [0] and latest_checkpoint(d)[1] == 64
+    monkeypatch.setattr(PPORun, "evaluate_now", real)
+    run = PPORun.train(cfg, d, resume=True, progress=False)
+    assert run.trained_steps == 128
+    assert [r["step"] for r in read_curve(d / "curve.csv")] == [0, 64, 128]
+
+
 def test_resume_in_a_fresh_clone_continues_from_the_committed_model(run_dir, tmp_path):
     """Checkpoints are not committed: a clone holds config.json, curve.csv and model.zip only."""
     import shutil

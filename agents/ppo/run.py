@@ -126,7 +126,10 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
         def _on_training_start(self) -> None:
             self.next_ck = (self.num_timesteps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
             every = cfg.eval_every
-            self.next_eval = (self.num_timesteps // every + 1) * every if every else None
+            # The first point due after the curve's last one: an evaluation cut by Ctrl-C (its checkpoint is
+            # saved just before it) is made at the first rollout boundary of the resumed session.
+            last = max((r["step"] for r in run.curve), default=self.num_timesteps)
+            self.next_eval = (last // every + 1) * every if every else None
             self.bar = None
             if progress:
                 from tqdm import tqdm
