@@ -79,14 +79,16 @@ def main(argv=None) -> int:
         if not (Path(d) / "model.zip").is_file():
             raise SystemExit(f"--runs: {d} has no model.zip")
     rows = []
-    print("| run | trained steps | guard | episodes | collision rate | mean speed m/s | mean return |")
-    print("|---|---|---|---|---|---|---|")
+    print("| run | trained steps | guard | episodes | collision rate | arrival rate | mean speed m/s | mean return | "
+          "discounted return |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for d in a.runs:
         for g in guards:
             r = evaluate_run(d, a.episodes, g, env_extra)
             rows.append(r)
             print(f"| {r['run']} | {r['trained_steps']} | {g or 'none'} | {r['episodes']} | {r['collision_rate']:.2f} | "
-                  f"{r['mean_speed']:.1f} | {r['mean_return']:.2f} |", flush=True)
+                  f"{r['arrival_rate']:.2f} | {r['mean_speed']:.1f} | {r['mean_return']:.2f} | "
+                  f"{r['mean_discounted_return']:.3f} |", flush=True)
     references, seen = [], set()
     for planner, visibility in references_wanted:
         for d in a.runs:
@@ -100,7 +102,8 @@ def main(argv=None) -> int:
                  "env_extra": cfg.env_extra, **planner_reference(cfg, planner)}
             references.append(r)
             print(f"| {planner} (vis={visibility}, {cfg.perception}) | - | none | {r['episodes']} | "
-                  f"{r['collision_rate']:.2f} | {r['mean_speed']:.1f} | {r['mean_return']:.2f} |", flush=True)
+                  f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['mean_speed']:.1f} | "
+                  f"{r['mean_return']:.2f} | {r['mean_discounted_return']:.3f} |", flush=True)
     if a.out is not None:
         write_json_atomic(a.out, {"episodes": a.episodes, "guards": [g or "none" for g in guards],
                                   "env_extra": env_extra, "rows": rows, "references": references})

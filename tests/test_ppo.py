@@ -310,6 +310,26 @@ def test_study_envs_keep_their_own_horizon_and_junction_speeds():
     turn.close()
 
 
+def test_discounted_return_is_the_objective_ppo_maximises(run_dir):
+    """gamma 1: the plain return; gamma 0: the first step's reward alone (stepped here by hand)."""
+    from agents.ppo import evaluate, make_train_env, validation_seeds
+
+    run = PPORun.load(run_dir)
+    env = make_train_env(run.config, monitor=False)
+    seeds = validation_seeds(2)
+    one = evaluate(run.predict, env, seeds, gamma=1.0)
+    assert one["mean_discounted_return"] == pytest.approx(one["mean_return"], abs=1e-12)
+    first = []
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        first.append(float(env.step(run.predict(obs))[1]))
+    assert evaluate(run.predict, env, seeds, gamma=0.0)["mean_discounted_return"] == pytest.approx(np.mean(first))
+    half = evaluate(run.predict, env, seeds, gamma=0.5)["mean_discounted_return"]
+    assert "mean_discounted_return" not in evaluate(run.predict, env, seeds[:1])
+    env.close()
+    assert half != one["mean_return"]
+
+
 def test_evaluate_run_reproduces_the_curve_and_sets_the_guard(run_dir, capsys):
     """Without a guard the final model on its own held-out seeds is the curve's last point, to the digit; the
     script prints one row per run and guard and refuses a guard name it does not know."""
@@ -346,5 +366,6 @@ def test_evaluate_run_reproduces_the_curve_and_sets_the_guard(run_dir, capsys):
 
     assert script.main(["--runs", str(run_dir), "--episodes", "1", "--guards", "none", "--reference", "idm-mobil"]) == 0
     ref = planner_reference(cfg.replace(visibility="off", seed=0, eval_episodes=1), "idm-mobil")
-    assert f"| idm-mobil (vis=off, {cfg.perception}) | - | none | 1 | {ref['collision_rate']:.2f} | {ref['mean_speed']:.1f} |" \
+    assert f"| idm-mobil (vis=off, {cfg.perception}) | - | none | 1 | {ref['collision_rate']:.2f} | " \
+        f"{ref['arrival_rate']:.2f} | {ref['mean_speed']:.1f} |" \
         in capsys.readouterr().out

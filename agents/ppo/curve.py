@@ -30,22 +30,25 @@ def validation_seeds(n: int) -> list[int]:
 
 
 def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
-             reset: Callable[[], None] | None = None) -> dict:
+             reset: Callable[[], None] | None = None, gamma: float | None = None) -> dict:
     """Run one episode per seed with ``predict(obs) -> action``; the rates and means of :data:`CURVE_COLUMNS`.
 
     ``env``: the run's training env without ``Monitor`` (``make_train_env(cfg, monitor=False)``), so the return
     is the safety-first reward. An episode counts as arrived if it ends with the arrival flag and no crash, as a
-    timeout if it is truncated without either. ``reset()`` (if given) is called before each episode.
+    timeout if it is truncated without either. ``reset()`` (if given) is called before each episode. With
+    ``gamma`` the result adds ``mean_discounted_return``: the objective PPO maximises, from the first step (not a
+    curve column).
     """
-    crashed, arrived, timeout, returns, steps, speeds = [], [], [], [], [], []
+    crashed, arrived, timeout, returns, steps, speeds, discounted = [], [], [], [], [], [], []
     for s in seeds:
         obs, info = env.reset(seed=int(s))
         if reset is not None:
             reset()
-        done, ret, n, crash, arr, trunc, v = False, 0.0, 0, False, False, False, []
+        done, ret, n, crash, arr, trunc, v, disc = False, 0.0, 0, False, False, False, [], 0.0
         while not done:
             obs, r, terminated, truncated, info = env.step(predict(obs))
             ret += float(r)
+            disc += float(r) * (gamma ** n if gamma is not None else 0.0)
             n += 1
             v.append(float(info["speed"]))
             crash = crash or bool(info["crashed"])
@@ -56,13 +59,17 @@ def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
         arrived.append(arr and not crash)
         timeout.append(trunc and not crash and not arr)
         returns.append(ret)
+        discounted.append(disc)
         steps.append(n)
         speeds.append(float(np.mean(v)) if v else 0.0)
-    return {
+    out = {
         "episodes": len(seeds), "collision_rate": float(np.mean(crashed)), "arrival_rate": float(np.mean(arrived)),
         "timeout_rate": float(np.mean(timeout)), "mean_return": float(np.mean(returns)),
         "mean_steps": float(np.mean(steps)), "mean_speed": float(np.mean(speeds)),
     }
+    if gamma is not None:
+        out["mean_discounted_return"] = float(np.mean(discounted))
+    return out
 
 
 def read_curve(path: str | os.PathLike) -> list[dict]:

@@ -23,11 +23,12 @@ __all__ = ["evaluate_run", "find_runs", "planner_reference", "summarize_runs"]
 
 def _evaluate_in(config: PPOConfig, build, episodes: int) -> dict:
     """:func:`agents.ppo.curve.evaluate` on the first ``episodes`` held-out seeds, in ``config``'s training env
-    (wrappers included); ``build(env) -> (policy, reset)`` makes the policy for that env."""
+    (wrappers included); ``build(env) -> (policy, reset)`` makes the policy for that env. Adds
+    ``mean_discounted_return`` under ``config.gamma``, the objective PPO maximises."""
     env = make_train_env(config, monitor=False)
     try:
         policy, reset = build(env)
-        return evaluate(policy, env, validation_seeds(episodes), reset=reset)
+        return evaluate(policy, env, validation_seeds(episodes), reset=reset, gamma=config.gamma)
     finally:
         env.close()
 
