@@ -236,6 +236,7 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                 (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),
                 (f"ppo-guard|vis=on|{p}", f"ppo-guard|vis=off|{p}", "guarded PPO with vs without visibility"),
                 (f"ppo-guard|vis=on|{p}", f"idm-mobil|vis=off|{p}", "guarded PPO with visibility vs IDM+MOBIL"),
+                (f"ppo-guard|vis=off|{p}", f"idm-mobil|vis=off|{p}", "guarded PPO without visibility vs IDM+MOBIL"),
                 (f"ppo-guard|vis=off|{p}", f"ppo|vis=off|{p}", "PPO behind the lane-change guard vs without"),
                 (f"ppo-guard|vis=on|{p}", f"ppo|vis=on|{p}", "PPO behind the lane-change guard vs without (visibility on)"),
             ]
