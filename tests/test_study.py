@@ -291,6 +291,22 @@ def test_ppo_arm_rates_get_the_hierarchical_interval_over_training_seeds():
     assert "interval" not in one and one["rate"] == 1.0  # one seed: Wilson as for a rule arm
 
 
+def test_ppo_arms_at_another_collision_penalty_are_compared_at_that_penalty():
+    """The intersection grid trains at collision penalty 3: its arms are ppo|...|collision_penalty=3 and must
+    still be compared with each other (not with a default-penalty arm, and not dropped)."""
+    sc, p = "simvis/intersection-fast-v0", "calibrated"
+    pen = (("collision_penalty", 3.0),)
+    arms = [study.Arm(sc, "ppo", v, per, ("r",), params=pen) for v, per in (("on", p), ("off", p), ("off", "oracle"))]
+    arms.append(study.Arm(sc, "ppo", "constant", p, ("r",)))  # default penalty: no partner at penalty 3
+    pairs = {(a, b): q for _, a, b, q in study.comparisons(arms)}
+    assert pairs == {
+        ("ppo|vis=on|calibrated|collision_penalty=3", "ppo|vis=off|calibrated|collision_penalty=3"):
+            "PPO with vs without visibility (collision_penalty=3)",
+        ("ppo|vis=off|calibrated|collision_penalty=3", "ppo|vis=off|oracle|collision_penalty=3"):
+            "cost of calibrated perception for PPO (collision_penalty=3)",
+    }
+
+
 def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
     sc, p = "simvis/intersection-v0", "calibrated"
     cal = study.Arm(sc, "visibility-calibrated", "on", p)

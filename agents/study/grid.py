@@ -231,15 +231,23 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                  "visibility column vs constant column (calibrated margins)"),
                 (f"visibility-calibrated|vis=on|{p}", f"visibility-calibrated|vis=shuffled|{p}",
                  "visibility column vs shuffled column (calibrated margins)"),
-                (f"ppo|vis=on|{p}", f"ppo|vis=off|{p}", "PPO with vs without visibility"),
-                (f"ppo|vis=on|{p}", f"ppo|vis=constant|{p}", "PPO visibility vs constant column"),
-                (f"ppo|vis=off|{p}", "ppo|vis=off|oracle", f"cost of {p} perception for PPO"),
-                (f"ppo-guard|vis=on|{p}", f"ppo-guard|vis=off|{p}", "guarded PPO with vs without visibility"),
-                (f"ppo-guard|vis=on|{p}", f"idm-mobil|vis=off|{p}", "guarded PPO with visibility vs IDM+MOBIL"),
-                (f"ppo-guard|vis=off|{p}", f"idm-mobil|vis=off|{p}", "guarded PPO without visibility vs IDM+MOBIL"),
-                (f"ppo-guard|vis=off|{p}", f"ppo|vis=off|{p}", "PPO behind the lane-change guard vs without"),
-                (f"ppo-guard|vis=on|{p}", f"ppo|vis=on|{p}", "PPO behind the lane-change guard vs without (visibility on)"),
             ]
+            # PPO arms trained with a non-default collision penalty carry it (|collision_penalty=3): compare
+            # them with each other at the same penalty, and with the rule planners.
+            penalties = sorted({a.name[len(a.family):] for a in arms if a.scenario == sc and a.planner in PPO_PLANNERS})
+            for x in penalties:
+                note = f" ({x[1:]})" if x else ""
+                cands += [(a, b, q + note) for a, b, q in (
+                    (f"ppo|vis=on|{p}{x}", f"ppo|vis=off|{p}{x}", "PPO with vs without visibility"),
+                    (f"ppo|vis=on|{p}{x}", f"ppo|vis=constant|{p}{x}", "PPO visibility vs constant column"),
+                    (f"ppo|vis=off|{p}{x}", f"ppo|vis=off|oracle{x}", f"cost of {p} perception for PPO"),
+                    (f"ppo-guard|vis=on|{p}{x}", f"ppo-guard|vis=off|{p}{x}", "guarded PPO with vs without visibility"),
+                    (f"ppo-guard|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", "guarded PPO with visibility vs IDM+MOBIL"),
+                    (f"ppo-guard|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", "guarded PPO without visibility vs IDM+MOBIL"),
+                    (f"ppo-guard|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "PPO behind the lane-change guard vs without"),
+                    (f"ppo-guard|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}",
+                     "PPO behind the lane-change guard vs without (visibility on)"),
+                )]
             out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
     return out
 
