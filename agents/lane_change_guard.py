@@ -66,8 +66,11 @@ class LaneChangeGuard(gym.Wrapper):
     def __init__(self, env, veto: str = "SLOWER") -> None:
         super().__init__(env)
         self.check = LaneChangeCheck(env, veto)
-        self.veto = veto
         self._obs = None
+
+    @property
+    def veto(self) -> str:
+        return self.check.veto
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)

@@ -24,10 +24,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import json  # noqa: E402
-from dataclasses import replace  # noqa: E402
 
 from agents.lane_change_guard import VETO_ACTIONS  # noqa: E402
-from agents.ppo import VISIBILITY_MODES, PPORun, evaluate_run, planner_reference  # noqa: E402
+from agents.ppo import (  # noqa: E402
+    VISIBILITY_MODES,
+    PPORun,
+    evaluate_run,
+    planner_reference,
+    reference_config,
+    reference_key,
+)
 from agents.rule_based import LAZY_PLANNERS, PLANNERS  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 
@@ -92,12 +98,10 @@ def main(argv=None) -> int:
     references, seen = [], set()
     for planner, visibility in references_wanted:
         for d in a.runs:
-            cfg = PPORun.load(d).config
-            cfg = replace(cfg, visibility=visibility, seed=0, lane_change_guard=None, eval_episodes=a.episodes, env_extra={**cfg.env_extra, **env_extra})
-            key = (planner, cfg.env_id, cfg.perception, cfg.visibility, json.dumps(cfg.env_extra, sort_keys=True), cfg.reward)
-            if key in seen:
+            cfg = reference_config(PPORun.load(d).config, visibility, a.episodes, env_extra)
+            if reference_key(planner, cfg) in seen:
                 continue
-            seen.add(key)
+            seen.add(reference_key(planner, cfg))
             r = {"env_id": cfg.env_id, "perception": cfg.perception, "visibility": visibility,
                  "env_extra": cfg.env_extra, **planner_reference(cfg, planner)}
             references.append(r)

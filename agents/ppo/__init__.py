@@ -40,7 +40,14 @@ from .envs import (
 from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .plateau import plateau_check
 from .policy import PPOPolicy
-from .report import evaluate_run, find_runs, planner_reference, summarize_runs
+from .report import (
+    evaluate_run,
+    find_runs,
+    planner_reference,
+    reference_config,
+    reference_key,
+    summarize_runs,
+)
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
 
 __all__ = [
@@ -48,6 +55,6 @@ __all__ = [
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
     "check_train_seed", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",
-    "make_train_env", "make_vec_env", "planner_reference", "plateau_check", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
+    "make_train_env", "make_vec_env", "planner_reference", "reference_config", "reference_key", "plateau_check", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
     "validation_seeds",
 ]

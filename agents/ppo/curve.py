@@ -44,11 +44,12 @@ def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
         obs, info = env.reset(seed=int(s))
         if reset is not None:
             reset()
-        done, ret, n, crash, arr, trunc, v, disc = False, 0.0, 0, False, False, False, [], 0.0
+        done, ret, n, crash, arr, trunc, v, disc, weight = False, 0.0, 0, False, False, False, [], 0.0, 1.0
         while not done:
             obs, r, terminated, truncated, info = env.step(predict(obs))
             ret += float(r)
-            disc += float(r) * (gamma ** n if gamma is not None else 0.0)
+            disc += weight * float(r)
+            weight *= gamma if gamma is not None else 0.0
             n += 1
             v.append(float(info["speed"]))
             crash = crash or bool(info["crashed"])

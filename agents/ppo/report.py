@@ -18,7 +18,7 @@ from .envs import make_train_env
 from .plateau import PLATEAU_MARGIN, PLATEAU_WINDOW, plateau_check
 from .run import PPORun, read_run_config
 
-__all__ = ["evaluate_run", "find_runs", "planner_reference", "summarize_runs"]
+__all__ = ["evaluate_run", "find_runs", "planner_reference", "reference_config", "reference_key", "summarize_runs"]
 
 
 def _evaluate_in(config: PPOConfig, build, episodes: int) -> dict:
@@ -31,6 +31,24 @@ def _evaluate_in(config: PPOConfig, build, episodes: int) -> dict:
         return evaluate(policy, env, validation_seeds(episodes), reset=reset, gamma=config.gamma)
     finally:
         env.close()
+
+
+def reference_config(config: PPOConfig, visibility: str = "off", episodes: int | None = None,
+                     env_extra: dict | None = None) -> PPOConfig:
+    """The config a rule planner's reference row runs in beside the runs of ``config``: the same env, perception,
+    reward and held-out seeds (the first ``episodes``, default the run's ``eval_episodes``), ``env_extra`` merged
+    over the env config, the planner's column ``visibility``, no lane-change guard (a rule planner checks its own
+    lane changes) and training seed 0 (evaluation does not use it)."""
+    return replace(config, visibility=visibility, seed=0, lane_change_guard=None,
+                   eval_episodes=config.eval_episodes if episodes is None else episodes,
+                   env_extra={**config.env_extra, **(env_extra or {})})
+
+
+def reference_key(planner: str, config: PPOConfig) -> str:
+    """The identity of a reference row (:func:`reference_config`'s output run by ``planner``): one row per key."""
+    vis = "" if config.visibility == "off" else f"|vis={config.visibility}"
+    return (f"{planner}|{config.env_id}|{config.perception}|{json.dumps(config.env_extra, sort_keys=True)}|"
+            f"{config.eval_episodes}|collision_penalty={config.reward.collision_penalty:g}{vis}")
 
 
 def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
@@ -135,11 +153,10 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
         ref_path = out / "reference.json"
         refs = json.loads(ref_path.read_text()) if ref_path.exists() else {}
         for d in find_runs(root):
-            cfg = PPOConfig.from_dict(read_run_config(d)["ppo_config"])
-            key = (f"{reference}|{cfg.env_id}|{cfg.perception}|{json.dumps(cfg.env_extra, sort_keys=True)}|"
-                   f"{cfg.eval_episodes}|collision_penalty={cfg.reward.collision_penalty:g}")
+            cfg = reference_config(PPOConfig.from_dict(read_run_config(d)["ppo_config"]))
+            key = reference_key(reference, cfg)
             if key not in refs:
-                refs[key] = planner_reference(cfg.replace(visibility="off", seed=0), reference)
+                refs[key] = planner_reference(cfg, reference)
                 write_json_atomic(ref_path, refs)
         lines += ["", "Reference on the same held-out seeds, env and reward:", "",
                   "| planner | env | perception | episodes | collision rate | arrival rate | timeout rate | mean speed | "

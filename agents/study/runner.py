@@ -13,6 +13,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from agents.lane_change_guard import VETO_ACTIONS
 from agents.ppo import EVAL_SEED_BASE
 
 from . import backends, grid, output, parts, ppo_runs, statistics
@@ -88,8 +89,6 @@ class StudyConfig:
             grid.check_scenario(sc)
             if not isinstance(extra, dict):
                 raise ValueError(f"scenario_config[{sc!r}] must be a dict of env config keys, got {extra!r}")
-        from agents.lane_change_guard import VETO_ACTIONS
-
         if self.ppo_guard not in VETO_ACTIONS:
             raise ValueError(f"ppo_guard: the lane-change guard's veto must be one of {VETO_ACTIONS}, got {self.ppo_guard!r}")
         if self.ppo_specs is not None:
