@@ -5,6 +5,7 @@
     python scripts/train_ppo.py --env simvis/cutout-v0 --arms off:calibrated,on:calibrated,constant:calibrated,\\
         off:oracle --seeds 0,1,2 --steps 100000 --root results/ppo/cutout --backend ray   # RAY_ADDRESS or local
     ... --resume                                   # continue every run from its newest checkpoint
+    python scripts/train_ppo.py --copy-finished ../wt/results/ppo/cutout --root results/ppo/cutout  # to commit
 
 Each run goes to ``<root>/<env>-<visibility>-<perception>-s<seed>`` (or ``--out`` for a single run): config.json,
 model.zip, checkpoints/, curve.csv + curve.png (held-out evaluations every --eval-every steps), tb/.
@@ -28,6 +29,7 @@ from agents.ppo import (  # noqa: E402
     PPOConfig,
     PPORun,
     TrainingInterrupted,
+    copy_finished,
     grid_configs,
     summarize_runs,
     train_grid,
@@ -91,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
     ap.add_argument("--reference", default="", help="with --summarize: a rule planner evaluated on the same "
                     "held-out seeds, e.g. idm-mobil")
+    ap.add_argument("--copy-finished", type=Path, metavar="SRC_ROOT",
+                    help="only copy the runs under SRC_ROOT (a grid training elsewhere) into --root, each as it stood "
+                         "at its last finished session (agents.ppo.publish)")
     a = ap.parse_args(argv)
     # Ctrl-C (even where a background shell set SIGINT to ignored) and SIGTERM both stop with a checkpoint.
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -99,6 +104,12 @@ def main(argv: list[str] | None = None) -> int:
         s = summarize_runs(a.root, reference=a.reference or None)
         print((a.root / "summary.md").read_text())
         return 0 if s["runs"] else 1
+    if a.copy_finished is not None:
+        for r in copy_finished(a.copy_finished, a.root):
+            before = "new" if r["before"] is None else f"from {r['before']}"
+            at = "-" if r["step"] is None else r["step"]
+            print(f"{r['action']:>24}  {r['run']}  at {at} ({before})")
+        return 0
     if a.visibility or a.perception:
         a.arms = f"{a.visibility or d.visibility}:{a.perception or d.perception}"
     if a.seed is not None:

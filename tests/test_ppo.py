@@ -369,3 +369,62 @@ def test_evaluate_run_reproduces_the_curve_and_sets_the_guard(run_dir, capsys):
     assert f"| idm-mobil (vis=off, {cfg.perception}) | - | none | 1 | {ref['collision_rate']:.2f} | " \
         f"{ref['arrival_rate']:.2f} | {ref['mean_speed']:.1f} |" \
         in capsys.readouterr().out
+
+
+def test_copy_finished_publishes_each_run_as_of_its_model(run_dir, tmp_path):
+    """A grid training in another tree: a run mid-session (config.json and curve.csv ahead of model.zip) is
+    copied as it stood at its last finished session, a consistent run that --resume continues; the CLI prints one
+    line per run."""
+    import shutil
+    import sys
+
+    from agents.ppo import copy_finished
+    from agents.ppo.publish import PUBLISHED_FILES
+
+    src, dst = tmp_path / "train", tmp_path / "main"
+    shutil.copytree(run_dir, src / "a")
+    cfg = PPOConfig(**SMALL, steps=256, n_envs=1)
+    with pytest.raises(TrainingInterrupted):
+        PPORun.train(cfg, src / "a", resume=True, progress=False, callbacks=[_CtrlC(200)])
+    ahead = json.loads((src / "a" / "config.json").read_text())
+    assert ahead["trained_steps"] > 128 and read_curve(src / "a" / "curve.csv")[-1]["step"] == 192
+    (src / "b").mkdir()  # a run whose first session is still running: no model yet
+    shutil.copy(run_dir / "config.json", src / "b" / "config.json")
+
+    assert copy_finished(src, dst) == [
+        {"run": "a", "step": 128, "before": None, "action": "copied"},
+        {"run": "b", "step": None, "before": None, "action": "skipped: no model.zip yet"}]
+    assert {p.name for p in (dst / "a").iterdir()} == set(PUBLISHED_FILES) and not (dst / "b").exists()
+    raw = json.loads((dst / "a" / "config.json").read_text())
+    assert raw["trained_steps"] == 128 and [(s["from_step"], s["to_step"]) for s in raw["sessions"]] == [(0, 128)]
+    assert raw["compute_s"] == ahead["sessions"][0]["wall_s"]
+    assert [r["step"] for r in read_curve(dst / "a" / "curve.csv")] == [0, 64, 128]
+    assert resume_point(dst / "a") == (dst / "a" / "model.zip", 128) and PPORun.load(dst / "a").trained_steps == 128
+    assert not list(tmp_path.rglob(".*tmp*")) and not list(tmp_path.rglob(".*old*"))
+    assert copy_finished(src, dst)[0]["action"] == "unchanged"
+
+    final = PPORun.train(cfg, src / "a", resume=True, progress=False).trained_steps  # finished: its model is copied
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, str(repo / "scripts/train_ppo.py"), "--copy-finished", str(src), "--root",
+                        str(dst)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert f"copied  a  at {final} (from 128)" in out and "skipped: no model.zip yet  b  at - (new)" in out
+    assert read_curve(dst / "a" / "curve.csv") == read_curve(src / "a" / "curve.csv")
+    assert json.loads((dst / "a" / "config.json").read_text())["sessions"] == \
+        json.loads((src / "a" / "config.json").read_text())["sessions"]
+    old = tmp_path / "old"
+    shutil.copytree(run_dir, old / "a")
+    assert copy_finished(old, dst)[0]["action"] == "kept: destination ahead"
+
+    rows = read_curve(src / "a" / "curve.csv")
+    from agents.ppo.curve import write_curve
+
+    write_curve(src / "a" / "curve.csv", rows[:-1])  # the model's own evaluation is missing
+    with pytest.raises(ValueError, match=rf"a/curve.csv: no evaluation at model.zip's step {final} \(last row "
+                                         rf"{rows[-2]['step']}\)"):
+        copy_finished(src, dst)
+    with pytest.raises(ValueError, match="same folder"):
+        copy_finished(dst, dst)

@@ -7,7 +7,8 @@
 
 ``PPORun.train(cfg, run_dir)`` trains (``resume=True`` continues), ``PPORun.load(run_dir)`` reloads,
 ``run.predict(obs)`` acts, ``run.save()`` saves atomically; :class:`PPOPolicy` is the study's policy;
-:func:`train_grid` trains many runs (serially, in processes, or as Ray jobs). Every arm uses the safety-first
+:func:`train_grid` trains many runs (serially, in processes, or as Ray jobs); :func:`copy_finished` copies runs out
+of a training folder as they stood at their last finished session (:mod:`agents.ppo.publish`). Every arm uses the safety-first
 reward of :mod:`agents.reward` and the observation pipeline of :mod:`agents.frame_stack`. docs/ppo.md has it all.
 
 Training seeds: the vectorised envs' first resets use ``seed * 1000 + rank`` and continue on each env's own RNG
@@ -39,6 +40,7 @@ from .envs import (
 )
 from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .plateau import plateau_check
+from .publish import copy_finished, copy_run
 from .policy import PPOPolicy
 from .report import (
     evaluate_run,
@@ -53,7 +55,7 @@ from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, re
 __all__ = [
     "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
-    "check_train_seed", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
+    "check_train_seed", "copy_finished", "copy_run", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",
     "make_train_env", "make_vec_env", "planner_reference", "reference_config", "reference_key", "plateau_check", "plot_curves", "read_curve", "read_run_config", "summarize_runs", "train_grid",
     "validation_seeds",

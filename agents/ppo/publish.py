@@ -1,0 +1,130 @@
+"""Copy PPO runs out of a training folder as they stood at their last finished session.
+
+Long grids train in a separate working tree (the code they started with) while the main tree moves on; their
+finished parts are committed from the main tree. A run that is mid-session has a ``config.json`` and a
+``curve.csv`` ahead of its ``model.zip`` (the last finished session's model): :func:`copy_run` writes the
+committed files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``) cut back to the model's step, so
+what is committed is always one consistent run that ``--resume`` continues in a fresh clone.
+
+>>> from agents.ppo.publish import PUBLISHED_FILES
+>>> PUBLISHED_FILES
+('config.json', 'model.zip', 'curve.csv', 'curve.png')
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import zipfile
+from pathlib import Path
+
+from simvis.io import write_atomic, write_json_atomic
+
+from .config import PPOConfig
+from .curve import plot_curves, read_curve, write_curve
+from .report import find_runs
+from .run import read_run_config
+
+__all__ = ["PUBLISHED_FILES", "copy_finished", "copy_run", "run_as_saved"]
+
+PUBLISHED_FILES = ("config.json", "model.zip", "curve.csv", "curve.png")
+
+
+def _model_steps(model_bytes: bytes, path: Path) -> int:
+    try:
+        with zipfile.ZipFile(io.BytesIO(model_bytes)) as z:
+            return int(json.loads(z.read("data"))["num_timesteps"])
+    except (KeyError, ValueError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not a stable-baselines3 model file ({e})") from None
+
+
+def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict]]:
+    """A run's model bytes, ``config.json`` and curve rows as of its ``model.zip``.
+
+    The model is read first (it is written atomically, once per finished session); the config's sessions and the
+    curve's rows after the model's step belong to a session still running (or interrupted) and are left out.
+    Raises ValueError, naming the file, where the run has no model, or no session or evaluation ends at its step.
+    """
+    run_dir = Path(run_dir)
+    model_path = run_dir / "model.zip"
+    if not model_path.exists():
+        raise ValueError(f"{run_dir}: no model.zip (no session of this run has finished)")
+    model = model_path.read_bytes()
+    step = _model_steps(model, model_path)
+    cfg = read_run_config(run_dir)
+    sessions = [s for s in cfg.get("sessions", []) if s["to_step"] <= step]
+    if not sessions or sessions[-1]["to_step"] != step:
+        ends = [s["to_step"] for s in cfg.get("sessions", [])]
+        raise ValueError(f"{run_dir / 'config.json'}: no session ends at model.zip's step {step} (sessions end at "
+                         f"{ends})")
+    rows = [r for r in read_curve(run_dir / "curve.csv") if r["step"] <= step]
+    if not rows or rows[-1]["step"] != step:
+        raise ValueError(f"{run_dir / 'curve.csv'}: no evaluation at model.zip's step {step} (last row "
+                         f"{rows[-1]['step'] if rows else None})")
+    cfg = {**cfg, "trained_steps": step, "sessions": sessions,
+           "compute_s": round(sum(s["wall_s"] for s in sessions), 1)}
+    return model, cfg, rows
+
+
+def copy_run(src: str | os.PathLike, dst: str | os.PathLike) -> int:
+    """Replace ``dst`` by run ``src`` as of its ``model.zip`` (:func:`run_as_saved`); returns the model's step.
+
+    Only :data:`PUBLISHED_FILES` are written (no checkpoints, no TensorBoard log). They are written into a
+    temporary sibling folder that then takes ``dst``'s place, so an interrupted copy leaves the old ``dst`` whole.
+    """
+    src, dst = Path(src), Path(dst)
+    model, cfg, rows = run_as_saved(src)
+    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
+    old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    write_atomic(tmp / "model.zip", lambda f: f.write(model), mode="wb")
+    write_json_atomic(tmp / "config.json", cfg)
+    write_curve(tmp / "curve.csv", rows)
+    name = PPOConfig.from_dict(cfg["ppo_config"]).name
+    plot_curves(tmp / "curve.png", {name: rows}, title=name)
+    if dst.exists():
+        dst.rename(old)
+    tmp.rename(dst)
+    shutil.rmtree(old, ignore_errors=True)
+    return cfg["trained_steps"]
+
+
+def _published_steps(run_dir: Path) -> int | None:
+    if not (run_dir / "config.json").exists():
+        return None
+    return int(read_run_config(run_dir)["trained_steps"])
+
+
+def copy_finished(src_root: str | os.PathLike, dst_root: str | os.PathLike) -> list[dict]:
+    """Copy every run under ``src_root`` whose model is newer than its namesake under ``dst_root``.
+
+    Returns one row per run: ``run`` (its path relative to ``src_root``), ``step`` (of the source's model),
+    ``before`` (the destination's steps, None if new) and ``action``: ``"copied"``, ``"unchanged"`` (same step)
+    ``"kept: destination ahead"`` or ``"skipped: no model.zip yet"`` (its first session is still running). A run
+    whose files disagree raises ValueError naming the file, before anything is written.
+    """
+    src_root, dst_root = Path(src_root), Path(dst_root)
+    if src_root.resolve() == dst_root.resolve():
+        raise ValueError(f"copy_finished: source and destination are the same folder ({src_root})")
+    plan = []
+    for run in find_runs(src_root):
+        rel = run.relative_to(src_root)
+        if not (run / "model.zip").exists():
+            plan.append((run, rel, None, _published_steps(dst_root / rel)))
+            continue
+        _, cfg, _ = run_as_saved(run)  # every run checked first: a bad one stops the copy before it starts
+        plan.append((run, rel, cfg["trained_steps"], _published_steps(dst_root / rel)))
+    rows = []
+    for run, rel, step, before in plan:
+        if step is None:
+            action = "skipped: no model.zip yet"
+        elif before is None or step > before:
+            copy_run(run, dst_root / rel)
+            action = "copied"
+        else:
+            action = "unchanged" if step == before else "kept: destination ahead"
+        rows.append({"run": str(rel), "step": step, "before": before, "action": action})
+    return rows
