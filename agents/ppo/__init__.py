@@ -40,8 +40,8 @@ from .envs import (
 )
 from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .plateau import plateau_check
-from .publish import copy_finished, copy_run
 from .policy import PPOPolicy
+from .publish import copy_finished, copy_run
 from .report import (
     evaluate_run,
     find_runs,

@@ -13,11 +13,8 @@ what is committed is always one consistent run that ``--resume`` continues in a 
 
 from __future__ import annotations
 
-import io
-import json
 import os
 import shutil
-import zipfile
 from pathlib import Path
 
 from simvis.io import write_atomic, write_json_atomic
@@ -25,19 +22,11 @@ from simvis.io import write_atomic, write_json_atomic
 from .config import PPOConfig
 from .curve import plot_curves, read_curve, write_curve
 from .report import find_runs
-from .run import read_run_config
+from .run import read_run_config, saved_steps
 
 __all__ = ["PUBLISHED_FILES", "copy_finished", "copy_run", "run_as_saved"]
 
 PUBLISHED_FILES = ("config.json", "model.zip", "curve.csv", "curve.png")
-
-
-def _model_steps(model_bytes: bytes, path: Path) -> int:
-    try:
-        with zipfile.ZipFile(io.BytesIO(model_bytes)) as z:
-            return int(json.loads(z.read("data"))["num_timesteps"])
-    except (KeyError, ValueError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not a stable-baselines3 model file ({e})") from None
 
 
 def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict]]:
@@ -52,7 +41,7 @@ def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict]]:
     if not model_path.exists():
         raise ValueError(f"{run_dir}: no model.zip (no session of this run has finished)")
     model = model_path.read_bytes()
-    step = _model_steps(model, model_path)
+    step = saved_steps(model, name=str(model_path))
     cfg = read_run_config(run_dir)
     sessions = [s for s in cfg.get("sessions", []) if s["to_step"] <= step]
     if not sessions or sessions[-1]["to_step"] != step:

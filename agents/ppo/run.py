@@ -80,16 +80,17 @@ def resume_point(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
     return None
 
 
-def saved_steps(model_zip: str | os.PathLike) -> int:
+def saved_steps(model_zip: str | os.PathLike | bytes, name: str | None = None) -> int:
     """The env steps an SB3 model file was trained for (its own ``num_timesteps``: config.json may be ahead of it
-    while a session is running)."""
+    while a session is running). ``model_zip``: the file, or its bytes (then ``name`` names it in errors)."""
     import zipfile
 
+    source = io.BytesIO(model_zip) if isinstance(model_zip, bytes) else model_zip
     try:
-        with zipfile.ZipFile(model_zip) as z:
+        with zipfile.ZipFile(source) as z:
             return int(json.loads(z.read("data"))["num_timesteps"])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{model_zip}: not a stable-baselines3 model file ({e})") from None
+        raise ValueError(f"{name or model_zip}: not a stable-baselines3 model file ({e})") from None
 
 
 def read_run_config(run_dir: str | os.PathLike) -> dict:
