@@ -63,8 +63,10 @@ def copy_run(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     Only :data:`PUBLISHED_FILES` are written (no checkpoints, no TensorBoard log). They are written into a
     temporary sibling folder that then takes ``dst``'s place, so an interrupted copy leaves the old ``dst`` whole.
     """
-    src, dst = Path(src), Path(dst)
-    model, cfg, rows = run_as_saved(src)
+    return _replace_run(Path(dst), *run_as_saved(src))
+
+
+def _replace_run(dst: Path, model: bytes, cfg: dict, rows: list[dict]) -> int:
     tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
     old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -101,17 +103,17 @@ def copy_finished(src_root: str | os.PathLike, dst_root: str | os.PathLike) -> l
     plan = []
     for run in find_runs(src_root):
         rel = run.relative_to(src_root)
-        if not (run / "model.zip").exists():
-            plan.append((run, rel, None, _published_steps(dst_root / rel)))
-            continue
-        _, cfg, _ = run_as_saved(run)  # every run checked first: a bad one stops the copy before it starts
-        plan.append((run, rel, cfg["trained_steps"], _published_steps(dst_root / rel)))
+        # every run is read and checked first (a bad one stops the copy before it starts), and what was checked
+        # is what gets written: no second read that could meet a newer model
+        saved = run_as_saved(run) if (run / "model.zip").exists() else None
+        step = saved[1]["trained_steps"] if saved else None
+        plan.append((saved, rel, step, _published_steps(dst_root / rel)))
     rows = []
-    for run, rel, step, before in plan:
+    for saved, rel, step, before in plan:
         if step is None:
             action = "skipped: no model.zip yet"
         elif before is None or step > before:
-            copy_run(run, dst_root / rel)
+            _replace_run(dst_root / rel, *saved)
             action = "copied"
         else:
             action = "unchanged" if step == before else "kept: destination ahead"
