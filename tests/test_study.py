@@ -307,6 +307,44 @@ def test_ppo_arms_at_another_collision_penalty_are_compared_at_that_penalty():
     }
 
 
+def test_every_ppo_arm_is_compared_with_idm_mobil_under_its_perception():
+    """The target of issue 11 is a PPO arm against IDM+MOBIL under the same perception: each bare PPO arm gets
+    that paired test (as the guarded arms do), and none is made against IDM+MOBIL under another perception."""
+    sc = "simvis/cutout-v0"
+    arms = [study.Arm(sc, "ppo", v, "calibrated", ("r",)) for v in ("on", "off", "constant")]
+    arms += [study.Arm(sc, "idm-mobil", "off", "calibrated"), study.Arm(sc, "idm-mobil", "off", "oracle")]
+    pairs = {(a, b): q for _, a, b, q in study.comparisons(arms) if b.startswith("idm-mobil")}
+    assert pairs == {
+        ("ppo|vis=on|calibrated", "idm-mobil|vis=off|calibrated"): "PPO with visibility vs IDM+MOBIL",
+        ("ppo|vis=off|calibrated", "idm-mobil|vis=off|calibrated"): "PPO without visibility vs IDM+MOBIL",
+        ("ppo|vis=constant|calibrated", "idm-mobil|vis=off|calibrated"): "PPO constant column vs IDM+MOBIL",
+        ("idm-mobil|vis=off|calibrated", "idm-mobil|vis=off|oracle"): "cost of calibrated perception for IDM+MOBIL",
+    }
+
+
+def test_ppo_against_a_rule_planner_pairs_every_training_seed_on_the_evaluation_seed():
+    """Hand-worked: a PPO arm of 3 training seeds against IDM+MOBIL (one) on 4 evaluation seeds. Pairing on
+    (training index, seed) used to keep only training seed 0 (0 crashes against 2: -50 points); the PPO arm's
+    rates per seed are 1/3, 0, 2/3, 2/3 against 1, 0, 0, 1, so the difference is -1/12."""
+    from scipy.stats import wilcoxon
+
+    sc = "simvis/cutout-v0"
+    ppo = study.Arm(sc, "ppo", "off", "calibrated", ("r0", "r1", "r2"))
+    idm = study.Arm(sc, "idm-mobil", "off", "calibrated")
+    rows = synthetic_rows(idm, [10.0] * 4, [True, False, False, True])
+    for k, crashes in enumerate(([False] * 4, [True, False, True, True], [False, False, True, True])):
+        for r in synthetic_rows(ppo, [10.0] * 4, crashes):
+            rows.append({**r, "train_index": k})
+    (c,) = [c for c in study.summarize(rows, [ppo, idm])["comparisons"] if c["b"] == idm.name]
+    col = c["tests"]["collided"]
+    assert c["n_pairs"] == 4 and c["pairing"] == "seed-means"
+    assert col["difference"]["diff"] == pytest.approx(-1 / 12)
+    assert (col["a_only"], col["b_only"]) == (1, 2)
+    assert col["p"] == pytest.approx(wilcoxon([-2 / 3, 0.0, 2 / 3, -1 / 3], zero_method="wilcox").pvalue)
+    assert "seed-means" not in str(study.summarize(rows, [ppo])["comparisons"])
+    assert "paired on the evaluation seed" in study.summary_markdown(study.summarize(rows, [ppo, idm]))
+
+
 def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
     sc, p = "simvis/intersection-v0", "calibrated"
     cal = study.Arm(sc, "visibility-calibrated", "on", p)

@@ -124,7 +124,8 @@ def summary_markdown(summary: dict, header: str = "") -> str:
             t = c["tests"]
             col, arr = t["collided"], t["arrived"]
             sp = t.get("mean_speed")
-            cells = [c["scenario"], c["a"], c["b"], c["question"], str(c["n_pairs"]),
+            seed_means = c.get("pairing") == "seed-means"
+            cells = [c["scenario"], c["a"], c["b"], c["question"], f"{c['n_pairs']}{' *' if seed_means else ''}",
                      f"{col['a_only']}/{col['b_only']}",
                      f"{100 * col['difference']['diff']:+.1f} [{100 * col['difference']['lo']:+.1f}, "
                      f"{100 * col['difference']['hi']:+.1f}] %", _p(col),
@@ -134,6 +135,12 @@ def summary_markdown(summary: dict, header: str = "") -> str:
                      (f"{sp['difference']['mean']:+.2f} [{sp['difference']['lo']:+.2f}, "
                       f"{sp['difference']['hi']:+.2f}]") if sp else "-", _p(sp) if sp else "-"]
             lines.append("| " + " | ".join(cells) + " |")
+        if any(c.get("pairing") == "seed-means" for c in summary["comparisons"]):
+            lines += ["", "\\* Arms of different training seeds (PPO against a rule planner): paired on the evaluation "
+                      "seed, each arm's outcome averaged over its training seeds; A-only/B-only count the seeds where "
+                      "A's / B's rate is the higher, every p is Wilcoxon's signed-rank test on the per-seed "
+                      "differences and every interval a bootstrap over the seeds (agents.study.statistics."
+                      "compare_seed_means)."]
     return "\n".join(lines) + "\n"
 
 

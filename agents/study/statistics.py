@@ -116,8 +116,50 @@ def pairs_for_power(a_only: int, b_only: int, n: int, power: float = 0.8, n_max:
         return None
 
 
+def _seed_means(rows: dict, m: str, seeds: list) -> np.ndarray | None:
+    """Per evaluation seed, the mean of metric ``m`` over an arm's training seeds (None if any value is None)."""
+    by_seed = defaultdict(list)
+    for (_, seed), r in rows.items():
+        by_seed[seed].append(r.get(m))
+    if any(v is None for s in seeds for v in by_seed[s]):
+        return None
+    return np.array([np.mean([float(v) for v in by_seed[s]]) for s in seeds])
+
+
+def compare_seed_means(ra: dict, rb: dict) -> dict:
+    """The paired tests of two arms with different training seeds (a PPO arm of 3 training seeds against a rule
+    planner of one): paired on the evaluation seed, each arm's outcome averaged over its training seeds.
+
+    Pairing on (training index, evaluation seed) would pair only the PPO arm's first training seed with the rule
+    planner, and repeating the rule planner's episode for every training seed would count it as 3 independent
+    pairs. Every test is Wilcoxon's signed-rank test on the per-seed differences (for the rates too: a PPO arm's
+    per-seed crash rate is 0, 1/3, 2/3 or 1), every difference the mean of them with a BCa bootstrap interval over
+    the evaluation seeds; ``a_only`` / ``b_only`` count the seeds where A's / B's rate is the higher. The interval
+    does not include the spread over training seeds (the arm rows' hierarchical intervals do).
+    """
+    seeds = sorted({s for _, s in ra} & {s for _, s in rb})
+    tests = {}
+    for m in (*TESTED_RATES, *TESTED_METRICS):
+        a, b = _seed_means(ra, m, seeds), _seed_means(rb, m, seeds)
+        if a is None or b is None:
+            continue
+        d = stats.paired_mean_difference(a, b)
+        # rounded: 1/3 - 1 and 2/3 - 0 are a tie of the signed-rank test, not two ranks apart in the last bit
+        diff = np.round(a - b, 12)
+        t = {**stats.wilcoxon(diff, np.zeros_like(diff)), "test": "wilcoxon-seed-means",
+             "difference": {**d, "diff": d["mean"]}}
+        if m in TESTED_RATES:
+            t.update(a_only=int(np.sum(a > b)), b_only=int(np.sum(a < b)), pairs_for_80pct_power=None)
+        tests[m] = t
+    return {"n_pairs": len(seeds), "pairing": "seed-means", "tests": tests}
+
+
 def compare(ra: dict, rb: dict) -> dict:
-    """The paired tests of two arms' episodes keyed by (training index, evaluation seed); p before Holm."""
+    """The paired tests of two arms' episodes keyed by (training index, evaluation seed); p before Holm.
+
+    Arms of different training seeds are compared by :func:`compare_seed_means`."""
+    if {k for k, _ in ra} != {k for k, _ in rb}:
+        return compare_seed_means(ra, rb)
     keys = sorted(set(ra) & set(rb))
     tests = {}
     for m in TESTED_RATES:
@@ -153,7 +195,7 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
     for sc, a, b, question in comparisons(arms):
         ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, a), [])}
         rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, b), [])}
-        if not set(ra) & set(rb):
+        if not {s for _, s in ra} & {s for _, s in rb}:
             continue
         summary["comparisons"].append({"scenario": sc, "a": a, "b": b, "question": question, **compare(ra, rb)})
     summary["comparisons"] += matched_progress(summary["arms"], by_arm, summary["comparisons"])
