@@ -76,6 +76,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frame-stack", type=int, default=d.frame_stack)
     ap.add_argument("--lane-change-guard", choices=["SLOWER", "IDLE"], default=d.lane_change_guard,
                     help="replace a lane change that fails MOBIL's safety test by this action (agents.lane_change_guard)")
+    ap.add_argument("--warm-start", default=d.warm_start, metavar="PLANNER",
+                    help="clone this rule planner (e.g. idm-mobil) into the fresh policy before PPO (agents.ppo.warm_start)")
+    ap.add_argument("--warm-start-episodes", type=int, default=d.warm_start_episodes,
+                    help="the planner's demonstration episodes")
+    ap.add_argument("--warm-start-epochs", type=int, default=d.warm_start_epochs, help="passes of the cloning")
+    ap.add_argument("--warm-start-rounds", type=int, default=d.warm_start_rounds,
+                    help="DAgger rounds after the demonstrations (the clone drives, the planner labels)")
     ap.add_argument("--collision-penalty", type=float, default=RewardConfig().collision_penalty)
     ap.add_argument("--gamma", type=float, default=d.gamma)
     ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
@@ -128,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
             frame_stack=a.frame_stack, lane_change_guard=a.lane_change_guard, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
             n_steps=a.n_steps, batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch),
             checkpoint_every=a.checkpoint_every, eval_every=a.eval_every, eval_episodes=a.eval_episodes,
-            torch_threads=a.torch_threads,
+            torch_threads=a.torch_threads, warm_start=a.warm_start or None,
+            warm_start_episodes=a.warm_start_episodes, warm_start_epochs=a.warm_start_epochs,
+            warm_start_rounds=a.warm_start_rounds,
         )
     except ValueError as e:  # PPOConfig / RewardConfig name the field and the value
         raise SystemExit(f"train_ppo.py: {e}") from None

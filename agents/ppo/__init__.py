@@ -8,7 +8,8 @@
 ``PPORun.train(cfg, run_dir)`` trains (``resume=True`` continues), ``PPORun.load(run_dir)`` reloads,
 ``run.predict(obs)`` acts, ``run.save()`` saves atomically; :class:`PPOPolicy` is the study's policy;
 :func:`train_grid` trains many runs (serially, in processes, or as Ray jobs); :func:`copy_finished` copies runs out
-of a training folder as they stood at their last finished session (:mod:`agents.ppo.publish`). Every arm uses the safety-first
+of a training folder as they stood at their last finished session (:mod:`agents.ppo.publish`);
+``PPOConfig(warm_start="idm-mobil")`` clones a rule planner into the policy before PPO (:mod:`agents.ppo.warm_start`). Every arm uses the safety-first
 reward of :mod:`agents.reward` and the observation pipeline of :mod:`agents.frame_stack`. docs/ppo.md has it all.
 
 Training seeds: the vectorised envs' first resets use ``seed * 1000 + rank`` and continue on each env's own RNG

@@ -16,12 +16,16 @@ TRAIN_SEED_LIMIT = 1_000
 EVAL_SEED_BASE = 10_000_000
 #: First held-out seed of the learning-curve evaluations: disjoint from training and from the study's test seeds.
 VALIDATION_SEED_BASE = 5_000_000
+#: First seed of the warm start's demonstration episodes (:mod:`agents.ppo.warm_start`): above every training reset,
+#: below the held-out and test seeds. Each training seed has a block of :data:`DEMO_EPISODE_LIMIT` of them.
+DEMO_SEED_BASE = 2_000_000
+DEMO_EPISODE_LIMIT = 1_000
 
 VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
 VEC_BACKENDS = ("dummy", "subproc")
 
 __all__ = [
-    "EVAL_SEED_BASE", "PPOConfig", "TRAIN_SEED_LIMIT", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES",
+    "DEMO_EPISODE_LIMIT", "DEMO_SEED_BASE", "EVAL_SEED_BASE", "PPOConfig", "TRAIN_SEED_LIMIT", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES",
     "check_train_seed",
 ]
 
@@ -48,15 +52,20 @@ def _float(name: str, value: Any, low: float, high: float, low_open: bool = True
         raise _bad(name, value, f"a number in {'(' if low_open else '['}{low:g}, {high:g}]")
 
 
-def run_name(env_id: str, visibility: str, perception: str, seed: int, lane_change_guard: str | None = None) -> str:
+def run_name(env_id: str, visibility: str, perception: str, seed: int, lane_change_guard: str | None = None,
+             warm_start: str | None = None) -> str:
     """A run's directory name (:attr:`PPOConfig.name`): ``<env>-<visibility>-<perception>-s<seed>``, with
-    ``-guard-<veto>`` before the seed for a run behind a lane-change guard.
+    ``-guard-<veto>`` before the seed for a run behind a lane-change guard and ``-bc-<planner>`` for a run warm-started
+    by behaviour cloning.
 
     >>> run_name("simvis/cutout-v0", "on", "calibrated", 2, "SLOWER")
     'cutout-v0-on-calibrated-guard-slower-s2'
+    >>> run_name("simvis/intersection-fast-v0", "off", "calibrated", 0, warm_start="idm-mobil")
+    'intersection-fast-v0-off-calibrated-bc-idm-mobil-s0'
     """
     guard = f"-guard-{lane_change_guard.lower()}" if lane_change_guard else ""
-    return f"{env_id.split('/')[-1]}-{visibility}-{perception}{guard}-s{seed}"
+    bc = f"-bc-{warm_start}" if warm_start else ""
+    return f"{env_id.split('/')[-1]}-{visibility}-{perception}{guard}{bc}-s{seed}"
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,14 @@ class PPOConfig:
     lane_change_guard : {None, "SLOWER", "IDLE"}
         Replace a lane change that fails MOBIL's safety test on the perceived objects by this action
         (:mod:`agents.lane_change_guard`); None: no guard. Part of the env, so of the run's name (``-guard``).
+    warm_start : str or None
+        A rule planner (``"idm-mobil"``, a name of ``agents.rule_based.make_planner``) cloned into the fresh policy
+        and value head before PPO (:mod:`agents.ppo.warm_start`); None: PPO from scratch. Part of the run's name
+        (``-bc-<planner>``).
+    warm_start_episodes, warm_start_epochs, warm_start_rounds : int
+        The planner's demonstration episodes, the cloning's passes over the data, and the DAgger rounds after it
+        (each ``warm_start_episodes`` episodes driven by the clone and labelled by the planner; at most
+        ``DEMO_EPISODE_LIMIT`` episodes in all).
     learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef : float / int
         stable-baselines3 PPO hyper-parameters (``n_steps`` per env per rollout).
     net_arch : tuple of int
@@ -125,6 +142,10 @@ class PPOConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     frame_stack: int = 1
     lane_change_guard: str | None = None
+    warm_start: str | None = None
+    warm_start_episodes: int = 200
+    warm_start_epochs: int = 30
+    warm_start_rounds: int = 0
     learning_rate: float = 3e-4
     n_steps: int = 256
     batch_size: int = 64
@@ -152,10 +173,22 @@ class PPOConfig:
             raise _bad("seed", self.seed, f"an integer in [0, {TRAIN_SEED_LIMIT})") from None
         for name, low in (("steps", 1), ("n_envs", 1), ("frame_stack", 1), ("n_steps", 2), ("batch_size", 2),
                           ("n_epochs", 1), ("checkpoint_every", 1), ("eval_every", 0), ("eval_episodes", 1),
-                          ("torch_threads", 1)):
+                          ("torch_threads", 1), ("warm_start_episodes", 1), ("warm_start_epochs", 1),
+                          ("warm_start_rounds", 0)):
             _int(name, getattr(self, name), low)
         if self.lane_change_guard is not None and self.lane_change_guard not in VETO_ACTIONS:
             raise _bad("lane_change_guard", self.lane_change_guard, f"None or one of {list(VETO_ACTIONS)}")
+        if self.warm_start is not None:
+            from ..rule_based import LAZY_PLANNERS, PLANNERS
+
+            known = sorted(set(PLANNERS) | set(LAZY_PLANNERS))
+            if self.warm_start not in known:
+                raise _bad("warm_start", self.warm_start, f"None or a rule planner name, one of {known}")
+            total = self.warm_start_episodes * (1 + self.warm_start_rounds)
+            if total > DEMO_EPISODE_LIMIT:
+                raise _bad("warm_start_episodes", self.warm_start_episodes,
+                           f"at most {DEMO_EPISODE_LIMIT} episodes with the DAgger rounds "
+                           f"(warm_start_episodes * (1 + warm_start_rounds) = {total})")
         if self.vec_backend not in VEC_BACKENDS:
             raise _bad("vec_backend", self.vec_backend, f"one of {list(VEC_BACKENDS)}")
         if not isinstance(self.env_extra, Mapping):
@@ -206,9 +239,9 @@ class PPOConfig:
 
     @property
     def name(self) -> str:
-        """The run's directory name: ``<env>-<visibility>-<perception>-s<seed>``, with ``-guard-<veto>`` before
-        the seed for a run with a lane-change guard."""
-        return run_name(self.env_id, self.visibility, self.perception, self.seed, self.lane_change_guard)
+        """The run's directory name (:func:`run_name`)."""
+        return run_name(self.env_id, self.visibility, self.perception, self.seed, self.lane_change_guard,
+                        self.warm_start)
 
     #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism, evaluation: it does not
     #: touch training, and each curve row records its own episode count); all others must match.

@@ -108,7 +108,8 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
         rates = [s["steps_per_s"] for s in sessions if s.get("steps_per_s")]
         runs.append({
             "run": str(d.relative_to(root)), "env_id": cfg["env_id"], "arm": f"vis={cfg['visibility']} {cfg['perception']}"
-                   + (f" guard={cfg['lane_change_guard']}" if cfg.get("lane_change_guard") else ""),
+                   + (f" guard={cfg['lane_change_guard']}" if cfg.get("lane_change_guard") else "")
+                   + (f" bc={cfg['warm_start']}" if cfg.get("warm_start") else ""),
             "seed": cfg["seed"], "budget": cfg["steps"], "trained_steps": raw.get("trained_steps", 0),
             "finished": (d / "model.zip").exists() and raw.get("trained_steps", 0) >= cfg["steps"],
             "compute_s": raw.get("compute_s", 0.0), "steps_per_s": rates, "curve": read_curve(d / "curve.csv"),

@@ -9,7 +9,8 @@ A run directory holds::
       model.zip       -- the final model (atomic)
       checkpoints/    -- ppo_<steps>.zip every ``checkpoint_every`` steps and at an interrupt (atomic)
       curve.csv       -- learning curve: held-out evaluations every ``eval_every`` steps (atomic)
-      curve.png       -- the same, plotted
+      curve.png       -- the same, plotted (with ``warm_start``, point 0 is the cloned policy; the cloning is a
+                         session of kind "warm-start", :mod:`agents.ppo.warm_start`)
       tb/             -- TensorBoard (``tensorboard --logdir run_dir/tb``; eval/* scalars are the curve)
 
 ``--resume`` (``resume=True``) continues from the newest checkpoint (or, where ``checkpoints/`` is absent -- a fresh
@@ -187,7 +188,9 @@ def _provenance(vec) -> dict:
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                               cwd=Path(__file__).resolve().parent).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "envs", "agents"], capture_output=True,
+        # top-level pathspecs (":/"): relative ones would be read from this file's folder and match nothing
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", ":/envs", ":/agents", ":/simvis"],
+                                    capture_output=True,
                                     text=True, timeout=10, cwd=Path(__file__).resolve().parent).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         head, dirty = None, None
@@ -281,6 +284,10 @@ class PPORun:
                     policy_kwargs={"net_arch": list(config.net_arch)}, tensorboard_log=str(run_dir / "tb"),
                     seed=config.seed, device="cpu", verbose=0,
                 )
+                if config.warm_start is not None:
+                    from .warm_start import warm_start
+
+                    meta["sessions"].append(warm_start(model, config))
             run = cls(config, run_dir, model, meta)
             run._provenance = _provenance(vec)
             _warn_if_env_changed(run._sessions_before, run._provenance, run_dir)
