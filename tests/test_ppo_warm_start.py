@@ -112,3 +112,16 @@ def test_a_warm_started_run_records_the_cloning_as_a_session_and_resumes_without
 def test_bad_warm_start_names_the_field_and_value(change, message):
     with pytest.raises(ValueError, match=message):
         PPOConfig(env_id=ENV, **change)
+
+
+def test_ctrl_c_during_the_cloning_says_how_to_go_on(tmp_path, monkeypatch):
+    import agents.ppo.warm_start as ws
+    from agents.ppo import TrainingInterrupted
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ws, "collect_demonstrations", interrupted)
+    cfg = PPOConfig(**SMALL, steps=16, warm_start="idm-mobil", warm_start_episodes=1, warm_start_epochs=1)
+    with pytest.raises(TrainingInterrupted, match="interrupted at step 0; rerun with --resume"):
+        PPORun.train(cfg, tmp_path / "run", progress=False)

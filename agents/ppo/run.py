@@ -287,7 +287,10 @@ class PPORun:
                 if config.warm_start is not None:
                     from .warm_start import warm_start
 
-                    meta["sessions"].append(warm_start(model, config))
+                    try:
+                        meta["sessions"].append(warm_start(model, config))
+                    except KeyboardInterrupt:  # nothing is saved yet: --resume starts the run (and its cloning) over
+                        raise TrainingInterrupted(0, run_dir) from None
             run = cls(config, run_dir, model, meta)
             run._provenance = _provenance(vec)
             _warn_if_env_changed(run._sessions_before, run._provenance, run_dir)
