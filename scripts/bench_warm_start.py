@@ -7,7 +7,8 @@
 Each row ``frame_stack:episodes:rounds`` warm-starts a fresh PPO model of that frame stack exactly as a ``-bc-``
 run does (``PPORun.train`` with ``warm_start``): the planner's demonstrations, the cloning, ``rounds`` DAgger
 rounds. It reports the clone's accuracy (the share of decisions on which its argmax action is the planner's) on
-the held-out demonstration episodes, the agreement in the last DAgger round (on the clone's own states), and the
+the decisions of its last fit and, after the first fit, on the held-out demonstration episodes; the agreement in
+the last DAgger round (on the clone's own states, before its refit); and the
 clone driving the learning curves' first ``--eval-episodes`` held-out seeds beside the planner itself on the same
 seeds. Prints a table and writes results/ppo/warm-start/bench.json (with the load average).
 """
@@ -31,7 +32,7 @@ from simvis.io import write_json_atomic  # noqa: E402
 COLUMNS = [
     ("who", "policy", "{}"), ("frame_stack", "frames", "{}"), ("episodes", "demo episodes", "{}"),
     ("rounds", "DAgger rounds", "{}"), ("decisions", "labelled decisions", "{}"),
-    ("train_accuracy", "train acc.", "{}"), ("heldout_accuracy", "held-out acc.", "{}"),
+    ("train_accuracy", "train acc. (last fit)", "{}"), ("heldout_accuracy", "held-out acc. (first fit)", "{}"),
     ("last_agreement", "last round agreement", "{}"), ("collision_rate", "collision", "{:.2f}"),
     ("arrival_rate", "arrival", "{:.2f}"), ("mean_speed", "m/s", "{:.1f}"), ("wall_s", "wall s", "{:.0f}"),
 ]
@@ -96,7 +97,8 @@ def main(argv: list[str] | None = None) -> dict:
             env.close()
         last = record["dagger_rounds"][-1]["agreement"] if record["dagger_rounds"] else "-"
         results.append({"who": "clone", "frame_stack": fs, "episodes": n, "rounds": rounds,
-                        "decisions": record["env_steps"], "train_accuracy": record["train"]["accuracy"],
+                        "decisions": record["env_steps"],
+                        "train_accuracy": (record["dagger_rounds"][-1]["fit"] if rounds else record["train"])["accuracy"],
                         "heldout_accuracy": record["heldout"]["accuracy"], "last_agreement": last,
                         "collision_rate": drive["collision_rate"], "arrival_rate": drive["arrival_rate"],
                         "mean_speed": drive["mean_speed"], "wall_s": time.perf_counter() - t0, "warm_start": record})

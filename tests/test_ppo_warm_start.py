@@ -125,3 +125,22 @@ def test_ctrl_c_during_the_cloning_says_how_to_go_on(tmp_path, monkeypatch):
     cfg = PPOConfig(**SMALL, steps=16, warm_start="idm-mobil", warm_start_episodes=1, warm_start_epochs=1)
     with pytest.raises(TrainingInterrupted, match="interrupted at step 0; rerun with --resume"):
         PPORun.train(cfg, tmp_path / "run", progress=False)
+
+
+def test_bench_warm_start_script_writes_json(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "bench.json"
+    proc = subprocess.run(
+        [sys.executable, str(root / "scripts" / "bench_warm_start.py"), "--rows", "1:2:1", "--epochs", "1",
+         "--eval-episodes", "1", "--env-extra", '{"duration": 4}', "--out", str(out)],
+        check=True, capture_output=True, text=True, timeout=300,
+    )
+    res = json.loads(out.read_text())
+    (row,) = res["rows"]
+    assert (row["frame_stack"], row["episodes"], row["rounds"]) == (1, 2, 1) and row["decisions"] > 0
+    assert row["train_accuracy"] == row["warm_start"]["dagger_rounds"][0]["fit"]["accuracy"]  # the last fit's
+    assert res["references"][0]["who"] == "idm-mobil" and "| clone | 1 | 2 | 1 |" in proc.stdout
