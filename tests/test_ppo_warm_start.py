@@ -61,6 +61,9 @@ def test_behaviour_clone_learns_a_known_rule_and_holds_out_the_last_episodes():
     assert fit["heldout_episodes"] == 20 and fit["heldout"]["decisions"] == 200 and fit["train"]["decisions"] == 1800
     assert fit["heldout"]["accuracy"] >= 0.95, fit  # the rule is a function of the input: a clone can learn it
     assert fit["heldout"]["value_loss"] < 0.05, fit  # and the value head the returns (variance 4/3 untrained)
+    confusion = np.array(fit["heldout"]["confusion"])
+    assert confusion.sum() == 200 and confusion.trace() / 200 == pytest.approx(fit["heldout"]["accuracy"])
+    assert confusion.sum(axis=1).tolist() == np.bincount(demos.actions[1800:], minlength=3).tolist()  # rows: planner
     fresh = behaviour_clone(_Model((1, 4), 3), demos, epochs=0)
     assert fresh["heldout"]["accuracy"] < 0.7 and fresh["heldout"]["value_loss"] > 0.5  # it is the fit that learns
 

@@ -135,7 +135,8 @@ def behaviour_clone(model, demos: Demonstrations, epochs: int, *, batch_size: in
     times the squared error of the value head on the returns, Adam, ``epochs`` passes in shuffled batches.
 
     The last ``holdout`` share of the episodes (at least one, if there are two or more) is not trained on.
-    Returns the accuracy (argmax action = planner's) and mean losses on the trained and held-out decisions.
+    Returns, on the trained and on the held-out decisions, the accuracy (argmax action = planner's), the mean losses
+    and the confusion matrix (``confusion[planner's action][clone's argmax action]``, counts).
     """
     import torch
 
@@ -163,14 +164,19 @@ def behaviour_clone(model, demos: Demonstrations, epochs: int, *, batch_size: in
 
     def scores(mask: np.ndarray) -> dict:
         if not mask.any():
-            return {"decisions": 0, "accuracy": None, "policy_loss": None, "value_loss": None}
+            return {"decisions": 0, "accuracy": None, "policy_loss": None, "value_loss": None, "confusion": None}
         m = torch.as_tensor(np.flatnonzero(mask), device=policy.device)
         with torch.no_grad():
             values, log_prob, _ = policy.evaluate_actions(obs[m], act[m])
             probs = policy.get_distribution(obs[m]).distribution.probs
-        return {"decisions": int(mask.sum()), "accuracy": round(float((probs.argmax(1) == act[m]).float().mean()), 4),
+        pred = probs.argmax(1).cpu().numpy()
+        n_act = probs.shape[1]
+        confusion = np.zeros((n_act, n_act), int)  # [planner's action][clone's argmax action]
+        np.add.at(confusion, (demos.actions[mask], pred), 1)
+        return {"decisions": int(mask.sum()), "accuracy": round(float(np.mean(pred == demos.actions[mask])), 4),
                 "policy_loss": round(float(-log_prob.mean()), 4),
-                "value_loss": round(float(torch.nn.functional.mse_loss(values.flatten(), ret[m])), 4)}
+                "value_loss": round(float(torch.nn.functional.mse_loss(values.flatten(), ret[m])), 4),
+                "confusion": confusion.tolist()}
 
     return {"train": scores(train), "heldout": scores(~train), "heldout_episodes": n_hold}
 
