@@ -24,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.ppo import PPOConfig, evaluate, make_train_env, make_vec_env, planner_reference, validation_seeds  # noqa: E402
+from agents.ppo.run import new_model  # noqa: E402
 from agents.ppo.warm_start import warm_start  # noqa: E402
 from agents.reward import RewardConfig  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
@@ -66,8 +67,6 @@ def main(argv: list[str] | None = None) -> dict:
     import json
 
     import torch
-    from stable_baselines3 import PPO
-
     torch.set_num_threads(1)
     vis, per = a.arm.split(":")
     load0 = os.getloadavg()[0]
@@ -85,7 +84,7 @@ def main(argv: list[str] | None = None) -> dict:
         t0 = time.perf_counter()
         vec = make_vec_env(cfg)
         try:
-            model = PPO("MlpPolicy", vec, policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=cfg.seed, device="cpu")
+            model = new_model(cfg, vec)  # the model a -bc- run starts from
             record = warm_start(model, cfg)
         finally:
             vec.close()

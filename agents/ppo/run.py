@@ -36,7 +36,7 @@ from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds, write_curve
 from .envs import env_config, make_train_env, make_vec_env
 
-__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint", "resume_point"]
+__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint", "new_model", "resume_point"]
 
 
 class TrainingInterrupted(Exception):
@@ -92,6 +92,19 @@ def saved_steps(model_zip: str | os.PathLike | bytes, name: str | None = None) -
             return int(json.loads(z.read("data"))["num_timesteps"])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
         raise ValueError(f"{name or model_zip}: not a stable-baselines3 model file ({e})") from None
+
+
+def new_model(config: PPOConfig, vec, tensorboard_log: str | None = None):
+    """A fresh SB3 PPO model of ``config`` on the vectorised env ``vec`` (what a new run starts from)."""
+    from stable_baselines3 import PPO
+
+    return PPO(
+        "MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
+        batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+        gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
+        policy_kwargs={"net_arch": list(config.net_arch)}, tensorboard_log=tensorboard_log,
+        seed=config.seed, device="cpu", verbose=0,
+    )
 
 
 def read_run_config(run_dir: str | os.PathLike) -> dict:
@@ -277,13 +290,7 @@ class PPORun:
             if ck is not None:
                 model = PPO.load(ck[0], env=vec, tensorboard_log=str(run_dir / "tb"), device="cpu")
             else:
-                model = PPO(
-                    "MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
-                    batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-                    gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-                    policy_kwargs={"net_arch": list(config.net_arch)}, tensorboard_log=str(run_dir / "tb"),
-                    seed=config.seed, device="cpu", verbose=0,
-                )
+                model = new_model(config, vec, tensorboard_log=str(run_dir / "tb"))
                 if config.warm_start is not None:
                     from .warm_start import warm_start
 
