@@ -3,6 +3,7 @@
 
     python scripts/bench_warm_start.py [--env simvis/intersection-fast-v0] [--arm off:calibrated]
         [--rows 1:200:0,1:200:2,1:1000:0,2:1000:0] [--epochs 100] [--net-arch 64,64] [--eval-episodes 50]
+        [--policy ego-attention] [--out results/ppo/warm-start/bench-attention.json]
 
 Each row ``frame_stack:episodes:rounds`` warm-starts a fresh PPO model of that frame stack exactly as a ``-bc-``
 run does (``PPORun.train`` with ``warm_start``): the planner's demonstrations, the cloning, ``rounds`` DAgger
@@ -23,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.ppo import PPOConfig, evaluate, make_train_env, make_vec_env, planner_reference, validation_seeds  # noqa: E402
+from agents.ppo import POLICIES, PPOConfig, evaluate, make_train_env, make_vec_env, planner_reference, validation_seeds  # noqa: E402
 from agents.ppo.run import new_model  # noqa: E402
 from agents.ppo.warm_start import warm_start  # noqa: E402
 from agents.reward import RewardConfig  # noqa: E402
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--rows", default="1:200:0,1:200:2,1:1000:0,2:1000:0", help="frame_stack:episodes:rounds,...")
     ap.add_argument("--epochs", type=int, default=100)
     ap.add_argument("--net-arch", default="64,64")
+    ap.add_argument("--policy", default="mlp", choices=POLICIES, help="the policy's input layer (PPOConfig.policy)")
     ap.add_argument("--collision-penalty", type=float, default=3.0)
     ap.add_argument("--env-extra", default='{"duration": 40}', help="env config as JSON (the intersection grid's)")
     ap.add_argument("--eval-episodes", type=int, default=50)
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
     for fs, n, rounds in parse_rows(a.rows):
         cfg = PPOConfig(env_id=a.env, visibility=vis, perception=per, env_extra=json.loads(a.env_extra),
                         reward=RewardConfig(collision_penalty=a.collision_penalty), frame_stack=fs,
-                        net_arch=tuple(int(h) for h in a.net_arch.split(",")), eval_episodes=a.eval_episodes,
+                        net_arch=tuple(int(h) for h in a.net_arch.split(",")), policy=a.policy, eval_episodes=a.eval_episodes,
                         warm_start=a.planner, warm_start_episodes=n, warm_start_epochs=a.epochs,
                         warm_start_rounds=rounds)
         if fs not in references:
@@ -106,6 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
                 "heldout_accuracy": "-", "last_agreement": "-", "wall_s": 0.0} for r in references.values()), *results]
     print("\n" + markdown_table(table, COLUMNS))
     out = {"env": a.env, "arm": a.arm, "planner": a.planner, "epochs": a.epochs, "net_arch": a.net_arch,
+           "policy": a.policy,
            "collision_penalty": a.collision_penalty, "env_extra": json.loads(a.env_extra),
            "eval_episodes": a.eval_episodes, "references": list(references.values()), "rows": results,
            "loadavg_1m_start": load0, "loadavg_1m_end": os.getloadavg()[0], "machine": machine_info()}

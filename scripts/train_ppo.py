@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.ppo import (  # noqa: E402
     GRID_BACKENDS,
+    POLICIES,
     VEC_BACKENDS,
     VISIBILITY_MODES,
     PPOConfig,
@@ -87,6 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gamma", type=float, default=d.gamma)
     ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
     ap.add_argument("--batch-size", type=int, default=d.batch_size)
+    ap.add_argument("--policy", choices=POLICIES, default=d.policy,
+                    help="the policy's input layer: an MLP over the flattened rows, or ego-attention over them")
+    ap.add_argument("--attention-dim", type=int, default=d.attention_dim, help="ego-attention embedding width")
+    ap.add_argument("--attention-heads", type=int, default=d.attention_heads, help="ego-attention heads")
     ap.add_argument("--net-arch", default=",".join(map(str, d.net_arch)), help="hidden layer sizes, e.g. 64,64")
     ap.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     ap.add_argument("--eval-every", type=int, default=d.eval_every)
@@ -134,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,
             frame_stack=a.frame_stack, lane_change_guard=a.lane_change_guard, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
             n_steps=a.n_steps, batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch),
+            policy=a.policy, attention_dim=a.attention_dim, attention_heads=a.attention_heads,
             checkpoint_every=a.checkpoint_every, eval_every=a.eval_every, eval_episodes=a.eval_episodes,
             torch_threads=a.torch_threads, warm_start=a.warm_start or None,
             warm_start_episodes=a.warm_start_episodes, warm_start_epochs=a.warm_start_epochs,

@@ -9,7 +9,8 @@
 ``run.predict(obs)`` acts, ``run.save()`` saves atomically; :class:`PPOPolicy` is the study's policy;
 :func:`train_grid` trains many runs (serially, in processes, or as Ray jobs); :func:`copy_finished` copies runs out
 of a training folder as they stood at their last finished session (:mod:`agents.ppo.publish`);
-``PPOConfig(warm_start="idm-mobil")`` clones a rule planner into the policy before PPO (:mod:`agents.ppo.warm_start`). Every arm uses the safety-first
+``PPOConfig(warm_start="idm-mobil")`` clones a rule planner into the policy before PPO (:mod:`agents.ppo.warm_start`);
+``PPOConfig(policy="ego-attention")`` attends over the vehicle rows instead of flattening them (:mod:`agents.ppo.attention`). Every arm uses the safety-first
 reward of :mod:`agents.reward` and the observation pipeline of :mod:`agents.frame_stack`. docs/ppo.md has it all.
 
 Training seeds: the vectorised envs' first resets use ``seed * 1000 + rank`` and continue on each env's own RNG
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 from .config import (
     EVAL_SEED_BASE,
+    POLICIES,
     TRAIN_SEED_LIMIT,
     VALIDATION_SEED_BASE,
     VEC_BACKENDS,
@@ -54,7 +56,7 @@ from .report import (
 from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
 
 __all__ = [
-    "EVAL_SEED_BASE", "GRID_BACKENDS", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
+    "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
     "check_train_seed", "copy_finished", "copy_run", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",

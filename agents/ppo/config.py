@@ -23,9 +23,13 @@ DEMO_EPISODE_LIMIT = 1_000
 
 VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
 VEC_BACKENDS = ("dummy", "subproc")
+#: The policy's input layer: an MLP over the flattened rows, or ego-attention over them (:mod:`agents.ppo.attention`).
+POLICIES = ("mlp", "ego-attention")
+#: The run-name tag of each policy (:func:`run_name`); the MLP, the first policy, has none.
+POLICY_TAGS = {"mlp": "", "ego-attention": "attn"}
 
 __all__ = [
-    "DEMO_EPISODE_LIMIT", "DEMO_SEED_BASE", "EVAL_SEED_BASE", "PPOConfig", "TRAIN_SEED_LIMIT", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES",
+    "DEMO_EPISODE_LIMIT", "DEMO_SEED_BASE", "EVAL_SEED_BASE", "POLICIES", "PPOConfig", "TRAIN_SEED_LIMIT", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES",
     "check_train_seed",
 ]
 
@@ -53,19 +57,23 @@ def _float(name: str, value: Any, low: float, high: float, low_open: bool = True
 
 
 def run_name(env_id: str, visibility: str, perception: str, seed: int, lane_change_guard: str | None = None,
-             warm_start: str | None = None) -> str:
-    """A run's directory name (:attr:`PPOConfig.name`): ``<env>-<visibility>-<perception>-s<seed>``, with
-    ``-guard-<veto>`` before the seed for a run behind a lane-change guard and ``-bc-<planner>`` for a run warm-started
-    by behaviour cloning.
+             warm_start: str | None = None, policy: str = "mlp") -> str:
+    """A run's directory name (:attr:`PPOConfig.name`): ``<env>-<visibility>-<perception>-s<seed>``, with, before
+    the seed, ``-guard-<veto>`` for a run behind a lane-change guard, ``-attn`` for an ego-attention policy and
+    ``-bc-<planner>`` for a run warm-started by behaviour cloning.
 
     >>> run_name("simvis/cutout-v0", "on", "calibrated", 2, "SLOWER")
     'cutout-v0-on-calibrated-guard-slower-s2'
     >>> run_name("simvis/intersection-fast-v0", "off", "calibrated", 0, warm_start="idm-mobil")
     'intersection-fast-v0-off-calibrated-bc-idm-mobil-s0'
+    >>> run_name("simvis/intersection-fast-v0", "on", "calibrated", 1, policy="ego-attention")
+    'intersection-fast-v0-on-calibrated-attn-s1'
     """
     guard = f"-guard-{lane_change_guard.lower()}" if lane_change_guard else ""
+    tag = POLICY_TAGS[policy]
+    net = f"-{tag}" if tag else ""
     bc = f"-bc-{warm_start}" if warm_start else ""
-    return f"{env_id.split('/')[-1]}-{visibility}-{perception}{guard}{bc}-s{seed}"
+    return f"{env_id.split('/')[-1]}-{visibility}-{perception}{guard}{net}{bc}-s{seed}"
 
 
 @dataclass(frozen=True)
@@ -107,8 +115,15 @@ class PPOConfig:
         ``DEMO_EPISODE_LIMIT`` episodes in all).
     learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef : float / int
         stable-baselines3 PPO hyper-parameters (``n_steps`` per env per rollout).
+    policy : {"mlp", "ego-attention"}
+        The policy's input layer: the rows flattened into the MLP (SB3's ``MlpPolicy``), or ego-attention over the
+        rows (:class:`agents.ppo.attention.EgoAttentionExtractor`, shared by the policy and value heads). Part of the
+        run's name (``-attn``).
+    attention_dim, attention_heads : int
+        The ego-attention's row embedding width and heads (``attention_dim`` a multiple of ``attention_heads``);
+        unused by ``"mlp"``.
     net_arch : tuple of int
-        Hidden layers of the policy and value MLPs.
+        Hidden layers of the policy and value MLPs (after the ego-attention, with ``policy="ego-attention"``).
     checkpoint_every : int
         Atomic checkpoint every this many env steps.
     eval_every : int
@@ -154,6 +169,9 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.01
+    policy: str = "mlp"
+    attention_dim: int = 64
+    attention_heads: int = 2
     net_arch: tuple[int, ...] = (128, 128)
     checkpoint_every: int = 2048
     eval_every: int = 10_000
@@ -174,7 +192,7 @@ class PPOConfig:
         for name, low in (("steps", 1), ("n_envs", 1), ("frame_stack", 1), ("n_steps", 2), ("batch_size", 2),
                           ("n_epochs", 1), ("checkpoint_every", 1), ("eval_every", 0), ("eval_episodes", 1),
                           ("torch_threads", 1), ("warm_start_episodes", 1), ("warm_start_epochs", 1),
-                          ("warm_start_rounds", 0)):
+                          ("warm_start_rounds", 0), ("attention_dim", 1), ("attention_heads", 1)):
             _int(name, getattr(self, name), low)
         if self.lane_change_guard is not None and self.lane_change_guard not in VETO_ACTIONS:
             raise _bad("lane_change_guard", self.lane_change_guard, f"None or one of {list(VETO_ACTIONS)}")
@@ -189,6 +207,10 @@ class PPOConfig:
                 raise _bad("warm_start_episodes", self.warm_start_episodes,
                            f"at most {DEMO_EPISODE_LIMIT} episodes with the DAgger rounds "
                            f"(warm_start_episodes * (1 + warm_start_rounds) = {total})")
+        if self.policy not in POLICIES:
+            raise _bad("policy", self.policy, f"one of {list(POLICIES)}")
+        if self.attention_dim % self.attention_heads:
+            raise _bad("attention_dim", self.attention_dim, f"a multiple of attention_heads ({self.attention_heads})")
         if self.vec_backend not in VEC_BACKENDS:
             raise _bad("vec_backend", self.vec_backend, f"one of {list(VEC_BACKENDS)}")
         if not isinstance(self.env_extra, Mapping):
@@ -241,7 +263,7 @@ class PPOConfig:
     def name(self) -> str:
         """The run's directory name (:func:`run_name`)."""
         return run_name(self.env_id, self.visibility, self.perception, self.seed, self.lane_change_guard,
-                        self.warm_start)
+                        self.warm_start, self.policy)
 
     #: Fields that may change when a run is resumed (budget, bookkeeping, parallelism, evaluation: it does not
     #: touch training, and each curve row records its own episode count); all others must match.

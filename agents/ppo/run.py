@@ -98,11 +98,14 @@ def new_model(config: PPOConfig, vec, tensorboard_log: str | None = None):
     """A fresh SB3 PPO model of ``config`` on the vectorised env ``vec`` (what a new run starts from)."""
     from stable_baselines3 import PPO
 
+    from .attention import policy_kwargs
+
     return PPO(
         "MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
         batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
         gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-        policy_kwargs={"net_arch": list(config.net_arch)}, tensorboard_log=tensorboard_log,
+        policy_kwargs=policy_kwargs(config.policy, config.net_arch, config.attention_dim, config.attention_heads),
+        tensorboard_log=tensorboard_log,
         seed=config.seed, device="cpu", verbose=0,
     )
 
