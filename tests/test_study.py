@@ -131,6 +131,47 @@ def test_ppo_guard_arm_finds_trains_and_evaluates_behind_the_guard(tmp_path):
     assert [(a, b) for _, a, b, _ in pairs] == [(arm.name, "idm-mobil|vis=off|calibrated")]
 
 
+def test_ppo_run_serves_only_the_arm_of_its_policy():
+    mlp_arm = study.Arm("simvis/intersection-v0", "ppo", "on", "occluded", ("r",))
+    attn_arm = study.Arm("simvis/intersection-v0", "ppo-attn", "on", "occluded", ("r",))
+    base = {"env_id": "simvis/intersection-v0", "env_config": mlp_arm.env_config()}
+    attn = {**base, "ppo_config": {"policy": "ego-attention", "lane_change_guard": None}}
+    assert study.run_serves_arm(attn, attn_arm) is None
+    assert "trained with policy='ego-attention'; a ppo arm evaluates policy='mlp' runs" in study.run_serves_arm(attn, mlp_arm)
+    assert "a ppo-attn arm evaluates policy='ego-attention'" in study.run_serves_arm(base, attn_arm)  # no field: MLP
+    assert study.run_serves_arm(base, mlp_arm) is None
+
+
+def test_ppo_attn_arm_finds_trains_and_evaluates_warm_started_attention_runs(tmp_path):
+    """A ppo-attn arm's runs are ego-attention runs (their -attn directory; with a part's warm start, -attn-bc-);
+    the MLP arm of the same folder does not pick them up, nor a part without the warm start."""
+    from agents.ppo.attention import EgoAttentionExtractor
+
+    sc = "simvis/cutout-v0"
+    tiny = {"n_steps": 16, "batch_size": 16, "n_epochs": 1, "net_arch": (8,), "eval_every": 10_000, "eval_episodes": 1,
+            "checkpoint_every": 16, "attention_dim": 8, "warm_start_episodes": 1, "warm_start_epochs": 1}
+    (arm,) = study.ppo_arms(tmp_path, [sc], [("off", "calibrated")], seeds=1, steps=16, progress=False,
+                            overrides=tiny, planner="ppo-attn", warm_start="idm-mobil")
+    assert arm.name == "ppo-attn|vis=off|calibrated"
+    assert arm.ppo_runs[0].endswith("cutout-v0-off-calibrated-attn-bc-idm-mobil-s0")
+    pol = study.planner_for(arm, study.make_env_for(arm), arm.ppo_runs[0])
+    assert isinstance(pol.model.policy.features_extractor, EgoAttentionExtractor)
+    with pytest.raises(ValueError, match="no PPO run found"):  # the MLP arm looks for its own directories
+        study.ppo_arms(tmp_path, [sc], [("off", "calibrated")], seeds=1, steps=0, warm_start="idm-mobil")
+    (row,) = study.run_jobs(study.make_jobs([arm], 1, 1), backend="serial", progress=False)
+    assert row["arm"] == arm.name and row["planner"] == "ppo-attn"
+    pairs = study.comparisons([arm, study.Arm(sc, "idm-mobil", "off", "calibrated")])
+    assert [(a, b) for _, a, b, _ in pairs] == [(arm.name, "idm-mobil|vis=off|calibrated")]
+    # a run in the right directory but not warm-started as the part says is refused with the reason
+    d = tmp_path / "cutout-v0-off-calibrated-attn-bc-idm-mobil-s0" / "config.json"
+    cfg = json.loads(d.read_text())
+    cfg["ppo_config"]["warm_start"] = None
+    d.write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="warm-started from None, the part's PPO runs from 'idm-mobil'"):
+        study.ppo_arms(tmp_path, [sc], [("off", "calibrated")], seeds=1, steps=0, planner="ppo-attn",
+                       warm_start="idm-mobil")
+
+
 def test_ray_backend_matches_serial():
     ray = pytest.importorskip("ray")
     arms = [study.Arm("simvis/merge-v0", "idm-mobil", "off", "occluded")]
@@ -412,3 +453,13 @@ def test_collisions_by_partner_role_and_lane_changes_in_the_summary():
                         "(quartiles) |")
     assert table[1] == "|---|---|---|---|"
     assert table[2].startswith(f"| {new.name} | 0 | 40.0 [") and table[2].endswith(" | 0.7 (0.4-1.2) |")
+
+
+def test_ppo_warm_start_of_a_part_is_checked_and_parsed():
+    from agents.study.cli import config_from_args
+    from agents.study.runner import StudyConfig
+
+    assert config_from_args(["--ppo-warm-start", "idm-mobil"]).ppo_warm_start == "idm-mobil"
+    assert config_from_args([]).ppo_warm_start is None
+    with pytest.raises(ValueError, match="ppo_warm_start must be None or a rule planner name, .* got 'idm'"):
+        StudyConfig(ppo_warm_start="idm")

@@ -14,7 +14,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from .grid import PPO_PLANNERS, VISIBILITY_PLANNERS, Arm
+from .grid import PPO_PLANNER_POLICY, PPO_PLANNERS, VISIBILITY_PLANNERS, Arm
 
 BACKENDS = ("serial", "process", "ray")
 
@@ -34,9 +34,14 @@ def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     """Why the PPO run with this ``config.json`` cannot serve ``arm``, or None if it can.
 
     A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility)
-    equal the arm's, and it was trained behind a lane-change guard exactly when the arm is ``ppo-guard`` (which
-    evaluates it behind the same guard; ``ppo`` arms run the bare env).
+    equal the arm's, it was trained behind a lane-change guard exactly when the arm is ``ppo-guard`` (which
+    evaluates it behind the same guard; ``ppo`` arms run the bare env), and its policy input layer is the arm's
+    (:data:`agents.study.grid.PPO_PLANNER_POLICY`: ego-attention for ``ppo-attn``, the MLP for the others).
     """
+    policy = (run_config.get("ppo_config") or {}).get("policy", "mlp")  # runs before the field: the MLP
+    want_policy = PPO_PLANNER_POLICY.get(arm.planner)
+    if want_policy is not None and policy != want_policy:
+        return f"trained with policy={policy!r}; a {arm.planner} arm evaluates policy={want_policy!r} runs"
     guard = (run_config.get("ppo_config") or {}).get("lane_change_guard")
     if arm.planner == "ppo" and guard is not None:
         return f"trained with lane_change_guard={guard!r}; a ppo arm runs without one (the ppo-guard arms use it)"

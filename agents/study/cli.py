@@ -102,6 +102,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo-specs", help="PPO arms as visibility:perception pairs (default: all that make sense)")
     ap.add_argument("--ppo-guard", default="SLOWER",
                     help="veto action of the ppo-guard arms' lane-change guard (their runs' -guard-<veto> names)")
+    ap.add_argument("--ppo-warm-start", default=None, metavar="PLANNER",
+                    help="the PPO runs were warm-started from this rule planner (their -bc-<planner> names), e.g. idm-mobil")
     ap.add_argument("--ppo-dir", default="runs/ppo",
                     help="PPO runs; comma-separated directories for the collision-penalty sweep (one per penalty)")
     ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
@@ -138,6 +140,7 @@ def config_from_args(argv=None) -> StudyConfig:
             scenarios=split(a.scenarios), perceptions=split(a.perceptions), planners=split(a.planners),
             episodes=a.episodes, sweep=a.sweep, ppo_scenarios=split(a.ppo_scenarios), ppo_specs=specs,
             ppo_seeds=a.ppo_seeds, ppo_steps=a.ppo_steps, ppo_dir=str(a.ppo_dir), ppo_guard=a.ppo_guard,
+            ppo_warm_start=a.ppo_warm_start or None,
             workers=a.workers,
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or ("results/demo" if a.quick else "results/study")),

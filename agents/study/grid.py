@@ -13,11 +13,14 @@ from dataclasses import asdict, dataclass, field
 from agents.ppo import EVAL_SEED_BASE, env_config, has_junction  # has_junction: where idm-creep acts
 
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
-                 "visibility-calibrated", "ppo", "ppo-guard")
+                 "visibility-calibrated", "ppo", "ppo-guard", "ppo-attn")
 #: Learned planners, each arm one trained run per training seed: ``ppo`` in the bare env; ``ppo-guard`` runs
 #: trained behind the lane-change guard (``PPOConfig.lane_change_guard``), evaluated behind the same guard
-#: (``agents.lane_change_guard.GuardedPolicy``): PPO plus MOBIL's safety test on its lane changes.
-PPO_PLANNERS = ("ppo", "ppo-guard")
+#: (``agents.lane_change_guard.GuardedPolicy``): PPO plus MOBIL's safety test on its lane changes; ``ppo-attn``
+#: an ego-attention policy over the vehicle rows (``PPOConfig.policy``, ``agents.ppo.attention``) in the bare env.
+PPO_PLANNERS = ("ppo", "ppo-guard", "ppo-attn")
+#: The policy input layer (``PPOConfig.policy``) of each learned planner's runs.
+PPO_PLANNER_POLICY = {"ppo": "mlp", "ppo-guard": "mlp", "ppo-attn": "ego-attention"}
 #: Rule planners that read the visibility column (visibility on, constant or shuffled).
 VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only", "visibility-calibrated")
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
@@ -250,6 +253,15 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                     (f"ppo-guard|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "PPO behind the lane-change guard vs without"),
                     (f"ppo-guard|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}",
                      "PPO behind the lane-change guard vs without (visibility on)"),
+                    (f"ppo-attn|vis=on|{p}{x}", f"ppo-attn|vis=off|{p}{x}", "attention PPO with vs without visibility"),
+                    (f"ppo-attn|vis=on|{p}{x}", f"ppo-attn|vis=constant|{p}{x}",
+                     "attention PPO visibility vs constant column"),
+                    (f"ppo-attn|vis=off|{p}{x}", f"ppo-attn|vis=off|oracle{x}", f"cost of {p} perception for attention PPO"),
+                    (f"ppo-attn|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO with visibility vs IDM+MOBIL"),
+                    (f"ppo-attn|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO without visibility vs IDM+MOBIL"),
+                    (f"ppo-attn|vis=constant|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO constant column vs IDM+MOBIL"),
+                    (f"ppo-attn|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "ego-attention vs MLP policy (PPO, visibility off)"),
+                    (f"ppo-attn|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}", "ego-attention vs MLP policy (PPO, visibility on)"),
                 )]
             out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
     return out

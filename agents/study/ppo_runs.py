@@ -1,9 +1,12 @@
 """PPO runs for the study's arms: find the trained runs of an arm, train the missing ones.
 
 Runs live in ``<ppo_dir>/<env>-<visibility>-<perception>-s<seed>`` (``agents.ppo.PPOConfig.name``; runs behind
-a lane-change guard, the ``ppo-guard`` arms, in ``...-<perception>-guard-<veto>-s<seed>``). A run serves an arm
-only if its env id and exact env config (scenario config, perception, visibility) match the arm's and it was
-trained behind a guard exactly when the arm is ``ppo-guard`` (:func:`agents.study.backends.run_serves_arm`).
+a lane-change guard, the ``ppo-guard`` arms, in ``...-<perception>-guard-<veto>-s<seed>``; ego-attention runs, the
+``ppo-attn`` arms, in ``...-<perception>-attn-s<seed>``; runs warm-started from a rule planner, a part's
+``ppo_warm_start``, with ``-bc-<planner>`` before the seed). A run serves an arm only if its env id and exact env
+config (scenario config, perception, visibility) match the arm's, it was trained behind a guard exactly when the
+arm is ``ppo-guard`` and its policy is the arm's (:func:`agents.study.backends.run_serves_arm`), and it was
+warm-started from the part's planner (or not at all, as the part says).
 
 The Pareto sweep of PPO is over its training reward's collision penalty: each penalty's runs live in their own
 directory (several ``ppo_dir``), and an arm whose runs were trained with a penalty other than the default
@@ -19,14 +22,15 @@ from pathlib import Path
 from agents.ppo import read_run_config, run_name
 
 from .backends import run_collision_penalty, run_serves_arm
-from .grid import SCENARIO_CONFIG, Arm
+from .grid import PPO_PLANNER_POLICY, SCENARIO_CONFIG, Arm
 
 
 def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int,
-                guard: str | None = None) -> Path:
+                guard: str | None = None, planner: str = "ppo", warm_start: str | None = None) -> Path:
     """The directory of one PPO run of the study (``guard``: the veto action of a run behind the lane-change
-    guard, None for the bare ``ppo`` arms)."""
-    return Path(root) / run_name(scenario, visibility, perception, seed, guard)
+    guard, None for the bare arms; ``planner``: the learned planner, whose policy layer is in the name;
+    ``warm_start``: the rule planner the run was cloned from, None for runs from scratch)."""
+    return Path(root) / run_name(scenario, visibility, perception, seed, guard, warm_start, PPO_PLANNER_POLICY[planner])
 
 
 def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, float], ...]:
@@ -46,9 +50,11 @@ def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, floa
 def find_or_train(root: Path, scenario: str, visibility: str, perception: str, seeds: int, steps: int,
                   n_envs: int = 1, progress: bool = True, log: list | None = None,
                   overrides: dict | None = None, env_extra: dict | None = None,
-                  guard: str | None = None) -> Arm | None:
+                  guard: str | None = None, planner: str | None = None, warm_start: str | None = None) -> Arm | None:
     """The PPO arm of (scenario, visibility, perception) with a run per training seed ``0 .. seeds - 1``;
-    with ``guard`` (a veto action) the ``ppo-guard`` arm, whose runs train behind the lane-change guard.
+    with ``guard`` (a veto action) the ``ppo-guard`` arm, whose runs train behind the lane-change guard;
+    ``planner``: the learned planner (default ``ppo``, or ``ppo-guard`` with a guard; ``ppo-attn``: ego-attention
+    runs); ``warm_start``: the runs were (or are trained) warm-started from this rule planner.
 
     A missing run is trained for ``steps`` env steps (``steps <= 0``: left out); a run that exists but does not
     serve the arm raises ``ValueError`` with the reason. None when no run is found or trained. ``overrides``:
@@ -58,10 +64,12 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
     from agents.ppo import PPOConfig, PPORun
 
     extra = dict(SCENARIO_CONFIG.get(scenario, {}) if env_extra is None else env_extra)
-    planner = "ppo-guard" if guard else "ppo"
+    planner = planner or ("ppo-guard" if guard else "ppo")
+    if (planner == "ppo-guard") != bool(guard):
+        raise ValueError(f"{planner}: a lane-change guard's veto goes with the ppo-guard arms only, got guard={guard!r}")
     runs = []
     for seed in range(int(seeds)):
-        d = ppo_run_dir(root, scenario, visibility, perception, seed, guard)
+        d = ppo_run_dir(root, scenario, visibility, perception, seed, guard, planner, warm_start)
         probe = Arm(scenario, planner, visibility, perception, (str(d),), env_extra=json.dumps(extra, sort_keys=True))
         if not (d / "model.zip").exists():
             if steps <= 0:
@@ -69,13 +77,16 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
             fields = {"env_id": scenario, "visibility": visibility, "perception": perception, "seed": seed,
                       "steps": steps, "n_envs": max(1, int(n_envs)),
                       "vec_backend": "subproc" if n_envs > 1 else "dummy", "env_extra": extra,
-                      "lane_change_guard": guard}
+                      "lane_change_guard": guard, "policy": PPO_PLANNER_POLICY[planner], "warm_start": warm_start}
             cfg = PPOConfig(**{**fields, **(overrides or {})})
             print(f"training PPO {cfg.name} ({steps} steps, {cfg.n_envs} envs) in {d}", flush=True)
             run = PPORun.train(cfg, d, resume=True, progress=progress)
             if log is not None:
                 log.append({"run": str(d), **(run.last_session or {})})
         why = run_serves_arm(read_run_config(d), probe)
+        cloned = (read_run_config(d).get("ppo_config") or {}).get("warm_start")
+        if not why and cloned != warm_start:
+            why = f"warm-started from {cloned!r}, the part's PPO runs from {warm_start!r}"
         if why:
             raise ValueError(f"PPO run {d} cannot serve arm {probe.name} on {scenario}: {why}")
         runs.append(str(d))
@@ -88,9 +99,10 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
 def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
              n_envs: int = 1, progress: bool = True, log: list | None = None,
              overrides: dict | None = None, env_extra: dict | None = None,
-             guard: str | None = None) -> list[Arm]:
+             guard: str | None = None, planner: str | None = None, warm_start: str | None = None) -> list[Arm]:
     """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained.
-    ``guard``: the ``ppo-guard`` arms instead, runs behind the lane-change guard with this veto action.
+    ``guard``: the ``ppo-guard`` arms instead, runs behind the lane-change guard with this veto action;
+    ``planner`` and ``warm_start`` as in :func:`find_or_train`.
 
     ``root``: one directory of runs, or several (a list, or a comma-separated string): the collision-penalty
     sweep, one directory per penalty (missing runs are trained in the first only). ``env_extra``: per-scenario
@@ -102,7 +114,7 @@ def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[st
         for sc in scenarios:
             for vis, per in specs:
                 arm = find_or_train(r, sc, vis, per, seeds, steps if i == 0 else 0, n_envs, progress, log,
-                                    overrides, (env_extra or {}).get(sc), guard)
+                                    overrides, (env_extra or {}).get(sc), guard, planner, warm_start)
                 if arm is None:
                     continue
                 twin = next((a for a in arms if (a.scenario, a.name) == (arm.scenario, arm.name)), None)
@@ -111,7 +123,8 @@ def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[st
                                      f"and {arm.ppo_runs[0]}: each --ppo-dir must hold another collision penalty")
                 arms.append(arm)
     if not arms and scenarios and specs and seeds > 0:
-        wanted = ", ".join(ppo_run_dir(roots[0], sc, v, p, 0, guard).name for sc in scenarios for v, p in specs)
+        wanted = ", ".join(ppo_run_dir(roots[0], sc, v, p, 0, guard, planner or ("ppo-guard" if guard else "ppo"),
+                                       warm_start).name for sc in scenarios for v, p in specs)
         raise ValueError(f"no PPO run found in {', '.join(str(r.resolve()) for r in roots)} (looked for {wanted} "
                          "and their other seeds) and --ppo-steps 0 trains none: train them (scripts/train_ppo.py), "
                          "point --ppo-dir at them, or leave ppo out of --planners")

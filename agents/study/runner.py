@@ -30,7 +30,9 @@ class StudyConfig:
     (visibility, perception) with ``ppo_seeds`` runs each from ``ppo_dir`` (comma-separated directories: the
     collision-penalty sweep, one directory per penalty), missing ones trained for ``ppo_steps``
     (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; the planner ``ppo-guard`` gets the same arms
-    from runs trained behind the lane-change guard with veto action ``ppo_guard``; ``seed_base``: first evaluation seed
+    from runs trained behind the lane-change guard with veto action ``ppo_guard``, the planner ``ppo-attn`` from
+    ego-attention runs; ``ppo_warm_start``: the rule planner every PPO run of the part was warm-started from
+    (their ``-bc-<planner>`` directories; None: runs from scratch); ``seed_base``: first evaluation seed
     (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
     env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
@@ -49,6 +51,7 @@ class StudyConfig:
     ppo_dir: str = "runs/ppo"
     ppo_overrides: dict = field(default_factory=dict)
     ppo_guard: str = "SLOWER"
+    ppo_warm_start: str | None = None
     scenario_config: dict = field(default_factory=dict)
     column_controls: tuple[str, ...] = ("constant", "shuffled")
     seed_base: int = EVAL_SEED_BASE
@@ -91,6 +94,13 @@ class StudyConfig:
                 raise ValueError(f"scenario_config[{sc!r}] must be a dict of env config keys, got {extra!r}")
         if self.ppo_guard not in VETO_ACTIONS:
             raise ValueError(f"ppo_guard: the lane-change guard's veto must be one of {VETO_ACTIONS}, got {self.ppo_guard!r}")
+        if self.ppo_warm_start is not None:
+            from agents.rule_based import LAZY_PLANNERS, PLANNERS
+
+            known = sorted(set(PLANNERS) | set(LAZY_PLANNERS))
+            if self.ppo_warm_start not in known:
+                raise ValueError(f"ppo_warm_start must be None or a rule planner name, one of {known}, "
+                                 f"got {self.ppo_warm_start!r}")
         if self.ppo_specs is not None:
             for spec in self.ppo_specs:
                 if len(spec) != 2:
@@ -130,7 +140,8 @@ def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
             arms += ppo_runs.ppo_arms(cfg.ppo_dir, scenarios, specs, cfg.ppo_seeds, cfg.ppo_steps,
                                       n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
                                       log=train_log, overrides=cfg.ppo_overrides, env_extra=extra,
-                                      guard=cfg.ppo_guard if planner == "ppo-guard" else None)
+                                      guard=cfg.ppo_guard if planner == "ppo-guard" else None, planner=planner,
+                                      warm_start=cfg.ppo_warm_start)
     return arms
 
 
