@@ -208,6 +208,19 @@ def ppo_arm_specs(perceptions=("oracle", "occluded")) -> list[tuple[str, str]]:
     return out
 
 
+def _learned_planner_pairs(planner: str, who: str, p: str, x: str) -> list[tuple[str, str, str]]:
+    """The comparisons of one learned planner's arms under perception ``p`` (``x``: the arms' parameter suffix):
+    the column against none and against a constant, the cost of ``p``, and each column against IDM+MOBIL."""
+    return [
+        (f"{planner}|vis=on|{p}{x}", f"{planner}|vis=off|{p}{x}", f"{who} with vs without visibility"),
+        (f"{planner}|vis=on|{p}{x}", f"{planner}|vis=constant|{p}{x}", f"{who} visibility vs constant column"),
+        (f"{planner}|vis=off|{p}{x}", f"{planner}|vis=off|oracle{x}", f"cost of {p} perception for {who}"),
+        (f"{planner}|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} with visibility vs IDM+MOBIL"),
+        (f"{planner}|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} without visibility vs IDM+MOBIL"),
+        (f"{planner}|vis=constant|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} constant column vs IDM+MOBIL"),
+    ]
+
+
 def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
     """The paired comparisons (scenario, arm A, arm B, question) available among ``arms`` (default parameters)."""
     names = {(a.scenario, a.name) for a in arms}
@@ -241,25 +254,14 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
             for x in penalties:
                 note = f" ({x[1:]})" if x else ""
                 cands += [(a, b, q + note) for a, b, q in (
-                    (f"ppo|vis=on|{p}{x}", f"ppo|vis=off|{p}{x}", "PPO with vs without visibility"),
-                    (f"ppo|vis=on|{p}{x}", f"ppo|vis=constant|{p}{x}", "PPO visibility vs constant column"),
-                    (f"ppo|vis=off|{p}{x}", f"ppo|vis=off|oracle{x}", f"cost of {p} perception for PPO"),
-                    (f"ppo|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", "PPO with visibility vs IDM+MOBIL"),
-                    (f"ppo|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", "PPO without visibility vs IDM+MOBIL"),
-                    (f"ppo|vis=constant|{p}{x}", f"idm-mobil|vis=off|{p}", "PPO constant column vs IDM+MOBIL"),
+                    *_learned_planner_pairs("ppo", "PPO", p, x),
                     (f"ppo-guard|vis=on|{p}{x}", f"ppo-guard|vis=off|{p}{x}", "guarded PPO with vs without visibility"),
                     (f"ppo-guard|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", "guarded PPO with visibility vs IDM+MOBIL"),
                     (f"ppo-guard|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", "guarded PPO without visibility vs IDM+MOBIL"),
                     (f"ppo-guard|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "PPO behind the lane-change guard vs without"),
                     (f"ppo-guard|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}",
                      "PPO behind the lane-change guard vs without (visibility on)"),
-                    (f"ppo-attn|vis=on|{p}{x}", f"ppo-attn|vis=off|{p}{x}", "attention PPO with vs without visibility"),
-                    (f"ppo-attn|vis=on|{p}{x}", f"ppo-attn|vis=constant|{p}{x}",
-                     "attention PPO visibility vs constant column"),
-                    (f"ppo-attn|vis=off|{p}{x}", f"ppo-attn|vis=off|oracle{x}", f"cost of {p} perception for attention PPO"),
-                    (f"ppo-attn|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO with visibility vs IDM+MOBIL"),
-                    (f"ppo-attn|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO without visibility vs IDM+MOBIL"),
-                    (f"ppo-attn|vis=constant|{p}{x}", f"idm-mobil|vis=off|{p}", "attention PPO constant column vs IDM+MOBIL"),
+                    *_learned_planner_pairs("ppo-attn", "attention PPO", p, x),
                     (f"ppo-attn|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "ego-attention vs MLP policy (PPO, visibility off)"),
                     (f"ppo-attn|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}", "ego-attention vs MLP policy (PPO, visibility on)"),
                 )]
