@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="DAgger rounds after the demonstrations (the clone drives, the planner labels)")
     ap.add_argument("--collision-penalty", type=float, default=RewardConfig().collision_penalty)
     ap.add_argument("--gamma", type=float, default=d.gamma)
+    ap.add_argument("--learning-rate", type=float, default=d.learning_rate)
+    ap.add_argument("--ent-coef", type=float, default=d.ent_coef, help="entropy bonus")
+    ap.add_argument("--n-epochs", type=int, default=d.n_epochs, help="passes over each rollout")
     ap.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout steps per env")
     ap.add_argument("--batch-size", type=int, default=d.batch_size)
     ap.add_argument("--policy", choices=POLICIES, default=d.policy,
@@ -138,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         base = PPOConfig(
             env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,
             frame_stack=a.frame_stack, lane_change_guard=a.lane_change_guard, reward=RewardConfig(collision_penalty=a.collision_penalty), gamma=a.gamma,
+            learning_rate=a.learning_rate, ent_coef=a.ent_coef, n_epochs=a.n_epochs,
             n_steps=a.n_steps, batch_size=a.batch_size, net_arch=parse_ints("--net-arch", a.net_arch),
             policy=a.policy, attention_dim=a.attention_dim, attention_heads=a.attention_heads,
             checkpoint_every=a.checkpoint_every, eval_every=a.eval_every, eval_episodes=a.eval_episodes,
