@@ -31,7 +31,7 @@ from .config import (
     check_train_seed,
     run_name,
 )
-from .curve import evaluate, plot_curves, read_curve, validation_seeds
+from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds
 from .envs import (
     HIGHWAY_TARGET_SPEEDS,
     MERGE_MAX_STEPS,
@@ -53,10 +53,10 @@ from .report import (
     reference_key,
     summarize_runs,
 )
-from .run import PPORun, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
+from .run import BEST_MODEL, PPORun, best_model_step, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
 
 __all__ = [
-    "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
+    "BEST_MODEL", "best_model_step", "best_row", "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
     "check_train_seed", "copy_finished", "copy_run", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",

@@ -21,12 +21,31 @@ CURVE_COLUMNS = (
     "mean_speed", "train_wall_s",
 )
 
-__all__ = ["CURVE_COLUMNS", "evaluate", "plot_curves", "read_curve", "validation_seeds", "write_curve"]
+__all__ = ["CURVE_COLUMNS", "best_row", "evaluate", "plot_curves", "read_curve", "validation_seeds", "write_curve"]
 
 
 def validation_seeds(n: int) -> list[int]:
     """The held-out seeds of a learning-curve evaluation: ``VALIDATION_SEED_BASE + i``, ``i < n``."""
     return [VALIDATION_SEED_BASE + i for i in range(int(n))]
+
+
+def best_row(rows: Sequence[dict]) -> dict | None:
+    """The evaluation a run's ``best.zip`` keeps: the highest ``mean_return`` (the safety-first reward, which
+    ranks a crash below any arrival), the earliest of equals; None for an empty curve.
+
+    The curve's episodes choose this row, so its rates are an optimistic estimate of the chosen model: report
+    the model on other seeds (the study's test seeds start at ``EVAL_SEED_BASE``).
+
+    >>> best_row([{"step": 0, "mean_return": 0.2}, {"step": 10, "mean_return": 0.6}, {"step": 20, "mean_return": 0.6}])
+    {'step': 10, 'mean_return': 0.6}
+    >>> best_row([]) is None
+    True
+    """
+    best = None
+    for r in rows:
+        if best is None or float(r["mean_return"]) > float(best["mean_return"]):
+            best = r
+    return best
 
 
 def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],

@@ -13,17 +13,20 @@ class PPOPolicy:
     """A trained PPO planner as a policy ``obs -> action`` (deterministic), loaded from a run directory.
 
     ``reset()`` starts a new episode (the frame stack is refilled from the next observation); the study's
-    rollout calls it at every reset.
+    rollout calls it at every reset. ``best``: the run's ``best.zip`` (the curve's best evaluation) instead of its
+    final ``model.zip``.
     """
 
     name = "ppo"
 
-    def __init__(self, run_dir: str | os.PathLike) -> None:
+    def __init__(self, run_dir: str | os.PathLike, best: bool = False) -> None:
         self.config = read_run_config(run_dir)
         if "ppo_config" in self.config:
-            self.run = PPORun.load(run_dir)
+            self.run = PPORun.load(run_dir, best=best)
             self.model = self.run.model
             self._stack = self.run.stacker()
+        elif best:
+            raise ValueError(f"{run_dir}: a run of the first simvis PPO has no best model")
         else:  # a run of the first simvis PPO (raw observations, no stacking)
             from stable_baselines3 import PPO
 

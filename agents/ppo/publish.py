@@ -3,12 +3,13 @@
 Long grids train in a separate working tree (the code they started with) while the main tree moves on; their
 finished parts are committed from the main tree. A run that is mid-session has a ``config.json`` and a
 ``curve.csv`` ahead of its ``model.zip`` (the last finished session's model): :func:`copy_run` writes the
-committed files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``) cut back to the model's step, so
-what is committed is always one consistent run that ``--resume`` continues in a fresh clone.
+committed files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``, and ``best.zip`` where it is the best
+evaluation of the cut curve) cut back to the model's step, so what is committed is always one consistent run that
+``--resume`` continues in a fresh clone.
 
 >>> from agents.ppo.publish import PUBLISHED_FILES
 >>> PUBLISHED_FILES
-('config.json', 'model.zip', 'curve.csv', 'curve.png')
+('config.json', 'model.zip', 'curve.csv', 'curve.png', 'best.zip')
 """
 
 from __future__ import annotations
@@ -20,20 +21,22 @@ from pathlib import Path
 from simvis.io import write_atomic, write_json_atomic
 
 from .config import PPOConfig
-from .curve import plot_curves, read_curve, write_curve
+from .curve import best_row, plot_curves, read_curve, write_curve
 from .report import find_runs
-from .run import read_run_config, saved_steps
+from .run import BEST_MODEL, read_run_config, saved_steps
 
 __all__ = ["PUBLISHED_FILES", "copy_finished", "copy_run", "run_as_saved"]
 
-PUBLISHED_FILES = ("config.json", "model.zip", "curve.csv", "curve.png")
+PUBLISHED_FILES = ("config.json", "model.zip", "curve.csv", "curve.png", "best.zip")
 
 
-def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict]]:
-    """A run's model bytes, ``config.json`` and curve rows as of its ``model.zip``.
+def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict], bytes | None]:
+    """A run's model bytes, ``config.json``, curve rows and best-model bytes as of its ``model.zip``.
 
     The model is read first (it is written atomically, once per finished session); the config's sessions and the
     curve's rows after the model's step belong to a session still running (or interrupted) and are left out.
+    The best model (``best.zip``) is kept where it is the best evaluation of those rows, else None (the best so
+    far is a later evaluation's, or the run has none).
     Raises ValueError, naming the file, where the run has no model, or no session or evaluation ends at its step.
     """
     run_dir = Path(run_dir)
@@ -54,7 +57,11 @@ def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict]]:
                          f"{rows[-1]['step'] if rows else None})")
     cfg = {**cfg, "trained_steps": step, "sessions": sessions,
            "compute_s": round(sum(s["wall_s"] for s in sessions), 1)}
-    return model, cfg, rows
+    best_path = run_dir / BEST_MODEL
+    best = best_path.read_bytes() if best_path.exists() else None
+    if best is not None and saved_steps(best, name=str(best_path)) != best_row(rows)["step"]:
+        best = None
+    return model, cfg, rows, best
 
 
 def copy_run(src: str | os.PathLike, dst: str | os.PathLike) -> int:
@@ -66,12 +73,14 @@ def copy_run(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     return _replace_run(Path(dst), *run_as_saved(src))
 
 
-def _replace_run(dst: Path, model: bytes, cfg: dict, rows: list[dict]) -> int:
+def _replace_run(dst: Path, model: bytes, cfg: dict, rows: list[dict], best: bytes | None) -> int:
     tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
     old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     write_atomic(tmp / "model.zip", lambda f: f.write(model), mode="wb")
+    if best is not None:
+        write_atomic(tmp / BEST_MODEL, lambda f: f.write(best), mode="wb")
     write_json_atomic(tmp / "config.json", cfg)
     write_curve(tmp / "curve.csv", rows)
     name = PPOConfig.from_dict(cfg["ppo_config"]).name

@@ -7,6 +7,9 @@ A run directory holds::
                          "trained_steps", "compute_s", "versions"}; every training session appends its steps, wall
                          time, training steps/s (wall time without evaluations), updated at each checkpoint
       model.zip       -- the final model (atomic)
+      best.zip        -- the model of the curve's best evaluation (:func:`agents.ppo.curve.best_row`: highest mean
+                         return on the held-out seeds), saved when that evaluation is made (atomic);
+                         ``PPORun.load(run_dir, best=True)`` loads it
       checkpoints/    -- ppo_<steps>.zip every ``checkpoint_every`` steps and at an interrupt (atomic)
       curve.csv       -- learning curve: held-out evaluations every ``eval_every`` steps (atomic)
       curve.png       -- the same, plotted (with ``warm_start``, point 0 is the cloned policy; the cloning is a
@@ -33,10 +36,14 @@ from simvis.io import write_atomic, write_json_atomic
 
 from ..frame_stack import ObsStack, normalize
 from .config import PPOConfig
-from .curve import evaluate, plot_curves, read_curve, validation_seeds, write_curve
+from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds, write_curve
 from .envs import env_config, make_train_env, make_vec_env
 
-__all__ = ["PPORun", "TrainingInterrupted", "atomic_save", "latest_checkpoint", "new_model", "resume_point"]
+__all__ = ["BEST_MODEL", "PPORun", "TrainingInterrupted", "atomic_save", "best_model_step", "latest_checkpoint",
+           "new_model", "resume_point"]
+
+#: A run's best model so far, beside its final ``model.zip``.
+BEST_MODEL = "best.zip"
 
 
 class TrainingInterrupted(Exception):
@@ -92,6 +99,34 @@ def saved_steps(model_zip: str | os.PathLike | bytes, name: str | None = None) -
             return int(json.loads(z.read("data"))["num_timesteps"])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as e:
         raise ValueError(f"{name or model_zip}: not a stable-baselines3 model file ({e})") from None
+
+
+def best_model_step(run_dir: str | os.PathLike) -> int:
+    """The step of a run's ``best.zip``, checked against its curve: ``ValueError`` (naming the file) where the run
+    has no ``best.zip`` or the model is not the curve's best evaluation (:func:`agents.ppo.curve.best_row`)."""
+    path = Path(run_dir) / BEST_MODEL
+    if not path.exists():
+        raise ValueError(f"{path}: no such model (runs trained before simvis kept a best model have only "
+                         "model.zip; train on with --resume to make one)")
+    step = saved_steps(path)
+    best = best_row(read_curve(Path(run_dir) / "curve.csv"))
+    if best is None or best["step"] != step:
+        raise ValueError(f"{path}: a model of step {step}, but the best evaluation of "
+                         f"{Path(run_dir) / 'curve.csv'} is at step {best['step'] if best else None}")
+    return step
+
+
+def _drop_stale_best(run_dir: Path, rows: list[dict]) -> None:
+    """On resume: a ``best.zip`` from an evaluation the resumed curve dropped (made after the checkpoint it
+    resumes from) is no longer the curve's best; remove it, so a later evaluation makes the right one."""
+    path = run_dir / BEST_MODEL
+    if not path.exists():
+        return
+    best = best_row(rows)
+    if best is None or saved_steps(path) != best["step"]:
+        print(f"{path}: its evaluation (step {saved_steps(path)}) was dropped with the rows after the checkpoint; "
+              "removed (the next evaluation that beats the curve saves a new one)", flush=True)
+        path.unlink()
 
 
 def new_model(config: PPOConfig, vec, tensorboard_log: str | None = None):
@@ -307,6 +342,10 @@ class PPORun:
             done = run.trained_steps
             rows = [r for r in run.curve if r["step"] <= done]  # later rows are re-made by this session
             write_curve(run_dir / "curve.csv", rows)
+            _drop_stale_best(run_dir, rows)
+            best = best_row(rows)
+            if ck is not None and best is not None and best["step"] == done and not (run_dir / BEST_MODEL).exists():
+                atomic_save(model, run_dir / BEST_MODEL)  # a run from before best.zip, whose best is where it resumes
             run._t_session = time.perf_counter()
             run._write_meta(done, startup_s, book=None, interrupted=False)
             book, cb = _callbacks(run, done, startup_s, progress, callbacks)
@@ -339,15 +378,21 @@ class PPORun:
         return run
 
     @classmethod
-    def load(cls, run_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None) -> PPORun:
-        """A trained run from its directory (``model.zip``, or the given checkpoint)."""
+    def load(cls, run_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None, *,
+             best: bool = False) -> PPORun:
+        """A trained run from its directory: its final ``model.zip``, the given checkpoint, or with ``best`` its
+        ``best.zip`` (checked to be the curve's best evaluation, :func:`best_model_step`)."""
         from stable_baselines3 import PPO
 
         raw = read_run_config(run_dir)
         if "ppo_config" not in raw:
             raise ValueError(f"{run_dir}/config.json has no ppo_config (an older run format); use PPOPolicy")
         config = PPOConfig.from_dict(raw["ppo_config"])
-        path = Path(checkpoint) if checkpoint else Path(run_dir) / "model.zip"
+        if best and checkpoint:
+            raise ValueError("PPORun.load: pass a checkpoint or best=True, not both")
+        if best:
+            best_model_step(run_dir)
+        path = Path(checkpoint) if checkpoint else Path(run_dir) / (BEST_MODEL if best else "model.zip")
         if not path.exists():
             raise ValueError(f"{path}: no such model (train the run, or pass a checkpoint)")
         return cls(config, run_dir, PPO.load(path, device="cpu"), raw)
@@ -386,6 +431,8 @@ class PPORun:
         row["train_wall_s"] = round(self._wall_before + (time.perf_counter() - (self._t_session or time.perf_counter())), 1)
         rows = [r for r in self.curve if r["step"] < step] + [row]
         write_curve(self.run_dir / "curve.csv", rows)
+        if best_row(rows) is row:
+            atomic_save(model, self.run_dir / BEST_MODEL)
         plot_curves(self.run_dir / "curve.png", {self.config.name: rows}, title=self.config.name)
         if logger is not None:
             for k in ("collision_rate", "arrival_rate", "timeout_rate", "mean_return", "mean_steps", "mean_speed"):
