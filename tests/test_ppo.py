@@ -394,7 +394,9 @@ def test_copy_finished_publishes_each_run_as_of_its_model(run_dir, tmp_path):
     assert copy_finished(src, dst) == [
         {"run": "a", "step": 128, "before": None, "action": "copied"},
         {"run": "b", "step": None, "before": None, "action": "skipped: no model.zip yet"}]
-    assert {p.name for p in (dst / "a").iterdir()} == set(PUBLISHED_FILES) and not (dst / "b").exists()
+    # best.zip goes along only where it is the published curve's best (tests/test_ppo_best.py)
+    assert {p.name for p in (dst / "a").iterdir()} - {"best.zip"} == set(PUBLISHED_FILES) - {"best.zip"}
+    assert not (dst / "b").exists()
     raw = json.loads((dst / "a" / "config.json").read_text())
     assert raw["trained_steps"] == 128 and [(s["from_step"], s["to_step"]) for s in raw["sessions"]] == [(0, 128)]
     assert raw["compute_s"] == ahead["sessions"][0]["wall_s"]
