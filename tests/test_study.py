@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -463,3 +464,42 @@ def test_ppo_warm_start_of_a_part_is_checked_and_parsed():
     assert config_from_args([]).ppo_warm_start is None
     with pytest.raises(ValueError, match="ppo_warm_start must be None or a rule planner name, .* got 'idm'"):
         StudyConfig(ppo_warm_start="idm")
+
+
+def test_a_best_model_part_evaluates_each_runs_best_zip(tmp_path):
+    """--ppo-model best: the arm (named ...|model=best) evaluates each run's best.zip, refuses a run without one,
+    records which model it evaluated, and is compared with IDM+MOBIL like the final-model arm."""
+    from agents.ppo import BEST_MODEL, best_model_step
+    from agents.study.cli import config_from_args
+    from agents.study.parts import ppo_run_records
+    from agents.study.runner import StudyConfig
+
+    sc = "simvis/merge-v0"
+    tiny = {"n_steps": 16, "batch_size": 16, "n_epochs": 1, "net_arch": (8,), "eval_every": 16, "eval_episodes": 1,
+            "checkpoint_every": 16}
+    (final,) = study.ppo_arms(tmp_path, [sc], [("on", "occluded")], seeds=1, steps=48, progress=False, overrides=tiny)
+    run = final.ppo_runs[0]
+    (best,) = study.ppo_arms(tmp_path, [sc], [("on", "occluded")], seeds=1, steps=0, ppo_model="best")
+    assert best.name == best.family == "ppo|vis=on|occluded|model=best" and final.family == final.name
+    pen = study.Arm(sc, "ppo", "on", "occluded", ("r",), params=(("collision_penalty", 3.0),), ppo_model="best")
+    assert pen.name == "ppo|vis=on|occluded|model=best|collision_penalty=3" and pen.variant == "|model=best|collision_penalty=3"
+    step = best_model_step(run)
+    assert study.planner_for(best, study.make_env_for(best), run).model.num_timesteps == step
+    assert study.planner_for(final, study.make_env_for(final), run).model.num_timesteps == 48
+    (rec,) = ppo_run_records([best])
+    assert rec["model"] == BEST_MODEL and rec["model_steps"] == step and rec["trained_steps"] == 48
+    assert ppo_run_records([final])[0]["model"] == "model.zip"
+    (row,) = study.run_jobs(study.make_jobs([best], 1, 1), backend="serial", progress=False)
+    assert row["arm"] == best.name
+    pairs = study.comparisons([best, study.Arm(sc, "idm-mobil", "off", "occluded")])
+    assert [(a, b, q) for _, a, b, q in pairs] == [
+        (best.name, "idm-mobil|vis=off|occluded", "PPO with visibility vs IDM+MOBIL (model=best)")]
+
+    (Path(run) / BEST_MODEL).unlink()
+    with pytest.raises(ValueError, match=r"cannot serve arm .*best.zip: no such model"):
+        study.ppo_arms(tmp_path, [sc], [("on", "occluded")], seeds=1, steps=0, ppo_model="best")
+    with pytest.raises(ValueError, match="ppo_model='best' is for PPO arms only"):
+        study.Arm(sc, "idm-mobil", "off", "occluded", ppo_model="best")
+    with pytest.raises(ValueError, match=r"ppo_model must be one of \('final', 'best'\), got 'last'"):
+        StudyConfig(ppo_model="last")
+    assert config_from_args(["--ppo-model", "best"]).ppo_model == "best" and config_from_args([]).ppo_model == "final"

@@ -103,7 +103,7 @@ def planner_for(arm: Arm, env, run: str | None = None):
         from agents.ppo import PPOPolicy
         from agents.reward import RewardConfig
 
-        pol = PPOPolicy(run)
+        pol = PPOPolicy(run, best=arm.ppo_model == "best")
         why = run_serves_arm(pol.config, arm)
         unknown = sorted({k for k, _ in arm.params} - {"collision_penalty"})
         if unknown:

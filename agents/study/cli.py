@@ -104,6 +104,9 @@ def parser() -> argparse.ArgumentParser:
                     help="veto action of the ppo-guard arms' lane-change guard (their runs' -guard-<veto> names)")
     ap.add_argument("--ppo-warm-start", default=None, metavar="PLANNER",
                     help="the PPO runs were warm-started from this rule planner (their -bc-<planner> names), e.g. idm-mobil")
+    ap.add_argument("--ppo-model", choices=("final", "best"), default="final",
+                    help="which model of each PPO run to evaluate: its final model.zip, or best.zip (its best "
+                         "learning-curve evaluation on the held-out seeds; the arms' names end |model=best)")
     ap.add_argument("--ppo-dir", default="runs/ppo",
                     help="PPO runs; comma-separated directories for the collision-penalty sweep (one per penalty)")
     ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
@@ -140,7 +143,7 @@ def config_from_args(argv=None) -> StudyConfig:
             scenarios=split(a.scenarios), perceptions=split(a.perceptions), planners=split(a.planners),
             episodes=a.episodes, sweep=a.sweep, ppo_scenarios=split(a.ppo_scenarios), ppo_specs=specs,
             ppo_seeds=a.ppo_seeds, ppo_steps=a.ppo_steps, ppo_dir=str(a.ppo_dir), ppo_guard=a.ppo_guard,
-            ppo_warm_start=a.ppo_warm_start or None,
+            ppo_warm_start=a.ppo_warm_start or None, ppo_model=a.ppo_model,
             workers=a.workers,
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or ("results/demo" if a.quick else "results/study")),

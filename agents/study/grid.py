@@ -21,6 +21,8 @@ PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow
 PPO_PLANNERS = ("ppo", "ppo-guard", "ppo-attn")
 #: The policy input layer (``PPOConfig.policy``) of each learned planner's runs.
 PPO_PLANNER_POLICY = {"ppo": "mlp", "ppo-guard": "mlp", "ppo-attn": "ego-attention"}
+#: Which model of a PPO run an arm evaluates: its final ``model.zip`` or its ``best.zip`` (agents.ppo.BEST_MODEL).
+PPO_MODELS = ("final", "best")
 #: Rule planners that read the visibility column (visibility on, constant or shuffled).
 VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-column-only", "visibility-calibrated")
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
@@ -77,7 +79,9 @@ def has_goal(scenario: str) -> bool:
 class Arm:
     """One arm of the study.
 
-    ``ppo_runs``: PPO run directories (one per training seed), empty for rule planners. ``params``: planner
+    ``ppo_runs``: PPO run directories (one per training seed), empty for rule planners. ``ppo_model``: which model
+    of each run a PPO arm evaluates, ``"final"`` (``model.zip``) or ``"best"`` (``best.zip``, the run's best
+    learning-curve evaluation on the held-out seeds; the arm's name carries ``|model=best``). ``params``: planner
     parameter overrides as sorted ``(name, value)`` pairs (``IDMParams`` / ``VisibilityParams`` fields), used by
     the Pareto sweeps; empty at the defaults. ``env_extra``: the scenario's study-wide env config as JSON (None:
     :data:`SCENARIO_CONFIG`'s entry), e.g. a longer horizon.
@@ -93,6 +97,7 @@ class Arm:
     ppo_runs: tuple[str, ...] = field(default=())
     params: tuple[tuple[str, float], ...] = field(default=())
     env_extra: str | None = None
+    ppo_model: str = "final"
 
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
@@ -102,6 +107,10 @@ class Arm:
             raise ValueError(f"arm visibility must be one of {VISIBILITY_ARMS}, got {self.visibility!r}")
         if self.visibility == "shuffled" and self.planner in PPO_PLANNERS:
             raise ValueError("the shuffled column is a control of the rule planners (PPO would need its own runs)")
+        if self.ppo_model not in PPO_MODELS:
+            raise ValueError(f"arm ppo_model must be one of {PPO_MODELS}, got {self.ppo_model!r}")
+        if self.ppo_model != "final" and self.planner not in PPO_PLANNERS:
+            raise ValueError(f"arm {self.planner}: ppo_model={self.ppo_model!r} is for PPO arms only")
         if self.planner in PPO_PLANNERS and not self.ppo_runs:
             raise ValueError(f"PPO arm {self.name} on {self.scenario} needs at least one trained run")
         object.__setattr__(self, "ppo_runs", tuple(str(r) for r in self.ppo_runs))
@@ -118,13 +127,20 @@ class Arm:
 
     @property
     def name(self) -> str:
-        base = f"{self.planner}|vis={self.visibility}|{self.perception}"
-        return base + "".join(f"|{k}={v:g}" for k, v in self.params)
+        return self.family + "".join(f"|{k}={v:g}" for k, v in self.params)
 
     @property
     def family(self) -> str:
-        """The arm without its parameters: the Pareto sweep a parameterised arm belongs to."""
-        return f"{self.planner}|vis={self.visibility}|{self.perception}"
+        """The arm without its parameters: the Pareto sweep a parameterised arm belongs to (the best-model arms of
+        a PPO planner are a sweep of their own)."""
+        model = "" if self.ppo_model == "final" else f"|model={self.ppo_model}"
+        return f"{self.planner}|vis={self.visibility}|{self.perception}{model}"
+
+    @property
+    def variant(self) -> str:
+        """What the name adds to planner, visibility and perception (``|model=best``, parameters), ``""`` for
+        neither: arms of one variant are compared with each other."""
+        return self.name[len(f"{self.planner}|vis={self.visibility}|{self.perception}"):]
 
     def env_config(self) -> dict:
         """The env config this arm is evaluated on (and its PPO runs must have been trained on)."""
@@ -250,7 +266,7 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
             ]
             # PPO arms trained with a non-default collision penalty carry it (|collision_penalty=3): compare
             # them with each other at the same penalty, and with the rule planners.
-            penalties = sorted({a.name[len(a.family):] for a in arms if a.scenario == sc and a.planner in PPO_PLANNERS})
+            penalties = sorted({a.variant for a in arms if a.scenario == sc and a.planner in PPO_PLANNERS})
             for x in penalties:
                 note = f" ({x[1:]})" if x else ""
                 cands += [(a, b, q + note) for a, b, q in (

@@ -32,15 +32,18 @@ def git_commit(root: Path | None = None) -> str:
 
 def ppo_run_records(arms: list[Arm]) -> list[dict]:
     """What each PPO run serving an arm was when it was evaluated: its directory, trained steps and the sha256 of
-    its ``model.zip`` (a grid trained on in rungs changes the model under the same directory)."""
-    from agents.ppo import read_run_config
+    the model it evaluated (``model.zip``, or ``best.zip`` for an arm of ``ppo_model="best"``, with its step) (a
+    grid trained on in rungs changes the model under the same directory)."""
+    from agents.ppo import BEST_MODEL, read_run_config
+    from agents.ppo.run import saved_steps
 
     out = []
     for arm in arms:
         for run in arm.ppo_runs:
-            model = Path(run) / "model.zip"
+            model = Path(run) / (BEST_MODEL if arm.ppo_model == "best" else "model.zip")
             out.append({"arm": f"{arm.scenario} {arm.name}", "run": str(run),
-                        "trained_steps": read_run_config(run).get("trained_steps"),
+                        "trained_steps": read_run_config(run).get("trained_steps"), "model": model.name,
+                        "model_steps": saved_steps(model) if model.exists() else None,
                         "model_sha256": hashlib.sha256(model.read_bytes()).hexdigest() if model.exists() else None})
     return out
 

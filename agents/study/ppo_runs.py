@@ -50,11 +50,14 @@ def penalty_params(run_configs: list[dict], where: str) -> tuple[tuple[str, floa
 def find_or_train(root: Path, scenario: str, visibility: str, perception: str, seeds: int, steps: int,
                   n_envs: int = 1, progress: bool = True, log: list | None = None,
                   overrides: dict | None = None, env_extra: dict | None = None,
-                  guard: str | None = None, planner: str | None = None, warm_start: str | None = None) -> Arm | None:
+                  guard: str | None = None, planner: str | None = None, warm_start: str | None = None,
+                  ppo_model: str = "final") -> Arm | None:
     """The PPO arm of (scenario, visibility, perception) with a run per training seed ``0 .. seeds - 1``;
     with ``guard`` (a veto action) the ``ppo-guard`` arm, whose runs train behind the lane-change guard;
     ``planner``: the learned planner (default ``ppo``, or ``ppo-guard`` with a guard; ``ppo-attn``: ego-attention
-    runs); ``warm_start``: the runs were (or are trained) warm-started from this rule planner.
+    runs); ``warm_start``: the runs were (or are trained) warm-started from this rule planner; ``ppo_model``:
+    ``"best"`` evaluates each run's ``best.zip`` (checked to be its curve's best evaluation) instead of its final
+    model.
 
     A missing run is trained for ``steps`` env steps (``steps <= 0``: left out); a run that exists but does not
     serve the arm raises ``ValueError`` with the reason. None when no run is found or trained. ``overrides``:
@@ -87,22 +90,31 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
         cloned = (read_run_config(d).get("ppo_config") or {}).get("warm_start")
         if not why and cloned != warm_start:
             why = f"warm-started from {cloned!r}, the part's PPO runs from {warm_start!r}"
+        if not why and ppo_model == "best":
+            from agents.ppo import best_model_step
+
+            try:
+                best_model_step(d)
+            except ValueError as e:
+                why = str(e)
         if why:
             raise ValueError(f"PPO run {d} cannot serve arm {probe.name} on {scenario}: {why}")
         runs.append(str(d))
     if not runs:
         return None
     params = penalty_params([read_run_config(r) for r in runs], f"{root} ({visibility}, {perception})")
-    return Arm(scenario, planner, visibility, perception, tuple(runs), params=params, env_extra=probe.env_extra)
+    return Arm(scenario, planner, visibility, perception, tuple(runs), params=params, env_extra=probe.env_extra,
+               ppo_model=ppo_model)
 
 
 def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[str, str]], seeds: int, steps: int,
              n_envs: int = 1, progress: bool = True, log: list | None = None,
              overrides: dict | None = None, env_extra: dict | None = None,
-             guard: str | None = None, planner: str | None = None, warm_start: str | None = None) -> list[Arm]:
+             guard: str | None = None, planner: str | None = None, warm_start: str | None = None,
+             ppo_model: str = "final") -> list[Arm]:
     """The PPO arms of a study; ``ValueError`` naming the folder searched when none is found and none trained.
     ``guard``: the ``ppo-guard`` arms instead, runs behind the lane-change guard with this veto action;
-    ``planner`` and ``warm_start`` as in :func:`find_or_train`.
+    ``planner``, ``warm_start`` and ``ppo_model`` as in :func:`find_or_train`.
 
     ``root``: one directory of runs, or several (a list, or a comma-separated string): the collision-penalty
     sweep, one directory per penalty (missing runs are trained in the first only). ``env_extra``: per-scenario
@@ -114,7 +126,7 @@ def ppo_arms(root: Path | str | list, scenarios: list[str], specs: list[tuple[st
         for sc in scenarios:
             for vis, per in specs:
                 arm = find_or_train(r, sc, vis, per, seeds, steps if i == 0 else 0, n_envs, progress, log,
-                                    overrides, (env_extra or {}).get(sc), guard, planner, warm_start)
+                                    overrides, (env_extra or {}).get(sc), guard, planner, warm_start, ppo_model)
                 if arm is None:
                     continue
                 twin = next((a for a in arms if (a.scenario, a.name) == (arm.scenario, arm.name)), None)

@@ -32,7 +32,9 @@ class StudyConfig:
     (0: none trained) with the ``PPOConfig`` fields ``ppo_overrides``; the planner ``ppo-guard`` gets the same arms
     from runs trained behind the lane-change guard with veto action ``ppo_guard``, the planner ``ppo-attn`` from
     ego-attention runs; ``ppo_warm_start``: the rule planner every PPO run of the part was warm-started from
-    (their ``-bc-<planner>`` directories; None: runs from scratch); ``seed_base``: first evaluation seed
+    (their ``-bc-<planner>`` directories; None: runs from scratch); ``ppo_model``: ``"final"`` evaluates each
+    run's final model, ``"best"`` its ``best.zip`` (its best evaluation on the learning curve's held-out seeds,
+    which the study's seeds are not); ``seed_base``: first evaluation seed
     (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
     env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
@@ -52,6 +54,7 @@ class StudyConfig:
     ppo_overrides: dict = field(default_factory=dict)
     ppo_guard: str = "SLOWER"
     ppo_warm_start: str | None = None
+    ppo_model: str = "final"
     scenario_config: dict = field(default_factory=dict)
     column_controls: tuple[str, ...] = ("constant", "shuffled")
     seed_base: int = EVAL_SEED_BASE
@@ -101,6 +104,8 @@ class StudyConfig:
             if self.ppo_warm_start not in known:
                 raise ValueError(f"ppo_warm_start must be None or a rule planner name, one of {known}, "
                                  f"got {self.ppo_warm_start!r}")
+        if self.ppo_model not in grid.PPO_MODELS:
+            raise ValueError(f"ppo_model must be one of {grid.PPO_MODELS}, got {self.ppo_model!r}")
         if self.ppo_specs is not None:
             for spec in self.ppo_specs:
                 if len(spec) != 2:
@@ -141,7 +146,7 @@ def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
                                       n_envs=int(cfg.workers or os.cpu_count() or 1), progress=cfg.progress,
                                       log=train_log, overrides=cfg.ppo_overrides, env_extra=extra,
                                       guard=cfg.ppo_guard if planner == "ppo-guard" else None, planner=planner,
-                                      warm_start=cfg.ppo_warm_start)
+                                      warm_start=cfg.ppo_warm_start, ppo_model=cfg.ppo_model)
     return arms
 
 
