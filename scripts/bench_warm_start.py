@@ -24,7 +24,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.ppo import POLICIES, PPOConfig, evaluate, make_train_env, make_vec_env, planner_reference, validation_seeds  # noqa: E402
+from agents.ppo import (  # noqa: E402
+    POLICIES,
+    PPOConfig,
+    evaluate,
+    make_train_env,
+    make_vec_env,
+    planner_reference,
+    validation_seeds,
+)
 from agents.ppo.run import new_model  # noqa: E402
 from agents.ppo.warm_start import warm_start  # noqa: E402
 from agents.reward import RewardConfig  # noqa: E402

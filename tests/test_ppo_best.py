@@ -9,7 +9,16 @@ import pytest
 import torch
 
 from agents import study
-from agents.ppo import BEST_MODEL, PPOConfig, PPOPolicy, PPORun, best_model_step, best_row, copy_run, read_curve
+from agents.ppo import (
+    BEST_MODEL,
+    PPOConfig,
+    PPOPolicy,
+    PPORun,
+    best_model_step,
+    best_row,
+    copy_run,
+    read_curve,
+)
 from agents.ppo import run as run_module
 from agents.ppo.run import saved_steps
 

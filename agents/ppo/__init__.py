@@ -53,7 +53,16 @@ from .report import (
     reference_key,
     summarize_runs,
 )
-from .run import BEST_MODEL, PPORun, best_model_step, TrainingInterrupted, atomic_save, latest_checkpoint, read_run_config, resume_point
+from .run import (
+    BEST_MODEL,
+    PPORun,
+    TrainingInterrupted,
+    atomic_save,
+    best_model_step,
+    latest_checkpoint,
+    read_run_config,
+    resume_point,
+)
 
 __all__ = [
     "BEST_MODEL", "best_model_step", "best_row", "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
