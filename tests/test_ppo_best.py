@@ -107,6 +107,15 @@ def test_publishing_keeps_best_zip_only_where_it_belongs_to_the_published_curve(
     PPORun.train(PPOConfig(**SMALL, steps=128, n_envs=1), d, progress=False)
     assert copy_run(d, tmp_path / "pub") == 128 and best_model_step(tmp_path / "pub") == 64
     assert (tmp_path / "pub" / BEST_MODEL).read_bytes() == (d / BEST_MODEL).read_bytes()
+    # a run published before runs kept a best model gets it on the next copy, though its step did not move
+    from agents.ppo import copy_finished
+
+    shutil.copytree(d, tmp_path / "src" / "run")
+    shutil.copytree(tmp_path / "pub", tmp_path / "dst" / "run")
+    (tmp_path / "dst" / "run" / BEST_MODEL).unlink()
+    assert [r["action"] for r in copy_finished(tmp_path / "src", tmp_path / "dst")] == ["copied: best.zip"]
+    assert best_model_step(tmp_path / "dst" / "run") == 64
+    assert [r["action"] for r in copy_finished(tmp_path / "src", tmp_path / "dst")] == ["unchanged"]
 
     # mid-session: the evaluation at 192 is the new best, but the published run ends at model.zip's 128
     cfg = json.loads((d / "config.json").read_text())

@@ -102,8 +102,9 @@ def copy_finished(src_root: str | os.PathLike, dst_root: str | os.PathLike) -> l
     """Copy every run under ``src_root`` whose model is newer than its namesake under ``dst_root``.
 
     Returns one row per run: ``run`` (its path relative to ``src_root``), ``step`` (of the source's model),
-    ``before`` (the destination's steps, None if new) and ``action``: ``"copied"``, ``"unchanged"`` (same step)
-    ``"kept: destination ahead"`` or ``"skipped: no model.zip yet"`` (its first session is still running). A run
+    ``before`` (the destination's steps, None if new) and ``action``: ``"copied"``, ``"copied: best.zip"`` (same
+    step, but the destination lacks the source's best model: published before runs kept one), ``"unchanged"`` (same
+    step), ``"kept: destination ahead"`` or ``"skipped: no model.zip yet"`` (its first session is still running). A run
     whose files disagree raises ValueError naming the file, before anything is written.
     """
     src_root, dst_root = Path(src_root), Path(dst_root)
@@ -124,6 +125,9 @@ def copy_finished(src_root: str | os.PathLike, dst_root: str | os.PathLike) -> l
         elif before is None or step > before:
             _replace_run(dst_root / rel, *saved)
             action = "copied"
+        elif step == before and saved[3] is not None and not (dst_root / rel / BEST_MODEL).exists():
+            _replace_run(dst_root / rel, *saved)
+            action = "copied: best.zip"
         else:
             action = "unchanged" if step == before else "kept: destination ahead"
         rows.append({"run": str(rel), "step": step, "before": before, "action": action})
