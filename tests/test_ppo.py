@@ -192,7 +192,7 @@ def test_study_part_records_each_ppo_run_with_its_steps_and_model_digest(run_dir
     steps = json.loads((run_dir / "config.json").read_text())["trained_steps"]
     digest = hashlib.sha256((run_dir / "model.zip").read_bytes()).hexdigest()
     assert rec["ppo_runs"] == [{"arm": f"{ENV} ppo|vis=on|occluded", "run": str(run_dir), "trained_steps": steps,
-                                "model_sha256": digest}]
+                                "model": "model.zip", "model_steps": steps, "model_sha256": digest}]
 
 
 @pytest.mark.parametrize("change, message", [
