@@ -490,7 +490,22 @@ def test_a_best_model_part_evaluates_each_runs_best_zip(tmp_path):
     assert rec["model"] == BEST_MODEL and rec["model_steps"] == step and rec["trained_steps"] == 48
     assert ppo_run_records([final])[0]["model"] == "model.zip"
     (row,) = study.run_jobs(study.make_jobs([best], 1, 1), backend="serial", progress=False)
-    assert row["arm"] == best.name
+    assert row["arm"] == best.name and row["ppo_model"] == "best"
+    # episodes.csv keeps the model: read back (as --add-to merges parts) the arm is the best-model arm, episodes
+    # included; a row whose columns do not make its arm is refused, not dropped
+    from agents.study.output import read_episodes, write_csv
+
+    write_csv([row], tmp_path / "episodes.csv")
+    rows, (back,) = read_episodes(tmp_path / "episodes.csv")
+    assert back == best and [r["arm"] for r in rows] == [best.name]
+    (final_row,) = study.run_jobs(study.make_jobs([final], 1, 1), backend="serial", progress=False)
+    old = {k: v for k, v in final_row.items() if k != "ppo_model"}  # a file from before the column
+    write_csv([old], tmp_path / "old.csv")
+    assert read_episodes(tmp_path / "old.csv")[1] == [final]
+    write_csv([{**row, "ppo_model": "final"}], tmp_path / "bad.csv")
+    with pytest.raises(ValueError, match=r"bad.csv, line 2: arm 'ppo\|vis=on\|occluded\|model=best', but its "
+                                         r"columns make 'ppo\|vis=on\|occluded'"):
+        read_episodes(tmp_path / "bad.csv")
     pairs = study.comparisons([best, study.Arm(sc, "idm-mobil", "off", "occluded")])
     assert [(a, b, q) for _, a, b, q in pairs] == [
         (best.name, "idm-mobil|vis=off|occluded", "PPO with visibility vs IDM+MOBIL (model=best)")]

@@ -173,7 +173,7 @@ def episode_row(arm: Arm, train_index: int, run: str | None, log, policy=None) -
         "scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
         "visibility": arm.visibility, "perception": arm.perception,
         "params": ";".join(f"{k}={v!r}" for k, v in arm.params), "env_extra": arm.env_extra,
-        "train_index": train_index, "run": run or "",
+        "ppo_model": arm.ppo_model, "train_index": train_index, "run": run or "",
         "eval_seed": int(log.meta["seed"]), "steps": log.meta["steps"], "wall_s": log.meta["wall_s"],
         **episode_metrics(log), **rules,
     }

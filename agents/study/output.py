@@ -22,8 +22,8 @@ from simvis.io import write_atomic, write_json_atomic
 from .grid import Arm
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
-STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra", "run",
-               "outcome", "lad_status", "partner_role"}
+STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra",
+               "ppo_model", "run", "outcome", "lad_status", "partner_role"}
 
 
 def _pct(r: dict) -> str:
@@ -179,7 +179,11 @@ def _parse_params(text: str) -> tuple:
 
 
 def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
-    """Rows of an ``episodes.csv`` written by :func:`write_csv`, and the arms they belong to."""
+    """Rows of an ``episodes.csv`` written by :func:`write_csv`, and the arms they belong to.
+
+    A file from before a column existed reads with its default (no ``ppo_model``: ``"final"``). Each row's arm is
+    rebuilt from its columns; a row whose ``arm`` is not the name so rebuilt raises ``ValueError`` naming the file
+    and line (a merge would otherwise drop its episodes)."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{path}: no such episodes.csv")
@@ -190,11 +194,22 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
         r.setdefault("params", "")
         r.setdefault("env_extra", "")
         r.setdefault("family", f"{r['planner']}|vis={r['visibility']}|{r['perception']}")
-        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "")
+        r["ppo_model"] = r.get("ppo_model") or "final"
+        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "",
+               r["ppo_model"])
         runs[key][r["train_index"]] = r["run"]
-    arms = [Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params), extra or "{}")
-            for (sc, pl, vis, per, params, extra), rr in runs.items()]
-    return rows, arms
+    arms = {}
+    for key, rr in runs.items():
+        sc, pl, vis, per, params, extra, model = key
+        arms[key] = Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params),
+                        extra or "{}", model)
+    for i, r in enumerate(rows):
+        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "",
+               r["ppo_model"])
+        if arms[key].name != r["arm"]:
+            raise ValueError(f"{path}, line {i + 2}: arm {r['arm']!r}, but its columns make {arms[key].name!r} "
+                             "(a ppo_model, params or planner column missing or changed)")
+    return rows, list(arms.values())
 
 
 def _panel_width(summary: dict) -> float:
