@@ -7,8 +7,8 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from test_ppo import SMALL  # the tiny merge-v0 run of tests/test_ppo.py
 
-from agents import study
 from agents.ppo import (
     BEST_MODEL,
     PPOConfig,
@@ -21,11 +21,6 @@ from agents.ppo import (
 )
 from agents.ppo import run as run_module
 from agents.ppo.run import saved_steps
-
-ENV = "simvis/merge-v0"
-SMALL = dict(env_id=ENV, visibility="on", perception="occluded", seed=5, n_steps=32, batch_size=32, n_epochs=1,
-             net_arch=(16, 16), checkpoint_every=64, eval_every=64, eval_episodes=1,
-             env_extra=study.SCENARIO_CONFIG.get(ENV, {}))
 
 
 def script_returns(monkeypatch, returns):
