@@ -159,6 +159,9 @@ def test_resume_in_a_fresh_clone_continues_from_the_committed_model(run_dir, tmp
     assert run.trained_steps == 192
     curve = read_curve(clone / "curve.csv")
     assert [r["step"] for r in curve] == [0, 64, 128, 192]
+    last = json.loads((clone / "config.json").read_text())["sessions"][-1]
+    assert (last["from_step"], last["to_step"]) == (128, 192)
+    assert last["eval_s"] > 0, last  # its one evaluation is the final point, made after the last rollout
     assert [r["episodes"] for r in curve] == [1, 1, 1, 2], "each point keeps its own episode count"
     raw = json.loads((clone / "config.json").read_text())
     assert [(s["from_step"], s["to_step"]) for s in raw["sessions"]] == [(0, 128), (128, 192)]

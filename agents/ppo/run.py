@@ -364,7 +364,9 @@ class PPORun:
                 if getattr(book, "bar", None) is not None:
                     book.bar.close()
             if not interrupted and (not run.curve or run.curve[-1]["step"] != run.trained_steps):
+                t = time.perf_counter()  # the final point, after the last rollout: outside the callback's timing
                 run.evaluate_now(model, run.trained_steps, None)
+                book.eval_s += time.perf_counter() - t
             atomic_save(model, run_dir / "checkpoints" / f"ppo_{run.trained_steps}.zip")
             if not interrupted:
                 run.save()
