@@ -354,6 +354,7 @@ def test_every_ppo_arm_is_compared_with_idm_mobil_under_its_perception():
     that paired test (as the guarded arms do), and none is made against IDM+MOBIL under another perception."""
     sc = "simvis/cutout-v0"
     arms = [study.Arm(sc, "ppo", v, "calibrated", ("r",)) for v in ("on", "off", "constant")]
+    arms += [study.Arm(sc, "ppo", "off", "occluded", ("r",)), study.Arm(sc, "ppo", "off", "oracle", ("r",))]
     arms += [study.Arm(sc, "idm-mobil", "off", "calibrated"), study.Arm(sc, "idm-mobil", "off", "oracle")]
     pairs = {(a, b): q for _, a, b, q in study.comparisons(arms) if b.startswith("idm-mobil")}
     assert pairs == {
@@ -361,7 +362,10 @@ def test_every_ppo_arm_is_compared_with_idm_mobil_under_its_perception():
         ("ppo|vis=off|calibrated", "idm-mobil|vis=off|calibrated"): "PPO without visibility vs IDM+MOBIL",
         ("ppo|vis=constant|calibrated", "idm-mobil|vis=off|calibrated"): "PPO constant column vs IDM+MOBIL",
         ("idm-mobil|vis=off|calibrated", "idm-mobil|vis=off|oracle"): "cost of calibrated perception for IDM+MOBIL",
+        ("ppo|vis=off|oracle", "idm-mobil|vis=off|oracle"): "PPO vs IDM+MOBIL under oracle perception",
     }
+    every = study.comparisons(arms)
+    assert len(every) == len(set(every)), "a pair is listed twice (once per non-oracle perception)"
 
 
 def test_ppo_against_a_rule_planner_pairs_every_training_seed_on_the_evaluation_seed():

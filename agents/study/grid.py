@@ -226,7 +226,8 @@ def ppo_arm_specs(perceptions=("oracle", "occluded")) -> list[tuple[str, str]]:
 
 def _learned_planner_pairs(planner: str, who: str, p: str, x: str) -> list[tuple[str, str, str]]:
     """The comparisons of one learned planner's arms under perception ``p`` (``x``: the arms' parameter suffix):
-    the column against none and against a constant, the cost of ``p``, and each column against IDM+MOBIL."""
+    the column against none and against a constant, the cost of ``p``, and each column against IDM+MOBIL under
+    the same perception (the oracle arm against IDM+MOBIL under oracle perception)."""
     return [
         (f"{planner}|vis=on|{p}{x}", f"{planner}|vis=off|{p}{x}", f"{who} with vs without visibility"),
         (f"{planner}|vis=on|{p}{x}", f"{planner}|vis=constant|{p}{x}", f"{who} visibility vs constant column"),
@@ -234,6 +235,7 @@ def _learned_planner_pairs(planner: str, who: str, p: str, x: str) -> list[tuple
         (f"{planner}|vis=on|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} with visibility vs IDM+MOBIL"),
         (f"{planner}|vis=off|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} without visibility vs IDM+MOBIL"),
         (f"{planner}|vis=constant|{p}{x}", f"idm-mobil|vis=off|{p}", f"{who} constant column vs IDM+MOBIL"),
+        (f"{planner}|vis=off|oracle{x}", "idm-mobil|vis=off|oracle", f"{who} vs IDM+MOBIL under oracle perception"),
     ]
 
 
@@ -282,7 +284,7 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                     (f"ppo-attn|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}", "ego-attention vs MLP policy (PPO, visibility on)"),
                 )]
             out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
-    return out
+    return list(dict.fromkeys(out))  # the oracle pairs come once per other perception: keep the first
 
 
 def eval_seeds(n_episodes: int, seed_base: int = EVAL_SEED_BASE) -> list[int]:
