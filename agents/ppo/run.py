@@ -206,11 +206,15 @@ def _callbacks(run: PPORun, done: int, startup_s: float, progress: bool, extra: 
                 run._write_meta(done, startup_s, self, interrupted=False, closed=False)
                 self.next_ck = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
             if self.next_eval is not None and n >= self.next_eval:
-                t = time.perf_counter()
-                run.evaluate_now(self.model, n, self.logger)
-                self.eval_s += time.perf_counter() - t
+                self.evaluate(self.model, n, self.logger)
                 self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every
             self.t_roll, self.eval_at_roll = time.perf_counter(), self.eval_s
+
+        def evaluate(self, model, step: int, logger) -> None:
+            """A learning-curve point, its time counted in ``eval_s`` (also for the points made outside training)."""
+            t = time.perf_counter()
+            run.evaluate_now(model, step, logger)
+            self.eval_s += time.perf_counter() - t
 
         def _on_rollout_end(self) -> None:
             self.rollout_s += time.perf_counter() - self.t_roll - (self.eval_s - self.eval_at_roll)
@@ -350,9 +354,7 @@ class PPORun:
             run._write_meta(done, startup_s, book=None, interrupted=False)
             book, cb = _callbacks(run, done, startup_s, progress, callbacks)
             if ck is None and config.eval_every:
-                t = time.perf_counter()
-                run.evaluate_now(model, 0, None)
-                book.eval_s += time.perf_counter() - t
+                book.evaluate(model, 0, None)
             remaining = config.steps - done
             interrupted = False
             try:
@@ -364,9 +366,7 @@ class PPORun:
                 if getattr(book, "bar", None) is not None:
                     book.bar.close()
             if not interrupted and (not run.curve or run.curve[-1]["step"] != run.trained_steps):
-                t = time.perf_counter()  # the final point, after the last rollout: outside the callback's timing
-                run.evaluate_now(model, run.trained_steps, None)
-                book.eval_s += time.perf_counter() - t
+                book.evaluate(model, run.trained_steps, None)  # the final point, after the last rollout
             atomic_save(model, run_dir / "checkpoints" / f"ppo_{run.trained_steps}.zip")
             if not interrupted:
                 run.save()

@@ -190,22 +190,21 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
     with open(path, newline="") as f:
         rows = [{k: _parse_cell(path, i + 2, k, v) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
     runs: dict[tuple, dict[int, str]] = defaultdict(dict)
+    keys: list[tuple] = []  # each row's arm key, in row order
     for r in rows:
         r.setdefault("params", "")
         r.setdefault("env_extra", "")
         r.setdefault("family", f"{r['planner']}|vis={r['visibility']}|{r['perception']}")
         r["ppo_model"] = r.get("ppo_model") or "final"
-        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "",
-               r["ppo_model"])
-        runs[key][r["train_index"]] = r["run"]
+        keys.append((r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "",
+                     r["env_extra"] or "", r["ppo_model"]))
+        runs[keys[-1]][r["train_index"]] = r["run"]
     arms = {}
     for key, rr in runs.items():
         sc, pl, vis, per, params, extra, model = key
         arms[key] = Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params),
                         extra or "{}", model)
-    for i, r in enumerate(rows):
-        key = (r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "", r["env_extra"] or "",
-               r["ppo_model"])
+    for i, (r, key) in enumerate(zip(rows, keys)):
         if arms[key].name != r["arm"]:
             raise ValueError(f"{path}, line {i + 2}: arm {r['arm']!r}, but its columns make {arms[key].name!r} "
                              "(a ppo_model, params or planner column missing or changed)")
