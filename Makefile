@@ -56,7 +56,7 @@ dataset: $(STAMP)
 
 # trains the detector with and without the visibility head on the dataset, then evaluates both (about 20-40 min)
 detector: $(STAMP)
-	nice -n 10 $(PY) scripts/train_detector.py --threads 1 --export models/detector.pt
+	nice -n 10 $(PY) scripts/train_detector.py --threads 1 --export simvis/data/detector.pt
 	nice -n 10 $(PY) scripts/evaluate_detector.py --threads 1
 
 # the calibrated perception's table from the shipped detector's evaluation

@@ -1,7 +1,7 @@
 """A planner that reads the visibility column as ``perception="calibrated"`` means it: how far to trust a row.
 
 Under ``perception="calibrated"`` (:mod:`envs.calibrated`) a row's reported visibility predicts, through the
-calibration table (``models/perception_calibration.json``, per visibility bin and range bin):
+calibration table (``simvis/data/perception_calibration.json``, per visibility bin and range bin):
 
 * how far its position and speed are off (``position_sigma_m``; speed noise is ``speed_noise_gain`` times it);
 * how likely it is to be missed next frame (``recall``): a missed object is not updated until it is seen again,

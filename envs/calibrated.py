@@ -2,8 +2,8 @@
 
 A real perception stack misses poorly visible objects more often, places them worse, and keeps tracks of what
 it saw a moment ago. This mode reproduces that from a calibration table measured on the shipped lidar detector
-(``models/perception_calibration.json``, written by ``scripts/calibrate_perception.py``): per visibility bin and
-range bin, the recall, the position and heading error, and the visibility head's error.
+(``simvis/data/perception_calibration.json``, package data, written by ``scripts/calibrate_perception.py``): per
+visibility bin and range bin, the recall, the position and heading error, and the visibility head's error.
 
 At each observation, for every scene row within ``perception_range`` with true visibility ``v`` and ground
 distance ``r``:
@@ -36,15 +36,16 @@ from pathlib import Path
 import numpy as np
 
 from simvis.boxes import wrap_angle
+from simvis.data import calibration_path
 
 from .perception import Perception, PerceptionContext, is_registered, register_perception
 from .scene import ego_to_world, velocity_to_ego, velocity_to_world, world_to_ego
 
-#: The calibration shipped with simvis (``scripts/calibrate_perception.py``).
-SHIPPED_CALIBRATION = Path(__file__).resolve().parents[1] / "models" / "perception_calibration.json"
+#: The calibration shipped with simvis as package data (``scripts/calibrate_perception.py``).
+SHIPPED_CALIBRATION = calibration_path()
 
 DEFAULTS = {
-    "calibration": None,  # None: the shipped models/perception_calibration.json
+    "calibration": None,  # None: the shipped simvis/data/perception_calibration.json
     "track_memory_s": 1.0,
     "noise_correlation_s": 1.0,
     "speed_noise_gain": 1.0,

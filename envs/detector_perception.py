@@ -13,13 +13,13 @@ Usage::
     import envs, envs.detector_perception  # registers the mode
     env = gym.make("simvis/highway-v0", config={
         "perception": "detector",
-        "perception_config": {"checkpoint": "models/detector.pt"},
+        "perception_config": {"checkpoint": "my_detector.pt"},  # or leave it out: the shipped model
     })
 
 ``perception_config`` keys (defaults in ``DEFAULTS``):
 
 * ``checkpoint`` -- path of a ``Detector.save`` / ``scripts/train_detector.py`` checkpoint (default: the shipped
-  ``models/detector.pt``);
+  ``simvis/data/detector.pt``, package data);
 * ``score_threshold`` -- minimum detection score (0.3);
 * ``match_distance`` -- metres (2.0);
 * ``pattern`` -- a ``simvis.lidar.PATTERNS`` key (``"hdl64e"``);
@@ -41,11 +41,12 @@ from pathlib import Path
 import numpy as np
 
 from simvis.boxes import contains_origin
+from simvis.data import detector_path
 
 from .perception import Perception, PerceptionContext, is_registered, register_perception
 
-#: The trained default model shipped with simvis (``scripts/train_detector.py --export``).
-SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "detector.pt"
+#: The trained default model shipped with simvis as package data (``scripts/train_detector.py --export``).
+SHIPPED_MODEL = detector_path()
 
 DEFAULTS = {
     "checkpoint": None,  # None: the shipped model

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark of the detector's inference (issue 10, item 7: at most 25 ms per frame, one thread, quiet machine).
 
-    nice -n 12 .venv/bin/python scripts/bench_detector.py                      # models/detector.pt, 200 frames
+    nice -n 12 .venv/bin/python scripts/bench_detector.py                      # simvis/data/detector.pt, 200 frames
     .venv/bin/python scripts/bench_detector.py --model models/detector_mixed.pt --frames 50
 
 Frames: ``--data`` shards (default ``data/calibration/val``, the held-out highway frames of
@@ -43,7 +43,7 @@ QUIET_LOAD = 1.0
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", action="append", default=[], help="a checkpoint (repeatable; default models/detector.pt)")
+    ap.add_argument("--model", action="append", default=[], help="a checkpoint (repeatable; default simvis/data/detector.pt)")
     ap.add_argument("--data", default="data/calibration/val", help="a directory of shards")
     ap.add_argument("--min-seed", type=int, default=100006, help="skip frames of lower seeds (the validation part)")
     ap.add_argument("--frames", type=int, default=200)
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/detector/bench_detector.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    models = args.model or ["models/detector.pt"]
+    models = args.model or ["simvis/data/detector.pt"]
     for m in models:
         if not Path(m).is_file():
             raise SystemExit(f"--model {m}: no such file")

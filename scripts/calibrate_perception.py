@@ -1,9 +1,9 @@
 #!/usr/bin/env python
-"""Write ``models/perception_calibration.json``: the shipped detector's recall and errors per visibility and range.
+"""Write ``simvis/data/perception_calibration.json``: the shipped detector's recall and errors per visibility and range.
 
     .venv/bin/python scripts/calibrate_perception.py          # data/calibration/val, made first if missing
 
-Evaluates the detector (default the shipped ``models/detector.pt``) on held-out frames -- the validation split
+Evaluates the detector (default the shipped ``simvis/data/detector.pt``) on held-out frames -- the validation split
 of ``--data`` (default ``data/calibration``: seeds from 100000, disjoint from training; if it is missing it is
 made first with ``scripts/make_lidar_dataset.py --train-seeds 0 --val-seeds 20``, 60 episodes of
 simvis/highway-fast-v0 at densities 2, 3, 4, about two minutes) -- and writes the table the
@@ -33,7 +33,7 @@ def git_commit() -> str:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="models/detector.pt")
+    ap.add_argument("--model", default="simvis/data/detector.pt")
     ap.add_argument("--data", type=Path, default=Path("data/calibration"))
     ap.add_argument("--split", default="val")
     ap.add_argument("--val-seeds", type=int, default=20, help="episodes per density when the split is made")
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--iou", type=float, default=None, help="class-agnostic BEV IoU for a match (default 0.5)")
     ap.add_argument("--min-count", type=int, default=None, help="bins with fewer samples are filled (default 10)")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=Path("models/perception_calibration.json"))
+    ap.add_argument("--out", type=Path, default=Path("simvis/data/perception_calibration.json"))
     ap.add_argument("--table", type=Path, default=Path("results/detector/calibration.md"),
                     help="the printed table, as markdown")
     args = ap.parse_args(argv)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Evaluate the shipped detector (and, if present, the one without the visibility head) on held-out seeds.
 
-    .venv/bin/python scripts/evaluate_detector.py                       # models/detector.pt on data/calibration/val
+    .venv/bin/python scripts/evaluate_detector.py                       # simvis/data/detector.pt on data/calibration/val
     .venv/bin/python scripts/evaluate_detector.py --without-model runs/detector/without/detector.pt
     .venv/bin/python scripts/evaluate_detector.py --synthetic 60        # simulated frames, no dataset needed
 
@@ -303,7 +303,7 @@ def plot(metrics: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="models/detector.pt", help="the model with the head (the shipped one)")
+    ap.add_argument("--model", default="simvis/data/detector.pt", help="the model with the head (the shipped one)")
     ap.add_argument("--without-model", default="runs/detector/without/detector.pt",
                     help="a model without the head, evaluated beside it if the file exists")
     ap.add_argument("--data", default="data/calibration/val", help="folder of held-out shards")

@@ -2,7 +2,7 @@
 """Evaluate detectors per scenario on mixed frames with unlabelled occluders (issue 10, item 3).
 
     nice -n 12 .venv/bin/python scripts/evaluate_detector_scenarios.py                  # data/mixed, models/detector_mixed*.pt
-    .venv/bin/python scripts/evaluate_detector_scenarios.py --model "Pillars + Visibility=models/detector.pt" \\
+    .venv/bin/python scripts/evaluate_detector_scenarios.py --model "Pillars + Visibility=simvis/data/detector.pt" \\
         --data data/mixed --out results/detector/mixed/highway_model
 
 Frames: ``<data>/val`` (choose the algorithm's score threshold and the per-class median constants) and

@@ -9,7 +9,7 @@ Examples::
 
 Writes per variant ``<out>/<variant>/checkpoint.pt`` (full training state, every ``--ckpt-every`` steps, atomic),
 ``<out>/<variant>/detector.pt`` (the final model, loadable with ``simvis.detect.Detector.load``) and
-``<out>/<variant>/train_log.json``. ``--export`` copies the final model with the head to ``models/detector.pt``,
+``<out>/<variant>/train_log.json``. ``--export`` copies the final model with the head to ``simvis/data/detector.pt``,
 ``--export-without`` the one without it (e.g. the mixed-scenario models of docs/detector.md:
 ``--data data/mixed --out runs/detector_mixed --export models/detector_mixed.pt``).
 """
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: cores)")
     ap.add_argument("--max-minutes", type=float, default=0.0, help="stop a variant after this many minutes")
     ap.add_argument("--config", default="", help="JSON object of DetectorConfig fields to change, or a .json file")
-    ap.add_argument("--export", default="", help="copy the final with-head model here (e.g. models/detector.pt)")
+    ap.add_argument("--export", default="", help="copy the final with-head model here (e.g. simvis/data/detector.pt)")
     ap.add_argument("--export-without", default="",
                     help="copy the final no-head model here (e.g. models/detector_mixed_no_head.pt)")
     args = ap.parse_args(argv)

@@ -20,8 +20,19 @@ from .boxes import BOX_DIM, box_corners, contains_origin, to_local, validate_box
 from .occlusion import visibility, visibility_level, visibility_many
 from .spherical import solid_angle
 
+
+def _version_of_install() -> str:
+    # one place for the version: pyproject.toml, as installed (editable or wheel)
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("simvis")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"
+
+
 __all__ = [
     "BOX_DIM", "box_corners", "contains_origin", "solid_angle", "to_local", "validate_boxes", "visibility",
     "visibility_level", "visibility_many", "wrap_angle",
 ]
-__version__ = "0.1.0"
+__version__ = _version_of_install()

@@ -153,7 +153,7 @@ def test_table_names_missing_keys():
 
 # ---------------------------------------------------------------- the shipped file
 def test_shipped_calibration_file_has_the_schema():
-    path = ROOT / "models" / "perception_calibration.json"
+    path = ROOT / "simvis" / "data" / "perception_calibration.json"
     d = json.loads(path.read_text())
     assert d["version"] == cal.SCHEMA_VERSION
     assert d["visibility_edges"] == list(cal.VISIBILITY_EDGES) and d["range_edges_m"] == list(cal.RANGE_EDGES_M)

@@ -30,7 +30,7 @@ def clouds():
     return _clouds(6)
 
 
-@pytest.mark.parametrize("model", ["models/detector.pt", "models/detector_mixed.pt"])
+@pytest.mark.parametrize("model", ["simvis/data/detector.pt", "models/detector_mixed.pt"])
 def test_predict_equals_the_plain_forward_pass(model, clouds):
     det = Detector.load(model)
     found = 0
@@ -84,7 +84,7 @@ def test_cap_points_equals_the_rank_by_one_full_sort():
 
 
 def test_predict_batch_equals_the_plain_forward_pass_frame_by_frame(clouds):
-    det = Detector.load("models/detector.pt")
+    det = Detector.load("simvis/data/detector.pt")
     outs = det.predict_batch([c.numpy() for c in clouds[:3]], visibility="none")
     for out, ref in zip(outs, reference_detect(det.model, clouds[:3], skip=("vis",))):
         assert "visibility" not in out and np.array_equal(out["labels"], ref["labels"])

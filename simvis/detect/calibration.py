@@ -13,7 +13,7 @@ the detector on held-out frames:
    take the values of the nearest populated bin (along range first, then along visibility), flagged in
    ``filled``.
 
-The result is the content of ``models/perception_calibration.json`` (``scripts/calibrate_perception.py``
+The result is the content of ``simvis/data/perception_calibration.json`` (``scripts/calibrate_perception.py``
 writes it). Bins:
 
 * visibility ``[e_i, e_{i+1})``, the last one closed (visibility 1.0 falls in it);

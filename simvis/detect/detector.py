@@ -140,7 +140,8 @@ class Detector:
         >>> from simvis.lidar import scan
         >>> scene = np.array([[15.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [25.0, 4.0, 1.9, 12.0, 2.5, 3.8, 0.0]])
         >>> points = scan(scene, origin=(0, 0, 1.8), rng=0).points
-        >>> det = Detector.load("models/detector.pt")     # the shipped model (paths relative to the repository)
+        >>> from simvis.data import detector_path
+        >>> det = Detector.load(detector_path())     # the shipped model (package data: simvis/data/detector.pt)
         >>> out = det.predict(points)
         >>> keep = out["scores"] >= 0.3
         >>> sorted((det.config.classes[k], round(float(x))) for k, x in zip(out["labels"][keep], out["boxes"][keep, 0]))
