@@ -5,6 +5,8 @@ The core API:
 * ``simvis.solid_angle(boxes, origin)`` -- exact solid angle of 3D boxes (steradians).
 * ``simvis.visibility(boxes, origin, ...)`` -- exact spherical visibility (share of solid angle not covered).
 * ``simvis.visibility_many(scenes, origins, ...)`` -- ``visibility`` of many frames in one call.
+* ``simvis.probe_visibility(probes, origin, occluders=...)`` -- visibility of hypothetical boxes (probes) against
+  occluders only: the probes never occlude each other (road visibility: could a road user stand here unseen?).
 * ``simvis.visibility_level(v)`` -- nuScenes' visibility bins 1..4.
 * ``simvis.wrap_angle(a)`` -- the one angle wrapping, to (-pi, pi]; ``simvis.to_local`` -- the one rotation into box
   frames; ``simvis.contains_origin`` -- which boxes contain the sensor (``visibility``'s ``contains_sensor`` policy).
@@ -17,7 +19,7 @@ Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, 
 """
 
 from .boxes import BOX_DIM, box_corners, contains_origin, to_local, validate_boxes, wrap_angle
-from .occlusion import visibility, visibility_level, visibility_many
+from .occlusion import probe_visibility, visibility, visibility_level, visibility_many
 from .spherical import solid_angle
 
 
@@ -32,7 +34,7 @@ def _version_of_install() -> str:
 
 
 __all__ = [
-    "BOX_DIM", "box_corners", "contains_origin", "solid_angle", "to_local", "validate_boxes", "visibility",
+    "BOX_DIM", "box_corners", "contains_origin", "probe_visibility", "solid_angle", "to_local", "validate_boxes", "visibility",
     "visibility_level", "visibility_many", "wrap_angle",
 ]
 __version__ = _version_of_install()

@@ -253,6 +253,84 @@ def visibility_many(
     return out
 
 
+def probe_visibility(
+    probes: ArrayLike,
+    origin: ArrayLike = (0.0, 0.0, 0.0),
+    *,
+    occluders: ArrayLike | None,
+    ordering: Ordering = "depth",
+    method: Method = "exact",
+    resolution_deg: float = 0.1,
+    contains_sensor: ContainsSensor = "raise",
+) -> NDArray[np.float64]:
+    """Visibility of each probe box against ``occluders`` only: probes never occlude each other.
+
+    A probe is a hypothetical box ("could a road user stand here unseen?"): each one is scored as if it were the
+    only probe in the scene, so ``probe_visibility(P, o, occluders=M)[k]`` equals
+    ``visibility([P[k]], o, occluders=M)[0]`` -- the same exact geometry, depth ordering, tie rule (a tie hides
+    neither), interpenetration rule (a probe that overlaps an occluder is hidden exactly where the occluder is
+    entered first) and policy for a box containing the sensor -- but all probes go through one kernel call,
+    whose broad phase never pairs two probes.
+
+    Parameters
+    ----------
+    probes : array_like, shape (N, 7)
+        The probe boxes, rows ``[x, y, z, dx, dy, dz, heading]`` (``simvis.boxes``), in ``origin``'s frame.
+    origin : array_like, shape (3,)
+        Sensor position, metres.
+    occluders : array_like, shape (M, 7), or None
+        The boxes that block sight (keyword only and required: a probe map is only meaningful against what the
+        sensor knows to be there). ``None`` or an empty array: every probe is visible.
+    ordering, method, resolution_deg
+        As in ``visibility``. ``method="raster"`` scores one probe at a time (a cross-check, slow).
+    contains_sensor : {"raise", "zero", "one", "drop"}
+        As in ``visibility``, for probes and occluders alike (the one policy, ``simvis.boxes.contains_origin``).
+
+    Returns
+    -------
+    ndarray of float64, shape (N,)
+        (fewer rows under ``contains_sensor="drop"``). A probe that no occluder covers has visibility exactly 1.
+
+    Raises
+    ------
+    ValueError
+        As ``visibility``: a bad row (named), the origin inside a box under ``contains_sensor="raise"``, a bad
+        option.
+
+    Examples
+    --------
+    >>> import numpy as np, simvis
+    >>> barrier = [[10.0, 0.0, 0.5, 0.5, 8.0, 1.0, 0.0]]        # a barrier 1 m high, 10 m ahead
+    >>> car = [20.0, 0.0, 0.75, 4.5, 1.9, 1.5, 0.0]             # a car-sized probe behind it
+    >>> truck = [32.0, 0.0, 1.9, 12.0, 2.5, 3.8, 0.0]           # a truck-sized probe behind the car probe
+    >>> simvis.probe_visibility([car, truck], origin=(0, 0, 1.8), occluders=barrier).round(3)
+    array([0.735, 1.   ])
+    >>> simvis.visibility([car, truck], origin=(0, 0, 1.8), occluders=barrier).round(3)   # as real boxes
+    array([0.735, 0.619])
+    """
+    p, o, occ = _check_inputs(probes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
+    p, occ, inside = _apply_sensor_policy(p, o, occ, contains_sensor)
+    vis = _probe_visibility_checked(p, o, occ, ordering, method, resolution_deg)
+    if inside is None:
+        return vis
+    out = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
+    out[~inside] = vis
+    return out
+
+
+def _probe_visibility_checked(p, o, occ, ordering, method, resolution_deg):
+    """``probe_visibility`` of validated inputs, no box containing the sensor."""
+    if len(p) == 0 or len(occ) == 0:
+        return np.ones(len(p))
+    if method == "raster":
+        return np.concatenate([_visibility_checked(p[k : k + 1], o, occ, ordering, method, resolution_deg)
+                               for k in range(len(p))])
+    allb = np.concatenate([p, occ])
+    if method == "exact-shapely":
+        return _exact_visibility(allb, o, len(p), ordering, targets_occlude=False)
+    return _kernel_visibility(allb, o, len(p), ordering, targets_occlude=False)
+
+
 def _per_frame(value, f: int, name: str, row_ndim: int) -> list:
     """``value`` as one item per frame: shared when it has the dimensions of one item (an origin (3,), an
     occluder array (M, 7) or ``[]``), else a sequence of ``f`` items."""
@@ -364,14 +442,16 @@ _PAIR_CHUNK = 1 << 17
 
 
 def _candidate_pair_chunks(
-    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets
+    poly_box: NDArray[np.intp], poly_face: NDArray[np.intp], bounds: NDArray[np.float64], n_targets,
+    targets_occlude: bool = True,
 ):
     """Unordered pairs of polygons on the same face whose chart bounds overlap, at least one of a target, in
     chunks of about ``_PAIR_CHUNK`` u-overlapping pairs: ``(a, b)`` polygon index arrays.
 
     Sort and sweep: polygons are sorted by face, then by their lower u bound; each one is paired with the
     polygons that start before it ends on u, and those are filtered on v. The cost grows with the number of
-    overlapping pairs, not with N^2, so sparse scenes stay cheap.
+    overlapping pairs, not with N^2, so sparse scenes stay cheap. With ``targets_occlude=False`` (probes) a pair
+    of two targets is dropped too: exactly one of the two is a target.
     """
     # a face offset on u keeps different faces apart (chart coordinates lie in [-1, 1])
     key = 4.0 * poly_face
@@ -392,7 +472,8 @@ def _candidate_pair_chunks(
         a, b = order[a], order[b]
         v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
         a, b = a[v_overlap], b[v_overlap]
-        keep = is_t[a] | is_t[b]  # occluder-occluder pairs are never needed
+        # occluder-occluder pairs are never needed; target-target pairs not when targets are probes
+        keep = (is_t[a] | is_t[b]) if targets_occlude else (is_t[a] != is_t[b])
         if keep.any():
             yield a[keep], b[keep]
 
@@ -434,18 +515,19 @@ def candidate_pairs(
 
 def _directed_pairs(
     allb: NDArray[np.float64], origin: NDArray[np.float64], poly_box: NDArray[np.intp], poly_face: NDArray[np.intp],
-    bounds: NDArray[np.float64], n_targets, ordering: Ordering,
+    bounds: NDArray[np.float64], n_targets, ordering: Ordering, targets_occlude: bool = True,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int8]]:
     """Directed (target polygon, other polygon) entries of overlapping polygons and their order: +1 the other
     box is first along every shared ray, 0 the two interpenetrate, ``_NEITHER`` neither hides the other
     (entries with -1 are dropped). Shared by both exact routes; computed chunk by chunk.
 
     Coincident boxes (the same box written twice, or with another spelling of its heading, within rounding)
-    tie along every shared ray; the one tie rule is that a tie hides neither.
+    tie along every shared ray; the one tie rule is that a tie hides neither. ``targets_occlude=False``: targets
+    never occlude each other (probes).
     """
     rel = allb[:, :3] - origin
     out_tp, out_op, out_order = [np.zeros(0, dtype=np.intp)], [np.zeros(0, dtype=np.intp)], [np.zeros(0, np.int8)]
-    for pa, pb in _candidate_pair_chunks(poly_box, poly_face, bounds, n_targets):
+    for pa, pb in _candidate_pair_chunks(poly_box, poly_face, bounds, n_targets, targets_occlude):
         ia, ib = poly_box[pa], poly_box[pb]
         if ordering == "depth":
             order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
@@ -619,9 +701,10 @@ def visible_regions(
 
 
 def _exact_visibility(
-    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering,
+    targets_occlude: bool = True,
 ) -> NDArray[np.float64]:
-    r = _exact_regions(allb, origin, n_targets, ordering)
+    r = _exact_regions(allb, origin, n_targets, ordering, targets_occlude)
     tgt = r.box < n_targets
     total = np.bincount(r.box[tgt], weights=r.area[tgt], minlength=n_targets)
     seen = np.bincount(r.box[tgt], weights=r.visible_area[tgt], minlength=n_targets)
@@ -632,7 +715,8 @@ def _exact_visibility(
 
 
 def _exact_regions(
-    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering
+    allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets: int, ordering: Ordering,
+    targets_occlude: bool = True,
 ) -> Regions:
     """Visible regions of the first ``n_targets`` boxes of ``allb`` (the rest only occlude)."""
     if len(allb) == 0:
@@ -643,7 +727,8 @@ def _exact_regions(
     visible_area = poly_area.copy()
     regions = Regions(poly_box, poly_face, polys, visible, poly_area, visible_area)
 
-    tp, op, order = _directed_pairs(allb, origin, poly_box, poly_face, shapely.bounds(polys), n_targets, ordering)
+    tp, op, order = _directed_pairs(allb, origin, poly_box, poly_face, shapely.bounds(polys), n_targets, ordering,
+                                    targets_occlude)
     if len(tp) == 0:
         return regions
     i, j = poly_box[tp], poly_box[op]
@@ -833,14 +918,14 @@ def _interpenetration_cones(allb, origin, i, j, faces):
 
 def _kernel_visibility(
     allb: NDArray[np.float64], origin: NDArray[np.float64], n_targets, ordering: Ordering,
-    group: NDArray[np.intp] | None = None,
+    group: NDArray[np.intp] | None = None, targets_occlude: bool = True,
 ) -> NDArray[np.float64]:
     """``method="exact"``: the geometry of ``_exact_regions`` with the overlays done by ``simvis.kernel``.
 
     ``n_targets`` is a count (the first rows are scored, the result has that length) or a mask over the rows
     (the result has one value per row, meaningful where the mask is set). Several frames go in one call with
     ``origin`` (N, 3) one per row and ``group`` (N,) the frame of each row: boxes of different frames never
-    meet.
+    meet. ``targets_occlude=False``: the targets are probes, scored against the other rows only.
     """
     from . import kernel
 
@@ -850,7 +935,8 @@ def _kernel_visibility(
     total = np.bincount(box[tgt], weights=area[tgt], minlength=n_out)
     seen_poly = area.copy()
     key = face if group is None else face + 6 * group[box]  # pairs only within one face of one frame
-    tp, op, order = _directed_pairs(allb, origin, box, key, _polygon_bounds(uv), n_targets, ordering)
+    tp, op, order = _directed_pairs(allb, origin, box, key, _polygon_bounds(uv), n_targets, ordering,
+                                    targets_occlude)
     front = order == 1
     occ_tp, occ_src = tp[front], op[front]
     meet = np.flatnonzero(order == 0)

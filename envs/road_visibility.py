@@ -1,0 +1,328 @@
+"""Road visibility: for each stretch of each lane, whether a road user could stand there unseen by the ego.
+
+Per-object visibility describes only the objects perception lists; a hazard that is not listed yet is on the
+road somewhere the ego cannot see. This module places hypothetical boxes (*probes*) of a reference vehicle
+class along the centre line of every lane within ``perception_range``, with the lane's heading, and scores them
+with :func:`simvis.probe_visibility` (probes never occlude each other) against what the ego *knows*:
+
+* the boxes its perception mode lists (under ``calibrated`` a missed vehicle occludes nothing in the ego's map;
+  the reported poses and sizes, not the true ones), and
+* the map's static occluders (``envs.occluders``: buildings, parked trucks).
+
+The ego's own body is never an occluder. A probe whose footprint overlaps a perceived box (or the ego's own
+footprint) is *occupied*: a road user is known to be there, so it is reported apart from *hidden*. A probe
+farther than ``perception_range`` (nearest point, ground plane, as for objects) counts as hidden.
+
+``shadow="2d"`` is the ablation of what 2D simulators do (and the ``shadowed`` rule): every occluder's footprint
+extruded to infinite height. It is exact, not an approximation: an occluder taller than both the sensor and
+every probe blocks each sensor-to-probe ray exactly where an infinitely tall one does, since the height along
+such a segment lies between its ends.
+
+:class:`RoadVisibility` and :class:`LaneVisibility` are the contract planners build on (``env.unwrapped
+.road_visibility()``, ``info["road_visibility"]``).
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass, replace
+
+import numpy as np
+import shapely
+from highway_env.road.lane import StraightLane
+
+import simvis
+from simvis.boxes import bev_corners
+
+from .scene import world_to_ego
+
+#: The shadow models: ``"3d"`` the boxes as they are, ``"2d"`` footprints of infinite height.
+SHADOWS = ("3d", "2d")
+
+
+@dataclass(frozen=True)
+class LaneVisibility:
+    """The probes of one lane and what the ego can see of them.
+
+    Attributes
+    ----------
+    lane_index : tuple
+        highway-env's lane index ``(from, to, id)``.
+    s : ndarray of float64, shape (K,)
+        Probe centres in the lane's own longitudinal coordinate (``lane.local_coordinates(...)[0]``), metres,
+        increasing, ``spacing`` apart.
+    visibility : ndarray of float64, shape (K,)
+        Each probe's visibility in [0, 1] (:func:`simvis.probe_visibility`); 0 beyond ``perception_range``.
+    occupied : ndarray of bool, shape (K,)
+        The probe's footprint overlaps a perceived box or the ego's footprint.
+    hidden : ndarray of bool, shape (K,)
+        Not occupied, and visibility below the threshold or beyond ``perception_range``.
+    stretches : tuple of (float, float)
+        Hidden intervals ``(s_start, s_end)`` of the lane: runs of consecutive hidden probes, each extended by
+        half a spacing on both sides (clipped to the lane), in increasing order.
+    in_range : ndarray of bool, shape (K,)
+        The probe's nearest point is within ``perception_range`` of the sensor (ground plane).
+    """
+
+    lane_index: tuple
+    s: np.ndarray
+    visibility: np.ndarray
+    occupied: np.ndarray
+    hidden: np.ndarray
+    stretches: tuple[tuple[float, float], ...]
+    in_range: np.ndarray
+
+    def first_hidden(self, s_from: float = -np.inf) -> float | None:
+        """Start of the first hidden stretch that ends after ``s_from`` (``max(start, s_from)``), or None.
+
+        >>> lv = LaneVisibility(("a", "b", 0), np.array([1.0, 3.0, 5.0]), np.array([1.0, 0.0, 0.0]),
+        ...                     np.zeros(3, bool), np.array([False, True, True]), ((2.0, 6.0),), np.ones(3, bool))
+        >>> lv.first_hidden(), lv.first_hidden(4.0), lv.first_hidden(7.0)
+        (2.0, 4.0, None)
+        """
+        for a, b in self.stretches:
+            if b > s_from:
+                return float(max(a, s_from))
+        return None
+
+
+@dataclass(frozen=True)
+class RoadVisibility:
+    """Road visibility of one step: one :class:`LaneVisibility` per lane within range.
+
+    Attributes
+    ----------
+    lanes : tuple of LaneVisibility
+        In the road network's lane order.
+    threshold : float
+        A probe with visibility below it (and not occupied) is hidden.
+    spacing : float
+        Metres between probe centres along a lane.
+    probe_size : (float, float, float)
+        Probe length, width, height, metres.
+    probe_class : str
+        The reference class the probes stand for.
+    shadow : str
+        ``"3d"`` or ``"2d"`` (footprints of infinite height).
+    constant : bool
+        True for the constant "all visible" map (:meth:`all_visible`).
+    """
+
+    lanes: tuple[LaneVisibility, ...]
+    threshold: float
+    spacing: float = 0.0
+    probe_size: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    probe_class: str = ""
+    shadow: str = "3d"
+    constant: bool = False
+
+    def lane(self, lane_index) -> LaneVisibility | None:
+        """The lane with index ``(from, to, id)``, or None if it is not within range.
+
+        >>> rv = RoadVisibility((LaneVisibility(("a", "b", 0), *[np.zeros(0)] * 4, (), np.zeros(0, bool)),), 0.1)
+        >>> rv.lane(("a", "b", 0)).lane_index, rv.lane(("a", "b", 1))
+        (('a', 'b', 0), None)
+        """
+        key = tuple(lane_index)
+        for lv in self.lanes:
+            if lv.lane_index == key:
+                return lv
+        return None
+
+    @property
+    def lane_indices(self) -> tuple[tuple, ...]:
+        """The lane indices of :attr:`lanes`, in order."""
+        return tuple(lv.lane_index for lv in self.lanes)
+
+    def all_visible(self) -> RoadVisibility:
+        """The same probes with every probe visible and nothing hidden (the control arm's constant map).
+
+        Occupancy is kept (it is what perception lists, not what it cannot see).
+
+        >>> lv = LaneVisibility(("a", "b", 0), np.array([1.0]), np.array([0.0]), np.zeros(1, bool),
+        ...                     np.ones(1, bool), ((0.0, 2.0),), np.zeros(1, bool))
+        >>> c = RoadVisibility((lv,), 0.1).all_visible()
+        >>> c.lanes[0].visibility, c.lanes[0].hidden, c.lanes[0].stretches, c.constant
+        (array([1.]), array([False]), (), True)
+        """
+        lanes = tuple(
+            replace(lv, visibility=np.ones_like(lv.visibility), hidden=np.zeros_like(lv.hidden), stretches=())
+            for lv in self.lanes
+        )
+        return replace(self, lanes=lanes, constant=True)
+
+
+def merge_stretches(s: np.ndarray, hidden: np.ndarray, spacing: float, length: float) -> tuple:
+    """Hidden intervals of a lane from its probes: consecutive hidden probes merged, each run extended by half a
+    spacing on both sides and clipped to ``[0, length]``.
+
+    >>> merge_stretches(np.array([2.5, 7.5, 12.5, 17.5]), np.array([True, True, False, True]), 5.0, 19.0)
+    ((0.0, 10.0), (15.0, 19.0))
+    """
+    h = np.asarray(hidden, dtype=bool)
+    if not h.any():
+        return ()
+    d = np.diff(np.concatenate([[0], h.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    half = 0.5 * spacing
+    return tuple(
+        (float(max(s[a] - half, 0.0)), float(min(s[b] + half, length))) for a, b in zip(starts, ends)
+    )
+
+
+# ------------------------------------------------------------------------------------------------------------
+# probes along the lanes
+# ------------------------------------------------------------------------------------------------------------
+
+#: Per road network: spacing -> list of (lane_index, lane, s, xy, heading) over each whole lane (world frame).
+_PROBE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def lane_probe_centres(lane, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Probe centres of a whole lane: ``s`` (K,) at ``(k + 1/2) spacing`` (one at mid-lane if shorter than a
+    spacing), world positions (K, 2) on the centre line, headings (K,).
+
+    >>> lane = StraightLane([0.0, 0.0], [10.0, 0.0])
+    >>> s, xy, h = lane_probe_centres(lane, 4.0)
+    >>> s.tolist(), xy[:, 0].tolist(), h.tolist()
+    ([2.0, 6.0], [2.0, 6.0], [0.0, 0.0])
+    """
+    length = float(lane.length)
+    k = int(np.floor(length / spacing))
+    s = (np.arange(max(k, 1)) + 0.5) * spacing if k >= 1 else np.array([0.5 * length])
+    if type(lane) is StraightLane:  # exact vectorized form of StraightLane.position / heading_at
+        xy = np.asarray(lane.start, dtype=np.float64) + s[:, None] * np.asarray(lane.direction, dtype=np.float64)
+        head = np.full(len(s), float(lane.heading))
+    else:
+        xy = np.array([lane.position(float(x), 0.0) for x in s], dtype=np.float64).reshape(-1, 2)
+        head = np.array([lane.heading_at(float(x)) for x in s], dtype=np.float64)
+    return s, xy, head
+
+
+def _network_probes(network, spacing: float) -> list:
+    per_net = _PROBE_CACHE.setdefault(network, {})
+    if spacing not in per_net:
+        rows = []
+        for a, tos in network.graph.items():
+            for b, lanes in tos.items():
+                for i, lane in enumerate(lanes):
+                    rows.append(((a, b, i), lane, *lane_probe_centres(lane, spacing)))
+        per_net[spacing] = rows
+    return per_net[spacing]
+
+
+def _near_distance(boxes: np.ndarray) -> np.ndarray:
+    """Ground distance from the sensor axis to the nearest point of each box's bounding circle (as objects)."""
+    return np.hypot(boxes[:, 0], boxes[:, 1]) - 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
+
+
+def footprints_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Which boxes of ``a`` (N, 7) have a footprint that overlaps (with positive area) one of ``b`` (M, 7).
+
+    >>> footprints_overlap(np.array([[0, 0, 0, 2, 2, 1, 0], [5, 0, 0, 2, 2, 1, 0]]),
+    ...                    np.array([[1.5, 0, 0, 2, 2, 1, 0.3], [7, 0, 0, 2, 2, 1, 0]]))   # the 2nd only touches
+    array([ True, False])
+    """
+    out = np.zeros(len(a), dtype=bool)
+    if len(a) == 0 or len(b) == 0:
+        return out
+    pa, pb = shapely.polygons(bev_corners(a)), shapely.polygons(bev_corners(b))
+    ia, ib = shapely.STRtree(pb).query(pa, predicate="intersects")
+    if len(ia):
+        proper = ~shapely.touches(pa[ia], pb[ib])
+        out[ia[proper]] = True
+    return out
+
+
+def road_visibility(
+    env,
+    *,
+    perceived_boxes: np.ndarray,
+    static_occluders: np.ndarray,
+    origin: np.ndarray,
+    perception_range: float,
+    spacing: float,
+    probe_size: tuple[float, float, float],
+    probe_class: str,
+    threshold: float,
+    shadow: str = "3d",
+) -> RoadVisibility:
+    """Road visibility of an env's current step from what the ego knows.
+
+    Parameters
+    ----------
+    env
+        An unwrapped simvis env (its road network and ego).
+    perceived_boxes : (N, 7)
+        The boxes perception lists, ego frame (the ego excluded).
+    static_occluders : (M, 7)
+        The map's static occluders, ego frame.
+    origin : (3,)
+        The sensor, ego frame.
+    perception_range, spacing, probe_size, probe_class, threshold, shadow
+        As the env's ``perception_range`` and ``road_visibility_*`` keys.
+    """
+    if shadow not in SHADOWS:
+        raise ValueError(f"shadow: {shadow!r} is not one of {SHADOWS}")
+    ego = env.vehicle
+    length, width, height = (float(x) for x in probe_size)
+    reach = float(perception_range) + 0.5 * float(np.hypot(length, width))
+    ego_xy = np.asarray(ego.position, dtype=np.float64)
+
+    kept, parts = [], []
+    for index, lane, s, xy, head in _network_probes(env.road.network, float(spacing)):
+        if len(s) > 64:  # a long lane: only the window that can be within reach (a straight lane's arc = chord)
+            s0 = float(lane.local_coordinates(ego_xy)[0])
+            lo, hi = np.searchsorted(s, [s0 - reach - spacing, s0 + reach + spacing])
+            sel = slice(int(lo), int(hi))
+        else:
+            sel = slice(0, len(s))
+        if sel.stop <= sel.start:
+            continue
+        d = np.hypot(*(xy[sel] - ego_xy).T)
+        if d.min() > reach + float(np.hypot(length, width)):
+            continue
+        kept.append((index, lane, s[sel]))
+        parts.append((xy[sel], head[sel]))
+    if not kept:
+        return RoadVisibility((), float(threshold), float(spacing), (length, width, height), probe_class, shadow)
+
+    xy_w = np.concatenate([p[0] for p in parts])
+    head_w = np.concatenate([p[1] for p in parts])
+    xy_e, head_e = world_to_ego(env, xy_w, head_w)
+    probes = np.empty((len(xy_e), 7))
+    probes[:, :2] = xy_e
+    probes[:, 2] = 0.5 * height
+    probes[:, 3:6] = (length, width, height)
+    probes[:, 6] = head_e
+
+    in_range = _near_distance(probes) <= perception_range
+    perceived = np.asarray(perceived_boxes, dtype=np.float64).reshape(-1, 7)
+    occ = np.concatenate([perceived, np.asarray(static_occluders, dtype=np.float64).reshape(-1, 7)])
+    if len(occ):
+        occ = occ[_near_distance(occ) <= perception_range]  # as for objects: beyond range nothing is known
+    ego_box = np.array([[0.0, 0.0, 0.0, float(ego.LENGTH), float(ego.WIDTH), 1.0, 0.0]])
+    occupied = footprints_overlap(probes, np.concatenate([perceived, ego_box]))
+    vis = np.zeros(len(probes))
+    idx = np.flatnonzero(in_range)
+    if len(idx):
+        blockers = occ
+        if shadow == "2d" and len(blockers):
+            tall = 2.0 * max(float(origin[2]), height) + 1.0  # taller than every sensor-to-probe segment
+            blockers = blockers.copy()
+            top = np.maximum(blockers[:, 2] + 0.5 * blockers[:, 5], tall)
+            blockers[:, 2], blockers[:, 5] = 0.5 * top, top
+        vis[idx] = simvis.probe_visibility(probes[idx], origin, occluders=blockers, contains_sensor="one")
+    hidden = ~occupied & ((vis < threshold) | ~in_range)
+
+    lanes, k = [], 0
+    for index, lane, s in kept:
+        n = len(s)
+        sl = slice(k, k + n)
+        k += n
+        lanes.append(LaneVisibility(
+            lane_index=index, s=s, visibility=vis[sl], occupied=occupied[sl], hidden=hidden[sl],
+            stretches=merge_stretches(s, hidden[sl], float(spacing), float(lane.length)), in_range=in_range[sl],
+        ))
+    return RoadVisibility(tuple(lanes), float(threshold), float(spacing), (length, width, height), probe_class,
+                          shadow)
