@@ -514,6 +514,14 @@ def test_a_best_model_part_evaluates_each_runs_best_zip(tmp_path):
     assert [(a, b, q) for _, a, b, q in pairs] == [
         (best.name, "idm-mobil|vis=off|occluded", "PPO with visibility vs IDM+MOBIL (model=best)")]
 
+    # a run committed with the one model its table uses (best.zip, no model.zip: results/MANIFEST.json's policy)
+    # still serves the best-model arm, and is not trained again
+    final_zip = Path(run) / "model.zip"
+    final_zip.rename(final_zip.with_name("aside.zip"))
+    assert study.ppo_arms(tmp_path, [sc], [("on", "occluded")], seeds=1, steps=48, ppo_model="best") == [best]
+    assert not final_zip.exists()
+    final_zip.with_name("aside.zip").rename(final_zip)
+
     (Path(run) / BEST_MODEL).unlink()
     with pytest.raises(ValueError, match=r"cannot serve arm .*best.zip: no such model"):
         study.ppo_arms(tmp_path, [sc], [("on", "occluded")], seeds=1, steps=0, ppo_model="best")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agents.ppo import read_run_config, run_name
+from agents.ppo import BEST_MODEL, read_run_config, run_name
 
 from .backends import run_collision_penalty, run_serves_arm
 from .grid import PPO_PLANNER_POLICY, SCENARIO_CONFIG, Arm
@@ -74,7 +74,9 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
     for seed in range(int(seeds)):
         d = ppo_run_dir(root, scenario, visibility, perception, seed, guard, planner, warm_start)
         probe = Arm(scenario, planner, visibility, perception, (str(d),), env_extra=json.dumps(extra, sort_keys=True))
-        if not (d / "model.zip").exists():
+        # a run committed with the one model its table uses (best.zip, no model.zip) serves its best-model arm
+        has_model = (d / "model.zip").exists() or (ppo_model == "best" and (d / BEST_MODEL).exists())
+        if not has_model:
             if steps <= 0:
                 continue
             fields = {"env_id": scenario, "visibility": visibility, "perception": perception, "seed": seed,
