@@ -100,6 +100,42 @@ def _check_occluders(v: object, cfg: dict, kind: str) -> dict:
     return parse_occluder_spec(cfg, kind)
 
 
+def _check_bool(key: str) -> Callable[[object, dict, str], None]:
+    def check(v: object, cfg: dict, kind: str) -> None:
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"config key {key!r}: expected True or False, got {v!r}")
+
+    return check
+
+
+def _check_road_visibility_class(v: object, cfg: dict, kind: str) -> None:
+    from .road_visibility import probe_reference
+
+    probe_reference(cfg)  # raises naming the key
+
+
+def _check_road_visibility_threshold(v: object, cfg: dict, kind: str) -> None:
+    if v is not None and (not is_number(v) or not 0 <= v <= 1):
+        raise ValueError(f"config key 'road_visibility_threshold': expected None or a number in [0, 1], got {v!r}")
+
+
+def _check_shadow(v: object, cfg: dict, kind: str) -> None:
+    if v not in ("3d", "2d"):
+        raise ValueError(f"config key 'shadow': expected '3d' or '2d', got {v!r}")
+
+
+def _check_road_visibility_observation(v: object, cfg: dict, kind: str) -> None:
+    _check_bool("road_visibility_observation")(v, cfg, kind)
+    if v and cfg["observation"].get("type") != "Kinematics":
+        raise ValueError("config key 'road_visibility_observation': needs the Kinematics observation, got type "
+                         f"{cfg['observation'].get('type')!r}")
+
+
+def _check_road_visibility_lanes(v: object, cfg: dict, kind: str) -> None:
+    if not is_int(v) or v < 1:
+        raise ValueError(f"config key 'road_visibility_lanes': expected an integer >= 1, got {v!r}")
+
+
 #: ``simvis.visibility`` methods the envs accept.
 VISIBILITY_METHODS = ("exact", "raster")
 
@@ -176,6 +212,66 @@ SIMVIS_KEYS: tuple[ConfigKey, ...] = (
         _check_clear_crashed_after,
         default_doc="highway/merge: `None`; intersection: `5.0`",
         kind_defaults={"intersection": 5.0},
+    ),
+    ConfigKey(
+        "road_visibility",
+        False,
+        "compute road visibility every step and put it in `info[\"road_visibility\"]` (an "
+        "`envs.road_visibility.RoadVisibility`: per lane within range, probe positions `s`, visibilities, "
+        "occupied and hidden probes, hidden stretches). `env.unwrapped.road_visibility()` gives it on demand "
+        "whatever this key",
+        _check_bool("road_visibility"),
+    ),
+    ConfigKey(
+        "road_visibility_spacing",
+        5.0,
+        "metres between road-visibility probes along each lane's centre line",
+        _positive("road_visibility_spacing"),
+    ),
+    ConfigKey(
+        "road_visibility_class",
+        None,
+        "the probes' reference class: a class of `vehicle_mix` or of `simvis.classes`, probes of its smallest "
+        "size (the low end of each range). `None`: the smallest class `vehicle_mix` can spawn (motorcycle by "
+        "default; highway-env's 5 x 2 x 1.5 m car without a mix)",
+        _check_road_visibility_class,
+    ),
+    ConfigKey(
+        "road_visibility_threshold",
+        None,
+        "a probe with visibility below this (not occupied) is hidden. `None`: `min_visibility` (a road user "
+        "there would not be listed by `\"occluded\"`)",
+        _check_road_visibility_threshold,
+    ),
+    ConfigKey(
+        "shadow",
+        "3d",
+        "road visibility's occluders: `\"3d\"` the boxes as they are; `\"2d\"` footprints of infinite height "
+        "(the ablation: what 2D simulators do)",
+        _check_shadow,
+    ),
+    ConfigKey(
+        "road_visibility_constant",
+        False,
+        "the control arm: road visibility (method, info, observation) is the constant \"all visible\" map "
+        "(`RoadVisibility.all_visible`: same probes, nothing hidden)",
+        _check_bool("road_visibility_constant"),
+    ),
+    ConfigKey(
+        "road_visibility_observation",
+        False,
+        "add road visibility to the observation: a Dict `{\"kinematics\": the Kinematics array, "
+        "\"road_visibility\": (road_visibility_lanes, 4) float32 in [0, 1]}`, one row per lane of the road "
+        "network in its fixed order (padding rows 0): present, distance from the ego to the lane, nearest "
+        "hidden distance downstream and upstream of the ego's projection on the lane (all over "
+        "`perception_range`, 1 = nothing hidden in range); docs/envs.md says why this form",
+        _check_road_visibility_observation,
+    ),
+    ConfigKey(
+        "road_visibility_lanes",
+        20,
+        "rows of the road-visibility observation (lanes of the network; 20 = the junction's, more is refused)",
+        _check_road_visibility_lanes,
     ),
 )
 

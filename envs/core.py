@@ -22,7 +22,7 @@ from simvis.boxes import validate_boxes
 
 from .config import check_simvis, simvis_defaults, validate_update
 from .info import VehicleTable
-from .observation import SimvisKinematicObservation
+from .observation import RoadVisibilityObservation, SimvisKinematicObservation
 from .occluders import build_occluders
 from .state import SimvisState, build_state
 from .vehicles import DEFAULT_HEIGHT, sample_sizes, set_size
@@ -119,6 +119,8 @@ class SimvisEnvMixin:
         self.observation_type = SimvisKinematicObservation(
             self, visibility_feature=self.config["visibility_feature"], **obs_cfg
         )
+        if self.config["road_visibility_observation"]:
+            self.observation_type = RoadVisibilityObservation(self, self.observation_type)
         self.action_type = action_factory(self, self.config["action"])
         self.observation_space = self.observation_type.space()
         self.action_space = self.action_type.space()
@@ -240,6 +242,14 @@ class SimvisEnvMixin:
         )
         return self._simvis_cache
 
+    def road_visibility(self):
+        """The road visibility of the current step (:class:`envs.road_visibility.RoadVisibility`): for each lane
+        within range, where a road user could stand unseen. Computed on demand (once per step) whatever the
+        ``road_visibility`` key."""
+        from .road_visibility import env_road_visibility
+
+        return env_road_visibility(self)
+
     # ---------------------------------------------------------------- info
     def _info(self, obs, action=None) -> dict:
         info = super()._info(obs, action)
@@ -257,6 +267,8 @@ class SimvisEnvMixin:
         # scalars, not 0-or-1-long arrays: gymnasium's vector envs stack info entries of one shape only
         info["collision_id"] = partner  # simvis id of the object the ego hit in this step, -1 if none
         info["collision_hidden"] = was_hidden  # whether it was not listed in the observation the policy acted on
+        if self.config["road_visibility"]:
+            info["road_visibility"] = self.road_visibility()
         return info
 
     def _crashed_now(self) -> set:

@@ -142,3 +142,85 @@ class SimvisKinematicObservation(KinematicObservation):
         else:
             self.last_row_index = {_key(o): k + 1 for k, o in enumerate(rows)}
         return obs.astype(np.float32)
+
+
+#: Columns of the road-visibility observation, one row per lane of the road network.
+ROAD_VISIBILITY_COLUMNS = ("present", "distance", "hidden_downstream", "hidden_upstream")
+
+
+class RoadVisibilityObservation:
+    """The Kinematics observation and road visibility, as a Dict ``{"kinematics", "road_visibility"}``.
+
+    ``road_visibility`` is ``(road_visibility_lanes, 4)`` float32 in [0, 1], one row per lane of the road network
+    in the network's own (fixed) order, columns :data:`ROAD_VISIBILITY_COLUMNS`, distances over
+    ``perception_range`` and clipped to 1:
+
+    * ``present``: 1 for a lane with probes within range;
+    * ``distance``: from the ego to the lane's centre line (at the ego's projection on it, clamped to the lane);
+    * ``hidden_downstream``: along the lane from the ego's projection to the nearest hidden stretch ahead in the
+      lane's direction (0: the projection is hidden, 1: nothing hidden in range);
+    * ``hidden_upstream``: the same against the lane's direction: where traffic toward the ego's projection
+      (a conflict point when the lane crosses the ego's path) could come from unseen.
+
+    A lane of the network beyond range is ``[0, 1, 0, 0]`` (hidden everywhere; ``[0, 1, 1, 1]`` under
+    ``road_visibility_constant``); rows past the network's lanes are 0. Other attributes are the Kinematics
+    observation's (``features``, ``last_row_index``, ...).
+    """
+
+    def __init__(self, env, kinematics: SimvisKinematicObservation) -> None:
+        self.env = env
+        self.kinematics = kinematics
+
+    def __getattr__(self, name: str):
+        return getattr(self.__dict__["kinematics"], name)
+
+    @property
+    def n_lanes(self) -> int:
+        return int(self.env.config["road_visibility_lanes"])
+
+    def space(self) -> spaces.Space:
+        road = spaces.Box(0.0, 1.0, shape=(self.n_lanes, len(ROAD_VISIBILITY_COLUMNS)), dtype=np.float32)
+        return spaces.Dict({"kinematics": self.kinematics.space(), "road_visibility": road})
+
+    def observe(self) -> dict:
+        kin = self.kinematics.observe()
+        road = np.zeros((self.n_lanes, len(ROAD_VISIBILITY_COLUMNS)), dtype=np.float32)
+        if self.env.road:
+            road[:] = road_visibility_rows(self.env, self.n_lanes)
+        return {"kinematics": kin, "road_visibility": road}
+
+
+def road_visibility_rows(env, n_lanes: int) -> np.ndarray:
+    """The ``road_visibility`` rows of :class:`RoadVisibilityObservation` for an env's current step, (n_lanes, 4).
+
+    Raises
+    ------
+    ValueError
+        The road network has more lanes than ``road_visibility_lanes``.
+    """
+    rv = env.road_visibility()
+    cfg = env.config
+    reach = float(cfg["perception_range"])
+    network = env.road.network
+    lanes = [((a, b, i), lane) for a, tos in network.graph.items() for b, ls in tos.items() for i, lane in enumerate(ls)]
+    if len(lanes) > n_lanes:
+        raise ValueError(f"config key 'road_visibility_lanes': the road network has {len(lanes)} lanes, more than "
+                         f"{n_lanes} rows")
+    out = np.zeros((n_lanes, len(ROAD_VISIBILITY_COLUMNS)))
+    ego = np.asarray(env.vehicle.position, dtype=np.float64)
+    far = 1.0 if rv.constant else 0.0
+    for k, (index, lane) in enumerate(lanes):
+        lv = rv.lane(index)
+        if lv is None:
+            out[k] = (0.0, 1.0, far, far)
+            continue
+        s_e = float(np.clip(lane.local_coordinates(ego)[0], 0.0, lane.length))
+        dist = float(np.hypot(*(ego - lane.position(s_e, 0.0))))
+        down = up = reach
+        for a, b in lv.stretches:
+            if b > s_e:
+                down = min(down, max(a - s_e, 0.0))
+            if a < s_e:
+                up = min(up, max(s_e - b, 0.0))
+        out[k] = (1.0, dist / reach, down / reach, up / reach)
+    return np.clip(out, 0.0, 1.0)

@@ -5,7 +5,9 @@
 * vehicles beyond ``perception_range`` are grey; the ego keeps highway-env's green;
 * static occluders are brown blocks;
 * the occluded area is shaded: the ground-level 2D shadow of every object within range and every occluder, seen
-  from the sensor. It is an illustration (it ignores heights); the numbers come from the 3D visibility.
+  from the sensor. It is an illustration (it ignores heights); the numbers come from the 3D visibility;
+* the road's hidden stretches (``env.road_visibility()``: where a road user of the reference class could stand
+  unseen, from the exact 3D probes) are drawn along the lanes' centre lines in magenta.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ OCCLUDER_COLOR = (120, 90, 70)
 OUT_OF_RANGE_COLOR = (150, 150, 150)
 SHADOW_COLOR = (20, 20, 30)
 SHADOW_ALPHA = 110
+HIDDEN_ROAD_COLOR = (220, 0, 200)
 
 
 def visibility_color(v: float) -> tuple[int, int, int]:
@@ -88,6 +91,10 @@ class SimvisViewer(EnvViewer):
     highway-env returns black frames: drawing on a pygame surface needs no display.
     """
 
+    #: Draw :data:`LEGEND` over the scene's top left corner; the video writer turns it off and draws the legend
+    #: beside the scene instead (over the scene it can hide the ego).
+    show_legend = True
+
     def __init__(self, env, config: dict | None = None) -> None:
         super().__init__(env, config)
         if self.offscreen:
@@ -118,6 +125,8 @@ class SimvisViewer(EnvViewer):
             overlay.set_alpha(SHADOW_ALPHA)
             surf.blit(overlay, (0, 0))
 
+        draw_hidden_stretches(env, surf)
+
         for fp in bev_corners(occ_world) if len(occ_world) else []:
             pts = [surf.vec2pix(p) for p in fp]
             pygame.draw.polygon(surf, OCCLUDER_COLOR, pts)
@@ -138,7 +147,8 @@ class SimvisViewer(EnvViewer):
                 pts = [surf.vec2pix(p) for p in v.polygon()[:4]]
                 pygame.draw.polygon(surf, visibility_color(st.visibility[r]), pts, 2)
 
-        draw_legend(surf)
+        if self.show_legend:
+            draw_legend(surf)
 
         if not self.offscreen:
             self.screen.blit(surf, (0, 0))
@@ -157,6 +167,19 @@ class SimvisViewer(EnvViewer):
                 del v.color
 
 
+def draw_hidden_stretches(env, surf) -> None:
+    """Draw the road's hidden stretches of the env's current step along the lanes' centre lines, half a lane wide
+    (points every ~2 m, so curved lanes stay curved)."""
+    network = env.road.network
+    width = max(2, int(surf.pix(1.75)))
+    for lv in env.road_visibility().lanes:
+        lane = network.get_lane(lv.lane_index)
+        for a, b in lv.stretches:
+            ss = np.linspace(a, b, max(2, int((b - a) / 2.0) + 2))
+            pts = [surf.vec2pix(lane.position(float(x), 0.0)) for x in ss]
+            pygame.draw.lines(surf, HIDDEN_ROAD_COLOR, False, pts, width)
+
+
 #: The legend's entries: label, colour, filled (False: outline only).
 LEGEND = (
     ("ego", (50, 200, 0), True),
@@ -166,6 +189,7 @@ LEGEND = (
     ("beyond perception_range", OUT_OF_RANGE_COLOR, True),
     ("static occluder", OCCLUDER_COLOR, True),
     ("occluded area (2D shadow)", SHADOW_COLOR, True),
+    ("hidden road (3D probes)", HIDDEN_ROAD_COLOR, True),
 )
 
 

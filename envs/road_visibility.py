@@ -25,7 +25,7 @@ such a segment lies between its ends.
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import shapely
@@ -40,7 +40,20 @@ from .scene import world_to_ego
 SHADOWS = ("3d", "2d")
 
 
-@dataclass(frozen=True)
+def _same(a, b) -> bool:
+    """Field equality for the dataclasses below: arrays compared element-wise (determinism checks)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.shape(a) == np.shape(b) and bool(np.array_equal(a, b))
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def _fields_equal(x, y) -> bool:
+    return all(_same(getattr(x, f.name), getattr(y, f.name)) for f in fields(x))
+
+
+@dataclass(frozen=True, eq=False)
 class LaneVisibility:
     """The probes of one lane and what the ego can see of them.
 
@@ -72,6 +85,11 @@ class LaneVisibility:
     stretches: tuple[tuple[float, float], ...]
     in_range: np.ndarray
 
+    def __eq__(self, other: object) -> bool:
+        return _fields_equal(self, other) if isinstance(other, LaneVisibility) else NotImplemented
+
+    __hash__ = None  # arrays inside
+
     def first_hidden(self, s_from: float = -np.inf) -> float | None:
         """Start of the first hidden stretch that ends after ``s_from`` (``max(start, s_from)``), or None.
 
@@ -86,7 +104,7 @@ class LaneVisibility:
         return None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RoadVisibility:
     """Road visibility of one step: one :class:`LaneVisibility` per lane within range.
 
@@ -115,6 +133,11 @@ class RoadVisibility:
     probe_class: str = ""
     shadow: str = "3d"
     constant: bool = False
+
+    def __eq__(self, other: object) -> bool:
+        return _fields_equal(self, other) if isinstance(other, RoadVisibility) else NotImplemented
+
+    __hash__ = None  # arrays inside
 
     def lane(self, lane_index) -> LaneVisibility | None:
         """The lane with index ``(from, to, id)``, or None if it is not within range.
@@ -326,3 +349,89 @@ def road_visibility(
         ))
     return RoadVisibility(tuple(lanes), float(threshold), float(spacing), (length, width, height), probe_class,
                           shadow)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the env's road visibility (config keys road_visibility_*, shadow)
+# ------------------------------------------------------------------------------------------------------------
+
+
+def probe_reference(config: dict) -> tuple[str, tuple[float, float, float]]:
+    """The probes' class and size ``(length, width, height)`` for an env config.
+
+    ``road_visibility_class=None``: the smallest class ``vehicle_mix`` can spawn (share > 0, smallest volume at
+    the low end of its ranges), at the low end of each range (the most hideable road user of the class);
+    highway-env's 5 x 2 x 1.5 m car without a mix. A class name: that class of ``vehicle_mix``, else of
+    ``simvis.classes``.
+
+    Raises
+    ------
+    ValueError
+        An unknown class name (naming the key and the known classes).
+
+    Examples
+    --------
+    >>> from simvis.classes import vehicle_mix
+    >>> probe_reference({"vehicle_mix": vehicle_mix(), "road_visibility_class": None})
+    ('motorcycle', (2.2, 0.8, 1.5))
+    >>> probe_reference({"vehicle_mix": vehicle_mix(), "road_visibility_class": "car"})
+    ('car', (4.2, 1.8, 1.4))
+    """
+    from simvis.classes import CLASSES, DEFAULT_VEHICLE_SIZE
+
+    from .vehicles import parse_vehicle_mix
+
+    name = config.get("road_visibility_class")
+    mix = parse_vehicle_mix(config.get("vehicle_mix"))
+    classes = {c.name: (c.length[0], c.width[0], c.height[0]) for c in CLASSES}
+    spawnable = {}
+    if mix is not None:
+        spawnable = {c.name: (c.length[0], c.width[0], c.height[0]) for c in mix if c.share > 0}
+        classes.update({c.name: (c.length[0], c.width[0], c.height[0]) for c in mix})
+    if name is None:
+        if not spawnable:
+            return "car", tuple(float(x) for x in DEFAULT_VEHICLE_SIZE)
+        best = min(spawnable, key=lambda k: float(np.prod(spawnable[k])))
+        return best, tuple(float(x) for x in spawnable[best])
+    if not isinstance(name, str) or name not in classes:
+        raise ValueError(f"config key 'road_visibility_class': {name!r} is not a class of vehicle_mix or "
+                         f"simvis.classes ({sorted(classes)}), nor None")
+    return name, tuple(float(x) for x in classes[name])
+
+
+#: env -> ((tick, parameters), RoadVisibility) of its last computed step.
+_ENV_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def env_road_visibility(env) -> RoadVisibility:
+    """The road visibility of a simvis env's current step, from its config and its perceived state (once per
+    step: cached on the state's tick). What ``env.unwrapped.road_visibility()`` returns."""
+    env = env.unwrapped
+    cfg = env.config
+    st = env.simvis_state()
+    threshold = cfg["road_visibility_threshold"]
+    threshold = float(cfg["min_visibility"] if threshold is None else threshold)
+    params = (float(cfg["road_visibility_spacing"]), cfg["road_visibility_class"], threshold, cfg["shadow"],
+              bool(cfg["road_visibility_constant"]), float(cfg["perception_range"]), float(cfg["sensor_height"]))
+    hit = _ENV_CACHE.get(env)
+    if hit is not None and hit[0] == (st.tick, params) and hit[2] is env.road:
+        return hit[1]
+    cls, size = probe_reference(cfg)
+    from .scene import sensor_origin
+
+    rv = road_visibility(
+        env,
+        perceived_boxes=st.perceived_boxes[st.listed],
+        static_occluders=st.scene.occluders,
+        origin=sensor_origin(env),
+        perception_range=params[5],
+        spacing=params[0],
+        probe_size=size,
+        probe_class=cls,
+        threshold=threshold,
+        shadow=params[3],
+    )
+    if params[4]:
+        rv = rv.all_visible()
+    _ENV_CACHE[env] = ((st.tick, params), rv, env.road)
+    return rv
