@@ -12,7 +12,11 @@
 See docs/study.md.
 """
 
-from .metrics import EpisodeLog, episode_metrics
-from .rule_based import IDMMobilPlanner, VisibilityAwarePlanner, make_planner
+from simvis.packages import refuse_shadowed
+
+refuse_shadowed("envs")  # before anything imports envs: a user's own envs/ would be mixed in silently
+
+from .metrics import EpisodeLog, episode_metrics  # noqa: E402
+from .rule_based import IDMMobilPlanner, VisibilityAwarePlanner, make_planner  # noqa: E402
 
 __all__ = ["EpisodeLog", "IDMMobilPlanner", "VisibilityAwarePlanner", "episode_metrics", "make_planner"]

@@ -16,6 +16,8 @@ from __future__ import annotations
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gymnasium 1.x)
 
+from simvis.packages import warn_if_shadowed
+
 from . import calibrated  # noqa: F401  (registers perception="calibrated")
 from .perception import (
     Perception,
@@ -57,6 +59,7 @@ def _register() -> None:
             gym.register(id=env_id, entry_point=entry_point)
 
 
+warn_if_shadowed("agents")  # simvis registers its ids: a user's own agents/ hiding simvis's is said here, in one line
 _register()
 
 __all__ = [
