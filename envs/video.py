@@ -1,7 +1,9 @@
 """Episodes of a simvis env as videos: frames from ``render_mode="rgb_array"``, written atomically.
 
 Vehicles are coloured by visibility (red 0 -> blue 1), hidden ones drawn as outlines, occluders brown, the
-occluded area shaded, with a legend (see :mod:`envs.render`).
+occluded area shaded (see :mod:`envs.render`). Each frame gets a caption bar above the scene (env, seed, step)
+and the legend in a strip below it, never over the scene, where it could hide the ego; the last frame of an
+episode that ended early says why (a crash, with its partner, an arrival, or the env's time limit).
 """
 
 from __future__ import annotations
@@ -24,22 +26,75 @@ def record(
 ) -> tuple[list, str | None]:
     """Run one episode with ``render_mode="rgb_array"``.
 
-    Returns the frames ((H, W, 3) uint8 each) and why the episode ended before ``steps`` (None if it did not).
+    Returns the frames ((H, W, 3) uint8 each: caption, scene, legend; :func:`compose_frame`) and why the episode
+    ended before ``steps`` (None if it did not). The last frame's caption states how the recording ended.
     """
+    from .render import SimvisViewer
+
+    if steps < 1:
+        raise ValueError(f"steps: expected at least 1, got {steps}")
     env = gym.make(env_id, render_mode="rgb_array", config=config)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    frames = [env.render()]
+    viewer = SimvisViewer(env.unwrapped)
+    viewer.show_legend = False  # drawn below the scene by compose_frame
+    env.unwrapped.viewer = viewer
+    head = f"{env_id}  seed {seed}"
+    frames = [compose_frame(env.render(), f"{head}  step 0 of {steps}")]
     ended = None
     for k in range(steps):
         action = IDLE if policy == "idle" else int(rng.integers(env.action_space.n))
         _, _, term, trunc, info = env.step(action % env.action_space.n)
-        frames += [env.render()] * frames_per_step
         if term or trunc:
             ended = end_reason(k + 1, term, info)
+        elif k + 1 == steps:
+            caption = f"{head}  step {steps} of {steps}: the recording's --steps reached, the episode goes on"
+        else:
+            caption = f"{head}  step {k + 1} of {steps}"
+        if ended:
+            caption = f"{head}  END: {ended}"
+        frames += [compose_frame(env.render(), caption, alert=bool(ended))] * frames_per_step
+        if ended:
             break
     env.close()
     return frames, ended
+
+
+#: Caption bar height and legend line height, pixels.
+CAPTION_PX, LEGEND_LINE_PX = 22, 15
+
+
+def compose_frame(scene: np.ndarray, caption: str, alert: bool = False) -> np.ndarray:
+    """A video frame: ``caption`` in a bar above ``scene`` (H, W, 3), the legend of :mod:`envs.render` in a
+    strip below it, in as many columns as the width allows. ``alert`` draws the caption in red (the episode's
+    end)."""
+    import pygame
+
+    from .render import LEGEND
+
+    if not pygame.font.get_init():
+        pygame.font.init()
+    font = pygame.font.Font(None, 18)
+    h, w = scene.shape[:2]
+    pad, box = 4, 10
+    col_w = pad * 3 + box + max(font.size(label)[0] for label, _, _ in LEGEND)
+    ncols = max(1, w // col_w)
+    nrows = -(-len(LEGEND) // ncols)
+    strip = pad * 2 + LEGEND_LINE_PX * nrows
+    surf = pygame.Surface((w, CAPTION_PX + h + strip))
+    surf.fill((255, 255, 255))
+    surf.blit(pygame.surfarray.make_surface(np.ascontiguousarray(scene[..., :3]).swapaxes(0, 1)), (0, CAPTION_PX))
+    color = (190, 0, 0) if alert else (0, 0, 0)
+    text = caption
+    while font.size(text)[0] > w - 2 * pad and len(text) > 4:  # keep the caption inside a narrow frame
+        text = text[:-4] + "..."
+    surf.blit(font.render(text, True, color), (pad, (CAPTION_PX - font.get_height()) // 2 + 1))
+    top = CAPTION_PX + h + pad
+    for k, (label, rgb, filled) in enumerate(LEGEND):
+        x, y = pad + (k % ncols) * col_w, top + (k // ncols) * LEGEND_LINE_PX
+        pygame.draw.rect(surf, rgb, pygame.Rect(x, y + 2, box, box), 0 if filled else 2)
+        surf.blit(font.render(label, True, (0, 0, 0)), (x + box + pad, y))
+    return pygame.surfarray.array3d(surf).swapaxes(0, 1).copy()
 
 
 def end_reason(step: int, terminated: bool, info: dict) -> str:

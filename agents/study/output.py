@@ -1,9 +1,7 @@
 """The study's outputs: episodes.csv, summary.json, summary.md and the plots, all written atomically.
 
-Plots: ``collision_rate.png`` (Wilson bars), ``min_ttc.png`` (distributions), ``partner_visibility.png``,
-``time_to_arrival.png`` (Kaplan-Meier curves, where the scenario has a goal) and ``pareto.png`` (collision rate
-against the Kaplan-Meier restricted mean time-to-arrival, or mean speed without a goal, with intervals on both
-axes; one line per planner family through its parameter sweep).
+The plots (``collision_rate.png``, ``min_ttc.png``, ``partner_visibility.png``, ``time_to_arrival.png``,
+``pareto.png``) are drawn by :mod:`agents.study.plots`.
 """
 
 from __future__ import annotations
@@ -20,6 +18,7 @@ import numpy as np
 from simvis.io import write_atomic, write_json_atomic
 
 from .grid import Arm
+from .plots import plot_summary  # noqa: F401  (re-exported: the plots moved to agents.study.plots)
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
 STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra",
@@ -211,148 +210,6 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
     return rows, list(arms.values())
 
 
-def _panel_width(summary: dict) -> float:
-    counts = defaultdict(int)
-    for a in summary["arms"]:
-        counts[a["scenario"]] += 1
-    return max(5.0, 1.05 * max(counts.values(), default=1))
-
-
-def _grid(plt, n: int, width: float):
-    """A figure with ``n`` panels, two per row; unused panels hidden. Returns (fig, flat list of n axes)."""
-    ncols = max(1, min(2, n))
-    nrows = max(1, -(-n // ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, 4.5 * nrows), squeeze=False)
-    flat = list(axes.ravel())
-    for ax in flat[n:]:
-        ax.set_visible(False)
-    return fig, flat[:n]
-
-
-def _save(fig, path: Path) -> Path:
-    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110), mode="wb")
-    return path
-
-
-def plot_summary(summary: dict, rows: list[dict], out: Path) -> list[Path]:
-    """The study's plots (module docstring) as PNG files in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    scenarios = sorted({a["scenario"] for a in summary["arms"]})
-    width = _panel_width(summary)
-    paths = []
-    # 1. collision rate per arm with Wilson intervals
-    fig, axes = _grid(plt, len(scenarios), width)
-    for ax, sc in zip(axes, scenarios):
-        arms = [a for a in summary["arms"] if a["scenario"] == sc]
-        y = np.array([100 * a["collision"]["rate"] for a in arms])
-        lo = y - np.array([100 * a["collision"]["lo"] for a in arms])
-        hi = np.array([100 * a["collision"]["hi"] for a in arms]) - y
-        x = np.arange(len(arms))
-        colors = ["tab:blue" if a["perception"] == "oracle" else "tab:orange" for a in arms]
-        ax.bar(x, y, yerr=[np.clip(lo, 0, None), np.clip(hi, 0, None)], capsize=4, color=colors)
-        ax.set_xticks(x, [a["arm"].replace("|", "\n") for a in arms], fontsize=7)
-        ax.set_title(f"{sc.split('/')[-1]} (n={arms[0]['n']} per arm)")
-        ax.set_ylabel("collision rate % (Wilson 95 %)")
-    fig.tight_layout()
-    paths.append(_save(fig, out / "collision_rate.png"))
-    plt.close(fig)
-    # 2. min-TTC (2D) distributions, pre-crash frames
-    fig, axes = _grid(plt, len(scenarios), width)
-    for ax, sc in zip(axes, scenarios):
-        arms = [a["arm"] for a in summary["arms"] if a["scenario"] == sc]
-        data = [[r["min_ttc_2d"] for r in rows if r["scenario"] == sc and r["arm"] == a] for a in arms]
-        ax.boxplot(data, showmeans=True)
-        ax.set_xticks(np.arange(1, len(arms) + 1), [a.replace("|", "\n") for a in arms], fontsize=7)
-        ax.set_ylabel("per-episode min. TTC before any crash, 2D (s, cap 10)")
-        ax.set_title(sc.split("/")[-1])
-    fig.tight_layout()
-    paths.append(_save(fig, out / "min_ttc.png"))
-    plt.close(fig)
-    # 3. visibility of collision partners (minimum true visibility in the 2 s before the collision)
-    fig, axes = _grid(plt, len(scenarios), width)
-    for ax, sc in zip(axes, scenarios):
-        arms = [a for a in summary["arms"] if a["scenario"] == sc]
-        for k, a in enumerate(arms):
-            v = a["partner_visibility"]
-            ax.scatter(np.full(len(v), k) + np.linspace(-0.2, 0.2, len(v)) if v else [], v, s=18)
-        ax.axhline(0.4, color="grey", ls="--", lw=1)
-        ax.set_ylim(-0.05, 1.05)
-        ax.set_xticks(np.arange(len(arms)), [a["arm"].replace("|", "\n") for a in arms], fontsize=7)
-        ax.set_ylabel("collision partner: min. true visibility in the 2 s before")
-        n_coll = sum(len(a["partner_visibility"]) for a in arms)
-        ax.set_title(f"{sc.split('/')[-1]} ({n_coll} collisions with a known partner)")
-    fig.tight_layout()
-    paths.append(_save(fig, out / "partner_visibility.png"))
-    plt.close(fig)
-    # 4. Kaplan-Meier time-to-arrival
-    goal = [sc for sc in scenarios if any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)]
-    if goal:
-        fig, axes = _grid(plt, len(goal), 6.0)
-        for ax, sc in zip(axes, goal):
-            for a in summary["arms"]:
-                if a["scenario"] != sc or "time_to_arrival" not in a or a["params"]:
-                    continue
-                km = a["time_to_arrival"]
-                line = ax.step(km["timeline"], 1 - np.array(km["survival"]), where="post", label=a["arm"], lw=1.2)
-                ax.fill_between(km["timeline"], 1 - np.array(km["lo"]), 1 - np.array(km["hi"]), step="post",
-                                alpha=0.12, color=line[0].get_color())
-            ax.set_xlabel("time since reset (s)")
-            ax.set_ylabel("share arrived (1 - Kaplan-Meier)")
-            ax.set_ylim(0, 1)
-            ax.set_title(f"{sc.split('/')[-1]}: timeouts censored, crashes never arrive")
-            ax.legend(fontsize=6)
-        fig.tight_layout()
-        paths.append(_save(fig, out / "time_to_arrival.png"))
-        plt.close(fig)
-    # 5. Pareto view: collision rate against progress, per planner family
-    fig, axes = _grid(plt, len(scenarios), 6.0)
-    for ax, sc in zip(axes, scenarios):
-        fams = defaultdict(list)
-        for a in summary["arms"]:
-            if a["scenario"] == sc:
-                fams[a["family"]].append(a)
-        for fam, arms in sorted(fams.items()):
-            xs, xlo, xhi = [], [], []
-            for a in arms:
-                if "time_to_arrival" in a:
-                    # the restricted mean (the matched-progress measure): finite where fewer than half arrive, and
-                    # not stepped by the policy period as the median is
-                    km = a["time_to_arrival"]
-                    xs.append(km["restricted_mean"])
-                    xlo.append(km.get("restricted_mean_lo", np.nan))
-                    xhi.append(km.get("restricted_mean_hi", np.nan))
-                else:
-                    xs.append(a["mean_speed"]["mean"])
-                    xlo.append(a["mean_speed"]["lo"])
-                    xhi.append(a["mean_speed"]["hi"])
-            x = np.array(xs, float)
-            finite = np.isfinite(x)
-            y = np.array([100 * a["collision"]["rate"] for a in arms])
-            ylo = y - np.array([100 * a["collision"]["lo"] for a in arms])
-            yhi = np.array([100 * a["collision"]["hi"] for a in arms]) - y
-            xl = np.where(np.isfinite(xlo), x - np.array(xlo, float), 0.0)
-            xh = np.where(np.isfinite(xhi), np.array(xhi, float) - x, 0.0)
-            order = np.argsort(x[finite])
-            ax.errorbar(x[finite][order], y[finite][order],
-                        xerr=[np.clip(xl[finite][order], 0, None), np.clip(xh[finite][order], 0, None)],
-                        yerr=[np.clip(ylo[finite][order], 0, None), np.clip(yhi[finite][order], 0, None)],
-                        marker="o", ms=4, capsize=3, lw=1, label=fam)
-        goal_sc = any("time_to_arrival" in a for a in summary["arms"] if a["scenario"] == sc)
-        ax.set_xlabel("time-to-arrival, s: Kaplan-Meier restricted mean to the horizon (95 %)"
-                      if goal_sc else "mean speed before any crash, m/s")
-        ax.set_ylabel("collision rate % (Wilson 95 %)")
-        ax.set_title(f"{sc.split('/')[-1]}: safety vs progress")
-        ax.legend(fontsize=6)
-    fig.tight_layout()
-    paths.append(_save(fig, out / "pareto.png"))
-    plt.close(fig)
-    return paths
-
-
 def jsonable(obj):
     """``obj`` with paths as strings and numpy values as Python ones, for printing and JSON."""
     if isinstance(obj, dict):
@@ -376,7 +233,7 @@ def write_outputs(rows: list[dict], summary: dict, out: Path, header: str, meta:
     paths["summary"] = write_json_atomic(out / "summary.json", jsonable({"meta": meta, **summary}), indent=1)
     md = summary_markdown(summary, header)
     paths["markdown"] = write_atomic(out / "summary.md", lambda f: f.write(md))
-    paths["plots"] = plot_summary(summary, rows, out)
+    paths["plots"] = plot_summary(summary, rows, out, meta)
     return jsonable(paths)
 
 
