@@ -21,6 +21,7 @@ from shapely.geometry import Polygon
 from simvis.boxes import validate_boxes
 
 from .config import check_simvis, simvis_defaults, validate_update
+from .fast_traffic import install_fast_traffic
 from .info import VehicleTable
 from .observation import RoadVisibilityObservation, SimvisKinematicObservation
 from .occluders import build_occluders
@@ -145,6 +146,8 @@ class SimvisEnvMixin:
 
     def _reset(self) -> None:
         super()._reset()
+        if self.config["fast_traffic"]:  # same traffic, vectorized (envs.fast_traffic); reset itself runs as before
+            install_fast_traffic(self.road)
         self._simvis_adopt(at_reset=True)
         self._static_occluders = np.asarray(self.make_static_occluders(), dtype=np.float64).reshape(-1, 7)
         self._hook_road()

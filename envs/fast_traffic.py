@@ -1,0 +1,519 @@
+"""highway-env's traffic hot paths, vectorized with numpy, giving the same decisions and trajectories.
+
+highway-env stays the simulator: its vehicles, behaviour models (IDM, MOBIL, the junction's yielding rules),
+road network and lanes are untouched. :func:`install_fast_traffic` swaps an episode's road (and its network) for
+subclasses that answer the same questions with fewer Python calls:
+
+* **lane coordinates** (:func:`lane_coordinates`): every vehicle's coordinates along a lane in one numpy
+  expression, with highway-env's own arithmetic in the same order (the results are bitwise equal to
+  ``lane.local_coordinates``; tests/test_fast_traffic.py checks it);
+* **neighbours** (:meth:`FastTrafficMixin.neighbour_vehicles`): during ``Road.act`` (positions do not move while
+  vehicles decide) each queried lane's coordinates of all road objects are computed once and each query is a
+  masked min/max with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query;
+* **conflicts** (:meth:`FastTrafficMixin.is_conflict_possible`): at each ``enforce_road_rules`` every vehicle's
+  constant-speed route prediction is made once (highway-env's own ``predict_trajectory_constant_speed``), the
+  spherical pre-check runs over all pairs and times at once, and only the pairs it keeps reach highway-env's
+  rectangle test; highway-env's own ``enforce_road_rules`` loop then reads the answers, so who yields is decided
+  by its code;
+* **collisions** (:meth:`_FastStepRoad.step`): highway-env's pre-check over all pairs at once (with 1 um of
+  slack), then highway-env's ``handle_collisions`` for the pairs it keeps, in highway-env's order;
+* **closest lane** (:meth:`FastRoadNetwork.get_closest_lane_index`): highway-env's ``distance_with_heading`` to
+  every lane of the network in one numpy pass per lane type, same ``argmin`` (first minimum).
+
+Lane types other than ``StraightLane``, ``SineLane`` and ``CircularLane`` (or subclasses overriding their
+geometry) fall back to their own scalar methods, still once per lane and vehicle rather than once per query.
+A vehicle class that overrides ``handle_collisions`` or ``_is_colliding`` is never filtered out. With the
+config key ``fast_traffic`` off nothing here runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark, RoadObject
+
+#: The time grid of highway-env's ``RegulatedRoad.is_conflict_possible`` defaults (horizon 3 s, step 0.25 s).
+CONFLICT_HORIZON, CONFLICT_STEP = 3, 0.25
+
+#: Slack added to highway-env's collision pre-check radius, m: a pair this close to the radius still reaches
+#: highway-env's own check, which decides (the vectorized distance may differ from ``np.linalg.norm`` by ulps).
+COLLISION_SLACK = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------- lane geometry
+def _kind(lane: AbstractLane) -> str:
+    t = type(lane)
+    if t is StraightLane:
+        return "straight"
+    if t is SineLane:
+        return "sine"
+    if t is CircularLane:
+        return "circular"
+    return "other"
+
+
+def lane_coordinates(lane: AbstractLane, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``lane.local_coordinates`` of many world positions at once: (longitudinal, lateral), each (N,).
+
+    The arithmetic is highway-env's, term by term, so the values are bitwise equal to the scalar method's for
+    straight, sine and circular lanes; any other lane type is evaluated by its own method, point by point.
+
+    >>> lane = StraightLane([0.0, 0.0], [100.0, 0.0])
+    >>> s, r = lane_coordinates(lane, np.array([[10.0, 1.0], [50.0, -2.0]]))
+    >>> s.tolist(), r.tolist()
+    ([10.0, 50.0], [1.0, -2.0])
+    """
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    kind = _kind(lane)
+    if kind in ("straight", "sine"):
+        d = p - lane.start
+        u, w = lane.direction, lane.direction_lateral
+        s = d[:, 0] * u[0] + d[:, 1] * u[1]
+        r = d[:, 0] * w[0] + d[:, 1] * w[1]
+        if kind == "sine":
+            r = r - lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        return s, r
+    if kind == "circular":
+        d = p - lane.center
+        phi = np.arctan2(d[:, 1], d[:, 0])
+        phi = lane.start_phase + utils.wrap_to_pi(phi - lane.start_phase)
+        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (lane.radius - dist)
+    sr = np.array([lane.local_coordinates(q) for q in p], dtype=np.float64).reshape(-1, 2)
+    return sr[:, 0], sr[:, 1]
+
+
+def lane_on_lane(lane: AbstractLane, s: np.ndarray, r: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """``lane.on_lane(position, s, r, margin)`` for arrays of lane coordinates (highway-env's inequalities)."""
+    if _kind(lane) == "other":
+        return np.array([bool(lane.on_lane(None, si, ri, margin)) for si, ri in zip(s, r)], dtype=bool)
+    return (np.abs(r) <= lane.width / 2 + margin) & (-lane.VEHICLE_LENGTH <= s) & (s < lane.length + lane.VEHICLE_LENGTH)
+
+
+# ---------------------------------------------------------------------------------------------- closest lane
+class _LaneTable:
+    """The network's lanes grouped by type, as arrays, in the network's iteration order."""
+
+    def __init__(self, network: RoadNetwork) -> None:
+        self.indexes, lanes = [], []
+        for _from, to_dict in network.graph.items():
+            for _to, ls in to_dict.items():
+                for _id, lane in enumerate(ls):
+                    self.indexes.append((_from, _to, _id))
+                    lanes.append(lane)
+        self.count = len(lanes)
+        self.nodes = len(network.graph)
+        kinds = [_kind(lane) for lane in lanes]
+        self.groups = []
+        for kind in ("straight", "sine", "circular", "other"):
+            pos = np.array([i for i, k in enumerate(kinds) if k == kind], dtype=np.intp)
+            if pos.size:
+                self.groups.append((kind, pos, self._arrays(kind, [lanes[i] for i in pos])))
+
+    @staticmethod
+    def _arrays(kind: str, lanes: list) -> dict:
+        a = {"length": np.array([ln.length for ln in lanes], dtype=np.float64)}
+        if kind in ("straight", "sine"):
+            a["start"] = np.array([ln.start for ln in lanes], dtype=np.float64)
+            a["u"] = np.array([ln.direction for ln in lanes], dtype=np.float64)
+            a["w"] = np.array([ln.direction_lateral for ln in lanes], dtype=np.float64)
+            a["heading"] = np.array([ln.heading for ln in lanes], dtype=np.float64)
+        if kind == "sine":
+            for k in ("amplitude", "pulsation", "phase"):
+                a[k] = np.array([getattr(ln, k) for ln in lanes], dtype=np.float64)
+        if kind == "circular":
+            a["center"] = np.array([ln.center for ln in lanes], dtype=np.float64)
+            for k in ("radius", "start_phase", "direction"):
+                a[k] = np.array([getattr(ln, k) for ln in lanes], dtype=np.float64)
+        if kind == "other":
+            a["lanes"] = lanes
+        return a
+
+    def distances(self, position: np.ndarray, heading: float | None) -> np.ndarray:
+        """highway-env's ``lane.distance_with_heading(position, heading)`` for every lane, in table order."""
+        h = None if heading is None else np.array([heading], dtype=np.float64)
+        return self.distances_many(np.asarray(position, dtype=np.float64).reshape(1, 2), h)[0]
+
+    def distances_many(self, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
+        """``distance_with_heading`` of V positions (V, 2) and headings (V,) (or ``None``) to every lane: (V, L).
+
+        Term by term highway-env's arithmetic (``abs(r) + max(s - length, 0) + max(0 - s, 0) + 1.0 * angle``),
+        so each entry is bitwise the scalar method's.
+        """
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        out = np.empty((len(p), self.count), dtype=np.float64)
+        px, py = p[:, 0:1], p[:, 1:2]
+        for kind, pos, a in self.groups:
+            if kind == "other":
+                for col, lane in zip(pos, a["lanes"]):
+                    out[:, col] = [
+                        lane.distance_with_heading(q, None if headings is None else headings[k]) for k, q in enumerate(p)
+                    ]
+                continue
+            if kind == "circular":
+                dx, dy = px - a["center"][:, 0], py - a["center"][:, 1]
+                phi = np.arctan2(dy, dx)
+                phi = a["start_phase"] + utils.wrap_to_pi(phi - a["start_phase"])
+                rad = np.sqrt(dx * dx + dy * dy)
+                s = a["direction"] * (phi - a["start_phase"]) * a["radius"]
+                r = a["direction"] * (a["radius"] - rad)
+            else:
+                dx, dy = px - a["start"][:, 0], py - a["start"][:, 1]
+                s = dx * a["u"][:, 0] + dy * a["u"][:, 1]
+                r = dx * a["w"][:, 0] + dy * a["w"][:, 1]
+                if kind == "sine":
+                    r = r - a["amplitude"] * np.sin(a["pulsation"] * s + a["phase"])
+            dist = np.abs(r) + np.maximum(s - a["length"], 0.0) + np.maximum(0.0 - s, 0.0)
+            if headings is not None:
+                if kind == "straight":
+                    lane_heading = a["heading"]
+                elif kind == "sine":
+                    lane_heading = a["heading"] + np.arctan(
+                        a["amplitude"] * a["pulsation"] * np.cos(a["pulsation"] * s + a["phase"])
+                    )
+                else:
+                    lane_heading = a["direction"] * s / a["radius"] + a["start_phase"] + np.pi / 2 * a["direction"]
+                hd = np.asarray(headings, dtype=np.float64).reshape(-1, 1)
+                dist = dist + 1.0 * np.abs(utils.wrap_to_pi(hd - lane_heading))
+            out[:, pos] = dist
+        return out
+
+
+class FastRoadNetwork(RoadNetwork):
+    """highway-env's ``RoadNetwork`` whose closest-lane search measures every lane in one numpy pass."""
+
+    def lane_table(self) -> _LaneTable:
+        """The lanes as arrays, built once (``add_lane`` drops it; so does a changed number of origin nodes)."""
+        table = self.__dict__.get("_fast_lane_table")
+        if table is None or table.nodes != len(self.graph):
+            table = self.__dict__["_fast_lane_table"] = _LaneTable(self)
+        return table
+
+    def add_lane(self, _from, _to, lane) -> None:
+        self.__dict__.pop("_fast_lane_table", None)
+        super().add_lane(_from, _to, lane)
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None):
+        table = self.lane_table()
+        return table.indexes[int(np.argmin(table.distances(position, heading)))]
+
+    def closest_lane_indexes(self, positions: np.ndarray, headings: np.ndarray | None) -> list:
+        """``get_closest_lane_index`` of many positions (and headings) at once, same answers."""
+        table = self.lane_table()
+        return [table.indexes[k] for k in np.argmin(table.distances_many(positions, headings), axis=1)]
+
+
+# ---------------------------------------------------------------------------------------------- the road
+class _ActSnapshot:
+    """Positions of the road's objects while vehicles decide (``Road.act``), and each queried lane's coordinates."""
+
+    def __init__(self, road: Road) -> None:
+        self.objects = [o for o in road.vehicles + road.objects if not isinstance(o, Landmark)]
+        self.row = {id(o): k for k, o in enumerate(self.objects)}
+        self.positions = np.array([o.position for o in self.objects], dtype=np.float64).reshape(-1, 2)
+        self.lanes: dict = {}
+
+    def lane(self, lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
+        hit = self.lanes.get(id(lane))
+        if hit is None:
+            s, r = lane_coordinates(lane, self.positions)
+            hit = self.lanes[id(lane)] = (s, lane_on_lane(lane, s, r, margin=1), lane)
+        return hit[0], hit[1]
+
+
+def _rows_equal_min(values: np.ndarray, rows: np.ndarray, last: bool) -> int:
+    best = values.min() if last else values.max()
+    ties = rows[values == best]
+    return int(ties[-1] if last else ties[0])
+
+
+class FastTrafficMixin:
+    """Put in front of a highway-env ``Road`` class: cached neighbours during ``act``, vectorized conflicts."""
+
+    _fast_act: _ActSnapshot | None = None
+    _fast_conflicts: tuple | None = None
+
+    def act(self) -> None:
+        self._fast_act = _ActSnapshot(self)
+        try:
+            super().act()
+        finally:
+            self._fast_act = None
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        """highway-env's ``Road.neighbour_vehicles`` (same answer, ties included) from the act-time lane cache."""
+        snap = self._fast_act
+        if snap is None or self.neighbour_vehicles_connected_lanes:
+            return super().neighbour_vehicles(vehicle, lane_index)
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s_all, on = snap.lane(lane)
+        k = snap.row.get(id(vehicle))
+        if k is None:
+            s = lane.local_coordinates(vehicle.position)[0]
+        else:
+            s = s_all[k]
+            on = on.copy()
+            on[k] = False
+        front = on & (s <= s_all)
+        rear = on & (s_all < s)
+        v_front = v_rear = None
+        if front.any():  # highway-env keeps the last of equal front distances (``s_v <= s_front``)
+            rows = np.flatnonzero(front)
+            v_front = snap.objects[_rows_equal_min(s_all[rows], rows, last=True)]
+        if rear.any():  # ... and the first of equal rear ones (``s_v > s_rear``)
+            rows = np.flatnonzero(rear)
+            v_rear = snap.objects[_rows_equal_min(s_all[rows], rows, last=False)]
+        return v_front, v_rear
+
+    def enforce_road_rules(self) -> None:
+        """highway-env's rules, its loop, with every pair's conflict answer computed up front (vectorized)."""
+        self._fast_conflicts = conflict_matrix(self.vehicles)
+        try:
+            super().enforce_road_rules()
+        finally:
+            self._fast_conflicts = None
+
+    def is_conflict_possible(self, v1, v2, horizon: int = CONFLICT_HORIZON, step: float = CONFLICT_STEP) -> bool:
+        cached = self._fast_conflicts
+        if cached is not None and horizon == CONFLICT_HORIZON and step == CONFLICT_STEP:
+            row, matrix = cached
+            i, j = row.get(id(v1)), row.get(id(v2))
+            if i is not None and j is not None:
+                return bool(matrix[i, j])
+        return RegulatedRoad.is_conflict_possible(v1, v2, horizon, step)
+
+
+def lane_positions(lane: AbstractLane, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``lane.position(s, 0)`` and ``lane.heading_at(s)`` for an array of longitudinals: (N, 2), (N,).
+
+    highway-env's arithmetic term by term (bitwise equal for straight, sine and circular lanes).
+    """
+    s = np.asarray(s, dtype=np.float64)
+    kind = _kind(lane)
+    if kind in ("straight", "sine"):
+        lat = np.zeros_like(s)
+        if kind == "sine":
+            lat = lat + lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        pos = lane.start + s[:, None] * lane.direction + lat[:, None] * lane.direction_lateral
+        head = np.full(s.shape, lane.heading, dtype=np.float64)
+        if kind == "sine":
+            head = head + np.arctan(lane.amplitude * lane.pulsation * np.cos(lane.pulsation * s + lane.phase))
+        return pos, head
+    if kind == "circular":
+        phi = lane.direction * s / lane.radius + lane.start_phase
+        pos = lane.center + (lane.radius - 0.0 * lane.direction) * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        return pos, phi + np.pi / 2 * lane.direction
+    pos = np.array([lane.position(x, 0) for x in s], dtype=np.float64).reshape(-1, 2)
+    return pos, np.array([lane.heading_at(x) for x in s], dtype=np.float64)
+
+
+def _route_lane_index(network: RoadNetwork, index, current) -> tuple:
+    """A route entry's lane: highway-env's rule for an entry without lane id (keep the current lane's id when the
+    road has it, else lane 0)."""
+    if index[2] is not None:
+        return index
+    keep = current[2] < len(network.graph[current[0]][current[1]])
+    return index[0], index[1], current[2] if keep else 0
+
+
+def route_prediction(vehicle, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """highway-env's ``ControlledVehicle.predict_trajectory_constant_speed(times)`` for all times at once.
+
+    Along ``vehicle.route`` (or its lane) at constant speed: the longitudinal ``s0 + speed * t`` walks down the
+    route lane by lane, subtracting each lane's length in turn (highway-env's ``position_heading_along_route``,
+    same arithmetic), then the lanes give position and heading. Returns positions (T, 2) and headings (T,).
+    """
+    net = vehicle.road.network
+    s0 = vehicle.lane.local_coordinates(vehicle.position)[0]
+    route = vehicle.route or [vehicle.lane_index]
+    cur = s0 + vehicle.speed * np.asarray(times, dtype=np.float64)
+    seg = np.zeros(cur.shape, dtype=np.intp)
+    moving = np.ones(cur.shape, dtype=bool)
+    lanes = [net.get_lane(_route_lane_index(net, route[0], vehicle.lane_index))]
+    for k in range(len(route) - 1):
+        length = lanes[k].length
+        moving &= cur > length
+        if not moving.any():
+            break
+        cur[moving] -= length
+        seg[moving] = k + 1
+        lanes.append(net.get_lane(_route_lane_index(net, route[k + 1], vehicle.lane_index)))
+    pos = np.empty((len(cur), 2))
+    head = np.empty(len(cur))
+    for k, lane in enumerate(lanes):
+        m = seg == k
+        if m.any():
+            pos[m], head[m] = lane_positions(lane, cur[m])
+    return pos, head
+
+
+def predictions(vehicles: list, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every vehicle's ``predict_trajectory_constant_speed(times)``, once each: positions (N, T, 2), headings (N, T).
+
+    highway-env's controlled vehicles by :func:`route_prediction`; any other class by its own method.
+    """
+    pos = np.empty((len(vehicles), len(times), 2))
+    head = np.empty((len(vehicles), len(times)))
+    for k, v in enumerate(vehicles):
+        if type(v).predict_trajectory_constant_speed is ControlledVehicle.predict_trajectory_constant_speed:
+            pos[k], head[k] = route_prediction(v, times)
+        else:
+            p, h = v.predict_trajectory_constant_speed(times)
+            pos[k] = p
+            head[k] = h
+    return pos, head
+
+
+def conflict_matrix(vehicles: list, horizon: int = CONFLICT_HORIZON, step: float = CONFLICT_STEP):
+    """``RegulatedRoad.is_conflict_possible(vehicles[i], vehicles[j])`` for every ordered pair ``i < j``.
+
+    Returns ``(row, matrix)``: ``row`` maps ``id(vehicle)`` to its index, ``matrix[i, j]`` the answer (upper
+    triangle; the answer depends on the order through ``v1.LENGTH`` in highway-env's pre-check). The
+    predictions are highway-env's, made once per vehicle; the pre-check ``|p2 - p1| <= v1.LENGTH`` runs over all
+    pairs and times at once (bitwise the same distance as ``np.linalg.norm``), and highway-env's
+    ``utils.rotated_rectangles_intersect`` decides the pairs and times it keeps, in time order.
+    """
+    n = len(vehicles)
+    row = {id(v): k for k, v in enumerate(vehicles)}
+    matrix = np.zeros((n, n), dtype=bool)
+    if n < 2:
+        return row, matrix
+    times = np.arange(step, horizon, step)
+    pos, head = predictions(vehicles, times)
+    length = np.array([v.LENGTH for v in vehicles], dtype=np.float64)
+    width = np.array([v.WIDTH for v in vehicles], dtype=np.float64)
+    d = pos[None, :, :, :] - pos[:, None, :, :]  # d[i, j] = p_j - p_i, as highway-env's position_2 - position_1
+    dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    near = dist <= length[:, None, None]
+    near &= np.triu(np.ones((n, n), dtype=bool), 1)[:, :, None]
+    for i, j in zip(*np.nonzero(near.any(axis=2))):
+        for t in np.flatnonzero(near[i, j]):
+            if utils.rotated_rectangles_intersect(
+                (pos[i, t], 1.5 * length[i], 0.9 * width[i], head[i, t]),
+                (pos[j, t], 1.5 * length[j], 0.9 * width[j], head[j, t]),
+            ):
+                matrix[i, j] = True
+                break
+    return row, matrix
+
+
+def _default_collisions(o) -> bool:
+    t = type(o)
+    return t.handle_collisions is RoadObject.handle_collisions and t._is_colliding is RoadObject._is_colliding
+
+
+def collision_candidates(vehicles: list, objects: list, dt: float) -> list[tuple[int, int]]:
+    """The pairs ``(i, k)`` for which highway-env's ``Road.step`` calls ``vehicles[i].handle_collisions(other_k)``
+    and that call can do anything, in its order (``other_k`` = ``(vehicles + objects)[k]``, ``k > i``).
+
+    A pair is dropped only where highway-env's ``handle_collisions`` returns before any effect: neither checks
+    collisions, one is not collidable, or the centres are farther than its spherical pre-check radius
+    ``(diag_i + diag_k) / 2 + speed_i * dt`` (plus :data:`COLLISION_SLACK`).
+    """
+    others = vehicles + objects
+    n, m = len(vehicles), len(others)
+    if n == 0 or m < 2:
+        return []
+    p = np.array([o.position for o in others], dtype=np.float64).reshape(-1, 2)
+    check = np.array([bool(o.check_collisions) for o in others])
+    coll = np.array([bool(o.collidable) for o in others])
+    diag = np.array([o.diagonal for o in others], dtype=np.float64)
+    default = np.array([_default_collisions(o) for o in others])
+    speed = np.array([v.speed for v in vehicles], dtype=np.float64)
+    d = p[None, :, :] - p[:n, None, :]
+    dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    radius = (diag[:n, None] + diag[None, :]) / 2 + speed[:, None] * dt + COLLISION_SLACK
+    keep = (check[:n, None] | check[None, :]) & coll[:n, None] & coll[None, :] & (dist <= radius)
+    keep |= ~(default[:n, None] & default[None, :])  # overridden collision code: always ask it
+    keep &= np.arange(m)[None, :] > np.arange(n)[:, None]
+    return list(zip(*(a.tolist() for a in np.nonzero(keep))))
+
+
+def _noop() -> None:
+    pass
+
+
+#: Vehicle ``step`` methods that end with ``on_state_update`` and read no other vehicle's lane: for these the
+#: closest-lane update can wait until every vehicle has moved, and be made for all of them at once.
+_DEFERRABLE_STEPS = (Vehicle.step, IDMVehicle.step)
+
+
+def _defers_lane_update(v) -> bool:
+    t = type(v)
+    return t.step in _DEFERRABLE_STEPS and t.on_state_update is Vehicle.on_state_update
+
+
+class _FastStepRoad(Road):
+    """``Road.step``: the closest lanes of all vehicles in one pass, the collision loop reduced to the pairs that
+    can collide."""
+
+    def step(self, dt: float) -> None:
+        batch = isinstance(self.network, FastRoadNetwork) and not self.record_history
+        deferred = []
+        for vehicle in self.vehicles:
+            if batch and _defers_lane_update(vehicle):
+                vehicle.on_state_update = _noop  # this step's lane update, made below for all at once
+                try:
+                    vehicle.step(dt)
+                finally:
+                    del vehicle.on_state_update
+                deferred.append(vehicle)
+            else:
+                vehicle.step(dt)
+        if deferred:
+            pos = np.array([v.position for v in deferred], dtype=np.float64)
+            head = np.array([v.heading for v in deferred], dtype=np.float64)
+            for v, index in zip(deferred, self.network.closest_lane_indexes(pos, head)):
+                v.lane_index = index
+                v.lane = self.network.get_lane(index)
+        others = self.vehicles + self.objects
+        for i, k in collision_candidates(self.vehicles, self.objects, dt):
+            self.vehicles[i].handle_collisions(others[k], dt)
+
+
+class FastRoad(FastTrafficMixin, _FastStepRoad):
+    """highway-env's ``Road`` with the fast traffic paths."""
+
+
+class FastRegulatedRoad(FastTrafficMixin, RegulatedRoad, _FastStepRoad):
+    """highway-env's ``RegulatedRoad`` (the junction) with the fast traffic paths."""
+
+
+_FAST_CLASSES: dict[type, type] = {Road: FastRoad, RegulatedRoad: FastRegulatedRoad}
+
+
+def fast_road_class(base: type) -> type:
+    """The fast subclass of a highway-env ``Road`` class (made once per class)."""
+    if base in _FAST_CLASSES.values():
+        return base
+    if base not in _FAST_CLASSES:
+        _FAST_CLASSES[base] = type(f"Fast{base.__name__}", (FastTrafficMixin, base, _FastStepRoad), {})
+    return _FAST_CLASSES[base]
+
+
+def install_fast_traffic(road: Road) -> Road:
+    """Switch one road (and its network) to the fast traffic paths, in place; returns the road.
+
+    Only the classes change: the road's vehicles, objects, network graph and random generator are the same
+    objects, so the episode continues exactly where it was.
+
+    >>> net = RoadNetwork.straight_road_network(lanes=2)
+    >>> road = install_fast_traffic(Road(network=net))
+    >>> type(road).__name__, type(road.network).__name__
+    ('FastRoad', 'FastRoadNetwork')
+    """
+    if not isinstance(road, Road):
+        raise TypeError(f"install_fast_traffic: expected a highway-env Road, got {type(road).__name__}")
+    road.__class__ = fast_road_class(type(road))
+    if type(road.network) is RoadNetwork:
+        road.network.__class__ = FastRoadNetwork
+    return road

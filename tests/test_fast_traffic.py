@@ -1,0 +1,336 @@
+"""``fast_traffic`` (envs.fast_traffic): the same traffic as highway-env's own code, function by function and
+episode by episode, for every registered id.
+
+The independent reference is highway-env itself: each fast path is compared with the highway-env method it
+replaces, on states recorded from real episodes (``fast_traffic=False`` env, random actions), and whole episodes
+with the key on are compared with the same episodes with it off.
+
+Tolerances: discrete answers (neighbours, closest lane, conflicts, collision effects) exactly equal; floats
+within 1e-12 per function and 1e-9 per episode. The fast paths use highway-env's arithmetic term by term (the
+lane coordinates are bitwise equal, checked below), so no decision can flip at a near-tie: the episode test
+allows no divergence at all, stricter than the issue's 2 % of traced near-ties.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.objects import Landmark
+
+import envs
+from envs.fast_traffic import (
+    FastRegulatedRoad,
+    FastRoad,
+    FastRoadNetwork,
+    _ActSnapshot,
+    collision_candidates,
+    conflict_matrix,
+    install_fast_traffic,
+    lane_coordinates,
+    lane_on_lane,
+    route_prediction,
+)
+
+IDS = list(envs.ENV_IDS)
+POS_TOL = 1e-9
+FUNC_TOL = 1e-12
+
+
+def make(env_id: str, fast: bool, **config):
+    return gym.make(env_id, config={"fast_traffic": fast, **config}).unwrapped
+
+
+def actions(env, seed: int, n: int) -> list[int]:
+    return [int(a) for a in np.random.default_rng(seed).integers(0, env.action_space.n, size=n)]
+
+
+# ------------------------------------------------------------------------------------------- per function
+def check_state(road: Road, rng: np.random.Generator) -> dict:
+    """Compare every fast path with highway-env's method on one road state; returns counts of what was checked."""
+    net = road.network
+    fast_net = copy.copy(net)
+    fast_net.__class__ = FastRoadNetwork
+    lanes = net.lanes_list()
+    objs = [o for o in road.vehicles + road.objects if not isinstance(o, Landmark)]
+    pos = np.array([o.position for o in objs]).reshape(-1, 2)
+    counts = {"coords": 0, "closest": 0, "neighbours": 0, "predictions": 0, "conflicts": 0, "collision_pairs": 0}
+    # lane coordinates and on-lane: bitwise, every lane x every object (plus points around them)
+    near = pos[rng.permutation(len(pos))[:12]]
+    probe = np.vstack([pos, near + rng.normal(scale=3.0, size=near.shape)])
+    for lane in lanes:
+        s, r = lane_coordinates(lane, probe)
+        ref = np.array([lane.local_coordinates(p) for p in probe], dtype=float).reshape(-1, 2)
+        np.testing.assert_array_equal(s, ref[:, 0])
+        np.testing.assert_array_equal(r, ref[:, 1])
+        on = lane_on_lane(lane, s, r, margin=1)
+        assert on.tolist() == [bool(lane.on_lane(p, si, ri, margin=1)) for p, si, ri in zip(probe, s, r)]
+        counts["coords"] += len(probe)
+    # closest lane, with and without heading
+    headings = [getattr(o, "heading", 0.0) for o in objs] + list(rng.uniform(-np.pi, np.pi, size=len(near)))
+    for p, h in zip(probe, headings):
+        for hh in (h, None):
+            assert fast_net.get_closest_lane_index(p, hh) == RoadNetwork.get_closest_lane_index(net, p, hh)
+            counts["closest"] += 1
+    batch = fast_net.closest_lane_indexes(probe, np.array(headings))
+    assert batch == [RoadNetwork.get_closest_lane_index(net, p, h) for p, h in zip(probe, headings)]
+    table = fast_net.lane_table()
+    for p, h in zip(probe[:5], headings[:5]):
+        ref = [lane.distance_with_heading(p, h) for lane in lanes]
+        np.testing.assert_allclose(table.distances(p, h), ref, rtol=0, atol=FUNC_TOL)
+    # neighbours on the own lane and both side lanes, as highway-env's vehicles ask during act
+    fast = copy.copy(road)
+    fast.__class__ = FastRoad
+    fast._fast_act = _ActSnapshot(road)
+    for v in road.vehicles:
+        if not v.lane_index:
+            continue
+        queries = [None, *net.side_lanes(v.lane_index)]
+        for li in queries:
+            assert fast.neighbour_vehicles(v, li) == Road.neighbour_vehicles(road, v, li)
+            counts["neighbours"] += 1
+    # route predictions: highway-env's per-time loop against the vectorized walk down the route
+    times = np.arange(0.25, 3, 0.25)
+    for v in road.vehicles:
+        if isinstance(v, ControlledVehicle):
+            ref_p, ref_h = ControlledVehicle.predict_trajectory_constant_speed(v, times)
+            p, h = route_prediction(v, times)
+            np.testing.assert_allclose(p, np.array(ref_p), rtol=0, atol=FUNC_TOL)
+            np.testing.assert_allclose(h, np.array(ref_h), rtol=0, atol=FUNC_TOL)
+            counts["predictions"] += 1
+    # junction conflicts: every ordered pair
+    vs = road.vehicles
+    if isinstance(road, RegulatedRoad):  # every pair at the junction; a sample of 40 on the long highways
+        row, matrix = conflict_matrix(vs)
+        pairs = [(i, j) for i in range(len(vs) - 1) for j in range(i + 1, len(vs))]
+    else:
+        row, matrix = conflict_matrix(vs[:9])
+        pairs = [(i, j) for i in range(8) for j in range(i + 1, min(9, len(vs)))]
+    for i, j in pairs:
+        assert matrix[i, j] == bool(RegulatedRoad.is_conflict_possible(vs[i], vs[j])), (i, j)
+        counts["conflicts"] += 1
+    # collisions: the pairs dropped are the ones highway-env's handle_collisions leaves untouched
+    dt = 1 / 15
+    others = road.vehicles + road.objects
+    kept = set(collision_candidates(road.vehicles, road.objects, dt))
+    dropped = [(i, k) for i in range(len(road.vehicles)) for k in range(i + 1, len(others)) if (i, k) not in kept]
+    # the closest dropped pairs (those a wrong radius would drop first), and a random sample of the rest
+    dropped.sort(key=lambda ik: np.linalg.norm(others[ik[0]].position - others[ik[1]].position))
+    rest = dropped[30:]
+    sample = dropped[:30] + [rest[i] for i in rng.permutation(len(rest))[:30]]
+    for i, k in sample:
+        v = road.vehicles[i]
+        a, b = copy.copy(v), copy.copy(others[k])
+        a.impact = b.impact = None
+        a.handle_collisions(b, dt)
+        assert (a.impact, b.impact, a.crashed, b.crashed, a.hit, b.hit) == (
+            None, None, v.crashed, others[k].crashed, v.hit, others[k].hit,
+        ), (i, k)
+        counts["collision_pairs"] += 1
+    return counts
+
+
+#: Policy steps before the second recorded state in the fast version (highway-v0: 15 frames of 50 vehicles a step).
+STEPS_BEFORE_SECOND_STATE = {"simvis/highway-v0": 0, "simvis/intersection-v0": 1}
+
+
+def check_episode_states(env_id: str, seed: int, steps: int, every: int) -> dict:
+    """``check_state`` at reset and every ``every`` policy steps of one ``fast_traffic=False`` episode."""
+    env = make(env_id, fast=False, perception="oracle", visibility_feature=False)  # traffic only
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    total = dict.fromkeys(("coords", "closest", "neighbours", "predictions", "conflicts", "collision_pairs"), 0)
+    for t, a in enumerate([None, *actions(env, seed, steps)]):
+        if a is not None:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                break
+        if t % every == 0 or t == steps:
+            for k, n in check_state(env.road, rng).items():
+                total[k] += n
+    assert total["coords"] and total["closest"] and total["neighbours"] and total["collision_pairs"]
+    assert total["predictions"]
+    if env.SIMVIS_KIND == "intersection":
+        assert total["conflicts"] > 0
+    return total
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_functions_match_highway_env_on_recorded_states(env_id):
+    check_episode_states(env_id, 3, STEPS_BEFORE_SECOND_STATE.get(env_id, 2), every=100)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", IDS)
+def test_functions_match_highway_env_on_recorded_states_full(env_id):
+    for seed in range(5):
+        check_episode_states(env_id, seed, 40, every=5)
+
+
+def test_lane_coordinates_bitwise_on_every_lane_type():
+    from highway_env.road.lane import CircularLane, PolyLaneFixedWidth, SineLane, StraightLane
+
+    rng = np.random.default_rng(1)
+    p = rng.uniform(-60, 160, size=(500, 2))
+    lanes = [
+        StraightLane([3.3, -7.1], [120.7, 33.3]),
+        SineLane([0, 0], [300, 0], 3.5, np.pi / 200, 0.3),
+        CircularLane([10.5, -3.2], 13.7, np.pi / 2, np.pi, clockwise=False),
+        CircularLane([-4.0, 2.0], 21.0, 0.0, -np.pi / 2, clockwise=True),
+        PolyLaneFixedWidth([(0, 0), (30, 5), (60, 0), (90, -8)]),
+    ]
+    for lane in lanes:
+        s, r = lane_coordinates(lane, p)
+        ref = np.array([lane.local_coordinates(q) for q in p], dtype=float)
+        np.testing.assert_array_equal(s, ref[:, 0], err_msg=type(lane).__name__)
+        np.testing.assert_array_equal(r, ref[:, 1], err_msg=type(lane).__name__)
+
+
+def test_neighbour_ties_follow_highway_env():
+    """Two vehicles at the same longitudinal place: highway-env keeps the last front and the first rear."""
+    from highway_env.vehicle.kinematics import Vehicle
+
+    net = RoadNetwork.straight_road_network(lanes=1)
+    road = Road(network=net)
+    lane = net.get_lane(("0", "1", 0))
+    ego = Vehicle(road, lane.position(50, 0))
+    f1, f2 = Vehicle(road, lane.position(60, 0.5)), Vehicle(road, lane.position(60, -0.5))
+    r1, r2 = Vehicle(road, lane.position(40, 0.5)), Vehicle(road, lane.position(40, -0.5))
+    road.vehicles = [r1, f1, ego, f2, r2]
+    ref = Road.neighbour_vehicles(road, ego)
+    assert ref == (f2, r1)
+    install_fast_traffic(road)
+    road._fast_act = _ActSnapshot(road)
+    assert road.neighbour_vehicles(ego) == ref
+
+
+def test_install_keeps_the_episode_and_key_off_runs_highway_env():
+    on, off = make("simvis/intersection-v0", True), make("simvis/intersection-v0", False)
+    on.reset(seed=0)
+    off.reset(seed=0)
+    assert type(on.road) is FastRegulatedRoad and type(on.road.network) is FastRoadNetwork
+    assert type(off.road) is RegulatedRoad and type(off.road.network) is RoadNetwork
+    with pytest.raises(ValueError, match="fast_traffic"):
+        gym.make("simvis/highway-fast-v0", config={"fast_traffic": "yes"})
+
+
+# ------------------------------------------------------------------------------------------- per episode
+def _diff(a, b, path: str) -> str | None:
+    """The first difference between two step outputs (floats within POS_TOL, everything else exactly)."""
+    if isinstance(a, dict) or hasattr(a, "keys"):
+        if list(a.keys()) != list(b.keys()):
+            return f"{path}: keys {list(a.keys())} != {list(b.keys())}"
+        for k in a.keys():
+            d = _diff(a[k], b[k], f"{path}[{k!r}]")
+            if d:
+                return d
+        return None
+    if isinstance(a, (list, tuple)) and not (a and isinstance(a[0], (float, np.floating))):
+        if len(a) != len(b):
+            return f"{path}: length {len(a)} != {len(b)}"
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = _diff(x, y, f"{path}[{i}]")
+            if d:
+                return d
+        return None
+    if isinstance(a, np.ndarray) or isinstance(a, (float, np.floating, list, tuple)):
+        x, y = np.asarray(a), np.asarray(b)
+        if x.shape != y.shape:
+            return f"{path}: shape {x.shape} != {y.shape}"
+        if x.dtype.kind == "f":
+            if not np.allclose(x, y, rtol=0, atol=POS_TOL, equal_nan=True):
+                return f"{path}: max |diff| {np.nanmax(np.abs(x - y))}"
+            return None
+        if x.dtype.kind == "O":
+            return None if all(_diff(p, q, path) is None for p, q in zip(x.ravel(), y.ravel())) else f"{path}"
+        return None if np.array_equal(x, y) else f"{path}: {x} != {y}"
+    return None if a == b else f"{path}: {a!r} != {b!r}"
+
+
+def _traffic(env) -> dict:
+    vs = env.road.vehicles
+    return {
+        "n": len(vs),
+        "position": np.array([v.position for v in vs]).reshape(-1, 2),
+        "speed": np.array([v.speed for v in vs], dtype=float),
+        "heading": np.array([v.heading for v in vs], dtype=float),
+        "crashed": [bool(v.crashed) for v in vs],
+        "lane_index": [v.lane_index for v in vs],
+        "target_lane_index": [getattr(v, "target_lane_index", None) for v in vs],
+    }
+
+
+def compare_episode(env_id: str, seed: int, steps: int) -> dict:
+    """Run one episode with the key on and off, same seed and actions; the first divergence and what happened."""
+    on, off = make(env_id, True), make(env_id, False)
+    out = {"env_id": env_id, "seed": seed, "steps": 0, "divergence": None, "crashes": 0, "lane_changes": 0,
+           "added": 0}
+    (obs_on, info_on), (obs_off, info_off) = on.reset(seed=seed), off.reset(seed=seed)
+    for info in (info_on, info_off):  # reset's info rates a random action_space sample (unseeded), not traffic
+        del info["action"], info["rewards"]
+    d = _diff([obs_on, info_on], [obs_off, info_off], "reset") or _diff(_traffic(on), _traffic(off), "traffic")
+    seen = {id(v) for v in off.road.vehicles}
+    last_lane = {id(v): v.lane_index for v in off.road.vehicles}
+    if d:
+        out["divergence"] = (0, d)
+        return out
+    for t, a in enumerate(actions(off, seed, steps), start=1):
+        r_on, r_off = on.step(a), off.step(a)
+        d = _diff(list(r_on), list(r_off), "step") or _diff(_traffic(on), _traffic(off), "traffic")
+        out["steps"] = t
+        for v in off.road.vehicles:
+            if id(v) not in seen:
+                seen.add(id(v))
+                out["added"] += 1
+            elif last_lane.get(id(v)) not in (None, v.lane_index) and last_lane[id(v)][:2] == v.lane_index[:2]:
+                out["lane_changes"] += 1
+            last_lane[id(v)] = v.lane_index
+        out["crashes"] = max(out["crashes"], sum(bool(v.crashed) for v in off.road.vehicles))
+        if d:
+            out["divergence"] = (t, d)
+            return out
+        if r_off[2] or r_off[3]:
+            break
+    return out
+
+
+def _episodes(seeds, steps: int) -> list[dict]:
+    return [compare_episode(env_id, s, steps) for env_id in IDS for s in seeds]
+
+
+def _assert_no_divergence(rows: list[dict]) -> None:
+    bad = [r for r in rows if r["divergence"]]
+    assert not bad, "diverged episodes:\n" + "\n".join(
+        f"  {r['env_id']} seed {r['seed']} step {r['divergence'][0]}: {r['divergence'][1]}" for r in bad
+    )
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_episode_same_with_key_on_and_off_fast(env_id):
+    rows = [compare_episode(env_id, 11, 1 if env_id in STEPS_BEFORE_SECOND_STATE else 3)]
+    _assert_no_divergence(rows)
+    assert rows[0]["steps"] >= 1
+
+
+def test_episode_events_covered_fast():
+    """The short episodes above do see spawned traffic at the junction; crashes and lane changes on highways."""
+    junction = compare_episode("simvis/intersection-fast-v0", 2, 12)
+    highway = compare_episode("simvis/highway-fast-v0", 2, 8)
+    _assert_no_divergence([junction, highway])
+    assert junction["added"] > 0
+    assert highway["lane_changes"] > 0
+
+
+@pytest.mark.slow
+def test_episodes_same_with_key_on_and_off_full():
+    """50 reset seeds per id, each to its end (at most 200 steps)."""
+    rows = _episodes(range(50), 200)
+    _assert_no_divergence(rows)
+    assert sum(r["crashes"] > 0 for r in rows) > 0
+    assert sum(r["lane_changes"] for r in rows) > 0
+    assert sum(r["added"] for r in rows) > 0
