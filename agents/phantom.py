@@ -1,0 +1,582 @@
+"""A planner that plans against the worst-case hidden road user: ``"worst-case-hidden"``.
+
+Per-object visibility describes only the objects perception has listed; the hazards of the occlusion scenarios
+are not listed until it is too late. This planner reads the *road's* visibility instead
+(``env.unwrapped.road_visibility()``, :mod:`envs.road_visibility`: per lane, which stretches could hold a road
+user unseen) and plans so that a hypothetical road user -- a *phantom* -- standing or driving at the edge of what
+it sees could never force a collision. It reads only that map, the map's lanes and the perceived objects (the
+observation, as every rule planner), never the truth.
+
+:class:`WorstCaseHiddenPlanner` is IDM + MOBIL (:class:`agents.rule_based.IDMMobilPlanner`) for the visible
+traffic; the phantom rules only take options away (an action is never bolder than IDM + MOBIL's):
+
+1. **Own lane ahead (assured clear distance).** A stopped phantom stands at the first hidden probe ahead along the
+   ego's route (its rear half a probe length before the probe's centre). A candidate target speed is kept only if
+   the ego can stop ``stop_margin`` metres behind it: :func:`stopping_distance` (the policy period with the ego's
+   speed lag toward the candidate, ``reaction_time`` at that speed, then ``comfort_decel``) is at most the
+   distance to it.
+2. **Conflicting lanes.** A lane conflicts with the ego's route where their centre lines come within
+   ``conflict_distance`` of each other (:func:`route_conflicts`: geometry of the road network only, no names; lanes
+   of the route's own roads and lanes leaving a node of the route -- their traffic shares the ego's approach or
+   branches off ahead of it -- are not conflicts, lanes merging into it are). Its phantom stands at the hidden probe nearest the conflict zone on that lane or
+   upstream of it (through the lanes that lead into it, up to ``lookahead`` m), and drives toward the zone at
+   the lane's speed limit plus ``phantom_speed_margin``. A candidate target speed is kept if the ego can stop
+   ``stop_margin`` before the zone (1.'s stopping distance) **or** its rear clears the zone ``clear_margin_s``
+   before the phantom's front can reach it (:func:`clearing_time`). Once the ego cannot stop before the zone any
+   more (its front is in it, or ``v^2 / (2 comfort_decel)`` exceeds the distance), that conflict is
+   *committed*: it no longer restricts, the ego clears it as IDM + MOBIL drives. With ``phantom_decel`` > 0
+   (off by default) the phantom is a road user that brakes once it sees the ego (sight is mutual): one that could
+   stop before the zone after ``reaction_time`` at ``phantom_decel`` does not restrict.
+3. **Approach and creep.** Approaching a zone it may not enter yet is allowed at any speed from which it can stop
+   before it (2.); within ``creep_distance`` of such a zone the target speed is at most ``creep_speed`` (at least
+   the lowest non-zero target speed: the ego must be able to move). So it creeps toward the point where sight
+   opens, never past the point where it can still stop; as soon as the map shows the conflict lane clear far
+   enough for 2.'s clearing test, it goes.
+4. **Lane changes** (MOBIL's choice, and rule 7's mandatory merge out of a dropping lane): refused unless rule 1
+   holds on the target lane at the ego's speed, and a phantom at the nearest hidden probe behind the ego on the
+   target lane (or upstream of it), driving at that lane's speed limit plus the margin, could stop behind the
+   ego after ``reaction_time`` at ``comfort_decel`` (the ego keeping its speed), with ``stop_margin`` to spare.
+   A phantom beside the ego refuses it.
+
+The action is IDM + MOBIL's if it passes the rules; else the fastest longitudinal candidate that passes and is
+not faster than IDM + MOBIL's; else ``SLOWER``.
+
+**Control.** With the constant "all visible" map nothing is hidden, no rule restricts, and the planner *is*
+IDM + MOBIL: the same actions on the same seeds (tests/test_phantom.py). Lanes the map does not list impose
+nothing: the map itself marks what lies beyond perception range as hidden.
+
+Parameters: :class:`HiddenRoadUserParams`; tuning on training seeds: :mod:`agents.phantom_tuning`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from functools import lru_cache
+
+import numpy as np
+
+from .observation import Perceived
+from .rule_based import PLANNERS, IDMMobilPlanner, IDMParams, register_planner
+
+
+@dataclass(frozen=True)
+class HiddenRoadUserParams:
+    """Parameters of the worst-case hidden road user rules (module docstring; metres, seconds, m/s, m/s^2)."""
+
+    #: A probe counts as hidden where it is not occupied and its visibility is below this (None: the map's own
+    #: ``hidden`` flags, i.e. its threshold). Probes the map marks hidden for another reason (beyond perception
+    #: range) stay hidden at any threshold.
+    visibility_threshold: float | None = None
+    #: A conflicting lane's phantom drives at the lane's speed limit plus this (m/s; may be negative, floored at 0).
+    phantom_speed_margin: float = 2.0
+    #: The ego's reaction time on top of the policy period (s): it travels this long at its speed before braking.
+    reaction_time: float = 0.5
+    #: The deceleration the ego plans its stops with (m/s^2; below the ego's braking limit, 6 in the scenarios).
+    comfort_decel: float = 4.0
+    #: Near a zone it may not enter yet (``creep_distance`` m), the target speed is at most this (m/s), but at
+    #: least the lowest non-zero target speed.
+    creep_speed: float = 4.5
+    creep_distance: float = 10.0
+    #: Lanes whose centre lines come closer than this to the route's conflict with it (m): under a lane width
+    #: (4 m: neighbours of a road are not conflicts), over a car width (2 m) plus a metre.
+    conflict_distance: float = 3.0
+    #: The ego stops this far before a phantom or a conflict zone (m).
+    stop_margin: float = 1.0
+    #: The ego's rear must leave a conflict zone this long before the phantom's front can enter it (s).
+    clear_margin_s: float = 0.5
+    #: A conflicting lane's phantom that sees the ego brakes at this deceleration after ``reaction_time`` (m/s^2;
+    #: 0: it never brakes, the pure worst case). Sight is mutual: a phantom that could stop before the zone from
+    #: where it may hide does not restrict the ego.
+    phantom_decel: float = 0.0
+    #: How far along the route, and upstream of a conflict, the rules look (m).
+    lookahead: float = 150.0
+    #: Length of a phantom (m): its rear is half of it before a hidden probe's centre, its front half after.
+    #: None: the map's probe length (its reference class).
+    phantom_length: float | None = None
+
+    #: Fields that must be > 0; the others (but the margin, any finite value) must be >= 0.
+    _POSITIVE = ("comfort_decel", "conflict_distance", "lookahead")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None and f.name in ("visibility_threshold", "phantom_length"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ValueError(f"HiddenRoadUserParams.{f.name} must be a finite number, got {v!r}")
+            if f.name == "phantom_speed_margin":
+                continue
+            if v < 0 or (v == 0 and f.name in self._POSITIVE):
+                need = "> 0" if f.name in self._POSITIVE else ">= 0"
+                raise ValueError(f"HiddenRoadUserParams.{f.name} must be {need}, got {v!r}")
+        if self.visibility_threshold is not None and self.visibility_threshold > 1.0:
+            raise ValueError(f"HiddenRoadUserParams.visibility_threshold must be in [0, 1], "
+                             f"got {self.visibility_threshold!r}")
+
+
+# --------------------------------------------------------------------------------------------- kinematics
+
+
+def stopping_distance(v: float, target: float, dt: float, tau: float, reaction: float, decel: float) -> float:
+    """Distance [m] the ego needs to stop if it now sets ``target`` [m/s] at speed ``v`` for one policy period ``dt``,
+    then reacts for ``reaction`` s and brakes at ``decel``.
+
+    During ``dt`` the speed follows highway-env's first-order speed control toward a higher target (time constant
+    ``tau``; 0: at once); toward a lower one it is taken as staying at ``v`` (no credit for braking not yet done).
+
+    >>> round(stopping_distance(10.0, 10.0, 0.2, 0.6, 0.5, 5.0), 6)  # 10 * 0.7 + 100 / 10
+    17.0
+    >>> round(stopping_distance(0.0, 4.5, 0.2, 0.0, 0.0, 4.0), 4)  # at 4.5 at once: 0.9 + 4.5^2 / 8
+    3.4313
+    """
+    if target > v:
+        if tau > 0:
+            e = np.exp(-dt / tau)
+            w = target + (v - target) * e
+            d = target * dt - (target - v) * tau * (1.0 - e)
+        else:
+            w, d = target, target * dt
+    else:
+        w, d = v, v * dt
+    return float(d + w * reaction + w * w / (2.0 * decel))
+
+
+def clearing_time(v: float, target: float, distance: float, tau: float) -> float:
+    """Time [s] to cover ``distance`` [m] from speed ``v`` holding the target speed ``target``: first-order speed
+    control toward a higher target (time constant ``tau``), at ``target`` at once toward a lower one (the slower,
+    pessimistic case). ``inf`` if it never gets there.
+
+    >>> clearing_time(10.0, 10.0, 25.0, 0.6)
+    2.5
+    >>> clearing_time(5.0, 0.0, 1.0, 0.6)
+    inf
+    """
+    if distance <= 0:
+        return 0.0
+    if target <= v or tau <= 0:
+        return float(distance / target) if target > 0 else float("inf")
+    # x(t) = target t - (target - v) tau (1 - exp(-t / tau)) is increasing: bisect it.
+    lo, hi = 0.0, distance / max(v, 1e-9) if v > 0 else distance / target + tau * 10
+    while target * hi - (target - v) * tau * (1 - np.exp(-hi / tau)) < distance:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if target * mid - (target - v) * tau * (1 - np.exp(-mid / tau)) < distance:
+            lo = mid
+        else:
+            hi = mid
+    return float(hi)
+
+
+# ------------------------------------------------------------------------------------------------- geometry
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """Where lane ``lane_index`` conflicts with the ego's route: route arc ``[route_in, route_out]`` (m, along the
+    route's lanes from the start of its first) and the lane's own arc ``[lane_in, lane_out]``."""
+
+    lane_index: tuple
+    route_in: float
+    route_out: float
+    lane_in: float
+    lane_out: float
+
+
+def _lane_points(lane, step: float) -> tuple[np.ndarray, np.ndarray]:
+    n = max(int(np.ceil(float(lane.length) / step)), 1)
+    s = np.linspace(0.0, float(lane.length), n + 1)
+    return s, np.array([lane.position(si, 0.0) for si in s], float)
+
+
+def route_lanes(u, ego, first, length: float, depth: int = 4) -> list[tuple[tuple, object, float]]:
+    """(lane index, lane, offset) along the ego's route in the unwrapped env ``u`` from lane ``first``: the lane and
+    the next ones (``next_lane`` with the ego's route) until ``length`` m past the ego or ``depth`` lanes; offset:
+    the route arc at which each lane starts. A dropping lane has no next lane (nothing drives on past its end)."""
+    net = u.road.network
+    lane = net.get_lane(first)
+    out = [(tuple(first), lane, 0.0)]
+    s_ego = float(lane.local_coordinates(ego.position)[0])
+    route = list(getattr(ego, "route", None) or [])
+    cur, offset = tuple(first), float(lane.length)
+    while len(out) < depth and offset - s_ego < length and not IDMMobilPlanner.lane_drop(u, cur):
+        end = out[-1][1].position(out[-1][1].length, 0.0)
+        try:
+            nxt = net.next_lane(cur, route=route, position=end)
+        except (KeyError, IndexError, ValueError):
+            break
+        nxt = tuple(nxt)
+        nl = net.get_lane(nxt)
+        if nxt in {li for li, _, _ in out} or np.linalg.norm(nl.position(0.0, 0.0) - end) > 1.0:
+            break  # the network's end (next_lane falls back to some lane): not a continuation
+        out.append((nxt, nl, offset))
+        offset += float(nl.length)
+        cur = nxt
+    return out
+
+
+def route_conflicts(net, route: list, conflict_distance: float, step: float = 1.0) -> list[Conflict]:
+    """The lanes of the road network ``net`` that conflict with ``route`` (:func:`route_lanes`): their centre line
+    comes within ``conflict_distance`` of the route's. Lanes on the route's own roads (same from/to nodes: parallel
+    lanes) and lanes leaving a node of the route (they share the ego's approach, or branch off ahead: their traffic
+    drives away) are not conflicts; lanes *entering* a node of the route (merging into it) are. One
+    :class:`Conflict` per lane: the first contiguous stretch of the route near it."""
+    return list(_route_conflicts(_NetKey(net), tuple(li for li, _, _ in route), float(conflict_distance), step))
+
+
+class _NetKey:
+    """Hashable by identity, so that a network's conflicts are cached per route."""
+
+    def __init__(self, net) -> None:
+        self.net = net
+
+    def __hash__(self) -> int:
+        return id(self.net)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _NetKey) and other.net is self.net
+
+
+@lru_cache(maxsize=256)
+def _route_conflicts(key: _NetKey, route: tuple, conflict_distance: float, step: float) -> tuple[Conflict, ...]:
+    net = key.net
+    rs, rp = [], []
+    offset = 0.0
+    for li in route:
+        lane = net.get_lane(li)
+        s, p = _lane_points(lane, step)
+        rs.append(s + offset)
+        rp.append(p)
+        offset += float(lane.length)
+    rs, rp = np.concatenate(rs), np.concatenate(rp)
+    roads = {tuple(li[:2]) for li in route}
+    nodes = {li[0] for li in route} | {li[1] for li in route}
+    out = []
+    for a, tos in net.graph.items():
+        for b, lanes in tos.items():
+            if (a, b) in roads or a in nodes:
+                continue
+            for k, lane in enumerate(lanes):
+                ls, lp = _lane_points(lane, step)
+                d = np.linalg.norm(rp[:, None, :] - lp[None, :, :], axis=-1)  # (route, lane)
+                near = d < conflict_distance
+                if not near.any():
+                    continue
+                r_idx = np.flatnonzero(near.any(axis=1))
+                # first contiguous stretch of the route
+                breaks = np.flatnonzero(np.diff(rs[r_idx]) > 2.0 * step)
+                r_idx = r_idx[: breaks[0] + 1] if breaks.size else r_idx
+                l_idx = np.flatnonzero(near[r_idx].any(axis=0))
+                out.append(Conflict((a, b, k), float(rs[r_idx[0]]), float(rs[r_idx[-1]]),
+                                    float(ls[l_idx[0]]), float(ls[l_idx[-1]])))
+    return tuple(out)
+
+
+def predecessors(net, lane_index, tol: float = 1.0) -> list[tuple]:
+    """Lanes of ``net`` whose end lies within ``tol`` m of the start of ``lane_index``: the lanes traffic comes from."""
+    start = net.get_lane(lane_index).position(0.0, 0.0)
+    out = []
+    for a, tos in net.graph.items():
+        for b, lanes in tos.items():
+            if b != lane_index[0]:
+                continue
+            for k, lane in enumerate(lanes):
+                if (a, b, k) != tuple(lane_index) and np.linalg.norm(lane.position(lane.length, 0.0) - start) <= tol:
+                    out.append((a, b, k))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ the planner
+
+
+@dataclass(frozen=True)
+class _ConflictState:
+    """One conflict ahead that is not committed, this decision: the ego front's distance to its zone, the route
+    distance its rear needs to clear it, and the phantom's earliest arrival there."""
+
+    to_zone: float
+    to_clear: float
+    t_phantom: float
+
+
+class WorstCaseHiddenPlanner(IDMMobilPlanner):
+    """IDM + MOBIL that plans against the worst-case hidden road user (module docstring, rules 1-4).
+
+    ``env``: the env it drives (``env.unwrapped.road_visibility()`` gives the map every decision); ``params``:
+    IDM + MOBIL's; ``hidden``: the phantom rules'.
+    """
+
+    name = "worst-case-hidden"
+
+    #: The rules whose condition took an option away, counted per decision (:attr:`rule_counts`).
+    RULES = ("own_lane", "conflict", "creep", "lane_change")
+
+    def __init__(self, env, params: IDMParams | None = None, hidden: HiddenRoadUserParams | None = None) -> None:
+        super().__init__(env, params)
+        self.h = hidden or HiddenRoadUserParams()
+        self.rule_counts: dict[str, int] = dict.fromkeys(("decisions", *self.RULES), 0)
+        #: The road-visibility map of the last decision (the rules' methods read it; None before the first).
+        self.map = None
+        self._fired: set = set()
+        self._clear = np.inf
+        self._conflicts: list[_ConflictState] = []
+
+    def reset(self) -> None:
+        super().reset()
+        self.rule_counts = dict.fromkeys(("decisions", *self.RULES), 0)
+
+    def road_visibility(self, u):
+        """The road-visibility map the planner drives on this decision: the env's (``u.road_visibility()``)."""
+        return u.road_visibility()
+
+    def decide(self, u, ego, per: Perceived) -> int:
+        """IDM + MOBIL's action, restricted by the phantom rules (module docstring)."""
+        self.map = self.road_visibility(u)
+        self._fired = set()
+        try:
+            if self.map.constant:  # nothing is hidden: IDM + MOBIL
+                return super().decide(u, ego, per)
+            self._clear = self.clear_distance(u, ego)
+            self._conflicts = self.conflict_states(u, ego)
+            return self._restrict(u, ego, super().decide(u, ego, per))
+        finally:
+            self.rule_counts["decisions"] += 1
+            for r in self._fired:
+                self.rule_counts[r] += 1
+
+    # -- the map ------------------------------------------------------------------------------------------
+    def hidden_s(self, lane_index, lane=None) -> np.ndarray:
+        """Arc positions [m] of the hidden probes of ``lane_index`` on this decision's map. A lane the map does not
+        list lies beyond its reach (beyond perception range): hidden all along, given as its two ends."""
+        lv = self.map.lane(tuple(lane_index))
+        if lv is None:
+            lane = lane or self.env.unwrapped.road.network.get_lane(lane_index)
+            return np.array([0.0, float(lane.length)])
+        hidden = np.asarray(lv.hidden, bool)
+        thr = self.h.visibility_threshold
+        if thr is not None:
+            vis = np.asarray(lv.visibility, float)
+            hidden = (~np.asarray(lv.occupied, bool) & (vis < thr)) | ~np.asarray(lv.in_range, bool)
+        return np.asarray(lv.s, float)[hidden]
+
+    def phantom_length(self) -> float:
+        """Length [m] of a phantom: ``phantom_length``, else the map's probe length."""
+        if self.h.phantom_length is not None:
+            return float(self.h.phantom_length)
+        return float(self.map.probe_size[0])
+
+    # -- kinematics --------------------------------------------------------------------------------------
+    @staticmethod
+    def _dt(u) -> float:
+        return 1.0 / float(u.config.get("policy_frequency", 1))
+
+    @staticmethod
+    def _tau(ego) -> float:
+        return float(getattr(type(ego), "TAU_ACC", 0.0))  # highway-env's speed control time constant
+
+    def _stop(self, u, ego, target: float) -> float:
+        return stopping_distance(float(ego.speed), float(target), self._dt(u), self._tau(ego), self.h.reaction_time,
+                                 self.h.comfort_decel)
+
+    # -- rule 1 -------------------------------------------------------------------------------------------
+    def clear_distance(self, u, ego, lane_index=None) -> float:
+        """Rule 1: distance [m] from the ego's front to ``stop_margin`` behind the stopped phantom at the first
+        hidden probe ahead along its route from ``lane_index`` (default its driving lane); ``inf`` if none."""
+        first = self.driving_lane(ego) if lane_index is None else lane_index
+        route = route_lanes(u, ego, first, self.h.lookahead)
+        s_ego = float(route[0][1].local_coordinates(ego.position)[0])
+        half = 0.5 * self.phantom_length()
+        for li, lane, offset in route:
+            s = self.hidden_s(li, lane) + offset
+            s = s[s > s_ego]
+            if s.size:
+                return float(s.min() - half - (s_ego + 0.5 * ego.LENGTH) - self.h.stop_margin)
+        return np.inf
+
+    # -- rule 2 -------------------------------------------------------------------------------------------
+    def phantom_arrival(self, u, conflict: Conflict) -> float:
+        """Rule 2: the earliest time [s] a phantom hidden on the conflicting lane, or upstream of it within
+        ``lookahead``, can reach the conflict zone at its lane's speed limit plus ``phantom_speed_margin``; 0 if a
+        hidden probe lies in the zone, ``inf`` if none. With ``phantom_decel`` > 0 only phantoms that could not
+        stop before the zone count."""
+        net = u.road.network
+        half = 0.5 * self.phantom_length()
+        best = np.inf
+        todo, seen = [(tuple(conflict.lane_index), None)], set()
+        while todo:
+            li, after = todo.pop()  # after: distance from this lane's end to the zone entry (None: the zone's lane)
+            if li in seen:
+                continue
+            seen.add(li)
+            lane = net.get_lane(li)
+            speed = max(float(lane.speed_limit) + self.h.phantom_speed_margin, 0.0)
+            s = self.hidden_s(li, lane)
+            if after is None:
+                s = s[s <= conflict.lane_out + half]  # past the zone it drives away
+                gap = np.maximum(conflict.lane_in - (s + half), 0.0)
+                before = conflict.lane_in  # from this lane's start to the zone
+            else:
+                gap = np.maximum(after + float(lane.length) - (s + half), 0.0)
+                before = after + float(lane.length)
+            if self.h.phantom_decel > 0:  # rule 2's yielding phantom: one that can stop before the zone does not count
+                gap = gap[gap < speed * self.h.reaction_time + speed * speed / (2.0 * self.h.phantom_decel)]
+            if gap.size:
+                best = min(best, float(gap.min()) / speed if speed > 0 else np.inf)
+            if before < self.h.lookahead:
+                todo.extend((p, before) for p in predecessors(net, li))
+        return best
+
+    def conflict_states(self, u, ego) -> list[_ConflictState]:
+        """The conflicts ahead that still restrict (rule 2): not committed, a phantom can reach them."""
+        route = route_lanes(u, ego, self.driving_lane(ego), self.h.lookahead)
+        s_ego = float(route[0][1].local_coordinates(ego.position)[0])
+        front = s_ego + 0.5 * ego.LENGTH
+        v = float(ego.speed)
+        out = []
+        for c in route_conflicts(u.road.network, route, self.h.conflict_distance):
+            to_zone = c.route_in - front
+            if c.route_out + 0.5 * ego.LENGTH < s_ego or to_zone > self.h.lookahead:
+                continue  # behind the ego, or too far ahead to matter
+            if to_zone <= 0 or v * v / (2.0 * self.h.comfort_decel) > to_zone:
+                continue  # committed: it cannot stop before the zone any more
+            t_phantom = self.phantom_arrival(u, c)
+            if np.isfinite(t_phantom):
+                out.append(_ConflictState(to_zone, c.route_out - s_ego + 0.5 * ego.LENGTH, t_phantom))
+        return out
+
+    # -- the restriction ---------------------------------------------------------------------------------
+    def candidates(self, u, ego) -> dict[str, float]:
+        """The longitudinal actions and their target speeds [m/s], as IDM + MOBIL forms them."""
+        actions = self._actions(u)
+        speeds = self.target_speeds(ego)
+        v = float(ego.speed)
+        idx_now = int(ego.speed_to_index(v)) if hasattr(ego, "speed_to_index") else 0
+        cand = {}
+        if "SLOWER" in actions:
+            cand["SLOWER"] = float(speeds[max(idx_now - 1, 0)])
+        cand["IDLE"] = float(speeds[int(getattr(ego, "speed_index", idx_now))]) if speeds.size else v
+        if "FASTER" in actions:
+            cand["FASTER"] = float(speeds[min(idx_now + 1, speeds.size - 1)])
+        return cand
+
+    def admissible(self, u, ego, target: float) -> bool:
+        """Whether holding the target speed ``target`` [m/s] for the next policy period passes rules 1-3 on this
+        decision's map (call within :meth:`decide`)."""
+        ok = True
+        stop = self._stop(u, ego, target)
+        if stop > self._clear:
+            self._fired.add("own_lane")
+            ok = False
+        speeds = self.target_speeds(ego)
+        nonzero = speeds[speeds > 0]
+        creep = max(self.h.creep_speed, float(nonzero.min()) if nonzero.size else 0.0)
+        v, tau = float(ego.speed), self._tau(ego)
+        for c in self._conflicts:
+            if clearing_time(v, target, c.to_clear, tau) + self.h.clear_margin_s <= c.t_phantom:
+                continue  # its rear leaves the zone before the phantom can arrive
+            if stop > c.to_zone - self.h.stop_margin:
+                self._fired.add("conflict")
+                ok = False
+            elif c.to_zone <= self.h.creep_distance and target > creep + 1e-9:
+                self._fired.add("creep")
+                ok = False
+        return ok
+
+    def _restrict(self, u, ego, base: int) -> int:
+        """IDM + MOBIL's action ``base`` if it passes the rules, else the fastest passing longitudinal one not
+        faster than it, else SLOWER. A lane change keeps its target speed (IDLE's)."""
+        actions = self._actions(u)
+        name = {i: n for n, i in actions.items()}.get(int(base), "IDLE")
+        cand = self.candidates(u, ego)
+        base_speed = cand.get(name, cand["IDLE"])
+        if self.admissible(u, ego, base_speed):
+            return base
+        ok = [(s, n) for n, s in cand.items() if s <= base_speed + 1e-9 and self.admissible(u, ego, s)]
+        if ok:
+            return actions[max(ok)[1]]
+        return actions["SLOWER"] if "SLOWER" in actions else actions["IDLE"]
+
+    # -- rule 4 -------------------------------------------------------------------------------------------
+    def lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+        """Rule 4: no lane change unless the ego can stop behind the target lane's phantom ahead and the phantom
+        behind it on the target lane could stop behind the ego."""
+        if self.map is None or self.map.constant:
+            return True
+        v = float(ego.speed)
+        if self._stop(u, ego, self.candidates(u, ego)["IDLE"]) > self.clear_distance(u, ego, lane_index):
+            self._fired.add("lane_change")
+            return False
+        gap, speed = self.phantom_behind(u, ego, lane_index)
+        if np.isfinite(gap):
+            dv = max(speed - v, 0.0)
+            need = dv * self.h.reaction_time + dv * dv / (2.0 * self.h.comfort_decel) + self.h.stop_margin
+            if gap < need:
+                self._fired.add("lane_change")
+                return False
+        return True
+
+    def phantom_behind(self, u, ego, lane_index) -> tuple[float, float]:
+        """Rule 4's follower: the bumper gap [m] from the front of the nearest phantom behind the ego on
+        ``lane_index`` (or upstream of it, within ``lookahead``) to the ego's rear, and its speed (that lane's
+        limit plus the margin); ``(inf, 0)`` if nothing behind is hidden. Negative: it could stand beside the ego."""
+        net = u.road.network
+        target = tuple(lane_index)
+        lane = net.get_lane(target)
+        s_ego = float(lane.local_coordinates(ego.position)[0])
+        rear = s_ego - 0.5 * ego.LENGTH
+        half = 0.5 * self.phantom_length()
+        best, best_speed = np.inf, 0.0
+        todo, seen = [(target, None)], set()
+        while todo:
+            li, after = todo.pop()  # after: distance from this lane's end to the ego's rear (None: the target lane)
+            if li in seen:
+                continue
+            seen.add(li)
+            ln = net.get_lane(li)
+            speed = max(float(ln.speed_limit) + self.h.phantom_speed_margin, 0.0)
+            s = self.hidden_s(li, ln)
+            if after is None:
+                s = s[s <= s_ego + 0.5 * ego.LENGTH + half]  # ahead of the ego's front: rule 1's business
+                gaps = rear - (s + half)
+                before = rear
+            else:
+                gaps = after + float(ln.length) - (s + half)
+                before = after + float(ln.length)
+            if gaps.size and float(gaps.min()) < best:
+                best, best_speed = float(gaps.min()), speed
+            if before < self.h.lookahead:
+                todo.extend((p, before) for p in predecessors(net, li))
+        return best, best_speed
+
+
+def make_worst_case_planner(env, idm: IDMParams | None = None, *, params: IDMParams | None = None,
+                            hidden: HiddenRoadUserParams | None = None, **fields_) -> WorstCaseHiddenPlanner:
+    """The ``"worst-case-hidden"`` planner for ``env``: IDM + MOBIL parameters (``idm=`` or ``params=``), the phantom
+    rules' (``hidden=``, with any :class:`HiddenRoadUserParams` field as a keyword on top); an unknown keyword is
+    refused by name.
+
+    >>> import gymnasium as gym
+    >>> import envs
+    >>> env = gym.make("simvis/intersection-fast-v0")
+    >>> planner = make_worst_case_planner(env, reaction_time=0.8)
+    >>> planner.h.reaction_time, planner.name
+    (0.8, 'worst-case-hidden')
+    """
+    known = {f.name for f in fields(HiddenRoadUserParams)}
+    bad = sorted(set(fields_) - known)
+    if bad:
+        raise ValueError(f"make_worst_case_planner: unknown parameter(s) {bad}; known: {sorted(known)}")
+    if idm is not None and params is not None:
+        raise ValueError("make_worst_case_planner: give the IDMParams once (idm= or params=), not both")
+    base = hidden or HiddenRoadUserParams()
+    return WorstCaseHiddenPlanner(env, idm or params, replace(base, **fields_) if fields_ else base)
+
+
+if WorstCaseHiddenPlanner.name not in PLANNERS:
+    register_planner(WorstCaseHiddenPlanner.name, make_worst_case_planner)
+
+
+__all__ = [
+    "Conflict", "HiddenRoadUserParams", "WorstCaseHiddenPlanner", "clearing_time", "make_worst_case_planner",
+    "predecessors", "route_conflicts", "route_lanes", "stopping_distance",
+]
