@@ -25,12 +25,11 @@ import subprocess
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from scipy.stats import binomtest
 from statsmodels.stats.proportion import proportion_confint
 
-import envs  # noqa: F401  (registers the ids)
+import envs
 from simvis.io import write_atomic
 
 from . import metrics
@@ -84,7 +83,7 @@ def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s:
               seeds: list[int], cautious: bool = False) -> list[dict]:
     """Episodes of one grid point (``margin_k=None``: the IDM + MOBIL baseline) on ``seeds``."""
     cfg = dict(SCENARIO_CONFIG.get(scenario, {}), perception=perception)
-    env = gym.make(scenario, config=cfg)
+    env = envs.make(scenario, cfg)  # its TimeLimit follows the study's horizon
     if margin_k is None:
         planner = make_planner("idm-mobil", env)
     else:

@@ -114,7 +114,7 @@ def reward_scale(env) -> RewardScale:
 
     ``v_ref``: the largest meta-action target speed (highway-env's ``action_type.target_speeds``), else the top of
     ``config["reward_speed_range"]``. ``horizon``: ``duration * policy_frequency``, else the ``TimeLimit``'s
-    ``max_episode_steps`` (merge has no duration). ``dt``: ``1 / policy_frequency``.
+    ``max_episode_steps`` (an env without a ``duration``). ``dt``: ``1 / policy_frequency``.
     """
     u = env.unwrapped
     cfg = u.config
@@ -137,10 +137,9 @@ def reward_scale(env) -> RewardScale:
 
 
 def arrived_flag(info: Mapping) -> bool:
-    """Whether the step's info says the ego arrived (``info["arrived"]``, else highway-env's ``arrived_reward``)."""
-    if "arrived" in info:
-        return bool(info["arrived"])
-    return bool(info.get("rewards", {}).get("arrived_reward", False))
+    """Whether the step's info says the ego arrived: ``info["arrived"]``, which every simvis env sets (its own goal
+    test, :mod:`envs.episode`); an info without it (a hand-made one) has not arrived."""
+    return bool(info.get("arrived", False))
 
 
 def _on_road(info: Mapping) -> bool:
@@ -226,6 +225,9 @@ class SafetyReward(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        if "arrived" not in info:
+            raise ValueError(f"SafetyReward needs a simvis env (its info['arrived'] says when the ego arrived), got "
+                             f"{type(self.env.unwrapped).__name__}")
         self.scale = reward_scale(self.env)  # a reset may carry a new config
         self._prev = float(info["speed"]) if "speed" in info else None
         self._crashed = self._arrived = False

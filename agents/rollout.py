@@ -120,18 +120,12 @@ def record_episode(env, policy: Policy, seed: int, meta: dict | None = None, res
             if partner is None and hit is not None:
                 partner = hit
             done = bool(terminated or truncated)
-        arrived = bool(not u.vehicle.crashed and u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else (
-            _merge_arrived(u))
+        arrived = bool(info["arrived"])  # the env's own goal test (envs.episode), False without a goal
     finally:
         remove()
     log = _build(rec, u, partner, rewards, arrived, scenario_roles(info))
     log.meta = {**(meta or {}), "seed": int(seed), "steps": len(rewards), "wall_s": time.perf_counter() - t0}
     return log
-
-
-def _merge_arrived(u) -> bool:
-    """highway-env's merge has no ``has_arrived``: its episode ends past x = 370 m."""
-    return bool(not u.vehicle.crashed and "merge" in type(u).__name__.lower() and u.vehicle.position[0] > 370)
 
 
 def scenario_roles(info: dict) -> dict[int, str]:

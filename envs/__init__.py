@@ -7,6 +7,10 @@
 * ``simvis/merge-v0``        -- highway-env's ``merge-v0``
 * ``simvis/intersection-v0`` -- highway-env's ``intersection-v0`` (corner buildings on by default)
 
+Every id registers the ``TimeLimit`` of its default ``duration``; every env sets ``info["outcome"]`` and
+``info["arrived"]`` and carries its scenario facts (:mod:`envs.episode`); :func:`make` builds an env whose time
+limit follows its configured ``duration``.
+
 Public helpers: :func:`scene_boxes` (the scene as simvis boxes in the ego frame), :func:`sensor_origin`,
 :func:`perceived_objects`, :func:`register_perception` (plug in a perception mode).
 """
@@ -19,6 +23,15 @@ import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gy
 from simvis.packages import warn_if_shadowed
 
 from . import calibrated  # noqa: F401  (registers perception="calibrated")
+from .episode import (
+    HIGHWAY_TARGET_SPEEDS,
+    OUTCOMES,
+    ScenarioFacts,
+    default_episode_steps,
+    episode_steps,
+    make,
+    scenario_facts,
+)
 from .perception import (
     Perception,
     PerceptionContext,
@@ -54,9 +67,14 @@ def perceived_objects(env) -> list:
 
 
 def _register() -> None:
+    """Register every simvis id with the ``TimeLimit`` of its default ``duration`` (docs/envs.md "Episodes")."""
+    from gymnasium.envs.registration import WrapperSpec, load_env_creator
+
+    check = (WrapperSpec("DurationCheck", "envs.episode:DurationCheck", {}),)
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
+            steps = default_episode_steps(load_env_creator(entry_point))
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=steps, additional_wrappers=check)
 
 
 warn_if_shadowed("agents")  # simvis registers its ids: a user's own agents/ hiding simvis's is said here, in one line
@@ -65,6 +83,13 @@ _register()
 __all__ = [
     "BARE_IDS",
     "ENV_IDS",
+    "HIGHWAY_TARGET_SPEEDS",
+    "OUTCOMES",
+    "ScenarioFacts",
+    "default_episode_steps",
+    "episode_steps",
+    "make",
+    "scenario_facts",
     "Perception",
     "PerceptionContext",
     "Scene",

@@ -21,6 +21,7 @@ from shapely.geometry import Polygon
 from simvis.boxes import validate_boxes
 
 from .config import check_simvis, simvis_defaults, validate_update
+from .episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts, outcome
 from .fast_traffic import install_fast_traffic
 from .info import VehicleTable
 from .observation import RoadVisibilityObservation, SimvisKinematicObservation
@@ -40,6 +41,8 @@ class SimvisEnvMixin:
     """Adds 3D vehicles, occluders, visibility, perception, rich info and visibility rendering to an env."""
 
     SIMVIS_KIND = "highway"
+    #: What an episode of this env means (:class:`envs.episode.ScenarioFacts`): agents read it, never the name.
+    SCENARIO = ScenarioFacts(has_goal=False, has_junction=False)
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         self._simvis_rng = None
@@ -253,9 +256,17 @@ class SimvisEnvMixin:
 
         return env_road_visibility(self)
 
+    # ---------------------------------------------------------------- episode outcome
+    def ego_arrived(self) -> bool:
+        """Whether the ego has reached the scenario's goal (never in a scenario without one); crashed or not."""
+        return False
+
     # ---------------------------------------------------------------- info
     def _info(self, obs, action=None) -> dict:
         info = super()._info(obs, action)
+        crashed = bool(self.vehicle.crashed)
+        info["arrived"] = bool(not crashed and self.ego_arrived())
+        info["outcome"] = outcome(crashed, info["arrived"], bool(self._is_truncated()))
         st = self.simvis_state()
         info["vehicles"] = VehicleTable.from_state(self, st, getattr(self.observation_type, "last_row_index", {}))
         ego = self.vehicle
@@ -338,18 +349,41 @@ class SimvisHighwayEnv(SimvisEnvMixin, HighwayEnv):
     """highway-env's ``highway-v0`` with 3D vehicles, visibility and occlusion-aware perception."""
 
     SIMVIS_KIND = "highway"
+    SCENARIO = ScenarioFacts(has_goal=False, has_junction=False)
 
 
 class SimvisHighwayEnvFast(SimvisEnvMixin, HighwayEnvFast):
     """highway-env's ``highway-fast-v0`` (no collisions between non-ego vehicles) with simvis's additions."""
 
     SIMVIS_KIND = "highway"
+    SCENARIO = ScenarioFacts(has_goal=False, has_junction=False)
+
+
+#: x [m] past which highway-env's merge ends its episode: the access ramp has been passed (its ``_is_terminated``).
+MERGE_EXIT_X = 370.0
+#: Seconds after which ``simvis/merge-v0`` truncates (highway-env's merge has no ``duration`` and never does).
+MERGE_DURATION = 60
 
 
 class SimvisMergeEnv(SimvisEnvMixin, MergeEnv):
-    """highway-env's ``merge-v0`` with simvis's additions."""
+    """highway-env's ``merge-v0`` with simvis's additions; it arrives past the ramp (x > 370 m, where highway-env
+    ends the episode) and truncates after ``duration`` s (60: highway-env's merge never truncates, an ego that
+    stops would drive forever)."""
 
     SIMVIS_KIND = "merge"
+    SCENARIO = ScenarioFacts(has_goal=True, has_junction=False, conflict_lanes=(("a", "b", 1), ("b", "c", 1)))
+
+    @classmethod
+    def default_config(cls) -> dict:
+        cfg = super().default_config()
+        cfg["duration"] = MERGE_DURATION
+        return cfg
+
+    def ego_arrived(self) -> bool:
+        return bool(self.vehicle.position[0] > MERGE_EXIT_X)
+
+    def _is_truncated(self) -> bool:
+        return self.time >= self.config["duration"]
 
 
 #: What highway-env's intersection writes on the *class* of the other vehicles (for the whole process).
@@ -366,6 +400,13 @@ class SimvisIntersectionEnv(SimvisEnvMixin, IntersectionEnv):
     """
 
     SIMVIS_KIND = "intersection"
+    SCENARIO = ScenarioFacts(
+        has_goal=True, has_junction=True, target_speeds=JUNCTION_TARGET_SPEEDS,
+        conflict_lanes=(("o1", "ir1", 0), ("o2", "ir2", 0), ("o3", "ir3", 0)), approach_nodes=("o", "ir"),
+    )
+
+    def ego_arrived(self) -> bool:
+        return bool(self.has_arrived(self.vehicle))
 
     def _make_vehicles(self, n_vehicles: int = 10) -> None:
         cls = utils.class_from_path(self.config["other_vehicles_type"])

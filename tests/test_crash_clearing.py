@@ -18,8 +18,8 @@ IX = "simvis/intersection-v0"
 def junction_with_wreck(clear):
     """The intersection with no traffic but two NPC cars crashed into each other 30-36 m ahead of the ego, on its
     lane (the blocked approach of the issue), and the IDM+MOBIL planner."""
-    env = gym.make(IX, config={"perception": "oracle", "spawn_probability": 0.0, "duration": 30,
-                               "clear_crashed_after": clear, "destination": "o2"})
+    env = envs.make(IX, {"perception": "oracle", "spawn_probability": 0.0, "duration": 30,
+                         "clear_crashed_after": clear, "destination": "o2"})
     env.reset(seed=3)
     u = env.unwrapped
     ego = u.vehicle

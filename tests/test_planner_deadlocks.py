@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401
+import envs
 from agents import metrics
 from agents.observation import Perceived
 from agents.rollout import record_episode
@@ -25,7 +25,7 @@ def _study_env(scenario: str, duration: float = 60.0):
     """The scenario with the study's config (:data:`SCENARIO_CONFIG`'s entry: the horizon) at ``duration`` seconds."""
     extra = {**SCENARIO_CONFIG.get(scenario, {}), "duration": duration}
     cfg = Arm(scenario, "idm-mobil", "off", "oracle", env_extra=json.dumps(extra)).env_config()
-    return gym.make(scenario, config=cfg)
+    return envs.make(scenario, cfg)
 
 
 def _nobody() -> Perceived:

@@ -291,22 +291,22 @@ def test_collision_penalty_sweep_one_directory_per_penalty(run_dir, tmp_path):
 
 
 def test_study_envs_keep_their_own_horizon_and_junction_speeds():
-    """Only highway-env's merge (no ``duration``) is cut at MERGE_MAX_STEPS; the occluded merge keeps the horizon
-    the study sets (it was cut at 60 steps = 12 s whatever its duration). Junction scenarios keep their slow
-    target speeds (the left turn got the highway's 0..30 m/s)."""
-    from agents.ppo import MERGE_MAX_STEPS
-
+    """Every env truncates at its own configured ``duration`` and the arm's TimeLimit follows it (the occluded merge
+    was once cut at 60 steps = 12 s whatever its duration); highway-env's merge, which never truncated, ends after
+    its 60 s. Junction scenarios keep their slow target speeds (the left turn got the highway's 0..30 m/s)."""
     env = make_env("simvis/occluded-merge-v0", env_config("simvis/occluded-merge-v0", "off", "oracle",
                                                            {"duration": 30}))
+    assert env.spec.max_episode_steps == 151  # 30 s at 5 Hz, highway-env's float clock: time >= 30 at step 151
     env.reset(seed=0)
     steps, done = 0, False
-    while not done and steps < MERGE_MAX_STEPS + 5:
-        _, _, term, trunc, _ = env.step(0 if steps % 2 else 1)  # LANE_LEFT / IDLE: stays on the ramp, no goal
+    while not done and steps < 200:
+        _, _, term, trunc, info = env.step(0 if steps % 2 else 1)  # LANE_LEFT / IDLE
         steps, done = steps + 1, term or trunc
-    assert steps > MERGE_MAX_STEPS or env.unwrapped.vehicle.crashed, steps
+    assert steps > 60 or env.unwrapped.vehicle.crashed, steps  # never the old 60-step cap
+    assert info["outcome"] in ("crash", "arrival") if steps < 151 else info["outcome"] == "timeout"
     env.close()
     merge = make_env("simvis/merge-v0", env_config("simvis/merge-v0", "off", "oracle"))
-    assert merge.spec.max_episode_steps == MERGE_MAX_STEPS
+    assert merge.spec.max_episode_steps == 60 and merge.unwrapped.config["duration"] == 60
     merge.close()
     turn = make_env("simvis/left-turn-v0", env_config("simvis/left-turn-v0", "off", "oracle"))
     assert list(turn.unwrapped.config["action"]["target_speeds"]) == [0, 4.5, 9]

@@ -11,7 +11,7 @@ SCALE = RewardScale(v_ref=10.0, horizon=10, dt=1.0)
 
 
 def _info(speed=10.0, crashed=False, arrived=False, on_road=True):
-    return {"speed": speed, "crashed": crashed, "rewards": {"arrived_reward": float(arrived), "on_road_reward": on_road}}
+    return {"speed": speed, "crashed": crashed, "arrived": arrived, "rewards": {"on_road_reward": on_road}}
 
 
 def test_hand_worked_steps():

@@ -34,7 +34,6 @@ from .config import (
 from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds
 from .envs import (
     HIGHWAY_TARGET_SPEEDS,
-    MERGE_MAX_STEPS,
     env_config,
     has_junction,
     make_env,
@@ -65,7 +64,7 @@ from .run import (
 )
 
 __all__ = [
-    "BEST_MODEL", "best_model_step", "best_row", "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "MERGE_MAX_STEPS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
+    "BEST_MODEL", "best_model_step", "best_row", "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",
     "TRAIN_SEED_LIMIT", "TrainingInterrupted", "VALIDATION_SEED_BASE", "VEC_BACKENDS", "VISIBILITY_MODES", "atomic_save", "run_name",
     "check_train_seed", "copy_finished", "copy_run", "env_config", "evaluate", "evaluate_run", "find_runs", "grid_configs", "latest_checkpoint", "make_env",
     "resume_point",

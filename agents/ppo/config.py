@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from ..arm_env import VISIBILITY_MODES
 from ..lane_change_guard import VETO_ACTIONS
 from ..reward import RewardConfig
 
@@ -21,7 +22,6 @@ VALIDATION_SEED_BASE = 5_000_000
 DEMO_SEED_BASE = 2_000_000
 DEMO_EPISODE_LIMIT = 1_000
 
-VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
 VEC_BACKENDS = ("dummy", "subproc")
 #: The policy's input layer: an MLP over the flattened rows, or ego-attention over them (:mod:`agents.ppo.attention`).
 POLICIES = ("mlp", "ego-attention")

@@ -12,7 +12,6 @@ import numpy as np
 
 from simvis.io import write_atomic
 
-from ..reward import arrived_flag
 from .config import VALIDATION_SEED_BASE
 
 #: Columns of ``curve.csv`` (one row per evaluation).
@@ -53,8 +52,8 @@ def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
     """Run one episode per seed with ``predict(obs) -> action``; the rates and means of :data:`CURVE_COLUMNS`.
 
     ``env``: the run's training env without ``Monitor`` (``make_train_env(cfg, monitor=False)``), so the return
-    is the safety-first reward. An episode counts as arrived if it ends with the arrival flag and no crash, as a
-    timeout if it is truncated without either. ``reset()`` (if given) is called before each episode. With
+    is the safety-first reward. An episode counts as arrived if the env's ``info["arrived"]`` was set and it did not
+    crash, as a timeout if its last ``info["outcome"]`` is ``"timeout"`` (the env's own reading, :mod:`envs.episode`). ``reset()`` (if given) is called before each episode. With
     ``gamma`` the result adds ``mean_discounted_return``: the objective PPO maximises, from the first step (not a
     curve column).
     """
@@ -63,7 +62,7 @@ def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
         obs, info = env.reset(seed=int(s))
         if reset is not None:
             reset()
-        done, ret, n, crash, arr, trunc, v, disc, weight = False, 0.0, 0, False, False, False, [], 0.0, 1.0
+        done, ret, n, crash, arr, v, disc, weight = False, 0.0, 0, False, False, [], 0.0, 1.0
         while not done:
             obs, r, terminated, truncated, info = env.step(predict(obs))
             ret += float(r)
@@ -72,12 +71,11 @@ def evaluate(predict: Callable[[np.ndarray], int], env, seeds: Sequence[int],
             n += 1
             v.append(float(info["speed"]))
             crash = crash or bool(info["crashed"])
-            arr = arr or arrived_flag(info)
-            trunc = bool(truncated) and not terminated
+            arr = arr or bool(info["arrived"])
             done = bool(terminated or truncated)
         crashed.append(crash)
         arrived.append(arr and not crash)
-        timeout.append(trunc and not crash and not arr)
+        timeout.append(info["outcome"] == "timeout" and not crash and not arr)
         returns.append(ret)
         discounted.append(disc)
         steps.append(n)

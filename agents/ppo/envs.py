@@ -1,34 +1,17 @@
-"""The env of a PPO arm: the study's env config, the safety-first reward, the stacked normalised observation."""
+"""The env of a PPO arm: the arm's env (:mod:`agents.arm_env`), the safety-first reward, the stacked normalised
+observation."""
 
 from __future__ import annotations
 
 import multiprocessing as mp
 
+from envs import HIGHWAY_TARGET_SPEEDS
+
+from ..arm_env import env_config, has_junction, make_env
 from ..frame_stack import FrameStack
 from ..lane_change_guard import LaneChangeGuard
 from ..reward import SafetyReward
-from .config import VISIBILITY_MODES, PPOConfig
-
-#: Meta-action target speeds for the ego on highway-like scenarios (m/s): highway-env's [20, 25, 30] leaves the ego no
-#: way to follow a vehicle slower than 20 m/s; every arm of the study (rule-based and PPO) uses this list.
-HIGHWAY_TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
-
-#: highway-env's merge never truncates (it ends past x = 370 m): an ego that stops would drive forever. An env
-#: made here whose config has no ``duration`` of its own is cut after this many policy steps.
-MERGE_MAX_STEPS = 60
-
-#: Scenarios with a junction approach: they keep their own slow target speeds (intersection-v0's [0, 4.5, 9]),
-#: the others get :data:`HIGHWAY_TARGET_SPEEDS`.
-JUNCTION_SCENARIOS = ("intersection", "left-turn")
-
-
-def has_junction(env_id: str) -> bool:
-    """Whether ``env_id`` has an intersection approach (its ego keeps the junction's target speeds).
-
-    >>> has_junction("simvis/left-turn-v0"), has_junction("simvis/cutout-v0")
-    (True, False)
-    """
-    return any(s in env_id for s in JUNCTION_SCENARIOS)
+from .config import PPOConfig
 
 #: Modules the forkserver imports once, so each env worker forks ready instead of importing torch/highway-env.
 #: SB3's worker loop lives in ``subproc_vec_env`` (importing it imports torch): preloaded, a worker forks ready.
@@ -37,45 +20,8 @@ FORKSERVER_PRELOAD = ["stable_baselines3.common.vec_env.subproc_vec_env", "envs"
                       "agents.frame_stack", "agents.lane_change_guard", "agents.ppo.envs"]
 
 __all__ = [
-    "HIGHWAY_TARGET_SPEEDS", "JUNCTION_SCENARIOS", "MERGE_MAX_STEPS", "env_config", "has_junction", "make_env", "make_train_env", "make_vec_env",
+    "HIGHWAY_TARGET_SPEEDS", "env_config", "has_junction", "make_env", "make_train_env", "make_vec_env",
 ]
-
-
-def env_config(env_id: str, visibility: str, perception: str, extra: dict | None = None) -> dict:
-    """The env config of one study arm: ``visibility`` in {on, off, constant}, ``perception`` a mode name.
-
-    Examples
-    --------
-    >>> env_config("simvis/intersection-v0", "constant", "calibrated")
-    {'visibility_feature': 'constant', 'perception': 'calibrated'}
-    >>> env_config("simvis/left-turn-v0", "on", "oracle")  # a junction: its own target speeds
-    {'visibility_feature': True, 'perception': 'oracle'}
-    >>> env_config("simvis/cutout-v0", "off", "oracle")["action"]["target_speeds"]
-    [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
-    """
-    if visibility not in VISIBILITY_MODES:
-        raise ValueError(f"visibility must be one of {sorted(VISIBILITY_MODES)}, got {visibility!r}")
-    if not isinstance(perception, str) or not perception:
-        raise ValueError(f"perception must be a mode name ('oracle', 'occluded', ...), got {perception!r}")
-    cfg: dict = {"visibility_feature": VISIBILITY_MODES[visibility], "perception": perception}
-    if not has_junction(env_id):
-        cfg["action"] = {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)}
-    cfg.update(extra or {})
-    return cfg
-
-
-def make_env(env_id: str, config: dict):
-    """One simvis env (``import envs`` registers the ids); an env without a ``duration`` of its own (highway-env's
-    merge) gets a ``TimeLimit`` of :data:`MERGE_MAX_STEPS` policy steps. The occluded merge has its own
-    ``duration``, which the study's horizon sets."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401
-
-    env = gym.make(env_id, config=config)
-    if "duration" not in env.unwrapped.config:
-        env = gym.wrappers.TimeLimit(env, max_episode_steps=MERGE_MAX_STEPS)
-    return env
 
 
 def make_train_env(cfg: PPOConfig, monitor: bool = True):

@@ -86,7 +86,6 @@ def collect_demonstrations(config: PPOConfig, planner: str, seeds, act=None) -> 
     where the clone drives into the states its own mistakes lead to and the planner says what it would have done
     there.
     """
-    from ..reward import arrived_flag
     from ..rule_based import make_planner
 
     env = make_train_env(config, monitor=False)
@@ -105,7 +104,7 @@ def collect_demonstrations(config: PPOConfig, planner: str, seeds, act=None) -> 
                 obs, r, terminated, truncated, info = env.step(drv_l[-1])
                 rewards.append(float(r))
                 crash = crash or bool(info["crashed"])
-                arr = arr or arrived_flag(info)
+                arr = arr or bool(info["arrived"])
                 done = bool(terminated or truncated)
             ret_l.append(discounted_returns(rewards, config.gamma))
             ep_l.append(np.full(len(rewards), e))

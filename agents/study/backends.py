@@ -25,7 +25,7 @@ class JobError(ValueError):
 
 def make_env_for(arm: Arm):
     """The evaluation env of an arm (the config its PPO runs must have been trained with)."""
-    from agents.ppo import make_env
+    from agents.arm_env import make_env
 
     return make_env(arm.scenario, arm.env_config())
 

@@ -10,7 +10,9 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 
-from agents.ppo import EVAL_SEED_BASE, env_config, has_junction  # has_junction: where idm-creep acts
+import envs
+from agents.arm_env import env_config, has_junction  # has_junction: where idm-creep acts
+from agents.ppo import EVAL_SEED_BASE
 
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
                  "visibility-calibrated", "ppo", "ppo-guard", "ppo-attn")
@@ -66,13 +68,10 @@ SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/merge-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
 }
 
-#: Scenarios with a goal (arrival, time-to-arrival); the others are judged by their mean speed.
-ARRIVAL_SCENARIOS = ("merge", "intersection", "left-turn", "occluded-merge")
-
-
 def has_goal(scenario: str) -> bool:
-    """Whether episodes of ``scenario`` can end in an arrival."""
-    return any(s in scenario for s in ARRIVAL_SCENARIOS)
+    """Whether episodes of ``scenario`` can end in an arrival (the env's ``ScenarioFacts``; the others are judged
+    by their mean speed)."""
+    return envs.scenario_facts(scenario).has_goal
 
 
 @dataclass(frozen=True)

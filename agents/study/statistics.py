@@ -48,8 +48,7 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
     ent = {"scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
            "visibility": arm.visibility, "perception": arm.perception, "params": dict(arm.params), "n": len(rs),
            "n_train_seeds": len({r["train_index"] for r in rs})}
-    outcomes = [r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
-                for r in rs]
+    outcomes = [r["outcome"] for r in rs]  # the env's reading of each episode (agents.metrics.outcome)
     groups = defaultdict(list)
     for r, o in zip(rs, outcomes):
         groups[r["train_index"]].append((r, o))

@@ -31,6 +31,7 @@ from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.core import SimvisHighwayEnvFast
+from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
 
 from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
@@ -51,7 +52,7 @@ CUTOUT_DEFAULTS = {
     "duration": 14,  # s: the ego meets the stopped vehicle within ~10 s
     "simulation_frequency": 5,
     "policy_frequency": 5,
-    "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
+    "action": {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
     "ego_max_braking": EGO_MAX_BRAKING,
     "cutout_ttc": [1.5, 4.0],
     "cruise_time": [2.0, 4.0],
@@ -119,6 +120,8 @@ class CutOutVehicle(LengthAwareIDMVehicle):
 
 class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
     """Euro NCAP-style cut-out with a view-blocking lead (module docstring)."""
+
+    SCENARIO = ScenarioFacts(has_goal=False, has_junction=False, conflict_lanes=(("0", "1", 0), ("0", "1", 2)))
 
     SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "hazard_probability": (0.0, 1.0)}
     SCENARIO_RANGES = {

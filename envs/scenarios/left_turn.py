@@ -26,6 +26,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane
 
 from envs.core import INTERSECTION_IDM, SimvisIntersectionEnv
+from envs.episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import LengthAwareIDMVehicle, set_size
 
 from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, make_ego
@@ -67,6 +68,9 @@ LEFT_TURN_DEFAULTS = {
 
 class SimvisLeftTurnEnv(ScenarioMixin, SimvisIntersectionEnv):
     """Unprotected left turn behind waiting oncoming left-turners (module docstring)."""
+
+    SCENARIO = ScenarioFacts(has_goal=True, has_junction=True, target_speeds=JUNCTION_TARGET_SPEEDS,
+                             conflict_lanes=(ONCOMING_IN, ONCOMING_STRAIGHT), approach_nodes=("o", "ir"))
 
     SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
     SCENARIO_RANGES = {

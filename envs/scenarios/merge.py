@@ -33,6 +33,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
 from envs.core import SimvisMergeEnv
+from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
 
 from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
@@ -56,6 +57,8 @@ MAIN_BEGIN = -400.0  # x where the main lanes begin (room for traffic that reach
 MAIN_SPEED_LIMIT = 40.0
 RAMP_SPEED_LIMIT = 30.0
 AFTER = 150.0  # main road after the acceleration lane, m
+#: The ego has arrived (the episode ends) this far past the acceleration lane's end, m.
+EXIT_AFTER = 60.0
 #: The barrier: lateral centre (world y, on the line between main lane 1 and the ramp), thickness, metres.
 BARRIER_Y = 6.0
 BARRIER_THICKNESS = 0.3
@@ -66,7 +69,7 @@ MERGE_DEFAULTS = {
     "duration": 20,
     "simulation_frequency": 5,
     "policy_frequency": 5,
-    "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
+    "action": {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
     "ego_max_braking": EGO_MAX_BRAKING,
     "ego_start": [60.0, 110.0],
     "ramp_speed": [15.0, 15.0],  # drawn among the ego's target speeds in this range
@@ -82,6 +85,9 @@ MERGE_DEFAULTS = {
 
 class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     """On-ramp merge behind a barrier that hides the main road until the last stretch (module docstring)."""
+
+    SCENARIO = ScenarioFacts(has_goal=True, has_junction=False,
+                             conflict_lanes=(("a", "b", 1), ("b", "c", 1), ("c", "d", 1)))
 
     SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "accel_lane_length": (20.0, 500.0)}
     SCENARIO_RANGES = {
@@ -124,8 +130,12 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
 
+    def ego_arrived(self) -> bool:
+        """Past the acceleration lane's end by ``EXIT_AFTER`` m: the ego has merged."""
+        return bool(self.vehicle.position[0] > self.merge_start + self.accel_length + EXIT_AFTER)
+
     def _is_terminated(self) -> bool:
-        return bool(self.vehicle.crashed or self.vehicle.position[0] > self.merge_start + self.accel_length + 60.0)
+        return bool(self.vehicle.crashed or self.ego_arrived())
 
     # ---------------------------------------------------------------- road
     def _make_road(self) -> None:

@@ -1,0 +1,56 @@
+"""The env of one study arm: its config (visibility column, perception, target speeds) and its construction.
+
+Below both :mod:`agents.ppo` (training, learning curves) and :mod:`agents.study` (evaluation), so an arm's env is
+built in one place. Scenario facts (junction or not, target speeds) come from the env (:mod:`envs.episode`), time
+limits from its configured ``duration`` (:func:`envs.make`).
+"""
+
+from __future__ import annotations
+
+import envs
+
+#: The study's visibility arms -> the envs' ``visibility_feature`` value.
+VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
+
+__all__ = ["VISIBILITY_MODES", "env_config", "has_junction", "make_env"]
+
+
+def has_junction(env_id: str) -> bool:
+    """Whether ``env_id`` has an intersection approach (the env's :class:`envs.ScenarioFacts`).
+
+    >>> has_junction("simvis/left-turn-v0"), has_junction("simvis/cutout-v0")
+    (True, False)
+    """
+    return envs.scenario_facts(env_id).has_junction
+
+
+def env_config(env_id: str, visibility: str, perception: str, extra: dict | None = None) -> dict:
+    """The env config of one study arm: ``visibility`` in {on, off, constant}, ``perception`` a mode name.
+
+    A scenario without a junction drives with its facts' target speeds (``envs.HIGHWAY_TARGET_SPEEDS``); a
+    junction keeps its own.
+
+    Examples
+    --------
+    >>> env_config("simvis/intersection-v0", "constant", "calibrated")
+    {'visibility_feature': 'constant', 'perception': 'calibrated'}
+    >>> env_config("simvis/left-turn-v0", "on", "oracle")  # a junction: its own target speeds
+    {'visibility_feature': True, 'perception': 'oracle'}
+    >>> env_config("simvis/cutout-v0", "off", "oracle")["action"]["target_speeds"]
+    [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+    """
+    if visibility not in VISIBILITY_MODES:
+        raise ValueError(f"visibility must be one of {sorted(VISIBILITY_MODES)}, got {visibility!r}")
+    if not isinstance(perception, str) or not perception:
+        raise ValueError(f"perception must be a mode name ('oracle', 'occluded', ...), got {perception!r}")
+    cfg: dict = {"visibility_feature": VISIBILITY_MODES[visibility], "perception": perception}
+    facts = envs.scenario_facts(env_id)
+    if not facts.has_junction:
+        cfg["action"] = {"type": "DiscreteMetaAction", "target_speeds": list(facts.target_speeds)}
+    cfg.update(extra or {})
+    return cfg
+
+
+def make_env(env_id: str, config: dict):
+    """One simvis env of an arm: :func:`envs.make` (its ``TimeLimit`` follows the configured ``duration``)."""
+    return envs.make(env_id, config)
