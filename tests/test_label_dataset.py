@@ -152,25 +152,10 @@ def test_nuscenes_box_conversion_without_the_devkit():
     assert box_from_devkit([0, 0, 0], [1, 1, 1], 4.0)[6] == pytest.approx(4.0 - 2 * np.pi)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("nuscenes") is not None, reason="the devkit is installed")
-def test_nuscenes_without_the_devkit_says_what_to_install(tmp_path):
-    with pytest.raises(ImportError, match=r"pip install 'simvis\[nuscenes\]'"):
+def test_nuscenes_without_a_version_folder_names_it(tmp_path):
+    # the tables are read without the devkit (tests/test_nuscenes.py has the database and the devkit cross-check)
+    with pytest.raises(ValueError, match=r"no v1.0-mini folder"):
         label_dataset("nuscenes", tmp_path, tmp_path / "nu.csv")
-
-
-def test_nuscenes_mini_when_installed():
-    pytest.importorskip("nuscenes", reason="nuscenes-devkit (the optional extra 'nuscenes') is not installed")
-    root = os.environ.get("NUSCENES_ROOT")
-    if not root or not os.path.isdir(os.path.join(root, "v1.0-mini")):
-        pytest.skip("set NUSCENES_ROOT to a folder holding v1.0-mini")
-    from simvis.datasets import nuscenes
-
-    nusc = nuscenes.open_dataset(root, "v1.0-mini")
-    token = nusc.sample[0]["token"]
-    rows = nuscenes.label_sample(nusc, token)
-    anns = nusc.get("sample", token)["anns"]
-    assert sorted(r["object"] for r in rows) == sorted(anns)
-    assert all(0.0 <= r["visibility"] <= 1.0 and r["dataset_level"] in (1, 2, 3, 4) for r in rows)
 
 
 def test_one_sensor_per_output_file(tmp_path):

@@ -121,3 +121,36 @@ def test_the_wheel_runs_every_perception_mode_outside_the_repository(tmp_path):
         assert Path(out[pkg]).resolve().is_relative_to(venv.resolve()), (pkg, out[pkg])  # the wheel's, not the clone's
     assert out["version"] == PYPROJECT["project"]["version"] and out["typed"]
     assert set(out["modes"]) >= {"oracle", "occluded", "calibrated", "detector"}
+
+
+# ------------------------------------------------------------------------------------------ the extras
+
+def test_the_parquet_extra_brings_a_numpy_that_pyarrow_26_imports_with():
+    extra = PYPROJECT["project"]["optional-dependencies"]["parquet"]
+    assert "numpy>=2" in extra and any(r.startswith("pyarrow>=") for r in extra)
+    assert not PYPROJECT["project"]["optional-dependencies"]["nuscenes"]  # the tables are read without the devkit
+
+
+def test_a_pyarrow_that_fails_to_import_shows_its_own_error(tmp_path, monkeypatch):
+    from simvis.datasets.table import out_format
+
+    fake = tmp_path / "pyarrow"  # what pyarrow 26 does beside numpy 1.26
+    fake.mkdir()
+    (fake / "__init__.py").write_text('raise ImportError("pyarrow requires NumPy 2.0 or newer, found 1.26.4")\n')
+    for name in [m for m in sys.modules if m == "pyarrow" or m.startswith("pyarrow.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ValueError, match=r"x.parquet: writing Parquet needs pyarrow, which is installed but does not "
+                                         r"import: pyarrow requires NumPy 2.0 or newer, found 1.26.4 \(pip install "):
+        out_format(tmp_path / "x.parquet")
+    (fake / "__init__.py").unlink()
+    fake.rmdir()
+    class NotInstalled:  # what the import system raises where no pyarrow is installed
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] == "pyarrow":
+                raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+
+    monkeypatch.setattr(sys, "meta_path", [NotInstalled(), *sys.meta_path])
+    with pytest.raises(ValueError, match=r"writing Parquet needs pyarrow, which is not installed \(pip install "
+                                         r"'simvis\[parquet\]'\)"):
+        out_format(tmp_path / "x.parquet")

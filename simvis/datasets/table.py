@@ -44,17 +44,23 @@ INT_COLUMNS = frozenset({"simvis_level", "dataset_level", "occluded", "num_lidar
 
 def out_format(path: str | os.PathLike) -> str:
     """``"csv"`` or ``"parquet"`` from the file name; ``ValueError`` for another suffix, and for Parquet
-    without pyarrow installed (said before any work is done)."""
+    without a working pyarrow (said before any work is done): not installed, or installed and failing to import,
+    with pyarrow's own ImportError (pyarrow 26 needs numpy >= 2, for example)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".csv":
         return "csv"
     if suffix in (".parquet", ".pq"):
         try:
-            import pyarrow  # noqa: F401
-        except ImportError:
+            import pyarrow.parquet  # noqa: F401
+        except ImportError as e:
+            if isinstance(e, ModuleNotFoundError) and e.name == "pyarrow":
+                raise ValueError(
+                    f"{path}: writing Parquet needs pyarrow, which is not installed (pip install 'simvis[parquet]'), "
+                    "or write a .csv file"
+                ) from None
             raise ValueError(
-                f"{path}: writing Parquet needs pyarrow, which is not installed (pip install pyarrow), "
-                "or write a .csv file"
+                f"{path}: writing Parquet needs pyarrow, which is installed but does not import: {e} "
+                "(pip install 'simvis[parquet]' installs a pyarrow and numpy that fit), or write a .csv file"
             ) from None
         return "parquet"
     raise ValueError(f"{path}: the output must end in .csv or .parquet, got {suffix or 'no suffix'!r}")
