@@ -17,8 +17,9 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    distance to it.
 2. **Conflicting lanes.** A lane conflicts with the ego's route where their centre lines come within
    ``conflict_distance`` of each other (:func:`route_conflicts`: geometry of the road network only, no names; lanes
-   of the route's own roads and lanes leaving a node of the route -- their traffic shares the ego's approach or
-   branches off ahead of it -- are not conflicts, lanes merging into it are). Its phantom stands at the hidden probe nearest the conflict zone on that lane or
+   of the route's own roads, lanes leaving a node of the route -- their traffic shares the ego's approach or
+   branches off ahead of it -- and lanes into the start of the ego's lane are not conflicts, lanes merging into
+   the route ahead are). Its phantom stands at the hidden probe nearest the conflict zone on that lane or
    upstream of it (through the lanes that lead into it, up to ``lookahead`` m), and drives toward the zone at
    the lane's speed limit plus ``phantom_speed_margin``. A candidate target speed is kept if the ego can stop
    ``stop_margin`` before the zone (1.'s stopping distance) **or** its rear clears the zone ``clear_margin_s``
@@ -218,8 +219,9 @@ def route_lanes(u, ego, first, length: float, depth: int = 4) -> list[tuple[tupl
 def route_conflicts(net, route: list, conflict_distance: float, step: float = 1.0) -> list[Conflict]:
     """The lanes of the road network ``net`` that conflict with ``route`` (:func:`route_lanes`): their centre line
     comes within ``conflict_distance`` of the route's. Lanes on the route's own roads (same from/to nodes: parallel
-    lanes) and lanes leaving a node of the route (they share the ego's approach, or branch off ahead: their traffic
-    drives away) are not conflicts; lanes *entering* a node of the route (merging into it) are. One
+    lanes), lanes leaving a node of the route (they share the ego's approach, or branch off ahead: their traffic
+    drives away) and lanes into the start of the route's first lane (behind the ego: its followers' business) are
+    not conflicts; lanes *entering* a later node of the route (merging into it) are. One
     :class:`Conflict` per lane: the first contiguous stretch of the route near it."""
     return list(_route_conflicts(_NetKey(net), tuple(li for li, _, _ in route), float(conflict_distance), step))
 
@@ -254,7 +256,7 @@ def _route_conflicts(key: _NetKey, route: tuple, conflict_distance: float, step:
     out = []
     for a, tos in net.graph.items():
         for b, lanes in tos.items():
-            if (a, b) in roads or a in nodes:
+            if (a, b) in roads or a in nodes or b == route[0][0]:
                 continue
             for k, lane in enumerate(lanes):
                 ls, lp = _lane_points(lane, step)

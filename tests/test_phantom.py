@@ -114,7 +114,7 @@ def test_conflicts_match_shapely():
     for a, tos in u.road.network.graph.items():
         for b, lanes in tos.items():
             for k, lane in enumerate(lanes):
-                if (a, b) in {li[:2] for li, _, _ in route} or a in nodes:
+                if (a, b) in {li[:2] for li, _, _ in route} or a in nodes or b == route[0][0][0]:
                     continue
                 near = rline.intersection(line(lane).buffer(3.0, quad_segs=64))
                 if not near.is_empty:
@@ -126,6 +126,10 @@ def test_conflicts_match_shapely():
     assert ("ir0", "il2", 0) not in got and ("il0", "o0", 0) not in got  # a sibling; the parallel opposite lane
     for li, c in got.items():
         assert c.route_in == pytest.approx(expect[li], abs=1.0)  # the 1 m sampling
+    # inside the junction, the lane the ego came from is behind it, not a conflict; the crossing lanes still are
+    inside = {c.lane_index for c in route_conflicts(u.road.network, route_lanes(u, ego, ("ir0", "il1", 0), 150.0),
+                                                    3.0)}
+    assert ("o0", "ir0", 0) not in inside and ("ir2", "il0", 0) in inside
 
 
 # ---------------------------------------------------------------------------------- control arm
