@@ -1,8 +1,10 @@
 """Every code block of README.md and docs/*.md runs, taken from the markdown itself.
 
 * ```python blocks run in order, one fresh interpreter per file (a page reads as one session), from the
-  repository root. A block marked ```python no-run (it needs data a fresh clone lacks, or hours) is skipped, and
-  says so in the page.
+  repository root. A block marked ```python no-run, or whose first line is the comment ``# no-run`` (it needs
+  data a fresh clone lacks, or long compute), is skipped, and says so in the page.
+* A ```text block right after a python block is that block's output: the block must print exactly it. Every
+  python block of README.md prints what it computes (a snippet run as a script shows its result).
 * ```bash blocks: every ``make X`` names a Makefile target, and every ``python scripts/X.py --flag ...`` names a
   script that exists and whose ``--help`` lists each flag used.
 """
@@ -28,8 +30,31 @@ def blocks(page: Path) -> list[tuple[str, str]]:
     return [(m.group(1).strip(), m.group(2)) for m in FENCE.finditer(page.read_text(encoding="utf-8"))]
 
 
+def _runs(info: str, code: str) -> bool:
+    return info.split()[:1] == ["python"] and "no-run" not in info.split() and not code.startswith("# no-run")
+
+
 def python_blocks(page: Path) -> list[str]:
-    return [code for info, code in blocks(page) if info.split()[:1] == ["python"] and "no-run" not in info.split()]
+    return [code for info, code in blocks(page) if _runs(info, code)]
+
+
+def python_blocks_with_output(page: Path) -> list[tuple[str, str | None]]:
+    """(code, expected output or None) of each python block that runs; the output is a ```text block that
+    follows the code block with nothing but blank lines between."""
+    text = page.read_text(encoding="utf-8")
+    found = list(FENCE.finditer(text))
+    out = []
+    for m, nxt in zip(found, [*found[1:], None]):
+        info, code = m.group(1).strip(), m.group(2)
+        if not _runs(info, code):
+            continue
+        follows = nxt is not None and nxt.group(1).strip() == "text" and not text[m.end():nxt.start()].strip()
+        out.append((code, nxt.group(2) if follows else None))
+    return out
+
+
+#: Printed after each block when a page's blocks run, to split the output per block.
+SENTINEL = "@@simvis-docs-block-end@@"
 
 
 def bash_commands(page: Path) -> list[str]:
@@ -50,13 +75,28 @@ def test_pages_have_blocks():
 
 @pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: p.name)
 def test_python_blocks_run(page, tmp_path):
-    code = "\n\n".join(python_blocks(page))
+    pairs = python_blocks_with_output(page)
+    code = "".join(f"{block}\nprint({SENTINEL!r}, flush=True)\n\n" for block, _ in pairs)
     script = tmp_path / f"{page.stem}_blocks.py"
     script.write_text(code)
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, f"{page.name}: a python block failed:\n{proc.stderr[-3000:]}"
+    printed = proc.stdout.split(SENTINEL + "\n")[: len(pairs)]
+    for k, ((block, expected), out) in enumerate(zip(pairs, printed)):
+        first = block.strip().splitlines()[0]
+        if expected is not None:
+            assert out.strip() == expected.strip(), (f"{page.name}, python block {k + 1} ({first!r}) printed\n"
+                                                     f"{out}\ninstead of its ```text block\n{expected}")
+        if page.name == "README.md":
+            assert out.strip(), f"README.md, python block {k + 1} ({first!r}) prints nothing"
+
+
+def test_output_blocks_are_found():
+    page = ROOT / "README.md"
+    pairs = python_blocks_with_output(page)
+    assert pairs and all(expected is not None for _, expected in pairs), "each README snippet shows its output"
 
 
 def makefile_targets() -> set[str]:
