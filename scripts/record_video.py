@@ -1,7 +1,9 @@
 """Record one episode of a simvis env to a GIF (imageio) or an MP4 (needs imageio-ffmpeg).
 
 Vehicles are coloured by visibility (red 0 -> blue 1), hidden ones drawn as outlines, occluders brown, the
-occluded area shaded (see ``envs.render``). The ego drives IDLE by default, or a seeded random policy.
+occluded area shaded (see ``envs.render``); a caption bar above the scene gives the env, seed and step, the
+legend sits below the scene (never over the ego), and the last frame of an episode that ended early says why
+(``envs.video``). The ego drives IDLE by default, or a seeded random policy.
 
     python scripts/record_video.py [--env simvis/intersection-v0] [--seed 0] [--steps 40] [--policy idle]
                                    [--config '{"perception": "oracle"}'] [--out runs/video/episode.gif]
