@@ -791,7 +791,8 @@ PLANNERS = {cls.name: cls for cls in (IDMMobilPlanner, CreepIDMPlanner, Visibili
 """Rule-based planners by study name: ``name -> factory(env, **kwargs)`` (a class or a function)."""
 
 #: Planners living in their own module, imported (and so registered) on first use.
-LAZY_PLANNERS = {"visibility-calibrated": "agents.calibrated_planner"}
+LAZY_PLANNERS = {"visibility-calibrated": "agents.calibrated_planner",
+                 "worst-case-hidden": "agents.phantom"}
 
 
 def register_planner(name: str, factory, overwrite: bool = False) -> None:
