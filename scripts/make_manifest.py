@@ -4,6 +4,7 @@ and the commit that last changed it; for each model, the published tables that u
 
     python scripts/make_manifest.py            # rewrite results/MANIFEST.json from the tracked files
     python scripts/make_manifest.py --check    # say what differs (exit 1), write nothing
+    git add -f $(python scripts/make_manifest.py --models-to-commit)   # the models the study tables use
 
 ``tests/test_manifest.py`` checks that the manifest matches the tree, so after ``git add``-ing results run this
 and commit the manifest with them (a file's ``commit`` is the last one that changed it, "with this manifest" for a new one).
@@ -64,11 +65,46 @@ def git(*args: str, root: Path = ROOT) -> str:
     return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, check=True).stdout
 
 
+class Index:
+    """The files under results/ as git's index holds them (the committed tree plus what is staged): the manifest
+    describes these, not the work tree, so another's uncommitted edit in a shared tree is not taken for a result."""
+
+    def __init__(self, root: Path = ROOT) -> None:
+        self.root = root
+        self.blobs = index_blobs(root)
+        self._content: dict[str, bytes] | None = None
+
+    def paths(self) -> list[str]:
+        """Every indexed file under results/ but the manifest."""
+        return sorted(p for p in self.blobs if p != MANIFEST)
+
+    def read(self, path: str) -> bytes | None:
+        """The indexed content of ``path`` (None where the index has no such file)."""
+        if self._content is None:  # one git cat-file for every blob
+            ids = sorted(set(self.blobs.values()))
+            raw = subprocess.run(["git", "-C", str(self.root), "cat-file", "--batch"], input="\n".join(ids).encode(),
+                                 capture_output=True, check=True).stdout
+            by_id, at = {}, 0
+            while at < len(raw):
+                end = raw.index(b"\n", at)
+                blob, _, size = raw[at:end].decode().split()
+                by_id[blob] = raw[end + 1:end + 1 + int(size)]
+                at = end + 2 + int(size)
+            self._content = {p: by_id[b] for p, b in self.blobs.items()}
+        return self._content.get(path)
+
+    def json(self, path: str) -> dict:
+        data = self.read(path)
+        try:
+            obj = json.loads(data) if data is not None else {}
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            return {}
+        return obj if isinstance(obj, dict) else {}
+
+
 def tracked(root: Path = ROOT) -> list[str]:
-    """The files under results/ in git's index (the committed tree plus what is staged), the manifest excepted;
-    those deleted from the work tree are left out."""
-    paths = git("ls-files", "-z", "results", root=root).split("\0")
-    return sorted(p for p in paths if p and p != MANIFEST and (root / p).is_file())
+    """The files under results/ in git's index (the committed tree plus what is staged), the manifest excepted."""
+    return Index(root).paths()
 
 
 def sha256(path: Path) -> str:
@@ -123,13 +159,13 @@ def _results_relative(run: str) -> str | None:
     return str(PurePosixPath(*parts[parts.index("results"):])) if "results" in parts else None
 
 
-def table_uses(paths: list[str], root: Path = ROOT) -> dict[str, set[tuple[str, str]]]:
-    """Model path -> {(summary.json path, sha256 it evaluated)} from every tracked study summary's parts."""
+def table_uses(index: Index) -> dict[str, set[tuple[str, str]]]:
+    """Model path -> {(summary.json path, sha256 it evaluated)} from every indexed study summary's parts."""
     uses: dict[str, set[tuple[str, str]]] = {}
-    for p in paths:
+    for p in index.paths():
         if not p.endswith("summary.json"):
             continue
-        meta = _read_json(root / p).get("meta")
+        meta = index.json(p).get("meta")
         for part in (meta or {}).get("parts", []) if isinstance(meta, dict) else []:
             for r in part.get("ppo_runs") or []:
                 run = _results_relative(r.get("run", ""))
@@ -138,31 +174,22 @@ def table_uses(paths: list[str], root: Path = ROOT) -> dict[str, set[tuple[str, 
     return uses
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
-def producing_command(path: str, root: Path = ROOT) -> str:
+def producing_command(path: str, index: Index) -> str:
     """The command that wrote ``path`` (module docstring)."""
     p = PurePosixPath(path)
-    folder = root / p.parent
-    summary = _read_json(folder / "summary.json") if (folder / "summary.json").is_file() else {}
+    summary = index.json(f"{p.parent}/summary.json")
     parts = (summary.get("meta") or {}).get("parts") if isinstance(summary.get("meta"), dict) else None
     if parts and p.name != "MANIFEST.json":
         cmd = parts[-1].get("command") or ""
         return cmd if len(parts) == 1 else f"{cmd}  (the last of {len(parts)} parts: summary.json meta.parts)"
-    config = _read_json(folder / "config.json") if (folder / "config.json").is_file() else {}
+    config = index.json(f"{p.parent}/config.json")
     if "ppo_config" in config:
         c = config["ppo_config"]
         return (f"python scripts/train_ppo.py --out {p.parent} --env {c.get('env_id')} --visibility {c.get('visibility')} "
                 f"--perception {c.get('perception')} --seed {c.get('seed')} --steps {config.get('trained_steps')} "
                 "(the other fields: config.json ppo_config), then agents.ppo.copy_finished")
     if p.suffix == ".json":
-        own = _read_json(root / p)
+        own = index.json(path)
         if isinstance(own.get("command"), str):
             return own["command"]
     for pattern, command in KNOWN_PRODUCERS:
@@ -171,23 +198,24 @@ def producing_command(path: str, root: Path = ROOT) -> str:
     return "unrecorded"
 
 
-def build(root: Path = ROOT, *, provenance: bool = True) -> dict:
+def build(root: Path = ROOT, *, provenance: bool = True, index: Index | None = None) -> dict:
     """The manifest of the tracked files under results/ (module docstring); without ``provenance``, the
     commands and commits are left out (what :func:`problems` needs)."""
-    paths = tracked(root)
+    index = index or Index(root)
+    paths = index.paths()
     commits = last_commits(paths, root) if provenance else {}
-    uses = table_uses(paths, root)
+    uses = table_uses(index)
     legacy = legacy_blobs(root) or {}
-    blobs = index_blobs(root)
     files = []
     for path in paths:
-        digest = sha256(root / path)
-        entry = {"path": path, "sha256": digest, "bytes": (root / path).stat().st_size}
+        content = index.read(path)
+        digest = hashlib.sha256(content).hexdigest()
+        entry = {"path": path, "sha256": digest, "bytes": len(content)}
         if provenance:
-            entry.update(command=producing_command(path, root), commit=commits[path])
+            entry.update(command=producing_command(path, index), commit=commits[path])
         if is_model(path):
             entry["used_by"] = sorted({s for s, sha in uses.get(path, ()) if sha == digest})
-            entry["legacy"] = legacy.get(path) == blobs.get(path)
+            entry["legacy"] = legacy.get(path) == index.blobs.get(path)
         files.append(entry)
     return {
         "about": "Every committed file under results/: sha256, size, producing command, the commit that last "
@@ -202,7 +230,8 @@ def problems(manifest: dict, root: Path = ROOT) -> list[str]:
     """Where ``manifest`` and the tree disagree, and models that break the policy: one line each."""
     out = []
     listed = {f["path"]: f for f in manifest.get("files", [])}
-    fresh = build(root, provenance=False)["files"]
+    index = Index(root)
+    fresh = build(root, provenance=False, index=index)["files"]
     if legacy_blobs(root) is None:  # a shallow clone without POLICY_BASE: the manifest's word, for unchanged files
         for f in fresh:
             if "legacy" in f:
@@ -229,9 +258,24 @@ def problems(manifest: dict, root: Path = ROOT) -> list[str]:
         if len(same) > 1:
             out.append(f"{', '.join(same)}: identical models; commit one file per run")
     tracked_set = set(paths)
-    for model, users in table_uses(paths, root).items():
+    for model, users in table_uses(index).items():
         if model not in tracked_set:
             out.append(f"{model}: used by {sorted(s for s, _ in users)[0]} but not committed")
+    return out
+
+
+def models_to_commit(root: Path = ROOT) -> list[str]:
+    """Model files that a committed (or staged) study summary uses, with that sha256, which git does not hold as
+    they are in the work tree: what to ``git add -f`` (the .gitignore keeps every other model out)."""
+    index = Index(root)
+    out = []
+    for model, users in sorted(table_uses(index).items()):
+        f = root / model
+        if not f.is_file() or sha256(f) not in {sha for _, sha in users}:
+            continue
+        blob = git("hash-object", str(f), root=root).strip()
+        if index.blobs.get(model) != blob:
+            out.append(model)
     return out
 
 
@@ -240,7 +284,13 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--check", action="store_true", help="only say where the manifest and the tree differ (exit 1)")
     ap.add_argument("--out", type=Path, default=ROOT / MANIFEST, help="the manifest file")
+    ap.add_argument("--models-to-commit", action="store_true",
+                    help="only list the models a committed study summary uses that git does not hold yet "
+                         "(git add -f them), one per line")
     args = ap.parse_args(argv)
+    if args.models_to_commit:
+        print("\n".join(models_to_commit()))
+        return 0
     if args.check:
         try:
             manifest = json.loads(args.out.read_text(encoding="utf-8"))

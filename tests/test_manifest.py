@@ -91,10 +91,12 @@ def test_the_checker_finds_each_planted_fault(repo):
     manifest = mm.build(repo)
     assert mm.problems(manifest, repo) == []  # one model per run, used by the table: clean
 
-    (repo / "results/study/episodes.csv").write_bytes(b"a,b\n1,3\n")  # a result changed after the manifest
+    (repo / "results/study/episodes.csv").write_bytes(b"a,b\n1,3\n")  # a result changed after the manifest:
+    assert mm.problems(manifest, repo) == []  # not yet staged, it is someone's work in progress, not a result
+    git(repo, "add", "results/study/episodes.csv")
     write(repo, "results/new.json", b"{}")
     git(repo, "add", "results/new.json")
-    (repo / "results/ppo/g/r0/config.json").unlink()  # deleted from the work tree: not a committed file any more
+    git(repo, "rm", "-q", "results/ppo/g/r0/config.json")
     found = mm.problems(manifest, repo)
     assert found == ["results/new.json: committed but not in results/MANIFEST.json",
                      "results/ppo/g/r0/config.json: in results/MANIFEST.json but not a committed file",
@@ -103,9 +105,13 @@ def test_the_checker_finds_each_planted_fault(repo):
 
 @needs_git
 def test_a_model_a_table_uses_must_be_committed(repo):
+    assert mm.models_to_commit(repo) == []
     git(repo, "rm", "-q", "--cached", "results/ppo/g/r0/best.zip")  # e.g. left out by .gitignore, not force-added
     found = mm.problems(mm.build(repo), repo)
     assert "results/ppo/g/r0/best.zip: used by results/study/summary.json but not committed" in found, found
+    assert mm.models_to_commit(repo) == ["results/ppo/g/r0/best.zip"]  # what to git add -f
+    (repo / "results/ppo/g/r0/best.zip").write_bytes(b"retrained since the part")  # no table uses this one
+    assert mm.models_to_commit(repo) == []
 
 
 def test_the_checker_is_a_command_line(tmp_path):
