@@ -24,15 +24,14 @@ such a segment lies between its ends.
 
 from __future__ import annotations
 
+import copy
 import weakref
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-import shapely
 from highway_env.road.lane import StraightLane
 
 import simvis
-from simvis.boxes import bev_corners
 
 from .scene import world_to_ego
 
@@ -222,15 +221,41 @@ def lane_probe_centres(lane, spacing: float) -> tuple[np.ndarray, np.ndarray, np
     return s, xy, head
 
 
-def _network_probes(network, spacing: float) -> list:
+#: Straight lanes with more probes than this are windowed around the ego (highway-env's 10 km highway lanes).
+_WINDOW_PROBES = 64
+
+
+@dataclass(frozen=True)
+class _NetworkProbes:
+    """Every lane's probe centres over the whole lane, concatenated in the network's lane order (world frame)."""
+
+    index: tuple  # lane indices
+    lanes: tuple  # lane objects
+    start: np.ndarray  # first probe of each lane
+    count: np.ndarray  # probes of each lane
+    windowed: np.ndarray  # lanes windowed around the ego (long straight lanes)
+    s: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+
+
+def _network_probes(network, spacing: float) -> _NetworkProbes:
     per_net = _PROBE_CACHE.setdefault(network, {})
     if spacing not in per_net:
-        rows = []
+        index, lanes, parts = [], [], []
         for a, tos in network.graph.items():
-            for b, lanes in tos.items():
-                for i, lane in enumerate(lanes):
-                    rows.append(((a, b, i), lane, *lane_probe_centres(lane, spacing)))
-        per_net[spacing] = rows
+            for b, ls in tos.items():
+                for i, lane in enumerate(ls):
+                    index.append((a, b, i))
+                    lanes.append(lane)
+                    parts.append(lane_probe_centres(lane, spacing))
+        count = np.array([len(p[0]) for p in parts], dtype=np.intp)
+        windowed = np.array([type(ln) is StraightLane for ln in lanes], dtype=bool) & (count > _WINDOW_PROBES)
+        per_net[spacing] = _NetworkProbes(
+            tuple(index), tuple(lanes), np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.intp), count,
+            windowed, np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+        )
     return per_net[spacing]
 
 
@@ -242,6 +267,9 @@ def _near_distance(boxes: np.ndarray) -> np.ndarray:
 def footprints_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Which boxes of ``a`` (N, 7) have a footprint that overlaps (with positive area) one of ``b`` (M, 7).
 
+    Separating axes of two rectangles (their 4 edge normals, complete for rectangles), on the pairs whose
+    bounding circles meet. Touching footprints do not overlap.
+
     >>> footprints_overlap(np.array([[0, 0, 0, 2, 2, 1, 0], [5, 0, 0, 2, 2, 1, 0]]),
     ...                    np.array([[1.5, 0, 0, 2, 2, 1, 0.3], [7, 0, 0, 2, 2, 1, 0]]))   # the 2nd only touches
     array([ True, False])
@@ -249,11 +277,23 @@ def footprints_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.zeros(len(a), dtype=bool)
     if len(a) == 0 or len(b) == 0:
         return out
-    pa, pb = shapely.polygons(bev_corners(a)), shapely.polygons(bev_corners(b))
-    ia, ib = shapely.STRtree(pb).query(pa, predicate="intersects")
-    if len(ia):
-        proper = ~shapely.touches(pa[ia], pb[ib])
-        out[ia[proper]] = True
+    ra, rb = 0.5 * np.hypot(a[:, 3], a[:, 4]), 0.5 * np.hypot(b[:, 3], b[:, 4])
+    d2 = (a[:, None, 0] - b[None, :, 0]) ** 2 + (a[:, None, 1] - b[None, :, 1]) ** 2
+    ia, ib = np.nonzero(d2 < (ra[:, None] + rb[None, :]) ** 2)
+    if len(ia) == 0:
+        return out
+    pa, pb = a[ia], b[ib]
+    d = pb[:, :2] - pa[:, :2]
+    ca, sa, cb, sb = np.cos(pa[:, 6]), np.sin(pa[:, 6]), np.cos(pb[:, 6]), np.sin(pb[:, 6])
+    cd, sd = np.abs(ca * cb + sa * sb), np.abs(sa * cb - ca * sb)  # |cos|, |sin| of the heading difference
+    ha, wa, hb, wb = 0.5 * pa[:, 3], 0.5 * pa[:, 4], 0.5 * pb[:, 3], 0.5 * pb[:, 4]
+    separated = (
+        (np.abs(d[:, 0] * ca + d[:, 1] * sa) >= ha + cd * hb + sd * wb)
+        | (np.abs(-d[:, 0] * sa + d[:, 1] * ca) >= wa + sd * hb + cd * wb)
+        | (np.abs(d[:, 0] * cb + d[:, 1] * sb) >= hb + cd * ha + sd * wa)
+        | (np.abs(-d[:, 0] * sb + d[:, 1] * cb) >= wb + sd * ha + cd * wa)
+    )
+    out[ia[~separated]] = True
     return out
 
 
@@ -292,27 +332,24 @@ def road_visibility(
     reach = float(perception_range) + 0.5 * float(np.hypot(length, width))
     ego_xy = np.asarray(ego.position, dtype=np.float64)
 
-    kept, parts = [], []
-    for index, lane, s, xy, head in _network_probes(env.road.network, float(spacing)):
-        if len(s) > 64:  # a long lane: only the window that can be within reach (a straight lane's arc = chord)
-            s0 = float(lane.local_coordinates(ego_xy)[0])
-            lo, hi = np.searchsorted(s, [s0 - reach - spacing, s0 + reach + spacing])
-            sel = slice(int(lo), int(hi))
-        else:
-            sel = slice(0, len(s))
-        if sel.stop <= sel.start:
-            continue
-        d = np.hypot(*(xy[sel] - ego_xy).T)
-        if d.min() > reach + float(np.hypot(length, width)):
-            continue
-        kept.append((index, lane, s[sel]))
-        parts.append((xy[sel], head[sel]))
-    if not kept:
+    net = _network_probes(env.road.network, float(spacing))
+    lo, hi = net.start.copy(), net.start + net.count
+    for k in np.flatnonzero(net.windowed):  # a straight lane's arc length is its chord: the window is exact
+        s0 = float(net.lanes[k].local_coordinates(ego_xy)[0])
+        a, b = np.searchsorted(net.s[lo[k] : hi[k]], [s0 - reach - spacing, s0 + reach + spacing])
+        lo[k], hi[k] = lo[k] + a, lo[k] + b
+    nonempty = np.flatnonzero(hi > lo)
+    sel = np.concatenate([np.arange(lo[k], hi[k]) for k in nonempty]) if len(nonempty) else np.zeros(0, np.intp)
+    d = np.hypot(net.xy[sel, 0] - ego_xy[0], net.xy[sel, 1] - ego_xy[1])
+    seg = np.concatenate([[0], np.cumsum(hi[nonempty] - lo[nonempty])[:-1]]).astype(np.intp)
+    near = np.minimum.reduceat(d, seg) <= reach if len(sel) else np.zeros(0, bool)  # a probe in range
+    keep_lane = nonempty[near]
+    if len(keep_lane) == 0:
         return RoadVisibility((), float(threshold), float(spacing), (length, width, height), probe_class, shadow)
+    sel = np.concatenate([np.arange(lo[k], hi[k]) for k in keep_lane])
+    kept = [(net.index[k], net.lanes[k], net.s[lo[k] : hi[k]]) for k in keep_lane]
 
-    xy_w = np.concatenate([p[0] for p in parts])
-    head_w = np.concatenate([p[1] for p in parts])
-    xy_e, head_e = world_to_ego(env, xy_w, head_w)
+    xy_e, head_e = world_to_ego(env, net.xy[sel], net.heading[sel])
     probes = np.empty((len(xy_e), 7))
     probes[:, :2] = xy_e
     probes[:, 2] = 0.5 * height
@@ -416,7 +453,12 @@ def env_road_visibility(env) -> RoadVisibility:
     hit = _ENV_CACHE.get(env)
     if hit is not None and hit[0] == (st.tick, params) and hit[2] is env.road:
         return hit[1]
-    cls, size = probe_reference(cfg)
+    # the reference class changes only with the config: parse the mix again only when it differs
+    if hit is not None and hit[3][1] == params[1] and hit[3][0] == cfg["vehicle_mix"]:
+        reference = hit[3]
+    else:
+        reference = (copy.deepcopy(cfg["vehicle_mix"]), params[1], *probe_reference(cfg))
+    cls, size = reference[2], reference[3]
     from .scene import sensor_origin
 
     rv = road_visibility(
@@ -433,5 +475,5 @@ def env_road_visibility(env) -> RoadVisibility:
     )
     if params[4]:
         rv = rv.all_visible()
-    _ENV_CACHE[env] = ((st.tick, params), rv, env.road)
+    _ENV_CACHE[env] = ((st.tick, params), rv, env.road, reference)
     return rv

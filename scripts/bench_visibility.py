@@ -5,15 +5,20 @@ CPU time) of the exact method on its convex-piece kernel (``method="exact"``, de
 the shapely route (``method="exact-shapely"``), and of the raster method at 0.1 and 0.05 degrees, with the
 routes' largest disagreement and raster's mean and max absolute error against exact. Then frames per second of
 ``simvis.visibility_many`` against a loop over ``simvis.visibility``, and the kernel's compile time at the
-first call in a fresh process (numba, empty cache) and with the cache. Prints tables and writes
-``results/bench_visibility.json``; the machine load (``os.getloadavg``) is recorded before and after each row.
+first call in a fresh process (numba, empty cache) and with the cache. Then ``simvis.probe_visibility``: 256
+probes (4 lanes x 64, 5 m apart: road visibility's layout) against 10 and 50 occluders of random highway scenes,
+in one call and as a loop over ``visibility`` of one probe each (the issue-25 target: 1 ms at 50 occluders).
+Prints tables and writes ``results/bench_visibility.json``; the machine load (``os.getloadavg``) is recorded
+before and after each row.
 
     python scripts/bench_visibility.py [--scenes 20] [--sizes 5 20 50 100 200] [--raster-scenes 3]
+    python scripts/bench_visibility.py --probes-only   # only the probe rows, merged into the existing JSON
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -65,8 +70,19 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--many-frames", type=int, default=200, help="frames for visibility_many against the loop")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-raster", action="store_true")
+    ap.add_argument("--probe-scenes", type=int, default=10, help="scenes per occluder count for probe_visibility")
+    ap.add_argument("--probes-only", action="store_true",
+                    help="run only the probe_visibility rows and replace that section of an existing --out")
     ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"))
     args = ap.parse_args(argv)
+
+    if args.probes_only:
+        probes = bench_probes(np.random.default_rng(args.seed), args.probe_scenes, args.repeat)
+        old = json.loads(args.out.read_text()) if args.out.exists() else {"benchmark": "visibility"}
+        old["probe_visibility"] = probes
+        write_json_atomic(args.out, old)
+        print(f"wrote the probe_visibility section of {args.out}")
+        return old
 
     with tempfile.TemporaryDirectory() as empty:
         compile_cold = first_call_seconds(empty)
@@ -122,6 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
                      "load": _load()})
     print()
     print(markdown_table(many, MANY_COLUMNS))
+    probes = bench_probes(rng, args.probe_scenes, args.repeat)
 
     result = {
         "benchmark": "visibility",
@@ -133,11 +150,65 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": machine_info(shapely=shapely.__version__, numba=numba.__version__),
         "rows": rows,
         "visibility_many": many,
+        "probe_visibility": probes,
     }
     write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
     return result
 
+
+#: Probes of ``bench_probes``: 4 lanes x 64 motorcycle-sized boxes, 5 m apart (road visibility's layout).
+PROBE_LANES_Y = (-5.25, -1.75, 1.75, 5.25)
+PROBE_TARGET_MS = 1.0
+
+
+def probe_grid() -> np.ndarray:
+    """256 probe boxes (2.2 x 0.8 x 1.5 m) on 4 lanes, from 100 m behind to 215 m ahead of the sensor, 5 m apart."""
+    xs = -100.0 + 5.0 * np.arange(64) + 2.5
+    return np.array([[x, y, 0.75, 2.2, 0.8, 1.5, 0.0] for y in PROBE_LANES_Y for x in xs])
+
+
+def bench_probes(rng: np.random.Generator, scenes: int, repeat: int) -> dict:
+    """``probe_visibility`` of the 256 probes of :func:`probe_grid` against 10 and 50 occluders (random highway
+    scenes), against a loop over ``visibility`` of one probe each: median ms (wall, this thread's CPU) and the
+    largest difference between the two."""
+    probes = probe_grid()
+    rows = []
+    for m in (10, 50):
+        row = {"probes": len(probes), "occluders": m, "scenes": scenes, "load_before": _load()}
+        calls, loops, diff = [], [], 0.0
+        for _ in range(scenes):
+            occ = random_highway_scene(rng, m)
+            kw = {"occluders": occ, "contains_sensor": "one"}
+            simvis.probe_visibility(probes, DEFAULT_SENSOR, **kw)  # warm-up
+            calls.append(timed(lambda kw=kw: simvis.probe_visibility(probes, DEFAULT_SENSOR, **kw), repeat))
+            loops.append(timed(lambda occ=occ: np.array([simvis.visibility([p], DEFAULT_SENSOR, occluders=occ,
+                                                                            contains_sensor="one")[0]
+                                                         for p in probes]), 1))
+            diff = max(diff, float(np.abs(calls[-1][2] - loops[-1][2]).max()))
+        row["probe_ms"] = 1e3 * float(np.median([c[0] for c in calls]))
+        row["probe_cpu_ms"] = 1e3 * float(np.median([c[1] for c in calls]))
+        row["loop_ms"] = 1e3 * float(np.median([c[0] for c in loops]))
+        row["loop_cpu_ms"] = 1e3 * float(np.median([c[1] for c in loops]))
+        row["speedup"] = row["loop_ms"] / row["probe_ms"]
+        row["max_diff"] = diff
+        row["load_after"] = _load()
+        rows.append(row)
+    print()
+    print(markdown_table(rows, PROBE_COLUMNS))
+    met = rows[-1]["probe_cpu_ms"] <= PROBE_TARGET_MS
+    print(f"target: 256 probes x 50 occluders <= {PROBE_TARGET_MS} ms (quiet machine): "
+          f"{'met' if met else 'NOT met'} ({rows[-1]['probe_ms']:.2f} ms wall, {rows[-1]['probe_cpu_ms']:.2f} ms cpu)")
+    return {"target_ms": PROBE_TARGET_MS, "timing": "median over scenes of the median of --repeat calls",
+            "rows": rows}
+
+
+PROBE_COLUMNS = [
+    ("probes", "probes", "{:d}"), ("occluders", "occluders", "{:d}"), ("probe_ms", "probe_visibility ms", "{:.2f}"),
+    ("probe_cpu_ms", "(cpu)", "{:.2f}"), ("loop_ms", "loop of visibility ms", "{:.1f}"),
+    ("loop_cpu_ms", "(cpu)", "{:.1f}"), ("speedup", "x", "{:.0f}"), ("max_diff", "max diff", "{:.1e}"),
+    ("load_before", "load", "{:.2f}"), ("load_after", "load after", "{:.2f}"),
+]
 
 COLUMNS = [
     ("N", "N", "{:d}"), ("exact_depth_ms", "exact ms", "{:.2f}"), ("exact_depth_cpu_ms", "(cpu)", "{:.2f}"),

@@ -876,7 +876,23 @@ def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
 
 def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
     """(K, 4) chart bounds of padded polygons (the padding repeats a real vertex)."""
-    return np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)
+    # reduced over the last axis of a contiguous (K, 2, MAXV) copy: numpy's reduction over the middle axis of
+    # (K, MAXV, 2) takes a slow strided path (4x slower at a few hundred polygons); the values are the same
+    t = np.ascontiguousarray(uv.transpose(0, 2, 1))
+    return np.concatenate([t.min(axis=2), t.max(axis=2)], axis=1)
+
+
+#: Each face corner's successor (k -> k + 1 mod 4).
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+#: The 36 (face of box i, face of box j) combinations of an interpenetrating pair.
+_FACE_PAIRS = tuple(g.ravel() for g in np.meshgrid(np.arange(6), np.arange(6), indexing="ij"))
+
+
+def _cross3(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross`` over the last axis (length 3), the same products and differences without its overhead."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _box_face_edge_planes(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
@@ -884,7 +900,7 @@ def _box_face_edge_planes(boxes: NDArray[np.float64], origin: NDArray[np.float64
     plane's offset ``n . corner`` and whether the face faces the origin: (B, 6, 4, 3), (B, 6, 3), (B, 6), (B, 6)."""
     corners = box_corners(boxes) - (origin if origin.ndim == 1 else origin[:, None])
     quads = corners[:, FACES]  # (B, 6, 4, 3)
-    edge_n = np.cross(quads, np.roll(quads, -1, axis=2))
+    edge_n = _cross3(quads, quads[:, :, _NEXT_CORNER])
     centre = quads.mean(axis=2)
     edge_n *= np.sign(np.einsum("bfki,bfi->bfk", edge_n, centre))[..., None]
     normals = face_normals(boxes)
@@ -899,8 +915,7 @@ def _interpenetration_cones(allb, origin, i, j, faces):
     boxes = np.unique(np.concatenate([i, j]))
     edge_n, normals, h, front = _box_face_edge_planes(allb[boxes], _per_box(origin, boxes))
     li, lj = np.searchsorted(boxes, i), np.searchsorted(boxes, j)
-    fi, fj = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")
-    fi, fj = fi.ravel(), fj.ravel()  # the 36 face combinations
+    fi, fj = _FACE_PAIRS
     ok = front[li][:, fi] & front[lj][:, fj]  # (P, 36)
     ent, comb = np.nonzero(ok)
     a, b, fa, fb = li[ent], lj[ent], fi[comb], fj[comb]

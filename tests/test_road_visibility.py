@@ -283,3 +283,23 @@ def test_dataclass_equality_is_elementwise():
                                   np.zeros(1, bool), (), np.ones(1, bool))
     assert RoadVisibility((mk(0.5),), 0.1) == RoadVisibility((mk(0.5),), 0.1)
     assert RoadVisibility((mk(0.5),), 0.1) != RoadVisibility((mk(0.6),), 0.1)
+
+
+def test_footprint_overlap_matches_shapely():
+    import shapely
+
+    from envs.road_visibility import footprints_overlap
+    from simvis.boxes import bev_corners
+
+    rng = np.random.default_rng(0)
+
+    def boxes(n):
+        return np.c_[rng.uniform(-10, 10, (n, 2)), np.zeros(n), rng.uniform(0.5, 6, (n, 2)), np.ones(n),
+                     rng.uniform(-4, 4, n)]
+
+    a, b = boxes(300), boxes(20)
+    pa, pb = shapely.polygons(bev_corners(a)), shapely.polygons(bev_corners(b))
+    ref = np.array([(shapely.area(shapely.intersection(p, pb)) > 1e-9).any() for p in pa])
+    got = footprints_overlap(a, b)
+    assert 0 < ref.sum() < len(a)
+    np.testing.assert_array_equal(got, ref)

@@ -1,0 +1,124 @@
+"""Benchmark of road visibility's per-step overhead (issue 25: at most 3 ms per env step at the defaults).
+
+For ``simvis/intersection-fast-v0`` and ``simvis/cutout-v0`` at their defaults (``occluded`` perception; probes of
+the smallest spawnable class every 5 m; ``shadow="3d"``, and ``"2d"`` for comparison): episodes of an IDLE ego,
+and at every step the first ``env.unwrapped.road_visibility()`` of that step, which is what the
+``road_visibility`` key adds to a step (the scene, true visibility and perception are computed anyway), timed in
+wall-clock and this thread's CPU time; then the observation option's rows on top
+(``envs.observation.road_visibility_rows``). Medians over all steps, with the machine load (``os.getloadavg``).
+
+Prints a table and writes ``results/bench_road_visibility.json`` (atomically; refuses to replace a non-empty file
+without ``--overwrite``).
+
+    nice -n 10 python scripts/bench_road_visibility.py [--episodes 3] [--steps 20] [--overwrite]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import envs  # noqa: E402, F401  (registers the ids)
+from envs.observation import road_visibility_rows  # noqa: E402
+from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
+from simvis.io import write_json_atomic  # noqa: E402
+
+IDS = ("simvis/intersection-fast-v0", "simvis/cutout-v0")
+TARGET_MS = 3.0
+#: The IDLE meta-action of both ids' action spaces.
+IDLE = 1
+
+
+def _load() -> float | None:
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
+def bench_id(env_id: str, shadow: str, episodes: int, steps: int, seed: int) -> dict:
+    """Per-step road-visibility cost on one id: medians over every step of ``episodes`` IDLE episodes."""
+    env = gym.make(env_id, config={"shadow": shadow})
+    u = env.unwrapped
+    load_before = _load()
+    wall, cpu, obs_wall, probes, lanes, hidden = [], [], [], [], [], []
+    u.road_visibility()  # warm-up (numba's cache, the lane probes)
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        for _ in range(steps):
+            u.simvis_state()  # computed by every step anyway: not part of the overhead
+            w, c, rv = timed(u.road_visibility, 1)  # the step's first call computes it
+            wall.append(w)
+            cpu.append(c)
+            obs_wall.append(timed(lambda: road_visibility_rows(u, int(u.config["road_visibility_lanes"])), 1)[0])
+            probes.append(sum(len(lv.s) for lv in rv.lanes))
+            lanes.append(len(rv.lanes))
+            hidden.append(sum(int(lv.hidden.sum()) for lv in rv.lanes) / max(probes[-1], 1))
+            _, _, terminated, truncated, _ = env.step(IDLE)
+            if terminated or truncated:
+                break
+    env.close()
+    return {
+        "id": env_id, "shadow": shadow, "steps": len(wall), "probes": int(np.median(probes)),
+        "lanes": int(np.median(lanes)), "hidden_share": float(np.mean(hidden)),
+        "ms": 1e3 * float(np.median(wall)), "cpu_ms": 1e3 * float(np.median(cpu)),
+        "p90_ms": 1e3 * float(np.percentile(wall, 90)), "obs_ms": 1e3 * float(np.median(obs_wall)),
+        "load_before": load_before, "load_after": _load(),
+    }
+
+
+COLUMNS = [
+    ("id", "env", "{}"), ("shadow", "shadow", "{}"), ("steps", "steps", "{:d}"), ("probes", "probes", "{:d}"),
+    ("lanes", "lanes", "{:d}"), ("hidden_share", "hidden", "{:.2f}"), ("ms", "road_visibility ms", "{:.2f}"),
+    ("cpu_ms", "(cpu)", "{:.2f}"), ("p90_ms", "p90 ms", "{:.2f}"), ("obs_ms", "+ observation ms", "{:.2f}"),
+    ("load_before", "load", "{:.2f}"), ("load_after", "load after", "{:.2f}"),
+]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ids", nargs="+", default=list(IDS))
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=20, help="max steps per episode")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("results/bench_road_visibility.json"))
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out")
+    args = ap.parse_args(argv)
+    if args.out.exists() and args.out.stat().st_size > 0 and not args.overwrite:
+        sys.exit(f"{args.out}: exists and is not empty (pass --overwrite to replace it)")
+
+    rows = []
+    for env_id in args.ids:
+        for shadow in ("3d", "2d"):
+            rows.append(bench_id(env_id, shadow, args.episodes, args.steps, args.seed))
+            print(markdown_table(rows[-1:], COLUMNS, header=len(rows) == 1), flush=True)
+    defaults = [r for r in rows if r["shadow"] == "3d"]
+    met = all(r["ms"] <= TARGET_MS for r in defaults)
+    measured = ", ".join(f"{r['id']} {r['ms']:.2f} ms" for r in defaults)
+    print(f"target: <= {TARGET_MS} ms per step at the defaults (shadow 3d): {'met' if met else 'NOT met'} ({measured})")
+    result = {
+        "benchmark": "road_visibility",
+        "timing": "median over every step of the step's first env.unwrapped.road_visibility() (uncached), wall "
+                  "clock and this thread's CPU time; obs_ms: envs.observation.road_visibility_rows on top",
+        "target_ms": TARGET_MS,
+        "target_met": met,
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "machine": machine_info(),
+        "rows": rows,
+    }
+    write_json_atomic(args.out, result)
+    print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
