@@ -3,9 +3,15 @@
 Long grids train in a separate working tree (the code they started with) while the main tree moves on; their
 finished parts are committed from the main tree. A run that is mid-session has a ``config.json`` and a
 ``curve.csv`` ahead of its ``model.zip`` (the last finished session's model): :func:`copy_run` writes the
-committed files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``, and ``best.zip`` where it is the best
-evaluation of the cut curve) cut back to the model's step, so what is committed is always one consistent run that
-``--resume`` continues in a fresh clone.
+published files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``, and ``best.zip`` where it is the best
+evaluation of the cut curve) cut back to the model's step, so a published run is always one consistent run.
+
+What git gets (results/MANIFEST.json, scripts/make_manifest.py): the config and curves of every run, and a model
+only where a published study table evaluates it, one file per run. The .gitignore keeps ``results/**/*.zip`` out,
+so a rung's republished models stay local; ``git add -f $(python scripts/make_manifest.py --models-to-commit)``
+adds the ones a committed study summary uses, and ``tests/test_manifest.py`` fails on a committed model no
+table uses (models committed before this rule stay, unchanged). ``--resume`` from a fresh clone therefore needs
+the run's ``model.zip`` from the machine that trained it, where the table used ``best.zip``.
 
 >>> from agents.ppo.publish import PUBLISHED_FILES
 >>> PUBLISHED_FILES
