@@ -1,4 +1,5 @@
-"""Benchmarks of the simvis envs: step time against bare highway-env, and how much occlusion a scene has.
+"""Benchmarks of the simvis envs: step time against bare highway-env, ``fast_traffic`` on against off, and how much
+occlusion a scene has.
 
 ``scripts/bench_env.py`` is the front-end (it prints the tables and writes ``results/bench_env.json``).
 """
@@ -15,6 +16,17 @@ from . import BARE_IDS
 from .core import INTERSECTION_IDM
 
 TARGETS = {"simvis/highway-fast-v0": 0.10, "simvis/highway-v0": 0.05}
+
+#: Issue 26's targets: median step time with ``fast_traffic`` on over off (same run), at most.
+FAST_TRAFFIC_TARGETS = {
+    "simvis/intersection-v0": 0.3,
+    "simvis/intersection-fast-v0": 0.3,
+    "simvis/left-turn-v0": 0.3,
+    "simvis/cutout-v0": 0.4,
+    "simvis/occluded-merge-v0": 0.4,
+    "simvis/highway-fast-v0": 0.4,
+    "simvis/merge-v0": 0.4,
+}
 IDLE = 1
 
 
@@ -116,3 +128,58 @@ def occlusion_share(steps: int, radius: float = 100.0, threshold: float = 0.1) -
     }
 
 
+
+
+def bench_fast_traffic(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Median ``env.step`` wall time with ``fast_traffic`` off (highway-env's own traffic code), on, and of bare
+    highway-env where ``env_id`` wraps one: stepped in lockstep (same seeds, same actions, one after the other at
+    every step), so a loaded machine hits them alike. Road visibility is left at its default (off).
+
+    ``paired_ratio`` is the median over steps of on / off for the same step (both still running).
+    """
+    bare_id = BARE_IDS.get(env_id)
+    saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
+    try:
+        runs = {"off": gym.make(env_id, config={"fast_traffic": False}), "on": gym.make(env_id)}
+        if bare_id is not None:
+            runs["bare"] = gym.make(bare_id)
+        rng = np.random.default_rng(seed)
+        times: dict[str, list] = {k: [] for k in runs}
+        pairs: list = []
+        for ep in range(episodes):
+            alive = dict.fromkeys(runs, True)
+            for env in runs.values():
+                env.reset(seed=seed + ep)
+            for a in rng.integers(0, 5, size=steps):
+                now = {}
+                for k, env in runs.items():
+                    if not alive[k]:
+                        continue
+                    t0 = time.perf_counter()
+                    _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
+                    now[k] = time.perf_counter() - t0
+                    times[k].append(now[k])
+                    alive[k] = not (term or trunc)
+                if "on" in now and "off" in now:
+                    pairs.append(now["on"] / now["off"])
+                if not any(alive.values()):
+                    break
+    finally:
+        for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
+            setattr(IDMVehicle, k, v)
+    med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+    target = FAST_TRAFFIC_TARGETS.get(env_id)
+    ratio = med["on"] / med["off"]
+    return {
+        "id": env_id,
+        "bare_id": bare_id,
+        "steps": {k: len(v) for k, v in times.items()},
+        "off_ms": med["off"],
+        "on_ms": med["on"],
+        "bare_ms": med.get("bare"),
+        "ratio": ratio,
+        "paired_ratio": float(np.median(pairs)),
+        "on_over_bare": med["on"] / med["bare"] if "bare" in med else None,
+        "target": target,
+        "met": None if target is None else bool(ratio <= target),
+    }

@@ -8,13 +8,15 @@ subclasses that answer the same questions with fewer Python calls:
   expression, with highway-env's own arithmetic in the same order (the results are bitwise equal to
   ``lane.local_coordinates``; tests/test_fast_traffic.py checks it);
 * **neighbours** (:meth:`FastTrafficMixin.neighbour_vehicles`): during ``Road.act`` (positions do not move while
-  vehicles decide) each queried lane's coordinates of all road objects are computed once and each query is a
-  masked min/max with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query;
+  vehicles decide) each queried lane's objects are found and sorted along it once, and each query is a
+  bisection with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query;
 * **conflicts** (:meth:`FastTrafficMixin.is_conflict_possible`): at each ``enforce_road_rules`` every vehicle's
   constant-speed route prediction is made once (highway-env's own ``predict_trajectory_constant_speed``), the
   spherical pre-check runs over all pairs and times at once, and only the pairs it keeps reach highway-env's
   rectangle test; highway-env's own ``enforce_road_rules`` loop then reads the answers, so who yields is decided
   by its code;
+* **close objects** (:meth:`FastTrafficMixin.close_objects_to`, the Kinematics observation's query): distances and
+  lane gaps of all objects in one pass, highway-env's filters and stable sort;
 * **collisions** (:meth:`_FastStepRoad.step`): highway-env's pre-check over all pairs at once (with 1 um of
   slack), then highway-env's ``handle_collisions`` for the pairs it keeps, in highway-env's order;
 * **closest lane** (:meth:`FastRoadNetwork.get_closest_lane_index`): highway-env's ``distance_with_heading`` to
@@ -27,6 +29,8 @@ config key ``fast_traffic`` off nothing here runs.
 """
 
 from __future__ import annotations
+
+from bisect import bisect_left
 
 import numpy as np
 from highway_env import utils
@@ -211,7 +215,8 @@ class FastRoadNetwork(RoadNetwork):
 
 # ---------------------------------------------------------------------------------------------- the road
 class _ActSnapshot:
-    """Positions of the road's objects while vehicles decide (``Road.act``), and each queried lane's coordinates."""
+    """Positions of the road's objects while vehicles decide (``Road.act``), and each queried lane's objects
+    sorted along it."""
 
     def __init__(self, road: Road) -> None:
         self.objects = [o for o in road.vehicles + road.objects if not isinstance(o, Landmark)]
@@ -219,18 +224,16 @@ class _ActSnapshot:
         self.positions = np.array([o.position for o in self.objects], dtype=np.float64).reshape(-1, 2)
         self.lanes: dict = {}
 
-    def lane(self, lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
+    def lane(self, lane: AbstractLane) -> tuple[np.ndarray, list, list]:
+        """Every object's longitudinal coordinate on ``lane`` (N,), and the objects on it (highway-env's
+        ``on_lane`` with margin 1) sorted by (coordinate, row): their coordinates and rows as lists."""
         hit = self.lanes.get(id(lane))
         if hit is None:
             s, r = lane_coordinates(lane, self.positions)
-            hit = self.lanes[id(lane)] = (s, lane_on_lane(lane, s, r, margin=1), lane)
-        return hit[0], hit[1]
-
-
-def _rows_equal_min(values: np.ndarray, rows: np.ndarray, last: bool) -> int:
-    best = values.min() if last else values.max()
-    ties = rows[values == best]
-    return int(ties[-1] if last else ties[0])
+            rows = np.flatnonzero(lane_on_lane(lane, s, r, margin=1))
+            rows = rows[np.argsort(s[rows], kind="stable")]  # stable: equal coordinates keep the road's order
+            hit = self.lanes[id(lane)] = (s, s[rows].tolist(), rows.tolist(), lane)
+        return hit[0], hit[1], hit[2]
 
 
 class FastTrafficMixin:
@@ -247,7 +250,8 @@ class FastTrafficMixin:
             self._fast_act = None
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
-        """highway-env's ``Road.neighbour_vehicles`` (same answer, ties included) from the act-time lane cache."""
+        """highway-env's ``Road.neighbour_vehicles`` (same answer, ties included) by bisection along the lane's
+        objects sorted once per ``act``."""
         snap = self._fast_act
         if snap is None or self.neighbour_vehicles_connected_lanes:
             return super().neighbour_vehicles(vehicle, lane_index)
@@ -255,24 +259,60 @@ class FastTrafficMixin:
         if not lane_index:
             return None, None
         lane = self.network.get_lane(lane_index)
-        s_all, on = snap.lane(lane)
-        k = snap.row.get(id(vehicle))
-        if k is None:
-            s = lane.local_coordinates(vehicle.position)[0]
-        else:
-            s = s_all[k]
-            on = on.copy()
-            on[k] = False
-        front = on & (s <= s_all)
-        rear = on & (s_all < s)
-        v_front = v_rear = None
-        if front.any():  # highway-env keeps the last of equal front distances (``s_v <= s_front``)
-            rows = np.flatnonzero(front)
-            v_front = snap.objects[_rows_equal_min(s_all[rows], rows, last=True)]
-        if rear.any():  # ... and the first of equal rear ones (``s_v > s_rear``)
-            rows = np.flatnonzero(rear)
-            v_rear = snap.objects[_rows_equal_min(s_all[rows], rows, last=False)]
-        return v_front, v_rear
+        s_all, svals, rows = snap.lane(lane)
+        k = snap.row.get(id(vehicle), -1)
+        s = s_all[k] if k >= 0 else lane.local_coordinates(vehicle.position)[0]
+        n = len(svals)
+        # front: the smallest coordinate >= s; of equal ones highway-env keeps the last in road order
+        # (``s_v <= s_front``), i.e. the last of the sorted run; the vehicle itself is skipped
+        first = bisect_left(svals, s)
+        i, front = first, None
+        while i < n:
+            j = i
+            while j + 1 < n and svals[j + 1] == svals[i]:
+                j += 1
+            kept = [r for r in rows[i : j + 1] if r != k]
+            if kept:
+                front = snap.objects[kept[-1]]
+                break
+            i = j + 1
+        # rear: the largest coordinate < s; of equal ones the first in road order (``s_v > s_rear``)
+        i, rear = first - 1, None
+        if i >= 0:
+            while i > 0 and svals[i - 1] == svals[i]:
+                i -= 1
+            rear = snap.objects[rows[i]]
+        return front, rear
+
+    def close_objects_to(self, vehicle, distance, count=None, see_behind=True, sort=True, vehicles_only=False):
+        """highway-env's ``Road.close_objects_to`` (the observation's query) with every distance in one pass.
+
+        Same filters, same stable sort by ``abs(lane_distance_to)``, with the distances and lane coordinates
+        computed as highway-env does (bitwise).
+        """
+        lane = getattr(vehicle, "lane", None)
+        if lane is None:
+            return super().close_objects_to(vehicle, distance, count, see_behind, sort, vehicles_only)
+        vs, os_ = self.vehicles, ([] if vehicles_only else self.objects)
+        cand = vs + os_
+        if not cand:
+            return []
+        p = np.array([o.position for o in cand], dtype=np.float64).reshape(-1, 2)
+        d = p - vehicle.position
+        near = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) < distance
+        s, _ = lane_coordinates(lane, np.vstack([p, vehicle.position]))
+        gap = s[:-1] - s[-1]  # vehicle.lane_distance_to(o), term by term
+        ahead = -2 * vehicle.LENGTH < gap
+        keep = near.copy()
+        keep[: len(vs)] &= ahead[: len(vs)] | bool(see_behind)
+        keep[len(vs) :] &= ahead[len(vs) :]
+        keep[[k for k, o in enumerate(vs) if o is vehicle]] = False
+        rows = np.flatnonzero(keep)
+        if sort:
+            rows = rows[np.argsort(np.abs(gap[rows]), kind="stable")]
+        if count is not None:
+            rows = rows[:count]
+        return [cand[k] for k in rows]
 
     def enforce_road_rules(self) -> None:
         """highway-env's rules, its loop, with every pair's conflict answer computed up front (vectorized)."""

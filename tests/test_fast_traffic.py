@@ -94,6 +94,14 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
         for li in queries:
             assert fast.neighbour_vehicles(v, li) == Road.neighbour_vehicles(road, v, li)
             counts["neighbours"] += 1
+    # the observation's close objects, as highway-env's observations ask (with and without the rear)
+    for v in road.vehicles[:8]:
+        if v.lane is None:
+            continue
+        for kw in ({"distance": 200.0, "count": 9, "see_behind": True}, {"distance": 60.0, "see_behind": False},
+                   {"distance": 120.0, "vehicles_only": True, "sort": False}):
+            assert fast.close_objects_to(v, **kw) == Road.close_objects_to(road, v, **kw)
+            counts["neighbours"] += 1
     # route predictions: highway-env's per-time loop against the vectorized walk down the route
     times = np.arange(0.25, 3, 0.25)
     for v in road.vehicles:
@@ -204,9 +212,14 @@ def test_neighbour_ties_follow_highway_env():
     road.vehicles = [r1, f1, ego, f2, r2]
     ref = Road.neighbour_vehicles(road, ego)
     assert ref == (f2, r1)
+    side = Vehicle(road, lane.position(50, 1.0))  # level with the ego: highway-env counts it in front
     install_fast_traffic(road)
     road._fast_act = _ActSnapshot(road)
     assert road.neighbour_vehicles(ego) == ref
+    road.vehicles = [side, r1, f1, ego, f2, r2]
+    road._fast_act = _ActSnapshot(road)
+    assert road.neighbour_vehicles(ego) == Road.neighbour_vehicles(road, ego) == (side, r1)
+    assert road.neighbour_vehicles(side) == Road.neighbour_vehicles(road, side) == (ego, r1)
 
 
 def test_install_keeps_the_episode_and_key_off_runs_highway_env():
