@@ -267,7 +267,8 @@ def min_ttc_figure(summary: dict, rows: list[dict], quick: bool = False):
         data = [[r["min_ttc_2d"] for r in rows if r["scenario"] == sc and r["arm"] == a["arm"]
                  and r.get("min_ttc_2d") is not None] for a in arms]
         bp = ax.boxplot(data, positions=y, orientation="horizontal", showmeans=True, widths=0.6,
-                        patch_artist=True)
+                        patch_artist=True, medianprops={"color": "black", "lw": 1.5},
+                        meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black", "ms": 5})
         for box, a in zip(bp["boxes"], arms):
             box.set_facecolor(perception_style(a["perception"])[0])
             box.set_alpha(0.6)
@@ -276,7 +277,7 @@ def min_ttc_figure(summary: dict, rows: list[dict], quick: bool = False):
         ax.set_title(f"{_short(sc)} (n = {_n_text(arms)} episodes per arm)", fontsize=10, loc="left")
         ax.grid(axis="x", alpha=0.3)
         _perception_legend(ax, arms)
-    _mark(fig, summary, quick, "Minimum time-to-collision per episode (box colour: perception mode; triangle: mean)")
+    _mark(fig, summary, quick, "Minimum time-to-collision per episode (box colour: perception mode; black line: median; diamond: mean)")
     return fig
 
 
@@ -285,10 +286,11 @@ def partner_visibility_figure(summary: dict, quick: bool = False):
     fig, panels = _arm_panels(summary)
     for ax, (sc, arms) in panels:
         y = _arm_ticks(ax, arms)
+        ax.set_yticks(y, [f"{arm_label(a)} ({len(a['partner_visibility'])})" for a in arms], fontsize=8)
         for k, a in enumerate(arms):
             v = a["partner_visibility"]
-            if v:
-                ax.scatter(v, np.full(len(v), y[k]) + np.linspace(-0.25, 0.25, len(v)), s=14,
+            if v:  # a little vertical spread, well inside the arm's row
+                ax.scatter(v, np.full(len(v), y[k]) + np.linspace(-0.15, 0.15, len(v)), s=14,
                            color=perception_style(a["perception"])[0], alpha=0.7)
         ax.axvline(0.4, color="grey", ls="--", lw=1)
         ax.set_xlim(-0.05, 1.05)
@@ -298,7 +300,8 @@ def partner_visibility_figure(summary: dict, quick: bool = False):
         ax.set_title(f"{_short(sc)}: {n_coll} collisions with a known partner", fontsize=10, loc="left")
         ax.grid(axis="x", alpha=0.3)
         _perception_legend(ax, arms)
-    _mark(fig, summary, quick, "Was the collision partner hidden? (one dot per collision)")
+    _mark(fig, summary, quick, "Was the collision partner hidden? (one dot per collision; in brackets: collisions "
+                               "with a known partner)")
     return fig
 
 
