@@ -386,8 +386,8 @@ def pareto_figure(summary: dict, quick: bool = False):
                         ms=5, capsize=2, lw=1.2 if swept else 0, elinewidth=0.6, label=label, alpha=0.85,
                         ls=COLUMN_STYLE.get(a0["visibility"], "-"))
             if swept:
-                for a, xi, yi in zip(sel, x, y):
-                    ax.annotate(params_label(a.get("params")) or "default", (xi, yi), xytext=(4, 4),
+                for i, (a, xi, yi) in enumerate(zip(sel, x, y)):  # above and below in turn: neighbours stay apart
+                    ax.annotate(params_label(a.get("params")) or "default", (xi, yi), xytext=(4, 4 if i % 2 else -10),
                                 textcoords="offset points", fontsize=7, color=colour)
         ax.set_xlabel(PROGRESS_LABEL["time" if goal else "speed"])
         ax.set_ylabel("collision rate %, Wilson 95 %\n(lower is better)")
