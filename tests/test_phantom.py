@@ -25,13 +25,14 @@ PROBE = (4.0, 1.8, 1.5)
 
 
 def full_map(u, hidden=lambda li, lane, s: False, constant=False) -> RoadVisibility:
-    """A hand-built map over every lane of the network: probes every ``SPACING`` m, hidden where ``hidden``."""
+    """A hand-built map over every lane of the network: probes every ``SPACING`` m, hidden where
+    ``hidden(lane_index, lane, s)`` (``s``: the probes' arc positions, an array) is true."""
     lanes = []
     for a, tos in u.road.network.graph.items():
         for b, ls in tos.items():
             for k, lane in enumerate(ls):
                 s = (np.arange(max(int(lane.length // SPACING), 1)) + 0.5) * SPACING
-                h = np.array([bool(hidden((a, b, k), lane, x)) for x in s], bool)
+                h = np.broadcast_to(np.asarray(hidden((a, b, k), lane, s), bool), s.shape).copy()
                 lanes.append(LaneVisibility((a, b, k), s, np.where(h, 0.0, 1.0), np.zeros(len(s), bool), h,
                                             merge_stretches(s, h, SPACING, float(lane.length)), np.ones(len(s), bool)))
     return RoadVisibility(tuple(lanes), 0.5, SPACING, PROBE, "car", constant=constant)
@@ -80,7 +81,7 @@ def test_params_are_checked_by_name():
         with pytest.raises(ValueError, match=next(iter(bad))):
             HiddenRoadUserParams(**bad)
     assert HiddenRoadUserParams(phantom_speed_margin=-3.0).phantom_speed_margin == -3.0
-    env = envs.make("simvis/intersection-fast-v0")
+    env = None  # the planner keeps the env for its decisions only
     with pytest.raises(ValueError, match="bogus"):
         make_worst_case_planner(env, bogus=1)
     p = make_planner("worst-case-hidden", env, hidden=HiddenRoadUserParams(reaction_time=0.9))
@@ -149,29 +150,34 @@ def _actions(env, planner, seed, steps):
     return out
 
 
-def _identical(scenario, seeds, steps):
+def _identical(scenario, seeds, steps, env_key=False):
     env = envs.make(scenario, {"perception": "calibrated"})
     idm = make_planner("idm-mobil", env)
-    # the env's constant map, and a hand-built all-visible map that does not say it is constant
-    wch_env = make_worst_case_planner(envs.make(scenario, {"perception": "calibrated",
-                                                            "road_visibility_constant": True}))
+    # H3's constant map (the env's map, all_visible()), and a hand-built all-visible map that does not say it is
+    # constant (the rules themselves must then impose nothing)
+    wch_const = make_worst_case_planner(env)
+    wch_const.road_visibility = lambda u: u.road_visibility().all_visible()
     wch_hand = make_worst_case_planner(env)
     wch_hand.road_visibility = lambda u: full_map(u)
     for seed in seeds:
         ref = _actions(env, idm, seed, steps)
-        assert _actions(wch_env.env, wch_env, seed, steps) == ref
+        assert _actions(env, wch_const, seed, steps) == ref
         assert _actions(env, wch_hand, seed, steps) == ref
+    if env_key:  # the control arm as the study runs it: the env's own key
+        env_c = envs.make(scenario, {"perception": "calibrated", "road_visibility_constant": True})
+        wch = make_worst_case_planner(env_c)
+        for seed in seeds:
+            assert _actions(env_c, wch, seed, steps) == _actions(env, idm, seed, steps)
 
 
 def test_all_visible_is_idm_mobil_fast():
-    _identical("simvis/intersection-fast-v0", [0], 8)
-    _identical("simvis/cutout-v0", [0], 8)
+    _identical("simvis/intersection-fast-v0", [0], 6)
 
 
 @pytest.mark.slow
 def test_all_visible_is_idm_mobil():
     for scenario in ("simvis/intersection-fast-v0", "simvis/cutout-v0"):
-        _identical(scenario, [1, 2, 3], 1000)
+        _identical(scenario, [1, 2, 3], 1000, env_key=True)
 
 
 # ---------------------------------------------------------------------------- hand-built scenes
@@ -226,3 +232,63 @@ def test_goes_where_sight_opens():
     fronts, first, arrived, planner = _drive_junction(make_worst_case_planner, open_at=8.0)
     assert arrived
     assert planner.rule_counts["conflict"] > 0  # it did slow for the hidden approaches first
+
+
+def _road(scenario="simvis/cutout-v0"):
+    env = envs.make(scenario, {"duration": 14})
+    obs, _ = env.reset(seed=0)
+    u = env.unwrapped
+    u.road.vehicles = [u.vehicle]  # the ego alone on the three-lane road (lane 1, x = 200 m, 25 m/s)
+    return env, u, u.observation_type.observe()
+
+
+def test_stops_behind_a_stopped_phantom():
+    """A hidden stretch of the ego's lane from x = 300 m: a phantom's rear at 298 m (probe length 4). The ego
+    (25 m/s, front at 202.5 m) needs 25 (0.2 + 0.5) + 25^2 / 8 = 95.6 m to stop, has 94.5: it brakes at once, stops
+    before 298 m and stays; IDM + MOBIL (nothing listed) drives through."""
+    for name, stops in (("worst-case-hidden", True), ("idm-mobil", False)):
+        env, u, obs = _road()
+        planner = make_planner(name, env)
+        planner.road_visibility = lambda u: full_map(u, lambda li, lane, s: (li == ("0", "1", 1)) & (s >= 300.0))
+        fronts = []
+        for _ in range(60):
+            obs, *_ = env.step(int(planner(obs)))
+            fronts.append(u.vehicle.position[0] + 0.5 * u.vehicle.LENGTH)
+        assert (max(fronts) < 298.0) == stops
+        if stops:
+            assert u.vehicle.speed < 0.1
+
+
+def test_keeps_the_assured_clear_distance_and_keeps_moving():
+    """Hidden from 40 m ahead of the ego's centre, always: the first hidden probe is 40-42 m ahead, so the clear
+    distance is at least 40 - 2 - 2.5 - 1 = 34.5 m and at most 36.5 m. Target 10 m/s needs
+    10 (0.2 + 0.5) + 10^2 / 8 = 19.5 m, target 15 needs 10.5 + 28.1 = 38.6 m: it settles at 10 m/s, and moves on."""
+    env, u, obs = _road()
+    planner = make_worst_case_planner(env)
+
+    def rv(u):
+        x = u.vehicle.position[0]
+        return full_map(u, lambda li, lane, s: (li == ("0", "1", 1)) & (s > x + 40.0))
+
+    planner.road_visibility = rv
+    speeds = []
+    for _ in range(50):
+        obs, *_ = env.step(int(planner(obs)))
+        speeds.append(float(u.vehicle.speed))
+    assert max(speeds[-15:]) <= 10.0 + 0.2 and min(speeds[-15:]) >= 9.0
+
+
+def test_lane_change_needs_a_phantom_follower_that_can_stop():
+    """The right lane hidden behind the ego: a phantom at 30 + 2 m/s closing on the 25 m/s ego needs
+    7 * 0.5 + 7^2 / 8 + 1 = 10.6 m to stop. Hidden up to 20 m behind the ego's centre (bumper gap 15.5 m): the lane
+    change is allowed; up to 10 m behind (gap 5.5 m) or beside the ego: refused. The left lane stays visible."""
+    env, u, obs = _road()
+    planner = make_worst_case_planner(env)
+    ego = u.vehicle
+    per = planner.perceive(obs)
+    x = float(ego.position[0])
+    right, left = ("0", "1", 2), ("0", "1", 0)
+    for behind, allowed in ((20.0, True), (10.0, False), (-3.0, False)):
+        planner.map = full_map(u, lambda li, lane, s, b=behind: (li == right) & (s >= x - b - 30.0) & (s <= x - b))
+        assert planner.lane_change_allowed(u, ego, per, right) == allowed, behind
+        assert planner.lane_change_allowed(u, ego, per, left)
