@@ -11,6 +11,14 @@
 * :func:`mcnemar_power`, :func:`mcnemar_pairs_needed` -- exact power of McNemar's test for a discordance.
 * :func:`kaplan_meier` -- survival curve and median time with timeouts censored (``lifelines``).
 
+Trained policies, where the training seed is the unit (a PPO arm is one run per training seed):
+
+* :func:`cluster_bootstrap_difference` -- difference of two arms' means with a two-level (cluster) bootstrap
+  interval over training seeds and the shared evaluation seeds;
+* :func:`seed_permutation_test` -- exact permutation test over the training seeds of two trained arms;
+* :func:`sign_flip_test` -- exact sign-flip test of per-training-seed differences against a rule planner;
+* :func:`permutation_floor`, :func:`sign_flip_floor` -- the smallest p-value each test can give.
+
 All take plain sequences and return plain Python floats / dicts; bad input raises ``ValueError``.
 """
 
@@ -107,11 +115,14 @@ def hierarchical_bootstrap_mean(
             raise ValueError(f"groups[{i}] is empty")
     rng = np.random.default_rng(seed)
     mean = float(np.mean([a.mean() for a in arrays]))
-    n_g = len(arrays)
-    boots = np.empty(n_resamples)
-    for r in range(n_resamples):
-        pick = rng.integers(0, n_g, n_g)
-        boots[r] = np.mean([arrays[g][rng.integers(0, arrays[g].size, arrays[g].size)].mean() for g in pick])
+    n_g, n = len(arrays), int(n_resamples)
+    # within[j, :, i]: for every resample, the mean of a within-group resample of group j, were j drawn in slot i
+    within = np.empty((n_g, n, n_g))
+    for j, a in enumerate(arrays):
+        for i in range(n_g):
+            within[j, :, i] = a[rng.integers(0, a.size, (n, a.size))].mean(axis=1)
+    pick = rng.integers(0, n_g, (n, n_g))
+    boots = within[pick, np.arange(n)[:, None], np.arange(n_g)[None, :]].mean(axis=1)
     alpha = (1 - confidence) / 2
     lo, hi = np.quantile(boots, [alpha, 1 - alpha])
     return {"mean": mean, "lo": float(lo), "hi": float(hi), "n_groups": n_g, "n": int(sum(a.size for a in arrays))}
@@ -324,3 +335,131 @@ def kaplan_meier(durations: Sequence[float], observed: Sequence[bool], confidenc
         "n": int(t.size),
         "events": int(e.sum()),
     }
+
+
+def _seed_matrix(name: str, x) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} cannot be read as a 2-D array: {exc}") from None
+    if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{name} must be 2-D (training seeds x evaluation seeds) and non-empty, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        i, j = (int(v[0]) for v in np.nonzero(~np.isfinite(a)))
+        raise ValueError(f"{name}[{i}, {j}] = {a[i, j]!r} is not a finite number")
+    return a
+
+
+def cluster_bootstrap_difference(a, b, confidence: float = 0.95, n_resamples: int = 4000, seed: int = 0) -> dict:
+    """``mean(a) - mean(b)`` of two arms with a two-level (cluster) percentile bootstrap interval.
+
+    ``a``: (training seeds of A, evaluation seeds) values, ``b``: (training seeds of B, the same evaluation seeds);
+    a rule planner is one "training seed" (one row). Each resample draws the evaluation seeds with replacement (one
+    draw for both arms: they are paired on them), then each arm's training seeds with replacement, and takes the
+    difference of the means of the drawn cells. So the interval carries both the spread over evaluation seeds and
+    the spread over training seeds (which pooling the episodes ignores). Returns ``{"diff", "lo", "hi",
+    "n_train_a", "n_train_b", "n_eval", "method"}``.
+
+    >>> r = cluster_bootstrap_difference([[1, 0, 1, 0]], [[1, 0, 1, 0]])
+    >>> r["diff"], r["lo"], r["hi"]
+    (0.0, 0.0, 0.0)
+    """
+    x, y = _seed_matrix("a", a), _seed_matrix("b", b)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"a and b need the same evaluation seeds (columns), got {x.shape[1]} and {y.shape[1]}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    n_eval, n = x.shape[1], int(n_resamples)
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, n_eval, (n, n_eval))
+    counts = np.bincount((draws + n_eval * np.arange(n)[:, None]).ravel(), minlength=n * n_eval)
+    counts = counts.reshape(n, n_eval).astype(float)  # how often each evaluation seed is drawn, per resample
+    cols = np.arange(n)[:, None]
+    stat = np.zeros(n)
+    for sign, m in ((1.0, x), (-1.0, y)):
+        per_seed = m @ counts.T / n_eval  # (training seeds, resamples): each seed's mean over the drawn columns
+        pick = rng.integers(0, m.shape[0], (n, m.shape[0]))
+        stat += sign * per_seed[pick, cols].mean(axis=1)
+    alpha = (1 - confidence) / 2
+    lo, hi = np.quantile(stat, [alpha, 1 - alpha])
+    d = float(x.mean() - y.mean())
+    # a degenerate bootstrap (every cell equal in both arms) has exactly [d, d]; the quantiles' rounding may not
+    lo, hi = (d, d) if np.ptp(stat) == 0 else (float(lo), float(hi))
+    return {"diff": d, "lo": lo, "hi": hi, "n_train_a": int(x.shape[0]), "n_train_b": int(y.shape[0]),
+            "n_eval": int(n_eval), "method": "two-level bootstrap (training seeds x evaluation seeds, paired on the "
+            "evaluation seeds), percentile"}
+
+
+def permutation_floor(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p-value :func:`seed_permutation_test` can give with ``n_a`` and ``n_b`` training
+    seeds: 2 / C(n_a + n_b, n_a) (twice the one-sided share of the most extreme of the relabellings).
+
+    >>> round(permutation_floor(5, 5), 4), permutation_floor(3, 3)
+    (0.0079, 0.1)
+    """
+    from math import comb
+
+    return min(1.0, 2 / comb(int(n_a) + int(n_b), int(n_a)))
+
+
+def sign_flip_floor(n: int) -> float:
+    """The smallest two-sided p-value :func:`sign_flip_test` can give with ``n`` training seeds: 2 / 2**n.
+
+    >>> sign_flip_floor(6) == 2 / 64, sign_flip_floor(3)
+    (True, 0.25)
+    """
+    return min(1.0, 2.0 / 2 ** int(n))
+
+
+def seed_permutation_test(a: Sequence[float], b: Sequence[float]) -> dict:
+    """Exact permutation test of two trained arms over their training seeds (``scipy.stats.permutation_test``).
+
+    ``a``, ``b``: one value per training seed (e.g. its crash rate over the shared evaluation seeds). The
+    statistic is ``mean(a) - mean(b)``; every relabelling of the pooled seeds into groups of the two sizes is
+    enumerated; two-sided p. Pairing seed k of one arm with seed k of the other would be arbitrary: the runs are
+    independent. Returns ``{"p", "floor", "n_a", "n_b", "statistic"}``; ``floor``: :func:`permutation_floor`.
+
+    >>> r = seed_permutation_test([0.18, 0.25, 0.16], [0.38, 0.31, 0.30])
+    >>> round(r["p"], 3), r["floor"]
+    (0.1, 0.1)
+    """
+    x, y = _as_1d("a", a), _as_1d("b", b)
+    if x.size == 0 or y.size == 0:
+        raise ValueError(f"each arm needs at least one training seed, got {x.size} and {y.size}")
+    out = {"statistic": float(x.mean() - y.mean()), "n_a": int(x.size), "n_b": int(y.size),
+           "floor": permutation_floor(x.size, y.size)}
+    if np.ptp(np.concatenate([x, y])) == 0:
+        return {**out, "p": 1.0}
+    if min(x.size, y.size) < 2:  # scipy needs two per sample; enumerate the n_a + n_b relabellings here
+        from itertools import combinations
+
+        pooled, n = np.concatenate([x, y]), x.size + y.size
+        null = np.array([pooled[list(g)].mean() - np.delete(pooled, list(g)).mean()
+                         for g in combinations(range(n), x.size)])
+        eps = 1e-12 * max(1.0, float(np.abs(null).max()))
+        p = 2 * min(np.mean(null <= out["statistic"] + eps), np.mean(null >= out["statistic"] - eps))
+        return {**out, "p": float(min(1.0, p))}
+    res = stats.permutation_test((x, y), lambda u, v, axis: u.mean(axis=axis) - v.mean(axis=axis),
+                                 permutation_type="independent", n_resamples=np.inf, vectorized=True)
+    return {**out, "p": float(min(1.0, res.pvalue))}
+
+
+def sign_flip_test(d: Sequence[float]) -> dict:
+    """Exact sign-flip test that per-training-seed differences ``d`` (trained arm minus a rule planner, each over
+    the shared evaluation seeds) are symmetric about 0 (``scipy.stats.permutation_test``, one sample: all 2**n
+    sign vectors); statistic the mean, two-sided p. Returns ``{"p", "floor", "n", "statistic"}``; ``floor``:
+    :func:`sign_flip_floor`.
+
+    >>> r = sign_flip_test([-0.11, -0.04, -0.13])
+    >>> r["p"], r["floor"]
+    (0.25, 0.25)
+    """
+    x = _as_1d("d", d)
+    if x.size == 0:
+        raise ValueError("d is empty: a sign-flip test needs at least one training seed")
+    out = {"statistic": float(x.mean()), "n": int(x.size), "floor": sign_flip_floor(x.size)}
+    if np.all(x == 0) or x.size == 1:  # one seed: its two sign vectors are equally extreme
+        return {**out, "p": 1.0}
+    res = stats.permutation_test((x,), lambda u, axis: u.mean(axis=axis), permutation_type="samples",
+                                 n_resamples=np.inf, vectorized=True)
+    return {**out, "p": float(min(1.0, res.pvalue))}

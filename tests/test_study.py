@@ -39,7 +39,7 @@ def test_quick_path_end_to_end(tmp_path):
         assert 0.0 <= c["lo"] <= c["rate"] <= c["hi"] <= 1.0 and "arrival" in a and "time_to_arrival" in a
     assert any(c["question"].startswith("cost of occluded") for c in summ["comparisons"])
     n_tests = sum(len(c["tests"]) for c in summ["comparisons"])
-    assert summ["family_size"] == n_tests  # Holm over the whole family, not per row
+    assert summ["family_size"] == n_tests  # Holm over the whole rule-planner family, not per row
     md = (out / "summary.md").read_text()
     assert "idm-mobil|vis=off|oracle" in md and "Paired comparisons" in md
     assert res["meta"]["timing"]["simvis/merge-v0"]["episodes"] == len(rows)
@@ -251,9 +251,10 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
     matched = [c for c in summ["comparisons"] if c["question"].endswith("at matched progress")]
     assert len(matched) == 1
     m = matched[0]
-    # Restricted mean time-to-arrival to the 16 s horizon (crashes never arrive): rule 10 + 2/40 * 6 = 10.3 s;
-    # sweep points 8 + 6/40 * 8 = 9.2, 10.5 + 6/40 * 5.5 = 11.325, 14 + 6/40 * 2 = 14.3: the nearest is 11.325.
-    assert m["progress_a"] == pytest.approx(10.3) and m["progress_b"] == pytest.approx(11.325)
+    # Progress over the crash-free episodes (crashes do not bend it): rule 10 s; sweep points 8, 10.5, 14 s: the
+    # nearest is 10.5 (study v2's restricted mean, a crash counted as the 16 s horizon, picked the same point:
+    # rule 10 + 2/40 * 6 = 10.3, sweep 9.2, 11.325, 14.3).
+    assert m["progress_a"] == pytest.approx(10.0) and m["progress_b"] == pytest.approx(10.5)
     assert m["b"] == "idm-creep|vis=off|calibrated|approach_distance=20"
     col = m["tests"]["collided"]
     assert (col["a_only"], col["b_only"]) == (0, 4)
@@ -261,7 +262,7 @@ def test_matched_progress_picks_the_nearest_sweep_point_and_holm_covers_it():
     # The default comparison (rule vs the creep at its default) is there too, and Holm spans both.
     assert any(c["question"] == "visibility rules vs IDM+creep" for c in summ["comparisons"])
     ps = [t["p"] for c in summ["comparisons"] for t in c["tests"].values()]
-    assert summ["family_size"] == len(ps) > len(m["tests"])
+    assert summ["family_size"] == len(ps) > len(m["tests"]) and summ["families"] == {"rule planners": len(ps)}
     from agents import stats
 
     assert [t["p_holm"] for c in summ["comparisons"] for t in c["tests"].values()] == stats.holm(ps)
@@ -371,9 +372,9 @@ def test_every_ppo_arm_is_compared_with_idm_mobil_under_its_perception():
 def test_ppo_against_a_rule_planner_pairs_every_training_seed_on_the_evaluation_seed():
     """Hand-worked: a PPO arm of 3 training seeds against IDM+MOBIL (one) on 4 evaluation seeds. Pairing on
     (training index, seed) used to keep only training seed 0 (0 crashes against 2: -50 points); the PPO arm's
-    rates per seed are 1/3, 0, 2/3, 2/3 against 1, 0, 0, 1, so the difference is -1/12."""
-    from scipy.stats import wilcoxon
-
+    rates per evaluation seed are 1/3, 0, 2/3, 2/3 against 1, 0, 0, 1, so the difference is -1/12. The training
+    seed is the unit of the test: per training seed 0, 3/4, 2/4 against IDM's 2/4, differences -1/2, +1/4, 0;
+    of the 8 sign flips every one has |mean| >= 1/12, so the sign-flip p is 1 (floor 2/8)."""
     sc = "simvis/cutout-v0"
     ppo = study.Arm(sc, "ppo", "off", "calibrated", ("r0", "r1", "r2"))
     idm = study.Arm(sc, "idm-mobil", "off", "calibrated")
@@ -383,12 +384,14 @@ def test_ppo_against_a_rule_planner_pairs_every_training_seed_on_the_evaluation_
             rows.append({**r, "train_index": k})
     (c,) = [c for c in study.summarize(rows, [ppo, idm])["comparisons"] if c["b"] == idm.name]
     col = c["tests"]["collided"]
-    assert c["n_pairs"] == 4 and c["pairing"] == "seed-means"
+    assert c["n_pairs"] == 4 and c["pairing"] == "training-seed" and (c["n_train_a"], c["n_train_b"]) == (3, 1)
     assert col["difference"]["diff"] == pytest.approx(-1 / 12)
     assert (col["a_only"], col["b_only"]) == (1, 2)
-    assert col["p"] == pytest.approx(wilcoxon([-2 / 3, 0.0, 2 / 3, -1 / 3], zero_method="wilcox").pvalue)
-    assert "seed-means" not in str(study.summarize(rows, [ppo])["comparisons"])
-    assert "paired on the evaluation seed" in study.summary_markdown(study.summarize(rows, [ppo, idm]))
+    assert col["test"] == "sign-flip over training seeds" and col["p"] == 1.0 and col["p_floor"] == 0.25
+    assert c["exploratory"] and c["family"] == f"learned planners, {sc}"
+    assert "training-seed" not in str(study.summarize(rows, [ppo])["comparisons"])
+    md = study.summary_markdown(study.summarize(rows, [ppo, idm]))
+    assert "The training seed is the unit" in md and "| exploratory | 3 / 1 | 4 |" in md
 
 
 def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
@@ -407,7 +410,7 @@ def test_primary_endpoint_is_the_matched_comparison_once_the_sweep_ran():
     assert e["b"] == near.name and e["matched"] and (e["a_only"], e["b_only"]) == (0, 4)
     assert e["difference"]["diff"] == pytest.approx(-0.1) and e["p_holm"] >= e["p"]
     md = study.summary_markdown(summ)
-    assert "### Primary endpoints" in md and f"| {sc} | {cal.name} | {near.name} | yes | 40 | 0/4 |" in md
+    assert "### Primary endpoints" in md and f"| {sc} | {cal.name} | {near.name} | yes | 10.00 / 10.50 | 40 | 0/4 |" in md
 
 
 def test_bad_sweep_value_is_one_line_before_any_episode(capsys):

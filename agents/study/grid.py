@@ -9,13 +9,26 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
+from functools import cache
 
 import envs
 from agents.arm_env import env_config, has_junction  # has_junction: where idm-creep acts
 from agents.ppo import EVAL_SEED_BASE
 
+#: Development seeds: regression checks of a planner change (does it change any episode?) run on seeds
+#: ``DEV_SEED_BASE + i``, below the evaluation seeds and above the tuning (2,000,000..) and learning-curve
+#: (5,000,000..) seeds, so that no check looks at the episodes the study reports. (Before study v3 the cut-out
+#: regression check used evaluation seeds 10,000,000-10,000,019; docs/study.md says so.)
+DEV_SEED_BASE = 9_000_000
+
+#: The study's own planners (their arms and comparisons are spelled out below). Any other planner registered with
+#: :func:`agents.rule_based.register_planner` is a study planner too (:func:`known_planners`): it gets one arm per
+#: perception and its comparisons against :data:`BASELINES`.
 PLANNER_NAMES = ("idm-mobil", "idm-creep", "visibility-rule", "visibility-shadow-only", "visibility-column-only",
                  "visibility-calibrated", "ppo", "ppo-guard", "ppo-attn")
+#: The baselines a registered planner is compared with, under the same perception (arm family without it).
+BASELINES = (("idm-mobil|vis=off", "IDM+MOBIL"), ("idm-creep|vis=off", "IDM+creep"),
+             ("visibility-calibrated|vis=on", "the calibrated margins"))
 #: Learned planners, each arm one trained run per training seed: ``ppo`` in the bare env; ``ppo-guard`` runs
 #: trained behind the lane-change guard (``PPOConfig.lane_change_guard``), evaluated behind the same guard
 #: (``agents.lane_change_guard.GuardedPolicy``): PPO plus MOBIL's safety test on its lane changes; ``ppo-attn``
@@ -68,10 +81,39 @@ SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/merge-v0": {"observation": {"type": "Kinematics", "see_behind": True}},
 }
 
+@cache
 def has_goal(scenario: str) -> bool:
     """Whether episodes of ``scenario`` can end in an arrival (the env's ``ScenarioFacts``; the others are judged
     by their mean speed)."""
     return envs.scenario_facts(scenario).has_goal
+
+
+def is_learned(planner: str) -> bool:
+    """Whether ``planner``'s arms are trained policies (one run per training seed: the training seed is the unit
+    of their comparisons)."""
+    return planner in PPO_PLANNERS
+
+
+def known_planners() -> tuple[str, ...]:
+    """Every planner the study can run: its own (:data:`PLANNER_NAMES`) and every planner registered with
+    :func:`agents.rule_based.register_planner` (or loaded on first use, ``LAZY_PLANNERS``).
+
+    >>> from agents.rule_based import register_planner
+    >>> register_planner("my-doc-planner", lambda env, **kw: (lambda obs: 1), overwrite=True)
+    >>> "my-doc-planner" in known_planners()
+    True
+    """
+    from agents.rule_based import LAZY_PLANNERS, PLANNERS
+
+    return tuple(dict.fromkeys((*PLANNER_NAMES, *PLANNERS, *LAZY_PLANNERS)))
+
+
+def reads_visibility(planner: str) -> bool:
+    """Whether a registered planner's arms get the visibility column (``vis=on``): its factory's
+    ``reads_visibility`` attribute, default True (the column is there; a planner that ignores it is unaffected)."""
+    from agents.rule_based import PLANNERS
+
+    return bool(getattr(PLANNERS.get(planner), "reads_visibility", True))
 
 
 @dataclass(frozen=True)
@@ -100,8 +142,9 @@ class Arm:
 
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
-        if self.planner not in PLANNER_NAMES:
-            raise ValueError(f"arm planner must be one of {PLANNER_NAMES}, got {self.planner!r}")
+        if self.planner not in PLANNER_NAMES and self.planner not in known_planners():
+            raise ValueError(f"arm planner must be one of {known_planners()} (or registered with "
+                             f"agents.rule_based.register_planner), got {self.planner!r}")
         if self.visibility not in VISIBILITY_ARMS:
             raise ValueError(f"arm visibility must be one of {VISIBILITY_ARMS}, got {self.visibility!r}")
         if self.visibility == "shuffled" and self.planner in PPO_PLANNERS:
@@ -210,6 +253,13 @@ def rule_arms(scenario: str, perceptions=("oracle", "occluded"), planners=("idm-
     for ablation in ("visibility-shadow-only", "visibility-column-only"):
         if ablation in planners:
             arms += [Arm(scenario, ablation, "on", p, env_extra=x) for p in perceptions if p != "oracle"]
+    for planner in planners:  # a registered planner of the user's: one arm per perception
+        if planner not in PLANNER_NAMES:
+            if planner not in known_planners():
+                raise ValueError(f"planner {planner!r} is not registered (agents.rule_based.register_planner); "
+                                 f"known: {known_planners()}")
+            vis = "on" if reads_visibility(planner) else "off"
+            arms += [Arm(scenario, planner, vis, p, env_extra=x) for p in perceptions]
     return arms
 
 
@@ -283,6 +333,14 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                     (f"ppo-attn|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}", "ego-attention vs MLP policy (PPO, visibility on)"),
                 )]
             out += [(sc, a, b, q) for a, b, q in cands if (sc, a) in names and (sc, b) in names]
+        # a registered planner of the user's against every baseline, under the same perception (oracle too)
+        for a in arms:
+            if a.scenario != sc or a.planner in PLANNER_NAMES or a.variant:
+                continue
+            for family, who in BASELINES:
+                b = f"{family}|{a.perception}"
+                if (sc, b) in names:
+                    out.append((sc, a.name, b, f"{a.planner} vs {who}"))
     return list(dict.fromkeys(out))  # the oracle pairs come once per other perception: keep the first
 
 

@@ -19,6 +19,7 @@ from simvis.io import write_atomic, write_json_atomic
 
 from .grid import Arm
 from .plots import plot_summary  # noqa: F401  (re-exported: the plots moved to agents.study.plots)
+from .statistics import MIN_TRAIN_SEEDS
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
 STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra",
@@ -43,6 +44,21 @@ def _km(r: dict | None) -> str:
 
 def _p(t: dict) -> str:
     return f"{t['p']:.2g} / {t['p_holm']:.2g}"
+
+
+def _diff_pct(t: dict) -> str:
+    """A rate test's difference in points with its interval (none in a summary computed without intervals)."""
+    d = t["difference"]
+    ci = f" [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]" if "lo" in d else ""
+    return f"{100 * d['diff']:+.1f}{ci} %"
+
+
+def _diff_mean(t: dict) -> str:
+    d = t.get("difference")
+    if d is None:
+        return "-"
+    ci = f" [{d['lo']:+.2f}, {d['hi']:+.2f}]" if "lo" in d else ""
+    return f"{d['mean']:+.2f}{ci}"
 
 
 def _partner_role_table(arms: list[dict]) -> list[str]:
@@ -70,20 +86,50 @@ def _partner_role_table(arms: list[dict]) -> list[str]:
     return lines
 
 
+def summary_header(meta: dict) -> str:
+    """The first paragraph of summary.md, from the summary's meta data alone (the size note, and the evaluation
+    wall time and load where this part ran episodes), so that a summary rebuilt from its episodes has it too."""
+    last = (meta.get("parts") or [{}])[-1]
+    wall = (f" Evaluation wall time {meta['eval_wall_s']:.0f} s (load average {meta['host']['load_average'][0]:.1f})."
+            if last.get("episodes") and meta.get("eval_wall_s") is not None and meta.get("host") else "")
+    return (f"# simvis planner study\n\n{meta.get('size', '')}. Intervals: Wilson 95 % for rates, Kaplan-Meier "
+            "(lifelines) for time-to-arrival, bootstrap 95 % for means (hierarchical over PPO training seeds), "
+            "Newcombe for paired differences of rule planners' rates; comparisons with a trained policy: the training "
+            "seed is the unit (two-level bootstrap, permutation / sign-flip tests). Speed, TTC, PET and headway over "
+            f"pre-crash frames only.{wall}")
+
+
 def summary_markdown(summary: dict, header: str = "") -> str:
     """The study tables (intervals in brackets) and the paired comparisons, as Markdown."""
     lines = [header] if header else []
+    rule_n = summary.get("family_size", "?")
     if summary.get("primary"):
         lines += ["", "### Primary endpoints (collision rate, A - B; fixed in docs/study.md before the run)", "",
-                  "| scenario | A | B | matched progress | pairs | crashes A-only/B-only | crash rate A-B [95% CI, "
-                  f"Newcombe] | p (exact McNemar) | p Holm (all {summary.get('family_size', '?')} tests) |",
-                  "|" + "---|" * 9]
+                  "Matched on progress without the crashed episodes' fate (mean time-to-arrival over crash-free "
+                  "episodes, a timeout counting as the horizon; without a goal, mean speed over crash-free "
+                  "episodes). The last column: study v2's matching (restricted mean time-to-arrival with a crash "
+                  "counted as the horizon; mean speed over every episode), reported only.", "",
+                  "| scenario | A | B | matched progress | progress A / B | pairs | crashes A-only/B-only | crash rate "
+                  f"A-B [95% CI, Newcombe] | p (exact McNemar) | p Holm (the {rule_n} rule-planner tests) | "
+                  "v2 matching: B, progress A / B, A-B, p |",
+                  "|" + "---|" * 11]
         for e in summary["primary"]:
             d = e["difference"]
             matched = "yes" if e["matched"] else "no: B at its defaults (its sweep has not run)"
-            lines.append(f"| {e['scenario']} | {e['a']} | {e['b']} | {matched} | {e['n_pairs']} | "
-                         f"{e['a_only']}/{e['b_only']} | {100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, "
-                         f"{100 * d['hi']:+.1f}] % | {e['p']:.2g} | {e['p_holm']:.2g} |")
+            prog = "-" if e.get("progress_a") is None else f"{abs(e['progress_a']):.2f} / {abs(e['progress_b']):.2f}"
+            old = e.get("old_matching")
+            if not old:
+                old_cell = "-"
+            else:
+                od = old.get("difference")
+                same = " (the same B)" if old["same_as_new"] else ""
+                old_cell = (f"{old['b']}{same}, {abs(old['progress_a']):.2f} / {abs(old['progress_b']):.2f}"
+                            + (f", {100 * od['diff']:+.1f} [{100 * od['lo']:+.1f}, {100 * od['hi']:+.1f}], "
+                               f"{old['p']:.2g}" if od else ""))
+            ci = f" [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]" if "lo" in d else ""
+            lines.append(f"| {e['scenario']} | {e['a']} | {e['b']} | {matched} | {prog} | {e['n_pairs']} | "
+                         f"{e['a_only']}/{e['b_only']} | {100 * d['diff']:+.1f}{ci} % | {e['p']:.2g} | "
+                         f"{e['p_holm']:.2g} | {old_cell} |")
     for sc in sorted({a["scenario"] for a in summary["arms"]}):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         goal = any("arrival" in a for a in arms)
@@ -113,33 +159,50 @@ def summary_markdown(summary: dict, header: str = "") -> str:
             for a in ruled:
                 lines.append(f"| {a['arm']} | " + " | ".join(f"{100 * a['rule_' + r]['mean']:.1f}" for r in rules)
                              + " |")
-    if summary["comparisons"]:
-        lines += ["", f"### Paired comparisons (same evaluation seeds; p raw / Holm over all "
-                  f"{summary.get('family_size', '?')} tests of this summary)", "",
+    rule = [c for c in summary["comparisons"] if c.get("pairing") != "training-seed"]
+    learned = [c for c in summary["comparisons"] if c.get("pairing") == "training-seed"]
+    if rule:
+        lines += ["", f"### Paired comparisons of rule planners (same evaluation seeds; p raw / Holm over the "
+                  f"{rule_n} tests of the rule-planner family)", "",
                   "| scenario | A | B | question | pairs | crashes A-only/B-only | crash rate A-B [95% CI, Newcombe] "
                   "| p | pairs for 80 % power | arrival A-B [95% CI] | p | mean speed A-B [95% CI] | p |",
                   "|" + "---|" * 13]
-        for c in summary["comparisons"]:
+        for c in rule:
             t = c["tests"]
-            col, arr = t["collided"], t["arrived"]
-            sp = t.get("mean_speed")
-            seed_means = c.get("pairing") == "seed-means"
-            cells = [c["scenario"], c["a"], c["b"], c["question"], f"{c['n_pairs']}{' *' if seed_means else ''}",
-                     f"{col['a_only']}/{col['b_only']}",
-                     f"{100 * col['difference']['diff']:+.1f} [{100 * col['difference']['lo']:+.1f}, "
-                     f"{100 * col['difference']['hi']:+.1f}] %", _p(col),
-                     str(col["pairs_for_80pct_power"] or "-"),
-                     f"{100 * arr['difference']['diff']:+.1f} [{100 * arr['difference']['lo']:+.1f}, "
-                     f"{100 * arr['difference']['hi']:+.1f}] %", _p(arr),
-                     (f"{sp['difference']['mean']:+.2f} [{sp['difference']['lo']:+.2f}, "
-                      f"{sp['difference']['hi']:+.2f}]") if sp else "-", _p(sp) if sp else "-"]
+            col, arr, sp = t["collided"], t.get("arrived"), t.get("mean_speed")
+            cells = [c["scenario"], c["a"], c["b"], c["question"], str(c["n_pairs"]),
+                     f"{col['a_only']}/{col['b_only']}", _diff_pct(col), _p(col),
+                     str(col.get("pairs_for_80pct_power") or "-"), _diff_pct(arr) if arr else "-",
+                     _p(arr) if arr else "-", _diff_mean(sp) if sp else "-", _p(sp) if sp else "-"]
             lines.append("| " + " | ".join(cells) + " |")
-        if any(c.get("pairing") == "seed-means" for c in summary["comparisons"]):
-            lines += ["", "\\* Arms of different training seeds (PPO against a rule planner): paired on the evaluation "
-                      "seed, each arm's outcome averaged over its training seeds; A-only/B-only count the seeds where "
-                      "A's / B's rate is the higher, every p is Wilcoxon's signed-rank test on the per-seed "
-                      "differences and every interval a bootstrap over the seeds (agents.study.statistics."
-                      "compare_seed_means)."]
+    for fam in sorted({c["family"] for c in learned}):
+        rows = [c for c in learned if c["family"] == fam]
+        lines += ["", f"### Comparisons with a trained policy: Holm family \"{fam}\" "
+                  f"({summary.get('families', {}).get(fam, '?')} tests)", "",
+                  "The training seed is the unit. Interval: two-level bootstrap over training seeds and evaluation "
+                  "seeds (95 %, percentile). Test: exact permutation over training seeds (trained vs trained) or "
+                  "exact sign-flip of the per-training-seed differences (vs a rule planner); its floor is the "
+                  f"smallest p it can give. Fewer than {MIN_TRAIN_SEEDS} training seeds per trained arm: "
+                  "exploratory. Welch / one-sample t on the seed means for reference only.", "",
+                  "| A | B | question | label | training seeds A / B | evaluation seeds | crash rate A-B [95% CI, "
+                  "two-level bootstrap] | test | p (floor) | p Holm | t p | arrival A-B [95% CI] | p | "
+                  "mean speed A-B [95% CI] | p |", "|" + "---|" * 15]
+        for c in rows:
+            t = c["tests"]
+            col, arr, sp = t["collided"], t.get("arrived"), t.get("mean_speed")
+            label = "exploratory" if c["exploratory"] else "-"
+            cells = [c["a"], c["b"], c["question"], label, f"{c['n_train_a']} / {c['n_train_b']}",
+                     str(c["n_pairs"]), _diff_pct(col), col["test"], f"{col['p']:.2g} ({col['p_floor']:.2g})",
+                     f"{col['p_holm']:.2g}", "-" if col.get("t_p") is None else f"{col['t_p']:.2g}",
+                     _diff_pct(arr) if arr else "-", _p(arr) if arr else "-",
+                     _diff_mean(sp) if sp else "-", _p(sp) if sp else "-"]
+            lines.append("| " + " | ".join(cells) + " |")
+    if summary.get("identities"):
+        lines += ["", "### Identities (not tests: left out of every Holm family)", "",
+                  "| scenario | A | B | question | tests left out | why |", "|" + "---|" * 6]
+        for i in summary["identities"]:
+            lines.append(f"| {i['scenario']} | {i['a']} | {i['b']} | {i['question']} | {i['tests']} | "
+                         f"{i['reason']} |")
     return "\n".join(lines) + "\n"
 
 

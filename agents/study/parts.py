@@ -30,6 +30,43 @@ def git_commit(root: Path | None = None) -> str:
     return head + ("+dirty" if dirty else "")
 
 
+#: Where committed results live: a part written under it is refused from a dirty tree (:func:`check_clean_tree`).
+REPO = Path(__file__).resolve().parents[2]
+RESULTS_ROOT = REPO / "results"
+
+
+def dirty_files(root: Path | None = None) -> list[str] | None:
+    """Tracked files with uncommitted changes in the git tree at ``root`` (default: this repository), or None
+    outside git."""
+    root = Path(root or REPO)
+    try:
+        out = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                             capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return [line[3:] for line in out.splitlines() if line.strip()]
+
+
+def check_clean_tree(out: Path | str, allow_dirty: bool = False, root: Path | None = None,
+                     results_root: Path | None = None) -> None:
+    """Refuse to write a part (a run or a merge) into the committed results tree (``results/``) from a tree with
+    uncommitted changes: its recorded commit would not be the code that ran. ``allow_dirty`` (``--allow-dirty``)
+    lets it through (its commit is then recorded with ``+dirty``). Outputs elsewhere (``runs/``, a temporary
+    folder) are not parts and are never refused. Raises ``ValueError`` naming the changed files."""
+    if allow_dirty:
+        return
+    results_root = Path(results_root or RESULTS_ROOT).resolve()
+    target = Path(out).resolve()
+    if target != results_root and results_root not in target.parents:
+        return
+    dirty = dirty_files(root)
+    if dirty:
+        shown = ", ".join(dirty[:5]) + (f" and {len(dirty) - 5} more" if len(dirty) > 5 else "")
+        raise ValueError(f"{out}: a part of the committed results must run from a clean tree, but {shown} "
+                         "have uncommitted changes: commit them (or run from a git worktree at a commit), "
+                         "or pass --allow-dirty")
+
+
 def ppo_run_records(arms: list[Arm]) -> list[dict]:
     """What each PPO run serving an arm was when it was evaluated: its directory, trained steps and the sha256 of
     the model it evaluated (``model.zip``, or ``best.zip`` for an arm of ``ppo_model="best"``, with its step) (a

@@ -7,10 +7,25 @@ avoidable decision, poorly visible in the 2 s before, unknown partner) and by th
 one happened; Kaplan-Meier time-to-arrival where the scenario has a goal (timeouts censored at their end; crashes never arrive, so they are
 censored at the scenario's horizon); bootstrap means of the continuous metrics (hierarchical over PPO seeds).
 
-Per comparison (same evaluation seeds): McNemar on collisions and arrivals with the paired difference and
-Newcombe's interval, the measured discordance and the pairs it needs for 80 % power; Wilcoxon on the continuous
-metrics with the mean paired difference and its bootstrap interval. One Holm adjustment over *every* test of
-the summary (``p_holm``), the size of that family in ``summary["family_size"]``.
+Per comparison of two rule planners (same evaluation seeds): McNemar on collisions and arrivals with the paired
+difference and Newcombe's interval, the measured discordance and the pairs it needs for 80 % power; Wilcoxon on
+the continuous metrics with the mean paired difference and its bootstrap interval.
+
+Per comparison with a trained policy (a learned planner's arm: one run per training seed), the training seed is
+the unit (:func:`compare_trained`): the difference with a two-level (cluster) bootstrap interval over training
+seeds and evaluation seeds, and beside it an exact permutation test over training seeds (trained arm against
+trained arm) or an exact sign-flip test of the per-training-seed differences (against a rule planner), with the
+smallest p it can give (its floor). Fewer than :data:`MIN_TRAIN_SEEDS` training seeds in an arm: exploratory.
+
+Holm families (``p_holm`` within each, ``summary["families"]``): every rule-planner test of the summary is one
+family (``summary["family_size"]``); the tests with a trained policy form a family of their own per scenario.
+Tests that are not tests are left out and listed in ``summary["identities"]``: the comparisons of an arm that is
+episode-identical to another (a constant column that makes the planner IDM+MOBIL) and arrival in scenarios
+without a goal.
+
+Progress (for matching a planner with a point of a baseline's sweep) is measured without the crashed episodes'
+fate (:func:`progress`): a crash ends an episode early, and counting it as "not arrived by the horizon" makes a
+planner that crashes more look slower.
 """
 
 from __future__ import annotations
@@ -21,7 +36,18 @@ import numpy as np
 
 from agents import stats
 
-from .grid import Arm, comparisons, has_goal
+from .grid import Arm, comparisons, has_goal, is_learned
+
+#: Training seeds per trained arm below which its comparisons are labelled exploratory (issue 27: no claim from
+#: fewer than 5).
+MIN_TRAIN_SEEDS = 5
+#: The Holm family of every rule-planner test of a summary.
+RULE_FAMILY = "rule planners"
+
+
+def learned_family(scenario: str) -> str:
+    """The Holm family of the tests with a trained policy in ``scenario``."""
+    return f"learned planners, {scenario}"
 
 #: Continuous metrics summarised with bootstrap intervals.
 MEAN_METRICS = (
@@ -43,12 +69,23 @@ def _flag(r: dict, key: str) -> bool:
     return bool(r.get(key)) if r.get(key) is not None else False
 
 
-def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
-    """The summary of one arm's episodes ``rs``; ``horizon``: the scenario's longest episode [s]."""
+def _mean_only(groups: list[list[float]]) -> dict:
+    """The mean of :func:`agents.stats.bootstrap_mean` (one group) or :func:`agents.stats.
+    hierarchical_bootstrap_mean` (several: the mean of the group means), computed the same way, without the
+    interval."""
+    if len(groups) > 1:
+        return {"mean": float(np.mean([np.asarray(g, float).mean() for g in groups]))}
+    return {"mean": float(np.asarray(groups[0], float).mean())}
+
+
+def arm_summary(arm: Arm, rs: list[dict], horizon: float, intervals: bool = True) -> dict:
+    """The summary of one arm's episodes ``rs``; ``horizon``: the scenario's longest episode [s].
+    ``intervals=False``: the cheap part only (counts, Kaplan-Meier, means without intervals, progress)."""
     ent = {"scenario": arm.scenario, "arm": arm.name, "family": arm.family, "planner": arm.planner,
            "visibility": arm.visibility, "perception": arm.perception, "params": dict(arm.params), "n": len(rs),
            "n_train_seeds": len({r["train_index"] for r in rs})}
-    outcomes = [r["outcome"] for r in rs]  # the env's reading of each episode (agents.metrics.outcome)
+    outcomes = [r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
+                for r in rs]
     groups = defaultdict(list)
     for r, o in zip(rs, outcomes):
         groups[r["train_index"]].append((r, o))
@@ -56,7 +93,10 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
     def rate(flag) -> dict:
         """Wilson over the episodes; for an arm with several training seeds (PPO) the interval is the
         hierarchical bootstrap over seeds, then episodes: the seeds are a level of variation Wilson ignores."""
-        out = stats.rate([flag(r, o) for r, o in zip(rs, outcomes)])
+        flags = [flag(r, o) for r, o in zip(rs, outcomes)]
+        if not intervals:
+            return {"k": int(sum(flags)), "n": len(flags)}
+        out = stats.rate(flags)
         if len(groups) > 1:
             h = stats.hierarchical_bootstrap_mean([[float(flag(r, o)) for r, o in g] for g in groups.values()])
             out = {**out, "rate": h["mean"], "lo": h["lo"], "hi": h["hi"], "wilson": [out["lo"], out["hi"]],
@@ -78,16 +118,22 @@ def arm_summary(arm: Arm, rs: list[dict], horizon: float) -> dict:
         "by_role": dict(Counter(r.get("partner_role") or "not recorded" for r in crashed)),
     }
     ent["collision_hidden_at_lad"] = rate(lambda r, o: _flag(r, "lad_partner_hidden"))
-    if has_goal(arm.scenario):
+    goal = has_goal(arm.scenario)
+    if goal:
         ent["arrival"] = rate(lambda r, o: o == "arrival")
         durations = [float(r["duration"]) if o != "crash" else float(horizon) for r, o in zip(rs, outcomes)]
-        ent["time_to_arrival"] = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes],
-                                                    horizon=float(horizon))
+        km = stats.kaplan_meier(durations, [o == "arrival" for o in outcomes], horizon=float(horizon))
+        ent["time_to_arrival"] = km if intervals else {k: km[k] for k in ("median", "restricted_mean", "n",
+                                                                             "events")}
+    ent["progress"] = crash_free_progress(rs, goal, float(horizon))
     for m in MEAN_METRICS:
         if any(r.get(m) is None for r in rs):  # not measured for this arm (e.g. rule shares of IDM)
             continue
-        if len(groups) > 1:
-            ent[m] = stats.hierarchical_bootstrap_mean([[float(r[m]) for r, _ in g] for g in groups.values()])
+        values = [[float(r[m]) for r, _ in g] for g in groups.values()]
+        if not intervals:
+            ent[m] = _mean_only(values)
+        elif len(groups) > 1:
+            ent[m] = stats.hierarchical_bootstrap_mean(values)
         else:
             ent[m] = stats.bootstrap_mean([float(r[m]) for r in rs])
     if all(r.get("lane_changes") is not None for r in rs):
@@ -115,50 +161,86 @@ def pairs_for_power(a_only: int, b_only: int, n: int, power: float = 0.8, n_max:
         return None
 
 
-def _seed_means(rows: dict, m: str, seeds: list) -> np.ndarray | None:
-    """Per evaluation seed, the mean of metric ``m`` over an arm's training seeds (None if any value is None)."""
-    by_seed = defaultdict(list)
-    for (_, seed), r in rows.items():
-        by_seed[seed].append(r.get(m))
-    if any(v is None for s in seeds for v in by_seed[s]):
-        return None
-    return np.array([np.mean([float(v) for v in by_seed[s]]) for s in seeds])
+
+def _seed_matrix(rows: dict, m: str, seeds: list) -> np.ndarray | None:
+    """(training seeds, evaluation ``seeds``) values of metric ``m`` of one arm's rows keyed by (training index,
+    evaluation seed); None where a value is missing (not measured for this arm)."""
+    ks = sorted({k for k, _ in rows})
+    out = np.empty((len(ks), len(seeds)))
+    for i, k in enumerate(ks):
+        for j, s in enumerate(seeds):
+            v = rows[(k, s)].get(m)
+            if v is None:
+                return None
+            out[i, j] = float(v)
+    return out
 
 
-def compare_seed_means(ra: dict, rb: dict) -> dict:
-    """The paired tests of two arms with different training seeds (a PPO arm of 3 training seeds against a rule
-    planner of one): paired on the evaluation seed, each arm's outcome averaged over its training seeds.
+def compare_trained(ra: dict, rb: dict, trained_a: bool, trained_b: bool, intervals: bool = True) -> dict:
+    """The comparison of two arms of which at least one is a trained policy: the training seed is the unit.
 
-    Pairing on (training index, evaluation seed) would pair only the PPO arm's first training seed with the rule
-    planner, and repeating the rule planner's episode for every training seed would count it as 3 independent
-    pairs. Every test is Wilcoxon's signed-rank test on the per-seed differences (for the rates too: a PPO arm's
-    per-seed crash rate is 0, 1/3, 2/3 or 1), every difference the mean of them with a BCa bootstrap interval over
-    the evaluation seeds; ``a_only`` / ``b_only`` count the seeds where A's / B's rate is the higher. The interval
-    does not include the spread over training seeds (the arm rows' hierarchical intervals do).
+    ``ra``, ``rb``: each arm's episodes keyed by (training index, evaluation seed); a rule planner has one
+    training index. Over the evaluation seeds every training seed of both arms ran, per metric:
+
+    * ``difference``: mean of A minus mean of B with the two-level bootstrap interval
+      (:func:`agents.stats.cluster_bootstrap_difference`: evaluation seeds drawn once for both arms, then each
+      arm's training seeds);
+    * ``p``: trained against trained, the exact permutation test over the training seeds of each arm's per-seed
+      mean (:func:`agents.stats.seed_permutation_test`); against a rule planner, the exact sign-flip test of the
+      per-training-seed differences from it (:func:`agents.stats.sign_flip_test`); ``p_floor``: the smallest p
+      that test can give with these seeds (3 vs 3: 0.10; 5 vs 5: 0.0079; 3 seeds against a rule planner: 0.25);
+    * ``t_p``: beside it, Welch's t on the per-seed means (one-sample t on the differences against a rule planner),
+      for reference only (it assumes normal seed means; not in the Holm family).
+
+    Pairing training seed k of one arm with seed k of another would be arbitrary (independent runs), and counting
+    episodes as independent pairs ignores the spread between training seeds. ``a_only`` / ``b_only`` (rates): the
+    evaluation seeds where A's / B's mean over its training seeds is the higher. ``exploratory``: an arm of the
+    comparison that is a trained policy has fewer than :data:`MIN_TRAIN_SEEDS` training seeds.
     """
+    from scipy import stats as sps
+
     seeds = sorted({s for _, s in ra} & {s for _, s in rb})
+    seeds = [s for s in seeds if all((k, s) in ra for k in {k for k, _ in ra})
+             and all((k, s) in rb for k in {k for k, _ in rb})]
+    ka, kb = len({k for k, _ in ra}), len({k for k, _ in rb})
     tests = {}
     for m in (*TESTED_RATES, *TESTED_METRICS):
-        a, b = _seed_means(ra, m, seeds), _seed_means(rb, m, seeds)
-        if a is None or b is None:
+        a, b = _seed_matrix(ra, m, seeds), _seed_matrix(rb, m, seeds)
+        if a is None or b is None or not seeds:
             continue
-        d = stats.paired_mean_difference(a, b)
-        # rounded: 1/3 - 1 and 2/3 - 0 are a tie of the signed-rank test, not two ranks apart in the last bit
-        diff = np.round(a - b, 12)
-        t = {**stats.wilcoxon(diff, np.zeros_like(diff)), "test": "wilcoxon-seed-means",
-             "difference": {**d, "diff": d["mean"]}}
+        ma, mb = a.mean(axis=1), b.mean(axis=1)
+        if trained_a and trained_b:
+            t = {**stats.seed_permutation_test(ma, mb), "test": "permutation over training seeds"}
+            t_p = (float(sps.ttest_ind(ma, mb, equal_var=False).pvalue)
+                   if min(ka, kb) > 1 and np.ptp(np.concatenate([ma, mb])) > 0 else None)
+        else:
+            d = ma - mb.mean() if trained_a else ma.mean() - mb
+            # rounded: per-seed rates k/100 minus a rule rate differ in the last bit where they are equal
+            d = np.round(d, 12)
+            t = {**stats.sign_flip_test(d), "test": "sign-flip over training seeds"}
+            t_p = float(sps.ttest_1samp(d, 0.0).pvalue) if d.size > 1 and np.ptp(d) > 0 else None
+        t["p_floor"] = t.pop("floor")
+        t["t_p"] = t_p if t_p is None or np.isfinite(t_p) else None
+        t["difference"] = ({**stats.cluster_bootstrap_difference(a, b)} if intervals
+                           else {"diff": float(a.mean() - b.mean())})
+        t["difference"]["mean"] = t["difference"]["diff"]
         if m in TESTED_RATES:
-            t.update(a_only=int(np.sum(a > b)), b_only=int(np.sum(a < b)), pairs_for_80pct_power=None)
+            sa, sb = a.mean(axis=0), b.mean(axis=0)
+            t.update(a_only=int(np.sum(sa > sb)), b_only=int(np.sum(sa < sb)), pairs_for_80pct_power=None)
         tests[m] = t
-    return {"n_pairs": len(seeds), "pairing": "seed-means", "tests": tests}
+    shown = [k for k, tr in ((ka, trained_a), (kb, trained_b)) if tr]
+    return {"n_pairs": len(seeds), "pairing": "training-seed", "n_train_a": ka, "n_train_b": kb,
+            "exploratory": min(shown) < MIN_TRAIN_SEEDS, "tests": tests}
 
 
-def compare(ra: dict, rb: dict) -> dict:
+def compare(ra: dict, rb: dict, trained: tuple[bool, bool] = (False, False), intervals: bool = True) -> dict:
     """The paired tests of two arms' episodes keyed by (training index, evaluation seed); p before Holm.
 
-    Arms of different training seeds are compared by :func:`compare_seed_means`."""
-    if {k for k, _ in ra} != {k for k, _ in rb}:
-        return compare_seed_means(ra, rb)
+    ``trained``: whether arm A / B is a trained policy; a comparison with one is :func:`compare_trained`'s, as is
+    one of two arms of different training seeds. ``intervals=False`` leaves out the bootstrap intervals and the
+    power (the quick check of a committed summary, :mod:`agents.study.rebuild`)."""
+    if any(trained) or {k for k, _ in ra} != {k for k, _ in rb}:
+        return compare_trained(ra, rb, *trained, intervals=intervals)
     keys = sorted(set(ra) & set(rb))
     tests = {}
     for m in TESTED_RATES:
@@ -166,20 +248,74 @@ def compare(ra: dict, rb: dict) -> dict:
         b = [bool(rb[k][m]) for k in keys]
         t = {**stats.mcnemar(a, b), "test": "mcnemar"}
         t["difference"] = stats.paired_rate_difference(a, b)
-        n = len(keys)
-        t["pairs_for_80pct_power"] = pairs_for_power(t["a_only"], t["b_only"], n)
+        if intervals:
+            t["pairs_for_80pct_power"] = pairs_for_power(t["a_only"], t["b_only"], len(keys))
         tests[m] = t
     for m in TESTED_METRICS:
         if any(ra[k].get(m) is None or rb[k].get(m) is None for k in keys):
             continue
         a = [float(ra[k][m]) for k in keys]
         b = [float(rb[k][m]) for k in keys]
-        tests[m] = {**stats.wilcoxon(a, b), "test": "wilcoxon", "difference": stats.paired_mean_difference(a, b)}
+        tests[m] = {**stats.wilcoxon(a, b), "test": "wilcoxon"}
+        if intervals:
+            tests[m]["difference"] = stats.paired_mean_difference(a, b)
     return {"n_pairs": len(keys), "tests": tests}
 
 
-def summarize(rows: list[dict], arms: list[Arm]) -> dict:
-    """Per-arm summaries, the paired comparisons, and Holm over the whole family of tests."""
+#: What makes two arms' episodes the same episodes (per training index and evaluation seed).
+IDENTITY_COLUMNS = ("outcome", "collided", "arrived", "duration", "mean_speed", "min_ttc_2d", "min_ttc_path",
+                    "share_headway_below_1", "lane_changes")
+
+
+def identical_arms(by_arm: dict, arms: list[Arm]) -> dict:
+    """``{(scenario, arm name): (scenario, name of the first arm of ``arms`` whose episodes it repeats)}``: arms
+    whose every episode (same training indices and evaluation seeds) has the same :data:`IDENTITY_COLUMNS`."""
+    first: dict = {}
+    rep = {}
+    for arm in arms:
+        key = (arm.scenario, arm.name)
+        rs = sorted(by_arm.get(key, []), key=lambda r: (r["train_index"], r["eval_seed"]))
+        if not rs:
+            continue
+        sig = (arm.scenario, tuple((r["train_index"], r["eval_seed"], *(r.get(c) for c in IDENTITY_COLUMNS))
+                                   for r in rs))
+        rep[key] = first.setdefault(sig, key)
+    return rep
+
+
+def _identities(summary_comparisons: list[dict], rep: dict) -> tuple[list[dict], list[dict]]:
+    """Split comparisons into tests and identities: a comparison of two episode-identical arms, or one that
+    repeats an earlier comparison on the same episodes (an arm episode-identical to the other's arm), is no test;
+    nor is an arrival test where the scenario has no goal (nobody ever arrives). Returns (kept, identities)."""
+    kept, out, seen = [], [], {}
+    for c in summary_comparisons:
+        sc = c["scenario"]
+        ra, rb = rep.get((sc, c["a"]), (sc, c["a"])), rep.get((sc, c["b"]), (sc, c["b"]))
+        base = {"scenario": sc, "a": c["a"], "b": c["b"], "question": c["question"], "n_pairs": c["n_pairs"]}
+        if ra == rb:
+            out.append({**base, "tests": "all", "reason": f"{c['a']} and {c['b']} are episode-identical: every "
+                        "difference is 0"})
+            continue
+        twin = seen.get((sc, ra[1], rb[1])) or seen.get((sc, rb[1], ra[1]))
+        if twin is not None:
+            who = [f"{x} is episode-identical to {r[1]}" for x, r in ((c["a"], ra), (c["b"], rb)) if x != r[1]]
+            out.append({**base, "tests": "all", "same_as": [twin["a"], twin["b"]],
+                        "reason": f"the same episodes as {twin['a']} vs {twin['b']} ({'; '.join(who)})"})
+            continue
+        seen[(sc, ra[1], rb[1])] = c
+        if not has_goal(sc) and "arrived" in c["tests"]:
+            c = {**c, "tests": {m: t for m, t in c["tests"].items() if m != "arrived"}}
+            out.append({**base, "tests": "arrived", "reason": f"{sc} has no goal: no episode arrives"})
+        kept.append(c)
+    return kept, out
+
+
+def summarize(rows: list[dict], arms: list[Arm], intervals: bool = True) -> dict:
+    """Per-arm summaries, the paired comparisons, the identities left out, and Holm within each family.
+
+    ``intervals=False``: without the bootstrap intervals, the power and the Kaplan-Meier curves' intervals'
+    costly parts -- every key it returns has the value the full summary has (the quick check of a committed
+    summary against its episodes, :func:`agents.study.rebuild.check_summary`)."""
     by_arm: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         by_arm[_key(r)].append(r)
@@ -187,22 +323,33 @@ def summarize(rows: list[dict], arms: list[Arm]) -> dict:
     for r in rows:
         horizon[r["scenario"]] = max(horizon[r["scenario"]], float(r["duration"]))
     summary: dict = {"arms": [], "comparisons": []}
+    arm_of = {(a.scenario, a.name): a for a in arms}
     for arm in arms:
         rs = sorted(by_arm.get((arm.scenario, arm.name), []), key=lambda r: (r["train_index"], r["eval_seed"]))
         if rs:
-            summary["arms"].append(arm_summary(arm, rs, horizon[arm.scenario]))
+            summary["arms"].append(arm_summary(arm, rs, horizon[arm.scenario], intervals))
+    comps = []
     for sc, a, b, question in comparisons(arms):
         ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, a), [])}
         rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, b), [])}
         if not {s for _, s in ra} & {s for _, s in rb}:
             continue
-        summary["comparisons"].append({"scenario": sc, "a": a, "b": b, "question": question, **compare(ra, rb)})
-    summary["comparisons"] += matched_progress(summary["arms"], by_arm, summary["comparisons"])
-    family = [t for c in summary["comparisons"] for t in c["tests"].values()]
-    for t, p in zip(family, stats.holm([t["p"] for t in family])):
-        t["p_holm"] = p
-    summary["family_size"] = len(family)
-    summary["primary"] = primary_endpoints(summary["comparisons"])
+        trained = (is_learned(arm_of[(sc, a)].planner), is_learned(arm_of[(sc, b)].planner))
+        comps.append({"scenario": sc, "a": a, "b": b, "question": question,
+                      **compare(ra, rb, trained, intervals)})
+    comps += matched_progress(summary["arms"], by_arm, comps, intervals)
+    summary["comparisons"], summary["identities"] = _identities(comps, identical_arms(by_arm, arms))
+    families: dict[str, list[dict]] = defaultdict(list)
+    for c in summary["comparisons"]:
+        fam = learned_family(c["scenario"]) if c.get("pairing") == "training-seed" else RULE_FAMILY
+        c["family"] = fam
+        families[fam] += list(c["tests"].values())
+    for tests in families.values():
+        for t, p in zip(tests, stats.holm([t["p"] for t in tests])):
+            t["p_holm"] = p
+    summary["families"] = {fam: len(tests) for fam, tests in sorted(families.items())}
+    summary["family_size"] = len(families.get(RULE_FAMILY, []))
+    summary["primary"] = primary_endpoints(summary["comparisons"], summary["arms"], by_arm)
     return summary
 
 
@@ -216,10 +363,15 @@ PRIMARY = {
 }
 
 
-def primary_endpoints(comparisons_: list[dict]) -> list[dict]:
+def primary_endpoints(comparisons_: list[dict], arm_summaries: list[dict] = (), by_arm: dict | None = None) -> list[dict]:
     """Each scenario's primary comparison among ``comparisons_`` (:data:`PRIMARY`): the one at matched progress
     where B's sweep ran, else the one at B's default parameters, marked ``matched: False`` (not yet the
-    pre-registered comparison). Holm-adjusted p is over the whole family, as everywhere."""
+    pre-registered comparison). Holm-adjusted p is within the rule-planner family.
+
+    ``old_matching``: where B's sweep ran, the sweep point the matching of study v2 picked (the restricted mean
+    time-to-arrival with a crash counted as the horizon, or mean speed over every episode, :func:`progress_v2`)
+    and, where it is another point, its collision difference and raw McNemar p (reported only: not a test of
+    the family)."""
     out = []
     for sc, (a, b) in PRIMARY.items():
         cands = [c for c in comparisons_ if c["scenario"] == sc and c["a"] == a
@@ -229,10 +381,31 @@ def primary_endpoints(comparisons_: list[dict]) -> list[dict]:
         if pick is None:
             continue
         col = pick["tests"]["collided"]
-        out.append({"scenario": sc, "a": a, "b": pick["b"], "matched": bool(matched), "n_pairs": pick["n_pairs"],
-                    "a_only": col["a_only"], "b_only": col["b_only"], "difference": col["difference"],
-                    "p": col["p"], "p_holm": col["p_holm"], "progress_a": pick.get("progress_a"),
-                    "progress_b": pick.get("progress_b")})
+        e = {"scenario": sc, "a": a, "b": pick["b"], "matched": bool(matched), "n_pairs": pick["n_pairs"],
+             "a_only": col["a_only"], "b_only": col["b_only"], "difference": col["difference"],
+             "p": col["p"], "p_holm": col["p_holm"], "progress_a": pick.get("progress_a"),
+             "progress_b": pick.get("progress_b"), "progress_measure": pick.get("progress_measure")}
+        if matched and by_arm is not None:
+            e["old_matching"] = _old_matching(sc, a, b, pick["b"], arm_summaries, by_arm)
+        out.append(e)
+    return out
+
+
+def _old_matching(sc: str, a: str, b_family: str, new_b: str, arm_summaries, by_arm: dict) -> dict | None:
+    arm_a = next((x for x in arm_summaries if x["scenario"] == sc and x["arm"] == a), None)
+    members = [x for x in arm_summaries if x["scenario"] == sc and x["family"] == b_family]
+    finite = [x for x in members if np.isfinite(progress_v2(x))]
+    if arm_a is None or not finite:
+        return None
+    b = min(finite, key=lambda m: abs(progress_v2(m) - progress_v2(arm_a)))
+    out = {"b": b["arm"], "measure": progress_v2_measure(arm_a), "progress_a": progress_v2(arm_a),
+           "progress_b": progress_v2(b), "same_as_new": b["arm"] == new_b}
+    ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, a), [])}
+    rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((sc, b["arm"]), [])}
+    keys = sorted(set(ra) & set(rb))
+    if keys:
+        x, y = [bool(ra[k]["collided"]) for k in keys], [bool(rb[k]["collided"]) for k in keys]
+        out.update(n_pairs=len(keys), **stats.mcnemar(x, y), difference=stats.paired_rate_difference(x, y))
     return out
 
 
@@ -246,17 +419,60 @@ MATCHED = (
 )
 
 
+def crash_free_progress(rs: list[dict], goal: bool, horizon: float) -> dict:
+    """An arm's progress over its crash-free episodes only, so that crashes do not bend it.
+
+    With a goal: the mean time-to-arrival over the crash-free episodes, a timeout counting as the horizon (the
+    restricted mean of the crash-free episodes: nothing is censored before the horizon), with the share of them
+    that arrived beside it. Without one: the mean (pre-crash) speed over the crash-free episodes. ``value`` is
+    None where every episode crashed.
+
+    >>> rs = [{"collided": False, "arrived": True, "duration": 10.0, "mean_speed": 5.0},
+    ...       {"collided": False, "arrived": False, "duration": 40.0, "mean_speed": 2.0},
+    ...       {"collided": True, "arrived": False, "duration": 3.0, "mean_speed": 9.0}]
+    >>> crash_free_progress(rs, True, 40.0)["value"], crash_free_progress(rs, False, 40.0)["value"]
+    (25.0, 3.5)
+    """
+    free = [r for r in rs if not r["collided"]]
+    if goal:
+        out = {"measure": "mean time-to-arrival over crash-free episodes (a timeout counts as the horizon), s",
+               "value": float(np.mean([min(float(r["duration"]), horizon) for r in free])) if free else None,
+               "arrival_share": float(np.mean([bool(r["arrived"]) for r in free])) if free else None}
+    else:
+        speeds = [float(r["mean_speed"]) for r in free if r.get("mean_speed") is not None]
+        out = {"measure": "mean speed over crash-free episodes, m/s",
+               "value": float(np.mean(speeds)) if speeds else None}
+    return {**out, "n_crash_free": len(free)}
+
+
 def progress(arm_summary_: dict) -> float:
-    """An arm's progress, lower = faster: the restricted mean time-to-arrival (KM, up to the scenario's horizon;
-    finite even where fewer than half arrive) where the scenario has a goal, else minus the mean speed."""
+    """An arm's progress for matching, lower = faster, without the crashed episodes' fate
+    (:func:`crash_free_progress`): the crash-free mean time-to-arrival where the scenario has a goal, else minus
+    the crash-free mean speed; ``inf`` where every episode crashed."""
+    p = arm_summary_.get("progress") or {}
+    if p.get("value") is None:
+        return float("inf")
+    return float(p["value"]) if "arrival_share" in p else -float(p["value"])
+
+
+def progress_v2(arm_summary_: dict) -> float:
+    """Study v2's matching measure, kept to report the old matching beside the new: the Kaplan-Meier restricted
+    mean time-to-arrival (a crash counted as not arrived by the horizon) where the scenario has a goal, else minus
+    the mean speed over every episode. A planner that crashes more looks slower by it."""
     if "time_to_arrival" in arm_summary_:
         return float(arm_summary_["time_to_arrival"]["restricted_mean"])
     return -float(arm_summary_["mean_speed"]["mean"])
 
 
-def matched_progress(arm_summaries: list[dict], by_arm: dict, existing: list[dict] = ()) -> list[dict]:
+def progress_v2_measure(arm_summary_: dict) -> str:
+    return ("Kaplan-Meier restricted mean time-to-arrival, a crash counted as the horizon, s"
+            if "time_to_arrival" in arm_summary_ else "mean speed over every episode, m/s")
+
+
+def matched_progress(arm_summaries: list[dict], by_arm: dict, existing: list[dict] = (),
+                     intervals: bool = True) -> list[dict]:
     """Comparisons at matched progress: arm A against the member of B's swept family whose progress
-    (:func:`progress`) is nearest to A's. Only where B's family has more than one member (a sweep ran).
+    (:func:`progress`, crash-free) is nearest to A's. Only where B's family has more than one member (a sweep ran).
 
     Where that member is B's default, the pair is already among ``existing`` (the default comparisons): that
     comparison is marked matched in place (question, ``progress_a`` / ``progress_b``) instead of testing the same
@@ -273,16 +489,17 @@ def matched_progress(arm_summaries: list[dict], by_arm: dict, existing: list[dic
             if len(members) < 2 or not finite or not np.isfinite(progress(a)):
                 continue
             b = min(finite, key=lambda m: abs(progress(m) - progress(a)))
+            where = {"progress_a": progress(a), "progress_b": progress(b),
+                     "progress_measure": a["progress"]["measure"]}
             twin = by_pair.get((a["scenario"], a["arm"], b["arm"]))
             if twin is not None:
-                twin.update(question=f"{twin['question']}, at matched progress", progress_a=progress(a),
-                            progress_b=progress(b))
+                twin.update(question=f"{twin['question']}, at matched progress", **where)
                 continue
             ra = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((a["scenario"], a["arm"]), [])}
             rb = {(r["train_index"], r["eval_seed"]): r for r in by_arm.get((b["scenario"], b["arm"]), [])}
             if set(ra) & set(rb):
                 out.append({"scenario": a["scenario"], "a": a["arm"], "b": b["arm"], "question": question,
-                            "progress_a": progress(a), "progress_b": progress(b), **compare(ra, rb)})
+                            **where, **compare(ra, rb, intervals=intervals)})
     return out
 
 
