@@ -192,9 +192,12 @@ def producing_command(path: str, index: Index) -> str:
         own = index.json(path)
         if isinstance(own.get("command"), str):
             return own["command"]
-    for pattern, command in KNOWN_PRODUCERS:
+    for pattern, command in KNOWN_PRODUCERS:  # fnmatch's * crosses folders
         if fnmatch.fnmatch(path, pattern):
             return command.format(stem=p.stem, parent=p.parent, path=path)
+    for name in (p.stem, *(part for part in reversed(p.parent.parts))):  # a script named like the file or a folder
+        if (ROOT / "scripts" / f"{name}.py").is_file():
+            return f"python scripts/{name}.py"
     return "unrecorded"
 
 
