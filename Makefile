@@ -47,9 +47,10 @@ bench-lidar: $(STAMP)
 bench-scenarios: $(STAMP)
 	nice -n 10 $(PY) scripts/bench_scenarios.py --episodes 200
 
-# the powered study (docs/study.md, "Cost": days here; run it in parts merged with --add-to)
+# the powered study (docs/study.md, "Cost": days here; run it in parts merged with --add-to): merged into
+# results/study (the arms it runs replace theirs there), and continued where a Ctrl-C or a crash stopped it
 study: $(STAMP)
-	nice -n 10 $(PY) scripts/compare_planners.py --full --out results/study
+	nice -n 10 $(PY) scripts/compare_planners.py --full --out results/study --add-to results/study --resume
 
 dataset: $(STAMP)
 	nice -n 10 $(PY) scripts/make_lidar_dataset.py

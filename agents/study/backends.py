@@ -14,6 +14,8 @@ from dataclasses import fields
 
 import numpy as np
 
+from simvis.outputs import interrupted
+
 from .grid import PPO_PLANNER_POLICY, PPO_PLANNERS, VISIBILITY_PLANNERS, Arm
 
 BACKENDS = ("serial", "process", "ray")
@@ -74,6 +76,10 @@ def planner_kwargs(arm: Arm) -> dict:
     can check a sweep before any worker starts."""
     from agents.rule_based import IDMParams, VisibilityParams
 
+    from .grid import PLANNER_NAMES
+
+    if arm.planner not in PLANNER_NAMES:  # a registered planner of the user's: f(env, **params), plain values
+        return dict(arm.params)
     idm_keys = {f.name for f in fields(IDMParams)}
     if arm.planner == "visibility-calibrated":
         from agents.calibrated_planner import CalibratedParams
@@ -209,6 +215,8 @@ def _run_job_safe(job: dict) -> list[dict] | str:
     try:
         return run_job(job)
     except Exception as e:  # noqa: BLE001 - reported to the caller as one line
+        if interrupted(e) is not None:  # a Ctrl-C that numba or pickle wrapped: the caller's to handle
+            raise
         cause = str(e).strip().splitlines()[0] if str(e).strip() else ""
         return f"job {_describe(job)} failed: {type(e).__name__}: {cause}"
 
@@ -219,41 +227,74 @@ def _check(out):
     return out
 
 
-def run_jobs(jobs: list[dict], backend: str = "process", workers: int | None = None, progress: bool = True
-             ) -> list[dict]:
-    """Run jobs serially, in a process pool (``workers`` processes, default all cores) or on Ray."""
+def _start_worker() -> None:
+    """Pool initializer: a worker ignores Ctrl-C (the parent stops it) and exits when the parent dies."""
+    from simvis.outputs import exit_with_parent
+
+    exit_with_parent()
+
+
+def run_jobs(jobs: list[dict], backend: str = "process", workers: int | None = None, progress: bool = True,
+             on_rows=None) -> list[dict]:
+    """Run jobs serially, in a process pool (``workers`` processes, default all cores) or on Ray.
+
+    Returns the rows in job order. ``on_rows(index, rows)``, if given, is called in this process as each job
+    finishes (in any order), e.g. to append them to a journal that survives a crash. A failed job raises
+    :class:`JobError` at once; Ctrl-C raises ``KeyboardInterrupt`` after stopping the workers.
+    """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     workers = int(workers or os.cpu_count() or 1)
-    rows: list[dict] = []
+    done: dict[int, list[dict]] = {}
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=sum(len(j["seeds"]) for j in jobs), unit="episode", dynamic_ncols=True, mininterval=2.0)
+
+    def finished(index: int, out) -> None:
+        done[index] = _check(out)
+        if on_rows is not None:
+            on_rows(index, done[index])
+        if bar:
+            bar.update(len(done[index]))
+
     try:
         if backend == "serial":
-            for j in jobs:
-                rows += _check(_run_job_safe(j))
-                if bar:
-                    bar.update(len(j["seeds"]))
+            for i, j in enumerate(jobs):
+                finished(i, _run_job_safe(j))
         elif backend == "process":
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-                for out in ex.map(_run_job_safe, jobs):
-                    rows += _check(out)
-                    if bar:
-                        bar.update(len(out))
+            _run_pool(jobs, workers, finished)
         else:
-            rows = _run_ray(jobs, workers, bar)
+            _run_ray(jobs, workers, finished)
     finally:
         if bar:
             bar.close()
-    return rows
+    return [r for i in range(len(jobs)) for r in done.get(i, [])]
 
 
-def _run_ray(jobs: list[dict], workers: int, bar) -> list[dict]:
+def _run_pool(jobs: list[dict], workers: int, finished) -> None:
+    """Spawned worker processes; on a failure or Ctrl-C the workers are stopped at once (not waited for)."""
+    import multiprocessing as mp
+    from concurrent.futures import as_completed
+
+    before = {p.pid for p in mp.active_children()}
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_start_worker)
+    try:
+        futures = {ex.submit(_run_job_safe, j): i for i, j in enumerate(jobs)}
+        for fut in as_completed(futures):
+            finished(futures[fut], fut.result())
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in mp.active_children():  # only this pool's workers: a running job is not waited for
+            if p.pid not in before:
+                p.terminate()
+        raise
+    finally:
+        ex.shutdown(wait=True)
+
+
+def _run_ray(jobs: list[dict], workers: int, finished) -> None:
     try:
         import ray
     except ImportError:
@@ -265,12 +306,20 @@ def _run_ray(jobs: list[dict], workers: int, bar) -> list[dict]:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(_run_job_safe)
     # One Ray task per (arm, training seed, evaluation seed): the unit a cluster schedules.
-    pending = [remote.remote({**j, "seeds": [s]}) for j in jobs for s in j["seeds"]]
-    rows: list[dict] = []
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        for out in ray.get(done):
-            rows += _check(out)
-            if bar:
-                bar.update(len(out))
-    return rows
+    pending = {}
+    for i, j in enumerate(jobs):
+        for s in j["seeds"]:
+            pending[remote.remote({**j, "seeds": [s]})] = (i, s)
+    parts: dict[int, dict[int, list[dict]]] = {}
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                i, s = pending.pop(ref)
+                parts.setdefault(i, {})[s] = _check(ray.get(ref))
+                if len(parts[i]) == len(jobs[i]["seeds"]):  # a job is finished when all its episodes are
+                    finished(i, [r for s in jobs[i]["seeds"] for r in parts[i][s]])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise

@@ -11,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
+from simvis.outputs import timestamped
+
 from . import grid, output
-from .runner import StudyConfig, run_study
+from .runner import StudyConfig, StudyInterrupted, run_study
 
 QUICK = {
     "episodes": 3,
@@ -113,10 +115,17 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
     ap.add_argument("--chunk", type=_positive("--chunk"), default=None,
                     help="episodes per job (default: spread over workers)")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="results folder; it must be empty unless --add-to names it, --force or --resume "
+                         "(default: a new runs/study/<UTC time>, never a committed results folder)")
     ap.add_argument("--add-to", type=Path, nargs="+", default=None,
                     help="merge with earlier results directories (their arms not re-run here are kept); "
-                    "with --planners '' only merges")
+                    "with --planners '' only merges; naming --out merges this part into it")
+    ap.add_argument("--force", action="store_true",
+                    help="overwrite the outputs of a non-empty --out (and drop an interrupted run's journal there)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the interrupted run in --out: its finished episodes (episodes.partial.jsonl) "
+                         "are kept and not run again")
     ap.add_argument("--seed-base", type=int, default=None,
                     help="first seed (default: the evaluation seeds 10,000,000..; tune on seeds below them)")
     ap.add_argument("--no-progress", action="store_true")
@@ -135,6 +144,10 @@ def config_from_args(argv=None) -> StudyConfig:
     def split(text: str) -> tuple[str, ...]:
         return tuple(s.strip() for s in text.split(",") if s.strip())
 
+    if a.resume and a.out is None:
+        ap.error("--resume continues the run in --out: pass the --out of the interrupted run")
+    if a.resume and a.force:
+        ap.error("--resume keeps an interrupted run's episodes, --force drops them: pass one")
     specs = None
     if a.ppo_specs:
         specs = tuple(tuple(s.split(":")) for s in split(a.ppo_specs))
@@ -146,8 +159,8 @@ def config_from_args(argv=None) -> StudyConfig:
             ppo_warm_start=a.ppo_warm_start or None, ppo_model=a.ppo_model,
             workers=a.workers,
             backend=a.backend, chunk=a.chunk,
-            out=str(a.out or ("results/demo" if a.quick else "results/study")),
-            add_to=tuple(str(p) for p in a.add_to or ()), quick=a.quick, progress=not a.no_progress,
+            out=str(a.out or timestamped("runs/study")),
+            add_to=tuple(str(p) for p in a.add_to or ()), force=a.force, resume=a.resume, quick=a.quick, progress=not a.no_progress,
             ppo_overrides=QUICK_PPO if a.quick else {}, scenario_config=a.scenario_config,
             column_controls=split(a.column_controls),
             **({"seed_base": a.seed_base} if a.seed_base is not None else {}),
@@ -162,8 +175,11 @@ def main(argv=None) -> dict:
     cfg = config_from_args(argv)
     try:
         res = run_study(cfg, command=["scripts/compare_planners.py", *argv])
-    except ValueError as e:  # a bad sweep value, a PPO run that cannot serve, a failed job: one line, no traceback
+    except ValueError as e:  # a bad --out, sweep value, a PPO run that cannot serve, a failed job: one line
         raise SystemExit(f"compare_planners.py: {e}") from None
+    except StudyInterrupted as e:  # Ctrl-C: the finished episodes are kept; one line says how to go on
+        print(e, file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
     print(output.summary_markdown(res["summary"], res["header"]))
     print(json.dumps(output.jsonable({"timing": res["meta"]["timing"],
                                       "total_wall_s": round(res["meta"]["total_wall_s"], 1),

@@ -15,9 +15,34 @@ from pathlib import Path
 
 from agents.lane_change_guard import VETO_ACTIONS
 from agents.ppo import EVAL_SEED_BASE
+from simvis.outputs import (
+    OutputError,
+    append_chunk,
+    check_output_dir,
+    clean_stale_tmp,
+    interrupted,
+    read_chunks,
+    refuse_non_empty,
+)
 
 from . import backends, grid, output, parts, ppo_runs, statistics
 from .grid import Arm
+
+#: The journal of finished episodes in the results folder: one line per finished job, appended atomically as it
+#: finishes; what a ``resume`` skips; removed once episodes.csv holds them.
+JOURNAL = "episodes.partial.jsonl"
+
+
+def _kept(done: int, total: int, out: Path) -> str:
+    return f"{done} of {total} episodes kept in {out / JOURNAL}; rerun with --resume --out {out}"
+
+
+class StudyInterrupted(Exception):
+    """Ctrl-C stopped a part; its finished episodes are kept in the journal. The message is one line."""
+
+    def __init__(self, done: int, total: int, out: str | os.PathLike) -> None:
+        self.done, self.total, self.out = done, total, Path(out)
+        super().__init__(f"interrupted: {_kept(done, total, self.out)}")
 
 
 @dataclass(frozen=True)
@@ -39,6 +64,10 @@ class StudyConfig:
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
     env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
     {"duration": 40}}``).
+
+    ``out``: the results folder. It must be empty unless ``add_to`` names it (this part is merged with what it
+    holds), ``force`` (its outputs are overwritten) or ``resume`` (an interrupted run there is continued: the
+    episodes its journal ``episodes.partial.jsonl`` holds are not run again).
     """
 
     scenarios: tuple[str, ...] = ("simvis/intersection-v0",)
@@ -61,8 +90,10 @@ class StudyConfig:
     workers: int | None = None
     backend: str = "process"
     chunk: int | None = None
-    out: str = "results/study"
+    out: str = "runs/study"
     add_to: tuple[str, ...] = ()
+    force: bool = False
+    resume: bool = False
     quick: bool = False
     progress: bool = True
 
@@ -116,6 +147,54 @@ class StudyConfig:
         return output.jsonable(asdict(self))
 
 
+def prepare_out(cfg: StudyConfig) -> Path:
+    """Check ``cfg.out`` before any work: writable, and empty unless ``add_to`` names it, ``force`` or a
+    ``resume`` of the run whose journal it holds; stale temporary files removed. Raises :class:`OutputError`
+    (one line saying which flag to pass)."""
+    out = check_output_dir(cfg.out)
+    clean_stale_tmp(out)
+    journal = out / JOURNAL
+    merged = any(Path(p).resolve() == out.resolve() for p in cfg.add_to)
+    if cfg.force:
+        if journal.exists():
+            journal.unlink()
+        return out
+    if journal.exists() and not cfg.resume:
+        raise OutputError(f"{out} holds an interrupted run ({len(read_chunks(journal))} episodes in {JOURNAL}): "
+                          "pass --resume to continue it, or --force to start over")
+    refuse_non_empty(out, allowed=merged or journal.exists(),
+                     hint=f"pass --add-to {out} to merge this part with it, or --force to overwrite it")
+    return out
+
+
+def _episode_key(row: dict) -> tuple:
+    return row["scenario"], row["arm"], int(row["train_index"]), int(row["eval_seed"])
+
+
+def _job_keys(job: dict) -> list[tuple]:
+    arm = Arm.from_dict(job["arm"])
+    return [(arm.scenario, arm.name, int(job["train_index"]), int(s)) for s in job["seeds"]]
+
+
+def resume_jobs(jobs: list[dict], journal_rows: list[dict], out: Path) -> tuple[list[dict], dict[tuple, dict]]:
+    """The jobs (with only their seeds not yet run) left after the episodes in the journal, and those episodes by
+    key. A journal episode of no job of this part raises :class:`OutputError`: it was written with other options.
+    """
+    done = {_episode_key(r): r for r in journal_rows}
+    wanted = {k for j in jobs for k in _job_keys(j)}
+    foreign = sorted(set(done) - wanted)
+    if foreign:
+        sc, arm, t, seed = foreign[0]
+        raise OutputError(f"{out / JOURNAL}: {len(foreign)} episode(s) belong to no arm of this run (e.g. {sc} {arm}, "
+                          f"seed {seed}): rerun with the options of the interrupted run, or --force to start over")
+    left = []
+    for j in jobs:
+        seeds = [s for s, k in zip(j["seeds"], _job_keys(j)) if k not in done]
+        if seeds:
+            left.append({**j, "seeds": seeds})
+    return left, done
+
+
 def sweep_arms(scenario: str, perceptions, sweep: dict, env_extra: dict | None = None) -> list[Arm]:
     """The Pareto sweep's arms: one per (planner, parameter, value, perception); visibility on for the rule."""
     x = None if env_extra is None else json.dumps(env_extra, sort_keys=True)
@@ -153,6 +232,7 @@ def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
 def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
     """Run one part of the study and write its outputs (merged with ``cfg.add_to``) into ``cfg.out``."""
     t_start = time.perf_counter()
+    out = prepare_out(cfg)  # before any training or episode: a bad --out costs nothing
     workers = int(cfg.workers or os.cpu_count() or 1)
     train_log: list = []
     arms = build_arms(cfg, train_log)
@@ -167,9 +247,29 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
                  f"arm and training seed, {n_eps} episodes in all, seeds {seeds[0]}..{seeds[-1]}, "
                  f"backend {cfg.backend} with {workers} workers")
     print(size_note, flush=True)
+    journal = out / JOURNAL
+    left, done = resume_jobs(jobs, read_chunks(journal), out)
+    if cfg.resume:
+        print(f"resuming: {len(done)} of {n_eps} episodes already in {out}", flush=True)
+    kept = len(done)
+
+    def keep(_index: int, new_rows: list[dict]) -> None:
+        nonlocal kept
+        append_chunk(journal, new_rows)
+        kept += len(new_rows)
+
     t_eval = time.perf_counter()
-    rows = backends.run_jobs(jobs, backend=cfg.backend, workers=workers, progress=cfg.progress)
+    try:
+        fresh = backends.run_jobs(left, backend=cfg.backend, workers=workers, progress=cfg.progress, on_rows=keep)
+    except backends.JobError as e:
+        raise backends.JobError(f"{e}; {_kept(kept, n_eps, out)}") from None
+    except BaseException as e:  # Ctrl-C, also where numba or pickle wrapped it in another exception
+        if interrupted(e) is None:
+            raise
+        raise StudyInterrupted(kept, n_eps, out) from None
     eval_wall = time.perf_counter() - t_eval
+    done.update((_episode_key(r), r) for r in fresh)
+    rows = [done[k] for j in jobs for k in _job_keys(j)]  # job order, however the episodes were split or resumed
     load = os.getloadavg()
     this_part = parts.part_record(cfg.to_dict(), arms, seeds if n_eps else [], n_eps, command,
                                   extra={"eval_wall_s": eval_wall, "load_average": list(load),
@@ -196,5 +296,7 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
               "for time-to-arrival, bootstrap 95 % for means (hierarchical over PPO training seeds), Newcombe for "
               "paired differences of rates. Speed, TTC, PET and headway over pre-crash frames only."
               + (f" Evaluation wall time {eval_wall:.0f} s (load average {load[0]:.1f})." if n_eps else ""))
-    paths = output.write_outputs(rows, summary, Path(cfg.out), header, meta)
+    paths = output.write_outputs(rows, summary, out, header, meta)
+    if journal.exists():
+        journal.unlink()  # episodes.csv holds every episode now
     return {"summary": summary, "rows": rows, "meta": meta, "paths": paths, "header": header}
