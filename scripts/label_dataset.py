@@ -16,21 +16,45 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--format", required=True, choices=["kitti", "nuscenes"])
-    ap.add_argument("--root", required=True, help="dataset root (KITTI: holds training/ or label_2/ + calib/)")
-    ap.add_argument("--out", required=True, help="output file, .csv or .parquet (Parquet needs pyarrow)")
-    ap.add_argument("--version", default="v1.0-mini", help="nuScenes version (default v1.0-mini)")
-    ap.add_argument(
-        "--sensor", default=None, help="KITTI: velodyne (default) or camera (the left colour camera's centre)"
-    )
-    ap.add_argument("--checkpoint-every", type=int, default=200, help="frames between atomic rewrites")
-    ap.add_argument("--limit", type=int, default=None, help="label at most this many new frames")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
+def _at_least_1(flag: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= 1, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= 1, got {v}")
+        return v
 
-    from simvis.datasets.labeling import dataset_summary, label_dataset
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="label_dataset.py", description=__doc__,
+                                 formatter_class=Formatter)
+    ap.add_argument("--format", required=True, choices=["kitti", "nuscenes"], help="the dataset's format")
+    ap.add_argument("--root", required=True, help="dataset root (KITTI: holds training/ or label_2/ + calib/)")
+    ap.add_argument("--out", required=True, help="output file, .csv or .parquet (Parquet needs pyarrow); "
+                    "rows already there are kept and their frames skipped")
+    ap.add_argument("--version", default="v1.0-mini", help="nuScenes version")
+    ap.add_argument("--sensor", default=None,
+                    help="KITTI: velodyne (None: velodyne) or camera (the left colour camera's centre)")
+    ap.add_argument("--checkpoint-every", type=_at_least_1("--checkpoint-every"), default=200,
+                    help="frames between atomic rewrites of --out")
+    ap.add_argument("--limit", type=_at_least_1("--limit"), default=None,
+                    help="label at most this many new frames (None: all)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+class Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """The docstring as written, and every option's default."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+
+    from simvis.datasets.labeling import LabelInterrupted, dataset_summary, label_dataset
 
     def bar(it, total):
         from tqdm import tqdm
@@ -45,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ImportError) as exc:
         print(f"label_dataset: {exc}", file=sys.stderr)
         return 2
+    except LabelInterrupted as exc:  # every frame labelled so far is in --out
+        print(exc, file=sys.stderr)
+        return 130
     print(
         f"{run.path}: {len(run.rows)} objects; {run.frames_labelled} frames labelled now, "
         f"{run.frames_skipped} already there"
@@ -54,4 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from simvis.outputs import run_main
+
+    # a Ctrl-C before the first frame (in the imports, or numba loading its cache) is one line too
+    run_main(main, "label_dataset", interrupt_message="interrupted before the first frame; rerun to resume")

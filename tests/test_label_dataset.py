@@ -177,3 +177,100 @@ def test_batched_labelling_equals_frame_by_frame(tmp_path):
         for fid, rows in got:
             assert rows == label_frame(*label_paths(root, fid))
     assert [fid for fid, _ in iter_frames(root, skip={"000001"}, batch=2)] == ["000000", "000002", "000003"]
+
+
+# ------------------------------------------------------------------- output safety (issue 29, item 1)
+
+
+def _label_script():
+    import importlib
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        return importlib.import_module("label_dataset")
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+
+
+@pytest.mark.parametrize("limit", [0, -2])
+def test_a_limit_below_1_is_refused(limit, tmp_path, capsys):
+    root = make_kitti_tree(tmp_path / "kitti")
+    with pytest.raises(ValueError, match=rf"limit = {limit}: must be an integer >= 1"):
+        label_dataset("kitti", root, tmp_path / "a.csv", limit=limit)
+    with pytest.raises(SystemExit) as e:
+        _label_script().main(["--format", "kitti", "--root", str(root), "--out", str(tmp_path / "a.csv"),
+                              "--limit", str(limit)])
+    assert e.value.code == 2 and f"--limit must be an integer >= 1, got {limit}" in capsys.readouterr().err
+    assert not (tmp_path / "a.csv").exists()
+
+
+@pytest.mark.parametrize("out", ["/proc/simvis-x/labels.csv", "FOLDER"])
+def test_an_unwritable_output_is_named_before_any_frame(out, tmp_path, monkeypatch):
+    import simvis.datasets.labeling as labeling
+
+    root = make_kitti_tree(tmp_path / "kitti")
+    monkeypatch.setattr(labeling, "_frames", lambda *a: pytest.fail("labelling started"))
+    if out == "FOLDER":  # a folder named like a file
+        out = tmp_path / "x.csv"
+        out.mkdir()
+    with pytest.raises(ValueError, match=str(out)):
+        label_dataset("kitti", root, out)
+
+
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_ctrl_c_keeps_the_labelled_frames_and_says_where(wrapped, tmp_path):
+    """KeyboardInterrupt (or the SystemError numba wraps it in) after 2 frames: the 2 are written, one line
+    names the frame, a rerun labels only the rest; a stale temporary file of a killed rewrite is removed."""
+    from simvis.datasets.labeling import LabelInterrupted
+
+    root = make_kitti_tree(tmp_path / "kitti")
+    out = tmp_path / "labels.csv"
+    stale = tmp_path / ".labels.csv.abc123.tmp"
+    stale.write_text("half a rewrite")
+
+    def ctrl_c_after_2(frames, total):
+        for k, frame in enumerate(frames):
+            if k == 2:
+                try:
+                    raise KeyboardInterrupt
+                except KeyboardInterrupt:
+                    if wrapped:
+                        raise SystemError("_numba_unpickle returned a result with an exception set") from None
+                    raise
+            yield frame
+
+    with pytest.raises(LabelInterrupted) as e:
+        label_dataset("kitti", root, out, progress=ctrl_c_after_2)
+    assert str(e.value) == "interrupted at frame 2; rerun to resume"
+    assert {r["frame"] for r in read_rows(out)} == {"000000", "000001"} and not stale.exists()
+    rest = label_dataset("kitti", root, out)
+    assert rest.frames_skipped == 2 and rest.rows == label_dataset("kitti", root, tmp_path / "fresh.csv").rows
+
+
+def test_the_command_line_says_the_one_line_on_ctrl_c(tmp_path, monkeypatch, capsys):
+    import simvis.datasets.labeling as labeling
+
+    root = make_kitti_tree(tmp_path / "kitti")
+
+    def interrupted(*a, **k):
+        raise labeling.LabelInterrupted(3, tmp_path / "a.csv")
+
+    monkeypatch.setattr(labeling, "label_dataset", interrupted)
+    code = _label_script().main(["--format", "kitti", "--root", str(root), "--out", str(tmp_path / "a.csv")])
+    assert code == 130 and capsys.readouterr().err == "interrupted at frame 3; rerun to resume\n"
+
+
+def test_a_binary_input_or_output_file_is_named(tmp_path):
+    root = make_kitti_tree(tmp_path / "kitti")
+    label = root / "training" / "label_2" / "000001.txt"
+    label.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    with pytest.raises(ValueError, match=r"000001.txt: not a text file \(labels\): byte 0x89 at offset 0"):
+        label_dataset("kitti", root, tmp_path / "a.csv")
+    calib = root / "training" / "calib" / "000000.txt"
+    calib.write_bytes(b"P0: \xff\xfe")
+    with pytest.raises(ValueError, match=r"000000.txt: not a text file \(calibration\)"):
+        label_dataset("kitti", root, tmp_path / "b.csv")
+    out = tmp_path / "c.csv"
+    out.write_bytes(b"\x00\xff binary")
+    with pytest.raises(ValueError, match=r"c.csv: not a text file \(label file\)"):
+        label_dataset("kitti", root, out)

@@ -54,6 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from simvis.boxes import wrap_angle
 from simvis.occlusion import visibility_level, visibility_many
+from simvis.outputs import read_text_file
 
 __all__ = [
     "KITTI_TYPES",
@@ -206,10 +207,7 @@ def read_calib(path: str | os.PathLike) -> KittiCalib:
         ``Tr_velo_to_cam``, or a rotation part that is not a rotation (wrong calibration).
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read the calibration ({exc.strerror or exc})") from None
+    text = read_text_file(p, "calibration")  # names the file when it is missing, unreadable or binary
     found: dict[str, tuple[NDArray[np.float64], int]] = {}
     for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -314,10 +312,7 @@ def read_labels(path: str | os.PathLike) -> KittiLabels:
         non-positive size or a non-finite number on an object that is not ``DontCare``.
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read the labels ({exc.strerror or exc})") from None
+    text = read_text_file(p, "labels")  # names the file when it is missing, unreadable or binary
     rows: list[tuple[str, list[float], int]] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         f = line.split()

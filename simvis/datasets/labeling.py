@@ -9,8 +9,18 @@ from pathlib import Path
 from typing import Any
 
 from simvis.datasets.table import out_format, read_rows, summary_table, write_rows
+from simvis.outputs import check_output_file, clean_stale_tmp, interrupted
 
-__all__ = ["FORMATS", "LabelRun", "label_dataset", "dataset_summary"]
+__all__ = ["FORMATS", "LabelInterrupted", "LabelRun", "label_dataset", "dataset_summary"]
+
+
+class LabelInterrupted(Exception):
+    """Ctrl-C stopped the labelling; every frame labelled so far was written. One line: "interrupted at frame N;
+    rerun to resume" (N: the frames now in the output)."""
+
+    def __init__(self, frame: int, path: Path) -> None:
+        self.frame, self.path = frame, path
+        super().__init__(f"interrupted at frame {frame}; rerun to resume")
 
 #: The dataset formats: name -> (the dataset's occlusion measure, its levels).
 FORMATS: dict[str, tuple[str, dict[int, str]]] = {
@@ -77,20 +87,28 @@ def label_dataset(
     checkpoint_every : int
         Frames between atomic rewrites of ``out``.
     limit : int, optional
-        Label at most this many new frames (then stop; rerun to go on).
+        Label at most this many new frames, at least 1 (then stop; rerun to go on).
     progress : callable, optional
         ``progress(iterable, total) -> iterable``, e.g. a tqdm bar.
     sensor : str, optional
         Where visibility is seen from: KITTI ``"velodyne"`` (default) or ``"camera"`` (see
         ``simvis.datasets.kitti.label_frame``); nuScenes ``"LIDAR_TOP"`` (the only one). An output file holds
         one sensor: resuming with another is refused.
+
+    Raises
+    ------
+    LabelInterrupted
+        On Ctrl-C, after writing every frame labelled so far.
     """
     if fmt not in FORMATS:
         raise ValueError(f"format {fmt!r}: must be one of {sorted(FORMATS)}")
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
         raise ValueError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise ValueError(f"limit = {limit!r}: must be an integer >= 1 (or None for every frame)")
     out_format(out)  # a wrong suffix or a missing pyarrow is said before any work
-    out = Path(out)
+    out = check_output_file(out)  # so is an output that cannot be written
+    clean_stale_tmp(out.parent, f".{out.name}.*.tmp")  # a killed run's half-written rewrite
     rows = read_rows(out) if out.exists() else []
     other = {r["dataset"] for r in rows} - {fmt}
     if other:
@@ -105,15 +123,22 @@ def label_dataset(
         total = min(total, int(limit))
     it: Iterable = frames if progress is None else progress(frames, total)
     labelled = since = 0
-    for _, frame_rows in it:
-        rows.extend(frame_rows)
-        labelled += 1
-        since += 1
-        if since >= checkpoint_every:
+    try:
+        for _, frame_rows in it:
+            rows.extend(frame_rows)
+            labelled += 1
+            since += 1
+            if since >= checkpoint_every:
+                write_rows(out, rows)
+                since = 0
+            if limit is not None and labelled >= limit:
+                break
+    except BaseException as e:  # Ctrl-C (also wrapped by numba or pickle): keep what is labelled, say where
+        if interrupted(e) is None:
+            raise
+        if rows:
             write_rows(out, rows)
-            since = 0
-        if limit is not None and labelled >= limit:
-            break
+        raise LabelInterrupted(len(done) + labelled, out) from None
     write_rows(out, rows)
     return LabelRun(rows=rows, frames_labelled=labelled, frames_skipped=len(done), path=out)
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from simvis.io import write_atomic
+from simvis.outputs import read_text_file
 
 __all__ = ["COLUMNS", "FLOAT_COLUMNS", "INT_COLUMNS", "read_rows", "write_rows", "summary_table", "out_format"]
 
@@ -117,11 +118,12 @@ def read_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
         cols = pq.read_table(p).to_pydict()
         n = len(next(iter(cols.values()), []))
         return [_typed({c: cols.get(c, [None] * n)[i] for c in COLUMNS}, f"{p}, row {i}") for i in range(n)]
-    with open(p, newline="") as f:
-        reader = csv.DictReader(f)
-        if reader.fieldnames is None or tuple(reader.fieldnames) != COLUMNS:
-            raise ValueError(f"{p}, line 1: not a simvis label file (expected the header {','.join(COLUMNS)})")
-        return [_typed(r, f"{p}, line {reader.line_num}") for r in reader]
+    import io
+
+    reader = csv.DictReader(io.StringIO(read_text_file(p, "label file"), newline=""))  # a binary file: named
+    if reader.fieldnames is None or tuple(reader.fieldnames) != COLUMNS:
+        raise ValueError(f"{p}, line 1: not a simvis label file (expected the header {','.join(COLUMNS)})")
+    return [_typed(r, f"{p}, line {reader.line_num}") for r in reader]
 
 
 def summary_table(rows: Sequence[Mapping[str, Any]], level_name: str, level_names: Mapping[int, str]) -> str:
