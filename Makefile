@@ -26,7 +26,7 @@ $(RAY_STAMP): $(STAMP)
 test: $(RAY_STAMP)
 	$(PY) -m ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
