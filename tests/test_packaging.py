@@ -7,6 +7,7 @@ the wheel, installs it into a fresh venv (the dependencies come from this test v
 
 from __future__ import annotations
 
+import fnmatch
 import importlib.metadata
 import importlib.resources
 import json
@@ -31,7 +32,7 @@ PACKAGES = ("simvis", "envs", "agents")
 def test_every_shipped_file_is_declared_package_data_and_found_by_importlib_resources():
     declared = PYPROJECT["tool"]["setuptools"]["package-data"]["simvis"]
     for name in simvis.data.SHIPPED:
-        assert f"data/{name}" in declared, f"pyproject.toml: simvis package data lacks data/{name}"
+        assert any(fnmatch.fnmatch(f"data/{name}", g) for g in declared), f"pyproject.toml: no glob ships data/{name}"
         res = importlib.resources.files("simvis.data") / name
         assert res.is_file(), res
         assert simvis.data.shipped_path(name) == Path(os.fspath(res))
@@ -39,6 +40,13 @@ def test_every_shipped_file_is_declared_package_data_and_found_by_importlib_reso
     assert zipfile.is_zipfile(simvis.data.detector_path())
     assert 1e6 < simvis.data.detector_path().stat().st_size < 5e6
     assert {"recall", "visibility_edges"} <= set(json.loads(simvis.data.calibration_path().read_text()))
+
+
+def test_every_file_in_simvis_data_is_a_shipped_one():
+    # a model or table dropped into simvis/data is either registered in simvis.data.SHIPPED (and so in the wheel) or
+    # does not belong there
+    files = sorted(p.name for p in (ROOT / "simvis" / "data").iterdir() if p.is_file() and p.suffix != ".py")
+    assert files == sorted(simvis.data.SHIPPED)
 
 
 def test_the_perception_modes_default_to_the_package_data():
