@@ -242,6 +242,14 @@ class FastTrafficMixin:
     _fast_act: _ActSnapshot | None = None
     _fast_conflicts: tuple | None = None
 
+    def __getstate__(self) -> dict:
+        # a copy (highway-env deep-copies vehicles, and so their road, to predict them) answers from its own
+        # state: the act-time snapshot and the conflict matrix describe the original's objects
+        state = self.__dict__.copy()
+        state.pop("_fast_act", None)
+        state.pop("_fast_conflicts", None)
+        return state
+
     def act(self) -> None:
         self._fast_act = _ActSnapshot(self)
         try:

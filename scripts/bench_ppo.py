@@ -6,6 +6,10 @@
 Start-up: building 2 env workers and their first reset; "again" = a second start in the same process (the
 forkserver is then already up). Training steps/s are wall clock over rollouts + PPO updates (no evaluation), one torch thread, the PPOConfig
 defaults otherwise. Prints a table and writes results/ppo/bench_ppo.json (medians of --repeats, with the load).
+
+``--fast-traffic-compare`` (issue 26): only training steps/s with one in-process env, env key ``fast_traffic`` off
+then on, alternating over --repeats; written to results/bench_ppo_fast_traffic.json by default. A non-empty
+output is refused without ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -47,8 +51,19 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--startup-only", action="store_true", help="only the worker start-up rows")
-    ap.add_argument("--out", type=Path, default=Path("results/ppo/bench_ppo.json"))
+    ap.add_argument("--fast-traffic-compare", action="store_true",
+                    help="training steps/s with fast_traffic off and on (one in-process env)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="default results/ppo/bench_ppo.json (results/bench_ppo_fast_traffic.json with "
+                         "--fast-traffic-compare)")
+    ap.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     a = ap.parse_args(argv)
+    if a.out is None:
+        a.out = Path("results/bench_ppo_fast_traffic.json" if a.fast_traffic_compare else "results/ppo/bench_ppo.json")
+    if a.fast_traffic_compare:
+        if a.out.exists() and a.out.stat().st_size > 0 and not a.overwrite:
+            sys.exit(f"{a.out}: exists and is not empty (pass --overwrite to replace it)")
+        return fast_traffic_compare(a)
     rows = []
     load0 = os.getloadavg()[0]
     for env_id in [e for e in a.envs.split(",") if e]:
@@ -71,6 +86,34 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{'env':28s} {'measure':48s} {'median':>9s}")
     for r in rows:
         print(f"{r['env']:28s} {r['what']:48s} {r['value']:9.2f} {r['unit']}")
+    print(f"load average (1 min): {load0:.2f} at start, {out['loadavg_1m_end']:.2f} at end, {os.cpu_count()} cores")
+    write_json_atomic(a.out, out)
+    return out
+
+
+def fast_traffic_compare(a) -> dict:
+    """PPO training steps/s with the env's ``fast_traffic`` off and on, alternating (same load for both)."""
+    rows = []
+    load0 = os.getloadavg()[0]
+    for env_id in [e for e in a.envs.split(",") if e]:
+        rates: dict[bool, list] = {False: [], True: []}
+        for _ in range(a.repeats):
+            for fast in (False, True):
+                cfg = PPOConfig(env_id=env_id, perception="calibrated", n_envs=1, vec_backend="dummy", steps=a.steps,
+                                eval_every=0, env_extra={"fast_traffic": fast})
+                rates[fast].append(train_rate(cfg))
+        row = {"env": env_id}
+        for fast in (False, True):
+            for key in ("steps_per_s", "rollout_steps_per_s"):
+                row[f"{key}_{'on' if fast else 'off'}"] = statistics.median(r[key] for r in rates[fast])
+        row["speedup"] = row["steps_per_s_on"] / row["steps_per_s_off"]
+        rows.append(row)
+    out = {"rows": rows, "steps": a.steps, "repeats": a.repeats, "cpu_count": os.cpu_count(),
+           "loadavg_1m_start": load0, "loadavg_1m_end": os.getloadavg()[0]}
+    print(f"{'env':28s} {'train steps/s off':>18s} {'on':>8s} {'speed-up':>9s} {'rollout off':>12s} {'on':>8s}")
+    for r in rows:
+        print(f"{r['env']:28s} {r['steps_per_s_off']:18.1f} {r['steps_per_s_on']:8.1f} {r['speedup']:9.2f} "
+              f"{r['rollout_steps_per_s_off']:12.1f} {r['rollout_steps_per_s_on']:8.1f}")
     print(f"load average (1 min): {load0:.2f} at start, {out['loadavg_1m_end']:.2f} at end, {os.cpu_count()} cores")
     write_json_atomic(a.out, out)
     return out

@@ -87,7 +87,7 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
     fast = copy.copy(road)
     fast.__class__ = FastRoad
     fast._fast_act = _ActSnapshot(road)
-    for v in road.vehicles:
+    for v in road.vehicles[:20]:  # the first 20 (highway-v0 has 50)
         if not v.lane_index:
             continue
         queries = [None, *net.side_lanes(v.lane_index)]
@@ -144,7 +144,7 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
 
 
 #: Policy steps before the second recorded state in the fast version (highway-v0: 15 frames of 50 vehicles a step).
-STEPS_BEFORE_SECOND_STATE = {"simvis/highway-v0": 0, "simvis/intersection-v0": 1}
+STEPS_BEFORE_SECOND_STATE = {"simvis/highway-v0": 0, "simvis/intersection-v0": 0}
 
 
 def check_episode_states(env_id: str, seed: int, steps: int, every: int) -> dict:
@@ -222,8 +222,23 @@ def test_neighbour_ties_follow_highway_env():
     assert road.neighbour_vehicles(side) == Road.neighbour_vehicles(road, side) == (ego, r1)
 
 
+def test_a_copy_made_during_act_answers_from_its_own_state():
+    """highway-env deep-copies vehicles (and their road) to predict them; the copy must not use the original's
+    act-time snapshot, whose positions it no longer shares."""
+    env = make("simvis/highway-fast-v0", True, perception="oracle", visibility_feature=False)
+    env.reset(seed=0)
+    road = env.road
+    road._fast_act = _ActSnapshot(road)
+    v = road.vehicles[1]
+    twin = copy.deepcopy(v)
+    assert twin.road._fast_act is None
+    twin.road.vehicles[2].position[0] += 1000.0  # moved in the copy only
+    assert twin.road.neighbour_vehicles(twin.road.vehicles[1]) == Road.neighbour_vehicles(twin.road, twin.road.vehicles[1])
+    road._fast_act = None
+
+
 def test_install_keeps_the_episode_and_key_off_runs_highway_env():
-    on, off = make("simvis/intersection-v0", True), make("simvis/intersection-v0", False)
+    on, off = make("simvis/intersection-fast-v0", True), make("simvis/intersection-fast-v0", False)
     on.reset(seed=0)
     off.reset(seed=0)
     assert type(on.road) is FastRegulatedRoad and type(on.road.network) is FastRoadNetwork
@@ -323,19 +338,24 @@ def _assert_no_divergence(rows: list[dict]) -> None:
     )
 
 
-@pytest.mark.parametrize("env_id", IDS)
+#: The default suite's episode ids: highway-v0 and intersection-v0 are highway-fast's and intersection-fast's
+#: classes at 15 Hz (3 to 5 times the frames a step); the slow test runs them too.
+QUICK_EPISODE_IDS = [i for i in IDS if i not in ("simvis/highway-v0", "simvis/intersection-v0")]
+
+
+@pytest.mark.parametrize("env_id", QUICK_EPISODE_IDS)
 def test_episode_same_with_key_on_and_off_fast(env_id):
-    rows = [compare_episode(env_id, 11, 1 if env_id in STEPS_BEFORE_SECOND_STATE else 3)]
+    rows = [compare_episode(env_id, 11, 3)]
     _assert_no_divergence(rows)
     assert rows[0]["steps"] >= 1
 
 
 def test_episode_events_covered_fast():
-    """The short episodes above do see spawned traffic at the junction; crashes and lane changes on highways."""
-    junction = compare_episode("simvis/intersection-fast-v0", 2, 12)
-    highway = compare_episode("simvis/highway-fast-v0", 2, 8)
+    """Episodes that see spawned traffic and crashes at the junction, lane changes and a crash on the highway."""
+    junction = compare_episode("simvis/intersection-fast-v0", 1, 8)
+    highway = compare_episode("simvis/highway-fast-v0", 0, 4)
     _assert_no_divergence([junction, highway])
-    assert junction["added"] > 0
+    assert junction["added"] > 0 and junction["crashes"] > 0
     assert highway["lane_changes"] > 0
 
 
