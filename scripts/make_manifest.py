@@ -5,6 +5,7 @@ and the commit that last changed it; for each model, the published tables that u
     python scripts/make_manifest.py            # rewrite results/MANIFEST.json from the tracked files
     python scripts/make_manifest.py --check    # say what differs (exit 1), write nothing
     git add -f $(python scripts/make_manifest.py --models-to-commit)   # the models the study tables use
+    python scripts/make_manifest.py --added-since <commit>   # MB of binaries the commits since then add
 
 ``tests/test_manifest.py`` checks that the manifest matches the tree, so after ``git add``-ing results run this
 and commit the manifest with them (a file's ``commit`` is the last one that changed it, "with this manifest" for a new one).
@@ -282,6 +283,49 @@ def models_to_commit(root: Path = ROOT) -> list[str]:
     return out
 
 
+#: Suffixes counted as binaries by :func:`added_since` (issue 29: at most 10 MB of them per submission beyond the
+#: models its published tables need).
+BINARY_SUFFIXES = (".zip", ".pt", ".png", ".gif", ".mp4", ".npz", ".npy", ".bin", ".parquet", ".pkl")
+
+
+def added_since(base: str, root: Path = ROOT) -> dict:
+    """Bytes of the file versions that the commits after ``base`` (up to HEAD) add, anywhere in the repository:
+    ``{"binaries": ..., "models_tables_use": ..., "other": ..., "files": [[bytes, path], ...]}``, the models a
+    committed study summary uses (that exact content) counted apart. A version already in ``base``'s history (a
+    rename, a revert) adds nothing."""
+    old = set(git("rev-list", "--objects", base, root=root).split())  # every object reachable from base
+    listing = git("rev-list", "--objects", f"{base}..HEAD", root=root)
+    wanted = []
+    for line in listing.splitlines():
+        sha, _, path = line.partition(" ")
+        if path and sha not in old and path.endswith(BINARY_SUFFIXES + MODEL_SUFFIXES):
+            wanted.append((sha, path))
+    sizes = {}
+    if wanted:
+        out = subprocess.run(["git", "-C", str(root), "cat-file", "--batch-check=%(objectname) %(objecttype) %(objectsize)"],
+                             input="\n".join(s for s, _ in wanted), capture_output=True, text=True, check=True).stdout
+        for line in out.splitlines():
+            sha, kind, size = line.split()
+            if kind == "blob":
+                sizes[sha] = int(size)
+    index = Index(root)
+    used = {(m, sha) for m, users in table_uses(index).items() for _, sha in users}
+    total = tables = 0
+    files = []
+    for sha, path in wanted:
+        if sha not in sizes:
+            continue
+        content_sha = hashlib.sha256(subprocess.run(["git", "-C", str(root), "cat-file", "blob", sha],
+                                                    capture_output=True, check=True).stdout).hexdigest() \
+            if is_model(path) else None
+        if content_sha and (path, content_sha) in used:
+            tables += sizes[sha]
+        else:
+            total += sizes[sha]
+        files.append([sizes[sha], path])
+    return {"binaries": total + tables, "models_tables_use": tables, "other": total, "files": sorted(files, reverse=True)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -290,7 +334,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models-to-commit", action="store_true",
                     help="only list the models a committed study summary uses that git does not hold yet "
                          "(git add -f them), one per line")
+    ap.add_argument("--added-since", metavar="REV", default=None,
+                    help="only say how many bytes of binaries the commits after REV add (models that published "
+                         "tables use apart)")
     args = ap.parse_args(argv)
+    if args.added_since:
+        try:
+            added = added_since(args.added_since)
+        except subprocess.CalledProcessError as e:
+            print(f"make_manifest: --added-since {args.added_since}: {e.stderr.strip() or e}", file=sys.stderr)
+            return 2
+        print(f"binaries added since {args.added_since}: {added['binaries'] / 1e6:.2f} MB "
+              f"({added['models_tables_use'] / 1e6:.2f} MB models that published tables use, "
+              f"{added['other'] / 1e6:.2f} MB other)")
+        for size, path in added["files"][:10]:
+            print(f"  {size / 1e6:8.2f} MB  {path}")
+        return 0
     if args.models_to_commit:
         print("\n".join(models_to_commit()))
         return 0

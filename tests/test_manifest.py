@@ -118,3 +118,24 @@ def test_the_checker_is_a_command_line(tmp_path):
     bad = tmp_path / "m.json"
     bad.write_text("{not json")
     assert mm.main(["--check", "--out", str(bad)]) == 1
+
+
+@needs_git
+def test_the_binaries_a_submission_adds_are_counted(repo):
+    base = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    assert mm.added_since(base, repo)["binaries"] == 0
+    write(repo, "results/ppo/g/r1/model.zip", b"x" * 1000)  # no table uses it
+    best = write(repo, "results/ppo/g/r1/best.zip", b"y" * 500)  # the new part's table uses it
+    summary = json.loads((repo / "results/study/summary.json").read_text())
+    summary["meta"]["parts"].append({"command": "c", "ppo_runs": [{"run": "results/ppo/g/r1", "model": "best.zip",
+                                                                   "model_sha256": best}]})
+    write(repo, "results/study/summary.json", json.dumps(summary).encode())
+    write(repo, "results/study/pareto.png", b"p" * 300)
+    git(repo, "mv", "results/ppo/g/r0/model.zip", "results/ppo/g/r0/final.zip")  # a rename adds nothing
+    git(repo, "add", "-A", "results")
+    git(repo, "commit", "-q", "-m", "more")
+    added = mm.added_since(base, repo)
+    assert added == {"binaries": 1800, "models_tables_use": 500, "other": 1300,
+                     "files": [[1000, "results/ppo/g/r1/model.zip"], [500, "results/ppo/g/r1/best.zip"],
+                               [300, "results/study/pareto.png"]]}
