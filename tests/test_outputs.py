@@ -276,3 +276,27 @@ def test_ctrl_c_on_compare_planners_is_one_line_and_resume_finishes(tmp_path):
     assert res.returncode == 0, res.stderr
     assert f"resuming: {kept} of 6 episodes already in {out}" in res.stdout
     assert sum(1 for _ in open(out / "episodes.csv")) == 7
+
+
+def test_ppo_training_stopped_by_a_ctrl_c_that_numba_wrapped_saves_and_names_the_step(tmp_path):
+    """The failure of test_ppo_grid's slow Ctrl-C test: SIGINT while numba loads its cache surfaces as
+    ``SystemError: _numba_unpickle returned a result with an exception set``; training still stops with its
+    checkpoint and the one line (here raised from a callback at step 32, as numba would inside an env step)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from agents.ppo import PPOConfig, PPORun, TrainingInterrupted, latest_checkpoint
+
+    class NumbaCtrlC(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 32:
+                try:
+                    raise KeyboardInterrupt
+                except KeyboardInterrupt:
+                    raise SystemError("_numba_unpickle returned a result with an exception set") from None
+            return True
+
+    cfg = PPOConfig(env_id="simvis/merge-v0", n_steps=32, batch_size=32, n_epochs=1, net_arch=(8,), steps=128,
+                    n_envs=1, vec_backend="dummy", checkpoint_every=64, eval_every=0)
+    with pytest.raises(TrainingInterrupted, match=r"^interrupted at step 32; rerun with --resume$"):
+        PPORun.train(cfg, tmp_path / "run", progress=False, callbacks=[NumbaCtrlC()])
+    assert latest_checkpoint(tmp_path / "run")[1] == 32

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from simvis.io import write_atomic, write_json_atomic
+from simvis.outputs import interrupted as interrupt_of
 
 from ..frame_stack import ObsStack, normalize
 from .config import PPOConfig
@@ -338,7 +339,9 @@ class PPORun:
 
                     try:
                         meta["sessions"].append(warm_start(model, config))
-                    except KeyboardInterrupt:  # nothing is saved yet: --resume starts the run (and its cloning) over
+                    except BaseException as e:  # nothing is saved yet: --resume starts the run (and its cloning) over
+                        if interrupt_of(e) is None:
+                            raise
                         raise TrainingInterrupted(0, run_dir) from None
             run = cls(config, run_dir, model, meta)
             run._provenance = _provenance(vec)
@@ -361,7 +364,9 @@ class PPORun:
                 if remaining > 0:
                     model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=ck is None,
                                 tb_log_name="ppo", progress_bar=False)
-            except KeyboardInterrupt:
+            except BaseException as e:  # Ctrl-C, also where numba loading its cache wraps it in a SystemError
+                if interrupt_of(e) is None:
+                    raise
                 interrupted = True
                 if getattr(book, "bar", None) is not None:
                     book.bar.close()
