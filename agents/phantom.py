@@ -15,16 +15,17 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    the ego can stop ``stop_margin`` metres behind it: :func:`stopping_distance` (the policy period with the ego's
    speed lag toward the candidate, ``reaction_time`` at that speed, then ``comfort_decel``) is at most the
    distance to it.
-2. **Conflicting lanes.** A lane conflicts with the ego's route where their centre lines come within
-   ``conflict_distance`` of each other (:func:`route_conflicts`: geometry of the road network only, no names; lanes
+2. **Conflicting lanes.** A lane conflicts with the ego's route where the ego's footprint, driven along the
+   route, comes within ``conflict_distance`` of the lane's centre line (:func:`route_conflicts`: geometry of
+   the road network only, no names; lanes
    of the route's own roads, lanes leaving a node of the route -- their traffic shares the ego's approach or
    branches off ahead of it -- and lanes into the start of the ego's lane are not conflicts, lanes merging into
    the route ahead are). Its phantom stands at the hidden probe nearest the conflict zone on that lane or
    upstream of it (through the lanes that lead into it, up to ``lookahead`` m), and drives toward the zone at
    the lane's speed limit plus ``phantom_speed_margin``. A candidate target speed is kept if the ego can stop
-   ``stop_margin`` before the zone (1.'s stopping distance) **or** its rear clears the zone ``clear_margin_s``
+   ``stop_margin`` before the zone (1.'s stopping distance) **or** it has left the zone ``clear_margin_s``
    before the phantom's front can reach it (:func:`clearing_time`). Once the ego cannot stop before the zone any
-   more (its front is in it, or ``v^2 / (2 comfort_decel)`` exceeds the distance), that conflict is
+   more (its footprint is in it, or ``v^2 / (2 comfort_decel)`` exceeds the distance), that conflict is
    *committed*: it no longer restricts, the ego clears it as IDM + MOBIL drives. With ``phantom_decel`` > 0
    (off by default) the phantom is a road user that brakes once it sees the ego (sight is mutual): one that could
    stop before the zone after ``reaction_time`` at ``phantom_decel`` does not restrict.
@@ -78,9 +79,10 @@ class HiddenRoadUserParams:
     #: least the lowest non-zero target speed.
     creep_speed: float = 4.5
     creep_distance: float = 10.0
-    #: Lanes whose centre lines come closer than this to the route's conflict with it (m): under a lane width
-    #: (4 m: neighbours of a road are not conflicts), over a car width (2 m) plus a metre.
-    conflict_distance: float = 3.0
+    #: A lane conflicts with the route where the ego's footprint along the route comes closer than this to its
+    #: centre line (m): half a truck's width (1.25 m) plus 0.75 m. The parallel lane of the opposite direction,
+    #: 4 m away, stays 3 m from the ego's side: no conflict.
+    conflict_distance: float = 2.0
     #: The ego stops this far before a phantom or a conflict zone (m).
     stop_margin: float = 1.0
     #: The ego's rear must leave a conflict zone this long before the phantom's front can enter it (s).
@@ -216,14 +218,18 @@ def route_lanes(u, ego, first, length: float, depth: int = 4) -> list[tuple[tupl
     return out
 
 
-def route_conflicts(net, route: list, conflict_distance: float, step: float = 1.0) -> list[Conflict]:
-    """The lanes of the road network ``net`` that conflict with ``route`` (:func:`route_lanes`): their centre line
-    comes within ``conflict_distance`` of the route's. Lanes on the route's own roads (same from/to nodes: parallel
-    lanes), lanes leaving a node of the route (they share the ego's approach, or branch off ahead: their traffic
-    drives away) and lanes into the start of the route's first lane (behind the ego: its followers' business) are
-    not conflicts; lanes *entering* a later node of the route (merging into it) are. One
-    :class:`Conflict` per lane: the first contiguous stretch of the route near it."""
-    return list(_route_conflicts(_NetKey(net), tuple(li for li, _, _ in route), float(conflict_distance), step))
+def route_conflicts(net, route: list, conflict_distance: float, ego_size: tuple[float, float] = (5.0, 2.0),
+                    step: float = 1.0) -> list[Conflict]:
+    """The lanes of the road network ``net`` that conflict with ``route`` (:func:`route_lanes`): the footprint of an
+    ego of ``ego_size`` (length, width) driving along the route comes within ``conflict_distance`` of their centre
+    line. Lanes on the route's own roads (same from/to nodes: parallel lanes), lanes leaving a node of the route
+    (they share the ego's approach, or branch off ahead: their traffic drives away) and lanes into the start of the
+    route's first lane (behind the ego: its followers' business) are not conflicts; lanes *entering* a later node
+    of the route (merging into it) are. One :class:`Conflict` per lane, for the first contiguous stretch of the
+    route near it; its route arcs are those of the ego's *centre* (``route_in``: where its footprint first comes
+    within the distance), its lane arcs those of the lane's points within the distance of a footprint there."""
+    return list(_route_conflicts(_NetKey(net), tuple(li for li, _, _ in route), float(conflict_distance),
+                                 (float(ego_size[0]), float(ego_size[1])), step))
 
 
 class _NetKey:
@@ -239,18 +245,42 @@ class _NetKey:
         return isinstance(other, _NetKey) and other.net is self.net
 
 
+def _outline(length: float, width: float, step: float = 0.5) -> np.ndarray:
+    """Points on the perimeter of a ``length`` x ``width`` rectangle centred at the origin along +x, (M, 2)."""
+    hl, hw = 0.5 * length, 0.5 * width
+    xs = np.linspace(-hl, hl, max(int(np.ceil(length / step)), 1) + 1)
+    ys = np.linspace(-hw, hw, max(int(np.ceil(width / step)), 1) + 1)
+    return np.concatenate([np.stack([xs, np.full_like(xs, hw)], 1), np.stack([xs, np.full_like(xs, -hw)], 1),
+                           np.stack([np.full_like(ys, hl), ys], 1), np.stack([np.full_like(ys, -hl), ys], 1)])
+
+
+def _segment_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points`` (P, 2) to the polyline ``poly`` (K, 2), exact."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    ap = points[:, None, :] - a[None]
+    t = np.clip(np.einsum("pkj,kj->pk", ap, ab) / np.maximum(np.einsum("kj,kj->k", ab, ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab[None], axis=-1).min(axis=1)
+
+
 @lru_cache(maxsize=256)
-def _route_conflicts(key: _NetKey, route: tuple, conflict_distance: float, step: float) -> tuple[Conflict, ...]:
+def _route_conflicts(key: _NetKey, route: tuple, conflict_distance: float, ego_size: tuple, step: float
+                     ) -> tuple[Conflict, ...]:
     net = key.net
-    rs, rp = [], []
+    rs, rp, rh = [], [], []
     offset = 0.0
     for li in route:
         lane = net.get_lane(li)
         s, p = _lane_points(lane, step)
         rs.append(s + offset)
         rp.append(p)
+        rh.append([lane.heading_at(si) for si in s])
         offset += float(lane.length)
-    rs, rp = np.concatenate(rs), np.concatenate(rp)
+    rs, rp, rh = np.concatenate(rs), np.concatenate(rp), np.concatenate(rh)
+    local = _outline(*ego_size)
+    c, sn = np.cos(rh)[:, None], np.sin(rh)[:, None]
+    outline = rp[:, None, :] + np.stack([c * local[:, 0] - sn * local[:, 1], sn * local[:, 0] + c * local[:, 1]], -1)
+    reach = conflict_distance + 0.5 * float(np.hypot(*ego_size))
     roads = {tuple(li[:2]) for li in route}
     nodes = {li[0] for li in route} | {li[1] for li in route}
     out = []
@@ -260,15 +290,19 @@ def _route_conflicts(key: _NetKey, route: tuple, conflict_distance: float, step:
                 continue
             for k, lane in enumerate(lanes):
                 ls, lp = _lane_points(lane, step)
-                d = np.linalg.norm(rp[:, None, :] - lp[None, :, :], axis=-1)  # (route, lane)
-                near = d < conflict_distance
-                if not near.any():
+                centre = np.linalg.norm(rp[:, None, :] - lp[None, :, :], axis=-1).min(axis=1)
+                cand = np.flatnonzero(centre < reach + step)  # route samples whose footprint can come near
+                if cand.size == 0:
                     continue
-                r_idx = np.flatnonzero(near.any(axis=1))
-                # first contiguous stretch of the route
-                breaks = np.flatnonzero(np.diff(rs[r_idx]) > 2.0 * step)
+                d = _segment_distance(outline[cand].reshape(-1, 2), lp).reshape(len(cand), -1).min(axis=1)
+                r_idx = cand[d < conflict_distance]
+                if r_idx.size == 0:
+                    continue
+                breaks = np.flatnonzero(np.diff(rs[r_idx]) > 2.0 * step)  # the first contiguous stretch
                 r_idx = r_idx[: breaks[0] + 1] if breaks.size else r_idx
-                l_idx = np.flatnonzero(near[r_idx].any(axis=0))
+                pts = outline[r_idx].reshape(-1, 2)
+                near_lane = np.linalg.norm(lp[:, None, :] - pts[None], axis=-1).min(axis=1) < conflict_distance + step
+                l_idx = np.flatnonzero(near_lane)
                 out.append(Conflict((a, b, k), float(rs[r_idx[0]]), float(rs[r_idx[-1]]),
                                     float(ls[l_idx[0]]), float(ls[l_idx[-1]])))
     return tuple(out)
@@ -293,8 +327,8 @@ def predecessors(net, lane_index, tol: float = 1.0) -> list[tuple]:
 
 @dataclass(frozen=True)
 class _ConflictState:
-    """One conflict ahead that is not committed, this decision: the ego front's distance to its zone, the route
-    distance its rear needs to clear it, and the phantom's earliest arrival there."""
+    """One conflict ahead that is not committed, this decision: the route distance the ego's centre has to go
+    until its footprint enters the zone and until it has left it, and the phantom's earliest arrival there."""
 
     to_zone: float
     to_clear: float
@@ -432,18 +466,17 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         """The conflicts ahead that still restrict (rule 2): not committed, a phantom can reach them."""
         route = route_lanes(u, ego, self.driving_lane(ego), self.h.lookahead)
         s_ego = float(route[0][1].local_coordinates(ego.position)[0])
-        front = s_ego + 0.5 * ego.LENGTH
         v = float(ego.speed)
         out = []
-        for c in route_conflicts(u.road.network, route, self.h.conflict_distance):
-            to_zone = c.route_in - front
-            if c.route_out + 0.5 * ego.LENGTH < s_ego or to_zone > self.h.lookahead:
+        for c in route_conflicts(u.road.network, route, self.h.conflict_distance, (ego.LENGTH, ego.WIDTH)):
+            to_zone = c.route_in - s_ego  # the zone's arcs are of the ego's centre
+            if c.route_out < s_ego or to_zone > self.h.lookahead:
                 continue  # behind the ego, or too far ahead to matter
             if to_zone <= 0 or v * v / (2.0 * self.h.comfort_decel) > to_zone:
                 continue  # committed: it cannot stop before the zone any more
             t_phantom = self.phantom_arrival(u, c)
             if np.isfinite(t_phantom):
-                out.append(_ConflictState(to_zone, c.route_out - s_ego + 0.5 * ego.LENGTH, t_phantom))
+                out.append(_ConflictState(to_zone, c.route_out - s_ego, t_phantom))
         return out
 
     # -- the restriction ---------------------------------------------------------------------------------

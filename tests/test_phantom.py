@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 
 import envs
 from agents.phantom import (
@@ -109,7 +110,17 @@ def test_conflicts_match_shapely():
     def line(lane):
         return shapely.LineString([lane.position(s, 0.0) for s in np.linspace(0, lane.length, 400)])
 
-    rline = shapely.LineString(np.concatenate([shapely.get_coordinates(line(lane)) for _, lane, _ in route]))
+    # the reference: the ego's footprint (a shapely rectangle) every 0.25 m along the route, exact distances
+    arcs, boxes, offset = [], [], 0.0
+    for _, lane, _ in route:
+        for s in np.arange(0.0, lane.length, 0.25):
+            x, y = lane.position(s, 0.0)
+            box = shapely.box(-0.5 * ego.LENGTH, -0.5 * ego.WIDTH, 0.5 * ego.LENGTH, 0.5 * ego.WIDTH)
+            box = shapely.affinity.translate(shapely.affinity.rotate(box, lane.heading_at(s), use_radians=True), x, y)
+            arcs.append(offset + s)
+            boxes.append(box)
+        offset += lane.length
+    arcs, boxes = np.array(arcs), np.array(boxes)
     nodes = {li[0] for li, _, _ in route} | {li[1] for li, _, _ in route}
     expect = {}
     for a, tos in u.road.network.graph.items():
@@ -117,11 +128,10 @@ def test_conflicts_match_shapely():
             for k, lane in enumerate(lanes):
                 if (a, b) in {li[:2] for li, _, _ in route} or a in nodes or b == route[0][0][0]:
                     continue
-                near = rline.intersection(line(lane).buffer(3.0, quad_segs=64))
-                if not near.is_empty:
-                    pts = shapely.get_coordinates(near)
-                    expect[(a, b, k)] = float(min(rline.project(shapely.Point(p)) for p in pts))
-    got = {c.lane_index: c for c in route_conflicts(u.road.network, route, 3.0)}
+                near = shapely.distance(boxes, line(lane)) < 2.0
+                if near.any():
+                    expect[(a, b, k)] = float(arcs[near].min())
+    got = {c.lane_index: c for c in route_conflicts(u.road.network, route, 2.0, (ego.LENGTH, ego.WIDTH))}
     assert set(got) == set(expect)
     assert ("ir2", "il0", 0) in got  # the oncoming straight crosses the left turn
     assert ("ir0", "il2", 0) not in got and ("il0", "o0", 0) not in got  # a sibling; the parallel opposite lane
@@ -129,7 +139,7 @@ def test_conflicts_match_shapely():
         assert c.route_in == pytest.approx(expect[li], abs=1.0)  # the 1 m sampling
     # inside the junction, the lane the ego came from is behind it, not a conflict; the crossing lanes still are
     inside = {c.lane_index for c in route_conflicts(u.road.network, route_lanes(u, ego, ("ir0", "il1", 0), 150.0),
-                                                    3.0)}
+                                                    2.0, (ego.LENGTH, ego.WIDTH))}
     assert ("o0", "ir0", 0) not in inside and ("ir2", "il0", 0) in inside
 
 
@@ -184,19 +194,19 @@ def test_all_visible_is_idm_mobil():
 
 
 def _drive_junction(make, open_at: float, steps: int = 40):
-    """The ego alone at the junction. The other arms' approaches are hidden in their last 60 m while the ego's
-    front is more than ``open_at`` m before the first conflict zone; then the map shows everything. Returns the
-    ego front's route arcs, the first zone's start, whether it arrived."""
+    """The ego alone at the junction. The other arms' approaches are hidden in their last 60 m while the ego is
+    more than ``open_at`` m before the first conflict zone; then the map shows everything. Returns the route arcs
+    of the ego's centre, the first zone's start (centre arc), whether it arrived, the planner."""
     env, u = _junction()
     planner = make(env)
     ego = u.vehicle
     route = route_lanes(u, ego, ego.lane_index, 150.0)
-    first = min(c.route_in for c in route_conflicts(u.road.network, route, 3.0))
+    first = min(c.route_in for c in route_conflicts(u.road.network, route, 2.0, (ego.LENGTH, ego.WIDTH)))
 
-    def front(e):
+    def front(e):  # the route arc of the ego's centre (the zones' arcs are of the centre)
         for li, lane, off in route:
             if tuple(e.lane_index) == li:
-                return off + float(lane.local_coordinates(e.position)[0]) + 0.5 * e.LENGTH
+                return off + float(lane.local_coordinates(e.position)[0])
         return np.inf
 
     def rv(u):
