@@ -8,8 +8,8 @@ the discordant counts against IDM + MOBIL are paired. Resumable: ``<out>/episode
 after each (scenario, point); a rerun skips the rows already there. ``tuning.csv`` / ``tuning.md`` summarize them
 (:func:`agents.planner_tuning.summarize`).
 
-``python -m agents.phantom_tuning --out results/planner_tuning/worst-case-hidden --episodes 20
---point margin=2 --point margin=-2,decel=4``
+``python -m agents.phantom_tuning --out results/planner_tuning/worst-case-hidden/tuning --episodes 20
+--point margin=2,decel=0 --point margin=-2,decel=4``
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ def commit() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.phantom_tuning")
-    ap.add_argument("--out", default="results/planner_tuning/worst-case-hidden")
+    ap.add_argument("--out", default="results/planner_tuning/worst-case-hidden/tuning")
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--perception", default="calibrated")
     ap.add_argument("--point", action="append", default=None,
