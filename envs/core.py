@@ -310,7 +310,7 @@ class SimvisEnvMixin:
         """Remove the other vehicles that crashed without the ego at least ``clear_crashed_after`` s ago.
 
         A crashed highway-env vehicle brakes to a stop and never moves again; at the junction two NPCs that crashed
-        into each other blocked the ego until the horizon (issue 12). Crash times are taken at the end of the
+        into each other blocked the ego until the horizon. Crash times are taken at the end of the
         policy step in which a vehicle is first seen crashed, so removal is deterministic (``reset(seed=)``
         reproduces it) and only ``road.vehicles`` changes: the remaining vehicles keep their ``simvis_id``. Once a
         controlled vehicle has crashed nothing is removed, so the ego's partner stays on the road and the ego's
@@ -325,7 +325,7 @@ class SimvisEnvMixin:
             if not v.crashed or v is self.vehicle or v in self.controlled_vehicles:
                 continue
             # keyed on the vehicle itself: a vehicle spawned this step has no simvis_id yet, and id(v) is
-            # reused by CPython once a vehicle is freed (the rollout id bug of issue 12)
+            # reused by CPython once a vehicle is freed
             since = self._crash_times.setdefault(v, now)
             if now - since >= float(delay) - 1e-9:
                 gone.append(v)

@@ -53,8 +53,8 @@ def make_vec_env(cfg: PPOConfig, start_method: str = "forkserver"):
 
     The forkserver imports :data:`FORKSERVER_PRELOAD` once (SB3's worker loop, hence torch, and the envs);
     workers fork from it already initialised, and a second vectorised env of the same process forks from the
-    running forkserver (spawn re-imports torch and highway-env in every worker: ~27 s to start 2 workers on the
-    shared 2 cores).
+    running forkserver (spawn re-imports torch and highway-env in every worker; scripts/bench_ppo.py measures
+    the start times, results/ppo/bench_ppo_startup.json).
     First resets use the seeds ``cfg.seed * 1000 + rank``. ``start_method="spawn"`` is the old way (benchmarks).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor

@@ -51,27 +51,10 @@ SCENARIOS = (
 )
 
 #: Study-wide env config per scenario, merged over each arm's config (PPO runs must have been trained with it).
-#: Horizons: at most 10 % of IDM+MOBIL oracle episodes may time out (issue 12), measured with 40 such episodes on
-#: training seeds 2000000.. at 60 s (results/study/horizons/<scenario>-60s, after the planner's deadlock fixes,
-#: docs/study.md "Horizons"); Wilson 95 % intervals:
-#: * left-turn 30 s: crash 0 % [0, 8.8], arrival 100 % [91.2, 100], timeout 0 % [0, 8.8]; every arrival by 28.2 s
-#:   (with its own junction target speeds [0, 4.5, 9], which agents.ppo.env_config keeps since 0c6c6f2).
-#: * intersection 40 s (and intersection-fast, the same junction at 5 Hz): with the envs' clear_crashed_after (5 s,
-#:   on at junctions: NPC wrecks are removed) at 60 s: crash 30.0 % [18.1, 45.4], arrival 70.0 % [54.6, 81.9],
-#:   timeout 0 % [0, 8.8]; cut at 40 s: crash 25.0 % [14.2, 40.2], arrival 67.5 % [52.0, 79.9], timeout 7.5 %
-#:   [2.6, 19.9] (one arrival at 56 s, two crashes at 46-47 s). Before it (beb73b0): timeout 15.0 % [7.1, 29.1], all
-#:   6 behind NPC wrecks in the junction; 4 of those 6 now crash further on, 2 arrive. intersection-fast: only the
-#:   ego checks collisions there (no wrecks), not measured.
-#: * occluded-merge 30 s: crash 0 % [0, 8.8], arrival 92.5 % [80.1, 97.4], timeout 7.5 % [2.6, 19.9]; every
-#:   arrival by 25.4 s (the same split at any horizon from 26 s to 60 s). With the observation's y range (envs.scenarios.merge.OBSERVATION_RANGE, the env's own default since
-#:   this session; the study parts of 8625e96 gave the same range through this table) and
-#:   rule 7's gap choice (agents.rule_based). Before both (beb73b0, 50 s): crash 2.5 %, arrival 50.0 %, timeout
-#:   47.5 % [32.9, 62.5]: highway-env fixes the y range at reset from the ego's one-lane ramp (+-4 m), which clipped
-#:   both main lanes onto one (the planner saw lane 0's cars in lane 1's gaps), and the ego let every faster
-#:   follower pass from 15 m/s until it stood at the lane's end. The 3 left stand there (73.4 m of 80, 0 m/s). (Measured with
-#:   agents.ppo.make_env's 60-step merge cap lifted, as make_env itself does for this env since 0c6c6f2.)
-#: Controls: highway-env's Kinematics default see_behind=False would hide every follower from MOBIL; configure()
-#: replaces the whole "observation" dict, so the entry is the envs' default ({"type": "Kinematics"}) plus it.
+#: Horizons: chosen so that at most 10 % of IDM+MOBIL oracle episodes time out (docs/study.md "Horizons"
+#: has the measurement and its figures). Controls: highway-env's Kinematics default see_behind=False would hide
+#: every follower from MOBIL; configure() replaces the whole "observation" dict, so the entry is the envs' default
+#: ({"type": "Kinematics"}) plus it.
 SCENARIO_CONFIG: dict[str, dict] = {
     "simvis/intersection-v0": {"duration": 40},
     "simvis/intersection-fast-v0": {"duration": 40},  # the same junction at 5 Hz: the same horizon
