@@ -126,8 +126,6 @@ def episode_config(env_id: str, density: float, seed: int, args) -> dict:
 def make_episode(job: tuple) -> dict:
     """Roll out one episode and write its shard; returns a summary. Runs in a fresh worker process."""
     split, env_id, density, seed, args = job
-    import gymnasium as gym
-
     import envs
     import simvis
     from simvis.classes import CLASS_NAMES
@@ -140,7 +138,7 @@ def make_episode(job: tuple) -> dict:
     )
     path = Path(args.out) / split / shard_name(env_id, density, seed, args.parked_truck_spacing)
     cfg = episode_config(env_id, density, seed, args)
-    env = gym.make(env_id, config=cfg)
+    env = envs.make(env_id, cfg)  # the TimeLimit follows the configured duration (envs v3)
     policy_rng = np.random.default_rng([seed, 1])
     env.reset(seed=int(seed))
     every = frame_every(args, float(env.unwrapped.config["policy_frequency"]))
