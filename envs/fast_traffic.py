@@ -12,9 +12,9 @@ subclasses that answer the same questions with fewer Python calls:
   bisection with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query;
 * **conflicts** (:meth:`FastTrafficMixin.is_conflict_possible`): at each ``enforce_road_rules`` every vehicle's
   constant-speed route prediction is made once (highway-env's own ``predict_trajectory_constant_speed``), the
-  spherical pre-check runs over all pairs and times at once, and only the pairs it keeps reach highway-env's
-  rectangle test; highway-env's own ``enforce_road_rules`` loop then reads the answers, so who yields is decided
-  by its code;
+  spherical pre-check runs over all pairs and times at once, and so does the rectangle test for the pairs it keeps
+  (highway-env's own test where a corner lies within 1 nm of an edge); highway-env's own ``enforce_road_rules``
+  loop then reads the answers, so who yields is decided by its code;
 * **close objects** (:meth:`FastTrafficMixin.close_objects_to`, the Kinematics observation's query): distances and
   lane gaps of all objects in one pass, highway-env's filters and stable sort;
 * **collisions** (:meth:`_FastStepRoad.step`): highway-env's pre-check over all pairs at once (with 1 um of
@@ -373,6 +373,25 @@ def _route_lane_index(network: RoadNetwork, index, current) -> tuple:
     return index[0], index[1], current[2] if keep else 0
 
 
+def _route_walk(vehicle, times) -> list[tuple[AbstractLane, float]]:
+    """For each time, the lane of ``vehicle.route`` reached at constant speed and the longitudinal on it: highway-env's
+    ``position_heading_along_route`` walk (``s0 + speed * t``, minus each passed lane's length in turn)."""
+    net = vehicle.road.network
+    s0 = vehicle.lane.local_coordinates(vehicle.position)[0]
+    route = vehicle.route or [vehicle.lane_index]
+    lanes = [net.get_lane(_route_lane_index(net, route[0], vehicle.lane_index))]
+    out = []
+    for t in times:
+        x, seg = s0 + vehicle.speed * t, 0
+        while seg < len(route) - 1 and x > lanes[seg].length:
+            x -= lanes[seg].length
+            seg += 1
+            if seg == len(lanes):
+                lanes.append(net.get_lane(_route_lane_index(net, route[seg], vehicle.lane_index)))
+        out.append((lanes[seg], x))
+    return out
+
+
 def route_prediction(vehicle, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """highway-env's ``ControlledVehicle.predict_trajectory_constant_speed(times)`` for all times at once.
 
@@ -380,45 +399,33 @@ def route_prediction(vehicle, times: np.ndarray) -> tuple[np.ndarray, np.ndarray
     route lane by lane, subtracting each lane's length in turn (highway-env's ``position_heading_along_route``,
     same arithmetic), then the lanes give position and heading. Returns positions (T, 2) and headings (T,).
     """
-    net = vehicle.road.network
-    s0 = vehicle.lane.local_coordinates(vehicle.position)[0]
-    route = vehicle.route or [vehicle.lane_index]
-    cur = s0 + vehicle.speed * np.asarray(times, dtype=np.float64)
-    seg = np.zeros(cur.shape, dtype=np.intp)
-    moving = np.ones(cur.shape, dtype=bool)
-    lanes = [net.get_lane(_route_lane_index(net, route[0], vehicle.lane_index))]
-    for k in range(len(route) - 1):
-        length = lanes[k].length
-        moving &= cur > length
-        if not moving.any():
-            break
-        cur[moving] -= length
-        seg[moving] = k + 1
-        lanes.append(net.get_lane(_route_lane_index(net, route[k + 1], vehicle.lane_index)))
-    pos = np.empty((len(cur), 2))
-    head = np.empty(len(cur))
-    for k, lane in enumerate(lanes):
-        m = seg == k
-        if m.any():
-            pos[m], head[m] = lane_positions(lane, cur[m])
-    return pos, head
+    pos, head = predictions([vehicle], np.asarray(times, dtype=np.float64))
+    return pos[0], head[0]
 
 
 def predictions(vehicles: list, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every vehicle's ``predict_trajectory_constant_speed(times)``, once each: positions (N, T, 2), headings (N, T).
 
-    highway-env's controlled vehicles by :func:`route_prediction`; any other class by its own method.
+    highway-env's controlled vehicles by the route walk, then one :func:`lane_positions` per lane for all the
+    vehicles and times on it; any other class by its own method.
     """
-    pos = np.empty((len(vehicles), len(times), 2))
-    head = np.empty((len(vehicles), len(times)))
+    n, nt = len(vehicles), len(times)
+    pos = np.empty((n * nt, 2))
+    head = np.empty(n * nt)
+    on_lane: dict = {}  # id(lane) -> (lane, flat indices, longitudinals)
     for k, v in enumerate(vehicles):
         if type(v).predict_trajectory_constant_speed is ControlledVehicle.predict_trajectory_constant_speed:
-            pos[k], head[k] = route_prediction(v, times)
+            for ti, (lane, x) in enumerate(_route_walk(v, times)):
+                group = on_lane.setdefault(id(lane), (lane, [], []))
+                group[1].append(k * nt + ti)
+                group[2].append(x)
         else:
             p, h = v.predict_trajectory_constant_speed(times)
-            pos[k] = p
-            head[k] = h
-    return pos, head
+            pos[k * nt : (k + 1) * nt] = p
+            head[k * nt : (k + 1) * nt] = h
+    for lane, rows, xs in on_lane.values():
+        pos[rows], head[rows] = lane_positions(lane, np.array(xs, dtype=np.float64))
+    return pos.reshape(n, nt, 2), head.reshape(n, nt)
 
 
 def conflict_matrix(vehicles: list, horizon: int = CONFLICT_HORIZON, step: float = CONFLICT_STEP):
@@ -426,9 +433,9 @@ def conflict_matrix(vehicles: list, horizon: int = CONFLICT_HORIZON, step: float
 
     Returns ``(row, matrix)``: ``row`` maps ``id(vehicle)`` to its index, ``matrix[i, j]`` the answer (upper
     triangle; the answer depends on the order through ``v1.LENGTH`` in highway-env's pre-check). The
-    predictions are highway-env's, made once per vehicle; the pre-check ``|p2 - p1| <= v1.LENGTH`` runs over all
-    pairs and times at once (bitwise the same distance as ``np.linalg.norm``), and highway-env's
-    ``utils.rotated_rectangles_intersect`` decides the pairs and times it keeps, in time order.
+    predictions are made once per vehicle (:func:`predictions`); the pre-check ``|p2 - p1| <= v1.LENGTH`` runs
+    over all pairs and times at once (bitwise the same distance as ``np.linalg.norm``), then
+    :func:`rectangles_intersect` (highway-env's rectangle test, vectorized) over the pairs and times it keeps.
     """
     n = len(vehicles)
     row = {id(v): k for k, v in enumerate(vehicles)}
@@ -443,15 +450,61 @@ def conflict_matrix(vehicles: list, horizon: int = CONFLICT_HORIZON, step: float
     dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
     near = dist <= length[:, None, None]
     near &= np.triu(np.ones((n, n), dtype=bool), 1)[:, :, None]
-    for i, j in zip(*np.nonzero(near.any(axis=2))):
-        for t in np.flatnonzero(near[i, j]):
-            if utils.rotated_rectangles_intersect(
-                (pos[i, t], 1.5 * length[i], 0.9 * width[i], head[i, t]),
-                (pos[j, t], 1.5 * length[j], 0.9 * width[j], head[j, t]),
-            ):
-                matrix[i, j] = True
-                break
+    i, j, t = np.nonzero(near)
+    if i.size:
+        hit = rectangles_intersect(
+            (pos[i, t], 1.5 * length[i], 0.9 * width[i], head[i, t]),
+            (pos[j, t], 1.5 * length[j], 0.9 * width[j], head[j, t]),
+        )
+        matrix[i[hit], j[hit]] = True
     return row, matrix
+
+
+#: Margin of the vectorized rectangle test, m: a corner this close to an edge is decided by highway-env's own
+#: ``utils.rotated_rectangles_intersect`` (numpy's 2 x 2 products there may differ from elementwise ones by ulps).
+RECTANGLE_MARGIN = 1e-9
+
+
+def _corners_inside(rect1, rect2) -> tuple[np.ndarray, np.ndarray]:
+    """highway-env's ``has_corner_inside(rect1, rect2)`` for K rectangle pairs: (surely, maybe), each (K,).
+
+    The 9 points of ``utils.rect_corners(..., include_midpoints=True, include_center=True)`` of rect1, rotated and
+    tested in rect2's frame as ``utils.point_in_rotated_rectangle`` does; ``surely`` where one point is inside by
+    more than :data:`RECTANGLE_MARGIN`, ``maybe`` where one is within it of an edge (then highway-env decides).
+    """
+    (c1, l1, w1, a1), (c2, l2, w2, a2) = rect1, rect2
+    hl, hw = (l1 / 2)[:, None], (w1 / 2)[:, None]
+    zero = np.zeros_like(hl)
+    px = np.hstack([-hl, -hl, hl, hl, zero, -hl, hl, zero, zero])
+    py = np.hstack([-hw, hw, hw, -hw, zero, zero, zero, -hw, hw])
+    c, s = np.cos(a1)[:, None], np.sin(a1)[:, None]
+    x = c * px - s * py + c1[:, 0:1] - c2[:, 0:1]
+    y = s * px + c * py + c1[:, 1:2] - c2[:, 1:2]
+    c, s = np.cos(a2)[:, None], np.sin(a2)[:, None]
+    u, v = c * x - s * y, s * x + c * y  # highway-env's rotation.dot(point - center)
+    m = RECTANGLE_MARGIN
+    bl, bw = (l2 / 2)[:, None], (w2 / 2)[:, None]
+    inside = (np.abs(u) <= bl - m) & (np.abs(v) <= bw - m)
+    outside = (np.abs(u) > bl + m) | (np.abs(v) > bw + m)
+    surely = inside.any(axis=1)
+    return surely, ~surely & ~outside.all(axis=1)
+
+
+def rectangles_intersect(rect1, rect2) -> np.ndarray:
+    """highway-env's ``utils.rotated_rectangles_intersect(rect1, rect2)`` for K pairs of rectangles given as arrays
+    ``(centers (K, 2), lengths (K,), widths (K,), angles (K,))``: (K,) bool, the same answers.
+
+    Decided by the vectorized corner test where no corner is within :data:`RECTANGLE_MARGIN` of an edge, by
+    highway-env's function otherwise.
+    """
+    sure12, maybe12 = _corners_inside(rect1, rect2)
+    sure21, maybe21 = _corners_inside(rect2, rect1)
+    out = sure12 | sure21
+    for k in np.flatnonzero(~out & (maybe12 | maybe21)):
+        out[k] = utils.rotated_rectangles_intersect(
+            tuple(a[k] for a in rect1), tuple(a[k] for a in rect2)
+        )
+    return out
 
 
 def _default_collisions(o) -> bool:

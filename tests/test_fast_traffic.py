@@ -34,6 +34,7 @@ from envs.fast_traffic import (
     install_fast_traffic,
     lane_coordinates,
     lane_on_lane,
+    rectangles_intersect,
     route_prediction,
 )
 
@@ -197,6 +198,24 @@ def test_lane_coordinates_bitwise_on_every_lane_type():
         ref = np.array([lane.local_coordinates(q) for q in p], dtype=float)
         np.testing.assert_array_equal(s, ref[:, 0], err_msg=type(lane).__name__)
         np.testing.assert_array_equal(r, ref[:, 1], err_msg=type(lane).__name__)
+
+
+def test_rectangles_intersect_is_highway_envs_test():
+    """Random pairs, and pairs touching exactly (a corner on an edge: the vectorized test defers to highway-env)."""
+    from highway_env import utils
+
+    rng = np.random.default_rng(5)
+    k = 4000
+    c1, c2 = rng.uniform(-6, 6, size=(k, 2)), rng.uniform(-6, 6, size=(k, 2))
+    l1, l2, w1, w2 = (rng.uniform(1, 9, size=k) for _ in range(4))
+    a1, a2 = rng.uniform(-np.pi, np.pi, size=k), rng.uniform(-np.pi, np.pi, size=k)
+    touch = np.arange(k) % 4 == 0  # axis-aligned, side by side at exactly the half lengths
+    c2[touch] = c1[touch] + np.stack([(l1[touch] + l2[touch]) / 2, np.zeros(touch.sum())], axis=1)
+    a1[touch] = a2[touch] = 0.0
+    got = rectangles_intersect((c1, l1, w1, a1), (c2, l2, w2, a2))
+    ref = [utils.rotated_rectangles_intersect((c1[i], l1[i], w1[i], a1[i]), (c2[i], l2[i], w2[i], a2[i])) for i in range(k)]
+    assert got.tolist() == [bool(r) for r in ref]
+    assert 0 < got.sum() < k
 
 
 def test_neighbour_ties_follow_highway_env():
