@@ -37,6 +37,8 @@ class ConfigKey:
     is the full merged config (for keys whose meaning depends on another), ``kind`` the env kind
     (``SimvisEnvMixin.SIMVIS_KIND``). ``default_doc`` is the default as docs/envs.md shows it when the default
     itself is too long to print. ``kind_defaults``: env kind -> default where it differs from ``default``.
+    ``bounds``: ``(min, max)`` a number or a ``[low, high]`` range must lie in, where the key has them (the
+    scenario tables of :mod:`envs.scenarios`, whose docs show them).
     """
 
     name: str
@@ -45,6 +47,7 @@ class ConfigKey:
     check: Callable[[object, dict, str], object]
     default_doc: str | None = None
     kind_defaults: dict[str, object] | None = None
+    bounds: tuple[float, float] | None = None
 
     def default_for(self, kind: str) -> object:
         if self.name == "occluders":
@@ -323,6 +326,8 @@ INTEGER_KEYS = {
 #: highway-env keys whose ``None`` means "pick for me" although their default is not ``None``.
 NULLABLE_KEYS = {"destination", "initial_lane_id", "offscreen_rendering"}
 POSITIVE_KEYS = {"simulation_frequency", "policy_frequency", "screen_width", "screen_height", "lanes_count"}
+#: highway-env number keys that must be > 0 (a ``duration`` <= 0 would end every episode before its first step).
+POSITIVE_NUMBER_KEYS = {"duration"}
 
 #: Keys of a Kinematics observation dict (constructor arguments, its ``type``, and highway-env's ``flatten``).
 KINEMATICS_KEYS = (
@@ -380,6 +385,8 @@ def _check_highway_key(key: str, value: object, default: object) -> None:
         ok = isinstance(value, type(default))
     if not ok:
         raise ValueError(f"config key {key!r}: expected {_type_name(default)} (like {default!r}), got {value!r}")
+    if key in POSITIVE_NUMBER_KEYS and not value > 0:
+        raise ValueError(f"config key {key!r}: expected a number > 0, got {value!r}")
 
 
 def _check_kinematics(obs: dict) -> None:

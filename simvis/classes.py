@@ -42,6 +42,8 @@ __all__ = [
     "MOTORCYCLE_SIZE",
     "CAR_SIZE_RANGE",
     "DEFAULT_VEHICLE_SIZE",
+    "SCENARIO_CLASSES",
+    "VAN",
     "class_index",
     "vehicle_mix",
 ]
@@ -124,6 +126,14 @@ CAR_SIZE_RANGE = CAR.size_range
 DEFAULT_VEHICLE_SIZE: tuple[float, float, float] = (5.0, 2.0, 1.5)
 
 assert all(c.label == i for i, c in enumerate(CLASSES)), "label ids must be the indices into CLASS_NAMES"
+
+VAN = ClassSpec("van", -1, 0.0, (6.0, 6.0), (2.1, 2.1), (2.8, 3.2))
+"""Vans the occlusion scenarios place by hand (the cut-out's lead, the left turn's queued and parked vans):
+6 x 2.1 m, 2.8-3.2 m high. Not a label class (label -1, share 0): ``CLASSES``, their ids and shares, the vehicle
+mix and the detector's labels are unchanged by it."""
+
+#: Classes that scenarios add beside the label classes, by name (sizes only; no label id, never spawned by a mix).
+SCENARIO_CLASSES: dict[str, ClassSpec] = {VAN.name: VAN}
 
 
 def class_index(classes: Iterable[str]) -> NDArray[np.int64]:

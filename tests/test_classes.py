@@ -50,3 +50,14 @@ def test_users_share_the_table():
     for b, k in zip(boxes, cls):
         (l0, l1), (w0, w1), (h0, h1) = CLASSES[k].size_range
         assert l0 <= b[3] <= l1 and w0 <= b[4] <= w1 and h0 <= b[5] <= h1
+
+
+def test_the_scenario_van_has_its_sizes_here_and_changes_no_label_class():
+    """The van the scenarios place is sized in simvis.classes; the label classes, ids, shares and the mix are the
+    historic ones (above) and know no van."""
+    from envs.scenarios.left_turn import PARKED_SIZES, TURNER_SIZES
+
+    assert classes.SCENARIO_CLASSES == {"van": classes.VAN} and classes.VAN.label == -1
+    assert "van" not in CLASS_IDS and "van" not in vehicle_mix() and classes.VAN not in CLASSES
+    assert TURNER_SIZES["van"] == PARKED_SIZES["van"] == (6.0, 2.1, 2.8)  # the sizes the scenarios always used
+    assert (classes.VAN.length, classes.VAN.width, classes.VAN.height) == ((6.0, 6.0), (2.1, 2.1), (2.8, 3.2))

@@ -62,6 +62,8 @@ BAD = [
     ({"vehicles_count": 2.5}, "'vehicles_count': expected an integer"),
     ({"lanes_count": 0}, "'lanes_count': expected an integer > 0"),
     ({"duration": "long"}, "'duration': expected a number"),
+    ({"duration": 0}, "'duration': expected a number > 0, got 0"),
+    ({"duration": -5.0}, "'duration': expected a number > 0, got -5.0"),
     ({"show_trajectories": 1}, "'show_trajectories': expected a bool"),
     ({"reward_speed_range": 20}, "'reward_speed_range': expected a list"),
     ({"initial_lane_id": "left"}, "'initial_lane_id'"),
@@ -232,3 +234,37 @@ def test_perception_answer_with_no_objects_in_the_scene():
         env.close()
     finally:
         unregister_perception("test-empty")
+
+
+def _factory_types(factory) -> set[str]:
+    """The ``config["type"]`` names a highway-env factory (an if-chain or a match) accepts, read from its source."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(factory)))
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.MatchValue) and isinstance(node.value, ast.Constant):
+            out.add(node.value.value)
+        if isinstance(node, ast.Compare) and isinstance(node.left, ast.Subscript):
+            key = node.left.slice
+            if isinstance(key, ast.Constant) and key.value == "type":
+                for c in node.comparators:
+                    elts = c.elts if isinstance(c, (ast.Tuple, ast.List, ast.Set)) else [c]
+                    out |= {e.value for e in elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+    return out
+
+
+def test_the_copied_highway_env_type_lists_match_its_factories():
+    """envs.config keeps copies of the types highway-env's action and observation factories accept (they are
+    if-chains / a match, not registries): this fails as soon as a factory accepts a type the copy lacks."""
+    from highway_env.envs.common.action import action_factory
+    from highway_env.envs.common.observation import observation_factory
+
+    from envs.config import ACTION_TYPES, OBSERVATION_TYPES
+
+    actions, observations = _factory_types(action_factory), _factory_types(observation_factory)
+    assert len(actions) >= 4 and len(observations) >= 14  # the parser sees the factories at all
+    assert actions == set(ACTION_TYPES), actions ^ set(ACTION_TYPES)
+    assert observations == set(OBSERVATION_TYPES), observations ^ set(OBSERVATION_TYPES)

@@ -359,18 +359,50 @@ def test_run_episode_records_outcome_and_cpu():
     assert row["hidden_hazard"] <= row["collided"]  # no hidden hazard without a collision partner
 
 
-def test_every_scenario_key_is_documented():
+def test_every_scenario_key_is_documented_from_its_table():
+    """docs/scenarios.md's key tables are generated from each scenario's one table (envs.scenarios.common)."""
     from pathlib import Path
 
+    from envs.scenarios.common import keys_markdown
     from envs.scenarios.cutout import SimvisCutOutEnv
     from envs.scenarios.left_turn import SimvisLeftTurnEnv
     from envs.scenarios.merge import SimvisOccludedMergeEnv
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
-    for cls in (SimvisCutOutEnv, SimvisOccludedMergeEnv, SimvisLeftTurnEnv):
-        for key in [*cls.SCENARIO_RANGES, *cls.SCENARIO_NUMBERS]:
-            assert f"| `{key}` |" in text, f"{cls.__name__}: config key {key!r} missing from docs/scenarios.md"
-    assert "| `turner_classes` |" in text
+    for env_id, cls in ((CUTOUT, SimvisCutOutEnv), (MERGE, SimvisOccludedMergeEnv), (LEFT, SimvisLeftTurnEnv)):
+        start, end = f"<!-- keys:{env_id}:start -->\n", f"\n<!-- keys:{env_id}:end -->"
+        assert start in text and end in text, f"docs/scenarios.md lost the key-table markers of {env_id}"
+        assert text[text.index(start) + len(start): text.index(end)] == keys_markdown(cls.SCENARIO_KEYS), env_id
+        defaults = gym.make(env_id).unwrapped.config
+        for key in cls.SCENARIO_KEYS:  # the table's defaults are the env's
+            assert defaults[key.name] == key.default, (env_id, key.name)
+
+
+def test_a_refused_reconfigure_rolls_back_completely():
+    """The issue's example: a bad scenario key through reset(options) is refused and leaves nothing behind, so a
+    later valid reconfigure works (it used to fail with the old error)."""
+    env = gym.make(CUTOUT)
+    env.reset(seed=0)
+    before = dict(env.unwrapped.config)
+    for bad, match in (({"hazard_probability": 1.5}, "'hazard_probability'"),
+                       ({"speed": [20, 25], "duration": -1}, "'duration'"),
+                       ({"perception": "oracle", "lanes_count": 4}, "'lanes_count'")):
+        with pytest.raises(ValueError, match=match):
+            env.reset(seed=0, options={"config": bad})
+        assert env.unwrapped.config == before, bad
+    _, info = env.reset(seed=0, options={"config": {"speed": [20, 25]}})
+    assert env.unwrapped.config["speed"] == [20, 25] and info["scenario"]["speed"] in (20.0, 25.0)
+    assert env.unwrapped.scenario_ranges["speed"] == (20.0, 25.0)
+
+
+def test_speed_ranges_must_hold_a_target_speed():
+    """``speed: [31, 40]`` drew 39.6 m/s, a speed the ego cannot hold: refused, naming the key and the grid."""
+    with pytest.raises(ValueError, match=r"'speed': \[31, 40\] holds none of the ego's target speeds"):
+        gym.make(CUTOUT, config={"speed": [31, 40]})
+    with pytest.raises(ValueError, match="'ramp_speed'"):
+        gym.make(MERGE, config={"ramp_speed": [16, 19]})
+    env = gym.make(CUTOUT, config={"speed": [26, 40]})  # holds 30: drawn from the grid only
+    assert all(env.reset(seed=s)[1]["scenario"]["speed"] == 30.0 for s in range(3))
 
 
 def test_left_turn_bad_turner_classes_named():

@@ -1,5 +1,6 @@
-"""Pieces shared by the occlusion scenarios: validated ``[low, high]`` config ranges drawn from ``simvis_rng``,
-the drawn parameters in ``info["scenario"]``, and an ego whose braking is limited.
+"""Pieces shared by the occlusion scenarios: one table of config keys per scenario (default, bounds, doc, check;
+the form of ``envs.config.SIMVIS_KEYS``), ``[low, high]`` ranges drawn from ``simvis_rng``, the drawn parameters
+in ``info["scenario"]``, only the ego checking collisions, and an ego whose braking is limited.
 
 Every scenario draws its randomized parameters once per reset from ``env.simvis_rng`` (seeded from the reset
 seed, never highway-env's traffic RNG), so ``reset(seed=s)`` reproduces them, and reports them as plain floats in
@@ -8,10 +9,14 @@ seed, never highway-env's traffic RNG), so ``reset(seed=s)`` reproduces them, an
 
 from __future__ import annotations
 
+import copy
+import json
+
 import numpy as np
 from highway_env.vehicle.controller import MDPVehicle
 
 from ..checks import is_number, parse_range
+from ..config import ConfigKey
 
 #: How hard the scenario egos can brake, m/s^2 (highway-env's MDPVehicle has no limit: its speed controller can
 #: command 25 m/s^2 and more, which no car does and which would make any hazard avoidable at the last moment).
@@ -26,46 +31,118 @@ def draw(rng: np.random.Generator, rng_range: tuple[float, float]) -> float:
 
 
 def grid_speed(rng: np.random.Generator, rng_range: tuple[float, float], target_speeds) -> float:
-    """A speed drawn uniformly among the ego's ``target_speeds`` inside ``rng_range`` (uniform in the range if none
-    is), so that an ego driving IDLE holds it exactly: highway-env's MDP ego tracks only its target speeds.
+    """A speed drawn uniformly among the ego's ``target_speeds`` inside ``rng_range`` (highway-env's MDP defaults
+    when None), so that an ego driving IDLE holds it exactly: highway-env's MDP ego tracks only its target speeds.
 
     >>> grid_speed(np.random.default_rng(0), (20.0, 30.0), [0, 5, 10, 15, 20, 25, 30]) in (20.0, 25.0, 30.0)
     True
     """
-    grid = np.asarray([] if target_speeds is None else target_speeds, float)
+    grid = np.asarray(MDPVehicle.DEFAULT_TARGET_SPEEDS if target_speeds is None else target_speeds, float)
     grid = grid[(grid >= rng_range[0]) & (grid <= rng_range[1])]
-    if grid.size == 0:
-        return draw(rng, rng_range)
+    if grid.size == 0:  # refused at configure (target_speed_range): never drawn from outside the grid
+        raise ValueError(f"speed range {rng_range} holds none of the target speeds {list(target_speeds or [])}")
     return float(grid[int(rng.integers(grid.size))])
 
 
-class ScenarioMixin:
-    """Validated scenario keys and ``info["scenario"]``.
+def scenario_range(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
+    """A ``[low, high]`` range key (or a number: a fixed value) within ``bounds``; parsed to ``(low, high)``."""
+    lo, hi = bounds
 
-    ``SCENARIO_RANGES``: key -> (min, max) allowed for a ``[low, high]`` range (or a number); ``SCENARIO_NUMBERS``:
-    key -> (min, max) for a plain number. Checked at make time and on ``reset(options={"config": ...})``.
+    def check(v: object, cfg: dict, kind: str) -> tuple[float, float]:
+        return parse_range(v, f"config key {name!r}", lo=lo, hi=hi)
+
+    return ConfigKey(name, default, doc, check, bounds=bounds)
+
+
+def scenario_number(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
+    """A plain number key within ``bounds``."""
+    lo, hi = bounds
+
+    def check(v: object, cfg: dict, kind: str) -> None:
+        if not is_number(v) or not (np.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"config key {name!r}: expected a number in [{lo}, {hi}], got {v!r}")
+
+    return ConfigKey(name, default, doc, check, bounds=bounds)
+
+
+def target_speed_range(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
+    """A speed range drawn among the ego's target speeds (:func:`grid_speed`): it must hold at least one of them
+    (a range between them would be drawn from nothing the ego can hold)."""
+    parse = scenario_range(name, default, bounds, doc).check
+
+    def check(v: object, cfg: dict, kind: str) -> tuple[float, float]:
+        rng_range = parse(v, cfg, kind)
+        grid = ego_target_speeds(cfg)
+        if not np.any((grid >= rng_range[0]) & (grid <= rng_range[1])):
+            raise ValueError(f"config key {name!r}: {v!r} holds none of the ego's target speeds {grid.tolist()} "
+                             "(config key 'action', field 'target_speeds')")
+        return rng_range
+
+    return ConfigKey(name, default, doc, check, bounds=bounds)
+
+
+def highway_key(name: str, default, doc: str) -> ConfigKey:
+    """A highway-env key the scenario sets (its default here; highway-env's checks of ``envs.config`` apply)."""
+    return ConfigKey(name, default, doc, lambda v, cfg, kind: None)
+
+
+def ego_target_speeds(cfg: dict) -> np.ndarray:
+    """The scenario ego's meta-action target speeds [m/s] under ``cfg`` (highway-env's MDP defaults without any)."""
+    targets = cfg["action"].get("target_speeds")
+    return np.asarray(MDPVehicle.DEFAULT_TARGET_SPEEDS if targets is None else targets, float)
+
+
+def keys_markdown(keys: tuple[ConfigKey, ...]) -> str:
+    """docs/scenarios.md's table of a scenario's keys, generated from its :attr:`ScenarioMixin.SCENARIO_KEYS`."""
+    lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
+    for k in keys:
+        default = k.default_doc or f"`{json.dumps(k.default)}`"
+        bounds = "" if k.bounds is None else f"{k.bounds[0]:g} .. {k.bounds[1]:g}"
+        lines.append(f"| `{k.name}` | {default} | {bounds} | {k.doc} |")
+    return "\n".join(lines)
+
+
+class ScenarioMixin:
+    """The scenario's config keys from one table, and ``info["scenario"]``.
+
+    ``SCENARIO_KEYS``: the scenario's keys as :class:`envs.config.ConfigKey` rows (the form of
+    ``envs.config.SIMVIS_KEYS``): default, doc, check and bounds. Its defaults go into ``default_config``, its
+    checks run at make time and on ``reset(options={"config": ...})`` *before* anything is applied (a refused
+    reconfigure leaves the env's config as it was), its docs are docs/scenarios.md's tables
+    (:func:`keys_markdown`). The parsed ranges are ``self.scenario_ranges`` (key -> ``(low, high)``).
 
     Put it in front of a simvis env class. A subclass fills ``self.scenario`` (str -> float) at reset.
     """
 
-    SCENARIO_RANGES: dict[str, tuple[float, float]] = {}
-    SCENARIO_NUMBERS: dict[str, tuple[float, float]] = {}
+    SCENARIO_KEYS: tuple[ConfigKey, ...] = ()
+
+    @classmethod
+    def default_config(cls) -> dict:
+        cfg = super().default_config()
+        cfg.update({k.name: copy.deepcopy(k.default) for k in cls.SCENARIO_KEYS})
+        return cfg
 
     def configure(self, config: dict | None) -> None:
-        super().configure(config)
-        self.scenario_ranges = {
-            key: parse_range(self.config[key], f"config key {key!r}", lo=lo, hi=hi) for key, (lo, hi) in self.SCENARIO_RANGES.items()
-        }
-        for key, (lo, hi) in self.SCENARIO_NUMBERS.items():
-            value = self.config[key]
-            if not is_number(value) or not (np.isfinite(value) and lo <= value <= hi):
-                raise ValueError(f"config key {key!r}: expected a number in [{lo}, {hi}], got {value!r}")
+        merged = {**self.config, **(config or {})} if isinstance(config, dict) else self.config
+        for key in ("action",):  # the highway-env keys a scenario check reads must be sound first
+            if not isinstance(merged.get(key), dict):
+                merged = self.config
+        parsed = {k.name: k.check(merged[k.name], merged, self.SIMVIS_KIND) for k in self.SCENARIO_KEYS}
+        super().configure(config)  # highway-env's and simvis's keys: checked before they are applied
+        self.scenario_ranges = {k: v for k, v in parsed.items() if isinstance(v, tuple)}
         self.scenario: dict[str, float] = {}
 
     def _info(self, obs, action=None) -> dict:
         info = super()._info(obs, action)
         info["scenario"] = {k: float(v) for k, v in self.scenario.items()}
         return info
+
+    def only_ego_checks_collisions(self, ego) -> None:
+        """Only ``ego`` checks collisions (the scenarios' rule, as ``highway-fast-v0``): every other vehicle on the
+        road stops checking."""
+        for v in self.road.vehicles:
+            if v is not ego:
+                v.check_collisions = False
 
 
 class LimitedBrakingMDPVehicle(MDPVehicle):

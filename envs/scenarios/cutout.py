@@ -30,16 +30,33 @@ import numpy as np
 from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
+from envs.config import ConfigKey
 from envs.core import SimvisHighwayEnvFast
 from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
-from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
+from envs.vehicles import (
+    DEFAULT_HEIGHT,
+    LengthAwareIDMVehicle,
+    parse_vehicle_mix,
+    sample_sizes,
+    set_size,
+)
+from simvis.classes import VAN
 
-from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
+from .common import (
+    EGO_MAX_BRAKING,
+    ScenarioMixin,
+    draw,
+    grid_speed,
+    highway_key,
+    make_ego,
+    scenario_number,
+    scenario_range,
+    target_speed_range,
+)
 
-#: Lead sizes (length, width) by class; the class is "van" below ``VAN_MAX_HEIGHT`` m, else "truck".
-VAN_SIZE = (6.0, 2.1)
-TRUCK_SIZE = (11.0, 2.5)
-VAN_MAX_HEIGHT = 3.2
+#: The lead is a van (``simvis.classes.VAN``: its length and width, a drawn height) below the van's tallest
+#: height, else a truck of this (length, width), m: a rigid truck, shorter than ``simvis.classes.TRUCK``'s lorry.
+LEAD_TRUCK_SIZE = (11.0, 2.5)
 #: Stopped vehicles of the jam: car size (length, width, height) and bumper gap between them, metres.
 STOPPED_CAR = (4.6, 1.9, 1.5)
 JAM_GAP = 2.5
@@ -47,25 +64,41 @@ JAM_GAP = 2.5
 EGO_LANE = 1
 EGO_START = 200.0  # m along the road
 
-CUTOUT_DEFAULTS = {
-    "lanes_count": 3,
-    "duration": 14,  # s: the ego meets the stopped vehicle within ~10 s
-    "simulation_frequency": 5,
-    "policy_frequency": 5,
-    "action": {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
-    "ego_max_braking": EGO_MAX_BRAKING,
-    "cutout_ttc": [1.5, 4.0],
-    "cruise_time": [2.0, 4.0],
-    "speed": [20.0, 30.0],  # drawn among the ego's target speeds in this range (the ego can hold it exactly)
-    "lead_headway": [0.6, 1.2],
-    "lead_height": [2.8, 4.0],
-    "cutout_lateral_time": [1.0, 1.6],
-    "hazard_offset": [0.0, 0.0],
-    "jam_length": [1, 3],
-    "adjacent_speed": [-8.0, -2.0],
-    "adjacent_gap": [15.0, 40.0],
-    "hazard_probability": 1.0,
-}
+
+
+def _check_lanes(v: object, cfg: dict, kind: str) -> None:
+    if v != 3:
+        raise ValueError(f"config key 'lanes_count': the cut-out scene has 3 lanes, got {v!r}")
+
+
+#: The cut-out's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
+CUTOUT_KEYS: tuple[ConfigKey, ...] = (
+    ConfigKey("lanes_count", 3, "highway-env's key: the scene needs 3 lanes", _check_lanes),
+    highway_key("duration", 14, "s: the ego meets the stopped vehicle within ~10 s"),
+    highway_key("simulation_frequency", 5, "Hz (highway-fast's cheap dynamics)"),
+    highway_key("policy_frequency", 5, "Hz"),
+    highway_key("action", {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
+                "highway-env's key: meta-actions over `envs.HIGHWAY_TARGET_SPEEDS` (the ego can stop)"),
+    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "ego deceleration limit, m/s^2"),
+    scenario_range("cutout_ttc", [1.5, 4.0], (0.5, 10.0),
+                   "the lead's TTC to the stopped car at which it starts its lane change, s"),
+    scenario_range("cruise_time", [2.0, 4.0], (0.0, 10.0),
+                   "time from the start to the cut-out, s (places the stopped car)"),
+    target_speed_range("speed", [20.0, 30.0], (5.0, 40.0),
+                       "ego and lead speed, m/s, drawn among the ego's target speeds in the range (so an IDLE ego "
+                       "holds it; a range holding none of them is refused)"),
+    scenario_range("lead_headway", [0.6, 1.2], (0.3, 5.0), "ego-to-lead bumper time gap at the start, s"),
+    scenario_range("lead_height", [2.8, 4.0], (1.0, 5.0),
+                   f"lead height, m (a van, `simvis.classes.VAN`, below {VAN.height[1]:g} m, else a truck)"),
+    scenario_range("cutout_lateral_time", [1.0, 1.6], (0.2, 3.0),
+                   "the lead's lateral time constant (highway-env's cars: 0.6 s), s"),
+    scenario_range("hazard_offset", [0.0, 0.0], (-1.5, 1.5), "stopped car's lateral offset toward the cut-out side, m"),
+    scenario_range("jam_length", [1, 3], (1, 6), "number of stopped cars"),
+    scenario_range("adjacent_speed", [-8.0, -2.0], (-30.0, 30.0),
+                   "adjacent lane speed relative to the lead, m/s (one draw per lane)"),
+    scenario_range("adjacent_gap", [15.0, 40.0], (5.0, 200.0), "bumper gaps of the adjacent traffic, m"),
+    scenario_number("hazard_probability", 1.0, (0.0, 1.0), "share of episodes with the stopped car(s)"),
+)
 
 
 class CutOutVehicle(LengthAwareIDMVehicle):
@@ -123,33 +156,15 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
 
     SCENARIO = ScenarioFacts(has_goal=False, has_junction=False, conflict_lanes=(("0", "1", 0), ("0", "1", 2)))
 
-    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "hazard_probability": (0.0, 1.0)}
-    SCENARIO_RANGES = {
-        "cutout_ttc": (0.5, 10.0),
-        "cruise_time": (0.0, 10.0),
-        "speed": (5.0, 40.0),
-        "lead_headway": (0.3, 5.0),
-        "lead_height": (1.0, 5.0),
-        "cutout_lateral_time": (0.2, 3.0),
-        "hazard_offset": (-1.5, 1.5),
-        "jam_length": (1, 6),
-        "adjacent_speed": (-30.0, 30.0),
-        "adjacent_gap": (5.0, 200.0),
-    }
+    SCENARIO_KEYS = CUTOUT_KEYS
 
     @classmethod
     def default_config(cls) -> dict:
         cfg = super().default_config()
-        cfg.update(CUTOUT_DEFAULTS)
         # 10 rows, and vehicles behind the ego too (highway-env's default see_behind=False hides every follower
         # from the planner, which then changes lanes in front of cars it was never shown).
         cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True}
         return cfg
-
-    def configure(self, config: dict | None) -> None:
-        super().configure(config)
-        if self.config["lanes_count"] != 3:
-            raise ValueError(f"config key 'lanes_count': the cut-out scene has 3 lanes, got {self.config['lanes_count']!r}")
 
     # ---------------------------------------------------------------- scene
     def _create_vehicles(self) -> None:
@@ -173,8 +188,8 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
         self.controlled_vehicles = [ego]
         road.vehicles.append(ego)
 
-        cls = "van" if height < VAN_MAX_HEIGHT else "truck"
-        length, width = VAN_SIZE if cls == "van" else TRUCK_SIZE
+        cls = "van" if height < VAN.height[1] else "truck"
+        length, width = (VAN.length[0], VAN.width[0]) if cls == "van" else LEAD_TRUCK_SIZE
         s_lead = EGO_START + 0.5 * (ego.LENGTH + length) + headway * speed
         lane = net.get_lane(ego_lane)
         lead = CutOutVehicle(road, lane.position(s_lead, 0.0), lane.heading_at(s_lead), speed)
@@ -231,9 +246,7 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
             for v in jam:
                 road.vehicles.remove(v)
             jam, lead.hazard = [], None
-        for v in road.vehicles:
-            if v is not ego:
-                v.check_collisions = False
+        self.only_ego_checks_collisions(ego)
         self._lead, self._jam = lead, jam
         self.scenario = {
             "speed": speed, "lead_headway": headway, "lead_height": height, "lead_length": length,

@@ -25,16 +25,30 @@ from __future__ import annotations
 import numpy as np
 from highway_env.road.lane import AbstractLane
 
+from envs.config import ConfigKey
 from envs.core import INTERSECTION_IDM, SimvisIntersectionEnv
 from envs.episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import LengthAwareIDMVehicle, set_size
+from simvis.classes import VAN
 
-from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, make_ego
+from .common import (
+    EGO_MAX_BRAKING,
+    ScenarioMixin,
+    draw,
+    highway_key,
+    make_ego,
+    scenario_number,
+    scenario_range,
+)
 
+#: A van of ``simvis.classes.VAN`` at its lowest height; a rigid truck 10 m long (shorter than the lorry
+#: ``simvis.classes.TRUCK``), m.
+_VAN = (VAN.length[0], VAN.width[0], VAN.height[0])
+_RIGID_TRUCK = (10.0, 2.5, 3.8)
 #: Waiting left-turner sizes (length, width, height) by class.
-TURNER_SIZES = {"car": (4.6, 1.9, 1.5), "van": (6.0, 2.1, 2.8), "truck": (10.0, 2.5, 3.8)}
+TURNER_SIZES = {"car": (4.6, 1.9, 1.5), "van": _VAN, "truck": _RIGID_TRUCK}
 #: Parked vehicle sizes (length, width, height): vans and trucks.
-PARKED_SIZES = {"van": (6.0, 2.1, 2.8), "truck": (10.0, 2.5, 3.8)}
+PARKED_SIZES = {"van": _VAN, "truck": _RIGID_TRUCK}
 THROUGH_CAR = (4.6, 1.9, 1.5)
 #: The ego's path: south approach, left turn to the west exit.
 EGO_ROUTE = ("o0", "ir0", "o1")
@@ -47,24 +61,39 @@ ONCOMING_STRAIGHT = ("ir2", "il0", 0)
 TURNER_FRONT = 5.0
 POCKET_X = -0.3
 
-LEFT_TURN_DEFAULTS = {
-    "duration": 15,
-    "simulation_frequency": 5,
-    "policy_frequency": 5,
-    "spawn_probability": 0.0,
-    "initial_vehicle_count": 0,
-    "destination": "o1",
-    "ego_max_braking": EGO_MAX_BRAKING,
-    "ego_start": [78.0, 88.0],  # 12-22 m before the stop line
-    "ego_speed": [9.0, 9.0],
-    "turner_count": [2, 3],
-    "turner_classes": {"car": 0.1, "van": 0.4, "truck": 0.5},
-    "through_speed": [7.0, 10.0],
-    "through_headway": [2.5, 5.0],
-    "conflict_offset": [-1.0, 1.0],
-    "parked_count": [0, 4],
-}
 
+
+def _check_turner_classes(classes: object, cfg: dict, kind: str) -> None:
+    if (not isinstance(classes, dict) or not classes or set(classes) - set(TURNER_SIZES)
+            or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w >= 0 for w in classes.values())
+            or sum(classes.values()) <= 0):
+        raise ValueError(
+            f"config key 'turner_classes': expected a dict of weights >= 0 (summing > 0) over "
+            f"{sorted(TURNER_SIZES)}, got {classes!r}"
+        )
+
+
+#: The left turn's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
+LEFT_TURN_KEYS: tuple[ConfigKey, ...] = (
+    highway_key("duration", 15, "s"),
+    highway_key("simulation_frequency", 5, "Hz"),
+    highway_key("policy_frequency", 5, "Hz"),
+    highway_key("spawn_probability", 0.0, "highway-env's key: no random spawning"),
+    highway_key("initial_vehicle_count", 0, "highway-env's key: the scenario places every road user"),
+    highway_key("destination", "o1", "highway-env's key: the west exit (a left turn)"),
+    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "m/s^2"),
+    scenario_range("ego_start", [78.0, 88.0], (0.0, 95.0),
+                   "ego position on its 100 m approach (12-22 m before the stop line), m"),
+    scenario_range("ego_speed", [9.0, 9.0], (0.0, 9.0), "m/s"),
+    scenario_range("turner_count", [2, 3], (0, 6), "queued oncoming left-turners"),
+    ConfigKey("turner_classes", {"car": 0.1, "van": 0.4, "truck": 0.5},
+              "class weights of the turners (sizes: `envs.scenarios.left_turn.TURNER_SIZES`)", _check_turner_classes),
+    scenario_range("through_speed", [7.0, 10.0], (1.0, 10.0), "oncoming through speed, m/s (the lanes' limit is 10)"),
+    scenario_range("through_headway", [2.5, 5.0], (0.5, 30.0), "time headways of the through stream, s"),
+    scenario_range("conflict_offset", [-1.0, 1.0], (-10.0, 10.0),
+                   "arrival of the conflict car at the ego's path relative to the ego, s"),
+    scenario_range("parked_count", [0, 4], (0, 8), "parked vans / trucks at the corners"),
+)
 
 class SimvisLeftTurnEnv(ScenarioMixin, SimvisIntersectionEnv):
     """Unprotected left turn behind waiting oncoming left-turners (module docstring)."""
@@ -72,33 +101,7 @@ class SimvisLeftTurnEnv(ScenarioMixin, SimvisIntersectionEnv):
     SCENARIO = ScenarioFacts(has_goal=True, has_junction=True, target_speeds=JUNCTION_TARGET_SPEEDS,
                              conflict_lanes=(ONCOMING_IN, ONCOMING_STRAIGHT), approach_nodes=("o", "ir"))
 
-    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0)}
-    SCENARIO_RANGES = {
-        "ego_start": (0.0, 95.0),
-        "ego_speed": (0.0, 9.0),
-        "turner_count": (0, 6),
-        "through_speed": (1.0, 10.0),
-        "through_headway": (0.5, 30.0),
-        "conflict_offset": (-10.0, 10.0),
-        "parked_count": (0, 8),
-    }
-
-    @classmethod
-    def default_config(cls) -> dict:
-        cfg = super().default_config()
-        cfg.update(LEFT_TURN_DEFAULTS)
-        return cfg
-
-    def configure(self, config: dict | None) -> None:
-        super().configure(config)
-        classes = self.config["turner_classes"]
-        if (not isinstance(classes, dict) or not classes or set(classes) - set(TURNER_SIZES)
-                or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w >= 0 for w in classes.values())
-                or sum(classes.values()) <= 0):
-            raise ValueError(
-                f"config key 'turner_classes': expected a dict of weights >= 0 (summing > 0) over "
-                f"{sorted(TURNER_SIZES)}, got {classes!r}"
-            )
+    SCENARIO_KEYS = LEFT_TURN_KEYS
 
     # ---------------------------------------------------------------- vehicles
     def _make_vehicles(self, n_vehicles: int = 0) -> None:
@@ -172,9 +175,7 @@ class SimvisLeftTurnEnv(ScenarioMixin, SimvisIntersectionEnv):
             road.vehicles.append(v)
             if s == s0:
                 conflict = v
-        for v in road.vehicles:
-            if v is not ego:
-                v.check_collisions = False
+        self.only_ego_checks_collisions(ego)
         self._conflict = conflict
         self._parked_count = int(rng.integers(int(r["parked_count"][0]), int(r["parked_count"][1]) + 1))
         self.scenario = {

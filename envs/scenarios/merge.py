@@ -32,11 +32,28 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
+from envs.config import ConfigKey
 from envs.core import SimvisMergeEnv
 from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
-from envs.vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, parse_vehicle_mix, sample_sizes, set_size
+from envs.vehicles import (
+    DEFAULT_HEIGHT,
+    LengthAwareIDMVehicle,
+    parse_vehicle_mix,
+    sample_sizes,
+    set_size,
+)
 
-from .common import EGO_MAX_BRAKING, ScenarioMixin, draw, grid_speed, make_ego
+from .common import (
+    EGO_MAX_BRAKING,
+    ScenarioMixin,
+    draw,
+    grid_speed,
+    highway_key,
+    make_ego,
+    scenario_number,
+    scenario_range,
+    target_speed_range,
+)
 
 #: The observation's normalisation ranges (m, m/s, ego-relative): highway-env's defaults (x +-5, vx and vy +-2 times
 #: ``Vehicle.MAX_SPEED``) except y, which highway-env sets once at reset from the ego's own road: +-4 m on the
@@ -65,23 +82,29 @@ BARRIER_THICKNESS = 0.3
 #: The conflict vehicle's size: a car (a truck would be seen over the barrier).
 CONFLICT_CAR = (4.6, 1.9, 1.5)
 
-MERGE_DEFAULTS = {
-    "duration": 20,
-    "simulation_frequency": 5,
-    "policy_frequency": 5,
-    "action": {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
-    "ego_max_braking": EGO_MAX_BRAKING,
-    "ego_start": [60.0, 110.0],
-    "ramp_speed": [15.0, 15.0],  # drawn among the ego's target speeds in this range
-    "merge_start": [235.0, 260.0],
-    "accel_lane_length": ACCEL_LANE,
-    "barrier_gap": [0.0, 4.0],
-    "barrier_height": [2.0, 3.5],
-    "main_speed": [26.0, 32.0],
-    "main_headway": [2.5, 6.0],
-    "conflict_gap": [0.0, 12.0],
-}
-
+#: The occluded merge's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
+MERGE_KEYS: tuple[ConfigKey, ...] = (
+    highway_key("duration", 20, "s"),
+    highway_key("simulation_frequency", 5, "Hz"),
+    highway_key("policy_frequency", 5, "Hz"),
+    highway_key("action", {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
+                "highway-env's key: meta-actions over `envs.HIGHWAY_TARGET_SPEEDS`"),
+    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "m/s^2"),
+    scenario_range("ego_start", [60.0, 110.0], (0.0, RAMP_STRAIGHT), "ego position on the straight ramp, m"),
+    target_speed_range("ramp_speed", [15.0, 15.0], (0.0, 40.0),
+                       "ego speed, m/s, among its target speeds in the range (a slow ramp entry, 11-17 m/s below "
+                       "the main road; a range holding none of them is refused)"),
+    scenario_range("merge_start", [235.0, 260.0], (RAMP_STRAIGHT + RAMP_CONVERGE, 400.0),
+                   "x where the acceleration lane starts, m"),
+    scenario_number("accel_lane_length", ACCEL_LANE, (20.0, 500.0),
+                    "length of the acceleration lane (highway-env's merge: 80 m), m"),
+    scenario_range("barrier_gap", [0.0, 4.0], (0.0, 100.0), "the barrier ends this far before the acceleration lane, m"),
+    scenario_range("barrier_height", [2.0, 3.5], (0.1, 10.0), "m"),
+    scenario_range("main_speed", [26.0, 32.0], (0.0, 40.0), "speed of each main lane, m/s (one draw per lane)"),
+    scenario_range("main_headway", [2.5, 6.0], (0.5, 20.0), "time headways of the main traffic, s (the density)"),
+    scenario_range("conflict_gap", [0.0, 12.0], (-20.0, 200.0),
+                   "bumper gap of the conflict car behind the ego at the acceleration lane, m"),
+)
 
 class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     """On-ramp merge behind a barrier that hides the main road until the last stretch (module docstring)."""
@@ -89,22 +112,11 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
     SCENARIO = ScenarioFacts(has_goal=True, has_junction=False,
                              conflict_lanes=(("a", "b", 1), ("b", "c", 1), ("c", "d", 1)))
 
-    SCENARIO_NUMBERS = {"ego_max_braking": (0.5, 20.0), "accel_lane_length": (20.0, 500.0)}
-    SCENARIO_RANGES = {
-        "ego_start": (0.0, RAMP_STRAIGHT),
-        "ramp_speed": (0.0, 40.0),
-        "merge_start": (RAMP_STRAIGHT + RAMP_CONVERGE, 400.0),
-        "barrier_gap": (0.0, 100.0),
-        "barrier_height": (0.1, 10.0),
-        "main_speed": (0.0, 40.0),
-        "main_headway": (0.5, 20.0),
-        "conflict_gap": (-20.0, 200.0),
-    }
+    SCENARIO_KEYS = MERGE_KEYS
 
     @classmethod
     def default_config(cls) -> dict:
         cfg = super().default_config()
-        cfg.update(MERGE_DEFAULTS)
         # 10 rows, and vehicles behind the ego too (highway-env's default see_behind=False hides every follower
         # from the planner, which then changes lanes in front of cars it was never shown).
         cfg["observation"] = {**cfg["observation"], "vehicles_count": 10, "see_behind": True,
@@ -204,9 +216,7 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
             placed = self._lane_traffic(lane_id, x_anchor, v_lane, r["main_headway"], mix, rng, lane_id == 1)
             if lane_id == 1:
                 conflict = placed
-        for v in road.vehicles:
-            if v is not ego:
-                v.check_collisions = False
+        self.only_ego_checks_collisions(ego)
         self._conflict = conflict
         self.scenario = {
             "ego_start": s_ego, "ramp_speed": v_ego, "merge_start": self.merge_start, "barrier_end": self.barrier[0],
