@@ -182,14 +182,30 @@ def merge_stretches(s: np.ndarray, hidden: np.ndarray, spacing: float, length: f
     ((0.0, 10.0), (15.0, 19.0))
     """
     h = np.asarray(hidden, dtype=bool)
-    if not h.any():
-        return ()
-    d = np.diff(np.concatenate([[0], h.astype(np.int8), [0]]))
-    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-    half = 0.5 * spacing
-    return tuple(
-        (float(max(s[a] - half, 0.0)), float(min(s[b] + half, length))) for a, b in zip(starts, ends)
-    )
+    return stretches_by_lane(np.asarray(s, dtype=np.float64), h, np.zeros(len(h), np.intp),
+                              np.array([float(length)]), float(spacing))[0]
+
+
+def stretches_by_lane(s: np.ndarray, hidden: np.ndarray, lane_of: np.ndarray, lengths: np.ndarray,
+                       spacing: float) -> list[tuple]:
+    """:func:`merge_stretches` of several lanes' probes at once: ``s``, ``hidden`` and ``lane_of`` (each probe's
+    lane, non-decreasing) over all probes, ``lengths`` per lane; one tuple of stretches per lane."""
+    out: list[list] = [[] for _ in range(len(lengths))]
+    if hidden.any():
+        h = hidden.astype(np.int8)
+        same_prev = np.concatenate([[False], lane_of[1:] == lane_of[:-1]])
+        same_next = np.concatenate([lane_of[:-1] == lane_of[1:], [False]])
+        prev_h = np.concatenate([[0], h[:-1]]) * same_prev
+        next_h = np.concatenate([h[1:], [0]]) * same_next
+        starts = np.flatnonzero(hidden & (prev_h == 0))
+        ends = np.flatnonzero(hidden & (next_h == 0))  # the k-th run starts at starts[k] and ends at ends[k]
+        half = 0.5 * spacing
+        lane = lane_of[starts]
+        a = np.maximum(s[starts] - half, 0.0)
+        b = np.minimum(s[ends] + half, lengths[lane])
+        for k, x, y in zip(lane.tolist(), a.tolist(), b.tolist()):
+            out[k].append((x, y))
+    return [tuple(x) for x in out]
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -375,15 +391,15 @@ def road_visibility(
         vis[idx] = simvis.probe_visibility(probes[idx], origin, occluders=blockers, contains_sensor="one")
     hidden = ~occupied & ((vis < threshold) | ~in_range)
 
+    counts = [len(s) for _, _, s in kept]
+    stretches = stretches_by_lane(net.s[sel], hidden, np.repeat(np.arange(len(kept)), counts),
+                                   np.array([float(lane.length) for _, lane, _ in kept]), float(spacing))
     lanes, k = [], 0
-    for index, lane, s in kept:
-        n = len(s)
+    for (index, _, s), n, st in zip(kept, counts, stretches):
         sl = slice(k, k + n)
         k += n
-        lanes.append(LaneVisibility(
-            lane_index=index, s=s, visibility=vis[sl], occupied=occupied[sl], hidden=hidden[sl],
-            stretches=merge_stretches(s, hidden[sl], float(spacing), float(lane.length)), in_range=in_range[sl],
-        ))
+        lanes.append(LaneVisibility(lane_index=index, s=s, visibility=vis[sl], occupied=occupied[sl],
+                                    hidden=hidden[sl], stretches=st, in_range=in_range[sl]))
     return RoadVisibility(tuple(lanes), float(threshold), float(spacing), (length, width, height), probe_class,
                           shadow)
 

@@ -498,3 +498,140 @@ def _loop_area2(uv: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.flo
     nxt = uv[np.arange(len(uv))[:, None], np.where(ar + 1 < n[:, None], ar + 1, 0)]
     real = ar < n[:, None]
     return np.where(real, uv[..., 0] * nxt[..., 1] - nxt[..., 0] * uv[..., 1], 0.0).sum(axis=1)
+
+
+@njit(**_INNER)
+def _separated_order(bi, bj, ri, rj, ci, si, cj, sj):
+    """``simvis.occlusion``'s depth order of one box pair: +1 ``j`` first, -1 ``i`` first, 0 they intersect.
+
+    The separating axis test on z and the 4 horizontal face normals, term by term the arithmetic of the
+    vectorized form it replaces (same products in the same order, so the same decisions at touching pairs).
+    """
+    cd = abs(ci * cj + si * sj)
+    sd = abs(si * cj - ci * sj)
+    hxi, hyi, hzi = 0.5 * bi[3], 0.5 * bi[4], 0.5 * bi[5]
+    hxj, hyj, hzj = 0.5 * bj[3], 0.5 * bj[4], 0.5 * bj[5]
+    pi0, pj0 = ri[2], rj[2]
+    pi1, pj1 = ri[0] * ci + ri[1] * si, rj[0] * ci + rj[1] * si
+    pi2, pj2 = -ri[0] * si + ri[1] * ci, -rj[0] * si + rj[1] * ci
+    pi3, pj3 = ri[0] * cj + ri[1] * sj, rj[0] * cj + rj[1] * sj
+    pi4, pj4 = -ri[0] * sj + ri[1] * cj, -rj[0] * sj + rj[1] * cj
+    e_i = (hzi, hxi, hyi, cd * hxi + sd * hyi, sd * hxi + cd * hyi)
+    e_j = (hzj, cd * hxj + sd * hyj, sd * hxj + cd * hyj, hxj, hyj)
+    p_i = (pi0, pi1, pi2, pi3, pi4)
+    p_j = (pj0, pj1, pj2, pj3, pj4)
+    for k in range(5):
+        diff = p_j[k] - p_i[k]
+        if abs(diff) - (e_i[k] + e_j[k]) >= -1e-12 * (1.0 + abs(p_i[k]) + abs(p_j[k])):
+            sign = 1.0 if diff > 0 else (-1.0 if diff < 0 else 0.0)
+            return 1 if sign * p_j[k] - e_j[k] <= 0 else -1
+    return 0
+
+
+@njit(**_INNER)
+def _same_axis(px, py, qx, qy, tol):
+    """``p = +-q`` within ``tol`` (max norm)."""
+    return max(abs(px - qx), abs(py - qy)) <= tol or max(abs(px + qx), abs(py + qy)) <= tol
+
+
+@njit(**_INNER)
+def _coincident_pair(bi, bj, ci, si, cj, sj):
+    """Whether two boxes are the same box within ``1e-9`` of their distance scale, in any spelling of heading and
+    sizes (the same centre and height and the same half-axis vectors ``{+-a, +-b}``: the same 8 corners)."""
+    m = 1.0
+    for k in range(3):
+        m = max(m, abs(bi[k]), abs(bj[k]))
+    tol = 1e-9 * m
+    for k in range(3):
+        if abs(bi[k] - bj[k]) > tol:
+            return False
+    if abs(bi[5] - bj[5]) > 2 * tol:
+        return False
+    aix, aiy = 0.5 * bi[3] * ci, 0.5 * bi[3] * si
+    bix, biy = -0.5 * bi[4] * si, 0.5 * bi[4] * ci
+    ajx, ajy = 0.5 * bj[3] * cj, 0.5 * bj[3] * sj
+    bjx, bjy = -0.5 * bj[4] * sj, 0.5 * bj[4] * cj
+    return ((_same_axis(aix, aiy, ajx, ajy, tol) and _same_axis(bix, biy, bjx, bjy, tol))
+            or (_same_axis(aix, aiy, bjx, bjy, tol) and _same_axis(bix, biy, ajx, ajy, tol)))
+
+
+@njit(**_JIT)
+def depth_order(boxes, rel, cos_h, sin_h, ia, ib, neither):
+    """Depth order of box pairs ``(ia[k], ib[k])``: +1 ``ib`` is first along every ray they share, -1 ``ia`` is,
+    0 they interpenetrate, ``neither`` for coincident boxes (a tie hides neither).
+
+    ``rel`` are the centres relative to the origin (one origin per row allowed), ``cos_h``, ``sin_h`` the
+    headings' cosines and sines (computed once by numpy, so every route sees the same values).
+    """
+    out = np.empty(ia.shape[0], dtype=np.int8)
+    for k in range(ia.shape[0]):
+        i, j = ia[k], ib[k]
+        o = _separated_order(boxes[i], boxes[j], rel[i], rel[j], cos_h[i], sin_h[i], cos_h[j], sin_h[j])
+        if o == 0 and _coincident_pair(boxes[i], boxes[j], cos_h[i], sin_h[i], cos_h[j], sin_h[j]):
+            o = neither
+        out[k] = o
+    return out
+
+
+@njit(**_JIT)
+def interpenetration_planes(corners, normals, front, faces_tbl, neighbour, li, lj):
+    """The cones of the directions where box ``lj[p]`` is entered before box ``li[p]``, one per pair of front faces
+    ``(fi, fj)`` (``fi`` major, as ``np.nonzero`` orders them): 9 planes through the origin each, ``(K, 9, 3)``,
+    and the pair each belongs to ``(K,)``.
+
+    ``corners`` (B, 8, 3) relative to the origin, ``normals`` (B, 6, 3) outward, ``front`` (B, 6) of the boxes
+    involved; ``faces_tbl`` the corner indices of each face (``simvis.boxes.FACES``), ``neighbour`` the face on
+    the other side of each face edge. Rows 0-3: the target face's edge planes, zeroed on the sides beyond the
+    target's own silhouette (nothing to hide there, and no piece runs along its outline); rows 4-7: the other
+    face's edge planes; row 8: ``h_i n_j - h_j n_i``, where ``j``'s entry depth is the smaller. Pairs of faces
+    in one plane (a tie on every shared ray) hide nothing and give no cone.
+    """
+    n_pairs = li.shape[0]
+    planes = np.empty((n_pairs * 36, 9, 3))
+    owner = np.empty(n_pairs * 36, dtype=np.int64)
+    k = 0
+    en_i = np.empty((4, 3))
+    en_j = np.empty((4, 3))
+    for p in range(n_pairs):
+        a, b = li[p], lj[p]
+        for fa in range(6):
+            if not front[a, fa]:
+                continue
+            for fb in range(6):
+                if not front[b, fb]:
+                    continue
+                for box, f, en in ((a, fa, en_i), (b, fb, en_j)):
+                    c0 = c1 = c2 = 0.0
+                    for q in range(4):
+                        v = corners[box, faces_tbl[f, q]]
+                        c0 += v[0]
+                        c1 += v[1]
+                        c2 += v[2]
+                    c0, c1, c2 = c0 / 4.0, c1 / 4.0, c2 / 4.0
+                    for q in range(4):
+                        u = corners[box, faces_tbl[f, q]]
+                        v = corners[box, faces_tbl[f, (q + 1) % 4]]
+                        x = u[1] * v[2] - u[2] * v[1]
+                        y = u[2] * v[0] - u[0] * v[2]
+                        z = u[0] * v[1] - u[1] * v[0]
+                        d = x * c0 + y * c1 + z * c2
+                        sg = 1.0 if d > 0 else (-1.0 if d < 0 else 0.0)
+                        en[q, 0], en[q, 1], en[q, 2] = x * sg, y * sg, z * sg
+                ni, nj = normals[a, fa], normals[b, fb]
+                qi, qj = corners[a, faces_tbl[fa, 0]], corners[b, faces_tbl[fb, 0]]
+                h_i = ni[0] * qi[0] + ni[1] * qi[1] + ni[2] * qi[2]
+                h_j = nj[0] * qj[0] + nj[1] * qj[1] + nj[2] * qj[2]
+                w0 = h_i * nj[0] - h_j * ni[0]
+                w1 = h_i * nj[1] - h_j * ni[1]
+                w2 = h_i * nj[2] - h_j * ni[2]
+                if not np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) > 1e-9 * (abs(h_i) + abs(h_j)):
+                    continue
+                for q in range(4):
+                    keep = 1.0 if front[a, neighbour[fa, q]] else 0.0
+                    for c in range(3):
+                        planes[k, q, c] = en_i[q, c] * keep
+                        planes[k, 4 + q, c] = en_j[q, c]
+                planes[k, 8, 0], planes[k, 8, 1], planes[k, 8, 2] = w0, w1, w2
+                owner[k] = p
+                k += 1
+    return planes[:k], owner[:k]

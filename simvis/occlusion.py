@@ -525,15 +525,18 @@ def _directed_pairs(
     tie along every shared ray; the one tie rule is that a tie hides neither. ``targets_occlude=False``: targets
     never occlude each other (probes).
     """
+    from . import kernel
+
     rel = allb[:, :3] - origin
+    if ordering == "depth":
+        cos_h, sin_h = np.cos(allb[:, 6]), np.sin(allb[:, 6])
     out_tp, out_op, out_order = [np.zeros(0, dtype=np.intp)], [np.zeros(0, dtype=np.intp)], [np.zeros(0, np.int8)]
     for pa, pb in _candidate_pair_chunks(poly_box, poly_face, bounds, n_targets, targets_occlude):
         ia, ib = poly_box[pa], poly_box[pb]
         if ordering == "depth":
-            order_ab = _separation(allb[ia], allb[ib], rel[ia], rel[ib])
-            meet = np.flatnonzero(order_ab == 0)
-            if len(meet):
-                order_ab[meet[_coincident(allb[ia[meet]], allb[ib[meet]])]] = _NEITHER
+            # separating axes, and coincident boxes (within rounding) tie: simvis.kernel.depth_order
+            order_ab = kernel.depth_order(allb, rel, cos_h, sin_h, ia.astype(np.int64), ib.astype(np.int64),
+                                          _NEITHER)
         else:
             da, db = np.linalg.norm(rel[ia], axis=1), np.linalg.norm(rel[ib], axis=1)
             # equal centre distances: neither occludes the other (the rule needs a strictly nearer centre)
@@ -558,52 +561,6 @@ def _is_target(box: NDArray[np.intp], n_targets) -> NDArray[np.bool_]:
 def _per_box(origin: NDArray[np.float64], rows) -> NDArray[np.float64]:
     """The origin of boxes ``rows``: the one origin (3,), or their rows of one origin per box (N, 3)."""
     return origin if origin.ndim == 1 else origin[rows]
-
-
-def _coincident(bi: NDArray[np.float64], bj: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Whether box pairs are the same box within ``1e-9`` of their distance scale, in any spelling (heading
-    + k pi, or dx and dy swapped with heading + pi/2): the same centre and height, and the same half-axis
-    vectors ``{+-a, +-b}`` of the footprint (so the same 8 corners)."""
-    tol = 1e-9 * np.maximum(1.0, np.maximum(np.abs(bi[:, :3]).max(axis=1), np.abs(bj[:, :3]).max(axis=1)))
-
-    def axes(b):
-        c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
-        return np.stack([0.5 * b[:, 3] * c, 0.5 * b[:, 3] * s], 1), np.stack([-0.5 * b[:, 4] * s, 0.5 * b[:, 4] * c], 1)
-
-    def same(p, q):  # p = +-q
-        return (np.abs(p - q).max(axis=1) <= tol) | (np.abs(p + q).max(axis=1) <= tol)
-
-    (ai, bi_), (aj, bj_) = axes(bi), axes(bj)
-    centre = (np.abs(bi[:, :3] - bj[:, :3]).max(axis=1) <= tol) & (np.abs(bi[:, 5] - bj[:, 5]) <= 2 * tol)
-    return centre & ((same(ai, aj) & same(bi_, bj_)) | (same(ai, bj_) & same(bi_, aj)))
-
-
-def _separation(bi: NDArray[np.float64], bj: NDArray[np.float64], rel_i, rel_j) -> NDArray[np.int8]:
-    """Depth order of box pairs: +1 if ``j`` is first along shared rays, -1 if ``i`` is, 0 if they intersect.
-
-    ``rel_*`` are the centres relative to the origin. Separating axis test on z and the 4 horizontal face
-    normals (complete for boxes that rotate about z only). Touching boxes (gap 0) count as separated. The
-    separating plane puts one box on the origin's side; that box is first along every ray the two share.
-    """
-    ci, si, cj, sj = np.cos(bi[:, 6]), np.sin(bi[:, 6]), np.cos(bj[:, 6]), np.sin(bj[:, 6])
-    cd, sd = np.abs(ci * cj + si * sj), np.abs(si * cj - ci * sj)  # |cos|, |sin| of the heading difference
-    hxi, hyi, hzi = 0.5 * bi[:, 3], 0.5 * bi[:, 4], 0.5 * bi[:, 5]
-    hxj, hyj, hzj = 0.5 * bj[:, 3], 0.5 * bj[:, 4], 0.5 * bj[:, 5]
-    # projections of both centres on the axes z, u_i, v_i, u_j, v_j (P, 5), and both half extents
-    pi_ = np.stack([rel_i[:, 2], rel_i[:, 0] * ci + rel_i[:, 1] * si, -rel_i[:, 0] * si + rel_i[:, 1] * ci,
-                    rel_i[:, 0] * cj + rel_i[:, 1] * sj, -rel_i[:, 0] * sj + rel_i[:, 1] * cj], 1)
-    pj_ = np.stack([rel_j[:, 2], rel_j[:, 0] * ci + rel_j[:, 1] * si, -rel_j[:, 0] * si + rel_j[:, 1] * ci,
-                    rel_j[:, 0] * cj + rel_j[:, 1] * sj, -rel_j[:, 0] * sj + rel_j[:, 1] * cj], 1)
-    ei = np.stack([hzi, hxi, hyi, cd * hxi + sd * hyi, sd * hxi + cd * hyi], 1)
-    ej = np.stack([hzj, cd * hxj + sd * hyj, sd * hxj + cd * hyj, hxj, hyj], 1)
-    diff = pj_ - pi_
-    sep = np.abs(diff) - (ei + ej) >= -1e-12 * (1.0 + np.abs(pi_) + np.abs(pj_))
-    has = sep.any(axis=1)
-    rows = np.arange(len(bi))
-    k = np.argmax(sep, axis=1)
-    # along the separating axis oriented from i to j, the origin (at 0) is on j's side when j's near end <= 0
-    j_first = np.sign(diff[rows, k]) * pj_[rows, k] - ej[rows, k] <= 0
-    return np.where(has, np.where(j_first, 1, -1), 0).astype(np.int8)
 
 
 def _interpenetration_pieces(
@@ -882,53 +839,26 @@ def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.concatenate([t.min(axis=2), t.max(axis=2)], axis=1)
 
 
-#: Each face corner's successor (k -> k + 1 mod 4).
-_NEXT_CORNER = np.array([1, 2, 3, 0])
-#: The 36 (face of box i, face of box j) combinations of an interpenetrating pair.
-_FACE_PAIRS = tuple(g.ravel() for g in np.meshgrid(np.arange(6), np.arange(6), indexing="ij"))
-
-
-def _cross3(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``np.cross`` over the last axis (length 3), the same products and differences without its overhead."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _box_face_edge_planes(boxes: NDArray[np.float64], origin: NDArray[np.float64]):
-    """Per box and face: the 4 edge planes through the origin (into the face's cone), the outward normal, its
-    plane's offset ``n . corner`` and whether the face faces the origin: (B, 6, 4, 3), (B, 6, 3), (B, 6), (B, 6)."""
-    corners = box_corners(boxes) - (origin if origin.ndim == 1 else origin[:, None])
-    quads = corners[:, FACES]  # (B, 6, 4, 3)
-    edge_n = _cross3(quads, quads[:, :, _NEXT_CORNER])
-    centre = quads.mean(axis=2)
-    edge_n *= np.sign(np.einsum("bfki,bfi->bfk", edge_n, centre))[..., None]
-    normals = face_normals(boxes)
-    h = np.einsum("bfi,bfi->bf", normals, quads[:, :, 0])
-    return edge_n, normals, h, front_faces(boxes, origin)
+_FACES_I64 = FACES.astype(np.int64)
+_FACE_EDGE_NEIGHBOUR_I64 = _FACE_EDGE_NEIGHBOUR.astype(np.int64)
 
 
 def _interpenetration_cones(allb, origin, i, j, faces):
     """Vectorized ``_interpenetration_pieces``: for each directed pair (target box ``i``, other box ``j``, chart
     face), the cones where ``j``'s front face ``fj`` is entered before ``i``'s front face ``fi``; returns the
-    planes (K, 9, 3), their faces (K,) and the entry each belongs to (K,)."""
+    planes (K, 9, 3), their faces (K,) and the entry each belongs to (K,). The planes are built by
+    ``simvis.kernel.interpenetration_planes`` from the boxes' corners, normals and front faces."""
+    from . import kernel
+
     boxes = np.unique(np.concatenate([i, j]))
-    edge_n, normals, h, front = _box_face_edge_planes(allb[boxes], _per_box(origin, boxes))
+    sub, org = allb[boxes], _per_box(origin, boxes)
+    corners = box_corners(sub) - (org if org.ndim == 1 else org[:, None])
     li, lj = np.searchsorted(boxes, i), np.searchsorted(boxes, j)
-    fi, fj = _FACE_PAIRS
-    ok = front[li][:, fi] & front[lj][:, fj]  # (P, 36)
-    ent, comb = np.nonzero(ok)
-    a, b, fa, fb = li[ent], lj[ent], fi[comb], fj[comb]
-    # beyond the target's own silhouette there is nothing to hide: its sides there stay open
-    rows_i = edge_n[a, fa] * front[a[:, None], _FACE_EDGE_NEIGHBOUR[fa]][..., None]  # (K, 4, 3)
-    rows_j = edge_n[b, fb]
-    ni, nj = normals[a, fa], normals[b, fb]
-    h_i, h_j = h[a, fa], h[b, fb]
-    w = h_i[:, None] * nj - h_j[:, None] * ni
-    # the same plane: equal depth on every shared ray, a tie leaves both visible
-    real = np.linalg.norm(w, axis=1) > 1e-9 * (np.abs(h_i) + np.abs(h_j))
-    planes = np.concatenate([rows_i, rows_j, w[:, None]], axis=1)[real]
-    return planes, faces[ent[real]], ent[real]
+    planes, owner = kernel.interpenetration_planes(corners, face_normals(sub), front_faces(sub, org), _FACES_I64,
+                                                   _FACE_EDGE_NEIGHBOUR_I64, li.astype(np.int64),
+                                                   lj.astype(np.int64))
+    owner = owner.astype(np.intp)
+    return planes, faces[owner], owner
 
 
 def _kernel_visibility(

@@ -303,3 +303,30 @@ def test_footprint_overlap_matches_shapely():
     got = footprints_overlap(a, b)
     assert 0 < ref.sum() < len(a)
     np.testing.assert_array_equal(got, ref)
+
+
+def test_stretches_of_many_lanes_at_once_equal_a_naive_scan():
+    from envs.road_visibility import stretches_by_lane
+
+    def naive(s, h, spacing, length):
+        out, k = [], 0
+        while k < len(h):
+            if h[k]:
+                j = k
+                while j + 1 < len(h) and h[j + 1]:
+                    j += 1
+                out.append((max(s[k] - spacing / 2, 0.0), min(s[j] + spacing / 2, length)))
+                k = j + 1
+            else:
+                k += 1
+        return tuple(out)
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n_lanes = int(rng.integers(1, 6))
+        counts, lengths = rng.integers(1, 12, n_lanes), rng.uniform(5, 60, n_lanes)
+        ss = [np.sort(rng.uniform(0, length, c)) for c, length in zip(counts, lengths)]
+        hs = [rng.random(c) < 0.5 for c in counts]
+        got = stretches_by_lane(np.concatenate(ss), np.concatenate(hs), np.repeat(np.arange(n_lanes), counts),
+                                 lengths, 3.0)
+        assert got == [naive(s, h, 3.0, length) for s, h, length in zip(ss, hs, lengths)]
