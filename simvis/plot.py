@@ -127,11 +127,9 @@ def plot_scene(
     >>> fig = plot_scene(boxes, DEFAULT_SENSOR, classes=classes)  # doctest: +SKIP
     """
     import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
     from matplotlib.patches import Polygon as MplPolygon
 
     b = validate_boxes(boxes, "boxes")
@@ -146,7 +144,10 @@ def plot_scene(
     cmap = matplotlib.colormaps["viridis"]
     norm = Normalize(0, 1)
 
-    fig, (ax_p, ax_b) = plt.subplots(1, 2, figsize=(15, 5.2), gridspec_kw={"width_ratios": [2.2, 1]})
+    # the object-oriented API: the caller's matplotlib backend and pyplot state are left alone
+    fig = Figure(figsize=(15, 5.2))
+    FigureCanvasAgg(fig)
+    ax_p, ax_b = fig.subplots(1, 2, gridspec_kw={"width_ratios": [2.2, 1]})
     for i in range(len(allb)):
         sel = regions.box == i
         outline = _azel_geometry(regions.outline[sel], regions.face[sel])
@@ -199,5 +200,4 @@ def plot_scene(
     from .io import write_atomic
 
     write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=130, bbox_inches="tight"), mode="wb")
-    plt.close(fig)
     return None

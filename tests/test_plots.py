@@ -197,6 +197,7 @@ def test_time_to_arrival_draws_bands_only_where_they_stay_readable():
     assert plots.time_to_arrival_figure(_summary(goal=False)[0]) is None
 
 
-def test_library_never_switches_the_matplotlib_backend():
-    source = Path(plots.__file__).read_text()
+@pytest.mark.parametrize("module", ["agents/study/plots.py", "simvis/plot.py"])
+def test_library_never_switches_the_matplotlib_backend(module):
+    source = (ROOT / module).read_text()
     assert "matplotlib.use" not in source and "pyplot" not in source
