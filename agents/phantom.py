@@ -129,8 +129,8 @@ def stopping_distance(v: float, target: float, dt: float, tau: float, reaction: 
 
     >>> round(stopping_distance(10.0, 10.0, 0.2, 0.6, 0.5, 5.0), 6)  # 10 * 0.7 + 100 / 10
     17.0
-    >>> round(stopping_distance(0.0, 4.5, 0.2, 0.0, 0.0, 4.0), 4)  # at 4.5 at once: 0.9 + 4.5^2 / 8
-    3.4313
+    >>> round(stopping_distance(0.0, 4.5, 0.2, 0.0, 0.0, 4.0), 5)  # at 4.5 at once: 0.9 + 4.5^2 / 8
+    3.43125
     """
     if target > v:
         if tau > 0:
