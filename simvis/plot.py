@@ -144,7 +144,7 @@ def plot_scene(
     cmap = matplotlib.colormaps["viridis"]
     norm = Normalize(0, 1)
 
-    # the object-oriented API: the caller's matplotlib backend and pyplot state are left alone
+    # the object-oriented API: the caller's matplotlib backend and open figures are left alone
     fig = Figure(figsize=(15, 5.2))
     FigureCanvasAgg(fig)
     ax_p, ax_b = fig.subplots(1, 2, gridspec_kw={"width_ratios": [2.2, 1]})
