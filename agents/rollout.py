@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from envs import scene_objects
+from envs.vehicles import simvis_id as vehicle_id
 from simvis.boxes import wrap_angle
 
 from .metrics import EpisodeLog
@@ -27,7 +28,7 @@ Policy = Callable[[np.ndarray], int]
 
 def simvis_id(o) -> int:
     """The episode-unique id of a road object; ``ValueError`` for an object a simvis env did not adopt."""
-    sid = getattr(o, "simvis_id", None)
+    sid = vehicle_id(o)
     if sid is None:
         raise ValueError(f"road object {type(o).__name__} at {getattr(o, 'position', '?')} has no simvis_id: "
                          "record_episode needs a simvis env (ids 'simvis/...', import envs)")

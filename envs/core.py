@@ -27,7 +27,15 @@ from .info import VehicleTable
 from .observation import RoadVisibilityObservation, SimvisKinematicObservation
 from .occluders import build_occluders
 from .state import SimvisState, build_state
-from .vehicles import DEFAULT_HEIGHT, sample_sizes, set_size
+from .vehicles import (
+    DEFAULT_HEIGHT,
+    sample_sizes,
+    set_class,
+    set_simvis_id,
+    set_size,
+    simvis_class,
+    simvis_id,
+)
 
 #: Salt mixed into the reset seed for simvis's own random numbers (vehicle sizes, parked trucks), so that
 #: highway-env's traffic RNG (``env.np_random``) is never touched: same seed, same traffic as bare highway-env.
@@ -184,18 +192,18 @@ class SimvisEnvMixin:
         """Give every new road object an id, a class and a 3D size (ego: 5 x 2 x 1.5 m 'car', id 0)."""
         ego = self.vehicle
         for v in self.road.vehicles:
-            if hasattr(v, "simvis_id"):
+            if simvis_id(v) is not None:
                 continue
             if v is ego or v in self.controlled_vehicles:
-                v.simvis_id = 0 if v is ego else self._new_id()
-                v.simvis_class, v.simvis_height = "car", DEFAULT_HEIGHT
+                set_simvis_id(v, 0 if v is ego else self._new_id())
+                set_class(v, "car", DEFAULT_HEIGHT)
                 continue
-            v.simvis_id = self._new_id()
-            if not hasattr(v, "simvis_class"):  # sized by hand (envs.vehicles.set_size): keep it
+            set_simvis_id(v, self._new_id())
+            if simvis_class(v) is None:  # sized by hand (envs.vehicles.set_size): keep it
                 self._simvis_size(v, at_reset)
         for o in self.road.objects:
-            if not hasattr(o, "simvis_id"):
-                o.simvis_id = self._new_id()
+            if simvis_id(o) is None:
+                set_simvis_id(o, self._new_id())
 
     def simvis_refresh(self) -> None:
         """After editing the road by hand (adding, moving vehicles): adopt new objects, drop the cached state.
@@ -213,7 +221,7 @@ class SimvisEnvMixin:
 
     def _simvis_size(self, v, at_reset: bool) -> None:
         if self._simvis_mix is None:
-            v.simvis_class, v.simvis_height = "car", DEFAULT_HEIGHT
+            set_class(v, "car", DEFAULT_HEIGHT)
             return
         for _ in range(_SIZE_RETRIES):
             cls, length, width, height = sample_sizes(self._simvis_mix, self._simvis_rng)
@@ -303,7 +311,7 @@ class SimvisEnvMixin:
             return
         ego_poly = Polygon(ego.polygon())
         partner = min(new, key=lambda o: ego_poly.distance(Polygon(o.polygon())))
-        pid = int(getattr(partner, "simvis_id", -1))
+        pid = int(simvis_id(partner, -1))
         self._simvis_collision = (pid, pid not in self._listed_before)
 
     def _clear_crashed(self) -> None:

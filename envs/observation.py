@@ -23,10 +23,11 @@ from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
 from .scene import object_height
+from .vehicles import simvis_id
 
 
 def _key(obj) -> int:
-    return getattr(obj, "simvis_id", id(obj))
+    return simvis_id(obj, id(obj))
 
 
 class SimvisKinematicObservation(KinematicObservation):

@@ -17,7 +17,7 @@ from highway_env.vehicle.objects import Obstacle
 
 from simvis.boxes import wrap_angle
 
-from .vehicles import DEFAULT_HEIGHT, OBSTACLE_HEIGHT
+from .vehicles import DEFAULT_HEIGHT, OBSTACLE_HEIGHT, simvis_class, simvis_height, simvis_id
 
 #: Class name of highway-env's road obstacles (``road.objects`` that are solid).
 OBSTACLE_CLASS = "obstacle"
@@ -79,15 +79,16 @@ def _boxes_of(env, objs: list) -> np.ndarray:
 
 
 def object_height(o) -> float:
-    """Height of a road object in metres: its ``simvis_height``, else 1 m for obstacles, 1.5 m for vehicles."""
-    h = getattr(o, "simvis_height", None)
+    """Height of a road object in metres: its simvis height (:func:`envs.vehicles.simvis_height`), else 1 m for
+    obstacles, 1.5 m for vehicles."""
+    h = simvis_height(o)
     if h is not None:
         return h
     return OBSTACLE_HEIGHT if isinstance(o, Obstacle) else DEFAULT_HEIGHT
 
 
 def _class(o) -> str:
-    c = getattr(o, "simvis_class", None)
+    c = simvis_class(o)
     if c is not None:
         return c
     return OBSTACLE_CLASS if isinstance(o, Obstacle) else "car"
@@ -113,7 +114,7 @@ def scene_boxes(env, objects: list | None = None) -> Scene:
     objs = scene_objects(u) if objects is None else objects
     boxes = _boxes_of(u, objs)
     ids = np.array(
-        [getattr(o, "simvis_id", i + 1) for i, o in enumerate(objs)], dtype=np.int64
+        [simvis_id(o, i + 1) for i, o in enumerate(objs)], dtype=np.int64
     )
     classes = np.array([_class(o) for o in objs], dtype=object).astype(str) if objs else np.zeros(0, dtype=str)
     occ = occluders_to_ego(u, getattr(u, "static_occluders", np.zeros((0, 7))))

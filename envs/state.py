@@ -23,6 +23,7 @@ from .scene import (
     velocity_to_ego,
     velocity_to_world,
 )
+from .vehicles import simvis_id
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class SimvisState:
 
     def row(self, obj) -> int:
         """The row of a road object, -1 if it is not in the scene."""
-        return self.index.get(getattr(obj, "simvis_id", None), -1)
+        return self.index.get(simvis_id(obj), -1)
 
     def is_listed(self, obj) -> bool:
         """Whether perception lists ``obj``; objects outside the scene (landmarks) follow highway-env."""

@@ -3,7 +3,9 @@
 highway-env's vehicles are all 5 x 2 m and have no height. simvis gives each vehicle a class (``car``,
 ``truck``, ``motorcycle``, or any name in ``vehicle_mix``) and sets ``LENGTH``, ``WIDTH`` and ``diagonal`` *per
 instance* (the maintainer's advice, highway-env issue #490), so collisions, the bicycle model and rendering use
-the real footprint. The height lives in ``vehicle.simvis_height``.
+the real footprint. What simvis knows of a road object beyond highway-env -- its episode id, class and height --
+lives in a side table keyed by the object (:func:`tag_of`, :func:`simvis_id`, :func:`simvis_class`,
+:func:`simvis_height`), never as attributes stamped onto highway-env's objects.
 
 IDM's jam distance in highway-env (``DISTANCE_WANTED = 5 + 5``) assumes two 5 m vehicles (it is a centre to
 centre gap); :class:`LengthAwareIDMVehicle` replaces the 5 m by the mean length of the actual pair, so a car
@@ -13,6 +15,7 @@ highway-env's IDM.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,13 +102,64 @@ def sample_sizes(
     return c.name, length, width, height
 
 
+@dataclass
+class SimvisTag:
+    """simvis's facts about one highway-env road object: its episode id (None until the env adopts it), its class
+    and height (None until sized)."""
+
+    id: int | None = None
+    cls: str | None = None
+    height: float | None = None
+
+
+#: Road object -> :class:`SimvisTag`. Weak keys: an object that leaves the road and is freed leaves the table (its
+#: ``id()`` may be reused by CPython, the object itself never is).
+_TAGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def tag_of(obj) -> SimvisTag:
+    """The (mutable) tag of a road object, created empty on first use."""
+    tag = _TAGS.get(obj)
+    if tag is None:
+        tag = _TAGS[obj] = SimvisTag()
+    return tag
+
+
+def simvis_id(obj, default=None):
+    """The episode-unique id the simvis env gave a road object (ego 0), or ``default`` before it adopted it."""
+    tag = _TAGS.get(obj)
+    return default if tag is None or tag.id is None else tag.id
+
+
+def simvis_class(obj, default=None):
+    """A road object's simvis class (``car``, ``truck``, ...), or ``default`` when it has none."""
+    tag = _TAGS.get(obj)
+    return default if tag is None or tag.cls is None else tag.cls
+
+
+def simvis_height(obj, default=None):
+    """A road object's height in metres, or ``default`` when it has none."""
+    tag = _TAGS.get(obj)
+    return default if tag is None or tag.height is None else tag.height
+
+
+def set_simvis_id(obj, value: int) -> None:
+    """Give a road object its episode id (the env does this when it adopts the object)."""
+    tag_of(obj).id = int(value)
+
+
+def set_class(obj, cls: str, height: float) -> None:
+    """Give a road object its class and height (no footprint change: :func:`set_size` does both)."""
+    tag = tag_of(obj)
+    tag.cls, tag.height = cls, float(height)
+
+
 def set_size(vehicle: Vehicle, length: float, width: float, height: float, cls: str) -> None:
     """Give one vehicle its own size and class (per instance; the class constants stay untouched)."""
     vehicle.LENGTH = float(length)
     vehicle.WIDTH = float(width)
     vehicle.diagonal = float(np.hypot(length, width))
-    vehicle.simvis_height = float(height)
-    vehicle.simvis_class = cls
+    set_class(vehicle, cls, height)
 
 
 class LengthAwareIDMVehicle(IDMVehicle):

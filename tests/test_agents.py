@@ -17,6 +17,7 @@ from agents.rule_based import (
     shadowed,
     static_occluders,
 )
+from envs.vehicles import simvis_id
 
 
 def hidden_stopped_car(perception: str):
@@ -46,7 +47,7 @@ def hidden_stopped_car(perception: str):
 def test_idm_reacts_only_to_what_it_sees(perception):
     env, obs, info, car = hidden_stopped_car(perception)
     u = env.unwrapped
-    row = np.flatnonzero(info["vehicles"]["id"] == car.simvis_id)
+    row = np.flatnonzero(info["vehicles"]["id"] == simvis_id(car))
     assert row.size == 1
     assert info["vehicles"]["visibility"][row[0]] == 0.0  # truly behind the wall
     planner = IDMMobilPlanner(env)

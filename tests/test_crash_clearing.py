@@ -10,7 +10,7 @@ import pytest
 import envs  # noqa: F401  (registers the ids)
 from agents.rule_based import IDMMobilPlanner
 from envs.config import simvis_defaults
-from envs.vehicles import LengthAwareIDMVehicle, set_size
+from envs.vehicles import LengthAwareIDMVehicle, set_size, simvis_id
 
 IX = "simvis/intersection-v0"
 
@@ -64,13 +64,13 @@ def test_bad_delay_is_refused_naming_the_key(bad):
 
 def test_wreck_is_cleared_after_the_delay_and_the_ego_gets_through():
     env, u, wreck = junction_with_wreck(3.0)
-    ids = [v.simvis_id for v in wreck]
+    ids = [simvis_id(v) for v in wreck]
     for k in range(1, 5):  # 1 Hz policy: first seen crashed at t = 1 s, removed at the first step >= 3 s later
         env.step(u.action_type.actions_indexes["SLOWER"])
-        present = [v.simvis_id for v in u.road.vehicles]
+        present = [simvis_id(v) for v in u.road.vehicles]
         assert not u.vehicle.crashed
         assert all(i in present for i in ids) == (k < 4), (k, present)
-    assert u.vehicle.simvis_id == 0
+    assert simvis_id(u.vehicle) == 0
     terminated, info = drive(env, 26)
     assert terminated and not u.vehicle.crashed and u.has_arrived(u.vehicle)
 
@@ -98,7 +98,7 @@ def test_clearing_reproduces_with_the_seed():
         out = []
         for _ in range(12):
             env.step(u.action_type.actions_indexes["SLOWER"])
-            out.append(sorted((v.simvis_id, *np.round(v.position, 6)) for v in u.road.vehicles))
+            out.append(sorted((simvis_id(v), *np.round(v.position, 6)) for v in u.road.vehicles))
         return out
 
     assert run() == run()

@@ -12,7 +12,7 @@ import envs
 import simvis
 from envs.core import INTERSECTION_IDM
 from envs.perception import Perception, register_perception, unregister_perception
-from envs.vehicles import LengthAwareIDMVehicle, set_size
+from envs.vehicles import LengthAwareIDMVehicle, set_size, simvis_class, simvis_height, simvis_id
 from simvis.boxes import bev_corners, validate_boxes
 
 FAST = "simvis/highway-fast-v0"
@@ -67,7 +67,7 @@ def test_scripted_truck_hides_car(perception):
     assert ref[1] < 0.1 < ref[0]
     v = info["vehicles"]
     ids = list(v["id"])
-    i_truck, i_car = ids.index(truck.simvis_id), ids.index(car.simvis_id)
+    i_truck, i_car = ids.index(simvis_id(truck)), ids.index(simvis_id(car))
     np.testing.assert_allclose(v["visibility"][[i_truck, i_car]], ref, atol=1e-12)
     # truck row: first after the ego, its visibility column equals the core's value
     assert v["obs_row"][i_truck] == 1
@@ -146,16 +146,16 @@ def test_vehicle_mix_sizes_per_instance():
     env.reset(seed=5)
     u = env.unwrapped
     others = [v for v in u.road.vehicles if v is not u.vehicle]
-    classes = [v.simvis_class for v in others]
+    classes = [simvis_class(v) for v in others]
     assert {"car", "truck"} <= set(classes)  # 40 draws at 75 % / 15 %
     for v in others:
         poly = v.polygon()[:4]
         assert np.linalg.norm(poly[2] - poly[1]) == pytest.approx(v.LENGTH)  # collisions use the real footprint
         assert v.diagonal == pytest.approx(np.hypot(v.LENGTH, v.WIDTH))
-        if v.simvis_class == "truck":
-            assert (v.LENGTH, v.WIDTH, v.simvis_height) == (12.0, 2.5, 3.8)
-        elif v.simvis_class == "car":
-            assert 4.2 <= v.LENGTH <= 5.0 and 1.8 <= v.WIDTH <= 2.0 and 1.4 <= v.simvis_height <= 1.7
+        if simvis_class(v) == "truck":
+            assert (v.LENGTH, v.WIDTH, simvis_height(v)) == (12.0, 2.5, 3.8)
+        elif simvis_class(v) == "car":
+            assert 4.2 <= v.LENGTH <= 5.0 and 1.8 <= v.WIDTH <= 2.0 and 1.4 <= simvis_height(v) <= 1.7
     assert Vehicle.LENGTH == 5.0 and Vehicle.WIDTH == 2.0  # class constants untouched
 
 
@@ -184,7 +184,7 @@ def test_vehicle_mix_shares():
     for seed in range(3):
         env.reset(seed=seed)
         for v in env.unwrapped.road.vehicles[1:]:
-            counts[v.simvis_class] += 1
+            counts[simvis_class(v)] += 1
     share = counts["van"] / sum(counts.values())
     assert 0.35 < share < 0.65  # 180 draws at p = 0.5: 4 sigma band
 
@@ -349,9 +349,9 @@ def test_crash_step_raises_nothing_and_names_the_partner():
     obs, reward, terminated, truncated, info = env.step(FASTER)
     assert terminated and info["crashed"]
     assert np.isfinite(obs).all()
-    assert info["collision_id"] == truck.simvis_id
+    assert info["collision_id"] == simvis_id(truck)
     v = info["vehicles"]
-    assert v["visibility"][list(v["id"]).index(truck.simvis_id)] == 1.0
+    assert v["visibility"][list(v["id"]).index(simvis_id(truck))] == 1.0
 
 
 def test_random_crashes_raise_nothing():
@@ -532,7 +532,7 @@ def test_collision_hidden_tells_whether_the_partner_was_seen(blind):
             if term:
                 break
         assert term
-        assert info["collision_id"] == truck.simvis_id
+        assert info["collision_id"] == simvis_id(truck)
         assert info["collision_hidden"] is blind
     finally:
         unregister_perception("test-blind")

@@ -6,7 +6,7 @@ import pytest
 from agents import metrics
 from agents.ppo import env_config, make_env
 from agents.rollout import record_episode
-from envs.vehicles import set_size
+from envs.vehicles import set_simvis_id, set_size, simvis_id
 
 
 class RespawnAtStep:
@@ -27,8 +27,8 @@ class RespawnAtStep:
         u = self.env.unwrapped
         if self.k == self.at:
             v = next(o for o in u.road.vehicles if o is not u.vehicle)
-            self.old_id = v.simvis_id
-            v.simvis_id = self.NEW_ID
+            self.old_id = simvis_id(v)
+            set_simvis_id(v, self.NEW_ID)
             set_size(v, 12.0, 2.5, 3.5, "truck")
             v.position = np.asarray(v.position, float) + [30.0, 0.0]
             u.simvis_refresh()

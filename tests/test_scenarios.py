@@ -14,6 +14,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 import envs  # noqa: F401  (registers the ids)
 from envs.scenarios import SCENARIO_IDS
 from envs.scenarios.cutout import CutOutVehicle
+from envs.vehicles import simvis_class, simvis_height, simvis_id
 
 IF = "simvis/intersection-fast-v0"
 
@@ -102,9 +103,9 @@ def test_cutout_drawn_parameters_within_their_ranges_and_seeded():
         assert 1.5 <= sc["cutout_ttc"] <= 4.0 and 2.8 <= sc["lead_height"] <= 4.0
         assert sc["speed"] in (20.0, 25.0, 30.0) and sc["cut_side"] in (-1.0, 1.0)
         assert all(isinstance(v, float) for v in sc.values())
-        lead = [v for v in env.unwrapped.road.vehicles if v.simvis_id == sc["lead_id"]][0]
-        assert lead.simvis_class == ("van" if sc["lead_height"] < 3.2 else "truck")
-        assert lead.simvis_height == pytest.approx(sc["lead_height"])
+        lead = [v for v in env.unwrapped.road.vehicles if simvis_id(v) == sc["lead_id"]][0]
+        assert simvis_class(lead) == ("van" if sc["lead_height"] < 3.2 else "truck")
+        assert simvis_height(lead) == pytest.approx(sc["lead_height"])
         draws.append(sc["cutout_ttc"])
     assert len(set(draws)) == 6  # the seed changes the draw
     _, again = env.reset(seed=2)
@@ -125,7 +126,7 @@ def test_cutout_lead_cuts_out_at_its_drawn_ttc():
     env = gym.make(CUTOUT)
     _, info = env.reset(seed=1)
     u = env.unwrapped
-    lead = [v for v in u.road.vehicles if v.simvis_id == info["scenario"]["lead_id"]][0]
+    lead = [v for v in u.road.vehicles if simvis_id(v) == info["scenario"]["lead_id"]][0]
     ttcs = []
     for _ in range(40):
         ttcs.append(lead.hazard_ttc())

@@ -39,6 +39,7 @@ from envs.vehicles import (
     parse_vehicle_mix,
     sample_sizes,
     set_size,
+    simvis_id,
 )
 from simvis.classes import VAN
 
@@ -257,8 +258,8 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
 
     def _reset(self) -> None:
         super()._reset()
-        self.scenario["lead_id"] = float(self._lead.simvis_id)
-        self.scenario["hazard_id"] = float(self._jam[0].simvis_id) if self._jam else -1.0
+        self.scenario["lead_id"] = float(simvis_id(self._lead))
+        self.scenario["hazard_id"] = float(simvis_id(self._jam[0])) if self._jam else -1.0
         self.scenario["cutout_time"] = -1.0
 
     def _simulate(self, action=None) -> None:

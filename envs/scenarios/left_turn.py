@@ -28,7 +28,7 @@ from highway_env.road.lane import AbstractLane
 from envs.config import ConfigKey
 from envs.core import INTERSECTION_IDM, SimvisIntersectionEnv
 from envs.episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts
-from envs.vehicles import LengthAwareIDMVehicle, set_size
+from envs.vehicles import LengthAwareIDMVehicle, set_size, simvis_id
 from simvis.classes import VAN
 
 from .common import (
@@ -209,7 +209,7 @@ class SimvisLeftTurnEnv(ScenarioMixin, SimvisIntersectionEnv):
 
     def _reset(self) -> None:
         super()._reset()
-        self.scenario["hazard_id"] = float(self._conflict.simvis_id) if self._conflict is not None else -1.0
+        self.scenario["hazard_id"] = float(simvis_id(self._conflict)) if self._conflict is not None else -1.0
 
 
 def _arc_crossing(arc, x: float, n: int = 400) -> tuple[float, np.ndarray]:

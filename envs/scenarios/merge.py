@@ -41,6 +41,7 @@ from envs.vehicles import (
     parse_vehicle_mix,
     sample_sizes,
     set_size,
+    simvis_id,
 )
 
 from .common import (
@@ -275,4 +276,4 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
 
     def _reset(self) -> None:
         super()._reset()
-        self.scenario["hazard_id"] = float(self._conflict.simvis_id) if self._conflict is not None else -1.0
+        self.scenario["hazard_id"] = float(simvis_id(self._conflict)) if self._conflict is not None else -1.0
