@@ -146,7 +146,8 @@ def test_empty_inputs_and_bad_rows():
 def test_raster_cross_check():
     rng = np.random.default_rng(2)
     occ = random_highway_scene(rng, 8, extent=30.0)
-    probes = lane_probes([8.0, 16.0, 24.0], (-1.75, 5.25))
+    probes = lane_probes([8.0, 16.0, 24.0], (5.25,))
     exact = simvis.probe_visibility(probes, SENSOR, occluders=occ)
+    assert ((exact > 0.05) & (exact < 0.95)).any()
     raster = simvis.probe_visibility(probes, SENSOR, occluders=occ, method="raster", resolution_deg=0.1)
     np.testing.assert_allclose(raster, exact, atol=0.03)  # 0.1 deg pixels on a probe ~2 x 3 deg wide

@@ -257,11 +257,12 @@ def test_observation_option_passes_check_env_and_reads_the_map():
 
 def test_observation_option_in_a_vector_env():
     venv = gym.vector.SyncVectorEnv([lambda: gym.make("simvis/cutout-v0", config={
-        "road_visibility_observation": True}) for _ in range(2)])
-    obs, _ = venv.reset(seed=[0, 1])
+        "road_visibility_observation": True, "road_visibility": True}) for _ in range(2)])
+    obs, info = venv.reset(seed=[0, 1])
     assert obs["road_visibility"].shape == (2, 20, 4)
-    obs, *_ = venv.step(venv.action_space.sample())
+    obs, *_, info = venv.step(venv.action_space.sample())
     assert venv.single_observation_space.contains({k: v[0] for k, v in obs.items()})
+    assert all(isinstance(rv, RoadVisibility) for rv in info["road_visibility"])
     venv.close()
 
 
@@ -330,3 +331,42 @@ def test_stretches_of_many_lanes_at_once_equal_a_naive_scan():
         got = stretches_by_lane(np.concatenate(ss), np.concatenate(hs), np.repeat(np.arange(n_lanes), counts),
                                  lengths, 3.0)
         assert got == [naive(s, h, 3.0, length) for s, h, length in zip(ss, hs, lengths)]
+
+
+def test_hidden_stretches_are_drawn_on_a_world_surface():
+    import pygame
+    from highway_env.road.graphics import WorldSurface
+
+    from envs.render import HIDDEN_ROAD_COLOR, draw_hidden_stretches
+
+    env = gym.make("simvis/intersection-fast-v0")
+    env.reset(seed=1)
+    surf = WorldSurface((300, 300), 0, pygame.Surface((300, 300)))
+    surf.move_display_window_to(np.array([0.0, 0.0]))  # the junction, whose cross roads the buildings hide
+    draw_hidden_stretches(env.unwrapped, surf)
+    frame = pygame.surfarray.array3d(surf)
+    assert (frame == np.array(HIDDEN_ROAD_COLOR)).all(axis=-1).sum() > 500
+    env.unwrapped.config["road_visibility_constant"] = True  # nothing hidden: nothing drawn
+    surf.fill((0, 0, 0))
+    draw_hidden_stretches(env.unwrapped, surf)
+    assert not (pygame.surfarray.array3d(surf) == np.array(HIDDEN_ROAD_COLOR)).all(axis=-1).any()
+
+
+@pytest.mark.slow
+def test_render_draws_the_hidden_stretches(monkeypatch):
+    from envs.render import HIDDEN_ROAD_COLOR
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = gym.make("simvis/intersection-fast-v0", render_mode="rgb_array")
+    env.reset(seed=1)
+    for _ in range(3):  # until the cross road is on screen
+        env.step(1)
+    frame = env.render()
+    drawn = (frame == np.array(HIDDEN_ROAD_COLOR, dtype=frame.dtype)).all(axis=-1)
+    assert drawn.sum() > 1000  # the cross roads behind the corner buildings (the legend's swatch is 100)
+    u = env.unwrapped
+    u.config["road_visibility_constant"] = True  # nothing hidden: nothing drawn
+    u.simvis_refresh()
+    frame = env.render()
+    assert (frame == np.array(HIDDEN_ROAD_COLOR, dtype=frame.dtype)).all(axis=-1).sum() == 100  # the legend only
+    env.close()
