@@ -37,11 +37,13 @@ def test_quick_path_end_to_end(tmp_path):
     for a in summ["arms"]:
         c = a["collision"]
         assert 0.0 <= c["lo"] <= c["rate"] <= c["hi"] <= 1.0 and "arrival" in a and "time_to_arrival" in a
-    assert any(c["question"].startswith("cost of occluded") for c in summ["comparisons"])
+    # (on the merge nothing is hidden: with 2 episodes the occluded arm may repeat the oracle arm's episodes, an
+    # identity rather than a test)
+    assert any(c["question"].startswith("cost of occluded") for c in summ["comparisons"] + summ["identities"])
     n_tests = sum(len(c["tests"]) for c in summ["comparisons"])
     assert summ["family_size"] == n_tests  # Holm over the whole rule-planner family, not per row
     md = (out / "summary.md").read_text()
-    assert "idm-mobil|vis=off|oracle" in md and "Paired comparisons" in md
+    assert "idm-mobil|vis=off|oracle" in md and ("Paired comparisons" in md or "### Identities" in md)
     assert res["meta"]["timing"]["simvis/merge-v0"]["episodes"] == len(rows)
     assert all(isinstance(p, str) for p in res["paths"]["plots"])  # printed JSON shows paths as strings
 
@@ -200,7 +202,8 @@ def test_add_to_merges_earlier_parts_with_their_provenance(tmp_path):
                                       "visibility-rule|vis=constant|occluded", "visibility-rule|vis=shuffled|occluded"}
     assert isinstance(rows[0]["collided"], bool) and isinstance(rows[0]["eval_seed"], int)
     summ = json.loads((out / "summary.json").read_text())
-    assert len(summ["arms"]) == 4 and any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"])
+    assert len(summ["arms"]) == 4  # (1 merge episode: the arms may repeat each other's, identities not tests)
+    assert any(c["question"] == "visibility rules vs IDM+MOBIL" for c in summ["comparisons"] + summ["identities"])
     parts = summ["meta"]["parts"]
     assert [p["config"]["planners"] for p in parts] == [["idm-mobil"], ["visibility-rule"], []]
     assert all(p["commit"] and p["command"].startswith("scripts/compare_planners.py") for p in parts)

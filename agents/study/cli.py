@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from simvis.outputs import timestamped
+from simvis.outputs import HelpFormatter, timestamped
 
 from . import grid, output
 from .runner import StudyConfig, StudyInterrupted, run_study
@@ -83,8 +83,9 @@ def _json_dict(text: str) -> dict:
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="compare_planners.py", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    # its name as called: compare_planners.py, simvis study, or python -m agents.study
+    prog = "python -m agents.study" if sys.argv[0].endswith("__main__.py") else None
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help=f"tiny sizes for the demo: {QUICK}")
     size.add_argument("--full", action="store_true", help=f"the powered study: {FULL}; see docs/study.md, Cost")
@@ -112,7 +113,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo-dir", default="runs/ppo",
                     help="PPO runs; comma-separated directories for the collision-penalty sweep (one per penalty)")
     ap.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
-    ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
+    ap.add_argument("--backend", choices=("process", "serial", "ray"), default="process",
+                    help="how jobs run: spawned processes, serially in this process, or Ray tasks (RAY_ADDRESS or a local Ray)")
     ap.add_argument("--chunk", type=_positive("--chunk"), default=None,
                     help="episodes per job (default: spread over workers)")
     ap.add_argument("--out", type=Path, default=None,
@@ -121,6 +123,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--add-to", type=Path, nargs="+", default=None,
                     help="merge with earlier results directories (their arms not re-run here are kept); "
                     "with --planners '' only merges; naming --out merges this part into it")
+    ap.add_argument("--allow-dirty", action="store_true",
+                    help="run or merge a part into results/ from a tree with uncommitted changes (refused without: "
+                         "its recorded commit would not be the code that ran)")
     ap.add_argument("--force", action="store_true",
                     help="overwrite the outputs of a non-empty --out (and drop an interrupted run's journal there)")
     ap.add_argument("--resume", action="store_true",
@@ -128,7 +133,7 @@ def parser() -> argparse.ArgumentParser:
                          "are kept and not run again")
     ap.add_argument("--seed-base", type=int, default=None,
                     help="first seed (default: the evaluation seeds 10,000,000..; tune on seeds below them)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
 
@@ -160,7 +165,7 @@ def config_from_args(argv=None) -> StudyConfig:
             workers=a.workers,
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or timestamped("runs/study")),
-            add_to=tuple(str(p) for p in a.add_to or ()), force=a.force, resume=a.resume, quick=a.quick, progress=not a.no_progress,
+            add_to=tuple(str(p) for p in a.add_to or ()), force=a.force, resume=a.resume, allow_dirty=a.allow_dirty, quick=a.quick, progress=not a.no_progress,
             ppo_overrides=QUICK_PPO if a.quick else {}, scenario_config=a.scenario_config,
             column_controls=split(a.column_controls),
             **({"seed_base": a.seed_base} if a.seed_base is not None else {}),

@@ -94,6 +94,7 @@ class StudyConfig:
     add_to: tuple[str, ...] = ()
     force: bool = False
     resume: bool = False
+    allow_dirty: bool = False  # write a part into results/ from a tree with uncommitted changes (parts.check_clean_tree)
     quick: bool = False
     progress: bool = True
 
@@ -104,9 +105,10 @@ class StudyConfig:
         bad_controls = set(self.column_controls) - {"constant", "shuffled"}
         if bad_controls:
             raise ValueError(f"column_controls: unknown control(s) {sorted(bad_controls)}; known: constant, shuffled")
-        bad = set(self.planners) - set(grid.PLANNER_NAMES)
+        bad = set(self.planners) - set(grid.known_planners())
         if bad:
-            raise ValueError(f"planners: unknown planner(s) {sorted(bad)}; known: {grid.PLANNER_NAMES}")
+            raise ValueError(f"planners: unknown planner(s) {sorted(bad)}; known: {grid.known_planners()} (or "
+                             "register one with agents.rule_based.register_planner)")
         grid.eval_seeds(self.episodes, self.seed_base)
         if self.seed_base != EVAL_SEED_BASE and self.seed_base + self.episodes > EVAL_SEED_BASE:
             raise ValueError(f"seed_base {self.seed_base}: tuning seeds must stay below the evaluation seeds "
@@ -233,6 +235,7 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
     """Run one part of the study and write its outputs (merged with ``cfg.add_to``) into ``cfg.out``."""
     t_start = time.perf_counter()
     out = prepare_out(cfg)  # before any training or episode: a bad --out costs nothing
+    parts.check_clean_tree(out, cfg.allow_dirty)  # a part of results/ runs from a commit
     workers = int(cfg.workers or os.cpu_count() or 1)
     train_log: list = []
     arms = build_arms(cfg, train_log)
@@ -292,10 +295,7 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
         "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_average": list(load)},
         "note": "highway-fast-v0 switches off collisions between non-ego vehicles (the ego's are all checked)",
     }
-    header = (f"# simvis planner study\n\n{size_note}. Intervals: Wilson 95 % for rates, Kaplan-Meier (lifelines) "
-              "for time-to-arrival, bootstrap 95 % for means (hierarchical over PPO training seeds), Newcombe for "
-              "paired differences of rates. Speed, TTC, PET and headway over pre-crash frames only."
-              + (f" Evaluation wall time {eval_wall:.0f} s (load average {load[0]:.1f})." if n_eps else ""))
+    header = output.summary_header(meta)  # from meta alone: a summary rebuilt from its episodes has the same
     paths = output.write_outputs(rows, summary, out, header, meta)
     if journal.exists():
         journal.unlink()  # episodes.csv holds every episode now
