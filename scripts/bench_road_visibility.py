@@ -4,7 +4,7 @@ For ``simvis/intersection-fast-v0`` and ``simvis/cutout-v0`` at their defaults (
 the smallest spawnable class every 5 m; ``shadow="3d"``, and ``"2d"`` for comparison): episodes of an IDLE ego,
 and at every step the first ``env.unwrapped.road_visibility()`` of that step, which is what the
 ``road_visibility`` key adds to a step (the scene, true visibility and perception are computed anyway), timed in
-wall-clock and this thread's CPU time; then the observation option's rows on top
+wall-clock and this thread's CPU time (its minimum too: on a loaded machine the least-disturbed step); then the observation option's rows on top
 (``envs.observation.road_visibility_rows``). Medians over all steps, with the machine load (``os.getloadavg``).
 
 Prints a table and writes ``results/bench_road_visibility.json`` (atomically; refuses to replace a non-empty file
@@ -71,6 +71,7 @@ def bench_id(env_id: str, shadow: str, episodes: int, steps: int, seed: int) -> 
         "id": env_id, "shadow": shadow, "steps": len(wall), "probes": int(np.median(probes)),
         "lanes": int(np.median(lanes)), "hidden_share": float(np.mean(hidden)),
         "ms": 1e3 * float(np.median(wall)), "cpu_ms": 1e3 * float(np.median(cpu)),
+        "cpu_min_ms": 1e3 * float(np.min(cpu)),
         "p90_ms": 1e3 * float(np.percentile(wall, 90)), "obs_ms": 1e3 * float(np.median(obs_wall)),
         "load_before": load_before, "load_after": _load(),
     }
@@ -79,7 +80,7 @@ def bench_id(env_id: str, shadow: str, episodes: int, steps: int, seed: int) -> 
 COLUMNS = [
     ("id", "env", "{}"), ("shadow", "shadow", "{}"), ("steps", "steps", "{:d}"), ("probes", "probes", "{:d}"),
     ("lanes", "lanes", "{:d}"), ("hidden_share", "hidden", "{:.2f}"), ("ms", "road_visibility ms", "{:.2f}"),
-    ("cpu_ms", "(cpu)", "{:.2f}"), ("p90_ms", "p90 ms", "{:.2f}"), ("obs_ms", "+ observation ms", "{:.2f}"),
+    ("cpu_ms", "(cpu)", "{:.2f}"), ("cpu_min_ms", "cpu min", "{:.2f}"), ("p90_ms", "p90 ms", "{:.2f}"), ("obs_ms", "+ observation ms", "{:.2f}"),
     ("load_before", "load", "{:.2f}"), ("load_after", "load after", "{:.2f}"),
 ]
 

@@ -635,3 +635,29 @@ def interpenetration_planes(corners, normals, front, faces_tbl, neighbour, li, l
                 owner[k] = p
                 k += 1
     return planes[:k], owner[:k]
+
+
+@njit(**_JIT)
+def sweep_pairs(order, end, bounds, is_target, targets_occlude, p0, p1):
+    """Pairs of the broad phase's sweep for sorted positions ``p0 .. p1 - 1``: each position with the later ones
+    that start before it ends on u (``end``), kept where the chart bounds overlap strictly on u and v and at least
+    one is a target (exactly one with ``targets_occlude=False``). Polygon indices ``(a, b)``, in sweep order."""
+    n = 0
+    for pos in range(p0, p1):
+        if end[pos] > pos + 1:
+            n += end[pos] - pos - 1
+    a_out = np.empty(n, dtype=np.int64)
+    b_out = np.empty(n, dtype=np.int64)
+    k = 0
+    for pos in range(p0, p1):
+        a = order[pos]
+        for q in range(pos + 1, end[pos]):
+            b = order[q]
+            if not (bounds[a, 1] < bounds[b, 3] and bounds[b, 1] < bounds[a, 3] and bounds[a, 0] < bounds[b, 2]):
+                continue
+            ta, tb = is_target[a], is_target[b]
+            if (ta or tb) if targets_occlude else (ta != tb):
+                a_out[k] = a
+                b_out[k] = b
+                k += 1
+    return a_out[:k], b_out[:k]

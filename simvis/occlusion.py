@@ -453,6 +453,8 @@ def _candidate_pair_chunks(
     overlapping pairs, not with N^2, so sparse scenes stay cheap. With ``targets_occlude=False`` (probes) a pair
     of two targets is dropped too: exactly one of the two is a target.
     """
+    from . import kernel
+
     # a face offset on u keeps different faces apart (chart coordinates lie in [-1, 1])
     key = 4.0 * poly_face
     order = np.lexsort((bounds[:, 0], poly_face))
@@ -463,19 +465,15 @@ def _candidate_pair_chunks(
     is_t = _is_target(poly_box, n_targets)
     csum = np.cumsum(n)
     cuts = np.searchsorted(csum, np.arange(_PAIR_CHUNK, int(csum[-1]) if len(csum) else 0, _PAIR_CHUNK))
+    bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+    order, end = order.astype(np.int64), end.astype(np.int64)
     for p0, p1 in zip(np.r_[0, cuts], np.r_[cuts, len(pos)]):
-        nn = n[p0:p1]
-        if nn.sum() == 0:
-            continue
-        a = np.repeat(pos[p0:p1], nn)
-        b = a + 1 + (np.arange(nn.sum()) - np.repeat(np.cumsum(nn) - nn, nn))
-        a, b = order[a], order[b]
-        v_overlap = (bounds[a, 1] < bounds[b, 3]) & (bounds[b, 1] < bounds[a, 3]) & (bounds[a, 0] < bounds[b, 2])
-        a, b = a[v_overlap], b[v_overlap]
-        # occluder-occluder pairs are never needed; target-target pairs not when targets are probes
-        keep = (is_t[a] | is_t[b]) if targets_occlude else (is_t[a] != is_t[b])
-        if keep.any():
-            yield a[keep], b[keep]
+        # the v test and the target test on the fly (simvis.kernel.sweep_pairs): occluder-occluder pairs are
+        # never needed, target-target pairs not when targets are probes
+        a, b = kernel.sweep_pairs(order, end, bounds, np.ascontiguousarray(is_t), bool(targets_occlude), int(p0),
+                                  int(p1))
+        if len(a):
+            yield a.astype(np.intp), b.astype(np.intp)
 
 
 def candidate_pairs(
