@@ -105,3 +105,19 @@ def test_scenario_facts_not_names():
         assert tuple(env.unwrapped.config["action"]["target_speeds"]) == envs.scenario_facts(env_id).target_speeds
     with pytest.raises(ValueError, match="no scenario facts"):
         envs.scenario_facts(gym.make("highway-fast-v0"))
+
+
+def test_committed_episodes_without_an_outcome_column_read_through_the_alias():
+    """results/study-v1 was recorded before the outcome column: reading it gives each row the outcome its flags
+    say (the study's statistics read the column and never guess)."""
+    from pathlib import Path
+
+    from agents.study import output
+
+    path = Path(__file__).resolve().parents[1] / "results" / "study-v1" / "episodes.csv"
+    if not path.exists():
+        pytest.skip("results/study-v1 is not in this checkout")
+    rows, _ = output.read_episodes(path)
+    assert rows and "outcome" not in path.read_text().splitlines()[0].split(",")
+    for r in rows:
+        assert r["outcome"] == ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")

@@ -258,6 +258,8 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
         r.setdefault("env_extra", "")
         r.setdefault("family", f"{r['planner']}|vis={r['visibility']}|{r['perception']}")
         r["ppo_model"] = r.get("ppo_model") or "final"
+        if not r.get("outcome"):  # episodes recorded before the outcome column (results/study-v1): their flags
+            r["outcome"] = "crash" if r["collided"] else "arrival" if r["arrived"] else "timeout"
         keys.append((r["scenario"], r["planner"], r["visibility"], r["perception"], r["params"] or "",
                      r["env_extra"] or "", r["ppo_model"]))
         runs[keys[-1]][r["train_index"]] = r["run"]
