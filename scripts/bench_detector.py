@@ -36,19 +36,20 @@ from simvis.detect.data import crop_points  # noqa: E402
 from simvis.detect.reference import reference_predict  # noqa: E402
 from simvis.detect.timing import alternated_times, detections_difference, stage_times  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 TARGET_MS = 25.0
 QUIET_LOAD = 1.0
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--model", action="append", default=[], help="a checkpoint (repeatable; default simvis/data/detector.pt)")
     ap.add_argument("--data", default="data/calibration/val", help="a directory of shards")
     ap.add_argument("--min-seed", type=int, default=100006, help="skip frames of lower seeds (the validation part)")
-    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--frames", type=int, default=200, help="frames timed per model")
     ap.add_argument("--passes", type=int, default=3, help="timed passes over the frames")
-    ap.add_argument("--out", default="results/detector/bench_detector.json")
+    ap.add_argument("--out", default="results/detector/bench_detector.json", help="the JSON written")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     models = args.model or ["simvis/data/detector.pt"]

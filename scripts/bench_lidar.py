@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.lidar import PATTERNS, scan, scan_reference  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
 
 
@@ -44,13 +45,14 @@ def _agree(a, b) -> bool:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100], help="boxes per scene")
-    ap.add_argument("--patterns", nargs="+", default=["hdl64e", "vlp16"], choices=sorted(PATTERNS))
+    ap.add_argument("--patterns", nargs="+", default=["hdl64e", "vlp16"], choices=sorted(PATTERNS),
+                    help="scan patterns (simvis.lidar.PATTERNS)")
     ap.add_argument("--scenes", type=int, default=20, help="scenes per size for scan")
     ap.add_argument("--brute-scenes", type=int, default=3, help="scenes per size for the brute force")
     ap.add_argument("--repeat", type=int, default=5, help="timed calls per scene (median taken)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random scenes")
     ap.add_argument(
         "--closed-loop", action="store_true", help="also time env.step with perception='detector'"
     )
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--checkpoint", type=Path, default=None, help="detector for --closed-loop (default: untrained)"
     )
     ap.add_argument("--steps", type=int, default=30, help="env steps per perception mode for --closed-loop")
-    ap.add_argument("--out", type=Path, default=Path("results/bench_lidar.json"))
+    ap.add_argument("--out", type=Path, default=Path("results/bench_lidar.json"), help="the JSON written")
     args = ap.parse_args(argv)
 
     rows = []

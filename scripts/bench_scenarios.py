@@ -22,10 +22,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from agents import scenario_bench as sb  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--episodes", type=int, default=200, help="seeded episodes per arm (default 200)")
     ap.add_argument("--scenarios", nargs="+", default=list(sb.SCENARIOS), help="simvis ids to measure")
     ap.add_argument("--seed-base", type=int, default=sb.SEED_BASE, help="episode seeds are seed-base + i")

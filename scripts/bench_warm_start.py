@@ -38,6 +38,7 @@ from agents.ppo.warm_start import warm_start  # noqa: E402
 from agents.reward import RewardConfig  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 COLUMNS = [
     ("who", "policy", "{}"), ("frame_stack", "frames", "{}"), ("episodes", "demo episodes", "{}"),
@@ -61,18 +62,18 @@ def parse_rows(text: str) -> list[tuple[int, int, int]]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="simvis/intersection-fast-v0")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--env", default="simvis/intersection-fast-v0", help="simvis env id")
     ap.add_argument("--arm", default="off:calibrated", help="visibility:perception")
-    ap.add_argument("--planner", default="idm-mobil")
+    ap.add_argument("--planner", default="idm-mobil", help="the rule planner cloned")
     ap.add_argument("--rows", default="1:200:0,1:200:2,1:1000:0,2:1000:0", help="frame_stack:episodes:rounds,...")
-    ap.add_argument("--epochs", type=int, default=100)
-    ap.add_argument("--net-arch", default="64,64")
+    ap.add_argument("--epochs", type=int, default=100, help="passes of the behaviour cloning")
+    ap.add_argument("--net-arch", default="64,64", help="hidden layer sizes of the policy, e.g. 64,64")
     ap.add_argument("--policy", default="mlp", choices=POLICIES, help="the policy's input layer (PPOConfig.policy)")
-    ap.add_argument("--collision-penalty", type=float, default=3.0)
+    ap.add_argument("--collision-penalty", type=float, default=3.0, help="reward penalty of a crash")
     ap.add_argument("--env-extra", default='{"duration": 40}', help="env config as JSON (the intersection grid's)")
-    ap.add_argument("--eval-episodes", type=int, default=50)
-    ap.add_argument("--out", type=Path, default=Path("results/ppo/warm-start/bench.json"))
+    ap.add_argument("--eval-episodes", type=int, default=50, help="held-out episodes of each evaluation")
+    ap.add_argument("--out", type=Path, default=Path("results/ppo/warm-start/bench.json"), help="the JSON written")
     a = ap.parse_args(argv)
     import json
 

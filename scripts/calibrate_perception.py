@@ -22,6 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from simvis.outputs import HelpFormatter  # noqa: E402
+
 
 def git_commit() -> str:
     try:
@@ -32,18 +34,20 @@ def git_commit() -> str:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="simvis/data/detector.pt")
-    ap.add_argument("--data", type=Path, default=Path("data/calibration"))
-    ap.add_argument("--split", default="val")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--model", default="simvis/data/detector.pt", help="the detector checkpoint evaluated")
+    ap.add_argument("--data", type=Path, default=Path("data/calibration"),
+                    help="dataset root holding the split (made first if the val split is missing)")
+    ap.add_argument("--split", default="val", help="the split evaluated (only 'val' can be made here)")
     ap.add_argument("--val-seeds", type=int, default=20, help="episodes per density when the split is made")
     ap.add_argument("--max-frames", type=int, default=0, help="cap on frames (0: all)")
     ap.add_argument("--score-threshold", type=float, default=None,
                     help="operating point (default: the detector perception's score_threshold)")
     ap.add_argument("--iou", type=float, default=None, help="class-agnostic BEV IoU for a match (default 0.5)")
     ap.add_argument("--min-count", type=int, default=None, help="bins with fewer samples are filled (default 10)")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=Path("simvis/data/perception_calibration.json"))
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--out", type=Path, default=Path("simvis/data/perception_calibration.json"),
+                    help="the calibration table written (what the calibrated perception reads)")
     ap.add_argument("--table", type=Path, default=Path("results/detector/calibration.md"),
                     help="the printed table, as markdown")
     args = ap.parse_args(argv)

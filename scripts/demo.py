@@ -1,90 +1,12 @@
-"""`make demo`: the main job on its quick default.
+#!/usr/bin/env python
+"""`make demo` (``simvis demo``): a thin front-end over :mod:`agents.commands.demo`; ``--help`` lists the options."""
 
-Part 1 (core): the visibility of a sample highway scene with a truck, as a table and as the paper's Figure 2
-(panorama of the unit sphere beside a bird's-eye view) in ``OUT/scene.png``.
-
-Part 2 (the study, quick size): does knowing what is occluded make a planner safer? Rule-based planners (and a
-tiny PPO, for the pipeline only) on the cut-out and the intersection under oracle, occluded and calibrated
-perception, every arm on the same evaluation seeds;
-table with intervals and paired tests, plots and episodes.csv in ``OUT`` (a few minutes on 2 cores;
-``scripts/compare_planners.py --full`` is the real study, see docs/study.md).
-
-``OUT`` is ``--out``, by default a new ``runs/demo/<UTC time>``; a non-empty ``--out`` (such as the committed
-``results/demo``) is refused without ``--force``. Options after the demo's own go to the study
-(``compare_planners.py --help``).
-"""
-
-from __future__ import annotations
-
-import argparse
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import simvis  # noqa: E402
-
-
-def scene_demo(out: Path) -> None:
-    from simvis.classes import CLASS_NAMES
-    from simvis.plot import plot_scene
-    from simvis.scenes import DEFAULT_SENSOR, sample_highway_scene
-
-    boxes, classes = sample_highway_scene()
-    depth = simvis.visibility(boxes, DEFAULT_SENSOR)
-    centre = simvis.visibility(boxes, DEFAULT_SENSOR, ordering="center")
-    level = simvis.visibility_level(depth)
-    print(f"Sample highway scene, sensor at {DEFAULT_SENSOR} m (ego frame)")
-    print("| # | class | x m | y m | visibility (depth) | paper's centre rule | nuScenes level |")
-    print("|---|---|---|---|---|---|---|")
-    for i, b in enumerate(boxes):
-        print(f"| {i} | {CLASS_NAMES[classes[i]]} | {b[0]:.1f} | {b[1]:.1f} | {depth[i]:.3f} | {centre[i]:.3f} | {level[i]} |")
-    path = out / "scene.png"
-    plot_scene(boxes, DEFAULT_SENSOR, classes=classes, title="simvis: spherical visibility of a highway scene",
-               path=path)
-    print(f"wrote {path}")
-
-
-def study_demo(out: Path, extra: list[str]) -> None:
-    from agents.study.cli import main as study_main
-
-    study_main(["--quick", "--out", str(out), "--force", "--ppo-dir", str(ROOT / "runs" / "ppo-quick"), *extra])
-
-
-def main(argv: list[str] | None = None) -> int:
-    from simvis.outputs import check_output_dir, refuse_non_empty, timestamped
-
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=Formatter)
-    ap.add_argument("--out", type=Path, default=None,
-                    help="output folder (default: a new runs/demo/<UTC time>)")
-    ap.add_argument("--force", action="store_true", help="overwrite the outputs of a non-empty --out")
-    ap.add_argument("--skip-study", action="store_true", help="only part 1")
-    args, extra = ap.parse_known_args(argv)
-    out = args.out or timestamped(ROOT / "runs" / "demo")
-    try:
-        check_output_dir(out)  # before any work: a bad --out is one line, not a traceback after the scene
-        refuse_non_empty(out, allowed=args.force, hint="pass --force to overwrite it, or another --out")
-    except ValueError as e:
-        ap.error(str(e))
-    np.set_printoptions(precision=3)
-    t0 = time.perf_counter()
-    scene_demo(out)
-    if not args.skip_study:
-        print("\n== Part 2: planner study, quick size ==", flush=True)
-        study_demo(out, extra)  # --force: the folder was checked above and holds the scene just drawn
-    print(f"demo finished in {time.perf_counter() - t0:.0f} s; outputs in {out}")
-    return 0
-
-
-class Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """The docstring as written, and every option's default."""
-
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 if __name__ == "__main__":
     from simvis.outputs import run_main
 
-    run_main(main, "demo.py")
+    run_main("agents.commands.demo:main", "demo.py")

@@ -48,6 +48,7 @@ from simvis.detect.data import crop_points, ground_truth  # noqa: E402
 from simvis.detect.detector import algorithm_visibility  # noqa: E402
 from simvis.detect.evaluation import DEFAULT_IOU_THRESHOLDS, evaluate, uniform_random_error  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
 #: The ``detector`` perception's operating point (envs.detector_perception), reported beside the chosen one.
@@ -302,7 +303,7 @@ def plot(metrics: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--model", default="simvis/data/detector.pt", help="the model with the head (the shipped one)")
     ap.add_argument("--without-model", default="runs/detector/without/detector.pt",
                     help="a model without the head, evaluated beside it if the file exists")
@@ -311,12 +312,13 @@ def main(argv=None) -> int:
     ap.add_argument("--synthetic", type=int, default=0, help="evaluate on N simulated frames instead of --data")
     ap.add_argument("--max-frames", type=int, default=0, help="cap on frames read (0: all)")
     ap.add_argument("--min-points", type=int, default=1, help="fewer lidar points on a box: don't care")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--timing-frames", type=int, default=200)
-    ap.add_argument("--scaling-sizes", default="5,10,20,40,60,80,100")
-    ap.add_argument("--scaling-repeats", type=int, default=3)
-    ap.add_argument("--out", default="results/detector")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the evaluation's random draws")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--timing-frames", type=int, default=200, help="frames of the inference timing")
+    ap.add_argument("--scaling-sizes", default="5,10,20,40,60,80,100",
+                    help="boxes per scene of the scaling runs, comma-separated")
+    ap.add_argument("--scaling-repeats", type=int, default=3, help="repeats per scaling size")
+    ap.add_argument("--out", default="results/detector", help="output folder")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
     paths = {"Pillars + Visibility": args.model}

@@ -33,6 +33,7 @@ from simvis.detect.scenario_data import cached_predictions, load_split  # noqa: 
 from simvis.detect.scenario_report import summary_markdown  # noqa: E402
 from simvis.detect.scenarios import evaluate_scenario_model, metrics_header  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 #: The models evaluated without ``--model``: those of these files that exist (docs/detector.md, the mixed models).
 DEFAULT_MODELS = {"Pillars + Visibility": "models/detector_mixed.pt", "Pillars": "models/detector_mixed_no_head.pt"}
@@ -54,16 +55,17 @@ def parse_models(specs: list[str]) -> dict[str, str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--model", action="append", default=[],
                     help="NAME=PATH (repeatable); default: models/detector_mixed.pt and, if present, "
                          "models/detector_mixed_no_head.pt")
-    ap.add_argument("--data", default="data/mixed")
+    ap.add_argument("--data", default="data/mixed", help="dataset root of the scenario frames")
     ap.add_argument("--max-frames", type=int, default=0, help="cap on frames per split (0: all)")
-    ap.add_argument("--min-points", type=int, default=1)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cache", default="runs/detector/scenario_eval")
-    ap.add_argument("--out", default="results/detector/mixed")
+    ap.add_argument("--min-points", type=int, default=1, help="lidar points an object needs to count as detectable")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--cache", default="runs/detector/scenario_eval",
+                    help="folder of cached detections (reused on a rerun)")
+    ap.add_argument("--out", default="results/detector/mixed", help="output folder")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
     models = {}

@@ -36,6 +36,7 @@ from agents.ppo import (  # noqa: E402
 )
 from agents.rule_based import LAZY_PLANNERS, PLANNERS  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 
 def parse_guards(text: str) -> list[str | None]:
@@ -62,7 +63,7 @@ def parse_references(text: str) -> list[tuple[str, str]]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True, help="PPO run directories (with model.zip)")
     ap.add_argument("--episodes", type=int, default=50, help="held-out episodes per run and guard")
     ap.add_argument("--guards", default="none,SLOWER", help="comma-separated: none, SLOWER, IDLE")

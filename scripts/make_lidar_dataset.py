@@ -44,6 +44,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from simvis.outputs import HelpFormatter  # noqa: E402
+
 VAL_SEED_START = 100_000
 TEST_SEED_START = 200_000
 #: simvis's scenario envs (envs v2): they keep their own action, duration and layout.
@@ -281,10 +283,11 @@ def write_frame_index(out: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("data/lidar"))
-    ap.add_argument("--envs", nargs="+", default=["simvis/highway-fast-v0"])
-    ap.add_argument("--densities", type=float, nargs="+", default=[2.0, 3.0, 4.0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("data/lidar"), help="output folder of the shards")
+    ap.add_argument("--envs", nargs="+", default=["simvis/highway-fast-v0"], help="simvis env ids driven")
+    ap.add_argument("--densities", type=float, nargs="+", default=[2.0, 3.0, 4.0],
+                    help="vehicle densities (one set of episodes each)")
     ap.add_argument("--train-seeds", type=int, default=32, help="episodes per env and density, seeds 0..")
     ap.add_argument("--val-seeds", type=int, default=6, help="episodes per env and density, seeds 100000..")
     ap.add_argument("--test-seeds", type=int, default=0, help="episodes per env and density, seeds 200000..")
@@ -295,14 +298,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--parked-truck-spacing", type=float, default=0.0,
                     help="parked trucks (unlabelled static occluders) every ~S m on the shoulder of the plain "
                          "highway / merge envs (scenario name +parked<S>); 0: the env's default (none)")
-    ap.add_argument("--vehicles-count", type=int, default=25)
-    ap.add_argument("--sensor-height", type=float, default=1.8)
+    ap.add_argument("--vehicles-count", type=int, default=25, help="vehicles per episode")
+    ap.add_argument("--sensor-height", type=float, default=1.8, help="lidar height above the road, m")
     ap.add_argument("--keep-range", type=float, default=120.0, help="store boxes within this distance, m")
     ap.add_argument("--pattern", default="hdl64e", help="simvis.lidar.PATTERNS key")
     ap.add_argument("--grazing-drop", type=float, default=0.0, help="extra drop x (1 - |cos incidence|)")
     ap.add_argument("--range-drop", type=float, default=0.0, help="extra drop x (range / max range)^2")
-    ap.add_argument("--compresslevel", type=int, default=1, choices=range(0, 10))
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--compresslevel", type=int, default=1, choices=range(0, 10), help="zlib level of the shards (0-9)")
+    ap.add_argument("--workers", type=int, default=2, help="processes")
     args = ap.parse_args(argv)
     for key in ("frames", "every", "workers"):
         if getattr(args, key) < 1:

@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simvis.detect import DetectorConfig  # noqa: E402
 from simvis.detect.training import prepare_frames, train  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter  # noqa: E402
 
 VARIANTS = {"with": True, "without": False}
 
@@ -108,16 +109,16 @@ def train_variant(name: str, args: argparse.Namespace, frames, base: DetectorCon
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--data", default="data/lidar", help="dataset root with train/ and val/ shards")
     ap.add_argument("--synthetic", type=int, default=0, help="train on N simulated frames instead of --data")
     ap.add_argument("--frame-stride", type=int, default=1, help="keep every k-th dataset frame")
     ap.add_argument("--variants", default="with,without", help="comma list of: with, without (the vis head)")
     ap.add_argument("--iters", type=int, default=1000, help="optimisation steps (the schedule), per variant")
-    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--batch-size", type=int, default=4, help="frames per training batch")
     ap.add_argument("--lr", type=float, default=3e-3, help="peak one-cycle learning rate (AdamW)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="runs/detector")
+    ap.add_argument("--seed", type=int, default=0, help="training seed")
+    ap.add_argument("--out", default="runs/detector", help="output folder of the runs")
     ap.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")
     ap.add_argument("--resume", action="store_true", help="continue from <out>/<variant>/checkpoint.pt")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: cores)")

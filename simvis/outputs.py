@@ -22,6 +22,7 @@ Standard library only (a core module). Every script and CLI of simvis uses these
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -33,10 +34,14 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "OutputError", "append_chunk", "check_output_dir", "check_output_file", "clean_stale_tmp", "exit_with_parent",
+    "HelpFormatter", "OutputError", "append_chunk", "check_output_dir", "check_output_file", "clean_stale_tmp", "exit_with_parent",
     "interrupted", "is_empty_dir", "read_chunks", "read_text_file", "refuse_non_empty", "run_main",
     "timestamped",
 ]
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """The ``--help`` of every simvis command line: the description as written, and each option's default."""
 
 
 class OutputError(ValueError):
@@ -272,16 +277,23 @@ def install_interrupt_handler() -> None:
         signal.signal(signal.SIGTERM, signal.default_int_handler)
 
 
-def run_main(main: Callable[[], Any], prog: str, interrupt_message: str | Callable[[], str] = "interrupted") -> None:
-    """Run a command line's ``main()`` and exit: its return value is the exit code, a ``ValueError`` is one line
-    ``prog: message`` (exit 2), and a Ctrl-C anywhere -- in an import, in numba, wrapped in another exception --
-    is one line (exit 130): ``interrupt_message`` (or what it returns, called then).
+def run_main(main: Callable[[], Any] | str, prog: str, interrupt_message: str | Callable[[], str] = "interrupted",
+             argv: list[str] | None = None) -> None:
+    """Run a command line's ``main`` and exit: its return value is the exit code (not an int: 0), a ``ValueError``
+    is one line ``prog: message`` (exit 2), and a Ctrl-C anywhere -- in an import, in numba, wrapped in another
+    exception -- is one line (exit 130): ``interrupt_message`` (or what it returns, called then).
 
-    Install it before the heavy imports: ``run_main(lambda: __import__("mod").main(), "prog")``.
+    ``main``: a callable, called with ``argv`` where given; or ``"package.module:function"``, imported inside the
+    guard, so that a Ctrl-C during the heavy imports is one line too.
     """
     install_interrupt_handler()
     try:
-        code = main()
+        if isinstance(main, str):
+            import importlib
+
+            module, _, name = main.partition(":")
+            main = getattr(importlib.import_module(module), name or "main")
+        code = main() if argv is None else main(argv)
     except SystemExit:
         raise
     except BaseException as e:  # noqa: BLE001 - the interrupt's chain is reported as one line

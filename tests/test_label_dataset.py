@@ -183,13 +183,9 @@ def test_batched_labelling_equals_frame_by_frame(tmp_path):
 
 
 def _label_script():
-    import importlib
+    from agents.commands import label  # scripts/label_dataset.py is a thin front-end over it
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        return importlib.import_module("label_dataset")
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
+    return label
 
 
 @pytest.mark.parametrize("limit", [0, -2])
