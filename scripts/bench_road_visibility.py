@@ -104,14 +104,17 @@ def main(argv: list[str] | None = None) -> dict:
             print(markdown_table(rows[-1:], COLUMNS, header=len(rows) == 1), flush=True)
     defaults = [r for r in rows if r["shadow"] == "3d"]
     met = all(r["ms"] <= TARGET_MS for r in defaults)
-    measured = ", ".join(f"{r['id']} {r['ms']:.2f} ms" for r in defaults)
-    print(f"target: <= {TARGET_MS} ms per step at the defaults (shadow 3d): {'met' if met else 'NOT met'} ({measured})")
+    met_cpu = all(r["cpu_ms"] <= TARGET_MS for r in defaults)
+    measured = ", ".join(f"{r['id']} {r['ms']:.2f} ms wall, {r['cpu_ms']:.2f} ms cpu" for r in defaults)
+    print(f"target: <= {TARGET_MS} ms per step at the defaults (shadow 3d): wall {'met' if met else 'NOT met'}, "
+          f"cpu {'met' if met_cpu else 'NOT met'} ({measured}; load {_load():.1f})")
     result = {
         "benchmark": "road_visibility",
         "timing": "median over every step of the step's first env.unwrapped.road_visibility() (uncached), wall "
                   "clock and this thread's CPU time; obs_ms: envs.observation.road_visibility_rows on top",
         "target_ms": TARGET_MS,
         "target_met": met,
+        "target_met_cpu": met_cpu,
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "machine": machine_info(),
         "rows": rows,
