@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import sys
@@ -287,6 +288,8 @@ def run_main(main: Callable[[], Any] | str, prog: str, interrupt_message: str | 
     guard, so that a Ctrl-C during the heavy imports is one line too.
     """
     install_interrupt_handler()
+    # the library logs to the "simvis" logger tree and never prints: a script shows its warnings on stderr
+    logging.basicConfig(format="%(message)s")
     try:
         if isinstance(main, str):
             import importlib

@@ -2,6 +2,7 @@
 and the study can evaluate it instead of the final model."""
 
 import json
+import logging
 import shutil
 
 import numpy as np
@@ -66,7 +67,7 @@ def test_best_zip_is_the_model_of_the_best_evaluation_and_moves_on_with_training
     assert same_params(params(d / BEST_MODEL), params(d / "model.zip"))
 
 
-def test_a_best_zip_whose_evaluation_the_resume_drops_is_replaced(tmp_path, monkeypatch, capsys):
+def test_a_best_zip_whose_evaluation_the_resume_drops_is_replaced(tmp_path, monkeypatch, caplog):
     """A run killed hard after its evaluation at 128 but before that step's model was kept: the resume goes back
     to the checkpoint at 64, drops the row at 128 and with it the best.zip it made; the checkpoint, now the best
     evaluation, becomes best.zip."""
@@ -76,8 +77,10 @@ def test_a_best_zip_whose_evaluation_the_resume_drops_is_replaced(tmp_path, monk
     assert best_model_step(d) == 128
     (d / "model.zip").unlink()
     (d / "checkpoints" / "ppo_128.zip").unlink()
-    PPORun.train(PPOConfig(**SMALL, steps=128, n_envs=1), d, resume=True, progress=False)
-    assert "was dropped with the rows after the checkpoint; removed" in capsys.readouterr().out
+    with caplog.at_level(logging.WARNING, logger="simvis"):  # the library logs, it never prints
+        PPORun.train(PPOConfig(**SMALL, steps=128, n_envs=1), d, resume=True, progress=False)
+    assert "was dropped with the rows after the checkpoint; removed" in caplog.text
+    assert all(r.name.startswith("simvis.") for r in caplog.records)
     assert [(r["step"], r["mean_return"]) for r in read_curve(d / "curve.csv")] == [(0, 0.1), (64, 0.5), (128, 0.3)]
     assert best_model_step(d) == 64
     assert same_params(params(d / BEST_MODEL), params(d / "checkpoints" / "ppo_64.zip"))

@@ -13,6 +13,10 @@ of a training folder as they stood at their last finished session (:mod:`agents.
 ``PPOConfig(policy="ego-attention")`` attends over the vehicle rows instead of flattening them (:mod:`agents.ppo.attention`). Every arm uses the safety-first
 reward of :mod:`agents.reward` and the observation pipeline of :mod:`agents.frame_stack`. docs/ppo.md has it all.
 
+The library never prints and never picks a matplotlib backend: its messages go to the ``simvis.agents.ppo.*``
+loggers of the ``simvis`` logger tree (``scripts/train_ppo.py`` configures logging), its figures are drawn on a
+bare ``matplotlib.figure.Figure``.
+
 Training seeds: the vectorised envs' first resets use ``seed * 1000 + rank`` and continue on each env's own RNG
 chain; learning curves use seeds from :data:`VALIDATION_SEED_BASE`, the study's test seeds start at
 :data:`EVAL_SEED_BASE`: the three never coincide.

@@ -118,14 +118,12 @@ def write_curve(path: str | os.PathLike, rows: Sequence[dict]) -> Path:
 def plot_curves(path: str | os.PathLike, curves: dict[str, Sequence[dict]], title: str = "") -> Path:
     """One PNG: eval collision rate, arrival rate, mean speed and return against env steps, one line per named
     curve. Names ``"<arm> s<seed>"`` share a colour per arm and a line style per seed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the library never picks a backend for the caller
 
     keys = ("collision_rate", "arrival_rate", "mean_speed", "mean_return")
     titles = ("eval collision rate", "eval arrival rate", "eval mean speed (m/s)", "eval return (safety-first reward)")
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), constrained_layout=True)
+    fig = Figure(figsize=(16, 3.8), constrained_layout=True)
+    axes = fig.subplots(1, 4)
     arms = sorted({name.rsplit(" s", 1)[0] for name in curves})
     styles = ("-", "--", ":", "-.")
     for name, rows in sorted(curves.items()):
@@ -149,5 +147,4 @@ def plot_curves(path: str | os.PathLike, curves: dict[str, Sequence[dict]], titl
         fig.suptitle(title, fontsize=10)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
     return write_atomic(path, lambda f: f.write(buf.getvalue()), mode="wb")

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import re
 import time
@@ -39,6 +40,9 @@ from ..frame_stack import ObsStack, normalize
 from .config import PPOConfig
 from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds, write_curve
 from .envs import env_config, make_train_env, make_vec_env
+
+#: This module's logger (the ``simvis`` tree: scripts configure it, the library never prints).
+log = logging.getLogger(f"simvis.{__name__}")
 
 __all__ = ["BEST_MODEL", "PPORun", "TrainingInterrupted", "atomic_save", "best_model_step", "latest_checkpoint",
            "new_model", "resume_point"]
@@ -107,8 +111,8 @@ def best_model_step(run_dir: str | os.PathLike) -> int:
     has no ``best.zip`` or the model is not the curve's best evaluation (:func:`agents.ppo.curve.best_row`)."""
     path = Path(run_dir) / BEST_MODEL
     if not path.exists():
-        raise ValueError(f"{path}: no such model (runs trained before simvis kept a best model have only "
-                         "model.zip; train on with --resume to make one)")
+        raise ValueError(f"{path}: no such model (a run keeps a best model once a learning-curve evaluation has "
+                         "run: eval_every > 0)")
     step = saved_steps(path)
     best = best_row(read_curve(Path(run_dir) / "curve.csv"))
     if best is None or best["step"] != step:
@@ -125,8 +129,8 @@ def _drop_stale_best(run_dir: Path, rows: list[dict]) -> None:
         return
     best = best_row(rows)
     if best is None or saved_steps(path) != best["step"]:
-        print(f"{path}: its evaluation (step {saved_steps(path)}) was dropped with the rows after the checkpoint; "
-              "removed (the next evaluation that beats the curve saves a new one)", flush=True)
+        log.warning("%s: its evaluation (step %d) was dropped with the rows after the checkpoint; removed (the next "
+                    "evaluation that beats the curve saves a new one)", path, saved_steps(path))
         path.unlink()
 
 
@@ -152,9 +156,12 @@ def read_run_config(run_dir: str | os.PathLike) -> dict:
     if not path.exists():
         raise ValueError(f"{run_dir}: no config.json (not a PPO run directory of simvis)")
     try:
-        return json.loads(path.read_text())
+        raw = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
+    if not isinstance(raw, dict) or not isinstance(raw.get("ppo_config"), dict):
+        raise ValueError(f"{path}: no 'ppo_config' object (not a PPO run config of simvis)")
+    return raw
 
 
 def _check_resumable(old: PPOConfig, new: PPOConfig, path: Path) -> None:
@@ -314,8 +321,6 @@ class PPORun:
         ck = resume_point(run_dir) if resume else latest_checkpoint(run_dir)
         if resume and cfg_path.exists():
             old = read_run_config(run_dir)
-            if "ppo_config" not in old:
-                raise ValueError(f"--resume: {cfg_path} was written by an older simvis (no ppo_config); retrain")
             _check_resumable(PPOConfig.from_dict(old["ppo_config"]), config, cfg_path)
             meta["sessions"] = list(old.get("sessions", []))
         elif ck is not None and not resume:
@@ -352,7 +357,8 @@ class PPORun:
             _drop_stale_best(run_dir, rows)
             best = best_row(rows)
             if ck is not None and best is not None and best["step"] == done and not (run_dir / BEST_MODEL).exists():
-                atomic_save(model, run_dir / BEST_MODEL)  # a run from before best.zip, whose best is where it resumes
+                # the best.zip just dropped was newer than the checkpoint, which is now the curve's best
+                atomic_save(model, run_dir / BEST_MODEL)
             run._t_session = time.perf_counter()
             run._write_meta(done, startup_s, book=None, interrupted=False)
             book, cb = _callbacks(run, done, startup_s, progress, callbacks)
@@ -392,8 +398,6 @@ class PPORun:
         from stable_baselines3 import PPO
 
         raw = read_run_config(run_dir)
-        if "ppo_config" not in raw:
-            raise ValueError(f"{run_dir}/config.json has no ppo_config (an older run format); use PPOPolicy")
         config = PPOConfig.from_dict(raw["ppo_config"])
         if best and checkpoint:
             raise ValueError("PPORun.load: pass a checkpoint or best=True, not both")

@@ -103,17 +103,6 @@ class Trainer:
         self.history.append(rec)
         return rec
 
-    @torch.no_grad()
-    def evaluate_loss(self, frames: Sequence[TrainFrame]) -> float:
-        """Mean total loss on ``frames`` without augmentation, model in eval mode."""
-        model = self.detector.model
-        model.eval()
-        losses = []
-        for i in range(0, len(frames), self.batch_size):
-            clouds, targets = make_batch(frames[i : i + self.batch_size], self.config, None)
-            losses.append(float(detection_loss(model(clouds), targets, self.config)[0]))
-        return float(np.mean(losses))
-
     def state_dict(self) -> dict[str, Any]:
         return {
             "detector": self.detector.state(),
