@@ -23,6 +23,7 @@ from dataclasses import fields
 from pathlib import Path
 
 import envs
+from simvis.outputs import HelpFormatter
 
 from . import metrics
 from .phantom import HiddenRoadUserParams, make_worst_case_planner
@@ -140,15 +141,16 @@ def commit() -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.phantom_tuning")
-    ap.add_argument("--out", default="results/planner_tuning/worst-case-hidden/tuning")
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    ap.add_argument("--perception", default="calibrated")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.phantom_tuning",
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--out", default="results/planner_tuning/worst-case-hidden/tuning", help="output folder")
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), help="scenarios tuned on")
+    ap.add_argument("--perception", default="calibrated", help="perception mode of the tuning episodes")
     ap.add_argument("--point", action="append", default=None,
                     help="a point: comma-separated <field>=<value> (short names: " + ", ".join(SHORT) + "); "
                          "repeat for more", required=True)
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--seed-base", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=20, help="episodes per point and scenario")
+    ap.add_argument("--seed-base", type=int, default=0, help="first tuning seed (below the evaluation seeds)")
     a = ap.parse_args(argv)
     if a.episodes <= 0:
         ap.error(f"--episodes must be > 0, got {a.episodes}")

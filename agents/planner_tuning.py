@@ -31,6 +31,7 @@ from statsmodels.stats.proportion import proportion_confint
 
 import envs
 from simvis.io import write_atomic
+from simvis.outputs import HelpFormatter
 
 from . import metrics
 from .calibrated_planner import make_calibrated_planner
@@ -218,16 +219,19 @@ def _commit() -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.planner_tuning")
-    ap.add_argument("--out", default="results/planner_tuning")
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIO_CONFIG))
-    ap.add_argument("--perception", default="calibrated")
-    ap.add_argument("--k", nargs="+", type=float, default=list(DEFAULT_K))
-    ap.add_argument("--phantom-s", nargs="+", type=float, default=list(DEFAULT_PHANTOM_S))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.planner_tuning",
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--out", default="results/planner_tuning", help="output folder")
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIO_CONFIG), help="scenarios tuned on")
+    ap.add_argument("--perception", default="calibrated", help="perception mode of the tuning episodes")
+    ap.add_argument("--k", nargs="+", type=float, default=list(DEFAULT_K), help="values of k to grid over")
+    ap.add_argument("--phantom-s", nargs="+", type=float, default=list(DEFAULT_PHANTOM_S),
+                    help="values of phantom_s to grid over")
     ap.add_argument("--cautious", nargs="+", type=int, choices=(0, 1), default=[0],
                     help="cautious_only values to grid over (0, 1)")
-    ap.add_argument("--episodes", type=int, default=40)
-    ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE)
+    ap.add_argument("--episodes", type=int, default=40, help="episodes per grid point and scenario")
+    ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE,
+                    help="first tuning seed (below the evaluation seeds)")
     a = ap.parse_args(argv)
     if a.episodes <= 0:
         ap.error(f"--episodes must be > 0, got {a.episodes}")

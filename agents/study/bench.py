@@ -35,6 +35,7 @@ from pathlib import Path
 from agents import stats
 from agents.arm_env import env_config
 from simvis.io import write_atomic, write_json_atomic
+from simvis.outputs import HelpFormatter
 
 from . import backends, grid, output, statistics
 
@@ -339,7 +340,7 @@ def update_leaderboard(result: dict, path: Path = LEADERBOARD) -> None:
 
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="simvis bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--planner", help="module:attribute or path/to/file.py:attribute: the planner's factory")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated, of {', '.join(SCENARIOS)}")
     ap.add_argument("--perception", default=PERCEPTION, help=f"the benchmark's perception (only {PERCEPTION})")

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from simvis.io import write_atomic, write_json_atomic
+from simvis.outputs import HelpFormatter
 
 from . import output, statistics
 
@@ -107,7 +108,7 @@ def check_summary(d: Path | str, intervals: bool = True) -> list[str]:
 def main(argv=None) -> int:
     """``scripts/rebuild_summaries.py``: rebuild (or ``--check``) every summary under the results tree."""
     ap = argparse.ArgumentParser(prog="rebuild_summaries.py", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("dirs", nargs="*", type=Path,
                     help=f"results directories (default: every summary under {RESULTS})")
     ap.add_argument("--check", action="store_true",
