@@ -136,3 +136,13 @@ def test_script_commands_in_pages_parse(script):
     assert proc.returncode == 0, proc.stderr[-2000:]
     missing = [f for f in script_flags()[script] if f not in proc.stdout and f != "--help"]
     assert not missing, f"the docs pass {missing} to {script}, whose --help does not list them"
+
+
+def test_readme_is_a_front_page():
+    """README.md stays a product page (issue 29): about 1,500 words, the two commands on its first screen, the
+    study's findings in docs/results.md rather than here."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.split()) <= 1600, f"README.md has {len(text.split())} words"
+    first_screen = "\n".join(text.splitlines()[:25])
+    assert "make demo" in first_screen and "make test" in first_screen
+    assert "docs/results.md" in text and (ROOT / "docs" / "results.md").is_file()
