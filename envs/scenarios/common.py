@@ -14,9 +14,11 @@ import json
 
 import numpy as np
 from highway_env.vehicle.controller import MDPVehicle
+from highway_env.vehicle.kinematics import Vehicle
 
 from ..checks import is_number, parse_range
 from ..config import ConfigKey
+from ..vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, sample_sizes, set_size
 
 #: How hard the scenario egos can brake, m/s^2 (highway-env's MDPVehicle has no limit: its speed controller can
 #: command 25 m/s^2 and more, which no car does and which would make any hazard avoidable at the last moment).
@@ -143,6 +145,26 @@ class ScenarioMixin:
         for v in self.road.vehicles:
             if v is not ego:
                 v.check_collisions = False
+
+
+def traffic_size(mix, rng: np.random.Generator) -> tuple[str, float, float, float]:
+    """(class, length, width, height) of one traffic vehicle: drawn from the parsed ``vehicle_mix`` (one draw of
+    ``rng``), highway-env's 5 x 2 m car 1.5 m high without a mix (no draw)."""
+    if mix is None:
+        return "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
+    return sample_sizes(mix, rng)
+
+
+def add_lane_vehicle(road, lane, s: float, speed: float, size: tuple[str, float, float, float]) -> LengthAwareIDMVehicle:
+    """An IDM vehicle on ``lane`` at ``s`` m cruising at ``speed`` m/s without lane changes, sized ``(class,
+    length, width, height)``, appended to ``road``."""
+    cls, length, width, height = size
+    v = LengthAwareIDMVehicle(road, lane.position(s, 0.0), lane.heading_at(s), speed)
+    set_size(v, length, width, height, cls)
+    v.target_speed = speed
+    v.enable_lane_change = False
+    road.vehicles.append(v)
+    return v
 
 
 class LimitedBrakingMDPVehicle(MDPVehicle):

@@ -34,10 +34,8 @@ from envs.config import ConfigKey
 from envs.core import SimvisHighwayEnvFast
 from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import (
-    DEFAULT_HEIGHT,
     LengthAwareIDMVehicle,
     parse_vehicle_mix,
-    sample_sizes,
     set_size,
     simvis_id,
 )
@@ -46,6 +44,7 @@ from simvis.classes import VAN
 from .common import (
     EGO_MAX_BRAKING,
     ScenarioMixin,
+    add_lane_vehicle,
     draw,
     grid_speed,
     highway_key,
@@ -53,6 +52,7 @@ from .common import (
     scenario_number,
     scenario_range,
     target_speed_range,
+    traffic_size,
 )
 
 #: The lead is a van (``simvis.classes.VAN``: its length and width, a drawn height) below the van's tallest
@@ -221,10 +221,8 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
             v_lane = max(speed + draw(rng, r["adjacent_speed"]), 0.0)
             s = EGO_START - 120.0 + draw(rng, r["adjacent_gap"])
             while s < s_tail + 150.0:
-                if mix is None:
-                    c, ln, wd, ht = "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
-                else:
-                    c, ln, wd, ht = sample_sizes(mix, rng)
+                size = traffic_size(mix, rng)
+                ln = size[1]
                 v_i = max(v_lane + float(rng.uniform(-1.0, 1.0)), 0.0)
                 keep = True
                 if lane_id == EGO_LANE + side:  # leave room for the lead's cut-in
@@ -233,11 +231,7 @@ class SimvisCutOutEnv(ScenarioMixin, SimvisHighwayEnvFast):
                 if abs(s - EGO_START) < 0.5 * (ln + ego.LENGTH) + 2.0:
                     keep = False  # never start overlapping the ego's flank
                 if keep:
-                    v = LengthAwareIDMVehicle(road, adj.position(s, 0.0), adj.heading_at(s), v_i)
-                    set_size(v, ln, wd, ht, c)
-                    v.target_speed = v_i
-                    v.enable_lane_change = False
-                    road.vehicles.append(v)
+                    add_lane_vehicle(road, adj, s, v_i, size)
                 s += ln + draw(rng, r["adjacent_gap"])
         # Drawn last so that the rest of the scene does not depend on it; no draw at 1.0 (the default's episodes
         # stay those of every earlier release).

@@ -36,17 +36,14 @@ from envs.config import ConfigKey
 from envs.core import SimvisMergeEnv
 from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import (
-    DEFAULT_HEIGHT,
-    LengthAwareIDMVehicle,
     parse_vehicle_mix,
-    sample_sizes,
-    set_size,
     simvis_id,
 )
 
 from .common import (
     EGO_MAX_BRAKING,
     ScenarioMixin,
+    add_lane_vehicle,
     draw,
     grid_speed,
     highway_key,
@@ -54,6 +51,7 @@ from .common import (
     scenario_number,
     scenario_range,
     target_speed_range,
+    traffic_size,
 )
 
 #: The observation's normalisation ranges (m, m/s, ego-relative): highway-env's defaults (x +-5, vx and vy +-2 times
@@ -253,18 +251,9 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
             lane = road.network.get_lane(seg)
             s = lane.local_coordinates(np.array([x, lane_id * 4.0]))[0]
             is_anchor = anchored and k == 0
-            if is_anchor:
-                cls, ln, wd, ht = "car", *CONFLICT_CAR
-            elif mix is None:
-                cls, ln, wd, ht = "car", Vehicle.LENGTH, Vehicle.WIDTH, DEFAULT_HEIGHT
-            else:
-                cls, ln, wd, ht = sample_sizes(mix, rng)
+            size = ("car", *CONFLICT_CAR) if is_anchor else traffic_size(mix, rng)
             v_i = speed if is_anchor else max(speed + float(rng.uniform(-1.0, 1.0)), 0.0)
-            v = LengthAwareIDMVehicle(road, lane.position(s, 0.0), lane.heading_at(s), v_i)
-            set_size(v, ln, wd, ht, cls)
-            v.target_speed = v_i
-            v.enable_lane_change = False
-            road.vehicles.append(v)
+            v = add_lane_vehicle(road, lane, s, v_i, size)
             if is_anchor:
                 anchor = v
         return anchor
