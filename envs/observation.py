@@ -173,7 +173,10 @@ class RoadVisibilityObservation:
         self.kinematics = kinematics
 
     def __getattr__(self, name: str):
-        return getattr(self.__dict__["kinematics"], name)
+        kinematics = self.__dict__.get("kinematics")
+        if kinematics is None:  # mid-copy or mid-unpickle: nothing to delegate to yet
+            raise AttributeError(name)
+        return getattr(kinematics, name)
 
     @property
     def n_lanes(self) -> int:

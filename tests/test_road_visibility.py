@@ -370,3 +370,13 @@ def test_render_draws_the_hidden_stretches(monkeypatch):
     frame = env.render()
     assert (frame == np.array(HIDDEN_ROAD_COLOR, dtype=frame.dtype)).all(axis=-1).sum() == 100  # the legend only
     env.close()
+
+
+def test_observation_wrapper_delegates_and_copies():
+    import copy
+
+    env = gym.make("simvis/cutout-v0", config={"road_visibility_observation": True})
+    env.reset(seed=0)
+    ot = env.unwrapped.observation_type
+    assert ot.vehicles_count == 10 and ot.features == ot.kinematics.features  # the Kinematics attributes
+    assert copy.deepcopy(ot).vehicles_count == 10
