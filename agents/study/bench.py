@@ -317,25 +317,64 @@ def pareto_plot(result: dict, path: Path) -> Path:
     return path
 
 
-def update_leaderboard(result: dict, path: Path = LEADERBOARD) -> None:
-    """Put the planner's row (one per scenario) in the leaderboard table of ``path`` (replacing its earlier row)."""
+def _board_row(name: str, sc: str, arm: dict, vs_idm: dict | None, version: str) -> str:
+    prog = arm["progress"]["value"]
+    return (f"| {name} | {sc} | {arm['n']} | {_rate(arm, 'collision')} | {'-' if prog is None else round(prog, 2)} | "
+            f"{output.rate_difference_text(vs_idm) if vs_idm else '-'} | {version} |")
+
+
+def write_leaderboard(rows: list[tuple[str, str]], path: Path = LEADERBOARD) -> None:
+    """Put ``rows`` (``(planner name, table row)``) in the leaderboard table of ``path``, replacing the earlier
+    rows of those planners."""
     text = path.read_text() if path.exists() else f"# {NAME}\n\n{BOARD_START}\n{BOARD_END}\n"
     if BOARD_START not in text or BOARD_END not in text:
         raise ValueError(f"{path}: no leaderboard markers {BOARD_START} / {BOARD_END}")
     head, rest = text.split(BOARD_START, 1)
     table, tail = rest.split(BOARD_END, 1)
-    keep = [line for line in table.strip().splitlines()[2:] if not line.startswith(f"| {result['name']} |")]
-    for sc, part in result["scenarios"].items():
-        me = part["arms"][0]
-        vs = {c["b"].split("|")[0]: c["tests"]["collided"] for c in part["comparisons"]}
-        idm = vs.get("idm-mobil")
-        keep.append(f"| {result['name']} | {sc} | {me['n']} | {_rate(me, 'collision')} | "
-                    f"{'-' if me['progress']['value'] is None else round(me['progress']['value'], 2)} | "
-                    f"{output.rate_difference_text(idm) if idm else '-'} | {result['benchmark']} |")
-    header = ["| planner | scenario | seeds | crash % [95% CI] | crash-free progress | crash vs IDM+MOBIL | version |",
+    names = {n for n, _ in rows}
+    keep = [line for line in table.strip().splitlines()[2:]
+            if not any(line.startswith(f"| {n} |") for n in names)]
+    header = ["| planner | scenario | episodes | crash % [95% CI] | crash-free progress | crash vs IDM+MOBIL | version |",
               "|---|---|---|---|---|---|---|"]
-    new = head + BOARD_START + "\n" + "\n".join(header + sorted(keep)) + "\n" + BOARD_END + tail
+    new = head + BOARD_START + "\n" + "\n".join(header + sorted(keep + [r for _, r in rows])) + "\n" + BOARD_END + tail
     write_atomic(path, lambda f: f.write(new))
+
+
+def update_leaderboard(result: dict, path: Path = LEADERBOARD) -> None:
+    """Put the planner's row (one per scenario) in the leaderboard table of ``path`` (replacing its earlier row)."""
+    rows = []
+    for sc, part in result["scenarios"].items():
+        vs = {c["b"].split("|")[0]: c["tests"]["collided"] for c in part["comparisons"]}
+        rows.append((result["name"], _board_row(result["name"], sc, part["arms"][0], vs.get("idm-mobil"),
+                                                result["benchmark"])))
+    write_leaderboard(rows, path)
+
+
+def baseline_board(scenarios: list[str], n_seeds: int, baselines: Path = BASELINES) -> list[tuple[str, str]]:
+    """The leaderboard rows of the committed baselines on the first ``n_seeds`` benchmark seeds (from their
+    episodes, nothing run): each baseline arm, its crash rate and progress, and its paired crash difference
+    against IDM+MOBIL where the scenario has IDM+MOBIL's episodes."""
+    base_rows, base_arms = output.read_episodes(Path(baselines) / "episodes.csv")
+    seeds = set(grid.eval_seeds(n_seeds))
+    horizon = defaultdict(float)
+    for r in base_rows:
+        horizon[r["scenario"]] = max(horizon[r["scenario"]], float(r["duration"]))
+    out = []
+    for sc in scenarios:
+        arms = baseline_arms(base_arms, sc)
+        by = {a.name: {(r["train_index"], r["eval_seed"]): r for r in base_rows
+                       if r["scenario"] == sc and r["arm"] == a.name and r["eval_seed"] in seeds} for a in arms}
+        idm = next((a for a in arms if a.planner == "idm-mobil"), None)
+        for a in arms:
+            rs = sorted(by[a.name].values(), key=lambda r: (r["train_index"], r["eval_seed"]))
+            if not rs:
+                continue
+            vs = None
+            if idm is not None and a is not idm:
+                vs = statistics.compare(by[a.name], by[idm.name], (grid.is_learned(a.planner), False))["tests"]["collided"]
+            out.append((a.family, _board_row(a.family, sc, statistics.arm_summary(a, rs, horizon[sc]), vs,
+                                             f"{NAME} v{VERSION} (committed episodes)")))
+    return out
 
 
 def parser() -> argparse.ArgumentParser:
@@ -351,6 +390,8 @@ def parser() -> argparse.ArgumentParser:
                     "(default runs/bench/<planner>); it must not hold an earlier bench.json unless --force")
     ap.add_argument("--force", action="store_true", help="overwrite an earlier result in --out")
     ap.add_argument("--leaderboard", action="store_true", help=f"add the planner's rows to {LEADERBOARD}")
+    ap.add_argument("--baselines-to-leaderboard", action="store_true",
+                    help=f"put the committed baselines' rows for --size and --scenarios in {LEADERBOARD} (runs nothing)")
     ap.add_argument("--backfill-digests", action="store_true",
                     help=f"record the committed baselines' digests in {DIGESTS} (from their parts' records)")
     return ap
@@ -363,6 +404,12 @@ def main(argv=None) -> int:
         if a.backfill_digests:
             rec = backfill_digests()
             print(f"{len(rec)} baseline digests written to {DIGESTS}")
+            return 0
+        if a.baselines_to_leaderboard:
+            names = [s.strip() for s in a.scenarios.split(",") if s.strip()]
+            rows = baseline_board([SCENARIOS.get(s, s) for s in names], SIZES[a.size])
+            write_leaderboard(rows)
+            print(f"{len(rows)} baseline rows written to {LEADERBOARD}")
             return 0
         if not a.planner:
             raise ValueError("--planner module:attribute is required")
