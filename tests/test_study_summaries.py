@@ -12,13 +12,17 @@ import pytest
 from agents.study import rebuild
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "study"
-#: The summary the fast twin recomputes: the attention part of issue 27 (trained arms and rule arms, 1,400
-#: episodes). The slow test recomputes every summary in full.
+#: The summaries the fast twin recomputes (without intervals), between them every path of the statistics: the
+#: attention part of issue 27 (trained and rule arms, both families), the mixed-calibration part (a sweep: matched
+#: progress, a primary endpoint whose v2 matching picks another point) and the guarded PPO part (the cut-out:
+#: arrival identities, trained against rule). The slow test recomputes every summary in full.
 QUICK_DIR = RESULTS / "side" / "intersection-attn-best"
+QUICK_DIRS = [QUICK_DIR, RESULTS / "side" / "intersection-mixedcal", RESULTS / "side" / "cutout-guard"]
 
 
-def test_the_attention_part_summary_is_what_the_code_computes_quick():
-    assert rebuild.check_summary(QUICK_DIR, intervals=False) == []
+@pytest.mark.parametrize("d", QUICK_DIRS, ids=lambda d: d.name)
+def test_committed_summaries_are_what_the_code_computes_quick(d):
+    assert rebuild.check_summary(d, intervals=False) == []
 
 
 def test_a_stale_summary_is_found(tmp_path):
