@@ -36,7 +36,7 @@ from simvis.detect.data import crop_points  # noqa: E402
 from simvis.detect.reference import reference_predict  # noqa: E402
 from simvis.detect.timing import alternated_times, detections_difference, stage_times  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 TARGET_MS = 25.0
 QUIET_LOAD = 1.0
@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     ap.add_argument("--passes", type=int, default=3, help="timed passes over the frames")
     ap.add_argument("--out", default="results/detector/bench_detector.json", help="the JSON written")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[args.out])  # before any work: a bad output is one line
     torch.set_num_threads(1)
     models = args.model or ["simvis/data/detector.pt"]
     for m in models:
@@ -143,4 +144,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, "bench_detector.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.lidar import PATTERNS, scan, scan_reference  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
 
 
@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=30, help="env steps per perception mode for --closed-loop")
     ap.add_argument("--out", type=Path, default=Path("results/bench_lidar.json"), help="the JSON written")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[args.out])  # before any work: a bad output is one line
 
     rows = []
     for pname in args.patterns:
@@ -193,4 +194,4 @@ def _format(rows: list[dict], header: bool = True) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main, "bench_lidar.py")  # a bad value or Ctrl-C: one line, not a traceback

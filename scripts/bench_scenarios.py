@@ -22,7 +22,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from agents import scenario_bench as sb  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -34,6 +34,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--cache", default="runs/bench_scenarios", help="per-arm cache dir ('' = none)")
     ap.add_argument("--no-nice", action="store_true", help="do not lower the process priority to nice 10")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[args.out], dirs=[args.cache])  # before any work: a bad output is one line
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     unknown = [s for s in args.scenarios if s not in sb.SCENARIOS]
@@ -58,4 +59,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main, "bench_scenarios.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -38,7 +38,7 @@ from agents.ppo.warm_start import warm_start  # noqa: E402
 from agents.reward import RewardConfig  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 COLUMNS = [
     ("who", "policy", "{}"), ("frame_stack", "frames", "{}"), ("episodes", "demo episodes", "{}"),
@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--eval-episodes", type=int, default=50, help="held-out episodes of each evaluation")
     ap.add_argument("--out", type=Path, default=Path("results/ppo/warm-start/bench.json"), help="the JSON written")
     a = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[a.out])  # before any work: a bad output is one line
     import json
 
     import torch
@@ -128,4 +129,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main, "bench_warm_start.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 
 def git_commit() -> str:
@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--table", type=Path, default=Path("results/detector/calibration.md"),
                     help="the printed table, as markdown")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[args.out, args.table])  # before any work: a bad output is one line
 
     import torch
 
@@ -105,4 +106,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 if __name__ == "__main__":
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    main()
+    run_main(main, "calibrate_perception.py")  # a bad value or Ctrl-C: one line, not a traceback

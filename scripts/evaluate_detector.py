@@ -48,7 +48,7 @@ from simvis.detect.data import crop_points, ground_truth  # noqa: E402
 from simvis.detect.detector import algorithm_visibility  # noqa: E402
 from simvis.detect.evaluation import DEFAULT_IOU_THRESHOLDS, evaluate, uniform_random_error  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 LEVELS = {"v1": "v1 (0-40 %)", "v2": "v2 (40-60 %)", "v3": "v3 (60-80 %)", "v4": "v4 (80-100 %)"}
 #: The ``detector`` perception's operating point (envs.detector_perception), reported beside the chosen one.
@@ -320,6 +320,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scaling-repeats", type=int, default=3, help="repeats per scaling size")
     ap.add_argument("--out", default="results/detector", help="output folder")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, dirs=[args.out])  # before any work: a bad output is one line
     torch.set_num_threads(max(1, args.threads))
     paths = {"Pillars + Visibility": args.model}
     if args.without_model and Path(args.without_model).is_file():
@@ -409,4 +410,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, "evaluate_detector.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -33,7 +33,7 @@ from simvis.detect.scenario_data import cached_predictions, load_split  # noqa: 
 from simvis.detect.scenario_report import summary_markdown  # noqa: E402
 from simvis.detect.scenarios import evaluate_scenario_model, metrics_header  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 #: The models evaluated without ``--model``: those of these files that exist (docs/detector.md, the mixed models).
 DEFAULT_MODELS = {"Pillars + Visibility": "models/detector_mixed.pt", "Pillars": "models/detector_mixed_no_head.pt"}
@@ -67,6 +67,7 @@ def main(argv=None) -> int:
                     help="folder of cached detections (reused on a rerun)")
     ap.add_argument("--out", default="results/detector/mixed", help="output folder")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, dirs=[args.out, args.cache])  # before any work: a bad output is one line
     torch.set_num_threads(max(1, args.threads))
     models = {}
     for name, path in parse_models(args.model).items():
@@ -95,4 +96,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, "evaluate_detector_scenarios.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -36,7 +36,7 @@ from agents.ppo import (  # noqa: E402
 )
 from agents.rule_based import LAZY_PLANNERS, PLANNERS  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 
 def parse_guards(text: str) -> list[str | None]:
@@ -72,6 +72,7 @@ def main(argv=None) -> int:
                     "name[:visibility] (e.g. idm-mobil,visibility-calibrated:on)")
     ap.add_argument("--out", type=Path, help="JSON file for the rows")
     a = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[a.out])  # before any work: a bad output is one line
     guards = parse_guards(a.guards)
     try:
         env_extra = json.loads(a.env_extra)
@@ -116,4 +117,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, "evaluate_ppo.py")  # a bad value or Ctrl-C: one line, not a traceback

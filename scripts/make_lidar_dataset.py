@@ -44,7 +44,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 VAL_SEED_START = 100_000
 TEST_SEED_START = 200_000
@@ -307,6 +307,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--compresslevel", type=int, default=1, choices=range(0, 10), help="zlib level of the shards (0-9)")
     ap.add_argument("--workers", type=int, default=2, help="processes")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, dirs=[args.out])  # before any work: a bad output is one line
     for key in ("frames", "every", "workers"):
         if getattr(args, key) < 1:
             raise SystemExit(f"--{key} must be >= 1, got {getattr(args, key)}")
@@ -382,4 +383,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main, "make_lidar_dataset.py")  # a bad value or Ctrl-C: one line, not a traceback

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simvis.detect import DetectorConfig  # noqa: E402
 from simvis.detect.training import prepare_frames, train  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
-from simvis.outputs import HelpFormatter  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 VARIANTS = {"with": True, "without": False}
 
@@ -128,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--export-without", default="",
                     help="copy the final no-head model here (e.g. models/detector_mixed_no_head.pt)")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, dirs=[args.out], files=[args.export, args.export_without])  # before any work: a bad output is one line
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in VARIANTS]
     if bad or not variants:
@@ -160,4 +161,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main, "train_detector.py")  # a bad value or Ctrl-C: one line, not a traceback

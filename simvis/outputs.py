@@ -35,9 +35,9 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "HelpFormatter", "OutputError", "append_chunk", "check_output_dir", "check_output_file", "clean_stale_tmp", "exit_with_parent",
-    "interrupted", "is_empty_dir", "read_chunks", "read_text_file", "refuse_non_empty", "run_main",
-    "timestamped",
+    "HelpFormatter", "OutputError", "append_chunk", "check_output_dir", "check_output_file",
+    "check_outputs_or_exit", "clean_stale_tmp", "exit_with_parent", "interrupted", "is_empty_dir", "read_chunks",
+    "read_text_file", "refuse_non_empty", "run_main", "timestamped",
 ]
 
 
@@ -116,6 +116,20 @@ def check_output_file(path: str | os.PathLike, *, suffixes: Iterable[str] | None
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{path}: exists and is not writable")
     return path
+
+
+def check_outputs_or_exit(parser: argparse.ArgumentParser, files: Iterable[Any] = (), dirs: Iterable[Any] = ()) -> None:
+    """Check a command line's output files and folders (None or "" skipped) before any work; a bad one is
+    ``parser.error``'s one line (exit 2)."""
+    try:
+        for f in files:
+            if f:
+                check_output_file(f)
+        for d in dirs:
+            if d:
+                check_output_dir(d)
+    except OutputError as e:
+        parser.error(str(e))
 
 
 def is_empty_dir(path: str | os.PathLike) -> bool:

@@ -300,3 +300,21 @@ def test_ppo_training_stopped_by_a_ctrl_c_that_numba_wrapped_saves_and_names_the
     with pytest.raises(TrainingInterrupted, match=r"^interrupted at step 32; rerun with --resume$"):
         PPORun.train(cfg, tmp_path / "run", progress=False, callbacks=[NumbaCtrlC()])
     assert latest_checkpoint(tmp_path / "run")[1] == 32
+
+
+@pytest.mark.parametrize("script, extra", [
+    ("bench_lidar", []), ("bench_detector", []), ("bench_scenarios", []), ("bench_warm_start", []),
+    ("calibrate_perception", []), ("evaluate_detector", []), ("evaluate_detector_scenarios", []),
+    ("evaluate_ppo", ["--runs", "x"]), ("make_lidar_dataset", []), ("train_detector", []),
+])
+def test_every_script_that_writes_checks_its_output_before_work(script, extra, capsys):
+    """--out under /proc (which cannot hold a folder): argparse's one line, exit 2, before any work."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"script_{script}", REPO / "scripts" / f"{script}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    with pytest.raises(SystemExit) as e:
+        module.main(["--out", "/proc/simvis-x/out.json", *extra])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "/proc/simvis-x" in err.splitlines()[-1] and "cannot create" in err

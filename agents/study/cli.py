@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from agents.ppo import TrainingInterrupted
 from simvis.outputs import HelpFormatter, timestamped
 
 from . import grid, output
@@ -179,8 +180,8 @@ def main(argv=None) -> dict:
         res = run_study(cfg, command=["scripts/compare_planners.py", *argv])
     except ValueError as e:  # a bad --out, sweep value, a PPO run that cannot serve, a failed job: one line
         raise SystemExit(f"compare_planners.py: {e}") from None
-    except StudyInterrupted as e:  # Ctrl-C: the finished episodes are kept; one line says how to go on
-        print(e, file=sys.stderr, flush=True)
+    except (StudyInterrupted, TrainingInterrupted) as e:  # Ctrl-C: what is finished is kept; one line says how
+        print(e, file=sys.stderr, flush=True)  # to go on (a PPO run the part trains: its checkpoint, --resume)
         raise SystemExit(130) from None
     print(output.summary_markdown(res["summary"], res["header"]))
     print(json.dumps(output.jsonable({"timing": res["meta"]["timing"],
