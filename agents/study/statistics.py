@@ -230,7 +230,7 @@ def compare_trained(ra: dict, rb: dict, trained_a: bool, trained_b: bool, interv
         tests[m] = t
     shown = [k for k, tr in ((ka, trained_a), (kb, trained_b)) if tr]
     return {"n_pairs": len(seeds), "pairing": "training-seed", "n_train_a": ka, "n_train_b": kb,
-            "exploratory": min(shown) < MIN_TRAIN_SEEDS, "tests": tests}
+            "exploratory": bool(shown) and min(shown) < MIN_TRAIN_SEEDS, "tests": tests}
 
 
 def compare(ra: dict, rb: dict, trained: tuple[bool, bool] = (False, False), intervals: bool = True) -> dict:
