@@ -124,6 +124,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--add-to", type=Path, nargs="+", default=None,
                     help="merge with earlier results directories (their arms not re-run here are kept); "
                     "with --planners '' only merges; naming --out merges this part into it")
+    ap.add_argument("--allow-dirty", action="store_true",
+                    help="run or merge a part into results/ from a tree with uncommitted changes (refused without: "
+                         "its recorded commit would not be the code that ran)")
     ap.add_argument("--force", action="store_true",
                     help="overwrite the outputs of a non-empty --out (and drop an interrupted run's journal there)")
     ap.add_argument("--resume", action="store_true",
@@ -163,7 +166,7 @@ def config_from_args(argv=None) -> StudyConfig:
             workers=a.workers,
             backend=a.backend, chunk=a.chunk,
             out=str(a.out or timestamped("runs/study")),
-            add_to=tuple(str(p) for p in a.add_to or ()), force=a.force, resume=a.resume, quick=a.quick, progress=not a.no_progress,
+            add_to=tuple(str(p) for p in a.add_to or ()), force=a.force, resume=a.resume, allow_dirty=a.allow_dirty, quick=a.quick, progress=not a.no_progress,
             ppo_overrides=QUICK_PPO if a.quick else {}, scenario_config=a.scenario_config,
             column_controls=split(a.column_controls),
             **({"seed_base": a.seed_base} if a.seed_base is not None else {}),

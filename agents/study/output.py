@@ -42,11 +42,12 @@ def _km(r: dict | None) -> str:
     return f"{r['median']:.1f} [{r['median_lo']:.1f}, {r['median_hi']:.1f}]; RMST {r['restricted_mean']:.1f}"
 
 
-def _p(t: dict) -> str:
+def p_text(t: dict) -> str:
+    """A test's ``p raw / Holm``."""
     return f"{t['p']:.2g} / {t['p_holm']:.2g}"
 
 
-def _diff_pct(t: dict) -> str:
+def rate_difference_text(t: dict) -> str:
     """A rate test's difference in points with its interval (none in a summary computed without intervals)."""
     d = t["difference"]
     ci = f" [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]" if "lo" in d else ""
@@ -171,9 +172,9 @@ def summary_markdown(summary: dict, header: str = "") -> str:
             t = c["tests"]
             col, arr, sp = t["collided"], t.get("arrived"), t.get("mean_speed")
             cells = [c["scenario"], c["a"], c["b"], c["question"], str(c["n_pairs"]),
-                     f"{col['a_only']}/{col['b_only']}", _diff_pct(col), _p(col),
-                     str(col.get("pairs_for_80pct_power") or "-"), _diff_pct(arr) if arr else "-",
-                     _p(arr) if arr else "-", _diff_mean(sp) if sp else "-", _p(sp) if sp else "-"]
+                     f"{col['a_only']}/{col['b_only']}", rate_difference_text(col), p_text(col),
+                     str(col.get("pairs_for_80pct_power") or "-"), rate_difference_text(arr) if arr else "-",
+                     p_text(arr) if arr else "-", _diff_mean(sp) if sp else "-", p_text(sp) if sp else "-"]
             lines.append("| " + " | ".join(cells) + " |")
     for fam in sorted({c["family"] for c in learned}):
         rows = [c for c in learned if c["family"] == fam]
@@ -192,10 +193,10 @@ def summary_markdown(summary: dict, header: str = "") -> str:
             col, arr, sp = t["collided"], t.get("arrived"), t.get("mean_speed")
             label = "exploratory" if c["exploratory"] else "-"
             cells = [c["a"], c["b"], c["question"], label, f"{c['n_train_a']} / {c['n_train_b']}",
-                     str(c["n_pairs"]), _diff_pct(col), col["test"], f"{col['p']:.2g} ({col['p_floor']:.2g})",
+                     str(c["n_pairs"]), rate_difference_text(col), col["test"], f"{col['p']:.2g} ({col['p_floor']:.2g})",
                      f"{col['p_holm']:.2g}", "-" if col.get("t_p") is None else f"{col['t_p']:.2g}",
-                     _diff_pct(arr) if arr else "-", _p(arr) if arr else "-",
-                     _diff_mean(sp) if sp else "-", _p(sp) if sp else "-"]
+                     rate_difference_text(arr) if arr else "-", p_text(arr) if arr else "-",
+                     _diff_mean(sp) if sp else "-", p_text(sp) if sp else "-"]
             lines.append("| " + " | ".join(cells) + " |")
     if summary.get("identities"):
         lines += ["", "### Identities (not tests: left out of every Holm family)", "",
