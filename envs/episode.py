@@ -149,14 +149,17 @@ class DurationCheck(gym.Wrapper):
 
     def __init__(self, env) -> None:
         super().__init__(env)
-        registered = gym.spec(env.spec.id).max_episode_steps if env.spec is not None else None
+        try:
+            registered = gym.spec(env.spec.id).max_episode_steps if env.spec is not None else None
+        except gym.error.Error:  # made from an EnvSpec that is not in the registry: nothing registered to check
+            registered = None
         limit = env.spec.max_episode_steps if env.spec is not None else None
         self._registered_limit = limit if limit is not None and limit == registered else None
 
     def reset(self, **kwargs):
         out = self.env.reset(**kwargs)
-        if self._registered_limit is not None:
-            u = self.env.unwrapped
+        u = self.env.unwrapped
+        if self._registered_limit is not None and u.config.get("duration") is not None:
             steps = episode_steps(float(u.config["duration"]), float(u.config["policy_frequency"]))
             if steps > self._registered_limit:
                 raise ValueError(
