@@ -44,7 +44,7 @@ from simvis.detect.scenario_data import cached_predictions, load_split  # noqa: 
 from simvis.detect.scenario_report import summary_markdown  # noqa: E402
 from simvis.detect.scenarios import collect, evaluate_scenario_model, metrics_header, scenario_of  # noqa: E402
 from simvis.io import write_atomic, write_json_atomic  # noqa: E402
-from simvis.outputs import OutputError, refuse_non_empty  # noqa: E402
+from simvis.outputs import HelpFormatter, OutputError, refuse_non_empty  # noqa: E402
 
 
 def samples_cached(head, frames, preds, det, split, work: Path, key: str, jitter):
@@ -61,19 +61,19 @@ def samples_cached(head, frames, preds, det, split, work: Path, key: str, jitter
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="models/detector_mixed_3k_w0.pt")
-    ap.add_argument("--data", default="data/mixed")
-    ap.add_argument("--out", default="results/detector/residual")
-    ap.add_argument("--cache", default="runs/detector/scenario_eval")
-    ap.add_argument("--work", default="runs/residual")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--model", default="models/detector_mixed_3k_w0.pt", help="the detector the head is trained on")
+    ap.add_argument("--data", default="data/mixed", help="dataset root of the scenario frames")
+    ap.add_argument("--out", default="results/detector/residual", help="output folder")
+    ap.add_argument("--cache", default="runs/detector/scenario_eval", help="folder of cached detections")
+    ap.add_argument("--work", default="runs/residual", help="working folder (training samples, checkpoints)")
     ap.add_argument("--config", default="{}", help="ResidualConfig overrides as JSON")
     ap.add_argument("--jitter", choices=("auto", "on", "off"), default="auto",
                     help="jittered ground-truth boxes: auto = only if matches < min_matches")
-    ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=4000, help="training steps of the head")
+    ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--max-frames", type=int, default=0, help="cap on frames per split (0: all)")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     args = ap.parse_args(argv)
 
