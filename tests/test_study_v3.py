@@ -207,3 +207,23 @@ def test_a_part_into_results_is_refused_from_a_dirty_tree(tmp_path):
         parts.check_clean_tree(repo / "results/part", **kw)
     parts.check_clean_tree(repo / "results/part", allow_dirty=True, **kw)
     parts.check_clean_tree(tmp_path / "elsewhere", **kw)  # not a part of the committed results
+
+
+def test_every_part_records_the_behaviour_digest_of_its_arms():
+    import hashlib
+
+    from simvis.data import calibration_path, detector_path
+
+    sc = "simvis/left-turn-v0"
+    cal = study.Arm(sc, "idm-mobil", "off", "calibrated")
+    det = study.Arm(sc, "idm-mobil", "off", "detector")
+    rec = parts.part_record({}, [cal, det], [10_000_000], 2, command=["x"])["behaviour"]
+    items = rec[f"{sc} {cal.name}"]["items"]
+    assert items["calibration_sha256"] == hashlib.sha256(calibration_path().read_bytes()).hexdigest()
+    assert rec[f"{sc} {det.name}"]["items"]["detector_sha256"] == hashlib.sha256(detector_path().read_bytes()).hexdigest()
+    assert rec[f"{sc} {cal.name}"]["digest"] == parts.behaviour_digest(items)
+    # the visibility column is the planner's choice, the horizon is not
+    on = study.Arm(sc, "visibility-calibrated", "on", "calibrated")
+    assert parts.arm_behaviour(on)["digest"] == parts.arm_behaviour(cal)["digest"]
+    longer = study.Arm(sc, "idm-mobil", "off", "calibrated", env_extra='{"duration": 45}')
+    assert parts.arm_behaviour(longer)["digest"] != parts.arm_behaviour(cal)["digest"]

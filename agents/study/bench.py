@@ -37,7 +37,7 @@ from agents.arm_env import env_config
 from simvis.io import write_atomic, write_json_atomic
 from simvis.outputs import HelpFormatter
 
-from . import backends, grid, output, statistics
+from . import backends, grid, output, parts, statistics
 
 NAME = "simvis occlusion benchmark"
 VERSION = 1
@@ -99,42 +99,20 @@ def register(spec: str) -> str:
     return name
 
 
-def _canonical(value):
-    """``value`` with every number a float (a recorded ``16`` and a default ``16.0`` are one setting)."""
-    if isinstance(value, dict):
-        return {str(k): _canonical(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_canonical(v) for v in value]
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
 def behaviour(scenario: str, env_extra: dict | None = None, calibration_sha256: str | None = None,
               highway_env: str | None = None) -> dict:
     """What sets the behaviour of an arm of ``scenario`` under the benchmark's perception, but the planner and its
-    visibility column: the benchmark version, the env config (the env class's defaults updated with the arm's), the
-    calibration's sha256 and the highway-env version (defaults: the shipped calibration and the installed
-    highway-env)."""
-    import importlib.metadata
-
-    from envs.episode import env_class
-    from simvis.data import calibration_path
-
+    visibility column (:func:`agents.study.parts.behaviour`: the env config the env runs with, the calibration's
+    sha256, the highway-env version), with the benchmark's version."""
     cfg = env_config(scenario, "off", PERCEPTION, grid.SCENARIO_CONFIG.get(scenario, {}) if env_extra is None
                      else env_extra)
-    # the config the env runs with: its defaults updated by the arm's (highway-env's configure), so a key the study
-    # once set and the env now defaults to the same value is the same behaviour
-    cfg = {**env_class(scenario).default_config(), **cfg}
-    cfg.pop("visibility_feature", None)
-    return {"benchmark": f"{NAME} v{VERSION}", "scenario": scenario,
-            "env_config": json.dumps(_canonical(cfg), sort_keys=True, default=repr),
-            "calibration_sha256": calibration_sha256 or hashlib.sha256(calibration_path().read_bytes()).hexdigest(),
-            "highway_env": highway_env or importlib.metadata.version("highway-env")}
+    return {"benchmark": f"{NAME} v{VERSION}",
+            **parts.behaviour(scenario, PERCEPTION, cfg, calibration_sha256, highway_env)}
 
 
 def digest(items: dict) -> str:
-    return hashlib.sha256(json.dumps(items, sort_keys=True).encode()).hexdigest()
+    """The sha256 of :func:`behaviour`'s items."""
+    return parts.behaviour_digest(items)
 
 
 def baseline_arms(arms: list, scenario: str) -> list:
@@ -177,6 +155,11 @@ def backfill_digests(out: Path = DIGESTS, baselines: Path = BASELINES) -> dict:
     for sc in SCENARIOS.values():
         for arm in baseline_arms(arms, sc):
             key = f"{arm.scenario} {arm.name}"
+            rec = (part_of.get(key) or {}).get("behaviour", {}).get(key)
+            if rec is not None:  # recorded by its part (parts since study v3)
+                items = {"benchmark": f"{NAME} v{VERSION}", **rec["items"]}
+                recorded[key] = {"digest": digest(items), "items": items, "commit": part_of[key].get("commit")}
+                continue
             commit = (part_of.get(key) or {}).get("commit", "unknown").split("+")[0]
             sha = None
             for path in ("simvis/data/perception_calibration.json", "models/perception_calibration.json"):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -85,10 +86,61 @@ def ppo_run_records(arms: list[Arm]) -> list[dict]:
     return out
 
 
+def _canonical(value):
+    """``value`` with every number a float (a recorded ``16`` and a default ``16.0`` are one setting)."""
+    if isinstance(value, dict):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def behaviour(scenario: str, perception: str, env_cfg: dict, calibration_sha256: str | None = None,
+              highway_env: str | None = None) -> dict:
+    """Everything that sets the behaviour of an arm's env but the planner and its visibility column: the scenario,
+    the config the env runs with (its class's defaults updated with ``env_cfg``, numbers as floats, without
+    ``visibility_feature``), the sha256 of the perception's data files (the calibration under ``calibrated``, the
+    detector's checkpoint under ``detector``; the shipped ones unless ``perception_config`` names others;
+    ``calibration_sha256`` overrides, for records backfilled from git) and the highway-env version."""
+    import importlib.metadata
+
+    from envs.episode import env_class
+    from simvis.data import calibration_path, detector_path
+
+    cfg = _canonical({**env_class(scenario).default_config(), **env_cfg})
+    cfg.pop("visibility_feature", None)
+    items = {"scenario": scenario, "env_config": json.dumps(cfg, sort_keys=True, default=repr)}
+    pc = cfg.get("perception_config") or {}
+    if perception == "calibrated":
+        items["calibration_sha256"] = calibration_sha256 or _sha256(pc.get("calibration") or calibration_path())
+    if perception == "detector":
+        items["detector_sha256"] = _sha256(pc.get("checkpoint") or detector_path())
+    items["highway_env"] = highway_env or importlib.metadata.version("highway-env")
+    return items
+
+
+def behaviour_digest(items: dict) -> str:
+    """The sha256 of :func:`behaviour`'s items."""
+    return hashlib.sha256(json.dumps(items, sort_keys=True).encode()).hexdigest()
+
+
+def arm_behaviour(arm: Arm) -> dict:
+    """``{"items", "digest"}`` of one arm (:func:`behaviour` of its env config)."""
+    items = behaviour(arm.scenario, arm.perception, arm.env_config())
+    return {"items": items, "digest": behaviour_digest(items)}
+
+
 def part_record(config: dict, arms: list[Arm], seeds: list[int], n_episodes: int, command: list[str] | None = None,
                 extra: dict | None = None) -> dict:
     """The provenance of one part: command, commit, config, arms, seeds, episodes, the PPO runs (steps, model
-    digest) and when it finished."""
+    digest), each arm's behaviour digest (:func:`arm_behaviour`: env config, data files, highway-env) and when it
+    finished."""
     return {
         "command": " ".join(command if command is not None else [os.path.basename(sys.argv[0]), *sys.argv[1:]]),
         "commit": git_commit(),
@@ -97,6 +149,7 @@ def part_record(config: dict, arms: list[Arm], seeds: list[int], n_episodes: int
         "seeds": [int(seeds[0]), int(seeds[-1])] if seeds else [],
         "episodes": int(n_episodes),
         "ppo_runs": ppo_run_records(arms),
+        "behaviour": {f"{a.scenario} {a.name}": arm_behaviour(a) for a in arms},
         "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **(extra or {}),
     }
