@@ -146,3 +146,24 @@ def test_readme_is_a_front_page():
     first_screen = "\n".join(text.splitlines()[:25])
     assert "make demo" in first_screen and "make test" in first_screen
     assert "docs/results.md" in text and (ROOT / "docs" / "results.md").is_file()
+
+
+def simvis_flags() -> dict[str, list[str]]:
+    """``simvis`` subcommand -> flags used with it anywhere in the pages' bash blocks."""
+    used: dict[str, set[str]] = {}
+    for page in PAGES:
+        for cmd in bash_commands(page):
+            for part in re.split(r"&&|;|\|", cmd):
+                words = shlex.split(part, comments=True)
+                if len(words) >= 2 and words[0] == "simvis":
+                    used.setdefault(words[1], set()).update(a.split("=")[0] for a in words[2:] if a.startswith("--"))
+    return {k: sorted(v) for k, v in used.items()}
+
+
+@pytest.mark.parametrize("command", sorted(simvis_flags()))
+def test_simvis_commands_in_pages_parse(command):
+    proc = subprocess.run([sys.executable, "-m", "agents.cli", command, "--help"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, f"the docs run `simvis {command}`: {proc.stderr[-2000:]}"
+    missing = [f for f in simvis_flags()[command] if f not in proc.stdout and f != "--help"]
+    assert not missing, f"the docs pass {missing} to `simvis {command}`, whose --help does not list them"
