@@ -114,6 +114,20 @@ def test_pareto_x_axis_says_which_way_is_better(goal, words):
     assert "lower is better" in ax.get_ylabel()
 
 
+def test_pareto_uses_the_crash_free_progress_where_the_summary_has_it():
+    summary, _ = _summary()
+    for k, a in enumerate(summary["arms"]):
+        a["progress"] = {"measure": "mean time-to-arrival over crash-free episodes", "value": 30.0 - k,
+                         "arrival_share": 0.9}
+    ax = plots.pareto_figure(summary).axes[0]
+    assert "crash-free" in ax.get_xlabel() and "<- better" in ax.get_xlabel()
+    xs = sorted(float(x) for line in ax.lines if line.get_marker() not in (None, "None", "", "|", "_")
+                for x in line.get_xdata())
+    assert xs == sorted(30.0 - k for k in range(len(summary["arms"])))  # the crash-free values, not the RMST
+    summary, _ = _summary(goal=False)
+    assert "crash-free" not in plots.pareto_figure(summary).axes[0].get_xlabel()  # v2 summaries: v2's measure
+
+
 def test_arm_panels_have_room_for_every_label():
     summary, _ = _summary()
     fig = plots.collision_rate_figure(summary)

@@ -6,10 +6,11 @@
 * ``partner_visibility.png``: the collision partners' minimum true visibility in the 2 s before the collision;
 * ``time_to_arrival.png``: Kaplan-Meier share arrived over time, one panel per scenario with a goal and
   perception mode (bands drawn only where a panel has few curves, so they stay readable);
-* ``pareto.png``: collision rate against progress (Kaplan-Meier restricted mean time-to-arrival where the
-  scenario has a goal, else mean speed), intervals on both axes, one line per planner family through its
-  parameter sweep with every swept point labelled by its parameter value, and the direction of "better" on both
-  axes.
+* ``pareto.png``: collision rate against progress, the measure the study matches on: over crash-free episodes
+  (mean time-to-arrival where the scenario has a goal, else mean speed) where the summary records it, else study
+  v2's Kaplan-Meier restricted mean or mean speed over every episode (with intervals); one line per planner
+  family through its parameter sweep with every swept point labelled by its parameter value, and the direction
+  of "better" on both axes.
 
 Every arm is named in words (:func:`arm_label`), never by its raw key; one colour per planner and column
 (:func:`planner_colors`, the same in every panel and file), one marker per perception mode. A summary whose
@@ -60,10 +61,14 @@ _OTHER_PERCEPTION = ("#666666", "v")
 FEW_EPISODES = 30
 #: Curves per Kaplan-Meier panel above which the confidence bands are left out (they would cover each other).
 MAX_BANDS = 3
-#: The Pareto view's x axis: time-to-arrival where the scenario has a goal (shorter is better), else speed.
+#: The Pareto view's x axis: time-to-arrival where the scenario has a goal (shorter is better), else speed;
+#: over crash-free episodes where the summary has that measure (the study's matching since v3: crashes do not
+#: bend it), else study v2's measures over every episode.
 PROGRESS_LABEL = {
-    "time": "<- better    time-to-arrival, s: Kaplan-Meier restricted mean to the horizon (95 %)",
-    "speed": "mean speed before any crash, m/s (95 %)    better ->",
+    "time": "<- better    mean time-to-arrival over crash-free episodes, s (a timeout counts as the horizon)",
+    "speed": "mean speed over crash-free episodes, m/s    better ->",
+    "time-v2": "<- better    time-to-arrival, s: Kaplan-Meier restricted mean to the horizon (95 %)",
+    "speed-v2": "mean speed before any crash, m/s (95 %)    better ->",
 }
 #: Line style per visibility column, so that arms whose curves coincide stay apart.
 COLUMN_STYLE = {"off": "-", "on": "-", "constant": "--", "shuffled": ":"}
@@ -342,11 +347,18 @@ def time_to_arrival_figure(summary: dict, quick: bool = False):
     return fig
 
 
-def _progress(a: dict) -> tuple[float, float, float]:
-    """(x, lo, hi) of an arm's progress: the restricted mean time-to-arrival where it has one, else mean speed."""
+def _crash_free(a: dict) -> bool:
+    return (a.get("progress") or {}).get("value") is not None
+
+
+def _progress(a: dict, crash_free: bool) -> tuple[float, float, float]:
+    """(x, lo, hi) of an arm's progress: over crash-free episodes (no interval recorded) where ``crash_free``,
+    else the restricted mean time-to-arrival where the arm has one, or its mean speed."""
+    if crash_free:
+        return (a["progress"]["value"], np.nan, np.nan) if _crash_free(a) else (np.nan, np.nan, np.nan)
     if "time_to_arrival" in a:
-        # the restricted mean (the matched-progress measure): finite where fewer than half arrive, and not
-        # stepped by the policy period as the median is
+        # the restricted mean: finite where fewer than half arrive, and not stepped by the policy period as the
+        # median is
         km = a["time_to_arrival"]
         return km["restricted_mean"], km.get("restricted_mean_lo", np.nan), km.get("restricted_mean_hi", np.nan)
     s = a["mean_speed"]
@@ -364,8 +376,9 @@ def pareto_figure(summary: dict, quick: bool = False):
         for a in arms:
             fams[a["family"]].append(a)
         goal = any("time_to_arrival" in a for a in arms)
+        crash_free = any(_crash_free(a) for a in arms)
         for fam_arms in sorted(fams.values(), key=lambda f: arm_label(f[0])):
-            pts = np.array([_progress(a) for a in fam_arms], float)
+            pts = np.array([_progress(a, crash_free) for a in fam_arms], float)
             rate = np.array([[100 * a["collision"][k] for k in ("rate", "lo", "hi")] for a in fam_arms])
             keep = np.isfinite(pts[:, 0])
             order = np.argsort(pts[keep, 0])
@@ -389,7 +402,8 @@ def pareto_figure(summary: dict, quick: bool = False):
                 for i, (a, xi, yi) in enumerate(zip(sel, x, y)):  # above and below in turn: neighbours stay apart
                     ax.annotate(params_label(a.get("params")) or "default", (xi, yi), xytext=(4, 4 if i % 2 else -10),
                                 textcoords="offset points", fontsize=7, color=colour)
-        ax.set_xlabel(PROGRESS_LABEL["time" if goal else "speed"])
+        ax.set_xlabel(PROGRESS_LABEL[("time" if goal else "speed") + ("" if crash_free else "-v2")])
+        ax.margins(x=0.1, y=0.1)  # room for the sweep labels at the ends
         ax.set_ylabel("collision rate %, Wilson 95 %\n(lower is better)")
         ax.set_title(f"{_short(sc)}: safety against progress (n = {_n_text(arms)} episodes per arm)",
                      fontsize=10, loc="left")
