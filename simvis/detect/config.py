@@ -40,6 +40,13 @@ class DetectorConfig:
     # training, a fixed-seed one at inference), 0 keeps all
     vfe_channels: int = 32
     max_points_per_pillar: int = 16
+    # the encoder: "pillar" (PointPillars: simvis.detect.pillars) or "voxel" (SECOND-style, simvis.detect.voxel:
+    # mean voxel features on pillar_size x voxel_height voxels, 3D conv stages of voxel_channels -- the first at
+    # stride 1, each further one halving the height -- the height folded into the channels, 1x1 to vfe_channels);
+    # the BEV backbone and the heads are the same for both
+    encoder: str = "pillar"
+    voxel_height: float = 0.5
+    voxel_channels: tuple[int, ...] = (16, 16, 32)
     # BEV backbone: one block per entry (strided first conv, then layers-1 convs), each upsampled to
     # ``out_stride`` and concatenated
     backbone_layers: tuple[int, ...] = (2, 3, 3)
@@ -83,6 +90,14 @@ class DetectorConfig:
                 raise ValueError(f"point_range: {axis} range [{a}, {b}] must be finite and increasing")
         if self.max_points_per_pillar < 0:
             raise ValueError(f"max_points_per_pillar: {self.max_points_per_pillar} must be >= 0 (0: no cap)")
+        if self.encoder not in ("pillar", "voxel"):
+            raise ValueError(f"encoder: {self.encoder!r} is not 'pillar' or 'voxel'")
+        nz = (self.point_range[5] - self.point_range[2]) / self.voxel_height if self.voxel_height > 0 else 0.0
+        if not (self.voxel_height > 0 and abs(nz - round(nz)) < 1e-6):
+            raise ValueError(f"voxel_height: {self.voxel_height} must be positive and divide the z range "
+                             f"[{self.point_range[2]}, {self.point_range[5]}]")
+        if not self.voxel_channels or any(int(c) <= 0 for c in self.voxel_channels):
+            raise ValueError(f"voxel_channels: {self.voxel_channels} must be one or more positive widths")
         if len(self.pillar_size) != 2 or not all(s > 0 for s in self.pillar_size):
             raise ValueError(f"pillar_size: {self.pillar_size} must be two positive numbers")
         n = len(self.backbone_layers)

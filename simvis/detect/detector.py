@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..boxes import validate_boxes
 from ..io import write_atomic
 from .config import DetectorConfig
-from .network import PillarNet
+from .network import PillarNet, build_network
 
 CHECKPOINT_FORMAT = "simvis-detector/1"
 
@@ -52,7 +52,7 @@ class Detector:
     def __init__(self, config: DetectorConfig | None = None, model: PillarNet | None = None,
                  meta: dict[str, Any] | None = None) -> None:
         self.config = config or DetectorConfig()
-        self.model = model if model is not None else PillarNet(self.config)
+        self.model = model if model is not None else build_network(self.config)
         self.model.eval()
         self.meta: dict[str, Any] = dict(meta or {})
 
@@ -76,7 +76,7 @@ class Detector:
             fmt = state.get("format") if isinstance(state, dict) else type(state).__name__
             raise ValueError(f"checkpoint: format {fmt!r} is not {CHECKPOINT_FORMAT!r}")
         config = DetectorConfig.from_dict(state["config"])
-        model = PillarNet(config)
+        model = build_network(config)
         model.load_state_dict(state["state_dict"])
         return cls(config, model, state.get("meta"))
 

@@ -115,3 +115,14 @@ class PillarNet(nn.Module):
         """Per frame the decoded detections (``simvis.detect.decode.decode`` of :meth:`forward`), computing the
         regression heads only where there are detections (:meth:`CenterHead.detect`)."""
         return self.head.detect(self.backbone(self.encoder(points)), self.config, skip)
+
+
+def build_network(config: DetectorConfig) -> nn.Module:
+    """The network ``config.encoder`` names: :class:`PillarNet` (``"pillar"``) or the SECOND-style
+    :class:`~simvis.detect.voxel.VoxelNet` (``"voxel"``); both take per-frame point tensors and return the same
+    head maps and detections."""
+    if config.encoder == "voxel":
+        from .voxel import VoxelNet  # voxel builds on this module's backbone and heads
+
+        return VoxelNet(config)
+    return PillarNet(config)

@@ -1,0 +1,104 @@
+"""The SECOND-style voxel backbone (simvis.detect.voxel): config, MeanVFE by hand, the same heads as the pillar
+model, training through Detector / Trainer (the backward pass spconv cannot run on CPU), save / load."""
+
+import numpy as np
+import pytest
+import torch
+
+from simvis.detect import Detector, DetectorConfig, PillarNet
+from simvis.detect.network import build_network
+from simvis.detect.synthetic import synthetic_frame
+from simvis.detect.training import Trainer, prepare_frames
+from simvis.detect.voxel import VoxelNet, mean_voxel_features, voxel_grid
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+# a small grid and network so that the tests run in seconds (as tests/test_detect_model.py)
+TINY = dict(
+    point_range=(-12.8, -6.4, -1.0, 12.8, 6.4, 4.0), pillar_size=(0.4, 0.4), vfe_channels=16,
+    backbone_layers=(1, 1, 1), backbone_channels=(16, 24, 32), upsample_channels=(16, 16, 16),
+    head_channels=24, head_hidden=16, encoder="voxel", voxel_height=1.0, voxel_channels=(8, 8),
+)
+
+
+def _frames(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [synthetic_frame(rng, 4, extent=11.0, ground_points=600) for _ in range(n)]
+
+
+def test_config_names_bad_voxel_values():
+    with pytest.raises(ValueError, match="encoder"):
+        DetectorConfig(encoder="sparse")
+    with pytest.raises(ValueError, match="voxel_height"):
+        DetectorConfig(voxel_height=0.3)  # 5 m of z range is not a whole number of 0.3 m layers
+    with pytest.raises(ValueError, match="voxel_channels"):
+        DetectorConfig(voxel_channels=())
+    cfg = DetectorConfig(encoder="voxel")
+    assert DetectorConfig.from_dict(cfg.to_dict()) == cfg and voxel_grid(cfg) == (240, 72, 10)
+
+
+def test_mean_voxel_features_by_hand():
+    cfg = DetectorConfig(**TINY)
+    # two points in the voxel x [0, 0.4), y [0, 0.4), z [0, 1) (index x 32, y 16, z 1), one in another frame
+    pts = torch.tensor([[0.1, 0.1, 0.25], [0.3, 0.1, 0.75]])
+    v = mean_voxel_features([pts, torch.tensor([[-12.7, -6.3, -0.9]]), torch.zeros((0, 3))], cfg)
+    assert tuple(v.shape) == (3, 4, 5, 32, 64)
+    np.testing.assert_allclose(v[0, :, 1, 16, 32].numpy(), [0.0, -0.25, 0.0, np.log(3.0)], atol=1e-6)
+    assert int((v[0, 3] > 0).sum()) == 1  # one occupied voxel
+    np.testing.assert_allclose(v[1, :, 0, 0, 0].numpy(), [-0.25, -0.25, -0.4, np.log(2.0)], atol=1e-6)
+    assert float(v[2].abs().sum()) == 0.0
+
+
+def test_same_heads_and_maps_as_the_pillar_model():
+    vox = DetectorConfig(**TINY)
+    pil = vox.replace(encoder="pillar")
+    pts = [torch.from_numpy(f["points"][:, :3].astype(np.float32)) for f in _frames(2)]
+    mv, mp = VoxelNet(vox).eval()(pts), PillarNet(pil).eval()(pts)
+    assert {k: tuple(v.shape) for k, v in mv.items()} == {k: tuple(v.shape) for k, v in mp.items()}
+    assert isinstance(build_network(vox), VoxelNet) and isinstance(build_network(pil), PillarNet)
+    with pytest.raises(ValueError, match="encoder"):
+        VoxelNet(pil)
+    # the height is strided away: 5 layers -> 3 after one stride-2 stage, folded into the channels
+    assert VoxelNet(vox).encoder.out_depth == 3
+
+
+def _trained(steps):
+    torch.manual_seed(0)
+    cfg = DetectorConfig(**TINY)
+    frames = prepare_frames(_frames(2), cfg)
+    tr = Trainer(cfg, frames, iters=steps, batch_size=2, lr=3e-3, flip=False, max_rotation=0.0)
+    stem = tr.detector.model.encoder.middle[0].weight.detach().clone()
+    for _ in range(steps):
+        tr.step()
+    return tr, stem
+
+
+def test_a_training_step_reaches_the_voxel_stem():
+    """The backward pass runs through the 3D convolutions (what spconv cannot do on this CPU stack); the fast
+    twin of the slow test below."""
+    tr, stem = _trained(2)
+    grad_moved = tr.detector.model.encoder.middle[0].weight
+    assert not torch.equal(stem, grad_moved)
+    assert all(np.isfinite(h["loss"]) for h in tr.history)
+
+
+@pytest.mark.slow
+def test_training_steps_lower_the_loss():
+    tr, _ = _trained(20)
+    first, last = tr.history[0]["loss"], np.mean([h["loss"] for h in tr.history[-4:]])
+    assert last < 0.7 * first
+
+
+def test_detector_save_load_predict_round_trip(tmp_path):
+    torch.manual_seed(0)
+    cfg = DetectorConfig(**TINY, score_threshold=0.0, top_k=10)
+    det = Detector(cfg)
+    assert isinstance(det.model, VoxelNet)
+    det.save(tmp_path / "v.pt")
+    back = Detector.load(tmp_path / "v.pt")
+    assert isinstance(back.model, VoxelNet) and back.config == cfg
+    pts = _frames(1)[0]["points"]
+    a, b = det.predict(pts), back.predict(pts)
+    assert a["boxes"].shape == (10, 7)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
