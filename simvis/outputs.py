@@ -36,13 +36,33 @@ from typing import Any
 
 __all__ = [
     "HelpFormatter", "OutputError", "append_chunk", "check_output_dir", "check_output_file",
-    "check_outputs_or_exit", "clean_stale_tmp", "exit_with_parent", "interrupted", "is_empty_dir", "read_chunks",
+    "check_outputs_or_exit", "clean_stale_tmp", "int_at_least", "exit_with_parent", "interrupted", "is_empty_dir", "read_chunks",
     "read_text_file", "refuse_non_empty", "run_main", "timestamped",
 ]
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
     """The ``--help`` of every simvis command line: the description as written, and each option's default."""
+
+
+def int_at_least(low: int, flag: str = "the value") -> Callable[[str], int]:
+    """An argparse ``type``: an integer >= ``low``, else argparse's one line naming ``flag`` and the value.
+
+    >>> int_at_least(1, "--episodes")("-1")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: --episodes must be an integer >= 1, got -1
+    """
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {v}")
+        return v
+
+    return parse
 
 
 class OutputError(ValueError):

@@ -5,6 +5,8 @@ In-process calls of the mains (``agents.cli.main`` returns the exit code); the h
 
 import ast
 import functools
+import runpy
+import sys
 from pathlib import Path
 
 import pytest
@@ -140,3 +142,23 @@ def test_scripts_are_thin_front_ends_over_the_same_mains():
         name = {"demo.py": "demo", "label_dataset.py": "label", "record_video.py": "record-video",
                 "train_ppo.py": "train-ppo"}[script]
         assert cli.COMMANDS[name].target == target
+
+
+def test_python_m_agents_study_runs_the_study_cli(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["agents.study", "--help"])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_module("agents.study", run_name="__main__")
+    assert e.value.code == 0 and "--episodes" in capsys.readouterr().out
+
+
+def test_demo_refuses_a_non_empty_out_before_drawing_anything(tmp_path, monkeypatch, capsys):
+    """(Its default, a new runs/demo/<UTC time>, is simvis.outputs.timestamped: test_outputs.py.)"""
+    import agents.commands.demo as demo
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(demo, "scene_demo", lambda out: pytest.fail("the scene was drawn"))
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "summary.md").write_text("a committed result")
+    assert cli.main(["demo", "--skip-study", "--out", "mine"]) == 2
+    assert "mine is not empty (1 file(s), e.g. summary.md): pass --force" in capsys.readouterr().err
+    assert (tmp_path / "mine" / "summary.md").read_text() == "a committed result"

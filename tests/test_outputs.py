@@ -249,7 +249,8 @@ def test_kill_9_on_the_study_leaves_no_worker_or_resource_tracker_behind(tmp_pat
     p.kill()
     p.wait()
     t0 = time.time()
-    while any(_alive(k) for k in kids) and time.time() - t0 < 20:
+    # a worker still importing (tens of seconds at load 10 on 2 cores) exits as soon as its initializer runs
+    while any(_alive(k) for k in kids) and time.time() - t0 < 180:
         time.sleep(0.2)
     assert not [k for k in kids if _alive(k)]
 

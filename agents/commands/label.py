@@ -12,20 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from simvis.outputs import HelpFormatter
-
-
-def _at_least_1(flag: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= 1, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= 1, got {v}")
-        return v
-
-    return parse
+from simvis.outputs import HelpFormatter, int_at_least
 
 
 def parser() -> argparse.ArgumentParser:
@@ -37,9 +24,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", default="v1.0-mini", help="nuScenes version")
     ap.add_argument("--sensor", default=None,
                     help="KITTI: velodyne (None: velodyne) or camera (the left colour camera's centre)")
-    ap.add_argument("--checkpoint-every", type=_at_least_1("--checkpoint-every"), default=200,
+    ap.add_argument("--checkpoint-every", type=int_at_least(1, "--checkpoint-every"), default=200,
                     help="frames between atomic rewrites of --out")
-    ap.add_argument("--limit", type=_at_least_1("--limit"), default=None,
+    ap.add_argument("--limit", type=int_at_least(1, "--limit"), default=None,
                     help="label at most this many new frames (None: all)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap

@@ -19,20 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from simvis.outputs import HelpFormatter
-
-
-def _int_at_least(flag: str, low: int):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {text!r}") from None
-        if v < low:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {v}")
-        return v
-
-    return parse
+from simvis.outputs import HelpFormatter, int_at_least
 
 
 def _positive_float(text: str) -> float:
@@ -62,7 +49,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--env", default="simvis/highway-fast-v0", choices=list(envs.ENV_IDS), metavar="ENV_ID",
                     help="the simvis env id to record")
     ap.add_argument("--seed", type=int, default=0, help="the episode's reset seed (and the random policy's)")
-    ap.add_argument("--steps", type=_int_at_least("--steps", 1), default=40,
+    ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=40,
                     help="policy steps to record (fewer if the episode ends)")
     ap.add_argument("--policy", choices=["idle", "random"], default="idle", help="what the ego does")
     ap.add_argument("--config", type=_json_object, default={},

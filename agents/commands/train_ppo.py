@@ -20,7 +20,7 @@ import signal
 import sys
 from pathlib import Path
 
-from simvis.outputs import HelpFormatter
+from simvis.outputs import HelpFormatter, int_at_least
 
 
 def parse_arms(text: str) -> list[tuple[str, str]]:
@@ -49,19 +49,6 @@ def _env_id(text: str) -> str:
     return text
 
 
-def _int_at_least(flag: str, low: int):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {text!r}") from None
-        if v < low:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer >= {low}, got {v}")
-        return v
-
-    return parse
-
-
 def parser() -> argparse.ArgumentParser:
     from agents.ppo import GRID_BACKENDS, POLICIES, VEC_BACKENDS, VISIBILITY_MODES, PPOConfig
     from agents.reward import RewardConfig
@@ -74,7 +61,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--perception", help="one arm: the perception mode (with --visibility)")
     ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
     ap.add_argument("--seed", type=int, help="one training seed (for --seeds)")
-    ap.add_argument("--steps", type=_int_at_least("--steps", 1), default=d.steps, help="total environment steps per run")
+    ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=d.steps, help="total environment steps per run")
     ap.add_argument("--root", type=Path, default=Path("runs/ppo"), help="parent folder of the runs")
     ap.add_argument("--out", type=Path, default=None, help="folder of a single run (instead of --root/<name>)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoints")
