@@ -319,3 +319,18 @@ def test_every_script_that_writes_checks_its_output_before_work(script, extra, c
         module.main(["--out", "/proc/simvis-x/out.json", *extra])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "/proc/simvis-x" in err.splitlines()[-1] and "cannot create" in err
+
+
+def test_a_binary_episodes_csv_or_summary_to_merge_is_named(tmp_path, capsys):
+    from agents.study import read_episodes
+    from agents.study.output import read_summary
+
+    (tmp_path / "episodes.csv").write_bytes(b"\x89PNG\r\n\x1a\n\x00")
+    with pytest.raises(ValueError, match=r"episodes.csv: not a text file \(episodes.csv\): byte 0x89 at offset 0"):
+        read_episodes(tmp_path / "episodes.csv")
+    (tmp_path / "summary.json").write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ValueError, match=r"summary.json: not a text file"):
+        read_summary(tmp_path)
+    out = tmp_path / "new"
+    with pytest.raises(SystemExit, match=r"compare_planners.py: .*episodes.csv: not a text file"):
+        cli.main(["--episodes", "1", *TINY[:6], "--planners", "", "--add-to", str(tmp_path), "--out", str(out)])

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from simvis.io import write_atomic, write_json_atomic
+from simvis.outputs import read_text_file
 
 from .grid import Arm
 from .plots import plot_summary  # noqa: F401  (re-exported: the plots moved to agents.study.plots)
@@ -250,8 +251,9 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{path}: no such episodes.csv")
-    with open(path, newline="") as f:
-        rows = [{k: _parse_cell(path, i + 2, k, v) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
+    text = read_text_file(path, "episodes.csv")  # a binary or undecodable file is named, not a UnicodeDecodeError
+    rows = [{k: _parse_cell(path, i + 2, k, v) for k, v in r.items()}
+            for i, r in enumerate(csv.DictReader(io.StringIO(text, newline="")))]
     runs: dict[tuple, dict[int, str]] = defaultdict(dict)
     keys: list[tuple] = []  # each row's arm key, in row order
     for r in rows:
@@ -309,6 +311,6 @@ def read_summary(out: Path) -> dict | None:
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
+        return json.loads(read_text_file(path, "summary.json"))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
