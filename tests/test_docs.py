@@ -161,9 +161,10 @@ def simvis_flags() -> dict[str, list[str]]:
 
 
 @pytest.mark.parametrize("command", sorted(simvis_flags()))
-def test_simvis_commands_in_pages_parse(command):
-    proc = subprocess.run([sys.executable, "-m", "agents.cli", command, "--help"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
-    assert proc.returncode == 0, f"the docs run `simvis {command}`: {proc.stderr[-2000:]}"
-    missing = [f for f in simvis_flags()[command] if f not in proc.stdout and f != "--help"]
+def test_simvis_commands_in_pages_parse(command, capsys):
+    from agents import cli  # in-process, as tests/test_cli.py: no interpreter start per command
+
+    assert cli.main([command, "--help"]) == 0, f"the docs run `simvis {command}`: {capsys.readouterr().err}"
+    out = capsys.readouterr().out
+    missing = [f for f in simvis_flags()[command] if f not in out and f != "--help"]
     assert not missing, f"the docs pass {missing} to `simvis {command}`, whose --help does not list them"
