@@ -11,8 +11,14 @@ import envs
 
 #: The study's visibility arms -> the envs' ``visibility_feature`` value.
 VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
+#: The arms that add road visibility to the observation (``road_visibility_observation``, docs/envs.md "Road
+#: visibility"): name -> (the visibility column's arm, ``road_visibility_constant``). The observation becomes a
+#: Dict ``{"kinematics", "road_visibility"}``.
+ROAD_VISIBILITY_ARMS = {"road": ("off", False), "both": ("on", False), "road-constant": ("off", True)}
+#: Every visibility arm an env can be built for.
+ARMS = (*VISIBILITY_MODES, *ROAD_VISIBILITY_ARMS)
 
-__all__ = ["VISIBILITY_MODES", "env_config", "has_junction", "make_env"]
+__all__ = ["ARMS", "ROAD_VISIBILITY_ARMS", "VISIBILITY_MODES", "env_config", "has_junction", "make_env"]
 
 
 def has_junction(env_id: str) -> bool:
@@ -25,7 +31,8 @@ def has_junction(env_id: str) -> bool:
 
 
 def env_config(env_id: str, visibility: str, perception: str, extra: dict | None = None) -> dict:
-    """The env config of one study arm: ``visibility`` in {on, off, constant}, ``perception`` a mode name.
+    """The env config of one study arm: ``visibility`` in :data:`ARMS` (the column's on / off / constant, or a
+    road-visibility arm of :data:`ROAD_VISIBILITY_ARMS`), ``perception`` a mode name.
 
     A scenario without a junction drives with its facts' target speeds (``envs.HIGHWAY_TARGET_SPEEDS``); a
     junction keeps its own.
@@ -38,12 +45,19 @@ def env_config(env_id: str, visibility: str, perception: str, extra: dict | None
     {'visibility_feature': True, 'perception': 'oracle'}
     >>> env_config("simvis/cutout-v0", "off", "oracle")["action"]["target_speeds"]
     [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+    >>> env_config("simvis/intersection-fast-v0", "road-constant", "calibrated")
+    {'visibility_feature': False, 'perception': 'calibrated', 'road_visibility_observation': True, 'road_visibility_constant': True}
     """
-    if visibility not in VISIBILITY_MODES:
-        raise ValueError(f"visibility must be one of {sorted(VISIBILITY_MODES)}, got {visibility!r}")
+    if visibility not in ARMS:
+        raise ValueError(f"visibility must be one of {list(ARMS)}, got {visibility!r}")
     if not isinstance(perception, str) or not perception:
         raise ValueError(f"perception must be a mode name ('oracle', 'occluded', ...), got {perception!r}")
-    cfg: dict = {"visibility_feature": VISIBILITY_MODES[visibility], "perception": perception}
+    column, constant = ROAD_VISIBILITY_ARMS.get(visibility, (visibility, None))
+    cfg: dict = {"visibility_feature": VISIBILITY_MODES[column], "perception": perception}
+    if constant is not None:
+        cfg["road_visibility_observation"] = True
+        if constant:
+            cfg["road_visibility_constant"] = True
     facts = envs.scenario_facts(env_id)
     if not facts.has_junction:
         cfg["action"] = {"type": "DiscreteMetaAction", "target_speeds": list(facts.target_speeds)}

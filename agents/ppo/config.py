@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-from ..arm_env import VISIBILITY_MODES
+from ..arm_env import ARMS, VISIBILITY_MODES
 from ..lane_change_guard import VETO_ACTIONS
 from ..reward import RewardConfig
 
@@ -84,8 +84,11 @@ class PPOConfig:
     ----------
     env_id : str
         A simvis env id (``simvis/intersection-v0``, ``simvis/highway-fast-v0``, ``simvis/cutout-v0``, ...).
-    visibility : {"on", "off", "constant"}
-        The observation's visibility column (``visibility_feature`` True / False / "constant").
+    visibility : {"on", "off", "constant", "road", "both", "road-constant"}
+        The observation's visibility column (``visibility_feature`` True / False / "constant"), or a road-visibility
+        arm (``agents.arm_env.ROAD_VISIBILITY_ARMS``: road visibility without the column, with it, or its constant
+        "all visible" control without it): the observation is then a Dict ``{"kinematics", "road_visibility"}``
+        (SB3's ``MultiInputPolicy``, :mod:`agents.ppo.road_features`). Part of the run's name, as every arm.
     perception : str
         The env's perception mode (``oracle``, ``occluded``, ``calibrated``, ...).
     seed : int
@@ -181,8 +184,8 @@ class PPOConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.env_id, str) or not self.env_id.startswith("simvis/"):
             raise _bad("env_id", self.env_id, "a simvis env id ('simvis/...')")
-        if self.visibility not in VISIBILITY_MODES:
-            raise _bad("visibility", self.visibility, f"one of {sorted(VISIBILITY_MODES)}")
+        if self.visibility not in ARMS:
+            raise _bad("visibility", self.visibility, f"one of {list(ARMS)}")
         if not isinstance(self.perception, str) or not self.perception:
             raise _bad("perception", self.perception, "a perception mode name ('oracle', 'calibrated', ...)")
         try:

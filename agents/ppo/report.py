@@ -12,6 +12,7 @@ import numpy as np
 
 from simvis.io import write_atomic, write_json_atomic
 
+from ..frame_stack import newest_frame
 from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .envs import make_train_env
@@ -59,7 +60,7 @@ def planner_reference(config: PPOConfig, planner: str = "idm-mobil") -> dict:
     def build(env):
         pol = make_planner(planner, env)
         # the planner decodes the env's own observation: the newest frame of the stack
-        return (lambda obs: pol(obs[-1])), pol.reset
+        return (lambda obs: pol(newest_frame(obs))), pol.reset
 
     return {"planner": planner, **_evaluate_in(config, build, config.eval_episodes)}
 

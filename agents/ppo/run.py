@@ -138,13 +138,16 @@ def new_model(config: PPOConfig, vec, tensorboard_log: str | None = None):
     """A fresh SB3 PPO model of ``config`` on the vectorised env ``vec`` (what a new run starts from)."""
     from stable_baselines3 import PPO
 
-    from .attention import policy_kwargs
+    from .road_features import policy_setup
 
+    # a road-visibility arm observes a Dict: SB3's MultiInputPolicy (agents.ppo.road_features)
+    policy, kwargs = policy_setup(config.policy, config.net_arch, config.attention_dim, config.attention_heads,
+                                  vec.observation_space)
     return PPO(
-        "MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
+        policy, vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
         batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
         gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-        policy_kwargs=policy_kwargs(config.policy, config.net_arch, config.attention_dim, config.attention_heads),
+        policy_kwargs=kwargs,
         tensorboard_log=tensorboard_log,
         seed=config.seed, device="cpu", verbose=0,
     )
@@ -412,6 +415,16 @@ class PPORun:
         """The action for one model input: the stacked observation ``(k, *obs)`` or, with ``frame_stack=1``, a
         raw observation (normalised here). For a policy that stacks by itself use :class:`agents.ppo.PPOPolicy`."""
         a = normalize(obs)
+        if isinstance(a, dict):  # a road-visibility arm: each key's shape as the model's Dict space has it
+            want = {k: tuple(sp.shape) for k, sp in self.model.observation_space.spaces.items()}
+            have = {k: v.shape for k, v in a.items()}
+            if self.config.frame_stack == 1 and have.keys() == want.keys() and all(
+                    (1, *have[k]) == want[k] for k in want):
+                a = {k: v[None] for k, v in a.items()}
+            elif have != want:
+                raise ValueError(f"predict: observation of shapes {have}, the model takes {want}")
+            action, _ = self.model.predict(a, deterministic=deterministic)
+            return int(action)
         want = self.model.observation_space.shape
         if a.shape != want:
             if self.config.frame_stack == 1 and (1, *a.shape) == tuple(want):

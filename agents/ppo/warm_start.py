@@ -26,8 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..frame_stack import newest_frame
 from .config import DEMO_EPISODE_LIMIT, DEMO_SEED_BASE, PPOConfig
 from .envs import make_train_env
+from .road_features import as_tensor, concat_observations, stack_observations, take
 
 __all__ = ["Demonstrations", "behaviour_clone", "collect_demonstrations", "concatenate", "demo_seeds",
            "discounted_returns", "warm_start"]
@@ -47,7 +49,8 @@ def demo_seeds(seed: int, episodes: int) -> list[int]:
 
 @dataclass
 class Demonstrations:
-    """Recorded decisions labelled by a planner: ``obs`` (N, *policy input) float32, ``actions`` (N,) int64 the
+    """Recorded decisions labelled by a planner: ``obs`` (N, *policy input) float32 (a road-visibility arm: a Dict
+    of such arrays, one per observation key), ``actions (N,) int64 the
     planner's action, ``driven`` (N,) int64 the action taken (the planner's own in its demonstrations, the clone's
     in DAgger's rounds), ``returns`` (N,) float32 discounted return-to-go, ``episode`` (N,) int64 the episode index
     of each decision; and per episode ``crashed`` / ``arrived`` (E,) bool."""
@@ -97,8 +100,9 @@ def collect_demonstrations(config: PPOConfig, planner: str, seeds, act=None) -> 
             pol.reset()
             rewards, done, crash, arr = [], False, False, False
             while not done:
-                label = int(pol(obs[-1]))  # the planner decodes the newest frame of the stack
-                obs_l.append(np.asarray(obs, np.float32))
+                label = int(pol(newest_frame(obs)))  # the planner decodes the newest Kinematics frame of the stack
+                obs_l.append({k: np.asarray(v, np.float32) for k, v in obs.items()} if isinstance(obs, dict)
+                             else np.asarray(obs, np.float32))
                 act_l.append(label)
                 drv_l.append(label if act is None else int(act(obs_l[-1])))
                 obs, r, terminated, truncated, info = env.step(drv_l[-1])
@@ -112,7 +116,7 @@ def collect_demonstrations(config: PPOConfig, planner: str, seeds, act=None) -> 
             arrived.append(arr and not crash)
     finally:
         env.close()
-    return Demonstrations(obs=np.stack(obs_l), actions=np.asarray(act_l, np.int64),
+    return Demonstrations(obs=stack_observations(obs_l), actions=np.asarray(act_l, np.int64),
                           driven=np.asarray(drv_l, np.int64), returns=np.concatenate(ret_l).astype(np.float32), episode=np.concatenate(ep_l),
                           crashed=np.asarray(crashed), arrived=np.asarray(arrived))
 
@@ -121,7 +125,7 @@ def concatenate(parts: list[Demonstrations]) -> Demonstrations:
     """The demonstrations of several collections, episodes renumbered in order."""
     offsets = np.cumsum([0] + [len(p.crashed) for p in parts[:-1]])
     return Demonstrations(
-        obs=np.concatenate([p.obs for p in parts]), actions=np.concatenate([p.actions for p in parts]),
+        obs=concat_observations([p.obs for p in parts]), actions=np.concatenate([p.actions for p in parts]),
         driven=np.concatenate([p.driven for p in parts]),
         returns=np.concatenate([p.returns for p in parts]),
         episode=np.concatenate([p.episode + o for p, o in zip(parts, offsets)]),
@@ -143,7 +147,7 @@ def behaviour_clone(model, demos: Demonstrations, epochs: int, *, batch_size: in
     n_ep = int(demos.crashed.shape[0])
     n_hold = min(max(int(round(holdout * n_ep)), 1 if n_ep > 1 and holdout > 0 else 0), n_ep - 1)
     train = demos.episode < n_ep - n_hold
-    obs = torch.as_tensor(demos.obs, device=policy.device)
+    obs = as_tensor(demos.obs, policy.device)
     act = torch.as_tensor(demos.actions, device=policy.device)
     ret = torch.as_tensor(demos.returns, device=policy.device)
     idx_train = torch.as_tensor(np.flatnonzero(train), device=policy.device)
@@ -154,7 +158,7 @@ def behaviour_clone(model, demos: Demonstrations, epochs: int, *, batch_size: in
         perm = idx_train[torch.randperm(len(idx_train), generator=gen)]
         for start in range(0, len(perm), batch_size):
             b = perm[start:start + batch_size]
-            values, log_prob, _ = policy.evaluate_actions(obs[b], act[b])
+            values, log_prob, _ = policy.evaluate_actions(take(obs, b), act[b])
             loss = -log_prob.mean() + value_coef * torch.nn.functional.mse_loss(values.flatten(), ret[b])
             opt.zero_grad()
             loss.backward()
@@ -166,8 +170,8 @@ def behaviour_clone(model, demos: Demonstrations, epochs: int, *, batch_size: in
             return {"decisions": 0, "accuracy": None, "policy_loss": None, "value_loss": None, "confusion": None}
         m = torch.as_tensor(np.flatnonzero(mask), device=policy.device)
         with torch.no_grad():
-            values, log_prob, _ = policy.evaluate_actions(obs[m], act[m])
-            probs = policy.get_distribution(obs[m]).distribution.probs
+            values, log_prob, _ = policy.evaluate_actions(take(obs, m), act[m])
+            probs = policy.get_distribution(take(obs, m)).distribution.probs
         pred = probs.argmax(1).cpu().numpy()
         n_act = probs.shape[1]
         confusion = np.zeros((n_act, n_act), int)  # [planner's action][clone's argmax action]
