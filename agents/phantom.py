@@ -27,8 +27,10 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    before the phantom's front can reach it (:func:`clearing_time`). Once the ego cannot stop before the zone any
    more (its footprint is in it, or ``v^2 / (2 comfort_decel)`` exceeds the distance), that conflict is
    *committed*: it no longer restricts, the ego clears it as IDM + MOBIL drives. With ``phantom_decel`` > 0
-   (off by default) the phantom is a road user that brakes once it sees the ego (sight is mutual): one that could
-   stop before the zone after ``reaction_time`` at ``phantom_decel`` does not restrict.
+   (the tuned default: 4) the phantom is a road user that brakes once it sees the ego (sight is mutual): one
+   that could stop before the zone after ``reaction_time`` at ``phantom_decel`` does not restrict. The pure worst
+   case (``phantom_decel=0``) never crossed the junction or turned left in tuning: no position from which the ego
+   can still stop sees far enough past the corner buildings or the queued left-turners.
 3. **Approach and creep.** Approaching a zone it may not enter yet is allowed at any speed from which it can stop
    before it (2.); within ``creep_distance`` of such a zone the target speed is at most ``creep_speed`` (at least
    the lowest non-zero target speed: the ego must be able to move). So it creeps toward the point where sight
@@ -69,8 +71,10 @@ class HiddenRoadUserParams:
     #: ``hidden`` flags, i.e. its threshold). Probes the map marks hidden for another reason (beyond perception
     #: range) stay hidden at any threshold.
     visibility_threshold: float | None = None
-    #: A conflicting lane's phantom drives at the lane's speed limit plus this (m/s; may be negative, floored at 0).
-    phantom_speed_margin: float = 2.0
+    #: A phantom drives at its lane's speed limit plus this (m/s; may be negative, floored at 0). Tuned
+    #: (docs/planners.md): -2 with ``phantom_decel`` 4; +2 with a phantom that never brakes never crossed the
+    #: junction (17 of 20 tuning episodes timed out, the other 3 were hit while waiting).
+    phantom_speed_margin: float = -2.0
     #: The ego's reaction time on top of the policy period (s): it travels this long at its speed before braking.
     reaction_time: float = 0.5
     #: The deceleration the ego plans its stops with (m/s^2; below the ego's braking limit, 6 in the scenarios).
@@ -89,8 +93,8 @@ class HiddenRoadUserParams:
     clear_margin_s: float = 0.5
     #: A conflicting lane's phantom that sees the ego brakes at this deceleration after ``reaction_time`` (m/s^2;
     #: 0: it never brakes, the pure worst case). Sight is mutual: a phantom that could stop before the zone from
-    #: where it may hide does not restrict the ego.
-    phantom_decel: float = 0.0
+    #: where it may hide does not restrict the ego. Tuned (with ``phantom_speed_margin``).
+    phantom_decel: float = 4.0
     #: How far along the route, and upstream of a conflict, the rules look (m).
     lookahead: float = 150.0
     #: Length of a phantom (m): its rear is half of it before a hidden probe's centre, its front half after.

@@ -25,6 +25,12 @@ SPACING = 2.0
 PROBE = (4.0, 1.8, 1.5)
 
 
+def STRICT(env):  # noqa: N802  (a planner factory like the others)
+    """The pure worst case of issue 25 (a phantom at the speed limit + 2 m/s that never brakes): the hand-worked
+    numbers below are for it, whatever the tuned defaults."""
+    return make_worst_case_planner(env, phantom_speed_margin=2.0, phantom_decel=0.0)
+
+
 def full_map(u, hidden=lambda li, lane, s: False, constant=False) -> RoadVisibility:
     """A hand-built map over every lane of the network: probes every ``SPACING`` m, hidden where
     ``hidden(lane_index, lane, s)`` (``s``: the probes' arc positions, an array) is true."""
@@ -227,7 +233,7 @@ def _drive_junction(make, open_at: float, steps: int = 40):
 
 
 def test_never_enters_where_sight_never_opens():
-    fronts, first, arrived, planner = _drive_junction(make_worst_case_planner, open_at=-np.inf)
+    fronts, first, arrived, planner = _drive_junction(STRICT, open_at=-np.inf)
     assert not arrived and np.all(fronts < first)  # never into the first conflict zone
     ego = planner.env.unwrapped.vehicle
     assert ego.speed < 0.1 and first - fronts[-1] < 8.0  # it came up to where it can still stop, and waits there
@@ -239,7 +245,7 @@ def test_never_enters_where_sight_never_opens():
 def test_goes_where_sight_opens():
     # 1 Hz: from standstill the first step up (4.5 m/s) needs 5.8 m + 1 m margin to stop, so it waits 6.8 m out;
     # sight opening at 8 m is within its reach, and it must go
-    fronts, first, arrived, planner = _drive_junction(make_worst_case_planner, open_at=8.0)
+    fronts, first, arrived, planner = _drive_junction(STRICT, open_at=8.0)
     assert arrived
     assert planner.rule_counts["conflict"] > 0  # it did slow for the hidden approaches first
 
@@ -293,7 +299,7 @@ def test_lane_change_needs_a_phantom_follower_that_can_stop():
     7 * 0.5 + 7^2 / 8 + 1 = 10.6 m to stop. Hidden up to 20 m behind the ego's centre (bumper gap 15.5 m): the lane
     change is allowed; up to 10 m behind (gap 5.5 m) or beside the ego: refused. The left lane stays visible."""
     env, u, obs = _road()
-    planner = make_worst_case_planner(env)
+    planner = STRICT(env)
     ego = u.vehicle
     per = planner.perceive(obs)
     x = float(ego.position[0])
@@ -302,3 +308,24 @@ def test_lane_change_needs_a_phantom_follower_that_can_stop():
         planner.map = full_map(u, lambda li, lane, s, b=behind: (li == right) & (s >= x - b - 30.0) & (s <= x - b))
         assert planner.lane_change_allowed(u, ego, per, right) == allowed, behind
         assert planner.lane_change_allowed(u, ego, per, left)
+
+
+def test_a_yielding_phantom_far_enough_out_does_not_restrict():
+    """The west approach hidden up to 41 m before its end (last hidden probe at s = 59 of 100): a phantom there
+    (front 2 m ahead of the probe) is 41 - 2 + lane_in m from the straight crossing's zone. At 12 m/s it arrives in
+    that / 12 s; at 8 m/s braking at 4 m/s^2 it stops within 8 * 0.5 + 8^2 / 8 = 12 m: no phantom."""
+    env, u = _junction()
+    ego = u.vehicle
+    route = route_lanes(u, ego, ego.lane_index, 150.0)
+    conflict = next(c for c in route_conflicts(u.road.network, route, 2.0, (ego.LENGTH, ego.WIDTH))
+                    if c.lane_index == ("ir1", "il3", 0))
+    rv = full_map(u, lambda li, lane, s: (li == ("o1", "ir1", 0)) & (s < 60.0))
+    strict = STRICT(env)
+    strict.map = rv
+    assert strict.phantom_arrival(u, conflict) == pytest.approx((41.0 - 2.0 + conflict.lane_in) / 12.0)
+    yielding = make_worst_case_planner(env, phantom_speed_margin=-2.0, phantom_decel=4.0)
+    yielding.map = rv
+    assert yielding.phantom_arrival(u, conflict) == np.inf
+    # hidden up to 5 m before the end: 5 - 2 + lane_in < 12 m, it cannot stop: it counts
+    yielding.map = full_map(u, lambda li, lane, s: (li == ("o1", "ir1", 0)) & (s < 96.0))
+    assert yielding.phantom_arrival(u, conflict) == pytest.approx((5.0 - 2.0 + conflict.lane_in) / 8.0)
