@@ -36,15 +36,6 @@ from .config import (
     run_name,
 )
 from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds
-from .envs import (
-    HIGHWAY_TARGET_SPEEDS,
-    env_config,
-    has_junction,
-    make_env,
-    make_train_env,
-    make_vec_env,
-)
-from .grid import GRID_BACKENDS, grid_configs, train_grid
 from .plateau import plateau_check
 from .policy import PPOPolicy
 from .publish import copy_finished, copy_run
@@ -66,6 +57,15 @@ from .run import (
     read_run_config,
     resume_point,
 )
+from .train_env import (
+    HIGHWAY_TARGET_SPEEDS,
+    env_config,
+    has_junction,
+    make_env,
+    make_train_env,
+    make_vec_env,
+)
+from .training_grid import GRID_BACKENDS, grid_configs, train_grid
 
 __all__ = [
     "BEST_MODEL", "best_model_step", "best_row", "EVAL_SEED_BASE", "GRID_BACKENDS", "POLICIES", "HIGHWAY_TARGET_SPEEDS", "has_junction", "PPOConfig", "PPOPolicy", "PPORun",

@@ -15,9 +15,9 @@ from simvis.io import write_atomic, write_json_atomic
 from ..frame_stack import newest_frame
 from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
-from .envs import make_train_env
 from .plateau import PLATEAU_MARGIN, PLATEAU_WINDOW, plateau_check
 from .run import PPORun, read_run_config
+from .train_env import make_train_env
 
 __all__ = ["evaluate_run", "find_runs", "planner_reference", "reference_config", "reference_key", "summarize_runs"]
 

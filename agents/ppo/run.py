@@ -39,7 +39,7 @@ from simvis.outputs import interrupted as interrupt_of
 from ..frame_stack import ObsStack, normalize
 from .config import PPOConfig
 from .curve import best_row, evaluate, plot_curves, read_curve, validation_seeds, write_curve
-from .envs import env_config, make_train_env, make_vec_env
+from .train_env import env_config, make_train_env, make_vec_env
 
 #: This module's logger (the ``simvis`` tree: scripts configure it, the library never prints).
 log = logging.getLogger(f"simvis.{__name__}")

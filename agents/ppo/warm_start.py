@@ -28,8 +28,8 @@ import numpy as np
 
 from ..frame_stack import newest_frame
 from .config import DEMO_EPISODE_LIMIT, DEMO_SEED_BASE, PPOConfig
-from .envs import make_train_env
 from .road_features import as_tensor, concat_observations, stack_observations, take
+from .train_env import make_train_env
 
 __all__ = ["Demonstrations", "behaviour_clone", "collect_demonstrations", "concatenate", "demo_seeds",
            "discounted_returns", "warm_start"]
