@@ -369,8 +369,9 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         """The road-visibility map the planner drives on this decision: the env's (``u.road_visibility()``)."""
         return u.road_visibility()
 
-    def decide(self, u, ego, per: Perceived) -> int:
+    def decide(self, unwrapped, ego, perceived: Perceived) -> int:
         """IDM + MOBIL's action, restricted by the phantom rules (module docstring)."""
+        u, per = unwrapped, perceived
         self.map = self.road_visibility(u)
         self._fired = set()
         try:
@@ -486,7 +487,7 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
     # -- the restriction ---------------------------------------------------------------------------------
     def candidates(self, u, ego) -> dict[str, float]:
         """The longitudinal actions and their target speeds [m/s], as IDM + MOBIL forms them."""
-        actions = self._actions(u)
+        actions = dict(u.action_type.actions_indexes)
         speeds = self.target_speeds(ego)
         v = float(ego.speed)
         idx_now = int(ego.speed_to_index(v)) if hasattr(ego, "speed_to_index") else 0
@@ -524,7 +525,7 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
     def _restrict(self, u, ego, base: int) -> int:
         """IDM + MOBIL's action ``base`` if it passes the rules, else the fastest passing longitudinal one not
         faster than it, else SLOWER. A lane change keeps its target speed (IDLE's)."""
-        actions = self._actions(u)
+        actions = dict(u.action_type.actions_indexes)
         name = {i: n for n, i in actions.items()}.get(int(base), "IDLE")
         cand = self.candidates(u, ego)
         base_speed = cand.get(name, cand["IDLE"])
@@ -536,9 +537,10 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         return actions["SLOWER"] if "SLOWER" in actions else actions["IDLE"]
 
     # -- rule 4 -------------------------------------------------------------------------------------------
-    def lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+    def lane_change_allowed(self, unwrapped, ego, perceived: Perceived, lane_index) -> bool:
         """Rule 4: no lane change unless the ego can stop behind the target lane's phantom ahead and the phantom
         behind it on the target lane could stop behind the ego."""
+        u = unwrapped
         if self.map is None or self.map.constant:
             return True
         v = float(ego.speed)
