@@ -289,8 +289,8 @@ class PhantomTracker:
         self.tracks, self.last_time, self._before = [], None, ([], None)
         self.row_coasting_age = np.zeros(0)
 
-    def update(self, per: Perceived, t: float) -> list[_Track]:
-        """Match ``per``'s rows at time ``t`` to the tracks; returns the phantoms (tracks not listed now).
+    def update(self, perceived: Perceived, t: float) -> list[_Track]:
+        """Match ``perceived``'s rows at time ``t`` to the tracks; returns the phantoms (tracks not listed now).
 
         Calling it again at the same ``t`` redoes that update (idempotent); an earlier ``t`` starts afresh (a new
         episode).
@@ -302,13 +302,13 @@ class PhantomTracker:
         else:
             tracks = self.tracks
             self._before = ([_copy(x) for x in tracks], self.last_time)
-        n = len(per)
+        n = len(perceived)
         matched_track = np.full(n, -1)
         if n and tracks:
             pred = np.array([x.predict(t) for x in tracks])
             age = np.array([t - x.seen for x in tracks])
             gate = self.p.match_gate_m + 0.5 * self.p.accel_sigma * age**2
-            cost = np.linalg.norm(per.xy[:, None, :] - pred[None], axis=-1)
+            cost = np.linalg.norm(perceived.xy[:, None, :] - pred[None], axis=-1)
             big = 1e6
             rows, cols = linear_sum_assignment(np.where(cost <= gate[None], cost, big))
             for r, c in zip(rows, cols, strict=True):
@@ -317,11 +317,11 @@ class PhantomTracker:
         new_tracks, coasting_age = [], np.full(n, np.nan)
         for r in range(n):
             old = tracks[matched_track[r]] if matched_track[r] >= 0 else None
-            vis = float(per.visibility[r])
+            vis = float(perceived.visibility[r])
             evidence = t if vis > 0 else (np.nan if old is None else old.evidence)
             coasting_age[r] = t - evidence if vis <= 0 else 0.0
-            new_tracks.append(_Track(per.xy[r].copy(), per.vxy[r].copy(), float(per.heading[r]),
-                                     float(per.length[r]), float(per.width[r]), vis, t, evidence))
+            new_tracks.append(_Track(perceived.xy[r].copy(), perceived.vxy[r].copy(), float(perceived.heading[r]),
+                                     float(perceived.length[r]), float(perceived.width[r]), vis, t, evidence))
         used = set(int(c) for c in matched_track if c >= 0)
         phantoms = [
             x for i, x in enumerate(tracks)
@@ -355,15 +355,15 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
     def __init__(self, env, params: IDMParams | None = None, calibrated: CalibratedParams | None = None) -> None:
         super().__init__(env, params)
         self.params = calibrated or CalibratedParams()
-        u = env.unwrapped
-        vf = getattr(getattr(u, "observation_type", None), "visibility_feature", False)
+        unwrapped = env.unwrapped
+        vf = getattr(getattr(unwrapped, "observation_type", None), "visibility_feature", False)
         #: Whether the visibility column carries information (``visibility_feature=True``); if not, IDM + MOBIL.
         self.informative = vf is True
         pcfg = dict(_PERCEPTION_DEFAULTS)
-        mode = u.config.get("perception") if hasattr(u, "config") else None
+        mode = unwrapped.config.get("perception") if hasattr(unwrapped, "config") else None
         if mode == "calibrated":
-            pcfg.update({k: v for k, v in resolve_perception_config(mode, u.config.get("perception_config") or {})
-                         .items() if k in pcfg})
+            resolved = resolve_perception_config(mode, unwrapped.config.get("perception_config") or {})
+            pcfg.update({k: v for k, v in resolved.items() if k in pcfg})
         self.calibration = load_calibration(self.params.calibration or pcfg["calibration"])
         self.track_memory_s = float(self.params.track_memory_s if self.params.track_memory_s is not None
                                     else pcfg["track_memory_s"])
@@ -383,52 +383,54 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
     def act(self, obs) -> int:
         if not self.informative:
             return super().act(obs)
-        u = self.env.unwrapped
+        unwrapped = self.env.unwrapped
         if self._obs_settings is None:
-            self._obs_settings = kinematics_settings(u)
-        ego = u.vehicle
-        per = decode(obs, self._obs_settings, ego.position, ego.velocity)
-        if not per.has_visibility:
+            self._obs_settings = kinematics_settings(unwrapped)
+        ego = unwrapped.vehicle
+        perceived = decode(obs, self._obs_settings, ego.position, ego.velocity)
+        if not perceived.has_visibility:
             return super().act(obs)
-        dt = 1.0 / float(u.config.get("policy_frequency", 1))
-        self.last_belief = self.belief(per, float(u.time), dt, np.asarray(ego.position, float), float(ego.heading))
+        dt = 1.0 / float(unwrapped.config.get("policy_frequency", 1))
+        self.last_belief = self.belief(perceived, float(unwrapped.time), dt, np.asarray(ego.position, float),
+                                       float(ego.heading))
         # IDMMobilPlanner's decision on an already decoded Perceived (asked to be made public as ``decide``)
-        action = self.decide(u, ego, self.last_belief)
+        action = self.decide(unwrapped, ego, self.last_belief)
         if self.params.cautious_only:
-            action = no_bolder(action, self.decide(u, ego, per), dict(u.action_type.actions_indexes))
+            action = no_bolder(action, self.decide(unwrapped, ego, perceived),
+                               dict(unwrapped.action_type.actions_indexes))
         return action
 
-    def belief(self, per: Perceived, t: float, dt: float, ego_xy: NDArray, ego_heading: float) -> Belief:
-        """The belief (module docstring) from the rows ``per`` observed at time ``t`` (policy period ``dt``)."""
-        phantoms = self.tracker.update(per, t)
+    def belief(self, perceived: Perceived, t: float, dt: float, ego_xy: NDArray, ego_heading: float) -> Belief:
+        """The belief (module docstring) from the rows ``perceived`` observed at time ``t`` (policy period ``dt``)."""
+        phantoms = self.tracker.update(perceived, t)
         age = self.tracker.row_coasting_age
-        xy = np.concatenate([per.xy, np.array([x.xy for x in phantoms]).reshape(-1, 2)])
-        vxy = np.concatenate([per.vxy, np.array([x.vxy for x in phantoms]).reshape(-1, 2)])
-        heading = np.concatenate([per.heading, [x.heading for x in phantoms]])
-        length = np.concatenate([per.length, [x.length for x in phantoms]])
-        width = np.concatenate([per.width, [x.width for x in phantoms]])
-        vis = np.concatenate([per.visibility, np.zeros(len(phantoms))])
+        xy = np.concatenate([perceived.xy, np.array([x.xy for x in phantoms]).reshape(-1, 2)])
+        vxy = np.concatenate([perceived.vxy, np.array([x.vxy for x in phantoms]).reshape(-1, 2)])
+        heading = np.concatenate([perceived.heading, [x.heading for x in phantoms]])
+        length = np.concatenate([perceived.length, [x.length for x in phantoms]])
+        width = np.concatenate([perceived.width, [x.width for x in phantoms]])
+        vis = np.concatenate([perceived.visibility, np.zeros(len(phantoms))])
         ph_age = [(t - x.evidence) if np.isfinite(x.evidence) else (self.track_memory_s + t - x.seen)
                   for x in phantoms]
         coast_age = np.concatenate([age, ph_age])
         dist = np.linalg.norm(xy - ego_xy, axis=-1)
         cal = self.calibration
         tau = staleness(vis, dist, cal, dt, self.track_memory_s, coast_age)
-        tau[: len(per)] = listed_staleness(tau[: len(per)], self.track_memory_s)
+        tau[: len(perceived)] = listed_staleness(tau[: len(perceived)], self.track_memory_s)
         m = margins(vis, dist, tau, cal, self.params, dt, self.track_memory_s, self.speed_noise_gain)
         new_v = closing_velocity(xy, vxy, heading, m["speed"], ego_xy, ego_heading)
         return Belief(
             xy=xy, vxy=new_v, heading=heading, length=length + 2.0 * m["lon"], width=width + 2.0 * m["lat"],
             visibility=vis, has_visibility=True, staleness=tau, time_gap_extra=m["time_gap"],
-            margin_lon=m["lon"], margin_lat=m["lat"], phantom=np.arange(len(xy)) >= len(per),
+            margin_lon=m["lon"], margin_lat=m["lat"], phantom=np.arange(len(xy)) >= len(perceived),
         )
 
-    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+    def leader_terms(self, perceived: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
         """IDM terms behind ``lead``: the time gap grows by the row's ``time_gap_extra`` (the bumper ``gap`` and the
         speed already carry the margins, see :meth:`belief`)."""
-        g, vl, tg, s0 = super().leader_terms(per, lead, gap)
-        if isinstance(per, Belief):
-            tg = tg + float(per.time_gap_extra[lead])
+        g, vl, tg, s0 = super().leader_terms(perceived, lead, gap)
+        if isinstance(perceived, Belief):
+            tg = tg + float(perceived.time_gap_extra[lead])
         return g, vl, tg, s0
 
 

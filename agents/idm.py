@@ -97,10 +97,10 @@ class IDMLongitudinal:
 
     def perceive(self, obs) -> Perceived:
         """The objects one observation (the array the env returned) lists, decoded in the world frame."""
-        u = self.env.unwrapped
+        unwrapped = self.env.unwrapped
         if self._settings is None:
-            self._settings = kinematics_settings(u)
-        ego = u.vehicle
+            self._settings = kinematics_settings(unwrapped)
+        ego = unwrapped.vehicle
         return decode(obs, self._settings, ego.position, ego.velocity)
 
     @staticmethod
@@ -109,9 +109,10 @@ class IDMLongitudinal:
         speed is their maximum."""
         return np.asarray(getattr(ego, "target_speeds", [ego.speed]), float)
 
-    def speed_cap(self, u, ego, per: Perceived) -> float:
+    def speed_cap(self, unwrapped, ego, perceived: Perceived) -> float:
         """The highest target speed allowed now [m/s] (IDM+MOBIL: none, ``inf``; the creep rules cap it near an
-        intersection). ``u``: the unwrapped env, ``ego``: its ego vehicle, ``per``: what the observation lists."""
+        intersection). ``unwrapped``: the unwrapped env, ``ego``: its ego vehicle, ``perceived``: what the
+        observation lists."""
         return np.inf
 
     @staticmethod
@@ -124,9 +125,9 @@ class IDMLongitudinal:
         tli = getattr(ego, "target_lane_index", None) or li
         return tli if tuple(tli[:2]) != tuple(li[:2]) else li
 
-    def _route_path(self, u, ego, speed: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _route_path(self, unwrapped, ego, speed: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ego positions (K, 2) and headings (K,) at ``times`` driving its lane / route at constant ``speed``."""
-        lanes = self._lanes_ahead(u, ego, self.driving_lane(ego), depth=3)
+        lanes = self._lanes_ahead(unwrapped, ego, self.driving_lane(ego), depth=3)
         s0 = lanes[0][0].local_coordinates(ego.position)[0]
         pos = np.zeros((times.size, 2))
         head = np.zeros(times.size)
@@ -142,47 +143,47 @@ class IDMLongitudinal:
         pos += np.asarray(ego.position, float) - pos[0]
         return pos, head
 
-    def _no_conflict(self, ego, per: Perceived, speed: float) -> bool:
-        if len(per) == 0:
+    def _no_conflict(self, ego, perceived: Perceived, speed: float) -> bool:
+        if len(perceived) == 0:
             return True
-        u = self.env.unwrapped
+        unwrapped = self.env.unwrapped
         # Gap acceptance: starting from (nearly) standstill needs a clear path for twice the horizon.
         horizon = self.p.conflict_horizon * (2.0 if ego.speed < self.p.standstill_speed and speed > 0 else 1.0)
         times = np.arange(0.0, horizon + 1e-9, 0.25)
-        path, head = self._route_path(u, ego, speed, times)
-        oth = per.xy[None] + times[:, None, None] * per.vxy[None]  # (K, N, 2)
+        path, head = self._route_path(unwrapped, ego, speed, times)
+        oth = perceived.xy[None] + times[:, None, None] * perceived.vxy[None]  # (K, N, 2)
         ego_size = np.array([ego.LENGTH + 2 * self.p.conflict_margin, ego.WIDTH + self.p.conflict_margin])
         overlap = constant_velocity_ttc(
             path, np.zeros_like(path), head, ego_size,
-            oth, np.zeros_like(oth), np.broadcast_to(per.heading, (times.size, len(per))),
-            np.stack([per.length, per.width], -1)[None],
+            oth, np.zeros_like(oth), np.broadcast_to(perceived.heading, (times.size, len(perceived))),
+            np.stack([perceived.length, perceived.width], -1)[None],
         ) == 0.0  # (K, N): footprints overlap at that time
         # Vehicles behind the ego in its lane are the followers' business (a rear-end from behind is not avoided
         # by braking): ignore objects whose centre is behind the ego's rear and within its lane corridor.
         d = np.array([np.cos(ego.heading), np.sin(ego.heading)])
-        rel = per.xy - ego.position
+        rel = perceived.xy - ego.position
         lon = rel @ d
         lat = rel @ np.array([-d[1], d[0]])
         behind = (lon < -0.5 * ego.LENGTH) & (np.abs(lat) < 2.0)
         # The end of a dropping lane on the way is rule 7's business (an IDM leader once the ego must stop for it).
-        ignore = behind | self._lane_end_mask(u, ego, per)
+        ignore = behind | self._lane_end_mask(unwrapped, ego, perceived)
         return not bool(np.any(overlap[:, ~ignore]))
 
     # -- lanes ----------------------------------------------------------------------------------------------
-    def _lanes_ahead(self, u, ego, lane_index, depth: int = 2) -> list:
+    def _lanes_ahead(self, unwrapped, ego, lane_index, depth: int = 2) -> list:
         """(lane, offset) pairs: the lane and, on a route, the next ones; offset = s at which that lane starts."""
-        return [(lane, offset) for _, lane, offset in self._lanes_ahead_idx(u, ego, lane_index, depth)]
+        return [(lane, offset) for _, lane, offset in self._lanes_ahead_idx(unwrapped, ego, lane_index, depth)]
 
-    def _lanes_ahead_idx(self, u, ego, lane_index, depth: int = 2) -> list:
+    def _lanes_ahead_idx(self, unwrapped, ego, lane_index, depth: int = 2) -> list:
         """(index, lane, offset) triples of :meth:`_lanes_ahead`. A dropping lane (rule 7) has no next lane: nothing
         drives on past its end."""
-        net = u.road.network
+        net = unwrapped.road.network
         lane = net.get_lane(lane_index)
         out = [(tuple(lane_index), lane, 0.0)]
         route = list(getattr(ego, "route", None) or [])
         cur, offset = lane_index, float(lane.length)
         for _ in range(depth - 1):
-            if self.lane_drop(u, cur):
+            if self.lane_drop(unwrapped, cur):
                 break
             try:
                 nxt = net.next_lane(cur, route=route, position=out[-1][1].position(out[-1][1].length, 0.0))
@@ -205,21 +206,21 @@ class IDMLongitudinal:
         inside = (np.abs(sr[:, 1]) <= half) & (sr[:, 0] >= -5.0) & (sr[:, 0] <= lane.length + 5.0)
         return sr[:, 0], inside
 
-    def _neighbours(self, u, ego, per: Perceived, lane_index, s_ego_override: float | None = None):
-        """Leader and follower (indices into ``per`` or None) and their bumper gaps on ``lane_index``.
+    def _neighbours(self, unwrapped, ego, perceived: Perceived, lane_index, s_ego_override: float | None = None):
+        """Leader and follower (indices into ``perceived`` or None) and their bumper gaps on ``lane_index``.
 
         On a dropping lane (rule 7) only that lane is searched, and its lane-end objects are not leaders."""
-        lanes = self._lanes_ahead_idx(u, ego, lane_index)
+        lanes = self._lanes_ahead_idx(unwrapped, ego, lane_index)
         lane0 = lanes[0][1]
         s_ego = lane0.local_coordinates(ego.position)[0] if s_ego_override is None else s_ego_override
         lead, lead_gap, foll, foll_gap = None, np.inf, None, np.inf
         for li, lane, offset in lanes:
-            s, inside = self._in_lane(lane, per.xy)
-            if self.lane_drop(u, li):
-                inside = inside & ~self._lane_end_rows(lane, per, s, inside)
+            s, inside = self._in_lane(lane, perceived.xy)
+            if self.lane_drop(unwrapped, li):
+                inside = inside & ~self._lane_end_rows(lane, perceived, s, inside)
             for i in np.flatnonzero(inside):
                 ds = s[i] + offset - s_ego
-                half = 0.5 * (ego.LENGTH + per.length[i])
+                half = 0.5 * (ego.LENGTH + perceived.length[i])
                 if ds >= 0:
                     if ds - half < lead_gap:
                         lead, lead_gap = int(i), ds - half
@@ -228,53 +229,53 @@ class IDMLongitudinal:
         return lead, lead_gap, foll, foll_gap
 
     # -- IDM ------------------------------------------------------------------------------------------------
-    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
-        """IDM terms for following the listed object ``lead`` of ``per`` at bumper ``gap`` [m].
+    def leader_terms(self, perceived: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+        """IDM terms for following the listed object ``lead`` of ``perceived`` at bumper ``gap`` [m].
 
         Returns ``(gap, leader speed, time gap, jam gap)``; the visibility-aware planner adapts them (V1, V4).
         """
-        return gap, float(per.speed[lead]), self.p.time_gap, self.p.s0
+        return gap, float(perceived.speed[lead]), self.p.time_gap, self.p.s0
 
-    def _leader_acceleration(self, per: Perceived, v: float, v0: float, lead: int | None, gap: float,
+    def _leader_acceleration(self, perceived: Perceived, v: float, v0: float, lead: int | None, gap: float,
                              opening_time: float = 0.0) -> float:
         """IDM acceleration to the listed object ``lead`` at bumper ``gap`` (free road if None), through
         :meth:`leader_terms`; the gap is first widened by what a faster leader opens in ``opening_time`` s."""
         if lead is None:
             return idm_acceleration(v, v0, np.inf, None, self.p)
-        g, vl, tg, s0 = self.leader_terms(per, lead, gap)
+        g, vl, tg, s0 = self.leader_terms(perceived, lead, gap)
         g += max(vl - v, 0.0) * opening_time
         return idm_acceleration(v, v0, g, vl, self.p, tg, s0)
 
-    def _lane_acceleration(self, u, ego, per: Perceived, lane_index, v: float, v0: float,
+    def _lane_acceleration(self, unwrapped, ego, perceived: Perceived, lane_index, v: float, v0: float,
                            lane_end: str = "never") -> float:
         """IDM acceleration on ``lane_index`` to its leader; with ``lane_end="always"`` (MOBIL's incentive: the
         lane has to be left) also to the end of a dropping lane as a stopped leader. The longitudinal control
         stops for a lane end through :meth:`lane_end_cap` instead (rule 7)."""
-        lead, gap, _, _ = self._neighbours(u, ego, per, lane_index)
-        a = self._leader_acceleration(per, v, v0, lead, gap)
-        end = None if lane_end == "never" else self._lane_end_gap(u, ego, per, lane_index)
+        lead, gap, _, _ = self._neighbours(unwrapped, ego, perceived, lane_index)
+        a = self._leader_acceleration(perceived, v, v0, lead, gap)
+        end = None if lane_end == "never" else self._lane_end_gap(unwrapped, ego, perceived, lane_index)
         if end is not None:
             a = min(a, idm_acceleration(v, v0, end, 0.0, self.p))
         return a
 
     # -- lane-drop hooks (no lane drop; agents.lane_drop.LaneDropRule overrides them) -----------------------
     @staticmethod
-    def lane_drop(u, lane_index) -> bool:
+    def lane_drop(unwrapped, lane_index) -> bool:
         """Whether ``lane_index`` is a dropping lane: never, here."""
         return False
 
-    def _lane_end_rows(self, lane, per: Perceived, s: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    def _lane_end_rows(self, lane, perceived: Perceived, s: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """Which listed objects are the end of the dropping ``lane``: none, here."""
-        return np.zeros(len(per), bool)
+        return np.zeros(len(perceived), bool)
 
-    def _lane_end_mask(self, u, ego, per: Perceived) -> np.ndarray:
+    def _lane_end_mask(self, unwrapped, ego, perceived: Perceived) -> np.ndarray:
         """Which listed objects are the end of a dropping lane on the ego's way: none, here."""
-        return np.zeros(len(per), bool)
+        return np.zeros(len(perceived), bool)
 
-    def _lane_end_gap(self, u, ego, per: Perceived, lane_index) -> float | None:
+    def _lane_end_gap(self, unwrapped, ego, perceived: Perceived, lane_index) -> float | None:
         """Bumper gap to the end of a dropping ``lane_index``: None, here."""
         return None
 
-    def lane_end_cap(self, u, ego, per: Perceived) -> float:
+    def lane_end_cap(self, unwrapped, ego, perceived: Perceived) -> float:
         """The target-speed cap for the end of a dropping lane: none (``inf``), here."""
         return np.inf

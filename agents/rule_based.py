@@ -135,30 +135,30 @@ class IDMMobilPlanner(LaneDropRule, MobilLaneChoice):
 
     def act(self, obs) -> int:
         """The meta-action index for one observation (the array the env returned)."""
-        u = self.env.unwrapped
-        return self.decide(u, u.vehicle, self.perceive(obs))
+        unwrapped = self.env.unwrapped
+        return self.decide(unwrapped, unwrapped.vehicle, self.perceive(obs))
 
     # -- decision -------------------------------------------------------------------------------------------
-    def _actions(self, u) -> dict:
-        return dict(u.action_type.actions_indexes)
+    def _actions(self, unwrapped) -> dict:
+        return dict(unwrapped.action_type.actions_indexes)
 
-    def decide(self, u, ego, per: Perceived) -> int:
-        """The meta-action index from an already decoded observation ``per`` (the unwrapped env ``u`` gives the
-        map, the ego's own state and the action table). Planners that build their own belief over the
+    def decide(self, unwrapped, ego, perceived: Perceived) -> int:
+        """The meta-action index from an already decoded observation ``perceived`` (the unwrapped env ``unwrapped``
+        gives the map, the ego's own state and the action table). Planners that build their own belief over the
         observation (``agents.calibrated_planner``) call this on it."""
-        actions = self._actions(u)
-        dt = 1.0 / float(u.config.get("policy_frequency", 1))
+        actions = self._actions(unwrapped)
+        dt = 1.0 / float(unwrapped.config.get("policy_frequency", 1))
         speeds = self.target_speeds(ego)
         v = float(ego.speed)
         v0 = float(speeds.max())
         lane = self.driving_lane(ego)
-        a_lon = self._lane_acceleration(u, ego, per, lane, v, v0)
-        drop = self._drop_ahead(u, ego)
+        a_lon = self._lane_acceleration(unwrapped, ego, perceived, lane, v, v0)
+        drop = self._drop_ahead(unwrapped, ego)
         if drop is not None:
-            a_lon = min(a_lon, self._merge_acceleration(u, ego, per, v, v0, drop))
+            a_lon = min(a_lon, self._merge_acceleration(unwrapped, ego, perceived, v, v0, drop))
         # MOBIL
         if "LANE_LEFT" in actions and "LANE_RIGHT" in actions and ego.lane_index == ego.target_lane_index:
-            choice = self._mobil(u, ego, per, v, v0, a_lon)
+            choice = self._mobil(unwrapped, ego, perceived, v, v0, a_lon)
             if choice is not None:
                 return actions[choice]
         # Longitudinal: candidate target speeds reachable with one action.
@@ -169,10 +169,10 @@ class IDMMobilPlanner(LaneDropRule, MobilLaneChoice):
         cand["IDLE"] = speeds[int(getattr(ego, "speed_index", idx_now))] if speeds.size else v
         if "FASTER" in actions:
             cand["FASTER"] = speeds[min(idx_now + 1, speeds.size - 1)]
-        cap = min(self.speed_cap(u, ego, per), self.lane_end_cap(u, ego, per))
+        cap = min(self.speed_cap(unwrapped, ego, perceived), self.lane_end_cap(unwrapped, ego, perceived))
         safe = {
             k: s for k, s in cand.items()
-            if (s <= cap + 1e-6 or k == "SLOWER") and self._no_conflict(ego, per, s)
+            if (s <= cap + 1e-6 or k == "SLOWER") and self._no_conflict(ego, perceived, s)
         }
         if not safe:
             return actions["SLOWER"] if "SLOWER" in actions else actions["IDLE"]
@@ -229,13 +229,19 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
 
     def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
         super().__init__(env, params)
-        self.v = vis or VisibilityParams()
+        #: The visibility rules' parameters (formerly ``self.v``, still readable under that name).
+        self.vis_params = vis or VisibilityParams()
         self.rule_counts: dict[str, int] = dict.fromkeys(("decisions", *self.RULES), 0)
         self._fired: set = set()
 
     def reset(self) -> None:
         super().reset()
         self.rule_counts = dict.fromkeys(("decisions", *self.RULES), 0)
+
+    @property
+    def v(self) -> VisibilityParams:
+        """The old name of :attr:`vis_params`, kept for code written against it."""
+        return self.vis_params
 
     def act(self, obs) -> int:
         """The action; also counts, per decision, which rules' conditions held (``rule_counts``: a rule that
@@ -247,54 +253,56 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
             self.rule_counts[r] += 1
         return action
 
-    def _occluder_corners(self, u, per: Perceived, exclude: np.ndarray | None = None) -> np.ndarray:
-        keep = np.ones(len(per), bool) if exclude is None else ~exclude
-        parts = [_footprint_corners(per.xy[keep], per.heading[keep], per.length[keep], per.width[keep])]
-        static = static_occluders(u)
+    def _occluder_corners(self, unwrapped, perceived: Perceived, exclude: np.ndarray | None = None) -> np.ndarray:
+        keep = np.ones(len(perceived), bool) if exclude is None else ~exclude
+        parts = [_footprint_corners(perceived.xy[keep], perceived.heading[keep], perceived.length[keep],
+                                    perceived.width[keep])]
+        static = static_occluders(unwrapped)
         if len(static):
             parts.append(_footprint_corners(static[:, :2], static[:, 6], static[:, 3], static[:, 4]))
         return np.concatenate(parts, axis=0)
 
-    def leader_terms(self, per: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
+    def leader_terms(self, perceived: Perceived, lead: int, gap: float) -> tuple[float, float, float, float]:
         """V1 + V4: larger time and jam gaps behind a partly visible leader, a phantom margin behind a barely
         visible one (see the module docstring)."""
-        if not self.v.column_rules:
-            return super().leader_terms(per, lead, gap)
-        vis = float(per.visibility[lead])
-        tg = self.p.time_gap * (1.0 + self.v.gap_gain * (1.0 - vis))
-        s0 = self.p.s0 + self.v.gap_extra * (1.0 - vis)
-        vl = float(per.speed[lead])
+        if not self.vis_params.column_rules:
+            return super().leader_terms(perceived, lead, gap)
+        vis = float(perceived.visibility[lead])
+        tg = self.p.time_gap * (1.0 + self.vis_params.gap_gain * (1.0 - vis))
+        s0 = self.p.s0 + self.vis_params.gap_extra * (1.0 - vis)
+        vl = float(perceived.speed[lead])
         if vis < 1.0:
             self._fired.add("V1")
-        if vis < self.v.low_visibility:
+        if vis < self.vis_params.low_visibility:
             self._fired.add("V4")
             # V4: a stopped phantom could sit right in front of a barely visible leader: measure the gap to
             # its rear (minus a margin) and assume the leader's speed at most ... the phantom's (0 would be a stop
             # in free traffic; the leader's own speed is the defensible middle ground).
-            gap = max(gap - self.v.phantom_margin, 0.1)
+            gap = max(gap - self.vis_params.phantom_margin, 0.1)
         return gap, vl, tg, s0
 
-    def lane_change_allowed(self, u, ego, per: Perceived, lane_index) -> bool:
+    def lane_change_allowed(self, unwrapped, ego, perceived: Perceived, lane_index) -> bool:
         """V2: no lane change next to a barely visible object of the target lane, nor into its shadowed stretch."""
-        lane = u.road.network.get_lane(lane_index)
+        lane = unwrapped.road.network.get_lane(lane_index)
         s_ego = lane.local_coordinates(ego.position)[0]
-        s, inside = self._in_lane(lane, per.xy)
-        near = inside & (s >= s_ego - self.v.lane_check_back) & (s <= s_ego + self.v.lane_check_front)
-        if self.v.column_rules and np.any(near & (per.visibility < self.v.low_visibility)):
+        s, inside = self._in_lane(lane, perceived.xy)
+        near = inside & (s >= s_ego - self.vis_params.lane_check_back) & (s <= s_ego + self.vis_params.lane_check_front)
+        if self.vis_params.column_rules and np.any(near & (perceived.visibility < self.vis_params.low_visibility)):
             self._fired.add("V2a")
             return False
-        if not self.v.shadow_rules:
+        if not self.vis_params.shadow_rules:
             return True
-        ss = np.arange(s_ego - self.v.lane_check_back, s_ego + self.v.lane_check_front + 1e-9, self.v.sample_step)
+        vp = self.vis_params
+        ss = np.arange(s_ego - vp.lane_check_back, s_ego + vp.lane_check_front + 1e-9, vp.sample_step)
         ss = ss[(ss >= 0) & (ss <= lane.length)]
         if ss.size == 0:
             return True
         pts = np.array([lane.position(si, 0.0) for si in ss])
         # Points covered by a listed object of that lane are occupied, not unknown: skip them.
-        corners = self._occluder_corners(u, per)
+        corners = self._occluder_corners(unwrapped, perceived)
         occupied = np.zeros(len(pts), bool)
         for i in np.flatnonzero(inside):
-            occupied |= np.abs(ss - s[i]) <= 0.5 * per.length[i] + 1.0
+            occupied |= np.abs(ss - s[i]) <= 0.5 * perceived.length[i] + 1.0
         shade = shadowed(pts, np.asarray(ego.position, float), corners)
         if np.any(shade & ~occupied):
             self._fired.add("V2b")
@@ -302,26 +310,28 @@ class VisibilityAwarePlanner(IDMMobilPlanner):
         return True
 
     # V3
-    def speed_cap(self, u, ego, per: Perceived) -> float:
-        creep = approach_creep_speed(u, ego, self.v.approach_distance)
+    def speed_cap(self, unwrapped, ego, perceived: Perceived) -> float:
+        creep = approach_creep_speed(unwrapped, ego, self.vis_params.approach_distance)
         if creep is None:
             return np.inf
         li = ego.lane_index
-        if self.v.column_rules and len(per) and np.any(per.visibility < self.v.low_visibility):
+        if (self.vis_params.column_rules and len(perceived)
+                and np.any(perceived.visibility < self.vis_params.low_visibility)):
             self._fired.add("V3b")
             return creep
-        if not self.v.shadow_rules:
+        if not self.vis_params.shadow_rules:
             return np.inf
         pts = []
-        for (a, b, k) in _incoming_lanes(u):
+        for (a, b, k) in _incoming_lanes(unwrapped):
             if (a, b, k) == li:
                 continue
-            other = u.road.network.get_lane((a, b, k))
-            for si in np.arange(max(other.length - self.v.approach_check, 0.0), other.length, self.v.sample_step):
+            other = unwrapped.road.network.get_lane((a, b, k))
+            start = max(other.length - self.vis_params.approach_check, 0.0)
+            for si in np.arange(start, other.length, self.vis_params.sample_step):
                 pts.append(other.position(si, 0.0))
         if not pts:
             return np.inf
-        shade = shadowed(np.array(pts), np.asarray(ego.position, float), self._occluder_corners(u, per))
+        shade = shadowed(np.array(pts), np.asarray(ego.position, float), self._occluder_corners(unwrapped, perceived))
         if np.any(shade):
             self._fired.add("V3a")
             return creep
@@ -357,20 +367,25 @@ class CreepIDMPlanner(IDMMobilPlanner):
 
     def __init__(self, env, params: IDMParams | None = None, vis: VisibilityParams | None = None) -> None:
         super().__init__(env, params)
-        self.v = vis or VisibilityParams()
+        self.vis_params = vis or VisibilityParams()
 
-    def speed_cap(self, u, ego, per: Perceived) -> float:
-        creep = approach_creep_speed(u, ego, self.v.approach_distance)
+    @property
+    def v(self) -> VisibilityParams:
+        """The old name of :attr:`vis_params`, kept for code written against it."""
+        return self.vis_params
+
+    def speed_cap(self, unwrapped, ego, perceived: Perceived) -> float:
+        creep = approach_creep_speed(unwrapped, ego, self.vis_params.approach_distance)
         return np.inf if creep is None else creep
 
 
-def approach_creep_speed(u, ego, approach_distance: float) -> float | None:
+def approach_creep_speed(unwrapped, ego, approach_distance: float) -> float | None:
     """The creep speed (lowest non-zero target speed) if ``ego`` is on an incoming lane of the intersection within
     ``approach_distance`` metres of its end, else None."""
     li = ego.lane_index
-    if not scenario_facts(u).is_approach(li):  # the env names its junction's approaches (ScenarioFacts)
+    if not scenario_facts(unwrapped).is_approach(li):  # the env names its junction's approaches (ScenarioFacts)
         return None
-    lane = u.road.network.get_lane(li)
+    lane = unwrapped.road.network.get_lane(li)
     to_go = lane.length - lane.local_coordinates(ego.position)[0]
     if to_go > approach_distance:
         return None
@@ -379,12 +394,12 @@ def approach_creep_speed(u, ego, approach_distance: float) -> float | None:
     return float(nonzero.min()) if nonzero.size else 0.0
 
 
-def _incoming_lanes(u) -> list:
+def _incoming_lanes(unwrapped) -> list:
     """Lane indices of the intersection's incoming lanes (the env's ``ScenarioFacts.approach_nodes``; highway-env's
     names ``o<k> -> ir<k>``)."""
-    facts = scenario_facts(u)
+    facts = scenario_facts(unwrapped)
     out = []
-    graph = u.road.network.graph
+    graph = unwrapped.road.network.graph
     for a, tos in graph.items():
         for b, lanes in tos.items():
             if facts.is_approach((a, b, 0)):
@@ -415,9 +430,9 @@ def register_planner(name: str, factory: PlannerFactory, overwrite: bool = False
     PLANNERS[name] = factory
 
 
-def static_occluders(u) -> np.ndarray:
-    """The static occluders (buildings, parked trucks) of the unwrapped env ``u``: (M, 7) world-frame boxes."""
-    return np.asarray(u.static_occluders, float).reshape(-1, 7)
+def static_occluders(unwrapped) -> np.ndarray:
+    """The static occluders (buildings, parked trucks) of the unwrapped env ``unwrapped``: (M, 7) world-frame boxes."""
+    return np.asarray(unwrapped.static_occluders, float).reshape(-1, 7)
 
 
 def make_planner(name: str, env, **kwargs):

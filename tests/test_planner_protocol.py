@@ -71,3 +71,10 @@ def test_idm_mobil_is_composed_of_its_concepts():
     env.reset(seed=0)
     u = env.unwrapped
     assert not IDMLongitudinal.lane_drop(u, ("b", "c", 2)) and IDMMobilPlanner.lane_drop(u, ("b", "c", 2))
+
+
+def test_the_visibility_parameters_keep_their_old_name():
+    env = gym.make("simvis/intersection-v0")
+    for name in ("visibility-rule", "idm-creep"):
+        planner = make_planner(name, env)
+        assert planner.v is planner.vis_params  # the old single-letter name still reads
