@@ -379,7 +379,9 @@ class SimvisMergeEnv(SimvisEnvMixin, MergeEnv):
     stops would drive forever)."""
 
     SIMVIS_KIND = "merge"
-    SCENARIO = ScenarioFacts(has_goal=True, has_junction=False, conflict_lanes=(("a", "b", 1), ("b", "c", 1)))
+    #: the ego drives on main lane 1; the merging traffic comes down the ramp into the acceleration lane
+    SCENARIO = ScenarioFacts(has_goal=True, has_junction=False,
+                             conflict_lanes=(("j", "k", 0), ("k", "b", 0), ("b", "c", 2)))
 
     @classmethod
     def default_config(cls) -> dict:

@@ -121,3 +121,16 @@ def test_committed_episodes_without_an_outcome_column_read_through_the_alias():
     assert rows and "outcome" not in path.read_text().splitlines()[0].split(",")
     for r in rows:
         assert r["outcome"] == ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
+
+
+def test_conflict_lanes_and_approaches_are_lanes_of_the_map():
+    """Each env's conflict lanes exist in its road network and are not the lane its ego starts on; a junction's
+    ego starts on an approach (the facts name the map's own nodes)."""
+    for env_id in envs.ENV_IDS:
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        u, facts = env.unwrapped, envs.scenario_facts(env_id)
+        for lane in facts.conflict_lanes:
+            assert u.road.network.get_lane(lane).length > 0, (env_id, lane)
+            assert tuple(lane) != tuple(u.vehicle.lane_index), (env_id, lane)
+        assert facts.is_approach(u.vehicle.lane_index) == facts.has_junction, env_id
