@@ -39,24 +39,28 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import envs  # noqa: E402
 from envs.bench import bench_fast_traffic, bench_step, occlusion_share  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter, check_outputs_or_exit, int_at_least  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--ids", nargs="+", default=list(envs.BARE_IDS), choices=list(envs.BARE_IDS),
                     help="simvis ids that wrap a bare highway-env id")
-    ap.add_argument("--episodes", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=15, help="max steps per episode")
-    ap.add_argument("--occlusion-steps", type=int, default=200, help="0 skips the occlusion share")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=list(SECTIONS))
+    ap.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=2, help="episodes per id (step section)")
+    ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=15, help="max steps per episode")
+    ap.add_argument("--occlusion-steps", type=int_at_least(0, "--occlusion-steps"), default=200,
+                    help="0 skips the occlusion share")
+    ap.add_argument("--seed", type=int, default=0, help="first episode seed")
+    ap.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=list(SECTIONS), help="sections to run")
     ap.add_argument("--fast-ids", nargs="+", default=list(envs.ENV_IDS), choices=list(envs.ENV_IDS),
                     help="ids of the fast-traffic section")
-    ap.add_argument("--fast-episodes", type=int, default=3)
-    ap.add_argument("--fast-steps", type=int, default=20, help="max steps per episode (fast-traffic section)")
-    ap.add_argument("--out", type=Path, default=Path("results/bench_env.json"))
+    ap.add_argument("--fast-episodes", type=int_at_least(1, "--fast-episodes"), default=3,
+                    help="episodes per id (fast-traffic section)")
+    ap.add_argument("--fast-steps", type=int_at_least(1, "--fast-steps"), default=20, help="max steps per episode (fast-traffic section)")
+    ap.add_argument("--out", type=Path, default=Path("results/bench_env.json"), help="the JSON written")
     ap.add_argument("--overwrite", action="store_true", help="replace a non-empty --out (sections not run are kept)")
     args = ap.parse_args(argv)
+    check_outputs_or_exit(ap, files=[args.out])  # before any work: a bad output is one line
     previous = {}
     if args.out.exists() and args.out.stat().st_size > 0:
         if not args.overwrite:

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.ppo import PPOConfig, PPORun, make_vec_env  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter, int_at_least  # noqa: E402
 
 
 def startup_s(cfg: PPOConfig, start_method: str) -> float:
@@ -46,10 +47,11 @@ def train_rate(cfg: PPOConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--envs", default="simvis/intersection-fast-v0,simvis/highway-fast-v0")
-    ap.add_argument("--steps", type=int, default=1024)
-    ap.add_argument("--repeats", type=int, default=1)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--envs", default="simvis/intersection-fast-v0,simvis/highway-fast-v0",
+                    help="simvis env ids, comma-separated")
+    ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=1024, help="training steps per timed run")
+    ap.add_argument("--repeats", type=int_at_least(1, "--repeats"), default=1, help="timed runs per row (median taken)")
     ap.add_argument("--startup-only", action="store_true", help="only the worker start-up rows")
     ap.add_argument("--fast-traffic-compare", action="store_true",
                     help="training steps/s with fast_traffic off and on (one in-process env)")

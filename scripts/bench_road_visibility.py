@@ -31,6 +31,7 @@ import envs  # noqa: E402, F401  (registers the ids)
 from envs.observation import road_visibility_rows  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter, int_at_least  # noqa: E402
 
 IDS = ("simvis/intersection-fast-v0", "simvis/cutout-v0")
 TARGET_MS = 3.0
@@ -86,12 +87,12 @@ COLUMNS = [
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ids", nargs="+", default=list(IDS))
-    ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=20, help="max steps per episode")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=Path("results/bench_road_visibility.json"))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--ids", nargs="+", default=list(IDS), help="simvis env ids")
+    ap.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=3, help="episodes per id")
+    ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=20, help="max steps per episode")
+    ap.add_argument("--seed", type=int, default=0, help="first episode seed")
+    ap.add_argument("--out", type=Path, default=Path("results/bench_road_visibility.json"), help="the JSON written")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out")
     args = ap.parse_args(argv)
     if args.out.exists() and args.out.stat().st_size > 0 and not args.overwrite:

@@ -36,6 +36,7 @@ import shapely  # noqa: E402
 import simvis  # noqa: E402
 from simvis.benchmark import machine_info, markdown_table, timed  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter, int_at_least  # noqa: E402
 from simvis.scenes import DEFAULT_SENSOR, random_highway_scene  # noqa: E402
 
 _FIRST_CALL = (
@@ -62,18 +63,19 @@ def first_call_seconds(cache_dir: str | None) -> float:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50, 100, 200])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--sizes", type=int_at_least(1, "--sizes"), nargs="+", default=[5, 20, 50, 100, 200],
+                    help="boxes per scene")
     ap.add_argument("--scenes", type=int, default=20, help="scenes per size for the exact methods")
     ap.add_argument("--raster-scenes", type=int, default=3, help="scenes per size for the raster methods")
     ap.add_argument("--repeat", type=int, default=5, help="timed repetitions per scene (median taken)")
     ap.add_argument("--many-frames", type=int, default=200, help="frames for visibility_many against the loop")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-raster", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random scenes")
+    ap.add_argument("--no-raster", action="store_true", help="skip the raster methods")
     ap.add_argument("--probe-scenes", type=int, default=10, help="scenes per occluder count for probe_visibility")
     ap.add_argument("--probes-only", action="store_true",
                     help="run only the probe_visibility rows and replace that section of an existing --out")
-    ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"))
+    ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"), help="the JSON written")
     args = ap.parse_args(argv)
 
     if args.probes_only:

@@ -29,18 +29,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simvis.detect import DetectorConfig  # noqa: E402
 from simvis.detect.training import Trainer, prepare_frames  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.outputs import HelpFormatter, int_at_least  # noqa: E402
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", default="data/mixed/train")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--data", default="data/mixed/train", help="folder of training shards")
     ap.add_argument("--synthetic", action="store_true", help="simulated lidar frames instead of --data")
-    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--frames", type=int_at_least(1, "--frames"), default=12, help="frames trained on")
     ap.add_argument("--steps", type=int, default=6, help="timed steps per model")
-    ap.add_argument("--batch-size", type=int, default=4)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--batch-size", type=int_at_least(1, "--batch-size"), default=4, help="frames per batch")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--project-steps", type=int, default=3000, help="steps of one seed at the pillar data size")
-    ap.add_argument("--out", default="results/detector/voxel/bench_train.json")
+    ap.add_argument("--out", default="results/detector/voxel/bench_train.json", help="the JSON written")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.frames < 1:
         raise SystemExit("--steps and --frames must be >= 1")

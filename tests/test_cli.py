@@ -37,6 +37,26 @@ def _calls(path: Path, name: str):
                 yield node
 
 
+def test_every_flag_of_every_command_line_has_help():
+    missing = []
+    for path in SOURCES:
+        for call in _calls(path, "add_argument"):
+            if not any(k.arg == "help" for k in call.keywords):
+                flag = call.args[0].value if call.args and isinstance(call.args[0], ast.Constant) else "?"
+                missing.append(f"{path.relative_to(REPO)}:{call.lineno} {flag}")
+    assert not missing, f"{len(missing)} flag(s) without help text:\n" + "\n".join(missing)
+
+
+def test_every_parser_shows_the_defaults():
+    bad = []
+    for path in SOURCES:
+        for call in _calls(path, "ArgumentParser"):
+            fmt = next((ast.unparse(k.value) for k in call.keywords if k.arg == "formatter_class"), None)
+            if fmt not in SHOWS_DEFAULTS:
+                bad.append(f"{path.relative_to(REPO)}:{call.lineno} formatter_class={fmt}")
+    assert not bad, "parsers that do not show the defaults:\n" + "\n".join(bad)
+
+
 def test_the_help_formatter_shows_a_default():
     import argparse
 
@@ -82,6 +102,9 @@ def test_each_packaged_command_has_help_with_defaults(name, capsys):
     (["label", "--format", "kitti", "--root", "x", "--out", "a.csv", "--limit", "0"],
      "--limit must be an integer >= 1, got 0"),
     (["perf", "nope"], "unknown benchmark 'nope'"),
+    (["perf", "env", "--episodes", "-1"], "--episodes must be an integer >= 1, got -1"),  # ran 67 s, NaN JSON
+    (["perf", "env", "--out", "/proc/simvis-x/b.json"], "/proc/simvis-x/b.json: cannot create its folder"),
+    (["perf", "visibility", "--sizes", "0"], "--sizes must be an integer >= 1, got 0"),
 ])
 def test_a_bad_value_is_one_line_not_a_traceback(argv, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # nothing is written where the tests run
