@@ -56,8 +56,12 @@ def test_bench_env_script_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "bench_env.py"), "--ids", "simvis/highway-fast-v0", "--episodes",
-         "1", "--steps", "2", "--occlusion-steps", "0", "--out", str(out)],
+         "1", "--steps", "2", "--occlusion-steps", "0", "--fast-ids", "simvis/highway-fast-v0", "--fast-episodes",
+         "1", "--fast-steps", "2", "--out", str(out)],
         check=True, capture_output=True, timeout=300,
     )
-    (row,) = json.loads(out.read_text())["step"]
+    result = json.loads(out.read_text())
+    (row,) = result["step"]
     assert row["id"] == "simvis/highway-fast-v0"
+    (fast,) = result["fast_traffic"]  # every section runs by default, each at the size its flags give
+    assert fast["id"] == "simvis/highway-fast-v0" and fast["steps"]["on"] == 2
