@@ -139,11 +139,6 @@ def _check_road_visibility_lanes(v: object, cfg: dict, kind: str) -> None:
         raise ValueError(f"config key 'road_visibility_lanes': expected an integer >= 1, got {v!r}")
 
 
-def _check_fast_traffic(v: object, cfg: dict, kind: str) -> None:
-    if not isinstance(v, (bool, np.bool_)):
-        raise ValueError(f"config key 'fast_traffic': expected True or False, got {v!r}")
-
-
 #: ``simvis.visibility`` methods the envs accept.
 VISIBILITY_METHODS = ("exact", "raster")
 
@@ -287,7 +282,7 @@ SIMVIS_KEYS: tuple[ConfigKey, ...] = (
         "highway-env's traffic hot paths (neighbours, junction conflicts, collisions, closest lane) vectorized "
         "by `envs.fast_traffic`: same decisions and trajectories (tests/test_fast_traffic.py), fewer ms per "
         "step (results/bench_env.json). `False`: highway-env's own code",
-        _check_fast_traffic,
+        _check_bool("fast_traffic"),
     ),
 )
 
