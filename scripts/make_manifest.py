@@ -57,6 +57,9 @@ KNOWN_PRODUCERS: tuple[tuple[str, str], ...] = (
     ("results/detector/*calibration*", "python scripts/calibrate_perception.py"),
     ("results/*.sh", "bash {path}"),
     ("results/detector/*", "python scripts/evaluate_detector.py"),
+    ("results/study/bench/digests.json", "python -m agents.study bench --backfill-digests"),
+    ("results/study/bench/*", "python -m agents.study bench --baselines-to-leaderboard"),
+    ("results/planner_tuning/worst-case-hidden/*", "python -m agents.phantom_tuning"),
     ("results/planner_tuning/*", "python -m agents.planner_tuning"),
     ("results/demo/*", "python scripts/demo.py"),
 )
