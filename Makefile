@@ -18,17 +18,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
-# the test suite also exercises the optional Ray backend of the study against a local ray.init()
+# the slow tests also exercise the optional Ray backends (study, PPO grid) against a local ray.init()
 $(RAY_STAMP): $(STAMP)
 	$(PY) -m pip install --quiet -e '.[all,dev,ray]'
 	touch $(RAY_STAMP)
 
-test: $(RAY_STAMP)
+# numba compiles the visibility kernels once, into its cache, before the two test workers start (each would
+# otherwise compile them for itself)
+test: $(STAMP)
 	$(PY) -m ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
+	$(PY) -c "import numpy as np, simvis; simvis.visibility(np.array([[5., 0, 0, 4, 2, 1.5, 0], [9, 0, 0, 4, 2, 1.5, 0]]), np.zeros(3))"
+	$(PY) -m pytest -q -n 2 --durations=15
 
-test-slow: $(STAMP)
+test-slow: $(RAY_STAMP)
 	$(PY) -m pytest -q -m slow
 
 lint: $(STAMP)

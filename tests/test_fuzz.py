@@ -173,6 +173,7 @@ def test_raster_refuses_instead_of_exhausting_memory():
 # ------------------------------------------------------------------------------ scale
 
 
+@pytest.mark.slow  # thousands of boxes (fast twin: test_fuzz_fast)
 def test_many_boxes_use_memory_near_linearly():
     # the pair stages run in chunks: a 3000-box highway stays far below the 8.9 GB that 10,000 boxes took
     import tracemalloc

@@ -29,6 +29,7 @@ def episodes():
     return out
 
 
+@pytest.mark.slow  # 24 full episodes (fast twin: test_guard_reports_vetoes_and_passes_other_actions)
 def test_guard_stops_the_lane_changes_into_traffic(episodes):
     """Unguarded, pressing LANE_LEFT from the first decision runs into left-lane traffic in some of these seeds;
     guarded, no collision is with other traffic (a guarded ego may still meet the hazard or the lead)."""
@@ -38,6 +39,7 @@ def test_guard_stops_the_lane_changes_into_traffic(episodes):
     assert "other" not in guarded, guarded
 
 
+@pytest.mark.slow  # the same 24 episodes (fast twin: test_guard_reports_vetoes_and_passes_other_actions)
 def test_guard_lets_safe_lane_changes_through(episodes):
     """The guard vetoes, it does not forbid: guarded episodes still change lane where the gap is there (a guard
     that vetoed every lane change would leave all 12 in the middle lane). Pressing LANE_LEFT while every veto
@@ -82,6 +84,7 @@ def test_config_puts_the_guard_in_the_env_and_the_name():
     assert found
 
 
+@pytest.mark.slow  # 12 full episodes (fast twin: test_guarded_policy_on_the_bare_env_is_the_wrapper_fast)
 def test_guarded_policy_on_the_bare_env_is_the_wrapper():
     """The study steps the bare env with GuardedPolicy; training stepped LaneChangeGuard: same actions reach the
     env, so the same episodes (always LANE_LEFT, calibrated perception, seeds 0-5; the fixture's seeds show that
@@ -100,5 +103,32 @@ def test_guarded_policy_on_the_bare_env_is_the_wrapper():
         assert a.partner == b.partner
         vetoes += metrics.episode_metrics(a)["lane_changes"] == 0
     assert vetoes >= 1  # some episode where every LANE_LEFT was vetoed: the check is not vacuous
+    wrapped.close()
+    bare.close()
+
+
+def test_guarded_policy_on_the_bare_env_is_the_wrapper_fast():
+    """Fast twin of the test above: the first 12 steps of seeds 0-1 (always LANE_LEFT, calibrated), stepped in
+    lockstep, give the same observations and rewards through LaneChangeGuard and through GuardedPolicy."""
+    cfg = env_config(CUTOUT, "on", "calibrated")
+    wrapped = LaneChangeGuard(make_env(CUTOUT, cfg), "SLOWER")
+    bare = make_env(CUTOUT, cfg)
+    policy = GuardedPolicy(always_left(bare), bare, "SLOWER")
+    left = wrapped.unwrapped.action_type.actions_indexes["LANE_LEFT"]
+    vetoes = steps = 0
+    for seed in range(2):
+        obs_w, _ = wrapped.reset(seed=seed)
+        obs_b, _ = bare.reset(seed=seed)
+        policy.reset()
+        for _ in range(12):
+            np.testing.assert_array_equal(obs_w, obs_b)
+            obs_w, r_w, term_w, trunc_w, info = wrapped.step(left)
+            obs_b, r_b, term_b, trunc_b, _ = bare.step(policy(obs_b))
+            assert (r_w, term_w, trunc_w) == (r_b, term_b, trunc_b)
+            vetoes += bool(info["lane_change_vetoed"])
+            steps += 1
+            if term_w or trunc_w:
+                break
+    assert vetoes >= 1, steps  # the guard acted: the equality is not that of two unguarded runs
     wrapped.close()
     bare.close()

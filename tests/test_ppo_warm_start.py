@@ -130,6 +130,7 @@ def test_ctrl_c_during_the_cloning_says_how_to_go_on(tmp_path, monkeypatch):
         PPORun.train(cfg, tmp_path / "run", progress=False)
 
 
+@pytest.mark.slow  # the script end to end (fast twins: the cloning tests above)
 def test_bench_warm_start_script_writes_json(tmp_path):
     import subprocess
     import sys

@@ -175,6 +175,7 @@ def test_ppo_attn_arm_finds_trains_and_evaluates_warm_started_attention_runs(tmp
                        warm_start="idm-mobil")
 
 
+@pytest.mark.slow  # starts a local Ray cluster (fast twin: the process backend in test_quick_path_end_to_end)
 def test_ray_backend_matches_serial():
     ray = pytest.importorskip("ray")
     arms = [study.Arm("simvis/merge-v0", "idm-mobil", "off", "occluded")]
