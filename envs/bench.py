@@ -7,6 +7,7 @@ occlusion a scene has.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numpy as np
@@ -30,49 +31,70 @@ FAST_TRAFFIC_TARGETS = {
 IDLE = 1
 
 
-def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
-    """Step the three envs in lockstep (same action, one after the other at every step), so that the load of a
-    shared machine hits them alike; per-step ratios pair a simvis step with the bare step taken right after it."""
-    bare_id = BARE_IDS[env_id]
+@contextmanager
+def restored_idm_class_attributes():
+    """Bare ``intersection-v0`` rewrites ``IDMVehicle``'s class attributes for the process: put them back after."""
     saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
     try:
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(IDMVehicle, k, v)
+
+
+def lockstep_step_times(runs: dict, episodes: int, steps: int, seed: int, after_step=None):
+    """Step the envs of ``runs`` in lockstep: the same reset seeds and random actions, one env after the other at
+    every step, so that the load of a shared machine hits them alike. Yields, per step, ``{name: seconds}`` of the
+    envs still running; ``after_step(name, env)`` runs outside the timed call."""
+    rng = np.random.default_rng(seed)
+    for ep in range(episodes):
+        alive = dict.fromkeys(runs, True)
+        for env in runs.values():
+            env.reset(seed=seed + ep)
+        for a in rng.integers(0, 5, size=steps):
+            now = {}
+            for k, env in runs.items():
+                if not alive[k]:
+                    continue
+                t0 = time.perf_counter()
+                _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
+                now[k] = time.perf_counter() - t0
+                alive[k] = not (term or trunc)
+                if after_step is not None:
+                    after_step(k, env)
+            yield now
+            if not any(alive.values()):
+                break
+
+
+def bench_step(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Step the three envs in lockstep (:func:`lockstep_step_times`); per-step ratios pair a simvis step with the
+    bare step taken right after it."""
+    bare_id = BARE_IDS[env_id]
+    t_vis: list = []
+
+    def time_state(k: str, env) -> None:
+        if k == "mix":  # drop the cached state and time one recomputation, outside the timed step
+            u = env.unwrapped
+            u.simvis_refresh()
+            t0 = time.perf_counter()
+            u.simvis_state()
+            t_vis.append(time.perf_counter() - t0)
+
+    with restored_idm_class_attributes():
         runs = {
             "same": gym.make(env_id, config={"vehicle_mix": None}),
             "mix": gym.make(env_id),
             "bare": gym.make(bare_id),  # bare highway-env: its own defaults = the same highway-env config
         }
-        rng = np.random.default_rng(seed)
         times: dict[str, list] = {k: [] for k in runs}
         pairs: dict[str, list] = {"same": [], "mix": []}
-        t_vis: list = []
-        for ep in range(episodes):
-            alive = dict.fromkeys(runs, True)
-            for env in runs.values():
-                env.reset(seed=seed + ep)
-            for a in rng.integers(0, 5, size=steps):
-                now = {}
-                for k, env in runs.items():
-                    if not alive[k]:
-                        continue
-                    t0 = time.perf_counter()
-                    _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
-                    now[k] = time.perf_counter() - t0
-                    times[k].append(now[k])
-                    alive[k] = not (term or trunc)
-                    if k == "mix":  # drop the cached state and time one recomputation, outside the timed step
-                        u = env.unwrapped
-                        u.simvis_refresh()
-                        t0 = time.perf_counter()
-                        u.simvis_state()
-                        t_vis.append(time.perf_counter() - t0)
-                for k in pairs:
-                    if k in now and "bare" in now:
-                        pairs[k].append(now[k] / now["bare"])
-                if not any(alive.values()):
-                    break
-    finally:
-        for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
-            setattr(IDMVehicle, k, v)
+        for now in lockstep_step_times(runs, episodes, steps, seed, time_state):
+            for k, t in now.items():
+                times[k].append(t)
+            for k in pairs:
+                if k in now and "bare" in now:
+                    pairs[k].append(now[k] / now["bare"])
     med = {k: float(np.median(v)) for k, v in times.items()}
     return {
         "id": env_id,
@@ -138,35 +160,17 @@ def bench_fast_traffic(env_id: str, episodes: int, steps: int, seed: int) -> dic
     ``paired_ratio`` is the median over steps of on / off for the same step (both still running).
     """
     bare_id = BARE_IDS.get(env_id)
-    saved = {k: IDMVehicle.__dict__[k] for k in INTERSECTION_IDM}
-    try:
+    with restored_idm_class_attributes():
         runs = {"off": gym.make(env_id, config={"fast_traffic": False}), "on": gym.make(env_id)}
         if bare_id is not None:
             runs["bare"] = gym.make(bare_id)
-        rng = np.random.default_rng(seed)
         times: dict[str, list] = {k: [] for k in runs}
         pairs: list = []
-        for ep in range(episodes):
-            alive = dict.fromkeys(runs, True)
-            for env in runs.values():
-                env.reset(seed=seed + ep)
-            for a in rng.integers(0, 5, size=steps):
-                now = {}
-                for k, env in runs.items():
-                    if not alive[k]:
-                        continue
-                    t0 = time.perf_counter()
-                    _, _, term, trunc, _ = env.step(int(a) % env.action_space.n)
-                    now[k] = time.perf_counter() - t0
-                    times[k].append(now[k])
-                    alive[k] = not (term or trunc)
-                if "on" in now and "off" in now:
-                    pairs.append(now["on"] / now["off"])
-                if not any(alive.values()):
-                    break
-    finally:
-        for k, v in saved.items():  # bare intersection-v0 rewrites IDMVehicle's class attributes
-            setattr(IDMVehicle, k, v)
+        for now in lockstep_step_times(runs, episodes, steps, seed):
+            for k, t in now.items():
+                times[k].append(t)
+            if "on" in now and "off" in now:
+                pairs.append(now["on"] / now["off"])
     med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
     target = FAST_TRAFFIC_TARGETS.get(env_id)
     ratio = med["on"] / med["off"]
