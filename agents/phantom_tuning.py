@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import subprocess
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -28,7 +27,7 @@ from simvis.outputs import HelpFormatter
 from . import metrics
 from .phantom import HiddenRoadUserParams, make_worst_case_planner
 from .planner_tuning import SCENARIO_CONFIG as TUNING_CONFIG
-from .planner_tuning import read_episodes, tuning_seeds, write_outputs
+from .planner_tuning import commit, read_episodes, tuning_seeds, write_outputs
 from .rollout import record_episode
 from .rule_based import make_planner
 from .study.grid import SCENARIO_CONFIG as STUDY_SCENARIO_CONFIG
@@ -128,16 +127,6 @@ def run(out: str | os.PathLike, scenarios, perception: str, points: list[dict], 
             progress(f"{scen} {point_name(params)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
                      f"(load {os.getloadavg()[0]:.1f})")
     return summary or write_outputs(out, rows, meta, seeds)
-
-
-def commit() -> str:
-    """The short commit of the working tree (``unknown`` outside git)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -190,7 +190,7 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
     points = [(None, None, False)] + [(float(k), float(s), bool(c)) for c in cautious for k in ks for s in phantoms]
     meta = (f"Tuning of visibility-calibrated vs idm-mobil, perception={perception!r}, training seeds "
             f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). "
-            f"Scenario config: {SCENARIO_CONFIG}. Commit {_commit()}; command: "
+            f"Scenario config: {SCENARIO_CONFIG}. Commit {commit()}; command: "
             f"`python -m agents.planner_tuning --out {out} --episodes {n_episodes} --seed-base {seed_base} --k {' '.join(f'{k:g}' for k in ks)} "
             f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --cautious {' '.join(str(int(c)) for c in cautious)} "
             f"--perception {perception} "
@@ -209,7 +209,8 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
     return summary or write_outputs(out, rows, meta, seeds)
 
 
-def _commit() -> str:
+def commit() -> str:
+    """The short commit of the working tree (``unknown`` outside git)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                              cwd=Path(__file__).resolve().parent)
