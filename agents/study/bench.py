@@ -275,13 +275,13 @@ def bench_markdown(result: dict) -> str:
 
 def pareto_plot(result: dict, path: Path) -> Path:
     """Crash rate against crash-free progress per scenario, the user's planner marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure  # a bare Figure: the library never switches the caller's backend
 
     scs = list(result["scenarios"])
-    fig, axes = plt.subplots(1, len(scs), figsize=(5 * len(scs), 4), squeeze=False)
+    fig = Figure(figsize=(5 * len(scs), 4))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(scs), squeeze=False)
     for ax, sc in zip(axes[0], scs):
         for a in result["scenarios"][sc]["arms"]:
             x = a["progress"]["value"]
@@ -296,7 +296,6 @@ def pareto_plot(result: dict, path: Path) -> Path:
         ax.set_ylabel("crash rate %")
     fig.tight_layout()
     write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=100), mode="wb")
-    plt.close(fig)
     return path
 
 
