@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from simvis.detect import Detector, DetectorConfig, PillarNet
-from simvis.detect.network import build_network
+from simvis.detect.network import BEVDetectorNet, build_network
+from simvis.detect.residual import ResidualConfig
 from simvis.detect.synthetic import synthetic_frame
 from simvis.detect.training import Trainer, prepare_frames
 from simvis.detect.voxel import VoxelNet, mean_voxel_features, voxel_grid
@@ -60,6 +61,24 @@ def test_same_heads_and_maps_as_the_pillar_model():
         VoxelNet(pil)
     # the height is strided away: 5 layers -> 3 after one stride-2 stage, folded into the channels
     assert VoxelNet(vox).encoder.out_depth == 3
+
+
+def test_one_network_class_for_both_encoders_with_the_checkpoint_layout():
+    # both networks are BEVDetectorNet: encoder, then the same backbone and heads (the checkpoints' key layout)
+    vox = DetectorConfig(**TINY)
+    kv, kp = (list(build_network(c).state_dict()) for c in (vox, vox.replace(encoder="pillar")))
+    assert isinstance(VoxelNet(vox), BEVDetectorNet) and isinstance(PillarNet(vox.replace(encoder="pillar")), BEVDetectorNet)
+    for keys in (kv, kp):
+        parts = [k.split(".")[0] for k in keys]
+        assert parts == sorted(parts, key=["encoder", "backbone", "head"].index)  # built in this order
+    assert [k for k in kv if not k.startswith("encoder.")] == [k for k in kp if not k.startswith("encoder.")]
+    assert {k.split(".")[1] for k in kv if k.startswith("encoder.")} == {"middle", "compress"}
+    # the shared to_dict / from_dict names the config class it reads
+    with pytest.raises(ValueError, match="^DetectorConfig: unknown keys \\['bins'\\]"):
+        DetectorConfig.from_dict({**vox.to_dict(), "bins": 3})
+    with pytest.raises(ValueError, match="^ResidualConfig: unknown keys \\['bins'\\]"):
+        ResidualConfig.from_dict({"bins": 3})
+    assert ResidualConfig.from_dict(ResidualConfig(hidden=(8, 4)).to_dict()) == ResidualConfig(hidden=(8, 4))
 
 
 def _trained(steps):

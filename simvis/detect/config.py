@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 from ..classes import CLASS_NAMES
 
@@ -23,8 +24,35 @@ DEFAULT_HEADS: dict[str, int] = {"center": 2, "center_z": 1, "dim": 3, "rot": 2}
 VIS_HEAD: dict[str, int] = {"vis": 1}
 
 
+class PlainDictConfig:
+    """``to_dict`` / ``from_dict`` of a frozen dataclass config, for checkpoints and JSON: tuples are written as
+    lists and read back as tuples, and unknown keys are refused by name (the detector's and the residual head's
+    configs).
+
+    >>> DetectorConfig.from_dict(DetectorConfig(top_k=7).to_dict()) == DetectorConfig(top_k=7)
+    True
+    >>> DetectorConfig.from_dict({"top_k": 7, "topk": 7})
+    Traceback (most recent call last):
+    ...
+    ValueError: DetectorConfig: unknown keys ['topk']
+    """
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the fields (lists for tuples), e.g. for checkpoints and JSON."""
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown keys {unknown}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
 @dataclass(frozen=True)
-class DetectorConfig:
+class DetectorConfig(PlainDictConfig):
     """Hyper-parameters of the pillar detector (lengths in metres, angles in radians).
 
     Grid: pillars of ``pillar_size`` over ``point_range`` = (x_min, y_min, z_min, x_max, y_max, z_max) in the
@@ -151,22 +179,6 @@ class DetectorConfig:
     def all_heads(self) -> dict[str, int]:
         """Regression heads actually built: ``heads`` plus ``vis`` when ``vis_head`` is on."""
         return {**self.heads, **(VIS_HEAD if self.vis_head else {})}
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict of the fields (lists for tuples), e.g. for checkpoints and JSON."""
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DetectorConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"DetectorConfig: unknown keys {unknown}")
-        kw = {}
-        for k, v in d.items():
-            kw[k] = tuple(v) if isinstance(v, list) else v
-        return cls(**kw)
 
     def replace(self, **changes: Any) -> DetectorConfig:
         """A copy with some fields changed (``dataclasses.replace``)."""

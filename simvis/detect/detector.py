@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..boxes import validate_boxes
 from ..io import write_atomic
 from .config import DetectorConfig
-from .network import PillarNet, build_network
+from .network import BEVDetectorNet, build_network
 
 CHECKPOINT_FORMAT = "simvis-detector/1"
 
@@ -49,7 +49,7 @@ class Detector:
     See :meth:`predict` for an example.
     """
 
-    def __init__(self, config: DetectorConfig | None = None, model: PillarNet | None = None,
+    def __init__(self, config: DetectorConfig | None = None, model: BEVDetectorNet | None = None,
                  meta: dict[str, Any] | None = None) -> None:
         self.config = config or DetectorConfig()
         self.model = model if model is not None else build_network(self.config)

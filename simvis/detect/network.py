@@ -96,13 +96,17 @@ class CenterHead(nn.Module):
         return out
 
 
-class PillarNet(nn.Module):
-    """Points -> per-head maps: PillarEncoder -> BEVBackbone -> CenterHead, all from one ``DetectorConfig``."""
+class BEVDetectorNet(nn.Module):
+    """Points -> per-head maps: an encoder to a BEV map -> :class:`BEVBackbone` -> :class:`CenterHead`, all from
+    one ``DetectorConfig``; the encoder is what tells the backbones apart (:class:`PillarNet`,
+    :class:`~simvis.detect.voxel.VoxelNet`). The submodules are built encoder first, then backbone and head, so
+    a seed draws the same initial weights and the checkpoints' keys are ``encoder.*``, ``backbone.*``, ``head.*``.
+    """
 
-    def __init__(self, config: DetectorConfig) -> None:
+    def __init__(self, config: DetectorConfig, encoder: nn.Module) -> None:
         super().__init__()
         self.config = config
-        self.encoder = PillarEncoder(config)
+        self.encoder = encoder
         self.backbone = BEVBackbone(config)
         self.head = CenterHead(config, self.backbone.out_channels)
 
@@ -115,6 +119,13 @@ class PillarNet(nn.Module):
         """Per frame the decoded detections (``simvis.detect.decode.decode`` of :meth:`forward`), computing the
         regression heads only where there are detections (:meth:`CenterHead.detect`)."""
         return self.head.detect(self.backbone(self.encoder(points)), self.config, skip)
+
+
+class PillarNet(BEVDetectorNet):
+    """PointPillars: :class:`~simvis.detect.pillars.PillarEncoder` -> BEVBackbone -> CenterHead."""
+
+    def __init__(self, config: DetectorConfig) -> None:
+        super().__init__(config, PillarEncoder(config))
 
 
 def build_network(config: DetectorConfig) -> nn.Module:

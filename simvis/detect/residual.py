@@ -46,7 +46,6 @@ untrained residual head repeats it exactly:
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -61,7 +60,7 @@ from torch import nn
 from ..boxes import box_corners, to_local, validate_boxes, wrap_angle
 from ..io import write_atomic
 from .baselines import NMS_IOU, select_detections
-from .config import DetectorConfig
+from .config import DetectorConfig, PlainDictConfig
 from .detector import algorithm_visibility
 from .evaluation import bev_iou
 
@@ -71,7 +70,7 @@ POINT_KINDS = ("return", "front_explained", "front_unexplained", "behind")
 
 
 @dataclass(frozen=True)
-class ResidualConfig:
+class ResidualConfig(PlainDictConfig):
     """Hyper-parameters of the residual head (lengths in metres); the classes, the sensor height and the grid
     come from the detector's :class:`~simvis.detect.DetectorConfig`.
 
@@ -112,18 +111,6 @@ class ResidualConfig:
         for name in ("min_matches", "jitter_copies"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: {getattr(self, name)} must be >= 0")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-                for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> ResidualConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"ResidualConfig: unknown keys {unknown}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def feature_names(det_config: DetectorConfig, config: ResidualConfig) -> list[str]:

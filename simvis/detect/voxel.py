@@ -44,7 +44,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import DetectorConfig
-from .network import BEVBackbone, CenterHead
+from .network import BEVDetectorNet
 
 #: Features per voxel: the mean offset of its points from the voxel centre (3, in voxel units), log1p(count).
 N_VOXEL_FEATURES = 4
@@ -127,22 +127,11 @@ class VoxelEncoder(nn.Module):
         return self.compress(x.reshape(b, c * d, h, w))  # HeightCompression
 
 
-class VoxelNet(nn.Module):
+class VoxelNet(BEVDetectorNet):
     """Points -> per-head maps: VoxelEncoder -> BEVBackbone -> CenterHead, from one ``DetectorConfig``
     (``encoder="voxel"``); the interface of :class:`~simvis.detect.network.PillarNet`."""
 
     def __init__(self, config: DetectorConfig) -> None:
-        super().__init__()
         if config.encoder != "voxel":
             raise ValueError(f"VoxelNet: config.encoder is {config.encoder!r}, not 'voxel'")
-        self.config = config
-        self.encoder = VoxelEncoder(config)
-        self.backbone = BEVBackbone(config)
-        self.head = CenterHead(config, self.backbone.out_channels)
-
-    def forward(self, points: Sequence[Tensor], skip: Sequence[str] = ()) -> dict[str, Tensor]:
-        return self.head(self.backbone(self.encoder(points)), skip)
-
-    @torch.no_grad()
-    def detect(self, points: Sequence[Tensor], skip: Sequence[str] = ()) -> list[dict]:
-        return self.head.detect(self.backbone(self.encoder(points)), self.config, skip)
+        super().__init__(config, VoxelEncoder(config))
