@@ -17,18 +17,15 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import time
 from dataclasses import fields
 from pathlib import Path
 
 import envs
 from simvis.outputs import HelpFormatter
 
-from . import metrics
 from .phantom import HiddenRoadUserParams, make_worst_case_planner
 from .planner_tuning import SCENARIO_CONFIG as TUNING_CONFIG
-from .planner_tuning import commit, read_episodes, tuning_seeds, write_outputs
-from .rollout import record_episode
+from .planner_tuning import commit, episode_rows, tune, tuning_seeds
 from .rule_based import make_planner
 from .study.grid import SCENARIO_CONFIG as STUDY_SCENARIO_CONFIG
 
@@ -85,21 +82,7 @@ def run_point(scenario: str, perception: str, params: dict | None, seeds: list[i
     """Episodes of one point (None: IDM + MOBIL) on ``seeds``, as rows of ``agents.planner_tuning``'s episodes."""
     env = envs.make(scenario, scenario_config(scenario, perception))
     planner = make_planner("idm-mobil", env) if params is None else make_worst_case_planner(env, **params)
-    rows = []
-    for seed in seeds:
-        t0 = time.process_time()
-        log = record_episode(env, planner, seed)
-        cpu = time.process_time() - t0
-        tta = metrics.time_to_arrival(log)
-        out = metrics.outcome(log)
-        rows.append({
-            "scenario": scenario, "perception": perception, "point": point_name(params), "margin_k": "",
-            "phantom_s": "", "seed": int(seed), "outcome": out, "collided": int(out == "crash"),
-            "duration_s": round(metrics.duration(log), 3), "time_to_arrival_s": "" if tta is None else round(tta, 3),
-            "mean_speed": round(metrics.mean_speed(log), 4), "cpu_s": round(cpu, 4),
-        })
-    env.close()
-    return rows
+    return episode_rows(env, planner, seeds, scenario, perception, point_name(params))
 
 
 def run(out: str | os.PathLike, scenarios, perception: str, points: list[dict], n_episodes: int,
@@ -107,26 +90,14 @@ def run(out: str | os.PathLike, scenarios, perception: str, points: list[dict], 
     """The baseline and every point on every scenario; resumable (module docstring)."""
     out = Path(out)
     seeds = tuning_seeds(n_episodes, seed_base)
-    rows = read_episodes(out / "episodes.csv")
-    done = {(r["scenario"], r["perception"], r["point"], int(r["seed"])) for r in rows}
     meta = (f"Tuning of worst-case-hidden vs idm-mobil, perception={perception!r}, training seeds "
             f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). Commit {commit()}; "
             f"command: `python -m agents.phantom_tuning --out {out} --episodes {n_episodes} --seed-base {seed_base} "
             f"--perception {perception} --scenarios {' '.join(scenarios)} "
             + " ".join(f"--point {point_name(p).replace('|', ',')}" for p in points)
             + "`. Fields not named are the defaults of that commit: " + repr(HiddenRoadUserParams()) + "\n")
-    summary = []
-    for scen in scenarios:
-        for params in [None, *points]:
-            todo = [s for s in seeds if (scen, perception, point_name(params), s) not in done]
-            if not todo:
-                continue
-            t0 = time.time()
-            rows += run_point(scen, perception, params, todo)
-            summary = write_outputs(out, rows, meta, seeds)
-            progress(f"{scen} {point_name(params)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
-                     f"(load {os.getloadavg()[0]:.1f})")
-    return summary or write_outputs(out, rows, meta, seeds)
+    return tune(out, scenarios, perception, [None, *points], seeds, meta, point_name,
+                lambda scen, params, todo: run_point(scen, perception, params, todo), progress)
 
 
 def main(argv: list[str] | None = None) -> None:

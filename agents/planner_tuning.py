@@ -80,6 +80,33 @@ def point_name(margin_k: float | None, phantom_s: float | None, cautious: bool =
     return f"k={margin_k:g}|phantom={phantom_s:g}" + ("|cautious" if cautious else "")
 
 
+def episode_row(scenario: str, perception: str, point: str, seed: int, log, cpu_s: float, margin_k="",
+                phantom_s="") -> dict:
+    """The row of :data:`EPISODE_FIELDS` for one recorded episode ``log`` (:func:`agents.rollout.record_episode`)
+    of grid point ``point``, which took ``cpu_s`` CPU seconds (``margin_k`` / ``phantom_s``: the calibrated
+    planner's point fields, ``""`` for other planners)."""
+    tta = metrics.time_to_arrival(log)
+    out = metrics.outcome(log)
+    return {
+        "scenario": scenario, "perception": perception, "point": point, "margin_k": margin_k,
+        "phantom_s": phantom_s, "seed": int(seed), "outcome": out, "collided": int(out == "crash"),
+        "duration_s": round(metrics.duration(log), 3), "time_to_arrival_s": "" if tta is None else round(tta, 3),
+        "mean_speed": round(metrics.mean_speed(log), 4), "cpu_s": round(cpu_s, 4),
+    }
+
+
+def episode_rows(env, planner, seeds: list[int], scenario: str, perception: str, point: str, **point_fields
+                 ) -> list[dict]:
+    """:func:`episode_row` of ``planner`` driving ``env`` on each of ``seeds``; closes ``env``."""
+    rows = []
+    for seed in seeds:
+        t0 = time.process_time()
+        log = record_episode(env, planner, seed)
+        rows.append(episode_row(scenario, perception, point, seed, log, time.process_time() - t0, **point_fields))
+    env.close()
+    return rows
+
+
 def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s: float | None,
               seeds: list[int], cautious: bool = False) -> list[dict]:
     """Episodes of one grid point (``margin_k=None``: the IDM + MOBIL baseline) on ``seeds``."""
@@ -89,22 +116,8 @@ def run_point(scenario: str, perception: str, margin_k: float | None, phantom_s:
         planner = make_planner("idm-mobil", env)
     else:
         planner = make_calibrated_planner(env, margin_k=margin_k, phantom_s=phantom_s, cautious_only=cautious)
-    rows = []
-    for seed in seeds:
-        t0 = time.process_time()
-        log = record_episode(env, planner, seed)
-        cpu = time.process_time() - t0
-        tta = metrics.time_to_arrival(log)
-        out = metrics.outcome(log)
-        rows.append({
-            "scenario": scenario, "perception": perception, "point": point_name(margin_k, phantom_s, cautious),
-            "margin_k": "" if margin_k is None else margin_k, "phantom_s": "" if phantom_s is None else phantom_s,
-            "seed": int(seed), "outcome": out, "collided": int(out == "crash"),
-            "duration_s": round(metrics.duration(log), 3), "time_to_arrival_s": "" if tta is None else round(tta, 3),
-            "mean_speed": round(metrics.mean_speed(log), 4), "cpu_s": round(cpu, 4),
-        })
-    env.close()
-    return rows
+    return episode_rows(env, planner, seeds, scenario, perception, point_name(margin_k, phantom_s, cautious),
+                        margin_k="" if margin_k is None else margin_k, phantom_s="" if phantom_s is None else phantom_s)
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -185,8 +198,6 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
     """The baseline and every (k, phantom_s) point on every scenario; resumable (module docstring)."""
     out = Path(out)
     seeds = tuning_seeds(n_episodes, seed_base)
-    rows = read_episodes(out / "episodes.csv")
-    done = {(r["scenario"], r["perception"], r["point"], int(r["seed"])) for r in rows}
     points = [(None, None, False)] + [(float(k), float(s), bool(c)) for c in cautious for k in ks for s in phantoms]
     meta = (f"Tuning of visibility-calibrated vs idm-mobil, perception={perception!r}, training seeds "
             f"{seeds[0]}..{seeds[-1]} ({len(seeds)} per point, the same for every point). "
@@ -195,16 +206,27 @@ def run_grid(out: str | os.PathLike, scenarios, perception: str, ks, phantoms, n
             f"--phantom-s {' '.join(f'{s:g}' for s in phantoms)} --cautious {' '.join(str(int(c)) for c in cautious)} "
             f"--perception {perception} "
             f"--scenarios {' '.join(scenarios)}`.\n")
+    return tune(out, scenarios, perception, points, seeds, meta, lambda p: point_name(*p),
+                lambda scen, p, todo: run_point(scen, perception, p[0], p[1], todo, p[2]), progress)
+
+
+def tune(out: Path, scenarios, perception: str, points: list, seeds: list[int], meta: str, name, run,
+         progress=print) -> list[dict]:
+    """The resumable tuning loop: for every scenario and point, ``run(scenario, point, todo)`` gives the episode
+    rows of the ``seeds`` that ``out/episodes.csv`` lacks for ``(scenario, perception, name(point))``; the outputs
+    (:func:`write_outputs`, with ``meta``) are rewritten after each. Returns the summary."""
+    rows = read_episodes(out / "episodes.csv")
+    done = {(r["scenario"], r["perception"], r["point"], int(r["seed"])) for r in rows}
     summary = []
     for scen in scenarios:
-        for k, s, c in points:
-            todo = [x for x in seeds if (scen, perception, point_name(k, s, c), x) not in done]
+        for point in points:
+            todo = [x for x in seeds if (scen, perception, name(point), x) not in done]
             if not todo:
                 continue
             t0 = time.time()
-            rows += run_point(scen, perception, k, s, todo, c)
+            rows += run(scen, point, todo)
             summary = write_outputs(out, rows, meta, seeds)
-            progress(f"{scen} {point_name(k, s, c)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
+            progress(f"{scen} {name(point)}: {len(todo)} episodes in {time.time() - t0:.0f} s "
                      f"(load {os.getloadavg()[0]:.1f})")
     return summary or write_outputs(out, rows, meta, seeds)
 
