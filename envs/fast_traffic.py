@@ -20,7 +20,12 @@ subclasses that answer the same questions with fewer Python calls:
 * **collisions** (:meth:`_FastStepRoad.step`): highway-env's pre-check over all pairs at once (with 1 um of
   slack), then highway-env's ``handle_collisions`` for the pairs it keeps, in highway-env's order;
 * **closest lane** (:meth:`FastRoadNetwork.get_closest_lane_index`): highway-env's ``distance_with_heading`` to
-  every lane of the network in one numpy pass per lane type, same ``argmin`` (first minimum).
+  every lane of the network in one numpy pass per lane type, same ``argmin`` (first minimum);
+* **scalar clips** (:func:`scalar_clip`): highway-env's controllers and IDM clip one float at a time with
+  ``np.clip``, about 20 us a call through numpy's dispatch (some 200 calls a step on the cut-out). While the fast
+  road acts and steps, the ``np`` that highway-env's ``vehicle.controller`` and ``vehicle.behavior`` modules
+  see is numpy with ``clip`` answered by :func:`scalar_clip` for float scalars (numpy's own comparisons, NaN
+  rule and ``float64`` result; anything else goes to ``np.clip``): :func:`scalar_clips` swaps it in and back.
 
 Lane types other than ``StraightLane``, ``SineLane`` and ``CircularLane`` (or subclasses overriding their
 geometry) fall back to their own scalar methods, still once per lane and vehicle rather than once per query.
@@ -30,13 +35,17 @@ config key ``fast_traffic`` off nothing here runs.
 
 from __future__ import annotations
 
+import types
 from bisect import bisect_left
+from contextlib import contextmanager
 
 import numpy as np
 from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle import behavior as _hw_behavior
+from highway_env.vehicle import controller as _hw_controller
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -48,6 +57,81 @@ CONFLICT_HORIZON, CONFLICT_STEP = 3, 0.25
 #: Slack added to highway-env's collision pre-check radius, m: a pair this close to the radius still reaches
 #: highway-env's own check, which decides (the vectorized distance may differ from ``np.linalg.norm`` by ulps).
 COLLISION_SLACK = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------- scalar clip
+_CLIP_VALUES = (float, np.float64)
+_CLIP_BOUNDS = (int, float, np.float64, np.int64)
+
+
+def scalar_clip(a, a_min, a_max, *args, **kwargs):
+    """``np.clip(a, a_min, a_max)`` with a fast path for one float and scalar bounds: the same ``np.float64``.
+
+    numpy's float clip is ``min(max(a, a_min), a_max)`` with ``max(a, b) = a if isnan(a) or a >= b else b`` and
+    ``min(a, b) = a if isnan(a) or a <= b else b``: a NaN propagates (``a``'s first), and of two equal values
+    (``0.0`` and ``-0.0``) the clipped one is kept, as numpy 2 answers (tests/test_fast_traffic_paths.py checks
+    every combination of signed zeros, infinities and NaN bit for bit). Any other input (arrays, ints, ``out=``)
+    is ``np.clip``'s.
+
+    >>> scalar_clip(1.5, -1, 1), scalar_clip(-0.0, 0.0, 1.0), scalar_clip(np.float64(0.25), 0.0, 1.0)
+    (np.float64(1.0), np.float64(-0.0), np.float64(0.25))
+    >>> scalar_clip(np.array([2.0, -3.0]), -1, 1).tolist()
+    [1.0, -1.0]
+    """
+    if (
+        args
+        or kwargs
+        or type(a) not in _CLIP_VALUES
+        or type(a_min) not in _CLIP_BOUNDS
+        or type(a_max) not in _CLIP_BOUNDS
+    ):
+        return np.clip(a, a_min, a_max, *args, **kwargs)
+    lo, hi = float(a_min), float(a_max)  # numpy casts the bounds to float64 first (ints exactly as float() does)
+    m = a if (a != a or a >= lo) else lo
+    return np.float64(m if (m != m or m <= hi) else hi)
+
+
+class _NumpyWithScalarClip(types.ModuleType):
+    """numpy's namespace with ``clip`` = :func:`scalar_clip` (everything else is numpy's own object)."""
+
+    def __init__(self) -> None:
+        super().__init__("numpy")
+        self.__dict__.update({k: v for k, v in vars(np).items() if not k.startswith("__")})
+        self.clip = scalar_clip
+
+    def __getattr__(self, name: str):  # numpy's lazily loaded attributes
+        return getattr(np, name)
+
+
+_NUMPY_WITH_SCALAR_CLIP = _NumpyWithScalarClip()
+
+#: highway-env's modules whose per-vehicle control code clips scalars with ``np.clip``.
+_SCALAR_CLIP_MODULES = (_hw_controller, _hw_behavior)
+
+
+@contextmanager
+def scalar_clips():
+    """While inside, highway-env's controller and behaviour modules clip with :func:`scalar_clip`.
+
+    Re-entrant (an inner use leaves the swap to the outer one); the modules' own ``np`` is back on exit.
+
+    >>> with scalar_clips():
+    ...     _hw_behavior.np.clip is scalar_clip
+    True
+    >>> _hw_behavior.np is np
+    True
+    """
+    if _hw_behavior.np is _NUMPY_WITH_SCALAR_CLIP:
+        yield
+        return
+    saved = [m.np for m in _SCALAR_CLIP_MODULES]
+    for m in _SCALAR_CLIP_MODULES:
+        m.np = _NUMPY_WITH_SCALAR_CLIP
+    try:
+        yield
+    finally:
+        for m, old in zip(_SCALAR_CLIP_MODULES, saved):
+            m.np = old
 
 
 # ---------------------------------------------------------------------------------------------- lane geometry
@@ -253,7 +337,8 @@ class FastTrafficMixin:
     def act(self) -> None:
         self._fast_act = _ActSnapshot(self)
         try:
-            super().act()
+            with scalar_clips():
+                super().act()
         finally:
             self._fast_act = None
 
