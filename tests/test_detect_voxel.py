@@ -81,6 +81,28 @@ def test_one_network_class_for_both_encoders_with_the_checkpoint_layout():
     assert ResidualConfig.from_dict(ResidualConfig(hidden=(8, 4)).to_dict()) == ResidualConfig(hidden=(8, 4))
 
 
+def test_eval_folded_conv2d_path_equals_the_dense_conv3d_stages():
+    # inference computes each Conv3d as one Conv2d over the layers it reads; the same values as the plain
+    # Conv3d -> BN -> ReLU stages (training's path) up to float32 round-off, batch of two, random BN statistics
+    torch.manual_seed(3)
+    cfg = DetectorConfig(**{**TINY, "voxel_height": 0.5, "voxel_channels": (8, 8, 16)})  # 10 layers -> 5 -> 3
+    enc = VoxelNet(cfg).encoder.eval()
+    for m in enc.middle:
+        if isinstance(m, torch.nn.BatchNorm3d):
+            m.running_mean.uniform_(-0.5, 0.5), m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5), m.bias.data.uniform_(-0.3, 0.3)
+    pts = [torch.from_numpy(f["points"][:, :3].astype(np.float32)) for f in _frames(2, seed=4)]
+    with torch.no_grad():
+        v = mean_voxel_features(pts, cfg)
+        dense, folded = enc.middle(v), enc.folded_middle(v)
+        assert folded.shape == dense.shape == (2, 16, 3, 32, 64)
+        assert float(dense.abs().max()) > 0.1 and float((dense == 0).float().mean()) > 0.05  # ReLU active
+        torch.testing.assert_close(folded, dense, rtol=1e-5, atol=1e-5)
+        # the eval forward takes the folded path
+        enc.folded_middle = lambda x: torch.full_like(dense, 7.0)
+        assert torch.equal(enc(pts), enc.compress(torch.full((2, 16 * 3, 32, 64), 7.0)))
+
+
 def _trained(steps):
     torch.manual_seed(0)
     cfg = DetectorConfig(**TINY)

@@ -41,6 +41,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .config import DetectorConfig
@@ -122,9 +123,31 @@ class VoxelEncoder(nn.Module):
                                       nn.ReLU(inplace=True))
 
     def forward(self, points: Sequence[Tensor]) -> Tensor:
-        x = self.middle(mean_voxel_features(points, self.config))  # (B, C, nz', ny, nx)
+        v = mean_voxel_features(points, self.config)
+        x = self.middle(v) if self.training else self.folded_middle(v)  # (B, C, nz', ny, nx)
         b, c, d, h, w = x.shape
         return self.compress(x.reshape(b, c * d, h, w))  # HeightCompression
+
+    def folded_middle(self, x: Tensor) -> Tensor:
+        """:attr:`middle` in eval mode, each ``Conv3d`` computed as one ``Conv2d`` over the layers it reads.
+
+        A 3x3x3 kernel at height stride s reads 3 neighbouring layers for each output layer; stacking those
+        3 layers' channels makes it a 3x3 ``Conv2d`` with ``3 * cin`` input channels, the output layers in the
+        batch dimension. torch's CPU ``Conv3d`` is 4-5x slower than that ``Conv2d`` here (``scripts/
+        bench_detector_head.py``). BatchNorm with its running statistics and ReLU act per element either way.
+        The same values up to float32 round-off (sums in another order; ``tests/test_detect_voxel.py``);
+        training keeps the plain ``Conv3d`` (batch statistics, autograd).
+        """
+        b = x.shape[0]
+        for conv, bn, _ in zip(*[iter(self.middle)] * 3):
+            cin, cout, s = conv.in_channels, conv.out_channels, conv.stride[0]
+            win = F.pad(x, (0, 0, 0, 0, 1, 1)).unfold(2, 3, s)  # (B, cin, D', ny, nx, 3): the layers read
+            d = win.shape[2]
+            y = F.conv2d(win.permute(0, 2, 1, 5, 3, 4).reshape(b * d, cin * 3, *x.shape[3:]),
+                         conv.weight.reshape(cout, cin * 3, 3, 3), padding=1)  # channels (cin, kz), as the weight
+            y = F.relu(F.batch_norm(y, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps))
+            x = y.view(b, d, cout, *y.shape[2:]).transpose(1, 2)  # (B, cout, D', ny, nx)
+        return x
 
 
 class VoxelNet(BEVDetectorNet):
