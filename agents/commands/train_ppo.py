@@ -50,6 +50,7 @@ def _env_id(text: str) -> str:
 
 
 def parser() -> argparse.ArgumentParser:
+    from agents.arm_env import ROAD_VISIBILITY_ARMS
     from agents.ppo import GRID_BACKENDS, POLICIES, VEC_BACKENDS, VISIBILITY_MODES, PPOConfig
     from agents.reward import RewardConfig
 
@@ -57,7 +58,12 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--env", type=_env_id, default=d.env_id, help="simvis env id")
     ap.add_argument("--arms", default=f"{d.visibility}:{d.perception}", help="visibility:perception,...")
-    ap.add_argument("--visibility", choices=sorted(VISIBILITY_MODES), help="one arm: with --perception, for --arms")
+    road = ", ".join(f"{name} (road visibility in the observation, the column {column}"
+                     f"{'; its all-visible control' if constant else ''})"
+                     for name, (column, constant) in ROAD_VISIBILITY_ARMS.items())
+    ap.add_argument("--visibility", choices=[*sorted(VISIBILITY_MODES), *ROAD_VISIBILITY_ARMS],
+                    help="one arm, with --perception (for --arms): the visibility column on / off / constant, or "
+                         f"{road}")
     ap.add_argument("--perception", help="one arm: the perception mode (with --visibility)")
     ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
     ap.add_argument("--seed", type=int, help="one training seed (for --seeds)")

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 from functools import cache
 
 import envs
-from agents.arm_env import env_config, has_junction  # has_junction: where idm-creep acts
+from agents.arm_env import ROAD_VISIBILITY_ARMS, env_config, has_junction  # has_junction: idm-creep's
 from agents.ppo import EVAL_SEED_BASE
 
 #: Development seeds: regression checks of a planner change (does it change any episode?) run on seeds
@@ -43,6 +43,11 @@ VISIBILITY_PLANNERS = ("visibility-rule", "visibility-shadow-only", "visibility-
 #: The observation's visibility column per arm: off, on, constant (all 1), shuffled (on, permuted among the
 #: listed rows before the planner sees it: same values, no link to the objects).
 VISIBILITY_ARMS = ("off", "on", "constant", "shuffled")
+#: The learned planners' arms with road visibility in the observation (``agents.arm_env.ROAD_VISIBILITY_ARMS``:
+#: ``road``, ``both``, ``road-constant``), built as in training (:func:`agents.arm_env.env_config`). PPO arms
+#: only: their observation is a Dict ``{"kinematics", "road_visibility"}``, which a rule planner does not read (the
+#: worst-case-hidden planner reads the map from the env itself).
+PPO_ROAD_ARMS = tuple(ROAD_VISIBILITY_ARMS)
 #: The study's scenarios: the occlusion scenarios of envs v2 and the intersection, where what decides the outcome
 #: can be hidden, then highway-fast and merge as controls where occlusion should change nothing.
 SCENARIOS = (
@@ -128,8 +133,12 @@ class Arm:
         if self.planner not in PLANNER_NAMES and self.planner not in known_planners():
             raise ValueError(f"arm planner must be one of {known_planners()} (or registered with "
                              f"agents.rule_based.register_planner), got {self.planner!r}")
-        if self.visibility not in VISIBILITY_ARMS:
-            raise ValueError(f"arm visibility must be one of {VISIBILITY_ARMS}, got {self.visibility!r}")
+        if self.visibility in PPO_ROAD_ARMS and self.planner not in PPO_PLANNERS:
+            raise ValueError(f"arm {self.planner}: visibility {self.visibility!r} (road visibility in the "
+                             f"observation) is for the learned planners {PPO_PLANNERS} only")
+        if self.visibility not in (*VISIBILITY_ARMS, *PPO_ROAD_ARMS):
+            raise ValueError(f"arm visibility must be one of {(*VISIBILITY_ARMS, *PPO_ROAD_ARMS)}, "
+                             f"got {self.visibility!r}")
         if self.visibility == "shuffled" and self.planner in PPO_PLANNERS:
             raise ValueError("the shuffled column is a control of the rule planners (PPO would need its own runs)")
         if self.ppo_model not in PPO_MODELS:
@@ -271,6 +280,28 @@ def _learned_planner_pairs(planner: str, who: str, p: str, x: str) -> list[tuple
     ]
 
 
+def _road_pairs(planner: str, who: str, p: str, x: str) -> list[tuple[str, str, str]]:
+    """The comparisons of a learned planner's road-visibility arms (:data:`PPO_ROAD_ARMS`) under perception ``p``
+    (issue 30): road visibility against none, added to the column, against its all-visible control; and every
+    visibility arm of the planner against the rule planners under the same perception (IDM+MOBIL for the road
+    arms, the column arms have theirs; IDM+creep and the worst-case-hidden-road-user planner for all)."""
+    arm = f"{planner}|vis={{}}|{p}{x}".format
+    pairs = [
+        (arm("road"), arm("off"), f"{who} with vs without road visibility"),
+        (arm("both"), arm("on"), f"{who} road visibility added to the visibility column"),
+        (arm("both"), arm("off"), f"{who} road visibility and column vs neither"),
+        (arm("both"), arm("road"), f"{who} visibility column added to road visibility"),
+        (arm("road"), arm("road-constant"), f"{who} road visibility vs its all-visible control"),
+        (arm("road"), f"idm-mobil|vis=off|{p}", f"{who} with road visibility vs IDM+MOBIL"),
+        (arm("both"), f"idm-mobil|vis=off|{p}", f"{who} with road visibility and column vs IDM+MOBIL"),
+    ]
+    for vis, what in (("road", "with road visibility"), ("both", "with road visibility and column"),
+                      ("on", "with visibility"), ("off", "without visibility")):
+        pairs += [(arm(vis), f"idm-creep|vis=off|{p}", f"{who} {what} vs IDM+creep"),
+                  (arm(vis), f"worst-case-hidden|vis=on|{p}", f"{who} {what} vs the worst-case-hidden planner")]
+    return pairs
+
+
 def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
     """The paired comparisons (scenario, arm A, arm B, question) available among ``arms`` (default parameters)."""
     names = {(a.scenario, a.name) for a in arms}
@@ -312,6 +343,8 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                     (f"ppo-guard|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}",
                      "PPO behind the lane-change guard vs without (visibility on)"),
                     *_learned_planner_pairs("ppo-attn", "attention PPO", p, x),
+                    *_road_pairs("ppo", "PPO", p, x),
+                    *_road_pairs("ppo-attn", "attention PPO", p, x),
                     (f"ppo-attn|vis=off|{p}{x}", f"ppo|vis=off|{p}{x}", "ego-attention vs MLP policy (PPO, visibility off)"),
                     (f"ppo-attn|vis=on|{p}{x}", f"ppo|vis=on|{p}{x}", "ego-attention vs MLP policy (PPO, visibility on)"),
                 )]
