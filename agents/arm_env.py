@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import envs
 
-#: The study's visibility arms -> the envs' ``visibility_feature`` value.
-VISIBILITY_MODES = {"on": True, "off": False, "constant": "constant"}
+#: The study's visibility-column arms: the envs' ``visibility_feature`` values (``envs.VISIBILITY_COLUMNS``), one
+#: spelling in both layers.
+VISIBILITY_MODES = envs.VISIBILITY_COLUMNS
 #: The arms that add road visibility to the observation (``road_visibility_observation``, docs/envs.md "Road
 #: visibility"): name -> (the visibility column's arm, ``road_visibility_constant``). The observation becomes a
 #: Dict ``{"kinematics", "road_visibility"}``.
@@ -42,18 +43,18 @@ def env_config(env_id: str, visibility: str, perception: str, extra: dict | None
     >>> env_config("simvis/intersection-v0", "constant", "calibrated")
     {'visibility_feature': 'constant', 'perception': 'calibrated'}
     >>> env_config("simvis/left-turn-v0", "on", "oracle")  # a junction: its own target speeds
-    {'visibility_feature': True, 'perception': 'oracle'}
+    {'visibility_feature': 'on', 'perception': 'oracle'}
     >>> env_config("simvis/cutout-v0", "off", "oracle")["action"]["target_speeds"]
     [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
     >>> env_config("simvis/intersection-fast-v0", "road-constant", "calibrated")
-    {'visibility_feature': False, 'perception': 'calibrated', 'road_visibility_observation': True, 'road_visibility_constant': True}
+    {'visibility_feature': 'off', 'perception': 'calibrated', 'road_visibility_observation': True, 'road_visibility_constant': True}
     """
     if visibility not in ARMS:
         raise ValueError(f"visibility must be one of {list(ARMS)}, got {visibility!r}")
     if not isinstance(perception, str) or not perception:
         raise ValueError(f"perception must be a mode name ('oracle', 'occluded', ...), got {perception!r}")
     column, constant = ROAD_VISIBILITY_ARMS.get(visibility, (visibility, None))
-    cfg: dict = {"visibility_feature": VISIBILITY_MODES[column], "perception": perception}
+    cfg: dict = {"visibility_feature": column, "perception": perception}
     if constant is not None:
         cfg["road_visibility_observation"] = True
         if constant:

@@ -51,7 +51,7 @@ def kinematics_settings(env) -> dict:
             raise ValueError(
                 f"the rule-based planners need the Kinematics feature {need!r}; observation features are {features}"
             )
-    if getattr(ot, "visibility_feature", False) is not False:
+    if getattr(ot, "visibility_feature", "off") != "off":
         features = features + ["visibility"]  # simvis's extra last column (envs.observation)
     return {
         "features": features,

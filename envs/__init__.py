@@ -23,6 +23,7 @@ import highway_env  # noqa: F401  (registers highway-env's own ids, needed by gy
 from simvis.packages import warn_if_shadowed
 
 from . import calibrated  # noqa: F401  (registers perception="calibrated")
+from .config import VISIBILITY_COLUMNS, visibility_column
 from .episode import (
     HIGHWAY_TARGET_SPEEDS,
     OUTCOMES,
@@ -100,5 +101,7 @@ __all__ = [
     "scene_objects",
     "unregister_perception",
     "sensor_origin",
+    "VISIBILITY_COLUMNS",
+    "visibility_column",
     "world_to_ego",
 ]

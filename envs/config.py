@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import inspect
 import json
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -85,9 +86,38 @@ def _check_perception_config(v: object, cfg: dict, kind: str) -> dict:
     return resolve_perception_config(cfg["perception"], v)
 
 
-def _check_visibility_feature(v: object, cfg: dict, kind: str) -> None:
-    if v is not True and v is not False and v != "constant":
-        raise ValueError(f"config key 'visibility_feature': expected True, 'constant' or False, got {v!r}")
+#: The spellings of the per-object visibility column (``visibility_feature``): ``"on"`` the perceived visibility,
+#: ``"off"`` no column, ``"constant"`` the column filled with 1. The study's and PPO's arms use the same words.
+VISIBILITY_COLUMNS = ("on", "off", "constant")
+#: The spelling before ``VISIBILITY_COLUMNS`` (committed PPO runs' ``env_config`` hold it): still read, with a
+#: ``DeprecationWarning``.
+OLD_VISIBILITY_COLUMNS = {True: "on", False: "off"}
+
+
+def visibility_column(value: object, where: str = "config key 'visibility_feature'") -> str:
+    """The visibility column's spelling in :data:`VISIBILITY_COLUMNS` for ``value``; the old ``True`` / ``False``
+    are read as ``"on"`` / ``"off"`` with a ``DeprecationWarning``; anything else is a ``ValueError`` naming
+    ``where``.
+
+    >>> visibility_column("constant")
+    'constant'
+    >>> visibility_column("yes")
+    Traceback (most recent call last):
+    ...
+    ValueError: config key 'visibility_feature': expected 'on', 'off' or 'constant', got 'yes'
+    """
+    if isinstance(value, str) and value in VISIBILITY_COLUMNS:
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        new = OLD_VISIBILITY_COLUMNS[bool(value)]
+        warnings.warn(f"{where}: {bool(value)!r} is the old spelling of {new!r}; use {new!r}", DeprecationWarning,
+                      stacklevel=3)
+        return new
+    raise ValueError(f"{where}: expected 'on', 'off' or 'constant', got {value!r}")
+
+
+def _check_visibility_feature(v: object, cfg: dict, kind: str) -> str:
+    return visibility_column(v)
 
 
 def _check_visibility_method(v: object, cfg: dict, kind: str) -> None:
@@ -180,9 +210,10 @@ SIMVIS_KEYS: tuple[ConfigKey, ...] = (
     ),
     ConfigKey(
         "visibility_feature",
-        True,
-        "`True`: last observation column is the reported visibility; `\"constant\"`: same column filled with 1 "
-        "(the study's control arm: same size, no information); `False`: no column",
+        "on",
+        "`\"on\"`: last observation column is the reported visibility; `\"constant\"`: same column filled with 1 "
+        "(the study's control arm: same size, no information); `\"off\"`: no column (the old `True` / `False` "
+        "still read as `\"on\"` / `\"off\"`, with a `DeprecationWarning`)",
         _check_visibility_feature,
     ),
     ConfigKey(
@@ -494,16 +525,16 @@ def check_simvis(cfg: dict, kind: str) -> dict[str, object]:
     """Check simvis's keys in a full config, then the one rule across keys (raises ``ValueError`` naming the key).
 
     Returns ``key -> parsed value`` for the keys whose check parses (``vehicle_mix``, ``occluders``,
-    ``perception_config``), so that nothing is parsed twice.
+    ``perception_config``, ``visibility_feature``'s spelling), so that nothing is parsed twice.
     """
     parsed = {k.name: k.check(cfg[k.name], cfg, kind) for k in SIMVIS_KEYS}
     obs = cfg["observation"]
     if obs.get("type") == "Kinematics":
         _check_kinematics(obs)
-    elif cfg["visibility_feature"] is not False or cfg["perception"] != "oracle":
+    elif parsed["visibility_feature"] != "off" or cfg["perception"] != "oracle":
         raise ValueError(
             f"config key 'observation': type {obs.get('type')!r} is not 'Kinematics'; the visibility feature and "
-            "non-oracle perception need Kinematics (set visibility_feature=False and perception='oracle' to use "
+            "non-oracle perception need Kinematics (set visibility_feature='off' and perception='oracle' to use "
             "another observation)"
         )
     return {k: v for k, v in parsed.items() if v is not None}

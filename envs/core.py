@@ -118,6 +118,8 @@ class SimvisEnvMixin:
         update = validate_update(self.config, config, name)
         merged = {**self.config, **update}
         parsed = check_simvis(merged, self.SIMVIS_KIND)  # before applying: a refused update changes nothing
+        if "visibility_feature" in update:  # the config holds the one spelling (an old True / False is read)
+            update = {**update, "visibility_feature": parsed["visibility_feature"]}
         super().configure(update)
         self._simvis_mix = parsed.get("vehicle_mix")
         self._simvis_occluder_spec = parsed["occluders"]

@@ -9,8 +9,9 @@ skipped (the next listed one moves up), and:
 * three extra features may be listed in ``features``: ``length``, ``width``, ``height`` (metres, not normalised
   unless given a ``features_range``).
 
-With ``visibility_feature`` the last column is ``visibility``: 1 for the ego row, the perceived visibility
-(``True``) or 1 (``"constant"``) for listed objects, 0 on padding rows (which are all zeros, as in highway-env).
+With ``visibility_feature`` ``"on"`` or ``"constant"`` the last column is ``visibility``: 1 for the ego row, the
+perceived visibility (``"on"``) or 1 (``"constant"``) for listed objects, 0 on padding rows (which are all zeros, as
+in highway-env); ``"off"``: no column (:data:`envs.config.VISIBILITY_COLUMNS`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from highway_env.envs.common.observation import KinematicObservation
 from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
+from .config import visibility_column
 from .scene import object_height
 from .vehicles import simvis_id
 
@@ -33,9 +35,10 @@ def _key(obj) -> int:
 class SimvisKinematicObservation(KinematicObservation):
     """Kinematics rows of the listed objects plus an optional last column ``visibility``."""
 
-    def __init__(self, env, visibility_feature: bool | str = True, flatten: bool = False, **kwargs) -> None:
+    def __init__(self, env, visibility_feature: str = "on", flatten: bool = False, **kwargs) -> None:
         super().__init__(env, **kwargs)
-        self.visibility_feature = visibility_feature
+        #: ``"on"``, ``"off"`` or ``"constant"`` (:data:`envs.config.VISIBILITY_COLUMNS`).
+        self.visibility_feature = visibility_column(visibility_feature)
         #: Objects of the last observation's rows 1.. (after the ego), in row order.
         self.last_rows: list = []
         #: ``simvis_id -> row`` of the last observation (rows 1..; the ego is row 0).
@@ -43,13 +46,13 @@ class SimvisKinematicObservation(KinematicObservation):
 
     @property
     def n_columns(self) -> int:
-        return len(self.features) + (0 if self.visibility_feature is False else 1)
+        return len(self.features) + (0 if self.visibility_feature == "off" else 1)
 
     def space(self) -> spaces.Space:
         shape = (self.vehicles_count, self.n_columns)
         low = np.full(shape, -np.inf, dtype=np.float32)
         high = np.full(shape, np.inf, dtype=np.float32)
-        if self.visibility_feature is not False:
+        if self.visibility_feature != "off":
             low[:, -1], high[:, -1] = 0.0, 1.0
         return spaces.Box(low=low, high=high, shape=shape, dtype=np.float32)
 
@@ -127,9 +130,9 @@ class SimvisKinematicObservation(KinematicObservation):
                         feats[:, j] = np.clip(feats[:, j], -1, 1)
         obs = np.zeros(shape, dtype=np.float64)
         obs[: len(data), : len(self.features)] = feats
-        if self.visibility_feature is not False:
+        if self.visibility_feature != "off":
             obs[0, -1] = 1.0
-            if self.visibility_feature is True:
+            if self.visibility_feature == "on":
                 obs[1 : len(data), -1] = [state.observed_visibility(o) for o in rows]
             else:
                 obs[1 : len(data), -1] = 1.0

@@ -101,7 +101,7 @@ def episode_config(env_id: str, density: float, seed: int, args) -> dict:
     cfg: dict = {
         # the labels are computed here: the env's own visibility (perception range) is switched off for speed
         "perception": "oracle",
-        "visibility_feature": False,
+        "visibility_feature": "off",
         "perception_range": 1.0,
         "sensor_height": args.sensor_height,
     }

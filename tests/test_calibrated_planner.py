@@ -52,7 +52,7 @@ def env():
     e.close()
 
 
-@pytest.mark.parametrize("feature", ["constant", False])
+@pytest.mark.parametrize("feature", ["constant", "off"])
 def test_degrades_to_idm_mobil_exactly_without_information(feature):
     cfg = {"perception": "calibrated", "visibility_feature": feature}
     e1, e2 = gym.make(ENV, config=cfg), gym.make(ENV, config=cfg)

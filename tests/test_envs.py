@@ -227,16 +227,16 @@ def test_car_stops_behind_truck_with_the_jam_gap():
 
 
 # ----------------------------------------------------------------------------------------------- features
-@pytest.mark.parametrize("feature", [True, "constant", False])
+@pytest.mark.parametrize("feature", ["on", "constant", "off"])
 def test_visibility_feature_modes(feature):
     env = make(FAST, vehicles_count=15, visibility_feature=feature, perception="oracle")
     obs, _ = env.reset(seed=2)
     base = len(env.unwrapped.observation_type.features)
-    assert env.observation_space.shape == (5, base + (feature is not False))
+    assert env.observation_space.shape == (5, base + (feature != "off"))
     for _ in range(3):
         obs, _, _, _, info = env.step(IDLE)
         assert env.observation_space.contains(obs)
-        if feature is False:
+        if feature == "off":
             continue
         col, presence = obs[:, -1], obs[:, 0]
         assert col[0] == 1.0
@@ -253,7 +253,7 @@ def test_visibility_feature_modes(feature):
 def test_oracle_without_mix_equals_bare_highway_env():
     """With 5 x 2 m cars, oracle perception and no feature, the observation is highway-env's, bit for bit."""
     cfg = {"vehicles_count": 12}
-    sim = make(FAST, vehicle_mix=None, perception="oracle", visibility_feature=False, **cfg)
+    sim = make(FAST, vehicle_mix=None, perception="oracle", visibility_feature="off", **cfg)
     bare = gym.make("highway-fast-v0", config=cfg)
     o1, _ = sim.reset(seed=7)
     o2, _ = bare.reset(seed=7)

@@ -21,9 +21,9 @@ SMALL = {
     "simvis/intersection-v0": {"initial_vehicle_count": 5},
 }
 MODES = [
-    {"perception": "oracle", "visibility_feature": False},
-    {"perception": "oracle", "visibility_feature": True},
-    {"perception": "occluded", "visibility_feature": True},
+    {"perception": "oracle", "visibility_feature": "off"},
+    {"perception": "oracle", "visibility_feature": "on"},
+    {"perception": "occluded", "visibility_feature": "on"},
     {"perception": "occluded", "visibility_feature": "constant"},
 ]
 
@@ -147,7 +147,7 @@ def test_observation_update_is_merged_not_replaced():
 
 
 def test_other_observation_allowed_without_simvis_features():
-    env = gym.make(FAST, config={"observation": {"type": "TimeToCollision"}, "visibility_feature": False,
+    env = gym.make(FAST, config={"observation": {"type": "TimeToCollision"}, "visibility_feature": "off",
                                  "perception": "oracle", "vehicles_count": 3})
     obs, info = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape

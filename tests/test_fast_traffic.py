@@ -150,7 +150,7 @@ STEPS_BEFORE_SECOND_STATE = {"simvis/highway-v0": 0, "simvis/intersection-v0": 0
 
 def check_episode_states(env_id: str, seed: int, steps: int, every: int) -> dict:
     """``check_state`` at reset and every ``every`` policy steps of one ``fast_traffic=False`` episode."""
-    env = make(env_id, fast=False, perception="oracle", visibility_feature=False)  # traffic only
+    env = make(env_id, fast=False, perception="oracle", visibility_feature="off")  # traffic only
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     total = dict.fromkeys(("coords", "closest", "neighbours", "predictions", "conflicts", "collision_pairs"), 0)
@@ -244,7 +244,7 @@ def test_neighbour_ties_follow_highway_env():
 def test_a_copy_made_during_act_answers_from_its_own_state():
     """highway-env deep-copies vehicles (and their road) to predict them; the copy must not use the original's
     act-time snapshot, whose positions it no longer shares."""
-    env = make("simvis/highway-fast-v0", True, perception="oracle", visibility_feature=False)
+    env = make("simvis/highway-fast-v0", True, perception="oracle", visibility_feature="off")
     env.reset(seed=0)
     road = env.road
     road._fast_act = _ActSnapshot(road)

@@ -43,7 +43,7 @@ def test_train_saves_model_config_checkpoints_and_curve(run_dir):
     raw = json.loads((run_dir / "config.json").read_text())
     cfg = PPOConfig.from_dict(raw["ppo_config"])
     assert cfg.env_id == ENV and cfg.seed == 3 and cfg.visibility == "on" and cfg.n_envs == 2
-    assert raw["env_config"]["visibility_feature"] is True and raw["env_config"]["perception"] == "occluded"
+    assert raw["env_config"]["visibility_feature"] == "on" and raw["env_config"]["perception"] == "occluded"
     assert raw["trained_steps"] == 128 and len(raw["sessions"]) == 1 and raw["sessions"][0]["to_step"] == 128
     s = raw["sessions"][0]
     assert s["steps_per_s"] > 0 and s["eval_s"] > 0 and s["rollout_s"] > 0

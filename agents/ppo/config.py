@@ -85,7 +85,7 @@ class PPOConfig:
     env_id : str
         A simvis env id (``simvis/intersection-v0``, ``simvis/highway-fast-v0``, ``simvis/cutout-v0``, ...).
     visibility : {"on", "off", "constant", "road", "both", "road-constant"}
-        The observation's visibility column (``visibility_feature`` True / False / "constant"), or a road-visibility
+        The observation's visibility column (the env's ``visibility_feature``, the same word), or a road-visibility
         arm (``agents.arm_env.ROAD_VISIBILITY_ARMS``: road visibility without the column, with it, or its constant
         "all visible" control without it): the observation is then a Dict ``{"kinematics", "road_visibility"}``
         (SB3's ``MultiInputPolicy``, :mod:`agents.ppo.road_features`). Part of the run's name, as every arm.

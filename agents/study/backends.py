@@ -35,8 +35,9 @@ def make_env_for(arm: Arm):
 def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     """Why the PPO run with this ``config.json`` cannot serve ``arm``, or None if it can.
 
-    A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility)
-    equal the arm's, it was trained behind a lane-change guard exactly when the arm is ``ppo-guard`` (which
+    A run serves an arm only if its env id, its exact env config (scenario config, perception, visibility; the
+    column's old spelling ``True`` / ``False`` read as ``"on"`` / ``"off"``) equal the arm's, it was trained
+    behind a lane-change guard exactly when the arm is ``ppo-guard`` (which
     evaluates it behind the same guard; ``ppo`` arms run the bare env), and its policy input layer is the arm's
     (:data:`agents.study.grid.PPO_PLANNER_POLICY`: ego-attention for ``ppo-attn``, the MLP for the others).
     """
@@ -56,6 +57,14 @@ def run_serves_arm(run_config: dict, arm: Arm) -> str | None:
     got = run_config.get("env_config")
     if not isinstance(got, dict):
         return "its config.json has no env_config"
+    if "visibility_feature" in got:  # runs trained before the one spelling hold True / False: read as on / off
+        from envs import visibility_column
+
+        try:
+            got = {**got, "visibility_feature": visibility_column(got["visibility_feature"],
+                                                                  "config.json env_config 'visibility_feature'")}
+        except ValueError as exc:
+            return str(exc)
     for key in sorted(set(want) | set(got)):
         if got.get(key) != want.get(key):
             return f"trained with {key}={got.get(key)!r}, the arm wants {key}={want.get(key)!r}"
