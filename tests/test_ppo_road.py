@@ -21,6 +21,20 @@ TINY = dict(env_id=ENV, perception="calibrated", seed=1, n_steps=32, batch_size=
             policy="ego-attention", attention_dim=8, attention_heads=2, net_arch=(8,), checkpoint_every=64,
             eval_every=0, eval_episodes=1, env_extra=study.SCENARIO_CONFIG.get(ENV, {}))
 COMMITTED = Path(__file__).resolve().parents[1] / "results/ppo/intersection-attn-bc-lr1e-4"
+#: A tiny road-arm run (config.json + model.zip, ~110 kB) for the fast study test: :func:`tiny_road_run` wrote it
+#: (``python -c "from tests.test_ppo_road import tiny_road_run; tiny_road_run('tests/fixtures/ppo-road')"``,
+#: then only its config.json and model.zip kept); the slow test checks its PPOConfig against what that writes now.
+#: Its env_config holds the column's old spelling (``"visibility_feature": false``), as rung 1's runs do.
+FIXTURE_ROOT = Path(__file__).resolve().parent / "fixtures" / "ppo-road"
+TINY_ROAD = dict(TINY, visibility="road", seed=0, n_steps=4, batch_size=4, steps=1)  # seed 0: a study finds s0 first
+
+
+def tiny_road_run(root, **fields) -> Path:
+    """Train a road-arm attention run for a few steps under ``root`` (its folder named as the study finds it);
+    returns the run folder."""
+    cfg = PPOConfig(**{**TINY_ROAD, **fields})
+    PPORun.train(cfg, Path(root) / cfg.name, progress=False)
+    return Path(root) / cfg.name
 
 
 def test_road_arms_env_configs_and_run_names():
@@ -160,3 +174,95 @@ def test_committed_column_model_still_loads_and_acts():
     finally:
         env.close()
     assert all(a in range(env.action_space.n) for a in acts)
+
+
+def _road_arm(visibility, runs, **kw):
+    from agents.study.grid import Arm
+
+    return Arm(ENV, "ppo-attn", visibility, "calibrated", tuple(str(r) for r in runs), **kw)
+
+
+def test_study_arms_accept_the_road_arms_with_the_training_env_config():
+    from agents.study.backends import run_serves_arm
+    from agents.study.grid import PPO_ROAD_ARMS, Arm, comparisons
+
+    assert PPO_ROAD_ARMS == tuple(ROAD_VISIBILITY_ARMS)
+    fixture = read_run_config(next(FIXTURE_ROOT.iterdir()))
+    for vis in PPO_ROAD_ARMS:
+        arm = _road_arm(vis, ["r"])
+        assert arm.name == f"ppo-attn|vis={vis}|calibrated"
+        # the env a study arm evaluates on is the env its runs trained on (the run's config.json records it)
+        cfg = PPOConfig(**{**TINY, "visibility": vis})
+        assert arm.env_config() == env_config(ENV, vis, "calibrated", cfg.env_extra)
+        assert (run_serves_arm(fixture, arm) is None) == (vis == "road")
+    assert "road_visibility_constant" in run_serves_arm(fixture, _road_arm("road-constant", ["r"]))
+    with pytest.raises(ValueError, match="visibility 'road' .* is for the learned planners"):
+        Arm(ENV, "idm-mobil", "road", "calibrated")
+    with pytest.raises(ValueError, match="arm visibility must be one of .*'road-constant'.*got 'roads'"):
+        _road_arm("roads", ["r"])
+    rules = [Arm(ENV, "idm-mobil", "off", "calibrated"), Arm(ENV, "worst-case-hidden", "on", "calibrated")]
+    pairs = {(a, b) for _, a, b, _ in comparisons([_road_arm(v, ["r"]) for v in ("off", "road", "road-constant")]
+                                                   + rules)}
+    assert {("ppo-attn|vis=road|calibrated", "ppo-attn|vis=off|calibrated"),
+            ("ppo-attn|vis=road|calibrated", "ppo-attn|vis=road-constant|calibrated"),
+            ("ppo-attn|vis=road|calibrated", "idm-mobil|vis=off|calibrated"),
+            ("ppo-attn|vis=road|calibrated", "worst-case-hidden|vis=on|calibrated"),
+            ("ppo-attn|vis=off|calibrated", "worst-case-hidden|vis=on|calibrated")} <= pairs
+
+
+def test_study_evaluates_a_road_arm_policy_on_the_dict_observation():
+    """The fast twin of the 2-episode study part below: the committed tiny road run drives the study's env of
+    its arm for a few decisions through the study's own policy builder."""
+    from agents.study.backends import make_env_for, planner_for
+
+    run = next(FIXTURE_ROOT.iterdir())
+    arm = _road_arm("road", [run])
+    env = make_env_for(arm)
+    try:
+        pol = planner_for(arm, env, str(run))
+        assert isinstance(pol, PPOPolicy)
+        obs, _ = env.reset(seed=10_000_000)
+        assert set(obs) == {"kinematics", "road_visibility"}
+        pol.reset()
+        for _ in range(3):
+            a = pol(obs)
+            assert a in range(env.action_space.n)
+            obs, *_ = env.step(a)
+        with pytest.raises(ValueError, match="cannot serve arm ppo-attn|vis=both"):
+            planner_for(_road_arm("both", [run]), env, str(run))
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_road_arm_policy_evaluates_in_a_study_part_of_two_episodes(tmp_path):
+    import csv
+
+    from agents.study.runner import StudyConfig, run_study
+
+    run = tiny_road_run(tmp_path / "ppo")
+    committed = read_run_config(next(FIXTURE_ROOT.iterdir()))
+    assert read_run_config(run)["ppo_config"] == committed["ppo_config"]  # the fixture is tiny_road_run's
+    cfg = StudyConfig(scenarios=(ENV,), perceptions=("calibrated",), planners=("ppo-attn",), episodes=2,
+                      ppo_scenarios=(ENV,), ppo_specs=(("road", "calibrated"),), ppo_seeds=1, ppo_steps=0,
+                      ppo_dir=str(tmp_path / "ppo"), column_controls=(), workers=1, backend="serial",
+                      out=str(tmp_path / "study"), progress=False)
+    run_study(cfg)
+    rows = list(csv.DictReader((tmp_path / "study" / "episodes.csv").open()))
+    assert [(r["arm"], r["run"], int(r["eval_seed"])) for r in rows] == [
+        ("ppo-attn|vis=road|calibrated", str(run), 10_000_000), ("ppo-attn|vis=road|calibrated", str(run), 10_000_001)]
+    assert all(int(r["steps"]) >= 1 for r in rows)
+
+
+def test_train_ppo_visibility_flag_offers_every_arm_of_the_one_table(capsys):
+    from agents.arm_env import ARMS
+    from agents.commands.train_ppo import parser
+
+    ap = parser()
+    for name in ARMS:
+        assert ap.parse_args(["--visibility", name, "--perception", "calibrated"]).visibility == name
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--visibility", "roads"])
+    assert "invalid choice: 'roads'" in capsys.readouterr().err
+    text = " ".join(ap.format_help().split())
+    assert all(f"{name} (road visibility in the observation" in text for name in ROAD_VISIBILITY_ARMS)
