@@ -39,7 +39,7 @@ observation itself:
    action is never bolder than the one IDM + MOBIL takes on the raw observation (:func:`no_bolder`): uncertainty
    may take options away, never add a faster one.
 
-With ``visibility_feature="constant"`` or ``"off"`` the column carries no information and the planner is IDM +
+With ``visibility_feature="constant"`` or ``False`` the column carries no information and the planner is IDM +
 MOBIL exactly (same actions on the same seeds; tested): the control arm of the study.
 
 Tuned on training seeds (docs/planners.md, ``results/planner_tuning``): no point of the grid is measurably safer
@@ -70,6 +70,7 @@ from envs.perception import resolve_perception_config
 from simvis.boxes import wrap_angle
 
 from .observation import Perceived, decode, kinematics_settings
+from .params import check_number_fields
 from .rule_based import IDMMobilPlanner, IDMParams
 
 #: The perception keys the planner reads from the env (their ``envs.calibrated`` defaults otherwise).
@@ -119,24 +120,15 @@ class CalibratedParams:
     cautious_only: bool = False
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "cautious_only":
-                if not isinstance(v, bool) and v in (0, 1):  # the study's arm parameters are floats
-                    object.__setattr__(self, "cautious_only", bool(v))
-                elif not isinstance(v, bool):
-                    raise ValueError(f"CalibratedParams.cautious_only = {v!r}: must be True or False (or 1 / 0)")
-                continue
-            if f.name == "calibration":
-                if v is not None and not isinstance(v, str):
-                    raise ValueError(f"CalibratedParams.calibration = {v!r}: must be a file path or None")
-                continue
-            if v is None and f.name in ("track_memory_s", "speed_noise_gain"):
-                continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
-                raise ValueError(f"CalibratedParams.{f.name} = {v!r}: must be a finite number >= 0")
-        if self.match_gate_m <= 0:
-            raise ValueError(f"CalibratedParams.match_gate_m = {self.match_gate_m!r}: must be > 0")
+        v = self.cautious_only
+        if not isinstance(v, bool) and v in (0, 1):  # the study's arm parameters are floats
+            object.__setattr__(self, "cautious_only", bool(v))
+        elif not isinstance(v, bool):
+            raise ValueError(f"CalibratedParams.cautious_only = {v!r}: must be True or False (or 1 / 0)")
+        if self.calibration is not None and not isinstance(self.calibration, str):
+            raise ValueError(f"CalibratedParams.calibration = {self.calibration!r}: must be a file path or None")
+        check_number_fields(self, positive=("match_gate_m",), optional=("track_memory_s", "speed_noise_gain"),
+                            skip=("cautious_only", "calibration"))
 
 
 @dataclass
@@ -356,9 +348,9 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
         super().__init__(env, params)
         self.params = calibrated or CalibratedParams()
         unwrapped = env.unwrapped
-        vf = getattr(getattr(unwrapped, "observation_type", None), "visibility_feature", "off")
-        #: Whether the visibility column carries information (``visibility_feature="on"``); if not, IDM + MOBIL.
-        self.informative = vf == "on"
+        vf = getattr(getattr(unwrapped, "observation_type", None), "visibility_feature", False)
+        #: Whether the visibility column carries information (``visibility_feature=True``); if not, IDM + MOBIL.
+        self.informative = vf is True
         pcfg = dict(_PERCEPTION_DEFAULTS)
         mode = unwrapped.config.get("perception") if hasattr(unwrapped, "config") else None
         if mode == "calibrated":

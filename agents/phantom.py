@@ -60,6 +60,7 @@ from functools import lru_cache
 import numpy as np
 
 from .observation import Perceived
+from .params import check_number_fields
 from .rule_based import PLANNERS, IDMMobilPlanner, IDMParams, register_planner
 
 
@@ -105,17 +106,8 @@ class HiddenRoadUserParams:
     _POSITIVE = ("comfort_decel", "conflict_distance", "lookahead")
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if v is None and f.name in ("visibility_threshold", "phantom_length"):
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise ValueError(f"HiddenRoadUserParams.{f.name} must be a finite number, got {v!r}")
-            if f.name == "phantom_speed_margin":
-                continue
-            if v < 0 or (v == 0 and f.name in self._POSITIVE):
-                need = "> 0" if f.name in self._POSITIVE else ">= 0"
-                raise ValueError(f"HiddenRoadUserParams.{f.name} must be {need}, got {v!r}")
+        check_number_fields(self, positive=self._POSITIVE, signed=("phantom_speed_margin",),
+                            optional=("visibility_threshold", "phantom_length"))
         if self.visibility_threshold is not None and self.visibility_threshold > 1.0:
             raise ValueError(f"HiddenRoadUserParams.visibility_threshold must be in [0, 1], "
                              f"got {self.visibility_threshold!r}")
