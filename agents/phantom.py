@@ -318,6 +318,23 @@ def predecessors(net, lane_index, tol: float = 1.0) -> list[tuple]:
     return out
 
 
+def upstream_lanes(net, lane_index, before: float, lookahead: float):
+    """``(lane index, lane, distance, first)`` for ``lane_index`` and the lanes leading into it (:func:`predecessors`,
+    depth first), each once, while the distance is below ``lookahead``: ``distance`` [m] runs from the lane's start
+    to a reference point on ``lane_index`` at arc ``before`` (for ``lane_index`` itself, ``first``: ``before``)."""
+    todo, seen = [(tuple(lane_index), None)], set()
+    while todo:
+        li, after = todo.pop()  # after: distance from this lane's end to the reference point (None: lane_index)
+        if li in seen:
+            continue
+        seen.add(li)
+        lane = net.get_lane(li)
+        distance = float(before) if after is None else after + float(lane.length)
+        yield li, lane, distance, after is None
+        if distance < lookahead:
+            todo.extend((p, distance) for p in predecessors(net, li))
+
+
 # ------------------------------------------------------------------------------------------------ the planner
 
 
@@ -398,6 +415,10 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
             return float(self.h.phantom_length)
         return float(self.map.probe_size[0])
 
+    def phantom_speed(self, lane) -> float:
+        """Speed [m/s] of a phantom on ``lane``: its speed limit plus ``phantom_speed_margin``, at least 0."""
+        return max(float(lane.speed_limit) + self.h.phantom_speed_margin, 0.0)
+
     # -- kinematics --------------------------------------------------------------------------------------
     @staticmethod
     def _dt(u) -> float:
@@ -432,31 +453,19 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         ``lookahead``, can reach the conflict zone at its lane's speed limit plus ``phantom_speed_margin``; 0 if a
         hidden probe lies in the zone, ``inf`` if none. With ``phantom_decel`` > 0 only phantoms that could not
         stop before the zone count."""
-        net = u.road.network
         half = 0.5 * self.phantom_length()
         best = np.inf
-        todo, seen = [(tuple(conflict.lane_index), None)], set()
-        while todo:
-            li, after = todo.pop()  # after: distance from this lane's end to the zone entry (None: the zone's lane)
-            if li in seen:
-                continue
-            seen.add(li)
-            lane = net.get_lane(li)
-            speed = max(float(lane.speed_limit) + self.h.phantom_speed_margin, 0.0)
+        for li, lane, before, first in upstream_lanes(u.road.network, conflict.lane_index, conflict.lane_in,
+                                                      self.h.lookahead):
+            speed = self.phantom_speed(lane)
             s = self.hidden_s(li, lane)
-            if after is None:
+            if first:
                 s = s[s <= conflict.lane_out + half]  # past the zone it drives away
-                gap = np.maximum(conflict.lane_in - (s + half), 0.0)
-                before = conflict.lane_in  # from this lane's start to the zone
-            else:
-                gap = np.maximum(after + float(lane.length) - (s + half), 0.0)
-                before = after + float(lane.length)
+            gap = np.maximum(before - (s + half), 0.0)
             if self.h.phantom_decel > 0:  # rule 2's yielding phantom: one that can stop before the zone does not count
                 gap = gap[gap < speed * self.h.reaction_time + speed * speed / (2.0 * self.h.phantom_decel)]
             if gap.size:
                 best = min(best, float(gap.min()) / speed if speed > 0 else np.inf)
-            if before < self.h.lookahead:
-                todo.extend((p, before) for p in predecessors(net, li))
         return best
 
     def conflict_states(self, u, ego) -> list[_ConflictState]:
@@ -552,33 +561,19 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         """Rule 4's follower: the bumper gap [m] from the front of the nearest phantom behind the ego on
         ``lane_index`` (or upstream of it, within ``lookahead``) to the ego's rear, and its speed (that lane's
         limit plus the margin); ``(inf, 0)`` if nothing behind is hidden. Negative: it could stand beside the ego."""
-        net = u.road.network
         target = tuple(lane_index)
-        lane = net.get_lane(target)
+        lane = u.road.network.get_lane(target)
         s_ego = float(lane.local_coordinates(ego.position)[0])
         rear = s_ego - 0.5 * ego.LENGTH
         half = 0.5 * self.phantom_length()
         best, best_speed = np.inf, 0.0
-        todo, seen = [(target, None)], set()
-        while todo:
-            li, after = todo.pop()  # after: distance from this lane's end to the ego's rear (None: the target lane)
-            if li in seen:
-                continue
-            seen.add(li)
-            ln = net.get_lane(li)
-            speed = max(float(ln.speed_limit) + self.h.phantom_speed_margin, 0.0)
+        for li, ln, before, first in upstream_lanes(u.road.network, target, rear, self.h.lookahead):
             s = self.hidden_s(li, ln)
-            if after is None:
+            if first:
                 s = s[s <= s_ego + 0.5 * ego.LENGTH + half]  # ahead of the ego's front: rule 1's business
-                gaps = rear - (s + half)
-                before = rear
-            else:
-                gaps = after + float(ln.length) - (s + half)
-                before = after + float(ln.length)
+            gaps = before - (s + half)
             if gaps.size and float(gaps.min()) < best:
-                best, best_speed = float(gaps.min()), speed
-            if before < self.h.lookahead:
-                todo.extend((p, before) for p in predecessors(net, li))
+                best, best_speed = float(gaps.min()), self.phantom_speed(ln)
         return best, best_speed
 
 
@@ -611,5 +606,5 @@ if WorstCaseHiddenPlanner.name not in PLANNERS:
 
 __all__ = [
     "Conflict", "HiddenRoadUserParams", "WorstCaseHiddenPlanner", "clearing_time", "make_worst_case_planner",
-    "predecessors", "route_conflicts", "route_lanes", "stopping_distance",
+    "predecessors", "route_conflicts", "route_lanes", "stopping_distance", "upstream_lanes",
 ]
