@@ -13,7 +13,7 @@ algorithm on the detected boxes (class-agnostic NMS, the score threshold chosen 
 the ground-truth vehicle boxes (no static occluders), the per-class median; the truth is the label, computed
 with every occluder) and ``simvis.detect.scenario_report`` (the summary). Background detections (mostly inside a
 static occluder, e.g. a parked truck) are don't care. Writes ``<out>/metrics.json`` and ``<out>/summary.md``
-(atomically); predictions are cached under ``--cache`` (keyed by model file, size and mtime).
+(atomically; an existing ``metrics.json`` only with ``--force``); predictions are cached under ``--cache`` (keyed by model file, size and mtime).
 """
 
 from __future__ import annotations
@@ -66,8 +66,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="runs/detector/scenario_eval",
                     help="folder of cached detections (reused on a rerun)")
     ap.add_argument("--out", default="results/detector/mixed", help="output folder")
+    ap.add_argument("--force", action="store_true", help="overwrite an existing <out>/metrics.json")
     args = ap.parse_args(argv)
     check_outputs_or_exit(ap, dirs=[args.out, args.cache])  # before any work: a bad output is one line
+    if (Path(args.out) / "metrics.json").exists() and not args.force:
+        ap.error(f"--out {args.out}: holds a metrics.json (a committed result?); pass --force to overwrite it")
     torch.set_num_threads(max(1, args.threads))
     models = {}
     for name, path in parse_models(args.model).items():

@@ -126,3 +126,62 @@ def detections_difference(a: Mapping[str, NDArray], b: Mapping[str, NDArray]) ->
                                       .max(initial=0.0))
     res["reordered"] = not np.array_equal(ia, ib)
     return res
+
+
+def head_cost_times(det: Detector, clouds: Sequence[ArrayLike], without: Detector | None = None, passes: int = 3,
+                    warmup: int = 3) -> dict[str, Any]:
+    """What the visibility head adds to ``det``'s inference, and what the exact algorithm would add instead.
+
+    Alternated on the same frames (:func:`alternated_times`, ``passes`` passes): ``with head``
+    (``predict(visibility="head")``), ``head skipped`` (the same network, ``visibility="none"``: every stage
+    but the head's MLP), ``algorithm`` (the network without the head, then ``simvis.visibility`` on the boxes:
+    the post-prediction workflow) and, given ``without``, the model trained without the head (``"none"``).
+    The head's cost is the paired per-frame difference ``with head - head skipped`` (the same network, so the
+    same detections: only the head's cells differ); the algorithm's likewise ``algorithm - head skipped``.
+
+    Returns
+    -------
+    dict : per way ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median"}``; ``head_cpu_ms`` and
+    ``algorithm_cpu_ms`` (median of the paired differences, with the 25th and 75th percentiles as
+    ``*_iqr``), ``pass_head_cpu_ms`` (the head's median per pass), ``frames``, ``passes``, ``detections_median``.
+
+    >>> import numpy as np
+    >>> from simvis.detect import DetectorConfig
+    >>> det = Detector(DetectorConfig())
+    >>> clouds = [np.random.default_rng(0).uniform([0, -10, -1], [60, 10, 3], (2000, 3)).astype(np.float32)]
+    >>> r = head_cost_times(det, clouds, passes=1, warmup=0)
+    >>> sorted(r["ways"]), r["frames"]
+    (['algorithm', 'head skipped', 'with head'], 1)
+    """
+    if not det.has_vis_head:
+        raise ValueError("head_cost_times: det has no visibility head")
+    if without is not None and without.has_vis_head:
+        raise ValueError("head_cost_times: without= must be a model trained without the head")
+    if passes < 1 or not len(clouds):
+        raise ValueError(f"head_cost_times: need frames and passes >= 1 (got {len(clouds)} frames, {passes} passes)")
+    ways: dict[str, Callable[[ArrayLike], Any]] = {
+        "with head": lambda p: det.predict(p, visibility="head"),
+        "head skipped": lambda p: det.predict(p, visibility="none"),
+        "algorithm": lambda p: det.predict(p, visibility="algorithm"),
+    }
+    if without is not None:
+        ways["no-head model"] = lambda p: without.predict(p, visibility="none")
+    acc: dict[str, dict[str, list]] = {n: {"wall_ms": [], "cpu_ms": []} for n in ways}
+    pass_head, n_det = [], []
+    for i in range(passes):
+        t = alternated_times(ways, clouds, warmup=warmup if i == 0 else 0)
+        pass_head.append(float(np.median(np.subtract(t["with head"]["cpu_ms"], t["head skipped"]["cpu_ms"]))))
+        for n in ways:
+            acc[n]["wall_ms"] += t[n]["wall_ms"]
+            acc[n]["cpu_ms"] += t[n]["cpu_ms"]
+        n_det += [len(o["scores"]) for o in t["with head"]["outputs"]]
+    res: dict[str, Any] = {"frames": len(clouds), "passes": passes, "detections_median": float(np.median(n_det)),
+                           "ways": {n: {"cpu_ms_median": float(np.median(a["cpu_ms"])),
+                                        "cpu_ms_p90": float(np.percentile(a["cpu_ms"], 90)),
+                                        "wall_ms_median": float(np.median(a["wall_ms"]))} for n, a in acc.items()},
+                           "pass_head_cpu_ms": pass_head}
+    for name, way in (("head", "with head"), ("algorithm", "algorithm")):
+        d = np.subtract(acc[way]["cpu_ms"], acc["head skipped"]["cpu_ms"])
+        res[f"{name}_cpu_ms"] = float(np.median(d))
+        res[f"{name}_cpu_ms_iqr"] = [float(np.percentile(d, 25)), float(np.percentile(d, 75))]
+    return res
