@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from scenes import episode_actions
 
 import envs  # noqa: F401
 from agents.calibrated_planner import (
@@ -32,19 +33,6 @@ def _rows(xy, vxy, vis, heading=None, length=5.0, width=2.0) -> Perceived:
                      np.asarray(vis, float).reshape(-1), True)
 
 
-def _actions(env, planner, seed: int, steps: int = 40) -> list[int]:
-    obs, _ = env.reset(seed=seed)
-    planner.reset()
-    out = []
-    for _ in range(steps):
-        a = int(planner(obs))
-        out.append(a)
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            break
-    return out
-
-
 @pytest.fixture(scope="module")
 def env():
     e = gym.make(ENV, config={"perception": "calibrated"})
@@ -59,7 +47,7 @@ def test_degrades_to_idm_mobil_exactly_without_information(feature):
     cal = make_calibrated_planner(e2, margin_k=4.0, phantom_s=3.0)
     assert not cal.informative
     for seed in (0, 3):
-        assert _actions(e1, IDMMobilPlanner(e1), seed) == _actions(e2, cal, seed), (feature, seed)
+        assert episode_actions(e1, IDMMobilPlanner(e1), seed) == episode_actions(e2, cal, seed), (feature, seed)
     assert cal.last_belief is None  # never built a belief
 
 
@@ -70,7 +58,7 @@ def test_informative_column_changes_decisions():
     cal = make_calibrated_planner(e2)
     assert cal.informative
     idm = IDMMobilPlanner(e1)
-    differ = next((s for s in range(8) if _actions(e1, idm, s) != _actions(e2, cal, s)), None)
+    differ = next((s for s in range(8) if episode_actions(e1, idm, s) != episode_actions(e2, cal, s)), None)
     assert differ is not None, "the calibrated planner took IDM+MOBIL's actions on every seed 0..7"
 
 
@@ -79,7 +67,7 @@ def test_zero_margins_and_no_phantoms_is_idm_mobil(env):
     e1 = gym.make(ENV, config={"perception": "calibrated"})
     cal = make_calibrated_planner(env, margin_k=0.0, phantom_s=0.0)
     for seed in (2, 3):
-        assert _actions(e1, IDMMobilPlanner(e1), seed) == _actions(env, cal, seed)
+        assert episode_actions(e1, IDMMobilPlanner(e1), seed) == episode_actions(env, cal, seed)
 
 
 def test_margins_behind_low_visibility_leader_from_the_calibration(env):
@@ -196,7 +184,7 @@ def test_same_time_update_is_idempotent():
 
 def test_deterministic_for_a_seed(env):
     planner = make_calibrated_planner(env)
-    runs = [_actions(env, planner, 3) for _ in range(2)]
+    runs = [episode_actions(env, planner, 3) for _ in range(2)]
     assert runs[0] == runs[1] and len(runs[0]) > 1
 
 

@@ -6,11 +6,12 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from scenes import ego_alone, put_vehicle
 
 import envs  # noqa: F401  (registers the ids)
 from agents.rule_based import IDMMobilPlanner
 from envs.config import simvis_defaults
-from envs.vehicles import LengthAwareIDMVehicle, set_size, simvis_id
+from envs.vehicles import LengthAwareIDMVehicle, simvis_id
 
 IX = "simvis/intersection-v0"
 
@@ -20,20 +21,12 @@ def junction_with_wreck(clear):
     lane (the blocked approach of the issue), and the IDM+MOBIL planner."""
     env = envs.make(IX, {"perception": "oracle", "spawn_probability": 0.0, "duration": 30,
                          "clear_crashed_after": clear, "destination": "o2"})
-    env.reset(seed=3)
-    u = env.unwrapped
-    ego = u.vehicle
-    u.road.vehicles[:] = [ego]
-    lane = u.road.network.get_lane(ego.lane_index)
-    s_ego = lane.local_coordinates(ego.position)[0]
-    wreck = []
-    for ds in (30.0, 36.0):
-        v = LengthAwareIDMVehicle(u.road, lane.position(s_ego + ds, 0.0), lane.heading_at(s_ego + ds), 0.0)
-        set_size(v, 4.5, 1.9, 1.5, "car")
+    u, lane, s_ego = ego_alone(env, seed=3)
+    wreck = [put_vehicle(u, lane, s_ego + ds, (4.5, 1.9, 1.5), "car", vehicle_class=LengthAwareIDMVehicle)
+             for ds in (30.0, 36.0)]
+    for v in wreck:
         v.plan_route_to("o2")
         v.crashed = True  # as highway-env leaves both vehicles of a crash: crashed, braking to a stop for good
-        u.road.vehicles.append(v)
-        wreck.append(v)
     u.simvis_refresh()
     return env, u, wreck
 

@@ -131,18 +131,7 @@ def _samples(head, frames, jitter=False):
                             jitter=jitter)
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny nets train faster on one thread than on two contended ones."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def test_learns_a_planted_correction(one_thread):
+def test_learns_a_planted_correction(one_torch_thread):  # tiny nets train faster on one thread than on two
     head = ResidualHead(CFG, ResidualConfig(hidden=(32,)))
     train, val = _samples(head, _planted_set(0, 60)), _samples(head, _planted_set(1, 20))
     assert len(train["truth"]) == 60 and not train["jitter_added"]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import shapely
 import shapely.affinity
+from scenes import ego_alone, episode_actions
 
 import envs
 from agents.phantom import (
@@ -101,9 +102,7 @@ def test_params_are_checked_by_name():
 def _junction(seed=0):
     env = envs.make("simvis/intersection-fast-v0", {"initial_vehicle_count": 0, "spawn_probability": 0.0,
                                                     "duration": 40})
-    env.reset(seed=seed)
-    u = env.unwrapped
-    u.road.vehicles = [u.vehicle]  # the ego alone: the scene is what the hand-built map says
+    u, _, _ = ego_alone(env, seed)  # the scene is what the hand-built map says
     return env, u
 
 
@@ -152,20 +151,6 @@ def test_conflicts_match_shapely():
 # ---------------------------------------------------------------------------------- control arm
 
 
-def _actions(env, planner, seed, steps):
-    obs, _ = env.reset(seed=seed)
-    if hasattr(planner, "reset"):
-        planner.reset()
-    out = []
-    for _ in range(steps):
-        a = int(planner(obs))
-        out.append(a)
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            break
-    return out
-
-
 def _identical(scenario, seeds, steps, env_key=False):
     env = envs.make(scenario, {"perception": "calibrated"})
     idm = make_planner("idm-mobil", env)
@@ -176,14 +161,14 @@ def _identical(scenario, seeds, steps, env_key=False):
     wch_hand = make_worst_case_planner(env)
     wch_hand.road_visibility = lambda u: full_map(u)
     for seed in seeds:
-        ref = _actions(env, idm, seed, steps)
-        assert _actions(env, wch_const, seed, steps) == ref
-        assert _actions(env, wch_hand, seed, steps) == ref
+        ref = episode_actions(env, idm, seed, steps)
+        assert episode_actions(env, wch_const, seed, steps) == ref
+        assert episode_actions(env, wch_hand, seed, steps) == ref
     if env_key:  # the control arm as the study runs it: the env's own key
         env_c = envs.make(scenario, {"perception": "calibrated", "road_visibility_constant": True})
         wch = make_worst_case_planner(env_c)
         for seed in seeds:
-            assert _actions(env_c, wch, seed, steps) == _actions(env, idm, seed, steps)
+            assert episode_actions(env_c, wch, seed, steps) == episode_actions(env, idm, seed, steps)
 
 
 def test_all_visible_is_idm_mobil_fast():
@@ -252,9 +237,7 @@ def test_goes_where_sight_opens():
 
 def _road(scenario="simvis/cutout-v0"):
     env = envs.make(scenario, {"duration": 14})
-    obs, _ = env.reset(seed=0)
-    u = env.unwrapped
-    u.road.vehicles = [u.vehicle]  # the ego alone on the three-lane road (lane 1, x = 200 m, 25 m/s)
+    u, _, _ = ego_alone(env)  # the ego alone on the three-lane road (lane 1, x = 200 m, 25 m/s)
     return env, u, u.observation_type.observe()
 
 

@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
+from scenes import ego_alone, put_vehicle
 
 import envs  # noqa: F401  (registers the ids)
 import simvis
@@ -162,15 +163,8 @@ def _env_with_truck_ahead(perception: str):
     """highway-fast with one lane, the ego, and a truck 20 m ahead of it on the lane (the rest removed)."""
     env = gym.make("simvis/highway-fast-v0", config={"lanes_count": 1, "vehicles_count": 1, "perception": perception,
                                                      "road_visibility": True})
-    env.reset(seed=0)
-    u = env.unwrapped
-    ego = u.vehicle
-    u.road.vehicles[:] = [ego]
-    lane = u.road.network.get_lane(ego.lane_index)
-    s0 = lane.local_coordinates(ego.position)[0]
-    truck = Vehicle(u.road, lane.position(s0 + 20.0, 0.0), lane.heading_at(s0 + 20.0), 0.0)
-    envs.vehicles.set_size(truck, *TRUCK, "truck")
-    u.road.vehicles.append(truck)
+    u, lane, s0 = ego_alone(env)
+    put_vehicle(u, lane, s0 + 20.0, TRUCK, "truck")
     u.simvis_refresh()
     return env, lane, s0
 
