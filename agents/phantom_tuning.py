@@ -14,18 +14,16 @@ after each (scenario, point); a rerun skips the rows already there. ``tuning.csv
 
 from __future__ import annotations
 
-import argparse
 import functools
 import os
 from dataclasses import fields
 from pathlib import Path
 
 import envs
-from simvis.outputs import HelpFormatter
 
 from .phantom import HiddenRoadUserParams, make_worst_case_planner
 from .planner_tuning import SCENARIO_CONFIG as TUNING_CONFIG
-from .planner_tuning import commit, episode_rows, tune, tuning_seeds
+from .planner_tuning import commit, episode_rows, parse_tuning_args, tune, tuning_parser, tuning_seeds
 from .rule_based import make_planner
 from .study.grid import SCENARIO_CONFIG as STUDY_SCENARIO_CONFIG
 
@@ -101,19 +99,12 @@ def run(out: str | os.PathLike, scenarios, perception: str, points: list[dict], 
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.phantom_tuning",
-                                 formatter_class=HelpFormatter)
-    ap.add_argument("--out", default="results/planner_tuning/worst-case-hidden/tuning", help="output folder")
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), help="scenarios tuned on")
-    ap.add_argument("--perception", default="calibrated", help="perception mode of the tuning episodes")
+    ap = tuning_parser("python -m agents.phantom_tuning", __doc__.split("\n\n")[0],
+                       "results/planner_tuning/worst-case-hidden/tuning", SCENARIOS, 20)
     ap.add_argument("--point", action="append", default=None,
                     help="a point: comma-separated <field>=<value> (short names: " + ", ".join(SHORT) + "); "
                          "repeat for more", required=True)
-    ap.add_argument("--episodes", type=int, default=20, help="episodes per point and scenario")
-    ap.add_argument("--seed-base", type=int, default=0, help="first tuning seed (below the evaluation seeds)")
-    a = ap.parse_args(argv)
-    if a.episodes <= 0:
-        ap.error(f"--episodes must be > 0, got {a.episodes}")
+    a = parse_tuning_args(ap, argv)
     try:
         points = [parse_point(p) for p in a.point]
         for p in points:

@@ -241,23 +241,36 @@ def commit() -> str:
         return "unknown"
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m agents.planner_tuning",
-                                 formatter_class=HelpFormatter)
-    ap.add_argument("--out", default="results/planner_tuning", help="output folder")
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIO_CONFIG), help="scenarios tuned on")
+def tuning_parser(prog: str, description: str, out: str, scenarios, episodes: int) -> argparse.ArgumentParser:
+    """The command line both tunings share: ``--out``, ``--scenarios``, ``--perception``, ``--episodes`` (checked
+    > 0 by :func:`parse_tuning_args`) and ``--seed-base``, with these defaults."""
+    ap = argparse.ArgumentParser(description=description, prog=prog, formatter_class=HelpFormatter)
+    ap.add_argument("--out", default=out, help="output folder")
+    ap.add_argument("--scenarios", nargs="+", default=list(scenarios), help="scenarios tuned on")
     ap.add_argument("--perception", default="calibrated", help="perception mode of the tuning episodes")
+    ap.add_argument("--episodes", type=int, default=episodes, help="episodes per grid point and scenario")
+    ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE,
+                    help="first tuning seed (below the evaluation seeds)")
+    return ap
+
+
+def parse_tuning_args(ap: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``ap.parse_args(argv)``, with ``--episodes`` > 0 (else the parser's one-line error)."""
+    a = ap.parse_args(argv)
+    if a.episodes <= 0:
+        ap.error(f"--episodes must be > 0, got {a.episodes}")
+    return a
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = tuning_parser("python -m agents.planner_tuning", __doc__.split("\n\n")[0], "results/planner_tuning",
+                       SCENARIO_CONFIG, 40)
     ap.add_argument("--k", nargs="+", type=float, default=list(DEFAULT_K), help="values of k to grid over")
     ap.add_argument("--phantom-s", nargs="+", type=float, default=list(DEFAULT_PHANTOM_S),
                     help="values of phantom_s to grid over")
     ap.add_argument("--cautious", nargs="+", type=int, choices=(0, 1), default=[0],
                     help="cautious_only values to grid over (0, 1)")
-    ap.add_argument("--episodes", type=int, default=40, help="episodes per grid point and scenario")
-    ap.add_argument("--seed-base", type=int, default=TUNING_SEED_BASE,
-                    help="first tuning seed (below the evaluation seeds)")
-    a = ap.parse_args(argv)
-    if a.episodes <= 0:
-        ap.error(f"--episodes must be > 0, got {a.episodes}")
+    a = parse_tuning_args(ap, argv)
     run_grid(a.out, a.scenarios, a.perception, a.k, a.phantom_s, a.episodes, a.seed_base,
              cautious=[bool(c) for c in a.cautious])
 

@@ -9,6 +9,7 @@ import pytest
 
 import envs
 from agents import metrics
+from agents.phantom_tuning import main as phantom_tuning_main
 from agents.phantom_tuning import point_name as phantom_point_name
 from agents.planner_tuning import (
     EPISODE_FIELDS,
@@ -19,6 +20,7 @@ from agents.planner_tuning import (
     tune,
     tuning_seeds,
 )
+from agents.planner_tuning import main as planner_tuning_main
 from agents.rollout import record_episode
 from agents.rule_based import make_planner
 
@@ -83,3 +85,18 @@ def test_tune_runs_only_what_is_missing(tmp_path):
     assert more == [("a", p, (3, 4)) for p in points]
     rows = read_episodes(tmp_path / "episodes.csv")
     assert len(rows) == 4 * 3 + 2 * 2
+
+
+@pytest.mark.parametrize("main, extra", [(planner_tuning_main, []), (phantom_tuning_main, ["--point", "margin=1"])])
+def test_both_command_lines_refuse_bad_counts_in_one_line(main, extra, capsys, tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), "--episodes", "0", *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("error: --episodes must be > 0, got 0")
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_phantom_tuning_refuses_an_unknown_field(capsys, tmp_path):
+    with pytest.raises(SystemExit):
+        phantom_tuning_main(["--out", str(tmp_path), "--point", "bogus=1"])
+    assert "'bogus=1' is not <field>=<number>" in capsys.readouterr().err
