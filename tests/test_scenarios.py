@@ -361,13 +361,13 @@ def test_run_episode_records_outcome_and_cpu():
 
 
 def test_every_scenario_key_is_documented_from_its_table():
-    """docs/scenarios.md's key tables are generated from each scenario's one table (envs.scenarios.common)."""
+    """docs/scenarios.md's key tables are generated from each scenario's one table (envs.scenarios.schema)."""
     from pathlib import Path
 
-    from envs.scenarios.common import keys_markdown
     from envs.scenarios.cutout import SimvisCutOutEnv
     from envs.scenarios.left_turn import SimvisLeftTurnEnv
     from envs.scenarios.merge import SimvisOccludedMergeEnv
+    from envs.scenarios.schema import keys_markdown
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
     for env_id, cls in ((CUTOUT, SimvisCutOutEnv), (MERGE, SimvisOccludedMergeEnv), (LEFT, SimvisLeftTurnEnv)):

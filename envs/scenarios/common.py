@@ -1,6 +1,7 @@
-"""Pieces shared by the occlusion scenarios: one table of config keys per scenario (default, bounds, doc, check;
-the form of ``envs.config.SIMVIS_KEYS``), ``[low, high]`` ranges drawn from ``simvis_rng``, the drawn parameters
-in ``info["scenario"]``, only the ego checking collisions, and an ego whose braking is limited.
+"""Pieces shared by the occlusion scenarios' envs: the scenario mixin (the config keys of its one table,
+:mod:`envs.scenarios.schema`; the drawn parameters in ``info["scenario"]``; only the ego checking collisions),
+``[low, high]`` ranges and target speeds drawn from ``simvis_rng``, lane traffic of the vehicle mix, and an ego
+whose braking is limited.
 
 Every scenario draws its randomized parameters once per reset from ``env.simvis_rng`` (seeded from the reset
 seed, never highway-env's traffic RNG), so ``reset(seed=s)`` reproduces them, and reports them as plain floats in
@@ -10,21 +11,17 @@ seed, never highway-env's traffic RNG), so ``reset(seed=s)`` reproduces them, an
 from __future__ import annotations
 
 import copy
-import json
 
 import numpy as np
 from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from ..checks import is_number, parse_range
 from ..config import ConfigKey
 from ..vehicles import DEFAULT_HEIGHT, LengthAwareIDMVehicle, sample_sizes, set_size
 
 #: How hard the scenario egos can brake, m/s^2 (highway-env's MDPVehicle has no limit: its speed controller can
 #: command 25 m/s^2 and more, which no car does and which would make any hazard avoidable at the last moment).
 EGO_MAX_BRAKING = 6.0
-
-
 
 
 def draw(rng: np.random.Generator, rng_range: tuple[float, float]) -> float:
@@ -46,64 +43,6 @@ def grid_speed(rng: np.random.Generator, rng_range: tuple[float, float], target_
     return float(grid[int(rng.integers(grid.size))])
 
 
-def scenario_range(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
-    """A ``[low, high]`` range key (or a number: a fixed value) within ``bounds``; parsed to ``(low, high)``."""
-    lo, hi = bounds
-
-    def check(v: object, cfg: dict, kind: str) -> tuple[float, float]:
-        return parse_range(v, f"config key {name!r}", lo=lo, hi=hi)
-
-    return ConfigKey(name, default, doc, check, bounds=bounds)
-
-
-def scenario_number(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
-    """A plain number key within ``bounds``."""
-    lo, hi = bounds
-
-    def check(v: object, cfg: dict, kind: str) -> None:
-        if not is_number(v) or not (np.isfinite(v) and lo <= v <= hi):
-            raise ValueError(f"config key {name!r}: expected a number in [{lo}, {hi}], got {v!r}")
-
-    return ConfigKey(name, default, doc, check, bounds=bounds)
-
-
-def target_speed_range(name: str, default, bounds: tuple[float, float], doc: str) -> ConfigKey:
-    """A speed range drawn among the ego's target speeds (:func:`grid_speed`): it must hold at least one of them
-    (a range between them would be drawn from nothing the ego can hold)."""
-    parse = scenario_range(name, default, bounds, doc).check
-
-    def check(v: object, cfg: dict, kind: str) -> tuple[float, float]:
-        rng_range = parse(v, cfg, kind)
-        grid = ego_target_speeds(cfg)
-        if not np.any((grid >= rng_range[0]) & (grid <= rng_range[1])):
-            raise ValueError(f"config key {name!r}: {v!r} holds none of the ego's target speeds {grid.tolist()} "
-                             "(config key 'action', field 'target_speeds')")
-        return rng_range
-
-    return ConfigKey(name, default, doc, check, bounds=bounds)
-
-
-def highway_key(name: str, default, doc: str) -> ConfigKey:
-    """A highway-env key the scenario sets (its default here; highway-env's checks of ``envs.config`` apply)."""
-    return ConfigKey(name, default, doc, lambda v, cfg, kind: None)
-
-
-def ego_target_speeds(cfg: dict) -> np.ndarray:
-    """The scenario ego's meta-action target speeds [m/s] under ``cfg`` (highway-env's MDP defaults without any)."""
-    targets = cfg["action"].get("target_speeds")
-    return np.asarray(MDPVehicle.DEFAULT_TARGET_SPEEDS if targets is None else targets, float)
-
-
-def keys_markdown(keys: tuple[ConfigKey, ...]) -> str:
-    """docs/scenarios.md's table of a scenario's keys, generated from its :attr:`ScenarioMixin.SCENARIO_KEYS`."""
-    lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
-    for k in keys:
-        default = k.default_doc or f"`{json.dumps(k.default)}`"
-        bounds = "" if k.bounds is None else f"{k.bounds[0]:g} .. {k.bounds[1]:g}"
-        lines.append(f"| `{k.name}` | {default} | {bounds} | {k.doc} |")
-    return "\n".join(lines)
-
-
 class ScenarioMixin:
     """The scenario's config keys from one table, and ``info["scenario"]``.
 
@@ -111,7 +50,8 @@ class ScenarioMixin:
     ``envs.config.SIMVIS_KEYS``): default, doc, check and bounds. Its defaults go into ``default_config``, its
     checks run at make time and on ``reset(options={"config": ...})`` *before* anything is applied (a refused
     reconfigure leaves the env's config as it was), its docs are docs/scenarios.md's tables
-    (:func:`keys_markdown`). The parsed ranges are ``self.scenario_ranges`` (key -> ``(low, high)``).
+    (:func:`envs.scenarios.schema.keys_markdown`). The parsed ranges are ``self.scenario_ranges`` (key ->
+    ``(low, high)``).
 
     Put it in front of a simvis env class. A subclass fills ``self.scenario`` (str -> float) at reset.
     """

@@ -32,7 +32,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import ConfigKey
 from envs.core import SimvisHighwayEnvFast
-from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
+from envs.episode import ScenarioFacts
 from envs.vehicles import (
     LengthAwareIDMVehicle,
     parse_vehicle_mix,
@@ -41,19 +41,8 @@ from envs.vehicles import (
 )
 from simvis.classes import VAN
 
-from .common import (
-    EGO_MAX_BRAKING,
-    ScenarioMixin,
-    add_lane_vehicle,
-    draw,
-    grid_speed,
-    highway_key,
-    make_ego,
-    scenario_number,
-    scenario_range,
-    target_speed_range,
-    traffic_size,
-)
+from .common import ScenarioMixin, add_lane_vehicle, draw, grid_speed, make_ego, traffic_size
+from .schema import highway_scenario_keys, scenario_number, scenario_range, target_speed_range
 
 #: The lead is a van (``simvis.classes.VAN``: its length and width, a drawn height) below the van's tallest
 #: height, else a truck of this (length, width), m: a rigid truck, shorter than ``simvis.classes.TRUCK``'s lorry.
@@ -75,12 +64,7 @@ def _check_lanes(v: object, cfg: dict, kind: str) -> None:
 #: The cut-out's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
 CUTOUT_KEYS: tuple[ConfigKey, ...] = (
     ConfigKey("lanes_count", 3, "highway-env's key: the scene needs 3 lanes", _check_lanes),
-    highway_key("duration", 14, "s: the ego meets the stopped vehicle within ~10 s"),
-    highway_key("simulation_frequency", 5, "Hz (highway-fast's cheap dynamics)"),
-    highway_key("policy_frequency", 5, "Hz"),
-    highway_key("action", {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
-                "highway-env's key: meta-actions over `envs.HIGHWAY_TARGET_SPEEDS` (the ego can stop)"),
-    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "ego deceleration limit, m/s^2"),
+    *highway_scenario_keys(14, "s: the ego meets the stopped vehicle within ~10 s"),
     scenario_range("cutout_ttc", [1.5, 4.0], (0.5, 10.0),
                    "the lead's TTC to the stopped car at which it starts its lane change, s"),
     scenario_range("cruise_time", [2.0, 4.0], (0.0, 10.0),

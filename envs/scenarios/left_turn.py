@@ -31,15 +31,8 @@ from envs.episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts
 from envs.vehicles import LengthAwareIDMVehicle, set_size, simvis_id
 from simvis.classes import VAN
 
-from .common import (
-    EGO_MAX_BRAKING,
-    ScenarioMixin,
-    draw,
-    highway_key,
-    make_ego,
-    scenario_number,
-    scenario_range,
-)
+from .common import ScenarioMixin, draw, make_ego
+from .schema import ego_max_braking_key, highway_key, scenario_range
 
 #: A van of ``simvis.classes.VAN`` at its lowest height; a rigid truck 10 m long (shorter than the lorry
 #: ``simvis.classes.TRUCK``), m.
@@ -81,7 +74,7 @@ LEFT_TURN_KEYS: tuple[ConfigKey, ...] = (
     highway_key("spawn_probability", 0.0, "highway-env's key: no random spawning"),
     highway_key("initial_vehicle_count", 0, "highway-env's key: the scenario places every road user"),
     highway_key("destination", "o1", "highway-env's key: the west exit (a left turn)"),
-    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "m/s^2"),
+    ego_max_braking_key(),
     scenario_range("ego_start", [78.0, 88.0], (0.0, 95.0),
                    "ego position on its 100 m approach (12-22 m before the stop line), m"),
     scenario_range("ego_speed", [9.0, 9.0], (0.0, 9.0), "m/s"),

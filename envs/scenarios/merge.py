@@ -34,25 +34,14 @@ from highway_env.vehicle.objects import Obstacle
 
 from envs.config import ConfigKey
 from envs.core import SimvisMergeEnv
-from envs.episode import HIGHWAY_TARGET_SPEEDS, ScenarioFacts
+from envs.episode import ScenarioFacts
 from envs.vehicles import (
     parse_vehicle_mix,
     simvis_id,
 )
 
-from .common import (
-    EGO_MAX_BRAKING,
-    ScenarioMixin,
-    add_lane_vehicle,
-    draw,
-    grid_speed,
-    highway_key,
-    make_ego,
-    scenario_number,
-    scenario_range,
-    target_speed_range,
-    traffic_size,
-)
+from .common import ScenarioMixin, add_lane_vehicle, draw, grid_speed, make_ego, traffic_size
+from .schema import highway_scenario_keys, scenario_number, scenario_range, target_speed_range
 
 #: The observation's normalisation ranges (m, m/s, ego-relative): highway-env's defaults (x +-5, vx and vy +-2 times
 #: ``Vehicle.MAX_SPEED``) except y, which highway-env sets once at reset from the ego's own road: +-4 m on the
@@ -83,12 +72,7 @@ CONFLICT_CAR = (4.6, 1.9, 1.5)
 
 #: The occluded merge's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
 MERGE_KEYS: tuple[ConfigKey, ...] = (
-    highway_key("duration", 20, "s"),
-    highway_key("simulation_frequency", 5, "Hz"),
-    highway_key("policy_frequency", 5, "Hz"),
-    highway_key("action", {"type": "DiscreteMetaAction", "target_speeds": list(HIGHWAY_TARGET_SPEEDS)},
-                "highway-env's key: meta-actions over `envs.HIGHWAY_TARGET_SPEEDS`"),
-    scenario_number("ego_max_braking", EGO_MAX_BRAKING, (0.5, 20.0), "m/s^2"),
+    *highway_scenario_keys(20, "s"),
     scenario_range("ego_start", [60.0, 110.0], (0.0, RAMP_STRAIGHT), "ego position on the straight ramp, m"),
     target_speed_range("ramp_speed", [15.0, 15.0], (0.0, 40.0),
                        "ego speed, m/s, among its target speeds in the range (a slow ramp entry, 11-17 m/s below "
