@@ -36,7 +36,7 @@ from typing import Any
 
 __all__ = [
     "HelpFormatter", "OutputError", "append_chunk", "check_output_dir", "check_output_file",
-    "check_outputs_or_exit", "clean_stale_tmp", "int_at_least", "exit_with_parent", "interrupted", "is_empty_dir", "read_chunks",
+    "check_outputs_or_exit", "clean_stale_tmp", "int_at_least", "json_object", "exit_with_parent", "interrupted", "is_empty_dir", "read_chunks",
     "read_text_file", "refuse_non_empty", "run_main", "timestamped",
 ]
 
@@ -65,6 +65,32 @@ def int_at_least(low: int, flag: str = "the value") -> Callable[[str], int]:
     return parse
 
 
+def json_object(flag: str, what: str = "keys") -> Callable[[str], dict]:
+    """An argparse ``type``: a JSON object (a dict), else argparse's one line naming ``flag``, why and the text.
+
+    >>> json_object("--config", "env config keys")('{"perception": "oracle"}')
+    {'perception': 'oracle'}
+    >>> json_object("--config", "env config keys")("[1]")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: --config: expected a JSON object of env config keys, got '[1]'
+    >>> json_object("--config")("{bad")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: --config: not JSON (Expecting property name enclosed in double quotes at column 2): '{bad'
+    """
+    def parse(text: str) -> dict:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise argparse.ArgumentTypeError(f"{flag}: not JSON ({e.msg} at column {e.colno}): {text!r}") from None
+        if not isinstance(value, dict):
+            raise argparse.ArgumentTypeError(f"{flag}: expected a JSON object of {what}, got {text!r}")
+        return value
+
+    return parse
+
+
 class OutputError(ValueError):
     """An output that cannot or must not be written; the message is one line naming the path and the way out."""
 
@@ -85,6 +111,16 @@ def _probe(folder: Path) -> None:
             pass
 
 
+def _writable_folder(folder: Path, cannot_create: str) -> None:
+    """Create ``folder`` (and its parents) if missing, then check that it is writable; a folder that cannot be
+    created is :class:`OutputError` ``"<cannot_create> (<why>)"``."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{cannot_create} ({e.strerror or e})") from None
+    _probe(folder)
+
+
 def check_output_dir(path: str | os.PathLike, *, create: bool = True) -> Path:
     """The output folder ``path``, created if missing (``create``) and checked writable, before any work.
 
@@ -98,14 +134,9 @@ def check_output_dir(path: str | os.PathLike, *, create: bool = True) -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise OutputError(f"{path}: is a file, not a folder; pass a folder for the outputs")
-    if not path.exists():
-        if not create:
-            raise OutputError(f"{path}: no such folder")
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise OutputError(f"{path}: cannot create the output folder ({e.strerror or e})") from None
-    _probe(path)
+    if not path.exists() and not create:
+        raise OutputError(f"{path}: no such folder")
+    _writable_folder(path, f"{path}: cannot create the output folder")
     return path
 
 
@@ -128,11 +159,7 @@ def check_output_file(path: str | os.PathLike, *, suffixes: Iterable[str] | None
     parent = path.parent
     if parent.exists() and not parent.is_dir():
         raise OutputError(f"{path}: {parent} is a file, not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"{path}: cannot create its folder {parent} ({e.strerror or e})") from None
-    _probe(parent)
+    _writable_folder(parent, f"{path}: cannot create its folder {parent}")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{path}: exists and is not writable")
     return path

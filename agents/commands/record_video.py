@@ -16,10 +16,9 @@ know, an ``--out`` that cannot be written) are one line, before anything is simu
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from simvis.outputs import HelpFormatter, int_at_least
+from simvis.outputs import HelpFormatter, int_at_least, json_object
 
 
 def _positive_float(text: str) -> float:
@@ -32,16 +31,6 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def _json_object(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise argparse.ArgumentTypeError(f"--config: not JSON ({e.msg} at column {e.colno}): {text!r}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"--config: expected a JSON object of env config keys, got {text!r}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     import envs
 
@@ -52,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int_at_least(1, "--steps"), default=40,
                     help="policy steps to record (fewer if the episode ends)")
     ap.add_argument("--policy", choices=["idle", "random"], default="idle", help="what the ego does")
-    ap.add_argument("--config", type=_json_object, default={},
+    ap.add_argument("--config", type=json_object("--config", "env config keys"), default={},
                     help="JSON object of env config keys, e.g. '{\"perception\": \"oracle\"}'")
     ap.add_argument("--fps", type=_positive_float, default=2.0, help="frames per second of the video")
     ap.add_argument("--out", type=Path, default=Path("runs/video/episode.gif"),

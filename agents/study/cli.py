@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from agents.ppo import TrainingInterrupted
-from simvis.outputs import HelpFormatter, timestamped
+from simvis.outputs import HelpFormatter, json_object, timestamped
 
 from . import grid, output
 from .runner import StudyConfig, StudyInterrupted, run_study
@@ -73,16 +73,6 @@ def _sweep(text: str) -> dict:
     return out
 
 
-def _json_dict(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise argparse.ArgumentTypeError(f"--scenario-config: not valid JSON at column {e.colno}: {e.msg}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"--scenario-config must be a JSON object, got {text!r}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     # its name as called: compare_planners.py, simvis study, or python -m agents.study
     prog = "python -m agents.study" if sys.argv[0].endswith("__main__.py") else None
@@ -98,7 +88,8 @@ def parser() -> argparse.ArgumentParser:
                     "constant, shuffled (comma-separated; '' for none)")
     ap.add_argument("--sweep", type=_sweep, default={},
                     help="Pareto sweep: planner:param=v1/v2,... (IDMParams / VisibilityParams fields)")
-    ap.add_argument("--scenario-config", type=_json_dict, default={},
+    ap.add_argument("--scenario-config", type=json_object("--scenario-config", "scenario id -> env config"),
+                    default={},
                     help='per-scenario env config as JSON, e.g. \'{"simvis/intersection-v0": {"duration": 40}}\'')
     ap.add_argument("--ppo-scenarios", help="scenarios that get PPO arms")
     ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
