@@ -104,18 +104,24 @@ def makefile_targets() -> set[str]:
     return set(re.findall(r"^([A-Za-z0-9_.-]+):", text, re.M))
 
 
-def script_flags() -> dict[str, list[str]]:
-    """script path -> flags used anywhere in the pages."""
-    used: dict[str, set[str]] = {}
+def command_words():
+    """The words (shell-split) of each command of the pages' bash blocks, one list per command of a ``&&`` /
+    ``;`` / ``|`` chain."""
     for page in PAGES:
         for cmd in bash_commands(page):
             for part in re.split(r"&&|;|\|", cmd):
-                words = shlex.split(part, comments=True)
-                words = [w for w in words if w not in ("nice", "-n", "10", "5")]
-                for i, w in enumerate(words):
-                    if w.startswith("scripts/") and w.endswith(".py"):
-                        flags = {a.split("=")[0] for a in words[i + 1 :] if a.startswith("--")}
-                        used.setdefault(w, set()).update(flags)
+                yield shlex.split(part, comments=True)
+
+
+def script_flags() -> dict[str, list[str]]:
+    """script path -> flags used anywhere in the pages."""
+    used: dict[str, set[str]] = {}
+    for words in command_words():
+        words = [w for w in words if w not in ("nice", "-n", "10", "5")]
+        for i, w in enumerate(words):
+            if w.startswith("scripts/") and w.endswith(".py"):
+                flags = {a.split("=")[0] for a in words[i + 1 :] if a.startswith("--")}
+                used.setdefault(w, set()).update(flags)
     return {k: sorted(v) for k, v in used.items()}
 
 
@@ -151,12 +157,9 @@ def test_readme_is_a_front_page():
 def simvis_flags() -> dict[str, list[str]]:
     """``simvis`` subcommand -> flags used with it anywhere in the pages' bash blocks."""
     used: dict[str, set[str]] = {}
-    for page in PAGES:
-        for cmd in bash_commands(page):
-            for part in re.split(r"&&|;|\|", cmd):
-                words = shlex.split(part, comments=True)
-                if len(words) >= 2 and words[0] == "simvis":
-                    used.setdefault(words[1], set()).update(a.split("=")[0] for a in words[2:] if a.startswith("--"))
+    for words in command_words():
+        if len(words) >= 2 and words[0] == "simvis":
+            used.setdefault(words[1], set()).update(a.split("=")[0] for a in words[2:] if a.startswith("--"))
     return {k: sorted(v) for k, v in used.items()}
 
 
