@@ -99,8 +99,6 @@ def test_each_packaged_command_has_help_with_defaults(name, capsys):
     (["demo", "--out", "/proc/simvis-x"], "/proc/simvis-x: cannot create the output folder"),
     (["demo", "--perceptions", "ocluded"], "perception 'ocluded' is not a perception mode"),
     (["study", "--episodes", "-1"], "--episodes must be a positive integer, got -1"),
-    (["study", "--scenario-config", "[1]"], "--scenario-config: expected a JSON object of scenario id -> env config"),
-    (["study", "--scenario-config", "{bad"], "--scenario-config: not JSON"),
     (["label", "--format", "kitti", "--root", "x", "--out", "a.csv", "--limit", "0"],
      "--limit must be an integer >= 1, got 0"),
     (["perf", "nope"], "unknown benchmark 'nope'"),

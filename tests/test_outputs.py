@@ -191,6 +191,19 @@ def test_resume_needs_the_out_and_excludes_force(capsys):
         assert msg in capsys.readouterr().err
 
 
+def test_a_json_object_flag_is_one_line_naming_the_flag(capsys):
+    """``outputs.json_object``: the study's --scenario-config and record-video's --config say the same two lines."""
+    bad = {"[1]": "expected a JSON object of scenario id -> env config, got '[1]'",
+           "{bad": "not JSON (Expecting property name enclosed in double quotes at column 2): '{bad'"}
+    for text, msg in bad.items():
+        with pytest.raises(SystemExit):
+            cli.config_from_args(["--episodes", "1", "--scenario-config", text])
+        assert capsys.readouterr().err.strip().splitlines()[-1].endswith(f"--scenario-config: {msg}")
+    assert cli.config_from_args(["--episodes", "1", "--scenario-config", '{"simvis/merge-v0": {"duration": 9}}'])
+    with pytest.raises(outputs.argparse.ArgumentTypeError, match=r"^--config: expected a JSON object of keys, got '3'$"):
+        outputs.json_object("--config")("3")
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
