@@ -1,4 +1,5 @@
-"""simvis.datasets.kitti against hand-checked conversions, KITTI's own corner construction and OpenPCDet's rule."""
+"""simvis.datasets.kitti_calibration, kitti_labels and kitti_visibility against hand-checked conversions, KITTI's
+own corner construction and OpenPCDet's rule."""
 
 from __future__ import annotations
 
@@ -7,17 +8,15 @@ import pytest
 
 import simvis
 from simvis.boxes import box_corners
-from simvis.datasets.kitti import (
+from simvis.datasets.kitti_calibration import (
     KittiCalib,
     camera_to_velodyne,
-    difficulty,
-    label_frame,
     read_calib,
-    read_labels,
     velodyne_to_camera,
     write_calib,
-    write_labels,
 )
+from simvis.datasets.kitti_labels import difficulty, read_labels, write_labels
+from simvis.datasets.kitti_visibility import label_frame
 
 # a camera 0.27 m ahead of and 0.08 m above the velodyne, axes exactly the velodyne's (permuted)
 ALIGNED = KittiCalib.axis_aligned(translation=(0.0, -0.08, -0.27))

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simvis.datasets.kitti import KittiCalib, write_calib, write_labels
+from simvis.datasets.kitti_calibration import KittiCalib, write_calib
+from simvis.datasets.kitti_labels import write_labels
 from simvis.datasets.labeling import dataset_summary, label_dataset
 from simvis.datasets.table import COLUMNS, read_rows, summary_table, write_rows
 
@@ -168,7 +169,8 @@ def test_one_sensor_per_output_file(tmp_path):
 
 
 def test_batched_labelling_equals_frame_by_frame(tmp_path):
-    from simvis.datasets.kitti import iter_frames, label_frame, label_paths
+    from simvis.datasets.kitti_frames import label_paths
+    from simvis.datasets.kitti_visibility import iter_frames, label_frame
 
     root = make_kitti_tree(tmp_path / "kitti")
     for batch in (1, 3, 64):

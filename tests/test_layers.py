@@ -17,7 +17,7 @@ def test_core_visibility_runs_without_the_simulation_stack():
         "v = simvis.visibility(np.array([[9., 4., 1.9, 12., 2.5, 3.8, 0.], [5., 8., .8, 4.6, 1.9, 1.6, 0.]]),"
         " origin=(0, 0, 1.8))\n"
         "assert v.shape == (2,) and v[0] == 1.0 and 0 < v[1] < 1, v\n"
-        "import simvis.lidar, simvis.datasets.kitti\n"
+        "import simvis.lidar, simvis.datasets.kitti_visibility\n"
         f"assert not any(m in sys.modules and sys.modules[m] is not None for m in {BLOCK!r})\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

@@ -44,10 +44,11 @@ def _frames(
     fmt: str, root: str | os.PathLike, done: set[str], version: str, sensor: str | None
 ) -> tuple[int, Iterator[tuple[str, list]]]:
     if fmt == "kitti":
-        from simvis.datasets import kitti
+        from simvis.datasets.kitti_frames import frame_ids
+        from simvis.datasets.kitti_visibility import iter_frames
 
-        ids = kitti.frame_ids(root)
-        return sum(i not in done for i in ids), kitti.iter_frames(root, skip=done, sensor=sensor or "velodyne")
+        ids = frame_ids(root)
+        return sum(i not in done for i in ids), iter_frames(root, skip=done, sensor=sensor or "velodyne")
     from simvis.datasets import nuscenes
 
     if sensor not in (None, "LIDAR_TOP"):
@@ -92,7 +93,7 @@ def label_dataset(
         ``progress(iterable, total) -> iterable``, e.g. a tqdm bar.
     sensor : str, optional
         Where visibility is seen from: KITTI ``"velodyne"`` (default) or ``"camera"`` (see
-        ``simvis.datasets.kitti.label_frame``); nuScenes ``"LIDAR_TOP"`` (the only one). An output file holds
+        ``simvis.datasets.kitti_visibility.label_frame``); nuScenes ``"LIDAR_TOP"`` (the only one). An output file holds
         one sensor: resuming with another is refused.
 
     Raises
