@@ -52,6 +52,19 @@ class SimvisEnvMixin:
     #: What an episode of this env means (:class:`envs.episode.ScenarioFacts`): agents read it, never the name.
     SCENARIO = ScenarioFacts(has_goal=False, has_junction=False)
 
+    @property
+    def road(self):
+        """highway-env's road of the episode (None before the first reset)."""
+        return self.__dict__.get("road")
+
+    @road.setter
+    def road(self, road) -> None:
+        # with fast_traffic on the road is fast from its creation, so the reset's own traffic warm-up (the
+        # junction simulates its spawned traffic before the first step) runs on the same fast paths
+        if road is not None and getattr(self, "config", {}).get("fast_traffic"):
+            install_fast_traffic(road)
+        self.__dict__["road"] = road
+
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         self._simvis_rng = None
         self._simvis_next_id = 1
@@ -159,8 +172,8 @@ class SimvisEnvMixin:
 
     def _reset(self) -> None:
         super()._reset()
-        if self.config["fast_traffic"]:  # same traffic, vectorized (envs.fast_traffic); reset itself runs as before
-            install_fast_traffic(self.road)
+        if self.config["fast_traffic"]:  # same traffic, vectorized (envs.fast_traffic); the setter did it already
+            install_fast_traffic(self.road)  # unless a scenario built its road without assigning self.road
         self._simvis_adopt(at_reset=True)
         self._static_occluders = np.asarray(self.make_static_occluders(), dtype=np.float64).reshape(-1, 7)
         self._hook_road()
