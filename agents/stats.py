@@ -1,4 +1,6 @@
-"""Aggregation over episodes and paired comparisons between arms.
+"""Statistical methods, free of the study: intervals, paired tests, power, Holm, Kaplan-Meier, seed-level tests.
+
+The study's analysis that applies them to its arms is :mod:`agents.study.analysis`.
 
 * :func:`wilson_interval` -- collision (or arrival) rate with a Wilson score interval.
 * :func:`bootstrap_mean` -- mean with a bootstrap interval (``scipy.stats.bootstrap``, BCa).

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.study import bench, grid, output
+from agents.study import bench, grid, output, parts
 
 REPO = Path(__file__).resolve().parents[1]
 PLANNER = '''
@@ -42,8 +42,34 @@ def test_the_committed_baseline_digests_are_todays():
     for key, rec in recorded["arms"].items():
         sc = key.split(" ")[0]
         assert sc in bench.SCENARIOS.values()
-        assert rec["digest"] == bench.digest(bench.behaviour(sc)), key
+        # written (backfilled) with fast_traffic in the env config, before it left the digest: the record is
+        # its items' digest, and its items without the key are today's
+        assert rec["digest"] == bench.digest(rec["items"]), key
+        assert json.loads(rec["items"]["env_config"])["fast_traffic"] is True, key
+        assert bench.digest(parts.as_current_items(rec["items"])) == bench.digest(bench.behaviour(sc)), key
     assert {k.split(" ")[0] for k in recorded["arms"]} == set(bench.SCENARIOS.values())
+    _, arms = output.read_episodes(bench.BASELINES / "episodes.csv")
+    for sc in bench.SCENARIOS.values():
+        bench.check_digests(sc, bench.baseline_arms(arms, sc), recorded["arms"])  # what `bench` checks: accepted
+
+
+def test_fast_traffic_is_not_behaviour_and_old_digests_with_it_still_verify():
+    sc = "simvis/cutout-v0"
+    on, off = (grid.Arm(sc, "idm-mobil", "off", "calibrated", env_extra={"fast_traffic": v}) for v in (True, False))
+    assert parts.arm_behaviour(on)["digest"] == parts.arm_behaviour(off)["digest"]
+    assert "fast_traffic" not in json.loads(bench.behaviour(sc)["env_config"])
+    arm = grid.Arm(sc, "idm-mobil", "off", "calibrated")
+    key = f"{sc} {arm.name}"
+    now = bench.behaviour(sc)
+    legacy = {**now, "env_config": json.dumps({**json.loads(now["env_config"]), "fast_traffic": True}, sort_keys=True)}
+    assert bench.digest(legacy) != bench.digest(now)
+    bench.check_digests(sc, [arm], {key: {"digest": bench.digest(legacy), "items": legacy}})  # accepted
+    with pytest.raises(ValueError, match="not the digest of its recorded items"):
+        bench.check_digests(sc, [arm], {key: {"digest": bench.digest(now), "items": legacy}})
+    other = {**legacy, "env_config": json.dumps({**json.loads(legacy["env_config"]), "duration": 99.0},
+                                                sort_keys=True)}
+    with pytest.raises(ValueError, match="not comparable: env_config differ"):
+        bench.check_digests(sc, [arm], {key: {"digest": bench.digest(other), "items": other}})
 
 
 def test_an_incomparable_baseline_is_refused_saying_why():

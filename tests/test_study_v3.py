@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agents import stats, study
-from agents.study import parts, statistics
+from agents.study import analysis, parts
 
 REPO = Path(__file__).resolve().parents[1]
 ATTN = REPO / "results/study/side/intersection-attn-best"
@@ -86,7 +86,7 @@ def test_issue_27_recomputation_of_the_attention_part_from_its_committed_episode
     on = _collided(rows, "ppo-attn|vis=on|calibrated|model=best|collision_penalty=3")
     off = _collided(rows, "ppo-attn|vis=off|calibrated|model=best|collision_penalty=3")
     idm = _collided(rows, "idm-mobil|vis=off|calibrated")
-    c = statistics.compare_trained(on, off, True, True)
+    c = analysis.compare_trained(on, off, True, True)
     t = c["tests"]["collided"]
     assert (c["n_train_a"], c["n_train_b"], c["n_pairs"]) == (3, 3, 100) and c["exploratory"]
     assert t["difference"]["diff"] == pytest.approx(-0.1333333, abs=1e-6)
@@ -94,7 +94,7 @@ def test_issue_27_recomputation_of_the_attention_part_from_its_committed_episode
     assert round(t["t_p"], 3) == 0.023
     assert t["difference"]["lo"] == pytest.approx(-0.230, abs=2 / 300)
     assert t["difference"]["hi"] == pytest.approx(-0.033, abs=2 / 300)
-    c = statistics.compare_trained(on, idm, True, False)
+    c = analysis.compare_trained(on, idm, True, False)
     t = c["tests"]["collided"]
     assert t["test"] == "sign-flip over training seeds" and t["p"] == 0.25 and t["p_floor"] == 0.25
     assert round(t["t_p"], 3) == 0.076 and t["difference"]["diff"] == pytest.approx(-0.0933333, abs=1e-6)

@@ -4,7 +4,8 @@ One module per job:
 
 * :mod:`agents.study.grid` -- arms, comparisons, jobs, the checks on scenarios and perception modes;
 * :mod:`agents.study.backends` -- running jobs (serial, processes, Ray) and building each arm's policy;
-* :mod:`agents.study.statistics` -- per-arm summaries, paired comparisons, Holm over the whole family;
+* :mod:`agents.study.analysis` -- the study's analysis: per-arm summaries, paired comparisons, Holm per family,
+  the primary endpoints (the statistical methods themselves are :mod:`agents.stats`);
 * :mod:`agents.study.output` -- episodes.csv, summary.json / .md and the plots;
 * :mod:`agents.study.ppo_runs` -- finding (or training) the PPO runs that serve an arm;
 * :mod:`agents.study.parts` -- provenance of each part of a results directory, and merging parts;
@@ -13,6 +14,7 @@ One module per job:
 See docs/study.md.
 """
 
+from .analysis import MEAN_METRICS, TESTED_METRICS, compare, summarize, timing
 from .backends import JobError, make_env_for, planner_for, run_job, run_jobs, run_serves_arm
 from .grid import (
     PLANNER_NAMES,
@@ -31,7 +33,6 @@ from .output import read_episodes, summary_markdown, write_csv, write_outputs
 from .parts import merge_parts, part_record
 from .ppo_runs import find_or_train, ppo_arms, ppo_run_dir
 from .runner import StudyConfig, build_arms, run_study, sweep_arms
-from .statistics import MEAN_METRICS, TESTED_METRICS, compare, summarize, timing
 
 __all__ = [
     "MEAN_METRICS", "PLANNER_NAMES", "SCENARIOS", "SCENARIO_CONFIG", "TESTED_METRICS", "Arm", "JobError",

@@ -37,7 +37,8 @@ from agents.arm_env import env_config
 from simvis.io import write_atomic, write_json_atomic
 from simvis.outputs import HelpFormatter
 
-from . import backends, grid, output, parts, statistics
+from . import analysis, backends, grid, output, parts
+from .plots import arm_label
 
 NAME = "simvis occlusion benchmark"
 VERSION = 1
@@ -133,10 +134,15 @@ def check_digests(scenario: str, arms: list, recorded: dict, where: Path = DIGES
         if rec is None:
             raise ValueError(f"baseline {key}: no recorded digest in {where}; backfill it "
                              "(python -m agents.study bench --backfill-digests)")
-        if rec["digest"] != digest(now):
-            diff = [k for k in now if rec["items"].get(k) != now[k]]
+        if digest(rec["items"]) != rec["digest"]:
+            raise ValueError(f"baseline {key}: its recorded digest in {where} is not the digest of its recorded "
+                             "items (edited by hand?); backfill it (python -m agents.study bench --backfill-digests)")
+        # the committed digests were backfilled with fast_traffic in the env config, which no longer counts
+        items = parts.as_current_items(rec["items"])
+        if digest(items) != digest(now):
+            diff = [k for k in now if items.get(k) != now[k]]
             raise ValueError(f"baseline {key} is not comparable: {', '.join(diff)} differ from its episodes' "
-                             f"(recorded {[rec['items'].get(k) for k in diff]}, now {[now[k] for k in diff]})")
+                             f"(recorded {[items.get(k) for k in diff]}, now {[now[k] for k in diff]})")
 
 
 def backfill_digests(out: Path = DIGESTS, baselines: Path = BASELINES) -> dict:
@@ -223,15 +229,15 @@ def run_bench(spec: str, scenarios: list[str], n_seeds: int, workers: int = 1, p
         by = {a.name: sorted([r for r in base_rows if r["scenario"] == sc and r["arm"] == a.name
                               and r["eval_seed"] in seeds], key=lambda r: (r["train_index"], r["eval_seed"]))
               for a in arms}
-        summaries = [statistics.arm_summary(user, mine, horizon[sc])]
-        summaries += [statistics.arm_summary(a, by[a.name], horizon[sc]) for a in arms if by[a.name]]
+        summaries = [analysis.arm_summary(user, mine, horizon[sc])]
+        summaries += [analysis.arm_summary(a, by[a.name], horizon[sc]) for a in arms if by[a.name]]
         ra = {(r["train_index"], r["eval_seed"]): r for r in mine}
         comps = []
         for a in arms:
             rb = {(r["train_index"], r["eval_seed"]): r for r in by[a.name]}
             if not {s for _, s in rb} & {s for _, s in ra}:
                 continue
-            c = statistics.compare(ra, rb, (False, grid.is_learned(a.planner)))
+            c = analysis.compare(ra, rb, (False, grid.is_learned(a.planner)))
             if not grid.has_goal(sc):
                 c["tests"].pop("arrived", None)
             comps.append({"a": user.name, "b": a.name, **c})
@@ -290,7 +296,8 @@ def pareto_plot(result: dict, path: Path) -> Path:
             mine = a["planner"] == result["name"]
             ax.scatter([x], [100 * a["collision"]["rate"]], s=60 if mine else 25, marker="*" if mine else "o",
                        color="tab:red" if mine else "tab:blue")
-            ax.annotate(a["arm"].split("|")[0], (x, 100 * a["collision"]["rate"]), fontsize=6)
+            # the perception is the benchmark's for every point: the label says planner, column and parameters
+            ax.annotate(arm_label(a, perception=False), (x, 100 * a["collision"]["rate"]), fontsize=6)
         ax.set_title(sc.split("/")[-1])
         ax.set_xlabel(result["scenarios"][sc]["arms"][0]["progress"]["measure"])
         ax.set_ylabel("crash rate %")
@@ -353,8 +360,8 @@ def baseline_board(scenarios: list[str], n_seeds: int, baselines: Path = BASELIN
                 continue
             vs = None
             if idm is not None and a is not idm:
-                vs = statistics.compare(by[a.name], by[idm.name], (grid.is_learned(a.planner), False))["tests"]["collided"]
-            out.append((a.family, _board_row(a.family, sc, statistics.arm_summary(a, rs, horizon[sc]), vs,
+                vs = analysis.compare(by[a.name], by[idm.name], (grid.is_learned(a.planner), False))["tests"]["collided"]
+            out.append((a.family, _board_row(a.family, sc, analysis.arm_summary(a, rs, horizon[sc]), vs,
                                              f"{NAME} v{VERSION} (committed episodes)")))
     return out
 

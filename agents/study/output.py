@@ -18,9 +18,9 @@ import numpy as np
 from simvis.io import write_atomic, write_json_atomic
 from simvis.outputs import read_text_file
 
+from .analysis import MIN_TRAIN_SEEDS
 from .grid import Arm
 from .plots import plot_summary  # noqa: F401  (re-exported: the plots moved to agents.study.plots)
-from .statistics import MIN_TRAIN_SEEDS
 
 #: Columns of episodes.csv that hold text (the rest are numbers, booleans or empty = None).
 STR_COLUMNS = {"scenario", "arm", "family", "planner", "visibility", "perception", "params", "env_extra",
@@ -101,6 +101,42 @@ def summary_header(meta: dict) -> str:
             f"pre-crash frames only.{wall}")
 
 
+def road_visibility_markdown(entries: list[dict]) -> list[str]:
+    """The road visibility arms' endpoints (:func:`agents.study.analysis.road_visibility_endpoints`) as a table;
+    an endpoint on fewer pairs than pre-registered, or on another map than 3D, says EXPLORATORY and why."""
+    if not entries:
+        return []
+    lines = ["", "### Road visibility endpoints (issue 25; fixed in docs/study.md before the run)", "",
+             "P1: crash rate against the baseline sweep's member nearest in progress (exact McNemar, Newcombe; in "
+             "the rule-planner Holm family). P2: the mean paired crash difference from the sweep's Pareto front at "
+             "the planner's progress (BCa bootstrap over seeds; an estimate, not a test). Goal: against IDM+MOBIL "
+             "under oracle (crash at most +3 points, progress at most 1.5 times).", "",
+             "| endpoint | scenario | map | B | pairs | progress A / B | crash A-B [95% CI] | p / Holm | verdict | "
+             "label |", "|" + "---|" * 10]
+    for e in entries:
+        d = e["difference"]
+        mean = d["diff"] if "diff" in d else d["mean"]
+        ci = f" [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]" if "lo" in d else ""
+        if e["endpoint"] == "P2":
+            b = "front of " + ", ".join(f"{w:.2f} x {n}" for n, w in e["weights"].items())
+            prog = f"{abs(e['progress_a']):.2f} / -"
+            p, verdict = "-", (f"{d['position']} the front" if "position" in d else "-")
+        else:
+            b = e["b"] + ("" if e.get("matched", True) else " (defaults: its sweep has not run)")
+            prog = ("-" if e.get("progress_a") is None or e.get("progress_b") is None
+                    else f"{abs(e['progress_a']):.2f} / {abs(e['progress_b']):.2f}")
+            p = f"{e['p']:.2g} / {e['p_holm']:.2g}" if e["endpoint"] == "P1" and e.get("p_holm") is not None else "-"
+            verdict = "-"
+            if e["endpoint"] == "goal":
+                ratio = "-" if e["progress_ratio"] is None else f"{e['progress_ratio']:.2f}x"
+                verdict = (f"crash {'met' if e['crash_goal_met'] else 'NOT met'}; progress {ratio} "
+                           + ("-" if e["progress_goal_met"] is None else "met" if e["progress_goal_met"] else "NOT met"))
+        label = f"EXPLORATORY: {e['reason']}" if e["exploratory"] else "-"
+        lines.append(f"| {e['endpoint']} | {e['scenario']} | {e['map']} | {b} | {e['n_pairs']} | {prog} | "
+                     f"{100 * mean:+.1f}{ci} % | {p} | {verdict} | {label} |")
+    return lines
+
+
 def summary_markdown(summary: dict, header: str = "") -> str:
     """The study tables (intervals in brackets) and the paired comparisons, as Markdown."""
     lines = [header] if header else []
@@ -132,6 +168,7 @@ def summary_markdown(summary: dict, header: str = "") -> str:
             lines.append(f"| {e['scenario']} | {e['a']} | {e['b']} | {matched} | {prog} | {e['n_pairs']} | "
                          f"{e['a_only']}/{e['b_only']} | {100 * d['diff']:+.1f}{ci} % | {e['p']:.2g} | "
                          f"{e['p_holm']:.2g} | {old_cell} |")
+    lines += road_visibility_markdown(summary.get("road_visibility") or [])
     for sc in sorted({a["scenario"] for a in summary["arms"]}):
         arms = [a for a in summary["arms"] if a["scenario"] == sc]
         goal = any("arrival" in a for a in arms)

@@ -101,11 +101,34 @@ def _sha256(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+#: Env config keys left out of a behaviour digest: the visibility column (the planner's choice, not the env's
+#: behaviour) and ``fast_traffic`` (the same traffic computed faster: proved episode-equal to 1e-9, issue 26), so
+#: a part run with it off has the digest of one run with it on.
+NOT_BEHAVIOUR = ("visibility_feature", "fast_traffic")
+
+
+def as_current_items(items: dict) -> dict:
+    """Behaviour items recorded before ``fast_traffic`` left the digest (results/study/bench/digests.json was
+    backfilled with it in the env config), with it taken out: the items :func:`behaviour` gives today for the
+    same behaviour. Items without it are returned unchanged.
+
+    >>> old = {"scenario": "s", "env_config": '{"duration": 40.0, "fast_traffic": true}'}
+    >>> as_current_items(old)["env_config"]
+    '{"duration": 40.0}'
+    """
+    cfg = json.loads(items["env_config"])
+    if not any(k in cfg for k in NOT_BEHAVIOUR):
+        return items
+    for key in NOT_BEHAVIOUR:
+        cfg.pop(key, None)
+    return {**items, "env_config": json.dumps(cfg, sort_keys=True, default=repr)}
+
+
 def behaviour(scenario: str, perception: str, env_cfg: dict, calibration_sha256: str | None = None,
               highway_env: str | None = None) -> dict:
     """Everything that sets the behaviour of an arm's env but the planner and its visibility column: the scenario,
     the config the env runs with (its class's defaults updated with ``env_cfg``, numbers as floats, without
-    ``visibility_feature``), the sha256 of the perception's data files (the calibration under ``calibrated``, the
+    the keys of :data:`NOT_BEHAVIOUR`), the sha256 of the perception's data files (the calibration under ``calibrated``, the
     detector's checkpoint under ``detector``; the shipped ones unless ``perception_config`` names others;
     ``calibration_sha256`` overrides, for records backfilled from git) and the highway-env version."""
     import importlib.metadata
@@ -114,7 +137,8 @@ def behaviour(scenario: str, perception: str, env_cfg: dict, calibration_sha256:
     from simvis.data import calibration_path, detector_path
 
     cfg = _canonical({**env_class(scenario).default_config(), **env_cfg})
-    cfg.pop("visibility_feature", None)
+    for key in NOT_BEHAVIOUR:
+        cfg.pop(key, None)
     items = {"scenario": scenario, "env_config": json.dumps(cfg, sort_keys=True, default=repr)}
     pc = cfg.get("perception_config") or {}
     if perception == "calibrated":

@@ -243,12 +243,18 @@ def collision_rate_figure(summary: dict, quick: bool = False):
         ax.barh(y, rate, xerr=[lo, hi], color=colors, capsize=3, height=0.7, error_kw={"lw": 0.8})
         ax.scatter(rate, y, color=colors, s=16, zorder=3)  # a 0 % bar stays visible
         ax.set_xlim(0, 100 if quick else max(5.0, float(np.max(rate + hi)) * 1.1))
-        ax.set_xlabel("collision rate %, Wilson 95 % interval (lower is better)")
-        ax.set_title(f"{_short(sc)} (n = {_n_text(arms)} episodes per arm)", fontsize=10, loc="left")
-        ax.grid(axis="x", alpha=0.3)
-        _perception_legend(ax, arms)
+        _finish_arm_panel(ax, sc, arms, "collision rate %, Wilson 95 % interval (lower is better)")
     _mark(fig, summary, quick, "Collision rate per arm (bar colour: perception mode)")
     return fig
+
+
+def _finish_arm_panel(ax, sc: str, arms: list[dict], xlabel: str) -> None:
+    """The x label, the scenario's title with the episodes per arm, the grid and the perception legend of a
+    per-arm panel."""
+    ax.set_xlabel(xlabel)
+    ax.set_title(f"{_short(sc)} (n = {_n_text(arms)} episodes per arm)", fontsize=10, loc="left")
+    ax.grid(axis="x", alpha=0.3)
+    _perception_legend(ax, arms)
 
 
 def _n_text(arms: list[dict]) -> str:
@@ -278,10 +284,7 @@ def min_ttc_figure(summary: dict, rows: list[dict], quick: bool = False):
             box.set_facecolor(perception_style(a["perception"])[0])
             box.set_alpha(0.6)
         ax.set_yticks(y, [arm_label(a) for a in arms], fontsize=8)
-        ax.set_xlabel("per-episode minimum TTC before any crash, 2D, s (capped at 10; higher is safer)")
-        ax.set_title(f"{_short(sc)} (n = {_n_text(arms)} episodes per arm)", fontsize=10, loc="left")
-        ax.grid(axis="x", alpha=0.3)
-        _perception_legend(ax, arms)
+        _finish_arm_panel(ax, sc, arms, "per-episode minimum TTC before any crash, 2D, s (capped at 10; higher is safer)")
     _mark(fig, summary, quick, "Minimum time-to-collision per episode (box colour: perception mode; black line: median; diamond: mean)")
     return fig
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from simvis.io import write_atomic, write_json_atomic
 from simvis.outputs import HelpFormatter
 
-from . import output, statistics
+from . import analysis, output
 
 #: The results tree whose summaries are the study's: the merge, its parts and the side parts.
 RESULTS = Path(__file__).resolve().parents[2] / "results" / "study"
@@ -34,13 +34,13 @@ def summary_dirs(root: Path | str = RESULTS) -> list[Path]:
 
 def recompute(d: Path | str, intervals: bool = True) -> tuple[dict, dict]:
     """(summary, meta) of directory ``d`` from its episodes.csv and the meta of its summary.json;
-    ``intervals=False``: :func:`agents.study.statistics.summarize`'s quick subset."""
+    ``intervals=False``: :func:`agents.study.analysis.summarize`'s quick subset."""
     d = Path(d)
     committed = output.read_summary(d)
     if committed is None or "meta" not in committed:
         raise ValueError(f"{d / 'summary.json'}: missing, or without the 'meta' of its parts")
     rows, arms = output.read_episodes(d / "episodes.csv")
-    return statistics.summarize(rows, arms, intervals=intervals), committed["meta"]
+    return analysis.summarize(rows, arms, intervals=intervals), committed["meta"]
 
 
 def rebuild(d: Path | str, plots: bool = False) -> dict:

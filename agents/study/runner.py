@@ -25,7 +25,7 @@ from simvis.outputs import (
     refuse_non_empty,
 )
 
-from . import backends, grid, output, parts, ppo_runs, statistics
+from . import analysis, backends, grid, output, parts, ppo_runs
 from .grid import Arm
 
 #: The journal of finished episodes in the results folder: one line per finished job, appended atomically as it
@@ -285,12 +285,12 @@ def run_study(cfg: StudyConfig, command: list[str] | None = None) -> dict:
         size_note = (f"{len(arms)} arms over {len({a.scenario for a in arms})} scenario(s), "
                      f"{'/'.join(map(str, per_arm))} evaluation episodes per arm, {len(rows)} episodes in all "
                      f"(this part ran {n_eps}; merged with {len(earlier)} earlier part(s))")
-    summary = statistics.summarize(rows, arms)
+    summary = analysis.summarize(rows, arms)
     meta = {
         "size": size_note, "quick": cfg.quick, "eval_seed_base": cfg.seed_base,
         "tuning_seeds": cfg.seed_base != EVAL_SEED_BASE,
         "scenario_config": {f"{a.scenario} {a.name}": json.loads(a.env_extra) for a in arms if a.env_extra != "{}"},
-        "parts": [*earlier, this_part], "timing": statistics.timing(rows), "eval_wall_s": eval_wall,
+        "parts": [*earlier, this_part], "timing": analysis.timing(rows), "eval_wall_s": eval_wall,
         "total_wall_s": time.perf_counter() - t_start, "workers": workers, "backend": cfg.backend,
         "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_average": list(load)},
         "note": "highway-fast-v0 switches off collisions between non-ego vehicles (the ego's are all checked)",

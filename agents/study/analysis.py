@@ -1,4 +1,4 @@
-"""The study's statistics: per-arm summaries with intervals, paired comparisons, Holm over the whole family.
+"""The study's analysis (the methods it applies are :mod:`agents.stats`): per-arm summaries with intervals, paired comparisons, Holm over the whole family.
 
 Per arm: outcome shares (crash / arrival / timeout) with Wilson intervals (PPO arms with several training seeds:
 a hierarchical bootstrap over seeds, then episodes); collisions by what the partner was (hidden at the last
@@ -350,6 +350,9 @@ def summarize(rows: list[dict], arms: list[Arm], intervals: bool = True) -> dict
     summary["families"] = {fam: len(tests) for fam, tests in sorted(families.items())}
     summary["family_size"] = len(families.get(RULE_FAMILY, []))
     summary["primary"] = primary_endpoints(summary["comparisons"], summary["arms"], by_arm)
+    road = road_visibility_endpoints(summary["comparisons"], summary["arms"], by_arm, arms, intervals)
+    if road:  # only where the worst-case-hidden planner ran: every other summary keeps its keys
+        summary["road_visibility"] = road
     return summary
 
 
@@ -416,6 +419,10 @@ MATCHED = (
     ("visibility-calibrated|vis=on|{p}", "idm-creep|vis=off|{p}", "calibrated margins vs IDM+creep at matched progress"),
     ("visibility-calibrated|vis=on|{p}", "idm-mobil|vis=off|{p}",
      "calibrated margins vs IDM+MOBIL at matched progress"),
+    ("worst-case-hidden|vis=on|{p}", "idm-creep|vis=off|{p}",
+     "worst-case hidden road user vs IDM+creep at matched progress"),
+    ("worst-case-hidden|vis=on|{p}", "idm-mobil|vis=off|{p}",
+     "worst-case hidden road user vs IDM+MOBIL at matched progress"),
 )
 
 
@@ -500,6 +507,228 @@ def matched_progress(arm_summaries: list[dict], by_arm: dict, existing: list[dic
             if set(ra) & set(rb):
                 out.append({"scenario": a["scenario"], "a": a["arm"], "b": b["arm"], "question": question,
                             **where, **compare(ra, rb, intervals=intervals)})
+    return out
+
+
+# Road visibility arms (issue 25): the endpoints pre-registered in docs/study.md, "Road visibility arms".
+
+#: The road-visibility planner's arm family (``{p}``: the perception).
+ROAD_PLANNER = "worst-case-hidden|vis=on|{p}"
+#: The baselines whose sweeps it is held against (P1 nearest in progress, P2 the front): IDM+MOBIL's ``time_gap``
+#: sweep in every scenario, IDM+creep's ``approach_distance`` sweep where it acts (a junction).
+ROAD_BASELINES = (("idm-mobil|vis=off|{p}", "IDM+MOBIL"), ("idm-creep|vis=off|{p}", "IDM+creep"))
+#: The primary endpoints are under this perception.
+ROAD_PERCEPTION = "calibrated"
+#: Evaluation seeds pre-registered per road map: the 3D arm on 600, the 2D and constant-map arms on the first 300.
+#: An endpoint on fewer pairs is labelled exploratory.
+ROAD_PLANNED_SEEDS = {"3d": 600, "2d": 300, "constant": 300}
+#: The goals (point estimates decide): crash rate at most IDM+MOBIL-under-oracle's plus this, progress (a time)
+#: at most this times its.
+GOAL_CRASH_MARGIN = 0.03
+GOAL_PROGRESS_RATIO = 1.5
+
+
+def road_map(arm: Arm) -> str:
+    """The road visibility map an arm's env gives its planner: ``"3d"`` (the default), ``"2d"`` (footprints of
+    infinite height, ``shadow="2d"``) or ``"constant"`` (nothing hidden,
+    ``road_visibility_constant``), from its env config.
+
+    >>> road_map(Arm("simvis/cutout-v0", "idm-mobil", "off", "calibrated"))
+    '3d'
+    """
+    import json
+
+    cfg = json.loads(arm.env_extra)
+    if cfg.get("road_visibility_constant"):
+        return "constant"
+    return str(cfg.get("shadow", "3d"))
+
+
+def pareto_front(points: list[tuple[str, float, float]]) -> list[tuple[str, float, float]]:
+    """The members of a sweep that no other member beats on both: ``points`` are (name, progress, crash rate),
+    lower is better on both (progress a time, or minus a speed, :func:`progress`). A member is off the front when
+    another is at most as slow and at most as crash-prone and better on one of them. Sorted by progress.
+
+    >>> pareto_front([("a", 10.0, 0.3), ("b", 12.0, 0.2), ("c", 12.0, 0.25), ("d", 15.0, 0.2)])
+    [('a', 10.0, 0.3), ('b', 12.0, 0.2)]
+    """
+    def beaten(p) -> bool:
+        return any(q[1] <= p[1] and q[2] <= p[2] and (q[1] < p[1] or q[2] < p[2]) for q in points)
+
+    return sorted((p for p in points if not beaten(p)), key=lambda p: (p[1], p[2], p[0]))
+
+
+def front_weights(front: list[tuple[str, float, float]], x: float) -> dict[str, float]:
+    """The front's members and weights whose mix is the front at progress ``x``: the two members bracketing ``x``
+    with linear weights (``(1 - w)`` on the faster, ``w`` on the slower), or the fastest / slowest member alone
+    beyond the front's ends (extended flat, never extrapolated).
+
+    >>> front_weights([("a", 10.0, 0.3), ("b", 14.0, 0.1)], 11.0)
+    {'a': 0.75, 'b': 0.25}
+    >>> front_weights([("a", 10.0, 0.3), ("b", 14.0, 0.1)], 20.0)
+    {'b': 1.0}
+    """
+    if not front:
+        raise ValueError("front_weights: the front is empty")
+    if x <= front[0][1]:
+        return {front[0][0]: 1.0}
+    if x >= front[-1][1]:
+        return {front[-1][0]: 1.0}
+    for (na, xa, _), (nb, xb, _) in zip(front, front[1:]):
+        if xa <= x <= xb:
+            if xb == xa:
+                return {na: 1.0}
+            w = (x - xa) / (xb - xa)
+            return {na: 1.0 - w, nb: w} if 0.0 < w < 1.0 else {na if w <= 0 else nb: 1.0}
+    raise AssertionError("unreachable: x lies inside the front")
+
+
+def front_difference(planner: dict, members: dict[str, dict], weights: dict[str, float],
+                     intervals: bool = True) -> dict:
+    """P2's statistic: the mean over the shared evaluation seeds of ``crash_planner(seed) - sum_i w_i
+    crash_i(seed)`` (``weights`` from :func:`front_weights`), with a BCa bootstrap 95 % interval over the seeds
+    (:func:`agents.stats.bootstrap_mean` of the per-seed differences: the paired bootstrap). ``planner`` and each
+    of ``members``: episodes keyed by evaluation seed. ``position``: ``"below"`` the front where the interval's
+    upper end is below 0, ``"above"`` where its lower end is above 0, else ``"on"``.
+
+    >>> a = {s: {"collided": s < 2} for s in range(4)}
+    >>> b = {s: {"collided": s < 3} for s in range(4)}
+    >>> front_difference(a, {"b": b}, {"b": 1.0}, intervals=False)["mean"]
+    -0.25
+    """
+    seeds = sorted(set(planner).intersection(*(members[n] for n in weights)))
+    if not seeds:
+        raise ValueError("front_difference: the planner and the front's members share no evaluation seed")
+    d = [float(bool(planner[s]["collided"])) - sum(w * float(bool(members[n][s]["collided"]))
+                                                    for n, w in weights.items()) for s in seeds]
+    d = np.round(d, 12)  # a mix of 0/1 rates: exact zeros stay zeros
+    if not intervals:
+        return {"mean": float(np.mean(d)), "n": len(d)}
+    out = stats.bootstrap_mean(d)
+    out["position"] = "below" if out["hi"] < 0 else "above" if out["lo"] > 0 else "on"
+    return out
+
+
+def _by_seed(rows: list[dict]) -> dict:
+    return {r["eval_seed"]: r for r in rows}
+
+
+def shadow_comparison(rows_3d: list[dict], rows_2d: list[dict], intervals: bool = True) -> dict:
+    """P3: the planner with 3D against 2D road visibility, paired on the evaluation seeds both have: collision
+    rate (exact McNemar, Newcombe's interval), and beside it progress (Wilcoxon signed-rank on the episodes'
+    durations, the study's paired test) and each arm's timeouts. The two arms run as separate parts (the same
+    arm name, another env config), so their rows come in separately.
+
+    >>> r3 = [{"eval_seed": s, "collided": s == 0, "arrived": s != 0, "duration": 10.0 + s, "outcome": None}
+    ...       for s in range(4)]
+    >>> r2 = [{**r, "collided": s < 2, "arrived": s >= 2} for s, r in enumerate(r3)]
+    >>> c = shadow_comparison(r3, r2, intervals=False)
+    >>> c["n_pairs"], c["collided"]["a_only"], c["collided"]["b_only"], c["timeouts"]
+    (4, 0, 1, [0, 0])
+    """
+    a, b = _by_seed(rows_3d), _by_seed(rows_2d)
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        raise ValueError("shadow_comparison: the 3D and 2D arms share no evaluation seed")
+    ca, cb = [bool(a[s]["collided"]) for s in seeds], [bool(b[s]["collided"]) for s in seeds]
+    col = {**stats.mcnemar(ca, cb), "test": "mcnemar", "difference": stats.paired_rate_difference(ca, cb)}
+    da, db = [float(a[s]["duration"]) for s in seeds], [float(b[s]["duration"]) for s in seeds]
+    dur = {**stats.wilcoxon(da, db), "test": "wilcoxon"}
+    if intervals:
+        dur["difference"] = stats.paired_mean_difference(da, db)
+
+    def timeouts(rs) -> int:
+        return sum((r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout"))
+                   == "timeout" for r in rs)
+
+    return {"n_pairs": len(seeds), "collided": col, "duration": dur,
+            "timeouts": [timeouts([a[s] for s in seeds]), timeouts([b[s] for s in seeds])]}
+
+
+def _road_label(entry: dict, rmap: str) -> dict:
+    """``entry`` with its road ``map`` and ``exploratory`` (with the ``reason``) where it rests on fewer pairs than
+    :data:`ROAD_PLANNED_SEEDS` pre-registered for that map, or on another map than 3D."""
+    planned = ROAD_PLANNED_SEEDS.get(rmap, ROAD_PLANNED_SEEDS["3d"])
+    why = []
+    if rmap != "3d":
+        why.append(f"{rmap} road map (the primary endpoints are the 3D arm's)")
+    if entry["n_pairs"] < planned:
+        why.append(f"{entry['n_pairs']} of the {planned} pre-registered seeds")
+    return {**entry, "map": rmap, "exploratory": bool(why), "reason": "; ".join(why) or None}
+
+
+def road_visibility_endpoints(comparisons_: list[dict], arm_summaries: list[dict], by_arm: dict,
+                              arms: list[Arm] = (), intervals: bool = True) -> list[dict]:
+    """The road visibility arms' endpoints (docs/study.md, "Road visibility arms"), per scenario where the
+    ``worst-case-hidden`` planner ran under ``calibrated``:
+
+    * ``P1``, per baseline of :data:`ROAD_BASELINES` whose sweep ran: the comparison against the sweep member
+      nearest in progress (:func:`matched_progress`; a test of the rule-planner Holm family), else the one at the
+      baseline's defaults marked ``matched: False``;
+    * ``P2``, per swept baseline: :func:`front_difference` against its Pareto front (:func:`pareto_front` of the
+      members' crash-free progress and crash rate, :func:`front_weights` at the planner's progress); an estimate,
+      not a test;
+    * ``goal``, where IDM+MOBIL under ``oracle`` ran in the scenario: the paired crash difference against it with
+      Newcombe's interval, and the progress ratio, against :data:`GOAL_CRASH_MARGIN` / :data:`GOAL_PROGRESS_RATIO`.
+
+    Every entry carries ``map`` (:func:`road_map`) and ``exploratory`` with its ``reason`` where it rests on fewer
+    pairs than :data:`ROAD_PLANNED_SEEDS` pre-registered, or on another map than 3D. P3 (3D against 2D) compares
+    two parts: :func:`shadow_comparison`."""
+    arm_of = {(a.scenario, a.name): a for a in arms}
+    p = ROAD_PERCEPTION
+    planner = ROAD_PLANNER.format(p=p)
+    summ = {(x["scenario"], x["arm"]): x for x in arm_summaries}
+    out = []
+    for sc in sorted({x["scenario"] for x in arm_summaries if x["arm"] == planner}):
+        a = summ[(sc, planner)]
+        arm = arm_of.get((sc, planner))
+        rmap = road_map(arm) if arm is not None else "3d"
+
+        rows_a = _by_seed(by_arm.get((sc, planner), []))
+        for fam_t, who in ROAD_BASELINES:
+            fam = fam_t.format(p=p)
+            members = [x for x in arm_summaries if x["scenario"] == sc and x["family"] == fam]
+            if not members:
+                continue
+            cands = [c for c in comparisons_ if c["scenario"] == sc and c["a"] == planner
+                     and (c["b"] == fam or c["b"].startswith(fam + "|"))]
+            matched = [c for c in cands if "progress_b" in c]
+            pick = matched[0] if matched else next((c for c in cands if c["b"] == fam), None)
+            if pick is not None:
+                col = pick["tests"]["collided"]
+                out.append(_road_label({"endpoint": "P1", "scenario": sc, "a": planner, "b": pick["b"], "baseline": who,
+                                  "matched": bool(matched), "n_pairs": pick["n_pairs"], "a_only": col["a_only"],
+                                  "b_only": col["b_only"], "difference": col["difference"], "p": col["p"],
+                                  "p_holm": col.get("p_holm"), "progress_a": pick.get("progress_a"),
+                                  "progress_b": pick.get("progress_b")}, rmap))
+            finite = [m for m in members if np.isfinite(progress(m))]
+            if len(members) < 2 or not finite or not np.isfinite(progress(a)) or not rows_a:
+                continue
+            rows = {m["arm"]: _by_seed(by_arm.get((sc, m["arm"]), [])) for m in finite}
+            points = [(m["arm"], progress(m), float(np.mean([bool(r["collided"]) for r in rows[m["arm"]].values()])))
+                      for m in finite]
+            front = pareto_front(points)
+            w = front_weights(front, progress(a))
+            d = front_difference(rows_a, rows, w, intervals)
+            out.append(_road_label({"endpoint": "P2", "scenario": sc, "a": planner, "baseline": who, "family": fam,
+                              "front": [{"arm": n, "progress": x, "crash_rate": r} for n, x, r in front],
+                              "weights": w, "progress_a": progress(a), "n_pairs": d.pop("n"), "difference": d}, rmap))
+        oracle = by_arm.get((sc, "idm-mobil|vis=off|oracle"))
+        if oracle and rows_a:
+            rb = _by_seed(oracle)
+            seeds = sorted(set(rows_a) & set(rb))
+            if seeds:
+                x, y = [bool(rows_a[s]["collided"]) for s in seeds], [bool(rb[s]["collided"]) for s in seeds]
+                diff = stats.paired_rate_difference(x, y)
+                ob = summ[(sc, "idm-mobil|vis=off|oracle")]
+                ratio = (progress(a) / progress(ob) if has_goal(sc) and np.isfinite(progress(a))
+                         and np.isfinite(progress(ob)) and progress(ob) > 0 else None)
+                out.append(_road_label({
+                    "endpoint": "goal", "scenario": sc, "a": planner, "b": "idm-mobil|vis=off|oracle",
+                    "n_pairs": len(seeds), "difference": diff, "progress_a": progress(a), "progress_b": progress(ob),
+                    "progress_ratio": ratio,
+                    "crash_goal_met": bool(diff["diff"] <= GOAL_CRASH_MARGIN),
+                    "progress_goal_met": None if ratio is None else bool(ratio <= GOAL_PROGRESS_RATIO)}, rmap))
     return out
 
 
