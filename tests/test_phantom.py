@@ -217,8 +217,12 @@ def _drive_junction(make, open_at: float, steps: int = 40):
     return np.array(fronts), first, arrived, planner
 
 
-def test_never_enters_where_sight_never_opens():
-    fronts, first, arrived, planner = _drive_junction(STRICT, open_at=-np.inf)
+TUNED = make_worst_case_planner  # the tuned defaults: a phantom 2 m/s under the limit that brakes at 4 m/s^2
+
+
+@pytest.mark.parametrize("make", [STRICT, TUNED], ids=["pure-worst-case", "tuned"])
+def test_never_enters_where_sight_never_opens(make):
+    fronts, first, arrived, planner = _drive_junction(make, open_at=-np.inf)
     assert not arrived and np.all(fronts < first)  # never into the first conflict zone
     ego = planner.env.unwrapped.vehicle
     assert ego.speed < 0.1 and first - fronts[-1] < 8.0  # it came up to where it can still stop, and waits there
@@ -227,10 +231,11 @@ def test_never_enters_where_sight_never_opens():
     assert arrived and np.any(fronts > first)
 
 
-def test_goes_where_sight_opens():
+@pytest.mark.parametrize("make", [STRICT, TUNED], ids=["pure-worst-case", "tuned"])
+def test_goes_where_sight_opens(make):
     # 1 Hz: from standstill the first step up (4.5 m/s) needs 5.8 m + 1 m margin to stop, so it waits 6.8 m out;
     # sight opening at 8 m is within its reach, and it must go
-    fronts, first, arrived, planner = _drive_junction(STRICT, open_at=8.0)
+    fronts, first, arrived, planner = _drive_junction(make, open_at=8.0)
     assert arrived
     assert planner.rule_counts["conflict"] > 0  # it did slow for the hidden approaches first
 
