@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -30,11 +31,11 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
-from simvis.dataset import load_shards  # noqa: E402
 from simvis.detect import Detector  # noqa: E402
 from simvis.detect.data import crop_points  # noqa: E402
 from simvis.detect.timing import head_cost_times, stage_times  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.lidar_dataset import load_shards  # noqa: E402
 from simvis.outputs import HelpFormatter, check_outputs_or_exit, int_at_least, run_main  # noqa: E402
 
 
@@ -95,7 +96,8 @@ def main(argv=None) -> int:
                      "algorithm_cost": r["algorithm_cpu_ms"], "load": r["load_1min_after"]})
         stage_rows.append({"name": name, **r["stages_cpu_ms"]})
     load_after = [round(x, 2) for x in os.getloadavg()]
-    write_json_atomic(args.out, {"data": args.data, "threads": 1, "load_before": load_before, "load_after": load_after,
+    command = shlex.join(["python", "scripts/bench_detector_head.py", *(sys.argv[1:] if argv is None else argv)])
+    write_json_atomic(args.out, {"command": command, "data": args.data, "threads": 1, "load_before": load_before, "load_after": load_after,
                                  "models": results, "machine": machine_info(torch=torch.__version__)})
     print(markdown_table(rows, [("name", "backbone", "{}"), ("frames", "frames", "{}"),
                                 ("with head", "with head, CPU ms", "{:.1f}"),

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -55,6 +56,8 @@ def main(argv=None) -> int:
         except (OSError, json.JSONDecodeError) as e:
             raise SystemExit(f"--bench {args.bench}: cannot read it ({e})") from None
     table = backbone_table(entries, classes, bench)
+    table["command"] = shlex.join(["python", "scripts/evaluate_detector_backbones.py",
+                                   *(sys.argv[1:] if argv is None else argv)])
     table["sources"] = {"entries": [list(e) for e in args.entry], "bench": args.bench}
     text = table_markdown(table)
     out = Path(args.out)

@@ -146,3 +146,12 @@ def test_scenario_evaluation_refuses_to_overwrite_a_metrics_file(tmp_path, capsy
     code, err = _main("evaluate_detector_scenarios", ["--model", "x=nowhere.pt", "--out", str(tmp_path), "--force",
                                                       "--cache", str(tmp_path / "cache")], capsys)
     assert code == 1 and "no such file nowhere.pt" in err  # past the refusal with --force
+
+
+def test_residual_subset_script_refuses_an_existing_out_and_bad_thresholds(tmp_path, capsys):
+    (tmp_path / "b.json").write_text("{}")
+    code, err = _main("evaluate_detector_residual_subset", ["--out", str(tmp_path / "b.json")], capsys)
+    assert code == 2 and "exists" in err and "--force" in err
+    code, err = _main("evaluate_detector_residual_subset", ["--out", str(tmp_path / "c.json"), "--thresholds", "0.3,x"],
+                      capsys)
+    assert code == 1 and "--thresholds '0.3,x'" in err

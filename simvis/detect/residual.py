@@ -579,3 +579,29 @@ def comparison_markdown(cmp: Mapping[str, Any], title: str) -> list[str]:
               f"levels 2-3 below both and <= {GOAL_23}: {'met' if g['levels_2_3'] else 'NOT met'}; "
               f"unlabelled-occluded below both: {'met' if g['unlabelled'] else 'NOT met'}.", ""]
     return lines
+
+
+def subset_breakdown(tp: Mapping[str, NDArray], mask: ArrayLike, tol: float = 1e-3) -> dict[str, Any]:
+    """Where the residual's AE on a subset of true positives comes from, against the algorithm's.
+
+    ``tp``: the true positives of the refined predictions (:func:`simvis.detect.scenarios.collect`: ``truth``,
+    ``head`` = the refined value, ``algorithm``); ``mask`` selects the subset. Counts: ``n``, ``not_fully_visible``
+    (truth < 1 - tol), ``algorithm_exact`` (error <= 1e-9), ``residual_off`` (error > ``tol``), ``residual_off_01``
+    (> 0.01), ``residual_better`` / ``residual_worse`` (paired, beyond 1e-9); the mean AEs; and the residual's
+    largest errors with the algorithm's there (``largest``: up to 3 pairs).
+
+    >>> tp = {"truth": np.ones(4), "head": np.array([1.0, 0.9995, 0.84, 1.0]), "algorithm": np.ones(4)}
+    >>> b = subset_breakdown(tp, np.ones(4, bool))
+    >>> b["residual_off"], b["residual_worse"], b["algorithm_exact"], round(b["residual_ae"], 4), b["largest"][0]
+    (1, 2, 4, 0.0401, [0.16, 0.0])
+    """
+    m = np.asarray(mask, bool)
+    t, r, a = (np.asarray(tp[k], float)[m] for k in ("truth", "head", "algorithm"))
+    er, ea = np.abs(r - t), np.abs(a - t)
+    order = np.argsort(-er)[:3]
+    return {"n": int(m.sum()), "not_fully_visible": int((t < 1 - tol).sum()), "algorithm_exact": int((ea <= 1e-9).sum()),
+            "residual_off": int((er > tol).sum()), "residual_off_01": int((er > 0.01).sum()),
+            "residual_better": int((er < ea - 1e-9).sum()), "residual_worse": int((er > ea + 1e-9).sum()),
+            "residual_ae": float(er.mean()) if len(er) else float("nan"),
+            "algorithm_ae": float(ea.mean()) if len(ea) else float("nan"),
+            "largest": [[round(float(er[i]), 4), round(float(ea[i]), 4)] for i in order]}
