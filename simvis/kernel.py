@@ -112,8 +112,14 @@ def _clip_square(planes, f, frames, bu, bv, cu, cv):
     """The chart square of face ``f`` clipped by the half-planes of cone planes ``planes`` (L, 3) into
     ``bu, bv``; the vertex count (0 when the cone misses the face)."""
     bu[0], bv[0], bu[1], bv[1], bu[2], bv[2], bu[3], bv[3] = -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0
-    n = 4
-    for r in range(planes.shape[0]):
+    return _clip_planes(planes, 0, planes.shape[0], f, frames, bu, bv, 4, cu, cv)
+
+
+@njit(**_INNER)
+def _clip_planes(planes, r0, r1, f, frames, bu, bv, n, cu, cv):
+    """The chart polygon ``(bu, bv)[:n]`` of face ``f`` clipped in place by the half-planes of cone planes
+    ``planes[r0:r1]``, in order (``_clip_square`` from the whole square); the new vertex count, 0 when empty."""
+    for r in range(r0, r1):
         px, py, pz = planes[r, 0], planes[r, 1], planes[r, 2]
         a = px * frames[f, 0, 0] + py * frames[f, 0, 1] + pz * frames[f, 0, 2]
         b = px * frames[f, 1, 0] + py * frames[f, 1, 1] + pz * frames[f, 1, 2]
@@ -171,6 +177,12 @@ def cones_to_polygons(planes, faces, frames, out_uv, out_n, out_area):
 
 @njit(**_JIT)
 def chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_tol, ahead_tol, face_cap):
+    """Every box's cone as chart polygons: ``(box, face, uv, nv, area)`` (``_chart_polygons``)."""
+    return _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_tol, ahead_tol, face_cap)
+
+
+@njit(**_INNER)
+def _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_tol, ahead_tol, face_cap):
     """Every box's cone as chart polygons, in one pass over the boxes (the logic of
     ``simvis.spherical.chart_plan`` and ``box_chart_polygons``): returns ``(box, face, uv, nv, area)`` with
     up to 6 entries per box, only polygons of positive solid angle.
@@ -304,6 +316,47 @@ def chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_to
 
 
 @njit(**_INNER)
+def _edge_lines(uv, nv, o, la, lb, lc):
+    """The edge lines of convex polygon ``o``, inside on the left (counter-clockwise), as unit normals
+    ``la u + lb v + lc >= 0`` into ``la, lb, lc``; their count (below 3: no area to cover)."""
+    m = nv[o]
+    if m < 3:
+        return 0
+    n_l = 0
+    ou0 = ou1 = uv[o, 0, 0]
+    ov0 = ov1 = uv[o, 0, 1]
+    for i in range(m):
+        ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
+        ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
+    # an edge much shorter than the polygon has a direction fixed by rounding: its line is left out (the lines of
+    # its neighbours meet within rounding of it, so the polygon is unchanged but for a sliver)
+    short = 1e-7 * max(ou1 - ou0, ov1 - ov0)
+    for i in range(m):
+        j = i + 1 if i + 1 < m else 0
+        eu, ev = uv[o, j, 0] - uv[o, i, 0], uv[o, j, 1] - uv[o, i, 1]
+        h = np.sqrt(eu * eu + ev * ev)
+        if h <= short or h <= 1e-300:
+            continue
+        la[n_l], lb[n_l] = -ev / h, eu / h
+        lc[n_l] = -(la[n_l] * uv[o, i, 0] + lb[n_l] * uv[o, i, 1])
+        n_l += 1
+    return n_l
+
+
+@njit(**_INNER)
+def _inside_lines(uv, n, t, la, lb, lc, n_l, eps):
+    """Whether the first ``n`` vertices of polygon ``t`` lie inside every line ``la u + lb v + lc >= -eps`` (of an
+    occluder with ``n_l >= 3`` lines): ``_subtract_one``'s test that the occluder covers a piece."""
+    if n_l < 3:
+        return False
+    for k in range(n_l):
+        for i in range(n):
+            if la[k] * uv[t, i, 0] + lb[k] * uv[t, i, 1] + lc[k] < -eps:
+                return False
+    return True
+
+
+@njit(**_INNER)
 def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv):
     """Visible solid angle of target polygon ``t`` minus the polygons ``occ``; -1.0 where the buffers are too
     small (the caller retries with larger ones)."""
@@ -325,30 +378,16 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
     n_p = 1
     for e in range(occ.shape[0]):
         o = occ[e]
-        m = nv[o]
-        if m < 3:
+        if nv[o] < 3:
             continue
-        # the occluder's edge lines, inside on the left (counter-clockwise), as unit normals
-        n_l = 0
-        ou0 = ou1 = uv[o, 0, 0]
-        ov0 = ov1 = uv[o, 0, 1]
-        for i in range(m):
-            ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
-            ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
-        # an edge much shorter than the polygon has a direction fixed by rounding: its line is left out (the
-        # lines of its neighbours meet within rounding of it, so the polygon is unchanged but for a sliver)
-        short = 1e-7 * max(ou1 - ou0, ov1 - ov0)
-        for i in range(m):
-            j = i + 1 if i + 1 < m else 0
-            eu, ev = uv[o, j, 0] - uv[o, i, 0], uv[o, j, 1] - uv[o, i, 1]
-            h = np.sqrt(eu * eu + ev * ev)
-            if h <= short or h <= 1e-300:
-                continue
-            la[n_l], lb[n_l] = -ev / h, eu / h
-            lc[n_l] = -(la[n_l] * uv[o, i, 0] + lb[n_l] * uv[o, i, 1])
-            n_l += 1
+        n_l = _edge_lines(uv, nv, o, la, lb, lc)
         if n_l < 3:
             continue
+        ou0 = ou1 = uv[o, 0, 0]
+        ov0 = ov1 = uv[o, 0, 1]
+        for i in range(nv[o]):
+            ou0, ou1 = min(ou0, uv[o, i, 0]), max(ou1, uv[o, i, 0])
+            ov0, ov1 = min(ov0, uv[o, i, 1]), max(ov1, uv[o, i, 1])
         n_q = 0
         for p in range(n_p):
             s0, c0 = ps[p], pc[p]
@@ -589,52 +628,85 @@ def interpenetration_planes(corners, normals, front, faces_tbl, neighbour, li, l
     n_pairs = li.shape[0]
     planes = np.empty((n_pairs * 36, 9, 3))
     owner = np.empty(n_pairs * 36, dtype=np.int64)
-    k = 0
     en_i = np.empty((4, 3))
     en_j = np.empty((4, 3))
+    k = 0
     for p in range(n_pairs):
-        a, b = li[p], lj[p]
-        for fa in range(6):
-            if not front[a, fa]:
-                continue
-            for fb in range(6):
-                if not front[b, fb]:
-                    continue
-                for box, f, en in ((a, fa, en_i), (b, fb, en_j)):
-                    c0 = c1 = c2 = 0.0
-                    for q in range(4):
-                        v = corners[box, faces_tbl[f, q]]
-                        c0 += v[0]
-                        c1 += v[1]
-                        c2 += v[2]
-                    c0, c1, c2 = c0 / 4.0, c1 / 4.0, c2 / 4.0
-                    for q in range(4):
-                        u = corners[box, faces_tbl[f, q]]
-                        v = corners[box, faces_tbl[f, (q + 1) % 4]]
-                        x = u[1] * v[2] - u[2] * v[1]
-                        y = u[2] * v[0] - u[0] * v[2]
-                        z = u[0] * v[1] - u[1] * v[0]
-                        d = x * c0 + y * c1 + z * c2
-                        sg = 1.0 if d > 0 else (-1.0 if d < 0 else 0.0)
-                        en[q, 0], en[q, 1], en[q, 2] = x * sg, y * sg, z * sg
-                ni, nj = normals[a, fa], normals[b, fb]
-                qi, qj = corners[a, faces_tbl[fa, 0]], corners[b, faces_tbl[fb, 0]]
-                h_i = ni[0] * qi[0] + ni[1] * qi[1] + ni[2] * qi[2]
-                h_j = nj[0] * qj[0] + nj[1] * qj[1] + nj[2] * qj[2]
-                w0 = h_i * nj[0] - h_j * ni[0]
-                w1 = h_i * nj[1] - h_j * ni[1]
-                w2 = h_i * nj[2] - h_j * ni[2]
-                if not np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) > 1e-9 * (abs(h_i) + abs(h_j)):
-                    continue
-                for q in range(4):
-                    keep = 1.0 if front[a, neighbour[fa, q]] else 0.0
-                    for c in range(3):
-                        planes[k, q, c] = en_i[q, c] * keep
-                        planes[k, 4 + q, c] = en_j[q, c]
-                planes[k, 8, 0], planes[k, 8, 1], planes[k, 8, 2] = w0, w1, w2
-                owner[k] = p
-                k += 1
+        k1 = _pair_planes(corners, normals, front, faces_tbl, neighbour, li[p], lj[p], planes, k, en_i, en_j)
+        owner[k:k1] = p
+        k = k1
     return planes[:k], owner[:k]
+
+
+@njit(**_INNER)
+def _face_edge_planes(corners, box, f, faces_tbl, en):
+    """The planes through the origin and each edge of face ``f`` of box ``box``, oriented into the face's cone
+    (towards the face centre), into ``en`` (4, 3)."""
+    c0 = c1 = c2 = 0.0
+    for q in range(4):
+        v = corners[box, faces_tbl[f, q]]
+        c0 += v[0]
+        c1 += v[1]
+        c2 += v[2]
+    c0, c1, c2 = c0 / 4.0, c1 / 4.0, c2 / 4.0
+    for q in range(4):
+        u = corners[box, faces_tbl[f, q]]
+        v = corners[box, faces_tbl[f, (q + 1) % 4]]
+        x = u[1] * v[2] - u[2] * v[1]
+        y = u[2] * v[0] - u[0] * v[2]
+        z = u[0] * v[1] - u[1] * v[0]
+        d = x * c0 + y * c1 + z * c2
+        sg = 1.0 if d > 0 else (-1.0 if d < 0 else 0.0)
+        en[q, 0], en[q, 1], en[q, 2] = x * sg, y * sg, z * sg
+
+
+@njit(**_INNER)
+def _target_face_rows(corners, front, faces_tbl, neighbour, a, fa, en, rows):
+    """Rows 0-3 of the cones of target face ``fa`` of box ``a`` into ``rows[0:4]``: its edge planes, zeroed on the
+    sides beyond the target's own silhouette."""
+    _face_edge_planes(corners, a, fa, faces_tbl, en)
+    for q in range(4):
+        keep = 1.0 if front[a, neighbour[fa, q]] else 0.0
+        for c in range(3):
+            rows[q, c] = en[q, c] * keep
+
+
+@njit(**_INNER)
+def _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en, rows):
+    """Rows 4-8 of the cone of (target face ``fa`` of box ``a``, face ``fb`` of box ``b``) into ``rows[4:9]``: ``fb``'s
+    edge planes and the entry-depth split ``h_a n_b - h_b n_a``; False where the two faces lie in one plane (equal
+    depth on every shared ray: no cone)."""
+    _face_edge_planes(corners, b, fb, faces_tbl, en)
+    ni, nj = normals[a, fa], normals[b, fb]
+    qi, qj = corners[a, faces_tbl[fa, 0]], corners[b, faces_tbl[fb, 0]]
+    h_i = ni[0] * qi[0] + ni[1] * qi[1] + ni[2] * qi[2]
+    h_j = nj[0] * qj[0] + nj[1] * qj[1] + nj[2] * qj[2]
+    w0 = h_i * nj[0] - h_j * ni[0]
+    w1 = h_i * nj[1] - h_j * ni[1]
+    w2 = h_i * nj[2] - h_j * ni[2]
+    if not np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) > 1e-9 * (abs(h_i) + abs(h_j)):
+        return False
+    for q in range(4):
+        for c in range(3):
+            rows[4 + q, c] = en[q, c]
+    rows[8, 0], rows[8, 1], rows[8, 2] = w0, w1, w2
+    return True
+
+
+@njit(**_INNER)
+def _pair_planes(corners, normals, front, faces_tbl, neighbour, a, b, planes, k, en_i, en_j):
+    """``interpenetration_planes`` of one pair (target box ``a``, other box ``b``): its cones written into
+    ``planes[k:]``; returns the next free row."""
+    for fa in range(6):
+        if not front[a, fa]:
+            continue
+        for fb in range(6):
+            if not front[b, fb]:
+                continue
+            _target_face_rows(corners, front, faces_tbl, neighbour, a, fa, en_i, planes[k])
+            if _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en_j, planes[k]):
+                k += 1
+    return k
 
 
 @njit(**_JIT)
@@ -661,3 +733,267 @@ def sweep_pairs(order, end, bounds, is_target, targets_occlude, p0, p1):
                 b_out[k] = b
                 k += 1
     return a_out[:k], b_out[:k]
+
+
+@njit(**_INNER)
+def _box_frames(boxes, origin, cos_h, sin_h, surface_tol, signs, corners, normals, front):
+    """Each box's corners relative to ``origin`` (N, 8, 3), outward face normals (N, 6, 3) and front faces (N, 6):
+    the arithmetic of ``simvis.boxes.box_corners``, ``face_normals`` and ``front_faces`` term by term (the same
+    products and sums in the same order), so both routes see the same values."""
+    for n in range(boxes.shape[0]):
+        c, s = cos_h[n], sin_h[n]
+        for q in range(8):
+            lx, ly, lz = signs[q, 0] * (0.5 * boxes[n, 3]), signs[q, 1] * (0.5 * boxes[n, 4]), \
+                signs[q, 2] * (0.5 * boxes[n, 5])
+            corners[n, q, 0] = (c * lx - s * ly + boxes[n, 0]) - origin[0]
+            corners[n, q, 1] = (s * lx + c * ly + boxes[n, 1]) - origin[1]
+            corners[n, q, 2] = (lz + boxes[n, 2]) - origin[2]
+        # FACES order: -x, +x, -y, +y, -z, +z of the box frame, rotated about z
+        normals[n, 0, 0], normals[n, 0, 1], normals[n, 0, 2] = -c, -s, 0.0
+        normals[n, 1, 0], normals[n, 1, 1], normals[n, 1, 2] = c, s, 0.0
+        normals[n, 2, 0], normals[n, 2, 1], normals[n, 2, 2] = s, -c, 0.0
+        normals[n, 3, 0], normals[n, 3, 1], normals[n, 3, 2] = -s, c, 0.0
+        normals[n, 4, 0], normals[n, 4, 1], normals[n, 4, 2] = 0.0, 0.0, -1.0
+        normals[n, 5, 0], normals[n, 5, 1], normals[n, 5, 2] = 0.0, 0.0, 1.0
+        _front_faces(boxes, origin, n, c, s, surface_tol, front[n])
+
+
+@njit(**_INNER)
+def _front_faces(boxes, origin, n, c, s, surface_tol, out):
+    """``simvis.boxes.front_faces`` of box ``n`` (heading cosine ``c``, sine ``s``) into ``out`` (6,), with its
+    arithmetic: the origin in the box frame beyond a face's plane by more than the surface tolerance."""
+    r0, r1, r2 = origin[0] - boxes[n, 0], origin[1] - boxes[n, 1], origin[2] - boxes[n, 2]
+    ox, oy, oz = c * r0 + s * r1, -s * r0 + c * r1, r2
+    big = max(abs(boxes[n, 0]), max(abs(boxes[n, 1]), abs(boxes[n, 2])))
+    hx = 0.5 * boxes[n, 3] * (1.0 + surface_tol) + surface_tol * big
+    hy = 0.5 * boxes[n, 4] * (1.0 + surface_tol) + surface_tol * big
+    hz = 0.5 * boxes[n, 5] * (1.0 + surface_tol) + surface_tol * big
+    out[0], out[1] = ox < -hx, ox > hx
+    out[2], out[3] = oy < -hy, oy > hy
+    out[4], out[5] = oz < -hz, oz > hz
+
+
+@njit(**_JIT)
+def contains_origin(boxes, origin, cos_h, sin_h, surface_tol):
+    """``simvis.boxes.contains_origin`` compiled (no face faces the origin), for boxes (N, 7) with their headings'
+    cosines and sines (N,) computed by numpy: the same arithmetic, the same answer."""
+    out = np.empty(boxes.shape[0], dtype=np.bool_)
+    front = np.empty(6, dtype=np.bool_)
+    for n in range(boxes.shape[0]):
+        _front_faces(boxes, origin, n, cos_h[n], sin_h[n], surface_tol, front)
+        out[n] = not (front[0] or front[1] or front[2] or front[3] or front[4] or front[5])
+    return out
+
+
+@njit(**_JIT)
+def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_table, sil_len, signs, frames,
+                     faces_tbl, neighbour, surface_tol, ahead_tol, face_cap):
+    """Visibility of the first ``n_probes`` rows of ``boxes`` (probes) against the other rows (occluders) only, in
+    one pass: the route of ``simvis.occlusion``'s exact kernel for one probe at a time, for all probes at once.
+
+    Chart polygons of every box once (``_chart_polygons``); then per probe polygon, the occluder polygons of its
+    face are visited in the broad phase's sweep order (sorted by lower u bound), culled by their chart bounds
+    (the angular boxes must overlap strictly, with the sweep's arithmetic) and by depth (``depth``: the
+    separating-axis order of ``depth_order``, so an occluder behind the probe is dropped; else the centre-distance
+    rule); an occluder in front is taken whole, an interpenetrating one as the cones where it is entered first
+    (the rows of ``_pair_planes``, clipped as ``_clip_square`` clips them). The occluders are subtracted largest first
+    (``_subtract_one``), in the order the one-probe route uses, so each value equals ``visibility([probe],
+    occluders=...)`` up to rounding. Returns (n_probes,) visibilities in [0, 1]; 1 for a probe with no area.
+    """
+    nb = boxes.shape[0]
+    origins = np.empty((nb, 3))
+    for n in range(nb):
+        origins[n, 0], origins[n, 1], origins[n, 2] = origin[0], origin[1], origin[2]
+    box, face, uv, nv, area = _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_tol,
+                                              ahead_tol, face_cap)
+    n_poly = box.shape[0]
+    u0, v0, u1, v1 = np.empty(n_poly), np.empty(n_poly), np.empty(n_poly), np.empty(n_poly)
+    for k in range(n_poly):
+        u0[k], u1[k], v0[k], v1[k] = uv[k, 0, 0], uv[k, 0, 0], uv[k, 0, 1], uv[k, 0, 1]
+        for i in range(1, MAXV):
+            u0[k], u1[k] = min(u0[k], uv[k, i, 0]), max(u1[k], uv[k, i, 0])
+            v0[k], v1[k] = min(v0[k], uv[k, i, 1]), max(v1[k], uv[k, i, 1])
+    # occluder polygons of each face, sorted by lower u bound (stable: ties by index), as the sweep orders them
+    first_occ = n_poly
+    for k in range(n_poly):
+        if box[k] >= n_probes:
+            first_occ = k
+            break
+    n_occ = n_poly - first_occ
+    occ_sorted = np.empty(n_occ, dtype=np.int64)
+    face_start = np.zeros(7, dtype=np.int64)
+    for k in range(first_occ, n_poly):
+        face_start[face[k] + 1] += 1
+    for f in range(6):
+        face_start[f + 1] += face_start[f]
+    fill = face_start[:6].copy()
+    for k in range(first_occ, n_poly):
+        occ_sorted[fill[face[k]]] = k
+        fill[face[k]] += 1
+    for f in range(6):
+        seg = occ_sorted[face_start[f] : face_start[f + 1]]
+        occ_sorted[face_start[f] : face_start[f + 1]] = seg[np.argsort(u0[seg], kind="mergesort")]
+    rel = np.empty((nb, 3))
+    dist = np.empty(nb)
+    for n in range(nb):
+        rel[n, 0], rel[n, 1], rel[n, 2] = boxes[n, 0] - origin[0], boxes[n, 1] - origin[1], boxes[n, 2] - origin[2]
+        dist[n] = np.sqrt(rel[n, 0] * rel[n, 0] + rel[n, 1] * rel[n, 1] + rel[n, 2] * rel[n, 2])
+    corners, normals = np.empty((nb, 8, 3)), np.empty((nb, 6, 3))
+    front = np.zeros((nb, 6), dtype=np.bool_)
+    if depth:
+        _box_frames(boxes, origin, cos_h, sin_h, surface_tol, signs, corners, normals, front)
+
+    # each occluder polygon's edge lines as _subtract_one draws them: a probe polygon inside all of them is
+    # covered by that occluder alone, and its visible area is 0 whatever else is in front
+    line_a, line_b, line_c = np.empty((n_poly, MAXV)), np.empty((n_poly, MAXV)), np.empty((n_poly, MAXV))
+    n_line = np.zeros(n_poly, dtype=np.int64)
+    for q in range(first_occ, n_poly):
+        n_line[q] = _edge_lines(uv, nv, q, line_a[q], line_b[q], line_c[q])
+
+    seen = np.zeros(n_probes)
+    total = np.zeros(n_probes)
+    cap_occ = 64
+    local_uv = np.empty((cap_occ + 1, MAXV, 2))
+    local_nv = np.empty(cap_occ + 1, dtype=np.int64)
+    local_area = np.empty(cap_occ)
+    rows = np.zeros((9, 3))
+    sq_u, sq_v, sq_n = np.empty((6, MAXV)), np.empty((6, MAXV)), np.empty(6, dtype=np.int64)
+    en_i, en_j = np.empty((4, 3)), np.empty((4, 3))
+    bu, bv, cu, cv = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
+    cand = np.empty(n_occ, dtype=np.int64)
+    cand_kind = np.empty(n_occ, dtype=np.int64)
+    order_buf = np.empty(cap_occ, dtype=np.int64)
+    face_of = np.empty(1, dtype=np.int64)
+    cap = 256
+    pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
+    ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    la, lb, lc = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
+    wu, wv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+    for t in range(first_occ):
+        i = box[t]
+        f = face[t]
+        total[i] += area[t]
+        key = 4.0 * f
+        eps = max(1e-11 * max(u1[t] - u0[t], v1[t] - v0[t]), 1e-15)  # _subtract_one's tolerance for this target
+        # candidates: strictly overlapping chart bounds (with the sweep's arithmetic), in front or
+        # interpenetrating; kind 0/1: in front, after/before the probe in sweep order (the probe is the pair's
+        # first box when it comes first), 2/3: interpenetrating, after/before -- the one-probe route's order
+        n_c = 0
+        covered = False
+        for s in range(face_start[f], face_start[f + 1]):
+            q = occ_sorted[s]
+            later = u0[q] >= u0[t]  # q's index is the larger: on equal bounds it comes after the probe
+            a, b = (t, q) if later else (q, t)
+            if not (u0[b] + key < u1[a] + key and v0[a] < v1[b] and v0[b] < v1[a] and u0[a] < u1[b]):
+                continue
+            j = box[q]
+            if depth:
+                ia, ib = box[a], box[b]
+                o = _separated_order(boxes[ia], boxes[ib], rel[ia], rel[ib], cos_h[ia], sin_h[ia], cos_h[ib],
+                                     sin_h[ib])
+                if o == 0 and _coincident_pair(boxes[ia], boxes[ib], cos_h[ia], sin_h[ia], cos_h[ib], sin_h[ib]):
+                    o = neither
+                if not later and (o == 1 or o == -1):
+                    o = -o
+            else:
+                o = 1 if dist[j] < dist[i] else (-1 if dist[j] > dist[i] else neither)
+            if o == 1 and _inside_lines(uv, nv[t], t, line_a[q], line_b[q], line_c[q], n_line[q], eps):
+                covered = True
+                break
+            if o == 1 or o == 0:
+                cand[n_c] = q
+                cand_kind[n_c] = 2 * (1 - o) + (0 if later else 1)
+                n_c += 1
+        if covered:
+            continue
+        if n_c == 0:
+            seen[i] += area[t]
+            continue
+        m = 0
+        for sq in range(6):
+            sq_n[sq] = -1  # the square clipped by each probe face's edge planes: not made yet
+        for kind in range(4):
+            for r in range(n_c):
+                if cand_kind[r] != kind:
+                    continue
+                q = cand[r]
+                if m + 36 > cap_occ:
+                    cap_occ *= 2
+                    local_uv, local_nv, local_area = _grown(local_uv, local_nv, local_area, cap_occ)
+                if kind < 2:
+                    local_uv[m + 1] = uv[q]
+                    local_nv[m + 1] = nv[q]
+                    local_area[m] = area[q]
+                    m += 1
+                    continue
+                # interpenetrating: per pair of front faces (fa of the probe, fb of the occluder), the square
+                # clipped by fa's edge planes (kept for every occluder of this probe polygon), then by fb's and
+                # the entry-depth split -- the cones of _pair_planes, clipped as _clip_square clips them
+                j = box[q]
+                for fa in range(6):
+                    if not front[i, fa]:
+                        continue
+                    for fb in range(6):
+                        if not front[j, fb]:
+                            continue
+                        if sq_n[fa] < 0:
+                            _target_face_rows(corners, front, faces_tbl, neighbour, i, fa, en_i, rows)
+                            sq_u[fa, 0], sq_v[fa, 0], sq_u[fa, 1], sq_v[fa, 1] = -1.0, -1.0, 1.0, -1.0
+                            sq_u[fa, 2], sq_v[fa, 2], sq_u[fa, 3], sq_v[fa, 3] = 1.0, 1.0, -1.0, 1.0
+                            sq_n[fa] = _clip_planes(rows, 0, 4, f, frames, sq_u[fa], sq_v[fa], 4, cu, cv)
+                        if sq_n[fa] < 3:
+                            break
+                        if not _other_face_rows(corners, normals, faces_tbl, i, fa, j, fb, en_j, rows):
+                            continue
+                        for v in range(sq_n[fa]):
+                            bu[v], bv[v] = sq_u[fa, v], sq_v[fa, v]
+                        n_cone = _clip_planes(rows, 4, 9, f, frames, bu, bv, sq_n[fa], cu, cv)
+                        if n_cone < 3:
+                            continue
+                        local_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
+                        _store(bu, bv, n_cone, local_uv, m + 1)
+                        local_nv[m + 1] = n_cone
+                        m += 1
+        if m == 0:
+            seen[i] += area[t]
+            continue
+        local_uv[0] = uv[t]
+        local_nv[0] = nv[t]
+        # largest (nearest) first, stable (the one-probe route's lexsort): an insertion sort of a few entries
+        if order_buf.shape[0] < m:
+            order_buf = np.empty(2 * m, dtype=np.int64)
+        for r in range(m):
+            g = r
+            while g > 0 and local_area[order_buf[g - 1] - 1] < local_area[r]:
+                order_buf[g] = order_buf[g - 1]
+                g -= 1
+            order_buf[g] = r + 1
+        face_of[0] = f
+        while True:
+            got = _subtract_one(local_uv, local_nv, frames, face_of, 0, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc,
+                                la, lb, lc, wu, wv, du, dv)
+            if got >= 0.0:
+                break
+            cap *= 8
+            pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
+            ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            wu, wv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+        seen[i] += got
+    out = np.empty(n_probes)
+    for i in range(n_probes):
+        out[i] = min(max(seen[i] / total[i], 0.0), 1.0) if total[i] > 0 else 1.0
+    return out
+
+
+@njit(**_INNER)
+def _grown(local_uv, local_nv, local_area, cap):
+    """The per-probe occluder buffers with room for ``cap`` occluders, contents kept."""
+    new_uv = np.empty((cap + 1, MAXV, 2))
+    new_nv = np.empty(cap + 1, dtype=np.int64)
+    new_area = np.empty(cap)
+    new_uv[: local_uv.shape[0]] = local_uv
+    new_nv[: local_nv.shape[0]] = local_nv
+    new_area[: local_area.shape[0]] = local_area
+    return new_uv, new_nv, new_area

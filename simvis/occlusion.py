@@ -28,19 +28,23 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from .boxes import (
+    _SURFACE_TOL,
     CORNER_SIGNS,
     EDGE_FACES,
     EDGES,
     FACES,
     box_corners,
     check_origin_outside,
-    contains_origin,
     face_normals,
     front_faces,
     validate_boxes,
     validate_origin,
 )
 from .spherical import (
+    _AHEAD_TOL,
+    _FACE_CAP,
+    _SIL_LEN,
+    _SIL_TABLE,
     FACE_FRAMES,
     box_chart_polygons,
     chart_area,
@@ -166,14 +170,7 @@ def visibility(
     >>> simvis.visibility([ego, boxes[1]], origin=(0, 0, 1.0), contains_sensor="one")
     array([1., 1.])
     """
-    b, o, occ = _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
-    b, occ, inside = _apply_sensor_policy(b, o, occ, contains_sensor)
-    vis = _visibility_checked(b, o, occ, ordering, method, resolution_deg)
-    if inside is None:
-        return vis
-    out = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
-    out[~inside] = vis
-    return out
+    return _scored(_visibility_checked, boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
 
 
 def visibility_many(
@@ -243,14 +240,7 @@ def visibility_many(
         vis = [_visibility_checked(b, o, occ, ordering, method, resolution_deg) for b, o, occ, _ in frames]
     else:
         vis = _kernel_many([(b, o, occ) for b, o, occ, _ in frames], ordering)
-    out = []
-    for (_, _, _, inside), v in zip(frames, vis):
-        if inside is not None:
-            full = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
-            full[~inside] = v
-            v = full
-        out.append(v)
-    return out
+    return [_with_policy_values(v, inside, contains_sensor) for (_, _, _, inside), v in zip(frames, vis)]
 
 
 def probe_visibility(
@@ -308,12 +298,25 @@ def probe_visibility(
     >>> simvis.visibility([car, truck], origin=(0, 0, 1.8), occluders=barrier).round(3)   # as real boxes
     array([0.735, 0.619])
     """
-    p, o, occ = _check_inputs(probes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
-    p, occ, inside = _apply_sensor_policy(p, o, occ, contains_sensor)
-    vis = _probe_visibility_checked(p, o, occ, ordering, method, resolution_deg)
+    return _scored(_probe_visibility_checked, probes, origin, occluders, ordering, method, resolution_deg,
+                   contains_sensor)
+
+
+def _scored(score, boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor):
+    """The one front end of ``visibility`` and ``probe_visibility``: inputs checked, the sensor policy applied,
+    ``score(boxes, origin, occluders, ordering, method, resolution_deg)`` of what is left, and the boxes that
+    contain the sensor filled in by the policy."""
+    b, o, occ = _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, contains_sensor)
+    b, occ, inside = _apply_sensor_policy(b, o, occ, contains_sensor)
+    return _with_policy_values(score(b, o, occ, ordering, method, resolution_deg), inside, contains_sensor)
+
+
+def _with_policy_values(vis, inside, policy):
+    """``vis`` of the boxes that do not contain the sensor, with the policy's value (0 under "zero", else 1) at
+    the boxes that do (``inside``; None: every box was scored)."""
     if inside is None:
         return vis
-    out = np.full(len(inside), 0.0 if contains_sensor == "zero" else 1.0)
+    out = np.full(len(inside), 0.0 if policy == "zero" else 1.0)
     out[~inside] = vis
     return out
 
@@ -328,7 +331,7 @@ def _probe_visibility_checked(p, o, occ, ordering, method, resolution_deg):
     allb = np.concatenate([p, occ])
     if method == "exact-shapely":
         return _exact_visibility(allb, o, len(p), ordering, targets_occlude=False)
-    return _kernel_visibility(allb, o, len(p), ordering, targets_occlude=False)
+    return _kernel_probe_visibility(allb, o, len(p), ordering)
 
 
 def _per_frame(value, f: int, name: str, row_ndim: int) -> list:
@@ -409,13 +412,28 @@ def _check_inputs(boxes, origin, occluders, ordering, method, resolution_deg, co
 def _apply_sensor_policy(b, o, occ, policy):
     """Boxes and occluders left after the sensor policy, and the mask of scored boxes that contain the sensor
     (None when they are scored as usual, i.e. under "raise" or "drop")."""
+    inside, inside_occ = _contains_origin(b, o), _contains_origin(occ, o)
     if policy == "raise":
-        check_origin_outside(b, o, "boxes")
-        check_origin_outside(occ, o, "occluders")
+        if inside.any():
+            check_origin_outside(b, o, "boxes")  # the one message, naming the row
+        if inside_occ.any():
+            check_origin_outside(occ, o, "occluders")
         return b, occ, None
-    inside = contains_origin(b, o)
-    occ = occ[~contains_origin(occ, o)]
+    if inside_occ.any():
+        occ = occ[~inside_occ]
+    if not inside.any():
+        return b, occ, (None if policy == "drop" else inside)
     return b[~inside], occ, (None if policy == "drop" else inside)
+
+
+def _contains_origin(boxes: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``simvis.boxes.contains_origin`` by its compiled twin (``simvis.kernel.contains_origin``, the same
+    arithmetic): the policy's test costs microseconds, not the ~20 numpy calls of the reference."""
+    from . import kernel
+
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=bool)
+    return kernel.contains_origin(boxes, origin, np.cos(boxes[:, 6]), np.sin(boxes[:, 6]), _SURFACE_TOL)
 
 
 def _visibility_checked(b, o, occ, ordering, method, resolution_deg):
@@ -819,13 +837,10 @@ def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
     """Every box's chart polygons as padded vertex arrays: ``(box, face, uv, nv, area)``, built by
     ``simvis.kernel.chart_polygons`` (the geometry of ``chart_plan``)."""
     from . import kernel
-    from .boxes import _SURFACE_TOL
-    from .spherical import _AHEAD_TOL, _FACE_CAP, _SIL_LEN, _SIL_TABLE
 
     origins = np.ascontiguousarray(np.broadcast_to(origin, (len(allb), 3)), dtype=np.float64)
     box, face, uv, nv, area = kernel.chart_polygons(
-        np.ascontiguousarray(allb), origins, _SIL_TABLE.astype(np.int64), _SIL_LEN.astype(np.int64),
-        CORNER_SIGNS, FACE_FRAMES, _SURFACE_TOL, _AHEAD_TOL, float(_FACE_CAP))
+        np.ascontiguousarray(allb), origins, _SIL_TABLE_I64, _SIL_LEN_I64, CORNER_SIGNS, FACE_FRAMES, _SURFACE_TOL, _AHEAD_TOL, float(_FACE_CAP))
     return box.astype(np.intp), face.astype(np.intp), uv, nv, area
 
 
@@ -839,6 +854,7 @@ def _polygon_bounds(uv: NDArray[np.float64]) -> NDArray[np.float64]:
 
 _FACES_I64 = FACES.astype(np.int64)
 _FACE_EDGE_NEIGHBOUR_I64 = _FACE_EDGE_NEIGHBOUR.astype(np.int64)
+_SIL_TABLE_I64, _SIL_LEN_I64 = _SIL_TABLE.astype(np.int64), _SIL_LEN.astype(np.int64)
 
 
 def _interpenetration_cones(allb, origin, i, j, faces):
@@ -910,3 +926,17 @@ def _kernel_visibility(
     with np.errstate(invalid="ignore", divide="ignore"):
         vis = np.where(total > 0, seen / np.where(total > 0, total, 1.0), 1.0)
     return np.clip(vis, 0.0, 1.0)
+
+
+def _kernel_probe_visibility(allb: NDArray[np.float64], origin: NDArray[np.float64], n_probes: int,
+                             ordering: Ordering) -> NDArray[np.float64]:
+    """``probe_visibility``'s exact route: the first ``n_probes`` rows scored against the rest in one compiled pass
+    (``simvis.kernel.probe_visibility``: the geometry and order of ``_kernel_visibility`` for one probe at a time,
+    with no Python work per probe or per pair)."""
+    from . import kernel
+
+    # cosines and sines by numpy, as the other routes take them (the same decisions at touching pairs)
+    return kernel.probe_visibility(
+        np.ascontiguousarray(allb), origin, int(n_probes), np.cos(allb[:, 6]), np.sin(allb[:, 6]),
+        ordering == "depth", _NEITHER, _SIL_TABLE_I64, _SIL_LEN_I64, CORNER_SIGNS, FACE_FRAMES, _FACES_I64,
+        _FACE_EDGE_NEIGHBOUR_I64, _SURFACE_TOL, _AHEAD_TOL, float(_FACE_CAP))

@@ -151,3 +151,45 @@ def test_raster_cross_check():
     assert ((exact > 0.05) & (exact < 0.95)).any()
     raster = simvis.probe_visibility(probes, SENSOR, occluders=occ, method="raster", resolution_deg=0.1)
     np.testing.assert_allclose(raster, exact, atol=0.03)  # 0.1 deg pixels on a probe ~2 x 3 deg wide
+
+
+def _touching_boxes(rng, n):
+    """Boxes around the origin, a third of them with a face through the sensor (within rounding) or a corner on it."""
+    b = random_3d_scene(rng, n)[:n]
+    b[:, :3] = rng.uniform(-3, 3, (n, 3))
+    touch = rng.random(n) < 0.35
+    # move the box so that its local +x face passes through the origin
+    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+    b[touch, 0] = -0.5 * b[touch, 3] * c[touch] + rng.choice([0.0, 1e-13, -1e-13], touch.sum())
+    b[touch, 1] = -0.5 * b[touch, 3] * s[touch]
+    return b
+
+
+def test_the_compiled_sensor_test_equals_contains_origin():
+    # the policy's test runs compiled (simvis.kernel.contains_origin); it must decide exactly as the reference
+    from simvis import boxes, kernel
+
+    rng = np.random.default_rng(5)
+    b = np.concatenate([_touching_boxes(rng, 4000), random_highway_scene(rng, 200)])
+    o = np.zeros(3)
+    got = kernel.contains_origin(b, o, np.cos(b[:, 6]), np.sin(b[:, 6]), boxes._SURFACE_TOL)
+    ref = simvis.contains_origin(b, o)
+    np.testing.assert_array_equal(got, ref)
+    assert 50 < ref.sum() < len(b) - 50  # both answers occur, touching cases among them
+
+
+def test_one_pass_kernel_is_the_one_probe_route_bit_for_bit():
+    # simvis.kernel.probe_visibility replays the one-probe route's pairs, order and arithmetic: equal values, not
+    # only within 1e-9 (on highway scenes with probes inside vehicles, and on 3D scenes with any heading)
+    rng = np.random.default_rng(8)
+    for _ in range(2):
+        occ = random_highway_scene(rng, 30)
+        probes = lane_probes(np.arange(-80.0, 120.0, 8.0), (-1.75, 5.25))
+        probes = probes[~simvis.contains_origin(probes, SENSOR)]
+        for ordering in ("depth", "center"):
+            got = simvis.probe_visibility(probes, SENSOR, occluders=occ, ordering=ordering)
+            ref = one_at_a_time(probes, SENSOR, occ, ordering=ordering)
+            np.testing.assert_array_equal(got, ref)
+    occ, probes = random_3d_scene(rng, 10), random_3d_scene(rng, 12)
+    got = simvis.probe_visibility(probes, (0, 0, 0), occluders=occ)
+    np.testing.assert_array_equal(got, one_at_a_time(probes, (0, 0, 0), occ))
