@@ -30,12 +30,12 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
-from simvis.dataset import load_shards  # noqa: E402
 from simvis.detect import Detector  # noqa: E402
 from simvis.detect.data import crop_points  # noqa: E402
 from simvis.detect.reference import reference_predict  # noqa: E402
 from simvis.detect.timing import alternated_times, detections_difference, stage_times  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
+from simvis.lidar_dataset import load_shards  # noqa: E402
 from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noqa: E402
 
 TARGET_MS = 25.0

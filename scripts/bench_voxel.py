@@ -53,7 +53,7 @@ def main(argv=None) -> int:
         raw = [synthetic_frame(rng, 20, scanner="lidar", extent=60.0) for _ in range(args.frames)]
         source = f"synthetic:{args.frames}"
     else:
-        from simvis.dataset import load_shards
+        from simvis.lidar_dataset import load_shards
 
         if not Path(args.data).is_dir():
             raise SystemExit(f"--data {args.data}: no such folder (results/detector/mixed/make_dataset.sh makes it)"

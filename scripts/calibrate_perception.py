@@ -55,10 +55,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     import torch
 
-    from simvis.dataset import load_shards
     from simvis.detect import Detector
     from simvis.detect import calibration as cal
     from simvis.io import write_atomic, write_json_atomic
+    from simvis.lidar_dataset import load_shards
 
     if args.score_threshold is None:
         from envs.detector_perception import DEFAULTS

@@ -78,7 +78,7 @@ def load_frames(args) -> tuple[list[dict], list[dict], dict]:
                   for _ in tqdm(range(args.synthetic), desc="simulating frames", leave=False)]
         k = max(1, len(frames) // 3)
         return frames[:k], frames[k:], {"data": f"synthetic:{args.synthetic}", "val": f"first {k}", "test": "rest"}
-    from simvis.dataset import load_shards
+    from simvis.lidar_dataset import load_shards
 
     root = Path(args.data)
     if not root.is_dir():

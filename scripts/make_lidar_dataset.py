@@ -1,7 +1,7 @@
 """Make the lidar dataset: roll out simvis envs and store lidar frames with boxes, classes and visibility.
 
 Each shard is one episode (one scenario, one traffic density, one seed) written to
-``<out>/<split>/<scenario>_d<density>_s<seed>.npz`` (format: docs/lidar.md, reader: ``simvis.dataset``). The
+``<out>/<split>/<scenario>_d<density>_s<seed>.npz`` (format: docs/lidar.md, reader: ``simvis.lidar_dataset``). The
 splits differ by seed (train: ``--train-seeds`` from 0, validation: ``--val-seeds`` from 100000, test:
 ``--test-seeds`` from 200000), so no episode is in two. The scenario is the env id's short name
 (``highway-fast-v0``), with ``+parked<S>`` when ``--parked-truck-spacing S`` put parked trucks on the shoulders
@@ -131,8 +131,8 @@ def make_episode(job: tuple) -> dict:
     import envs
     import simvis
     from simvis.classes import CLASS_NAMES
-    from simvis.dataset import make_frame, write_shard
     from simvis.lidar import PATTERNS
+    from simvis.lidar_dataset import make_frame, write_shard
 
     t0 = time.perf_counter()
     pattern = dataclasses.replace(

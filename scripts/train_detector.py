@@ -48,7 +48,7 @@ def load_frames(args: argparse.Namespace, split: str, seed_offset: int = 0):
         for _ in tqdm(range(n), desc=f"simulating {split} frames", leave=False):
             yield synthetic_frame(rng, int(rng.integers(5, 41)), scanner="lidar", extent=80.0)
         return
-    from simvis.dataset import load_shards
+    from simvis.lidar_dataset import load_shards
 
     root = Path(args.data) / split
     if not root.is_dir():

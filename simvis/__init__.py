@@ -12,7 +12,7 @@ The core API:
   frames; ``simvis.contains_origin`` -- which boxes contain the sensor (``visibility``'s ``contains_sensor`` policy).
 
 Beyond the core: ``simvis.plot.plot_scene`` (panorama + bird's-eye view), ``simvis.lidar.scan`` (a simulated
-rotating lidar), ``simvis.dataset.load_shards`` (lidar frames with visibility labels) and ``simvis.detect``
+rotating lidar), ``simvis.lidar_dataset.load_shards`` (lidar frames with visibility labels) and ``simvis.detect``
 (a pillar detector with a visibility head).
 
 Boxes follow one convention everywhere, defined in ``simvis.boxes``: rows ``[x, y, z, dx, dy, dz, heading]``.

@@ -1,7 +1,7 @@
 """The object classes of simvis: names, label ids and typical sizes -- the one source of these facts.
 
 Every module that needs a class name, a label id or a default vehicle size imports it from here: the random
-scenes (``simvis.scenes``), the lidar dataset (``simvis.dataset``), the plots (``simvis.plot``), the detector
+scenes (``simvis.scenes``), the lidar dataset (``simvis.lidar_dataset``), the plots (``simvis.plot``), the detector
 (``simvis.detect.config``) and the simulated traffic (``envs.vehicles``, ``envs.occluders``).
 
 Sizes are full box sizes in metres in the box convention of ``simvis.boxes``: length ``dx`` along the heading,

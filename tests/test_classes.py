@@ -42,9 +42,9 @@ def test_class_index_and_error():
 
 
 def test_users_share_the_table():
-    from simvis import dataset, plot, scenes
+    from simvis import lidar_dataset, plot, scenes
 
-    assert dataset.CLASS_NAMES is CLASS_NAMES and plot.CLASS_NAMES is CLASS_NAMES
+    assert lidar_dataset.CLASS_NAMES is CLASS_NAMES and plot.CLASS_NAMES is CLASS_NAMES
     rng = np.random.default_rng(0)
     boxes, cls = scenes.random_highway_scene(rng, 60, with_classes=True)
     for b, k in zip(boxes, cls):

@@ -241,7 +241,7 @@ def test_cached_predictions_hit_and_miss(tmp_path):
 
 
 def test_load_split_names_the_missing_directory_and_caps_frames(tmp_path):
-    from simvis.dataset import make_frame, write_shard
+    from simvis.lidar_dataset import make_frame, write_shard
     from simvis.detect.scenario_data import FRAME_KEYS, load_split
     from simvis.lidar import VLP16
 
@@ -337,7 +337,7 @@ def test_mixed_dataset_and_scenario_evaluation_end_to_end(tmp_path):
     assert {r["scenario"] for r in rows} == {"intersection-fast-v0", "left-turn-v0", "highway-fast-v0+parked20"}
     lt = [r for r in rows if r["scenario"] == "left-turn-v0" and r["split"] == "train"]
     assert [int(r["step"]) for r in lt] == [0, 3]  # 0.6 s at the left turn's 5 Hz: every 3 steps
-    from simvis.dataset import load_shards
+    from simvis.lidar_dataset import load_shards
 
     for f in load_shards(data / "test"):
         occ = f["occluders"].astype(np.float64)

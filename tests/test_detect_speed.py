@@ -111,7 +111,7 @@ def test_bench_script_writes_its_table_and_json(tmp_path):
     import sys
     from pathlib import Path
 
-    from simvis.dataset import make_frame, write_shard
+    from simvis.lidar_dataset import make_frame, write_shard
     from simvis.detect import DetectorConfig
     from simvis.lidar import VLP16
 

@@ -1,4 +1,4 @@
-"""From dataset frames (``simvis.dataset`` / ``simvis.detect.synthetic``) to detector inputs and targets."""
+"""From dataset frames (``simvis.lidar_dataset`` / ``simvis.detect.synthetic``) to detector inputs and targets."""
 
 from __future__ import annotations
 

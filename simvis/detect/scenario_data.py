@@ -1,7 +1,7 @@
 """The mixed dataset's frames per scenario, and the detector's predictions on them, cached.
 
 The data side of :mod:`simvis.detect.scenarios` (which scores them): :func:`load_split` reads a split's
-``simvis.dataset`` shards reduced to ``FRAME_KEYS``, :func:`scenario_of` names a frame's scenario from its shard,
+``simvis.lidar_dataset`` shards reduced to ``FRAME_KEYS``, :func:`scenario_of` names a frame's scenario from its shard,
 and :func:`cached_predictions` runs ``Detector.predict`` once per model file and dataset.
 """
 
@@ -44,7 +44,7 @@ def scenario_of(shard: str) -> str:
 
 def load_split(root: str | os.PathLike, split: str, point_range: Sequence[float] | None = None,
                max_frames: int = 0, progress: bool = True) -> list[dict]:
-    """The frames of ``<root>/<split>`` (``simvis.dataset`` shards), each reduced to ``FRAME_KEYS``.
+    """The frames of ``<root>/<split>`` (``simvis.lidar_dataset`` shards), each reduced to ``FRAME_KEYS``.
 
     Parameters
     ----------
@@ -65,7 +65,7 @@ def load_split(root: str | os.PathLike, split: str, point_range: Sequence[float]
     ...
     FileNotFoundError: no shards at no/such/dataset/val: make them with scripts/make_lidar_dataset.py (see docs/detector.md)
     """
-    from ..dataset import load_shards
+    from ..lidar_dataset import load_shards
 
     d = Path(root) / split
     if not d.is_dir():

@@ -4,7 +4,7 @@
 exact ``simvis.visibility`` from the sensor, and makes points either with the simulated lidar
 (``simvis.lidar.scan``, ``scanner="lidar"``) or, cheaper and independent of it, by sampling the faces of each box
 that face the sensor plus a flat ground (``scanner="surface"``, no occlusion of points: only for unit tests).
-The frame dict has the keys of ``simvis.dataset`` frames that the detector uses.
+The frame dict has the keys of ``simvis.lidar_dataset`` frames that the detector uses.
 """
 
 from __future__ import annotations

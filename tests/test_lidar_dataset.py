@@ -1,4 +1,4 @@
-"""Tests of simvis.dataset (frames, shards, loader) and of scripts/make_lidar_dataset.py on real envs."""
+"""Tests of simvis.lidar_dataset (frames, shards, loader) and of scripts/make_lidar_dataset.py on real envs."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 import simvis
-from simvis.dataset import (
+from simvis.lidar import VLP16, scan
+from simvis.lidar_dataset import (
     CLASS_NAMES,
     POINT_SCALE,
     class_index,
@@ -21,7 +22,6 @@ from simvis.dataset import (
     make_frame,
     write_shard,
 )
-from simvis.lidar import VLP16, scan
 
 ROOT = Path(__file__).resolve().parents[1]
 SENSOR = (0.0, 0.0, 1.8)
