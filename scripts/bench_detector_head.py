@@ -10,7 +10,9 @@ same ``--frames`` frames of ``--data`` (default the mixed test frames, points cr
 thread, ``simvis.detect.timing.head_cost_times``: ``predict`` with the head, with the head skipped (the same
 network), with the exact algorithm instead of the head, and the no-head model, alternated frame by frame,
 ``--passes`` passes; the head's cost is the median of the paired per-frame CPU differences (with head - head
-skipped), and the model's stages (``stage_times``). Prints a table and writes ``--out`` (JSON, atomically; an
+skipped), and the model's stages (``stage_times``). Where the load hides that difference in the noise,
+``head_stage_times`` measures the head alone: the heads stage with and without it on the same features, the
+fastest of ``--repeats`` runs each. Prints a table and writes ``--out`` (JSON, atomically; an
 existing file only with ``--force``) with the load average before and after: on this shared 2-core machine CPU
 time is stretched by the load too, so quote the medians with it.
 """
@@ -33,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simvis.benchmark import machine_info, markdown_table  # noqa: E402
 from simvis.detect import Detector  # noqa: E402
 from simvis.detect.data import crop_points  # noqa: E402
-from simvis.detect.timing import head_cost_times, stage_times  # noqa: E402
+from simvis.detect.timing import head_cost_times, head_stage_times, stage_times  # noqa: E402
 from simvis.io import write_json_atomic  # noqa: E402
 from simvis.lidar_dataset import load_shards  # noqa: E402
 from simvis.outputs import HelpFormatter, check_outputs_or_exit, int_at_least, run_main  # noqa: E402
@@ -58,6 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="data/mixed/test", help="a directory of shards")
     ap.add_argument("--frames", type=int_at_least(1, "--frames"), default=60, help="frames timed per model")
     ap.add_argument("--passes", type=int_at_least(1, "--passes"), default=3, help="timed passes over the frames")
+    ap.add_argument("--repeats", type=int_at_least(1, "--repeats"), default=5,
+                    help="repeats of the heads stage per frame (head_stage_times: the fastest is kept)")
     ap.add_argument("--out", default="results/detector/voxel/bench_head.json", help="the JSON written")
     ap.add_argument("--force", action="store_true", help="overwrite an existing --out")
     args = ap.parse_args(argv)
@@ -86,6 +90,7 @@ def main(argv=None) -> int:
                 break
         r = head_cost_times(det, clouds, without, passes=args.passes)
         r["stages_cpu_ms"] = stage_times(det, clouds)
+        r["head_stage"] = head_stage_times(det, clouds, repeats=args.repeats)
         r.update(encoder=det.config.encoder, model=with_path, model_without=without_path,
                  points_median=int(np.median([len(c) for c in clouds])), load_1min_after=round(os.getloadavg()[0], 2))
         results[name] = r
@@ -93,7 +98,10 @@ def main(argv=None) -> int:
                      **{w: v["cpu_ms_median"] for w, v in r["ways"].items()},
                      "head": r["head_cpu_ms"], "head_iqr": "{:.2f} to {:.2f}".format(*r["head_cpu_ms_iqr"]),
                      "passes_head": ", ".join(f"{x:.2f}" for x in r["pass_head_cpu_ms"]),
-                     "algorithm_cost": r["algorithm_cpu_ms"], "load": r["load_1min_after"]})
+                     "algorithm_cost": r["algorithm_cpu_ms"], "load": r["load_1min_after"],
+                     "head_stage": r["head_stage"]["head_cpu_ms"],
+                     "head_stage_iqr": "{:.3f} to {:.3f}".format(*r["head_stage"]["head_cpu_ms_iqr"]),
+                     "stage": r["head_stage"]["stage_cpu_ms"]})
         stage_rows.append({"name": name, **r["stages_cpu_ms"]})
     load_after = [round(x, 2) for x in os.getloadavg()]
     command = shlex.join(["python", "scripts/bench_detector_head.py", *(sys.argv[1:] if argv is None else argv)])
@@ -106,6 +114,8 @@ def main(argv=None) -> int:
                                 ("head", "head's cost (paired median)", "{:.2f}"), ("head_iqr", "IQR", "{}"),
                                 ("passes_head", "per pass", "{}"),
                                 ("algorithm_cost", "algorithm instead (paired)", "{:.2f}"),
+                                ("head_stage", "head alone, fastest of repeats", "{:.3f}"),
+                                ("head_stage_iqr", "IQR", "{}"), ("stage", "heads stage", "{:.2f}"),
                                 ("load", "load after", "{}")]))
     print()
     print(markdown_table(stage_rows, [("name", "backbone", "{}")] +

@@ -12,7 +12,7 @@ import pytest
 
 from simvis.detect import Detector, DetectorConfig
 from simvis.detect.backbone_report import backbone_table, table_markdown
-from simvis.detect.timing import head_cost_times
+from simvis.detect.timing import head_cost_times, head_stage_times
 
 ROOT = Path(__file__).resolve().parents[1]
 CLASSES = ["car", "truck"]
@@ -60,6 +60,17 @@ def test_table_costs_spreads_and_ae_by_hand():
     assert "| pillar | 0 | **head's cost** (without - with) | +6.0 / +9.0 | +6.0 / +8.0 |" in text
     assert "| pillar | mean of 2 | head's cost; seeds' spread BEV R40: with 1.0, without 2.0 (within 2) |" in text
     assert "| voxel | 0 | head | 0.020 (30) | - (0) |" in text
+
+
+def test_timing_columns_come_from_the_bench():
+    bench = {"load_before": [3.0], "load_after": [4.0], "models": {"voxel": {
+        "frames": 60, "passes": 3, "head_cpu_ms": 0.4, "head_cpu_ms_iqr": [-1.0, 2.0], "algorithm_cpu_ms": 2.5,
+        "ways": {"with head": {"cpu_ms_median": 170.0}, "head skipped": {"cpu_ms_median": 169.5}},
+        "head_stage": {"head_cpu_ms": 0.21, "head_cpu_ms_iqr": [0.2, 0.25]}}}}
+    t = backbone_table(_entries(), CLASSES, bench)
+    assert "timing" not in t["backbones"]["pillar"] and t["backbones"]["voxel"]["timing"]["head_alone_cpu_ms"] == 0.21
+    assert "| voxel | 60 x 3 | 170.0 | 169.5 | +0.40 [-1.00, +2.00] | +0.210 [+0.200, +0.250] | +2.50 | 3.0 / 4.0 |" \
+        in table_markdown(t)
 
 
 def test_seeds_further_apart_than_two_points_are_flagged():
@@ -121,6 +132,10 @@ def test_head_cost_times_ways_and_refusals():
         head_cost_times(det, clouds, det)
     with pytest.raises(ValueError, match="passes"):
         head_cost_times(det, clouds, passes=0)
+    h = head_stage_times(det, clouds, repeats=2)
+    assert h["frames"] == 2 and h["head_cpu_ms_iqr"][0] <= h["head_cpu_ms"] <= h["head_cpu_ms_iqr"][1]
+    with pytest.raises(ValueError, match="no visibility head"):
+        head_stage_times(plain, clouds)
 
 
 def test_bench_head_script_refuses_bad_models_and_an_existing_out(tmp_path, capsys):

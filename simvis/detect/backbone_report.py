@@ -109,7 +109,10 @@ def backbone_table(entries: Sequence[Mapping[str, Any]], classes: Sequence[str],
                            "head_skipped_cpu_ms": t["ways"]["head skipped"]["cpu_ms_median"],
                            "algorithm_cpu_ms": t["algorithm_cpu_ms"], "frames": t["frames"],
                            "passes": t["passes"], "load_before": bench.get("load_before"),
-                           "load_after": bench.get("load_after")}
+                           "load_after": bench.get("load_after"), "detections_median": t.get("detections_median")}
+            if "head_stage" in t:  # the head alone (timing.head_stage_times)
+                s["timing"]["head_alone_cpu_ms"] = t["head_stage"]["head_cpu_ms"]
+                s["timing"]["head_alone_cpu_ms_iqr"] = t["head_stage"]["head_cpu_ms_iqr"]
         summary[b] = s
     return {"rows": rows, "backbones": summary, "classes": list(classes), "ae_setting": AE_SETTING}
 
@@ -144,10 +147,13 @@ def table_markdown(table: Mapping[str, Any]) -> str:
     timed = {b: s["timing"] for b, s in table["backbones"].items() if "timing" in s}
     if timed:
         out += ["", "| backbone | frames | predict with head, CPU ms | head skipped | head's cost, paired median "
-                "[IQR] | algorithm instead, paired median | load before / after |", "|---|---|---|---|---|---|---|"]
+                "[IQR] | the head alone, median [IQR] | algorithm instead, paired median | load before / after |",
+                "|---|---|---|---|---|---|---|---|"]
         for b, t in timed.items():
+            alone = (f"{t['head_alone_cpu_ms']:+.3f} [{t['head_alone_cpu_ms_iqr'][0]:+.3f}, "
+                     f"{t['head_alone_cpu_ms_iqr'][1]:+.3f}]") if "head_alone_cpu_ms" in t else "-"
             out.append(f"| {b} | {t['frames']} x {t['passes']} | {t['with_head_cpu_ms']:.1f} | "
                        f"{t['head_skipped_cpu_ms']:.1f} | {t['head_cpu_ms']:+.2f} [{t['head_cpu_ms_iqr'][0]:+.2f}, "
-                       f"{t['head_cpu_ms_iqr'][1]:+.2f}] | {t['algorithm_cpu_ms']:+.2f} | "
+                       f"{t['head_cpu_ms_iqr'][1]:+.2f}] | {alone} | {t['algorithm_cpu_ms']:+.2f} | "
                        f"{t['load_before'][0]} / {t['load_after'][0]} |")
     return "\n".join(out) + "\n"

@@ -185,3 +185,41 @@ def head_cost_times(det: Detector, clouds: Sequence[ArrayLike], without: Detecto
         res[f"{name}_cpu_ms"] = float(np.median(d))
         res[f"{name}_cpu_ms_iqr"] = [float(np.percentile(d, 25)), float(np.percentile(d, 75))]
     return res
+
+
+def head_stage_times(det: Detector, clouds: Sequence[ArrayLike], repeats: int = 5) -> dict[str, Any]:
+    """The visibility head's own cost inside the heads-and-decode stage, with the contention filtered out.
+
+    Per frame the backbone's features are computed once; then ``CenterHead.detect`` with every head and with
+    the visibility head skipped run ``repeats`` times each, interleaved, and the fastest of each is kept (the
+    minimum of repeated runs of the same work is the least disturbed by other processes). The head's cost is the
+    per-frame difference of the two minima; returned as the median over frames (``head_cpu_ms``) with the 25th
+    and 75th percentiles (``head_cpu_ms_iqr``), beside the stage's own median minimum (``stage_cpu_ms``).
+
+    >>> import numpy as np
+    >>> from simvis.detect import DetectorConfig
+    >>> det = Detector(DetectorConfig())
+    >>> r = head_stage_times(det, [np.random.default_rng(0).uniform([0, -10, -1], [60, 10, 3], (2000, 3))], repeats=2)
+    >>> sorted(r)
+    ['frames', 'head_cpu_ms', 'head_cpu_ms_iqr', 'repeats', 'stage_cpu_ms']
+    """
+    if not det.has_vis_head:
+        raise ValueError("head_stage_times: det has no visibility head")
+    if repeats < 1 or not len(clouds):
+        raise ValueError(f"head_stage_times: need frames and repeats >= 1 (got {len(clouds)}, {repeats})")
+    m = det.model.eval()
+    diffs, stage = [], []
+    with torch.inference_mode():
+        for c in clouds:
+            feats = m.backbone(m.encoder([torch.from_numpy(validate_points(c))]))
+            best = {(): float("inf"), ("vis",): float("inf")}
+            for _ in range(repeats):
+                for skip in best:
+                    t = time.thread_time()
+                    m.head.detect(feats, det.config, skip)
+                    best[skip] = min(best[skip], 1000 * (time.thread_time() - t))
+            diffs.append(best[()] - best[("vis",)])
+            stage.append(best[()])
+    return {"frames": len(clouds), "repeats": repeats, "head_cpu_ms": float(np.median(diffs)),
+            "head_cpu_ms_iqr": [float(np.percentile(diffs, 25)), float(np.percentile(diffs, 75))],
+            "stage_cpu_ms": float(np.median(stage))}
