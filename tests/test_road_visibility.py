@@ -374,3 +374,17 @@ def test_observation_wrapper_delegates_and_copies():
     ot = env.unwrapped.observation_type
     assert ot.vehicles_count == 10 and ot.features == ot.kinematics.features  # the Kinematics attributes
     assert copy.deepcopy(ot).vehicles_count == 10
+
+
+def test_demo_writes_one_frame_with_the_hidden_stretches(tmp_path, capsys):
+    import imageio.v2 as imageio
+
+    from agents.commands.demo import road_demo
+    from envs.render import HIDDEN_ROAD_COLOR
+
+    path = road_demo(tmp_path)
+    assert path == tmp_path / "road_visibility.png" and path.stat().st_size > 10_000
+    frame = imageio.imread(path)
+    magenta = np.all(frame[..., :3] == HIDDEN_ROAD_COLOR, axis=-1)
+    assert magenta.sum() > 2000  # hidden stretches drawn (the legend's swatch alone is 100 pixels)
+    assert "hidden in" in capsys.readouterr().out

@@ -3,6 +3,11 @@
 Part 1 (core): the visibility of a sample highway scene with a truck, as a table and as the paper's Figure 2
 (panorama of the unit sphere beside a bird's-eye view) in ``OUT/scene.png``.
 
+Part 1b (road visibility): one frame of the junction (``simvis/intersection-fast-v0``, ``occluded`` perception,
+``road_visibility`` on) after a few IDLE steps, the road's hidden stretches drawn in magenta along the lanes
+(where a road user of the reference class could stand unseen, from the exact 3D probes), in
+``OUT/road_visibility.png``.
+
 Part 2 (the study, quick size): does knowing what is occluded make a planner safer? Rule-based planners (and a
 tiny PPO, for the pipeline only) on the cut-out and the intersection under oracle, occluded and calibrated
 perception, every arm on the same evaluation seeds;
@@ -46,6 +51,44 @@ def scene_demo(out: Path) -> None:
     print(f"wrote {path}")
 
 
+#: The road-visibility frame: env id, seed, IDLE steps before the frame (the ego has entered the junction's
+#: approach and the buildings hide stretches of the crossing lanes).
+ROAD_DEMO = ("simvis/intersection-fast-v0", 0, 5)
+
+
+def road_demo(out: Path, env_id: str = ROAD_DEMO[0], seed: int = ROAD_DEMO[1], steps: int = ROAD_DEMO[2]) -> Path:
+    """One frame of ``env_id`` with road visibility on, its hidden stretches drawn (``envs.render``), as
+    ``out/road_visibility.png`` (written atomically); prints the share of probes hidden per lane kind."""
+    import gymnasium as gym
+    import imageio.v2 as imageio
+
+    import envs  # noqa: F401  (registers the ids)
+    from envs.render import SimvisViewer
+    from envs.video import IDLE, compose_frame
+    from simvis.io import write_atomic
+
+    env = gym.make(env_id, render_mode="rgb_array", config={"road_visibility": True})
+    env.reset(seed=seed)
+    viewer = SimvisViewer(env.unwrapped)
+    viewer.show_legend = False  # drawn below the scene by compose_frame
+    env.unwrapped.viewer = viewer
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(IDLE)
+        if terminated or truncated:
+            break
+    rv = env.unwrapped.road_visibility()
+    frame = compose_frame(env.render(), f"{env_id}  seed {seed}  step {steps}: hidden road in magenta")
+    env.close()
+    probes = sum(len(lv.s) for lv in rv.lanes)
+    hidden = sum(int(lv.hidden.sum()) for lv in rv.lanes)
+    stretches = sum(len(lv.stretches) for lv in rv.lanes)
+    print(f"road visibility ({env_id}, seed {seed}, step {steps}): {len(rv.lanes)} lanes, {probes} probes of a "
+          f"{rv.probe_class} every {rv.spacing:g} m, {hidden} hidden in {stretches} stretches")
+    path = write_atomic(out / "road_visibility.png", lambda f: imageio.imwrite(f, frame, format="PNG"), mode="wb")
+    print(f"wrote {path}")
+    return path
+
+
 def study_demo(out: Path, extra: list[str]) -> None:
     from agents.study.cli import main as study_main
 
@@ -57,7 +100,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=None,
                     help="output folder (None: a new runs/demo/<UTC time>)")
     ap.add_argument("--force", action="store_true", help="overwrite the outputs of a non-empty --out")
-    ap.add_argument("--skip-study", action="store_true", help="only part 1")
+    ap.add_argument("--skip-study", action="store_true", help="only part 1 (the scene and the road-visibility frame)")
     return ap
 
 
@@ -80,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     np.set_printoptions(precision=3)
     t0 = time.perf_counter()
     scene_demo(out)
+    road_demo(out)
     if not args.skip_study:
         print("\n== Part 2: planner study, quick size ==", flush=True)
         study_demo(out, extra)  # --force: the folder was checked above and holds the scene just drawn
