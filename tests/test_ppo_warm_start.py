@@ -130,6 +130,52 @@ def test_ctrl_c_during_the_cloning_says_how_to_go_on(tmp_path, monkeypatch):
         PPORun.train(cfg, tmp_path / "run", progress=False)
 
 
+def test_the_clone_is_saved_before_its_evaluation_can_be_cut(tmp_path, monkeypatch):
+    """The fast twin of the slow test below (no demonstrations, no evaluation episode): a Ctrl-C in the step-0
+    evaluation leaves the clone as checkpoint 0 and the cloning's session in config.json."""
+    import agents.ppo.warm_start as ws
+    from agents.ppo import TrainingInterrupted, resume_point
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ws, "warm_start", lambda model, config: {"kind": "warm-start", "wall_s": 0.0})
+    monkeypatch.setattr(PPORun, "evaluate_now", cut)
+    cfg = PPOConfig(**SMALL, steps=16, warm_start="idm-mobil", warm_start_episodes=1, warm_start_epochs=1)
+    with pytest.raises(TrainingInterrupted, match="interrupted at step 0; rerun with --resume"):
+        PPORun.train(cfg, tmp_path / "run", progress=False)
+    assert resume_point(tmp_path / "run") == (tmp_path / "run" / "checkpoints" / "ppo_0.zip", 0)
+    sessions = json.loads((tmp_path / "run" / "config.json").read_text())["sessions"]
+    assert sessions[0]["kind"] == "warm-start" and sessions[-1]["interrupted"] is True
+
+
+@pytest.mark.slow  # the fast twin: the test above
+def test_the_clone_survives_a_ctrl_c_in_its_evaluation_and_resume_evaluates_it(tmp_path, monkeypatch):
+    """The cloning is saved (checkpoints/ppo_0.zip) before the step-0 evaluation: cut there, --resume neither
+    clones again nor loses the clone's point on the curve."""
+    from agents.ppo import TrainingInterrupted
+
+    real = PPORun.evaluate_now
+    calls = []
+
+    def cut_once(self, model, step, logger):
+        calls.append(step)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return real(self, model, step, logger)
+
+    monkeypatch.setattr(PPORun, "evaluate_now", cut_once)
+    cfg = PPOConfig(**SMALL, steps=16, warm_start="idm-mobil", warm_start_episodes=1, warm_start_epochs=1)
+    d = tmp_path / cfg.name
+    with pytest.raises(TrainingInterrupted, match="interrupted at step 0; rerun with --resume"):
+        PPORun.train(cfg, d, progress=False)
+    assert (d / "checkpoints" / "ppo_0.zip").exists() and not read_curve(d / "curve.csv")
+    run = PPORun.train(cfg, d, resume=True, progress=False)
+    assert [r["step"] for r in read_curve(d / "curve.csv")] == [0, 16] and calls == [0, 0, 16]
+    kinds = [s.get("kind") for s in json.loads((d / "config.json").read_text())["sessions"]]
+    assert kinds == ["warm-start", None, None] and run.trained_steps == 16  # cloned once
+
+
 @pytest.mark.slow  # the script end to end (fast twins: the cloning tests above)
 def test_bench_warm_start_script_writes_json(tmp_path):
     import subprocess

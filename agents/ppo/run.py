@@ -365,11 +365,15 @@ class PPORun:
             run._t_session = time.perf_counter()
             run._write_meta(done, startup_s, book=None, interrupted=False)
             book, cb = _callbacks(run, done, startup_s, progress, callbacks)
-            if ck is None and config.eval_every:
-                book.evaluate(model, 0, None)
+            if ck is None and config.warm_start is not None:
+                # The clone can be most of a short run's compute: keep it before anything can cut the session
+                # (--resume then continues from it, with the cloning's session in config.json).
+                atomic_save(model, run_dir / "checkpoints" / "ppo_0.zip")
             remaining = config.steps - done
             interrupted = False
             try:
+                if config.eval_every and done == 0 and not any(r["step"] == 0 for r in rows):
+                    book.evaluate(model, 0, None)  # point 0; also on resuming a clone whose evaluation was cut
                 if remaining > 0:
                     model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=ck is None,
                                 tb_log_name="ppo", progress_bar=False)
