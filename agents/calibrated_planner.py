@@ -39,7 +39,7 @@ observation itself:
    action is never bolder than the one IDM + MOBIL takes on the raw observation (:func:`no_bolder`): uncertainty
    may take options away, never add a faster one.
 
-With ``visibility_feature="constant"`` or ``False`` the column carries no information and the planner is IDM +
+With ``visibility_feature="constant"`` or ``"off"`` the column carries no information and the planner is IDM +
 MOBIL exactly (same actions on the same seeds; tested): the control arm of the study.
 
 Tuned on training seeds (docs/planners.md, ``results/planner_tuning``): no point of the grid is measurably safer
@@ -348,9 +348,9 @@ class CalibratedVisibilityPlanner(IDMMobilPlanner):
         super().__init__(env, params)
         self.params = calibrated or CalibratedParams()
         unwrapped = env.unwrapped
-        vf = getattr(getattr(unwrapped, "observation_type", None), "visibility_feature", False)
-        #: Whether the visibility column carries information (``visibility_feature=True``); if not, IDM + MOBIL.
-        self.informative = vf is True
+        vf = getattr(getattr(unwrapped, "observation_type", None), "visibility_feature", "off")
+        #: Whether the visibility column carries information (``visibility_feature="on"``); if not, IDM + MOBIL.
+        self.informative = vf == "on"
         pcfg = dict(_PERCEPTION_DEFAULTS)
         mode = unwrapped.config.get("perception") if hasattr(unwrapped, "config") else None
         if mode == "calibrated":
