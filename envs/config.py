@@ -153,8 +153,10 @@ def _check_road_visibility_threshold(v: object, cfg: dict, kind: str) -> None:
 
 
 def _check_shadow(v: object, cfg: dict, kind: str) -> None:
-    if v not in ("3d", "2d"):
-        raise ValueError(f"config key 'shadow': expected '3d' or '2d', got {v!r}")
+    if v not in ("3d", "2d", "lidar"):
+        raise ValueError(f"config key 'shadow': expected '3d', '2d' or 'lidar', got {v!r}")
+    if v == "lidar" and cfg.get("perception") != "detector":
+        raise ValueError(f"config key 'shadow': 'lidar' needs perception 'detector', got {cfg.get('perception')!r}")
 
 
 def _check_road_visibility_observation(v: object, cfg: dict, kind: str) -> None:
@@ -281,7 +283,9 @@ SIMVIS_KEYS: tuple[ConfigKey, ...] = (
         "shadow",
         "3d",
         "road visibility's occluders: `\"3d\"` the boxes as they are; `\"2d\"` footprints of infinite height "
-        "(the ablation: what 2D simulators do)",
+        "(the ablation: what 2D simulators do); `\"lidar\"` (`perception=\"detector\"` only) the detector's lidar "
+        "rays: a probe is hidden where the rays toward it return earlier or no ray reaches it "
+        "(`envs.lidar_road_visibility`)",
         _check_shadow,
     ),
     ConfigKey(

@@ -35,8 +35,9 @@ import simvis
 
 from .scene import world_to_ego
 
-#: The shadow models: ``"3d"`` the boxes as they are, ``"2d"`` footprints of infinite height.
-SHADOWS = ("3d", "2d")
+#: The shadow models: ``"3d"`` the boxes as they are, ``"2d"`` footprints of infinite height, ``"lidar"`` the
+#: detector's lidar rays (:mod:`envs.lidar_road_visibility`; ``perception="detector"`` only).
+SHADOWS = ("3d", "2d", "lidar")
 
 
 def _same(a, b) -> bool:
@@ -120,7 +121,7 @@ class RoadVisibility:
     probe_class : str
         The reference class the probes stand for.
     shadow : str
-        ``"3d"`` or ``"2d"`` (footprints of infinite height).
+        ``"3d"``, ``"2d"`` (footprints of infinite height) or ``"lidar"`` (the lidar's rays).
     constant : bool
         True for the constant "all visible" map (:meth:`all_visible`).
     """
@@ -325,6 +326,7 @@ def road_visibility(
     probe_class: str,
     threshold: float,
     shadow: str = "3d",
+    scorer=None,
 ) -> RoadVisibility:
     """Road visibility of an env's current step from what the ego knows.
 
@@ -340,9 +342,15 @@ def road_visibility(
         The sensor, ego frame.
     perception_range, spacing, probe_size, probe_class, threshold, shadow
         As the env's ``perception_range`` and ``road_visibility_*`` keys.
+    scorer : callable, optional
+        ``scorer(probes)`` -> visibility (K,) of the in-range probes (K, 7), ego frame, in place of
+        :func:`simvis.probe_visibility` against the perceived boxes and occluders (the lidar map:
+        :func:`envs.lidar_road_visibility.lidar_scorer`, with ``shadow="lidar"``).
     """
     if shadow not in SHADOWS:
         raise ValueError(f"shadow: {shadow!r} is not one of {SHADOWS}")
+    if shadow == "lidar" and scorer is None:
+        raise ValueError("shadow 'lidar': pass the state's lidar scorer (envs.lidar_road_visibility.lidar_scorer)")
     ego = env.vehicle
     length, width, height = (float(x) for x in probe_size)
     reach = float(perception_range) + 0.5 * float(np.hypot(length, width))
@@ -381,7 +389,9 @@ def road_visibility(
     occupied = footprints_overlap(probes, np.concatenate([perceived, ego_box]))
     vis = np.zeros(len(probes))
     idx = np.flatnonzero(in_range)
-    if len(idx):
+    if len(idx) and scorer is not None:
+        vis[idx] = scorer(probes[idx])
+    elif len(idx):
         blockers = occ
         if shadow == "2d" and len(blockers):
             tall = 2.0 * max(float(origin[2]), height) + 1.0  # taller than every sensor-to-probe segment
@@ -452,21 +462,31 @@ def probe_reference(config: dict) -> tuple[str, tuple[float, float, float]]:
     return name, tuple(float(x) for x in classes[name])
 
 
-#: env -> ((tick, parameters), RoadVisibility) of its last computed step.
+#: env -> ((tick, parameters), RoadVisibility, road, reference class) of its last computed step, per source.
 _ENV_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_OTHER_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # a shadow other than the config's
 
 
-def env_road_visibility(env) -> RoadVisibility:
+def env_road_visibility(env, shadow: str | None = None) -> RoadVisibility:
     """The road visibility of a simvis env's current step, from its config and its perceived state (once per
-    step: cached on the state's tick). What ``env.unwrapped.road_visibility()`` returns."""
+    step: cached on the state's tick). What ``env.unwrapped.road_visibility()`` returns.
+
+    ``shadow``: one of :data:`SHADOWS` in place of the config's (the comparison of the lidar map with the box
+    maps of the same state, ``scripts/bench_road_visibility.py --lidar-agreement``; same probes)."""
     env = env.unwrapped
     cfg = env.config
+    shadow = cfg["shadow"] if shadow is None else shadow
+    if shadow not in SHADOWS:
+        raise ValueError(f"shadow: {shadow!r} is not one of {SHADOWS}")
+    if shadow == "lidar" and cfg["perception"] != "detector":
+        raise ValueError(f"shadow 'lidar' needs perception 'detector', got {cfg['perception']!r}")
     st = env.simvis_state()
     threshold = cfg["road_visibility_threshold"]
     threshold = float(cfg["min_visibility"] if threshold is None else threshold)
-    params = (float(cfg["road_visibility_spacing"]), cfg["road_visibility_class"], threshold, cfg["shadow"],
+    params = (float(cfg["road_visibility_spacing"]), cfg["road_visibility_class"], threshold, shadow,
               bool(cfg["road_visibility_constant"]), float(cfg["perception_range"]), float(cfg["sensor_height"]))
-    hit = _ENV_CACHE.get(env)
+    cache = _ENV_CACHE if shadow == cfg["shadow"] else _OTHER_CACHE
+    hit = cache.get(env)
     if hit is not None and hit[0] == (st.tick, params) and hit[2] is env.road:
         return hit[1]
     # the reference class changes only with the config: parse the mix again only when it differs
@@ -477,6 +497,11 @@ def env_road_visibility(env) -> RoadVisibility:
     cls, size = reference[2], reference[3]
     from .scene import sensor_origin
 
+    scorer = None
+    if shadow == "lidar":
+        from .lidar_road_visibility import lidar_scorer, perception_pattern
+
+        scorer = lidar_scorer(st.scene, sensor_origin(env), perception_pattern(cfg))
     rv = road_visibility(
         env,
         perceived_boxes=st.perceived_boxes[st.listed],
@@ -488,8 +513,9 @@ def env_road_visibility(env) -> RoadVisibility:
         probe_class=cls,
         threshold=threshold,
         shadow=params[3],
+        scorer=scorer,
     )
     if params[4]:
         rv = rv.all_visible()
-    _ENV_CACHE[env] = ((st.tick, params), rv, env.road, reference)
+    cache[env] = ((st.tick, params), rv, env.road, reference)
     return rv

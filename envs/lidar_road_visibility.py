@@ -1,0 +1,165 @@
+"""Road visibility from the lidar itself (``road_visibility_source="lidar"``, under ``perception="detector"``).
+
+The box-based map (:mod:`envs.road_visibility`) scores each probe against what perception *lists*. The lidar map
+asks the sensor directly: a probe is seen where the lidar's rays reach it, and hidden
+
+* where the rays toward it return earlier (something nearer, listed or not, stopped them), and
+* where no ray reaches it at all (between the beams, below the lowest beam, beyond ``max_range``).
+
+For each probe, the rays of the pattern that pass through the probe's box within ``max_range`` are found (its
+angular bounds select the candidate rings and columns, the slab test decides), and the probe's lidar visibility
+is the share of those rays whose return is not earlier than the ray's entry into the probe (a return inside the
+probe, or beyond it, or none within range: nothing stood in front). No ray through it: visibility 0. It is a
+share of rays, the lidar's sampling of the solid angle the exact map measures.
+
+The scan is the detector's pattern (``perception_config["pattern"]``) over the same scene (vehicles, occluders,
+the boxes containing the sensor left out, as ``envs.detector_perception`` scans it), cast without noise or
+drop: the map is the rays' geometry, deterministic for a state, not one draw of the noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simvis.boxes import contains_origin, wrap_angle
+from simvis.raycast import slab_bounds, slab_interval
+
+#: Metres a return may fall short of a probe's entry and still count as reaching it (range rounding of the
+#: float32 points, well below a road user's size).
+RANGE_TOLERANCE = 0.05
+
+
+def ray_range_grid(scan, pattern) -> np.ndarray:
+    """The measured range of every ray of ``pattern`` (E, A) from a ``simvis.lidar.LidarScan``: ``inf`` where
+    the ray returned nothing (nothing within ``max_range``, or a sky ray).
+
+    >>> from simvis.lidar import VLP16, scan
+    >>> s = scan(np.array([[20.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]]), (0.0, 0.0, 1.8), pattern=VLP16, noise_std=0,
+    ...          drop_prob=0)
+    >>> g = ray_range_grid(s, VLP16)
+    >>> g.shape, bool(np.isinf(g[-1]).all())  # the top beam (+15 deg) sees the sky only
+    ((16, 1800), True)
+    >>> round(float(g[7, 0]), 2), float(g[7, 900])  # the -1 deg beam: the car's rear ahead; behind, the ground
+    (17.75, inf)
+    >>> # lies at 103 m, beyond the VLP-16's 100 m: no return
+    """
+    grid = np.full((pattern.num_beams, pattern.azimuth_steps), np.inf)
+    grid[np.asarray(scan.ring, dtype=np.intp), np.asarray(scan.column, dtype=np.intp)] = scan.ranges
+    return grid
+
+
+def lidar_probe_visibility(probes: np.ndarray, origin: np.ndarray, ranges: np.ndarray, pattern,
+                           tolerance: float = RANGE_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+    """Lidar visibility of each probe box: the share of the pattern's rays through it whose return is not
+    earlier than the ray's entry into the probe, and the number of such rays.
+
+    Parameters
+    ----------
+    probes : (K, 7)
+        Probe boxes, ego frame (none containing the sensor).
+    origin : (3,)
+        The sensor.
+    ranges : (E, A)
+        Each ray's measured range (:func:`ray_range_grid`; ``inf``: no return).
+    pattern : simvis.lidar.BeamPattern
+        The rays.
+    tolerance : float
+        Metres a return may fall short of the entry and still reach the probe.
+
+    Returns
+    -------
+    visibility : (K,) float64 in [0, 1]
+        0 where no ray passes through the probe within ``max_range``.
+    rays : (K,) int
+        Rays through each probe.
+
+    Examples
+    --------
+    A wall 10 m ahead hides a probe behind it; a probe beside the wall is seen:
+
+    >>> from simvis.lidar import VLP16, scan
+    >>> wall = np.array([[10.0, 0.0, 1.5, 0.5, 6.0, 3.0, 0.0]])
+    >>> o = np.array([0.0, 0.0, 1.8])
+    >>> g = ray_range_grid(scan(np.zeros((0, 7)), o, occluders=wall, pattern=VLP16, noise_std=0, drop_prob=0), VLP16)
+    >>> probes = np.array([[20.0, 0.0, 0.75, 2.2, 0.8, 1.5, 0.0], [20.0, 15.0, 0.75, 2.2, 0.8, 1.5, 0.0]])
+    >>> vis, rays = lidar_probe_visibility(probes, o, g, VLP16)
+    >>> vis.tolist(), bool((rays > 0).all())
+    ([0.0, 1.0], True)
+    """
+    p = np.asarray(probes, dtype=np.float64).reshape(-1, 7)
+    o = np.asarray(origin, dtype=np.float64)
+    k = len(p)
+    vis, count = np.zeros(k), np.zeros(k, dtype=np.int64)
+    if k == 0:
+        return vis, count
+    rel = p[:, :3] - o
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    half = 0.5 * np.hypot(p[:, 3], p[:, 4])
+    # conservative angular bounds of each probe: azimuth of its centre +- the angle of its bounding circle,
+    # elevation of its bottom and top seen from the nearest and the farthest point of that circle
+    far_enough = dist > half
+    az_c = np.arctan2(rel[:, 1], rel[:, 0])
+    az_half = np.where(far_enough, np.arcsin(np.minimum(half / np.maximum(dist, 1e-12), 1.0)), np.pi)
+    r_lo, r_hi = np.maximum(dist - half, 1e-9), dist + half
+    z_lo, z_hi = rel[:, 2] - 0.5 * p[:, 5], rel[:, 2] + 0.5 * p[:, 5]
+    el = np.arctan2(np.stack([z_lo, z_lo, z_hi, z_hi]), np.stack([r_lo, r_hi, r_lo, r_hi]))
+    el_lo, el_hi = el.min(axis=0), el.max(axis=0)
+
+    step = 2.0 * np.pi / pattern.azimuth_steps
+    offset = float(pattern.azimuths[0])
+    c_lo = np.floor(wrap_angle(az_c - az_half - offset) / step).astype(np.int64)
+    n_cols = np.minimum(np.ceil(2.0 * az_half / step).astype(np.int64) + 2, pattern.azimuth_steps)
+    rings = np.arange(pattern.num_beams)
+    elev = pattern.elevations
+    probe_of, ring_of, col_of = [], [], []
+    for i in range(k):
+        ring = rings[(elev >= el_lo[i]) & (elev <= el_hi[i])]
+        if len(ring) == 0:
+            continue
+        col = (c_lo[i] + np.arange(n_cols[i])) % pattern.azimuth_steps
+        probe_of.append(np.full(len(ring) * len(col), i))
+        ring_of.append(np.repeat(ring, len(col)))
+        col_of.append(np.tile(col, len(ring)))
+    if not probe_of:
+        return vis, count
+    pi, ri, ci = np.concatenate(probe_of), np.concatenate(ring_of), np.concatenate(col_of)
+    e, a = elev[ri], pattern.azimuths[ci]
+    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
+    # the slab test in each probe's frame (simvis.raycast's arithmetic)
+    lo, hi = slab_bounds(o, p)
+    h = p[pi, 6]
+    cos_h, sin_h = np.cos(h), np.sin(h)
+    dl = np.stack([cos_h * d[:, 0] + sin_h * d[:, 1], -sin_h * d[:, 0] + cos_h * d[:, 1], d[:, 2]], axis=1)
+    t_lo, t_hi = slab_interval(lo[pi], hi[pi], dl)
+    t_in, t_out = t_lo.max(axis=1), t_hi.min(axis=1)
+    through = (t_in <= t_out) & (t_out >= 0) & (t_in <= pattern.max_range)
+    reached = ranges[ri, ci] >= np.maximum(t_in, 0.0) - tolerance
+    count = np.bincount(pi[through], minlength=k)
+    clear = np.bincount(pi[through & reached], minlength=k)
+    vis = np.where(count > 0, clear / np.maximum(count, 1), 0.0)
+    return vis, count
+
+
+def lidar_scorer(scene, origin: np.ndarray, pattern):
+    """The probe scorer of the lidar map for one state: a noise-free scan of ``scene`` (an ``envs.scene.Scene``,
+    ego frame; boxes and occluders containing the sensor left out) with ``pattern``, and a function of the probes
+    (K, 7) returning their lidar visibility (:func:`lidar_probe_visibility`)."""
+    from simvis.lidar import scan
+
+    o = np.asarray(origin, dtype=np.float64)
+    boxes, occ = scene.boxes, scene.occluders
+    boxes = boxes[~contains_origin(boxes, o)] if len(boxes) else boxes
+    occ = occ[~contains_origin(occ, o)] if len(occ) else occ
+    grid = ray_range_grid(scan(boxes, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0), pattern)
+    return lambda probes: lidar_probe_visibility(probes, o, grid, pattern)[0]
+
+
+def perception_pattern(config: dict):
+    """The ``simvis.lidar.BeamPattern`` of an env config's detector perception (``perception_config["pattern"]``
+    over the mode's defaults)."""
+    from simvis.lidar import PATTERNS
+
+    from . import detector_perception  # noqa: F401  (registers the mode)
+    from .perception import resolve_perception_config
+
+    return PATTERNS[resolve_perception_config("detector", config.get("perception_config") or {})["pattern"]]
