@@ -127,6 +127,7 @@ def study_cost(a) -> dict:
               f"({r['wall_ratio']:.3f})  cpu off {r['cpu_off']:.3f} on {r['cpu_on']:.3f} ({r['cpu_ratio']:.3f})  "
               f"identical {identical}/{total}", flush=True)
     out = {"what": "study s/episode, fast_traffic off vs on, same arms and seeds, alternating in one process",
+           "command": " ".join(["python", "scripts/bench_fast_traffic.py", *sys.argv[1:]]),
            "episodes_per_arm": a.episodes, "parts": parts, "loadavg_start": list(load0),
            "loadavg_end": list(os.getloadavg()), "cpu_count": os.cpu_count(), "nice": os.nice(0)}
     print(f"load average: {load0[0]:.2f} at start, {out['loadavg_end'][0]:.2f} at end (1 min), "
