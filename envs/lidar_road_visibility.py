@@ -163,3 +163,28 @@ def perception_pattern(config: dict):
     from .perception import resolve_perception_config
 
     return PATTERNS[resolve_perception_config("detector", config.get("perception_config") or {})["pattern"]]
+
+
+def map_agreement(a, b) -> dict:
+    """How two road-visibility maps of one state (the same probes, e.g. the lidar map and the box map) agree:
+    probe counts and the share of probes on which ``hidden`` is the same, over all probes and over the probes
+    within range that neither map marks occupied; the hidden shares of each.
+
+    >>> from envs.road_visibility import LaneVisibility, RoadVisibility
+    >>> lane = lambda hidden: LaneVisibility(("a", "b", 0), np.arange(4.0), np.zeros(4), np.zeros(4, bool),
+    ...                                      np.array(hidden), (), np.ones(4, bool))
+    >>> map_agreement(RoadVisibility((lane([1, 1, 0, 0]),), 0.1), RoadVisibility((lane([1, 0, 0, 0]),), 0.1))
+    {'probes': 4, 'agree': 3, 'scored': 4, 'agree_scored': 3, 'hidden_a': 2, 'hidden_b': 1}
+    """
+    if a.lane_indices != b.lane_indices:
+        raise ValueError("map_agreement: the maps have different lanes")
+    def cat(rv, field):
+        return np.concatenate([getattr(lv, field) for lv in rv.lanes]) if rv.lanes else np.zeros(0, bool)
+
+    ha, hb = cat(a, "hidden").astype(bool), cat(b, "hidden").astype(bool)
+    if len(ha) != len(hb):
+        raise ValueError("map_agreement: the maps have different probes")
+    scored = cat(a, "in_range").astype(bool) & ~cat(a, "occupied").astype(bool) & ~cat(b, "occupied").astype(bool)
+    same = ha == hb
+    return {"probes": int(len(ha)), "agree": int(same.sum()), "scored": int(scored.sum()),
+            "agree_scored": int(same[scored].sum()), "hidden_a": int(ha.sum()), "hidden_b": int(hb.sum())}

@@ -11,6 +11,12 @@ Prints a table and writes ``results/bench_road_visibility.json`` (atomically; re
 without ``--overwrite``).
 
     nice -n 10 python scripts/bench_road_visibility.py [--episodes 3] [--steps 20] [--overwrite]
+
+``--lidar-agreement``: instead, issue 25 item 5's comparison at the junction under ``perception="detector"``: at
+every step of ``--episodes`` IDLE episodes (up to ``--steps`` steps each), the lidar map (``shadow="lidar"``) and
+the box map (``shadow="3d"``, the detector's perceived boxes) of the same state, and the share of probes on which
+they agree (hidden or not), over all probes and over the probes in range that neither marks occupied
+(``envs.lidar_road_visibility.map_agreement``); writes ``results/road_visibility_lidar_agreement.json``.
 """
 
 from __future__ import annotations
@@ -86,6 +92,44 @@ COLUMNS = [
 ]
 
 
+def lidar_agreement(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Issue 25 item 5: the lidar map against the box map at every step of IDLE episodes under the detector."""
+    from envs.lidar_road_visibility import map_agreement
+    from envs.road_visibility import env_road_visibility
+
+    env = gym.make(env_id, config={"perception": "detector"})
+    u = env.unwrapped
+    load_before, per_step = _load(), []
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        for step in range(steps):
+            row = map_agreement(env_road_visibility(u, "lidar"), env_road_visibility(u, "3d"))
+            per_step.append({"episode_seed": seed + ep, "step": step, **row})
+            _, _, terminated, truncated, _ = env.step(IDLE)
+            if terminated or truncated:
+                break
+    env.close()
+    tot = {k: sum(r[k] for r in per_step) for k in ("probes", "agree", "scored", "agree_scored", "hidden_a",
+                                                     "hidden_b")}
+    return {
+        "id": env_id, "perception": "detector", "episodes": episodes, "steps": len(per_step),
+        "probes": tot["probes"], "agreement": tot["agree"] / max(tot["probes"], 1),
+        "scored_probes": tot["scored"], "agreement_scored": tot["agree_scored"] / max(tot["scored"], 1),
+        "hidden_lidar": tot["hidden_a"] / max(tot["probes"], 1), "hidden_boxes": tot["hidden_b"] / max(tot["probes"], 1),
+        "step_agreement_min": min(r["agree"] / max(r["probes"], 1) for r in per_step),
+        "load_before": load_before, "load_after": _load(), "per_step": per_step,
+    }
+
+
+AGREEMENT_COLUMNS = [
+    ("id", "env", "{}"), ("episodes", "episodes", "{:d}"), ("steps", "steps (N)", "{:d}"), ("probes", "probes", "{:d}"),
+    ("agreement", "agree", "{:.3f}"), ("scored_probes", "in range, unoccupied", "{:d}"),
+    ("agreement_scored", "agree there", "{:.3f}"), ("hidden_lidar", "hidden (lidar)", "{:.3f}"),
+    ("hidden_boxes", "hidden (boxes)", "{:.3f}"), ("step_agreement_min", "worst step", "{:.3f}"),
+    ("load_before", "load", "{:.2f}"),
+]
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--ids", nargs="+", default=list(IDS), help="simvis env ids")
@@ -94,9 +138,26 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=0, help="first episode seed")
     ap.add_argument("--out", type=Path, default=Path("results/bench_road_visibility.json"), help="the JSON written")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out")
+    ap.add_argument("--lidar-agreement", action="store_true",
+                    help="the lidar map against the box map under the detector (--ids' first id; default --out "
+                         "results/road_visibility_lidar_agreement.json)")
     args = ap.parse_args(argv)
+    if args.lidar_agreement and args.out == Path("results/bench_road_visibility.json"):
+        args.out = Path("results/road_visibility_lidar_agreement.json")
     if args.out.exists() and args.out.stat().st_size > 0 and not args.overwrite:
         sys.exit(f"{args.out}: exists and is not empty (pass --overwrite to replace it)")
+    if args.lidar_agreement:
+        row = lidar_agreement(args.ids[0], args.episodes, args.steps, args.seed)
+        print(markdown_table([row], AGREEMENT_COLUMNS), flush=True)
+        result = {"benchmark": "road_visibility_lidar_agreement",
+                  "what": "share of probes on which the lidar map (shadow='lidar') and the box map (shadow='3d', "
+                          "the detector's perceived boxes) agree on hidden, at every step (N = steps) of IDLE "
+                          "episodes under perception='detector'",
+                  "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+                  "machine": machine_info(), "rows": [row]}
+        write_json_atomic(args.out, result)
+        print(f"wrote {args.out}")
+        return result
 
     rows = []
     for env_id in args.ids:
