@@ -254,6 +254,8 @@ class _NetworkProbes:
     s: np.ndarray
     xy: np.ndarray
     heading: np.ndarray
+    all_probes: np.ndarray  # arange over every probe
+    lane_of: np.ndarray  # each probe's lane
 
 
 def _network_probes(network, spacing: float) -> _NetworkProbes:
@@ -271,7 +273,8 @@ def _network_probes(network, spacing: float) -> _NetworkProbes:
         per_net[spacing] = _NetworkProbes(
             tuple(index), tuple(lanes), np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.intp), count,
             windowed, np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-            np.concatenate([p[2] for p in parts]),
+            np.concatenate([p[2] for p in parts]), np.arange(int(count.sum())),
+            np.repeat(np.arange(len(count)), count),
         )
     return per_net[spacing]
 
@@ -363,14 +366,22 @@ def road_visibility(
         a, b = np.searchsorted(net.s[lo[k] : hi[k]], [s0 - reach - spacing, s0 + reach + spacing])
         lo[k], hi[k] = lo[k] + a, lo[k] + b
     nonempty = np.flatnonzero(hi > lo)
-    sel = np.concatenate([np.arange(lo[k], hi[k]) for k in nonempty]) if len(nonempty) else np.zeros(0, np.intp)
+    if not net.windowed.any():  # every lane whole: the network's probes as they are (computed once)
+        sel, lane_of = net.all_probes, net.lane_of
+    elif len(nonempty):
+        sel = np.concatenate([np.arange(lo[k], hi[k]) for k in nonempty])
+        lane_of = np.repeat(nonempty, hi[nonempty] - lo[nonempty])
+    else:
+        sel, lane_of = np.zeros(0, np.intp), np.zeros(0, np.intp)
     d = np.hypot(net.xy[sel, 0] - ego_xy[0], net.xy[sel, 1] - ego_xy[1])
     seg = np.concatenate([[0], np.cumsum(hi[nonempty] - lo[nonempty])[:-1]]).astype(np.intp)
     near = np.minimum.reduceat(d, seg) <= reach if len(sel) else np.zeros(0, bool)  # a probe in range
     keep_lane = nonempty[near]
     if len(keep_lane) == 0:
         return RoadVisibility((), float(threshold), float(spacing), (length, width, height), probe_class, shadow)
-    sel = np.concatenate([np.arange(lo[k], hi[k]) for k in keep_lane])
+    lane_near = np.zeros(len(net.index), dtype=bool)
+    lane_near[keep_lane] = True
+    sel = sel[lane_near[lane_of]]  # the probes of the lanes with a probe in range, in lane order
     kept = [(net.index[k], net.lanes[k], net.s[lo[k] : hi[k]]) for k in keep_lane]
 
     xy_e, head_e = world_to_ego(env, net.xy[sel], net.heading[sel])
