@@ -37,14 +37,14 @@ from simvis.outputs import HelpFormatter, check_outputs_or_exit, run_main  # noq
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--model", default="models/detector_mixed_3k_w0.pt", help="the detector")
-    ap.add_argument("--residual", action="append", default=[],
-                    help="a residual head (repeatable; default both committed seeds)")
     ap.add_argument("--scenario", default="occluded-merge-v0", help="the scenario (shard prefix) to break down")
     ap.add_argument("--thresholds", default="0.3,0.4", help="score thresholds, comma-separated")
-    ap.add_argument("--data", default="data/mixed", help="dataset root")
-    ap.add_argument("--cache", default="runs/detector/scenario_eval", help="folder of cached detections")
+    ap.add_argument("--residual", action="append", default=[],
+                    help="a residual head (repeatable; default both committed seeds)")
     ap.add_argument("--out", default="results/detector/residual/occluded_merge_breakdown.json", help="JSON written")
     ap.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    ap.add_argument("--data", default="data/mixed", help="dataset root")
+    ap.add_argument("--cache", default="runs/detector/scenario_eval", help="folder of cached detections")
     args = ap.parse_args(argv)
     check_outputs_or_exit(ap, files=[args.out])
     if Path(args.out).exists() and not args.force:
