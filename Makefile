@@ -25,14 +25,21 @@ $(RAY_STAMP): $(STAMP)
 
 # numba compiles the visibility kernels once, into its cache, before the two test workers start (each would
 # otherwise compile them for itself)
+WARM_NUMBA := $(PY) -c "import numpy as np, simvis; simvis.visibility(np.array([[5., 0, 0, 4, 2, 1.5, 0], [9, 0, 0, 4, 2, 1.5, 0]]), np.zeros(3))"
+
+# --timeout: a hung test fails with its stack instead of blocking the run for ever (pytest-timeout, dev extra);
+# far above the slowest test (about 20 s in make test, a few minutes in make test-slow on a loaded machine)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(VENV)/bin/lint-imports
-	$(PY) -c "import numpy as np, simvis; simvis.visibility(np.array([[5., 0, 0, 4, 2, 1.5, 0], [9, 0, 0, 4, 2, 1.5, 0]]), np.zeros(3))"
-	$(PY) -m pytest -q -n 2 --durations=15
+	$(WARM_NUMBA)
+	$(PY) -m pytest -q -n 2 --durations=15 --timeout=900
 
+# both cores; worksteal: an idle worker takes queued tests from the busy one, so the long ones (the 50-seed
+# fast-traffic chunks, the PPO and study command lines) do not queue behind each other on one worker
 test-slow: $(RAY_STAMP)
-	$(PY) -m pytest -q -m slow
+	$(WARM_NUMBA)
+	$(PY) -m pytest -q -m slow -n 2 --dist worksteal --durations=30 --timeout=1800
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
