@@ -630,9 +630,10 @@ def interpenetration_planes(corners, normals, front, faces_tbl, neighbour, li, l
     owner = np.empty(n_pairs * 36, dtype=np.int64)
     en_i = np.empty((4, 3))
     en_j = np.empty((4, 3))
+    pairs = np.empty((36, 2), dtype=np.int64)
     k = 0
     for p in range(n_pairs):
-        k1 = _pair_planes(corners, normals, front, faces_tbl, neighbour, li[p], lj[p], planes, k, en_i, en_j)
+        k1 = _pair_planes(corners, normals, front, faces_tbl, neighbour, li[p], lj[p], planes, k, en_i, en_j, pairs)
         owner[k:k1] = p
         k = k1
     return planes[:k], owner[:k]
@@ -694,19 +695,29 @@ def _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en, rows):
 
 
 @njit(**_INNER)
-def _pair_planes(corners, normals, front, faces_tbl, neighbour, a, b, planes, k, en_i, en_j):
+def _pair_planes(corners, normals, front, faces_tbl, neighbour, a, b, planes, k, en_i, en_j, pairs):
     """``interpenetration_planes`` of one pair (target box ``a``, other box ``b``): its cones written into
-    ``planes[k:]``; returns the next free row."""
-    for fa in range(6):
-        if not front[a, fa]:
-            continue
-        for fb in range(6):
-            if not front[b, fb]:
-                continue
-            _target_face_rows(corners, front, faces_tbl, neighbour, a, fa, en_i, planes[k])
-            if _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en_j, planes[k]):
-                k += 1
+    ``planes[k:]`` (``pairs`` (36, 2): room for the front-face pairs); returns the next free row."""
+    for r in range(_front_face_pairs(front, a, b, pairs)):
+        fa, fb = pairs[r, 0], pairs[r, 1]
+        _target_face_rows(corners, front, faces_tbl, neighbour, a, fa, en_i, planes[k])
+        if _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en_j, planes[k]):
+            k += 1
     return k
+
+
+@njit(**_INNER)
+def _front_face_pairs(front, a, b, out):
+    """The pairs ``(fa, fb)`` of a front face of box ``a`` and one of box ``b``, ``fa`` major, into ``out`` (36, 2);
+    their count."""
+    n = 0
+    for fa in range(6):
+        if front[a, fa]:
+            for fb in range(6):
+                if front[b, fb]:
+                    out[n, 0], out[n, 1] = fa, fb
+                    n += 1
+    return n
 
 
 @njit(**_JIT)
@@ -861,6 +872,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
     en_i, en_j = np.empty((4, 3)), np.empty((4, 3))
     bu, bv, cu, cv = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
     cand = np.empty(n_occ, dtype=np.int64)
+    face_pairs = np.empty((36, 2), dtype=np.int64)
     cand_kind = np.empty(n_occ, dtype=np.int64)
     order_buf = np.empty(cap_occ, dtype=np.int64)
     face_of = np.empty(1, dtype=np.int64)
@@ -930,31 +942,26 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                 # interpenetrating: per pair of front faces (fa of the probe, fb of the occluder), the square
                 # clipped by fa's edge planes (kept for every occluder of this probe polygon), then by fb's and
                 # the entry-depth split -- the cones of _pair_planes, clipped as _clip_square clips them
-                j = box[q]
-                for fa in range(6):
-                    if not front[i, fa]:
+                for r2 in range(_front_face_pairs(front, i, box[q], face_pairs)):
+                    fa, fb = face_pairs[r2, 0], face_pairs[r2, 1]
+                    if sq_n[fa] < 0:
+                        _target_face_rows(corners, front, faces_tbl, neighbour, i, fa, en_i, rows)
+                        sq_u[fa, 0], sq_v[fa, 0], sq_u[fa, 1], sq_v[fa, 1] = -1.0, -1.0, 1.0, -1.0
+                        sq_u[fa, 2], sq_v[fa, 2], sq_u[fa, 3], sq_v[fa, 3] = 1.0, 1.0, -1.0, 1.0
+                        sq_n[fa] = _clip_planes(rows, 0, 4, f, frames, sq_u[fa], sq_v[fa], 4, cu, cv)
+                    if sq_n[fa] < 3:
+                        continue  # the probe face's cone misses this chart face
+                    if not _other_face_rows(corners, normals, faces_tbl, i, fa, box[q], fb, en_j, rows):
                         continue
-                    for fb in range(6):
-                        if not front[j, fb]:
-                            continue
-                        if sq_n[fa] < 0:
-                            _target_face_rows(corners, front, faces_tbl, neighbour, i, fa, en_i, rows)
-                            sq_u[fa, 0], sq_v[fa, 0], sq_u[fa, 1], sq_v[fa, 1] = -1.0, -1.0, 1.0, -1.0
-                            sq_u[fa, 2], sq_v[fa, 2], sq_u[fa, 3], sq_v[fa, 3] = 1.0, 1.0, -1.0, 1.0
-                            sq_n[fa] = _clip_planes(rows, 0, 4, f, frames, sq_u[fa], sq_v[fa], 4, cu, cv)
-                        if sq_n[fa] < 3:
-                            break
-                        if not _other_face_rows(corners, normals, faces_tbl, i, fa, j, fb, en_j, rows):
-                            continue
-                        for v in range(sq_n[fa]):
-                            bu[v], bv[v] = sq_u[fa, v], sq_v[fa, v]
-                        n_cone = _clip_planes(rows, 4, 9, f, frames, bu, bv, sq_n[fa], cu, cv)
-                        if n_cone < 3:
-                            continue
-                        local_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
-                        _store(bu, bv, n_cone, local_uv, m + 1)
-                        local_nv[m + 1] = n_cone
-                        m += 1
+                    for v in range(sq_n[fa]):
+                        bu[v], bv[v] = sq_u[fa, v], sq_v[fa, v]
+                    n_cone = _clip_planes(rows, 4, 9, f, frames, bu, bv, sq_n[fa], cu, cv)
+                    if n_cone < 3:
+                        continue
+                    local_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
+                    _store(bu, bv, n_cone, local_uv, m + 1)
+                    local_nv[m + 1] = n_cone
+                    m += 1
         if m == 0:
             seen[i] += area[t]
             continue
