@@ -357,9 +357,10 @@ def _inside_lines(uv, n, t, la, lb, lc, n_l, eps):
 
 
 @njit(**_INNER)
-def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv):
+def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, n_line, cu, cv, du, dv):
     """Visible solid angle of target polygon ``t`` minus the polygons ``occ``; -1.0 where the buffers are too
-    small (the caller retries with larger ones)."""
+    small (the caller retries with larger ones). ``la, lb, lc`` (K, MAXV) and ``n_line`` (K,): each occluder
+    polygon's edge lines (``_edge_lines``), computed once by the caller for every target they cover."""
     cap_pool, cap_pieces, cap_v = pool_u.shape[0], ps.shape[0], cu.shape[0]
     n0 = nv[t]
     if n0 < 3:
@@ -380,7 +381,7 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
         o = occ[e]
         if nv[o] < 3:
             continue
-        n_l = _edge_lines(uv, nv, o, la, lb, lc)
+        n_l = n_line[o]
         if n_l < 3:
             continue
         ou0 = ou1 = uv[o, 0, 0]
@@ -409,7 +410,7 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
             untouched = True
             covered = True
             for k in range(n_l):
-                a, b, c = la[k], lb[k], lc[k]
+                a, b, c = la[o, k], lb[o, k], lc[o, k]
                 inside = True
                 outside = True
                 for i in range(n_c):
@@ -469,11 +470,17 @@ def _subtract_all(uv, nv, faces, frames, targets, occ_start, occ_idx, cap):
     pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
     ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
     qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
-    la, lb, lc = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
+    # the edge lines of every polygon used as an occluder, once
+    la, lb, lc = np.empty((uv.shape[0], MAXV)), np.empty((uv.shape[0], MAXV)), np.empty((uv.shape[0], MAXV))
+    n_line = np.full(uv.shape[0], -1, dtype=np.int64)
+    for e in range(occ_idx.shape[0]):
+        o = occ_idx[e]
+        if n_line[o] < 0:
+            n_line[o] = _edge_lines(uv, nv, o, la[o], lb[o], lc[o])
     cu, cv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
     for r in range(targets.shape[0]):
         out[r] = _subtract_one(uv, nv, frames, faces, targets[r], occ_idx[occ_start[r] : occ_start[r + 1]],
-                               pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, cu, cv, du, dv)
+                               pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, n_line, cu, cv, du, dv)
     return out
 
 
@@ -867,6 +874,9 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
     local_uv = np.empty((cap_occ + 1, MAXV, 2))
     local_nv = np.empty(cap_occ + 1, dtype=np.int64)
     local_area = np.empty(cap_occ)
+    local_la, local_lb, local_lc = np.empty((cap_occ + 1, MAXV)), np.empty((cap_occ + 1, MAXV)), \
+        np.empty((cap_occ + 1, MAXV))
+    local_nl = np.empty(cap_occ + 1, dtype=np.int64)
     rows = np.zeros((9, 3))
     sq_u, sq_v, sq_n = np.empty((6, MAXV)), np.empty((6, MAXV)), np.empty(6, dtype=np.int64)
     en_i, en_j = np.empty((4, 3)), np.empty((4, 3))
@@ -880,7 +890,6 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
     pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
     ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
     qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
-    la, lb, lc = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
     wu, wv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
     for t in range(first_occ):
         i = box[t]
@@ -932,11 +941,14 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                 q = cand[r]
                 if m + 36 > cap_occ:
                     cap_occ *= 2
-                    local_uv, local_nv, local_area = _grown(local_uv, local_nv, local_area, cap_occ)
+                    local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl = _grown(
+                        local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl, cap_occ)
                 if kind < 2:
                     local_uv[m + 1] = uv[q]
                     local_nv[m + 1] = nv[q]
                     local_area[m] = area[q]
+                    local_la[m + 1], local_lb[m + 1], local_lc[m + 1] = line_a[q], line_b[q], line_c[q]
+                    local_nl[m + 1] = n_line[q]
                     m += 1
                     continue
                 # interpenetrating: per pair of front faces (fa of the probe, fb of the occluder), the square
@@ -961,6 +973,8 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                     local_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
                     _store(bu, bv, n_cone, local_uv, m + 1)
                     local_nv[m + 1] = n_cone
+                    local_nl[m + 1] = _edge_lines(local_uv, local_nv, m + 1, local_la[m + 1], local_lb[m + 1],
+                                                  local_lc[m + 1])
                     m += 1
         if m == 0:
             seen[i] += area[t]
@@ -979,7 +993,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
         face_of[0] = f
         while True:
             got = _subtract_one(local_uv, local_nv, frames, face_of, 0, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc,
-                                la, lb, lc, wu, wv, du, dv)
+                                local_la, local_lb, local_lc, local_nl, wu, wv, du, dv)
             if got >= 0.0:
                 break
             cap *= 8
@@ -995,12 +1009,18 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
 
 
 @njit(**_INNER)
-def _grown(local_uv, local_nv, local_area, cap):
+def _grown(local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl, cap):
     """The per-probe occluder buffers with room for ``cap`` occluders, contents kept."""
     new_uv = np.empty((cap + 1, MAXV, 2))
     new_nv = np.empty(cap + 1, dtype=np.int64)
     new_area = np.empty(cap)
+    new_la, new_lb, new_lc = np.empty((cap + 1, MAXV)), np.empty((cap + 1, MAXV)), np.empty((cap + 1, MAXV))
+    new_nl = np.empty(cap + 1, dtype=np.int64)
     new_uv[: local_uv.shape[0]] = local_uv
     new_nv[: local_nv.shape[0]] = local_nv
     new_area[: local_area.shape[0]] = local_area
-    return new_uv, new_nv, new_area
+    new_la[: local_la.shape[0]] = local_la
+    new_lb[: local_lb.shape[0]] = local_lb
+    new_lc[: local_lc.shape[0]] = local_lc
+    new_nl[: local_nl.shape[0]] = local_nl
+    return new_uv, new_nv, new_area, new_la, new_lb, new_lc, new_nl
