@@ -378,10 +378,17 @@ def test_episode_events_covered_fast():
     assert highway["lane_changes"] > 0
 
 
+#: The slow test's reset seeds per id, in chunks over all ids: one test of all 50 ran ~20 CPU-minutes on one
+#: worker (most of `make test-slow`); ten chunks spread over the xdist workers.
+FULL_SEEDS, FULL_CHUNK = 50, 5
+
+
 @pytest.mark.slow
-def test_episodes_same_with_key_on_and_off_full():
-    """50 reset seeds per id, each to its end (at most 200 steps)."""
-    rows = _episodes(range(50), 200)
+@pytest.mark.parametrize("first_seed", range(0, FULL_SEEDS, FULL_CHUNK))
+def test_episodes_same_with_key_on_and_off_full(first_seed):
+    """50 reset seeds per id, each to its end (at most 200 steps); each chunk of 5 seeds (all ids) also sees
+    crashes, lane changes and spawned traffic."""
+    rows = _episodes(range(first_seed, first_seed + FULL_CHUNK), 200)
     _assert_no_divergence(rows)
     assert sum(r["crashes"] > 0 for r in rows) > 0
     assert sum(r["lane_changes"] for r in rows) > 0
