@@ -7,12 +7,22 @@ RAY_STAMP := $(VENV)/.installed-ray
 
 .PHONY: demo test test-slow lint bench bench-env bench-lidar bench-scenarios dataset study detector calibration clean-venv
 
+# uv (from PyPI, into the venv) installs the rest, keeping the torch installed first: parallel downloads and
+# byte-compiling (pip compiles one file at a time). Fresh venv, this machine: '.[all,dev]' 288 s with uv vs
+# 1081 s with pip (load ~20); the whole install 84 CPU-s vs 120. pip when uv cannot be installed or fails.
+DEV_EXTRAS := '.[all,dev]'
+RAY_EXTRAS := '.[all,dev,ray]'
+define install
+$(PY) -m pip install --quiet uv && $(VENV)/bin/uv pip install --quiet --python $(PY) --compile-bytecode -e $(1) \
+	|| $(PY) -m pip install --quiet -e $(1)
+endef
+
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, so no dependency pulls a multi-GB CUDA build
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[all,dev]'
+	$(call install,$(DEV_EXTRAS))
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -20,7 +30,7 @@ demo: $(STAMP)
 
 # the slow tests also exercise the optional Ray backends (study, PPO grid) against a local ray.init()
 $(RAY_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet -e '.[all,dev,ray]'
+	$(call install,$(RAY_EXTRAS))
 	touch $(RAY_STAMP)
 
 # numba compiles the visibility kernels once, into its cache, before the two test workers start (each would
