@@ -241,9 +241,9 @@ def test_cached_predictions_hit_and_miss(tmp_path):
 
 
 def test_load_split_names_the_missing_directory_and_caps_frames(tmp_path):
-    from simvis.lidar_dataset import make_frame, write_shard
     from simvis.detect.scenario_data import FRAME_KEYS, load_split
     from simvis.lidar import VLP16
+    from simvis.lidar_dataset import make_frame, write_shard
 
     with pytest.raises(FileNotFoundError, match="no shards at .*val"):
         load_split(tmp_path, "val")

@@ -111,9 +111,9 @@ def test_bench_script_writes_its_table_and_json(tmp_path):
     import sys
     from pathlib import Path
 
-    from simvis.lidar_dataset import make_frame, write_shard
     from simvis.detect import DetectorConfig
     from simvis.lidar import VLP16
+    from simvis.lidar_dataset import make_frame, write_shard
 
     root = Path(__file__).resolve().parents[1]
     fr = [make_frame([[15.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]], [0], pattern=VLP16, rng=i) for i in range(2)]
