@@ -944,10 +944,13 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                     local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl = _grown(
                         local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl, cap_occ)
                 if kind < 2:
-                    local_uv[m + 1] = uv[q]
+                    # element by element: a slice assignment would copy through a temporary
+                    for v in range(MAXV):
+                        local_uv[m + 1, v, 0], local_uv[m + 1, v, 1] = uv[q, v, 0], uv[q, v, 1]
+                        local_la[m + 1, v], local_lb[m + 1, v], local_lc[m + 1, v] = line_a[q, v], line_b[q, v], \
+                            line_c[q, v]
                     local_nv[m + 1] = nv[q]
                     local_area[m] = area[q]
-                    local_la[m + 1], local_lb[m + 1], local_lc[m + 1] = line_a[q], line_b[q], line_c[q]
                     local_nl[m + 1] = n_line[q]
                     m += 1
                     continue
@@ -979,7 +982,8 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
         if m == 0:
             seen[i] += area[t]
             continue
-        local_uv[0] = uv[t]
+        for v in range(MAXV):
+            local_uv[0, v, 0], local_uv[0, v, 1] = uv[t, v, 0], uv[t, v, 1]
         local_nv[0] = nv[t]
         # largest (nearest) first, stable (the one-probe route's lexsort): an insertion sort of a few entries
         if order_buf.shape[0] < m:
