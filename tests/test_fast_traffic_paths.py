@@ -91,3 +91,30 @@ def check_decisions_with_scalar_clips(env_id: str) -> None:
         if term or trunc:
             break
     assert checked > 0
+
+
+def test_the_road_is_fast_from_its_creation_so_the_reset_warm_up_runs_fast():
+    """The env's ``road`` setter installs the fast paths (key on) as a scenario's ``_make_road`` assigns it, before
+    ``_make_vehicles`` simulates the junction's spawned traffic; key off leaves highway-env's classes."""
+    from highway_env.road.road import Road, RoadNetwork
+
+    from envs.fast_traffic import FastRoad, FastRoadNetwork
+
+    on = gym.make("simvis/left-turn-v0").unwrapped
+    for fast, road_cls, net_cls in ((False, Road, RoadNetwork), (True, FastRoad, FastRoadNetwork)):
+        on.config["fast_traffic"] = fast
+        on.road = Road(network=RoadNetwork.straight_road_network(lanes=2))
+        assert type(on.road) is road_cls and type(on.road.network) is net_cls
+    seen = []
+    make_vehicles = type(on)._make_vehicles
+
+    def spy(self, *args, **kwargs):
+        seen.append(type(self.road).__name__)
+        return make_vehicles(self, *args, **kwargs)
+
+    type(on)._make_vehicles = spy
+    try:
+        on.reset(seed=0)
+    finally:
+        type(on)._make_vehicles = make_vehicles
+    assert seen == ["FastRegulatedRoad"]
