@@ -172,9 +172,26 @@ def test_shadow_comparison_3d_against_2d_by_hand():
     assert c["timeouts"] == [2, 1]  # seeds 2, 3 (3D), seed 0 (2D): neither crashed nor arrived
 
 
-@pytest.mark.parametrize("name", ["road-visibility-intersection", "road-visibility-occluded-merge"])
+@pytest.mark.parametrize("name", ["road-visibility-intersection", "road-visibility-occluded-merge",
+                                  "road-visibility-junction-oracle", "road-visibility-junction-calibrated"])
 def test_the_committed_side_parts_carry_their_endpoints_labelled_exploratory(name):
     d = REPO / "results" / "study" / "side" / name
     s = json.loads((d / "summary.json").read_text())
     assert s["road_visibility"] and all(e["exploratory"] for e in s["road_visibility"])
     assert "EXPLORATORY" in (d / "summary.md").read_text()
+
+
+def test_the_junction_goal_row_against_idm_mobil_under_oracle():
+    """The committed merge of the 600-seed IDM+MOBIL oracle arm with the junction's exploratory part: the goal row
+    pairs the planner's 204 seeds with it; the difference recounted from the committed episodes."""
+    d = REPO / "results/study/side/road-visibility-junction-oracle"
+    s = json.loads((d / "summary.json").read_text())
+    (g,) = [e for e in s["road_visibility"] if e["endpoint"] == "goal"]
+    assert g["b"] == "idm-mobil|vis=off|oracle" and g["n_pairs"] == 204 and g["exploratory"]
+    rows, _ = output.read_episodes(d / "episodes.csv")
+    crash = {arm: {r["eval_seed"]: r["collided"] for r in rows if r["arm"] == arm} for arm in (g["a"], g["b"])}
+    seeds = sorted(set(crash[g["a"]]) & set(crash[g["b"]]))
+    assert len(seeds) == 204
+    assert g["difference"]["diff"] == pytest.approx(
+        (sum(crash[g["a"]][x] for x in seeds) - sum(crash[g["b"]][x] for x in seeds)) / 204)
+    assert g["crash_goal_met"] is False and g["progress_goal_met"] is False
