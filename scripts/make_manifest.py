@@ -42,6 +42,9 @@ MODEL_SUFFIXES = (".zip", ".pt")
 KNOWN_PRODUCERS: tuple[tuple[str, str], ...] = (
     ("results/bench_*.json", "python scripts/{stem}.py"),
     ("results/scenarios.json", "python scripts/bench_scenarios.py"),
+    ("results/study/side/fast-traffic-check/README.md", "written by hand: the check's commands and results, "
+                                                        "from scripts/bench_fast_traffic.py compare/trace"),
+    ("results/road_visibility_lidar_agreement.json", "python scripts/bench_road_visibility.py --lidar-agreement"),
     ("results/ppo/bench_ppo*.json", "python scripts/bench_ppo.py"),
     ("results/ppo/*/hazard_*.json", "python scripts/evaluate_ppo.py"),
     ("results/ppo/*/discounted_*.json", "python scripts/evaluate_ppo.py --reference idm-mobil"),
