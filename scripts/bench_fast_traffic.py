@@ -53,21 +53,17 @@ IGNORED = {"wall_s"}
 
 
 def _arms(part: Path) -> list:
-    """The rule-planner arms of a committed part, rebuilt from its episodes.csv (planner, visibility, perception,
-    params, env_extra as recorded)."""
-    from agents.study.grid import Arm
+    """The rule-planner arms of a committed part, rebuilt from its episodes.csv by the study's own reader
+    (``agents.study.output.read_episodes``, which checks each rebuilt name against the recorded one)."""
+    from agents.study.output import read_episodes
 
-    rows = pd.read_csv(part / "episodes.csv", keep_default_na=False)
-    arms = []
-    for _, r in rows.drop_duplicates("arm").iterrows():
-        if r.get("run"):
-            raise SystemExit(f"{part}: arm {r['arm']} is a learned planner (run {r['run']}); only rule arms here")
-        params = tuple((k, float(v)) for k, v in (p.split("=") for p in r["params"].split(";") if p))
-        arm = Arm(r["scenario"], r["planner"], r["visibility"], r["perception"], params=params,
-                  env_extra=r["env_extra"] or None)
-        if arm.name != r["arm"]:
-            raise SystemExit(f"{part}: rebuilt arm {arm.name!r} does not match the recorded {r['arm']!r}")
-        arms.append(arm)
+    try:
+        _, arms = read_episodes(part / "episodes.csv")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    for arm in arms:
+        if arm.ppo_runs:
+            raise SystemExit(f"{part}: arm {arm.name} is a learned planner (run {arm.ppo_runs[0]}); only rule arms here")
     return arms
 
 
