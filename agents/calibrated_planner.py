@@ -101,7 +101,8 @@ class CalibratedParams:
     ``max_margin_m`` (10.0)
         Cap on any along-track margin (a phantom's grows with its age).
     ``calibration`` (None)
-        Calibration file; None: the env's ``perception_config["calibration"]`` (itself None: the shipped one).
+        Calibration file or name (``envs.calibrated.NAMED_CALIBRATIONS``); None: the env's
+        ``perception_config["calibration"]`` (itself None: the shipped one).
     ``track_memory_s``, ``speed_noise_gain`` (None)
         None: the env's ``perception_config`` values under ``calibrated``, else ``envs.calibrated``'s defaults.
     ``cautious_only`` (False)

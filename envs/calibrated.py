@@ -4,6 +4,8 @@ A real perception stack misses poorly visible objects more often, places them wo
 it saw a moment ago. This mode reproduces that from a calibration table measured on the shipped lidar detector
 (``simvis/data/perception_calibration.json``, package data, written by ``scripts/calibrate_perception.py``): per
 visibility bin and range bin, the recall, the position and heading error, and the visibility head's error.
+``perception_config["calibration"]`` selects another table: a name of :data:`NAMED_CALIBRATIONS` (``"mixed-v3"``:
+the best pillar model on the mixed frames) or a file path; the default (None) is the shipped file.
 
 At each observation, for every scene row within ``perception_range`` with true visibility ``v`` and ground
 distance ``r``:
@@ -36,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from simvis.boxes import wrap_angle
-from simvis.data import calibration_path
+from simvis.data import CALIBRATION_MIXED_V3, calibration_path, shipped_path
 
 from .perception import Perception, PerceptionContext, is_registered, register_perception
 from .scene import ego_to_world, velocity_to_ego, velocity_to_world, world_to_ego
@@ -44,8 +46,14 @@ from .scene import ego_to_world, velocity_to_ego, velocity_to_world, world_to_eg
 #: The calibration shipped with simvis as package data (``scripts/calibrate_perception.py``).
 SHIPPED_CALIBRATION = calibration_path()
 
+#: Alternatives to the default, selected by name (``perception_config["calibration"] = "mixed-v3"``), each a file
+#: shipped in simvis/data. They leave the default alone: the study's committed ``calibrated`` arms ran on it.
+#: ``"mixed-v3"``: the 3000-step mixed pillar model (``models/detector_mixed_3k_w0.pt``, 76.0 mAP BEV) on the 1026
+#: mixed test frames (docs/detector.md, "Perception calibration").
+NAMED_CALIBRATIONS = {"mixed-v3": shipped_path(CALIBRATION_MIXED_V3)}
+
 DEFAULTS = {
-    "calibration": None,  # None: the shipped simvis/data/perception_calibration.json
+    "calibration": None,  # None: the shipped simvis/data/perception_calibration.json; or a name, or a file path
     "track_memory_s": 1.0,
     "noise_correlation_s": 1.0,
     "speed_noise_gain": 1.0,
@@ -124,14 +132,36 @@ def _load(path: str, mtime_ns: int) -> Calibration:
     return parse_calibration(data, where=f"calibration file {path!r}")
 
 
+def _valid_settings() -> str:
+    return f"one of {sorted(NAMED_CALIBRATIONS)}, None (the shipped default) or a JSON file path"
+
+
+def calibration_file(calibration: str | os.PathLike | None = None) -> Path:
+    """The file a ``calibration`` setting selects: None the shipped default, a name of :data:`NAMED_CALIBRATIONS`
+    its shipped file, anything else a file path (an unknown name or a missing file: ``ValueError``, one line).
+
+    >>> calibration_file(None) == SHIPPED_CALIBRATION, calibration_file("mixed-v3").name
+    (True, 'perception_calibration_mixed-v3.json')
+    """
+    if calibration is None:
+        return SHIPPED_CALIBRATION
+    if isinstance(calibration, str) and calibration in NAMED_CALIBRATIONS:
+        return NAMED_CALIBRATIONS[calibration]
+    p = Path(os.fspath(calibration))
+    if p.is_file():
+        return p
+    if isinstance(calibration, str) and not p.suffix and len(p.parts) == 1:  # reads as a name, not a path
+        raise ValueError(f"perception 'calibrated': no calibration named {calibration!r} ({_valid_settings()})")
+    raise ValueError(
+        f"perception 'calibrated': calibration file {str(p.resolve())!r} does not exist "
+        f"(scripts/calibrate_perception.py writes it; the setting is {_valid_settings()})"
+    )
+
+
 def load_calibration(path: str | os.PathLike | None = None) -> Calibration:
-    """The calibration of a JSON file (default: the shipped one), loaded once per (path, modification time)."""
-    p = Path(os.fspath(SHIPPED_CALIBRATION if path is None else path)).resolve()
-    if not p.is_file():
-        raise ValueError(
-            f"perception 'calibrated': calibration file {str(p)!r} does not exist "
-            "(scripts/calibrate_perception.py writes it)"
-        )
+    """The calibration a setting selects (:func:`calibration_file`: default the shipped one, or a name, or a
+    file path), loaded once per (file, modification time)."""
+    p = calibration_file(path).resolve()
     return _load(str(p), p.stat().st_mtime_ns)
 
 
@@ -142,7 +172,7 @@ def _check(cfg: Mapping) -> None:
             raise ValueError(f"perception_config[{key!r}] = {v!r}: must be a number >= 0")
     c = cfg["calibration"]
     if c is not None and not isinstance(c, str | os.PathLike):
-        raise ValueError(f"perception_config['calibration'] = {c!r}: must be a file path or None")
+        raise ValueError(f"perception_config['calibration'] = {c!r}: must be {_valid_settings()}")
     load_calibration(c)
 
 

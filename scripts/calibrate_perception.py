@@ -2,6 +2,9 @@
 """Write ``simvis/data/perception_calibration.json``: the shipped detector's recall and errors per visibility and range.
 
     .venv/bin/python scripts/calibrate_perception.py          # data/calibration/val, made first if missing
+    .venv/bin/python scripts/calibrate_perception.py --model models/detector_mixed_3k_w0.pt --data data/mixed \
+        --split test --out simvis/data/perception_calibration_mixed-v3.json \
+        --table results/detector/calibration_mixed-v3.md     # the named alternative "mixed-v3" (docs/detector.md)
 
 Evaluates the detector (default the shipped ``simvis/data/detector.pt``) on held-out frames -- the validation split
 of ``--data`` (default ``data/calibration``: seeds from 100000, disjoint from training; if it is missing it is

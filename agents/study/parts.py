@@ -134,7 +134,7 @@ def behaviour(scenario: str, perception: str, env_cfg: dict, calibration_sha256:
     import importlib.metadata
 
     from envs.episode import env_class
-    from simvis.data import calibration_path, detector_path
+    from simvis.data import detector_path
 
     cfg = _canonical({**env_class(scenario).default_config(), **env_cfg})
     for key in NOT_BEHAVIOUR:
@@ -142,7 +142,9 @@ def behaviour(scenario: str, perception: str, env_cfg: dict, calibration_sha256:
     items = {"scenario": scenario, "env_config": json.dumps(cfg, sort_keys=True, default=repr)}
     pc = cfg.get("perception_config") or {}
     if perception == "calibrated":
-        items["calibration_sha256"] = calibration_sha256 or _sha256(pc.get("calibration") or calibration_path())
+        from envs.calibrated import calibration_file  # a named calibration ("mixed-v3") hashes its file
+
+        items["calibration_sha256"] = calibration_sha256 or _sha256(calibration_file(pc.get("calibration")))
     if perception == "detector":
         items["detector_sha256"] = _sha256(pc.get("checkpoint") or detector_path())
     items["highway_env"] = highway_env or importlib.metadata.version("highway-env")

@@ -7,6 +7,8 @@ whether simvis runs from a clone, an editable install or a wheel installed into 
   ``perception="detector"``'s default, ``simvis.detect.Detector.load``).
 * ``perception_calibration.json`` -- its recall and errors per visibility and range bin
   (``scripts/calibrate_perception.py``; ``perception="calibrated"``'s default).
+* ``perception_calibration_mixed-v3.json`` -- the same table of the 3000-step mixed pillar model on the mixed test
+  frames (``perception_config={"calibration": "mixed-v3"}``, a named alternative; not the default).
 
 Examples
 --------
@@ -24,14 +26,16 @@ import contextlib
 from importlib.resources import as_file, files
 from pathlib import Path
 
-__all__ = ["DETECTOR", "CALIBRATION", "SHIPPED", "shipped_path", "detector_path", "calibration_path"]
+__all__ = ["DETECTOR", "CALIBRATION", "CALIBRATION_MIXED_V3", "SHIPPED", "shipped_path", "detector_path", "calibration_path"]
 
 #: File name of the default detector weights.
 DETECTOR = "detector.pt"
 #: File name of the default perception calibration.
 CALIBRATION = "perception_calibration.json"
+#: File name of the named alternative calibration ``"mixed-v3"`` (``envs.calibrated.NAMED_CALIBRATIONS``).
+CALIBRATION_MIXED_V3 = "perception_calibration_mixed-v3.json"
 #: Every data file simvis ships (pyproject.toml's package data must declare each; tests/test_packaging.py checks).
-SHIPPED = (DETECTOR, CALIBRATION)
+SHIPPED = (DETECTOR, CALIBRATION, CALIBRATION_MIXED_V3)
 
 # Files extracted from a zipped install live until the interpreter exits.
 _EXTRACTED = contextlib.ExitStack()
