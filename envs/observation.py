@@ -27,6 +27,16 @@ from .config import visibility_column
 from .scene import object_height
 from .vehicles import simvis_id
 
+#: The keys of highway-env's ``Vehicle.to_dict``, grouped by the property each group is read from.
+_POSITION_KEYS = frozenset({"x", "y"})
+_VELOCITY_KEYS = frozenset({"vx", "vy"})
+_DIRECTION_KEYS = frozenset({"cos_h", "sin_h"})
+_DESTINATION_KEYS = frozenset({"cos_d", "sin_d"})
+_OFFSET_KEYS = frozenset({"long_off", "lat_off", "ang_off"})
+_VEHICLE_DICT_KEYS = frozenset({"presence", "heading"}) | _POSITION_KEYS | _VELOCITY_KEYS | _DIRECTION_KEYS | (
+    _DESTINATION_KEYS | _OFFSET_KEYS
+)
+
 
 def _key(obj) -> int:
     return simvis_id(obj, id(obj))
@@ -65,9 +75,59 @@ class SimvisKinematicObservation(KinematicObservation):
             "vy": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
         }
 
+    def _feature_dict(self, obj, origin=None, observe_intentions: bool = True) -> dict:
+        """highway-env's ``obj.to_dict(origin, observe_intentions)``, the entries the observed features read.
+
+        For highway-env's own ``Vehicle.to_dict`` (on ``obj`` and ``origin``) the entries are read from the same
+        properties and combined with the same arithmetic (``x - origin.x``, ...), so each value is bitwise
+        to_dict's; entries no feature reads (``destination_direction``, ``lane_offset``, the origin's whole dict
+        per row) are not computed. Any other ``to_dict`` (road obstacles, overrides) is called as it is.
+        tests/test_observation_features.py checks both paths give the same observations.
+        """
+        if type(obj).to_dict is not Vehicle.to_dict or (
+            origin is not None and type(origin).to_dict is not Vehicle.to_dict
+        ):
+            return obj.to_dict(origin, observe_intentions=observe_intentions)
+        wanted = self._vehicle_feature_keys
+        d: dict = {}
+        if "presence" in wanted:
+            d["presence"] = 1
+        if wanted & _POSITION_KEYS:
+            d["x"], d["y"] = obj.position[0], obj.position[1]
+        if wanted & _VELOCITY_KEYS:
+            v = obj.velocity
+            d["vx"], d["vy"] = v[0], v[1]
+        if "heading" in wanted:
+            d["heading"] = obj.heading
+        if wanted & _DIRECTION_KEYS:
+            u = obj.direction
+            d["cos_h"], d["sin_h"] = u[0], u[1]
+        if wanted & _DESTINATION_KEYS:
+            if observe_intentions:
+                u = obj.destination_direction
+                d["cos_d"], d["sin_d"] = u[0], u[1]
+            else:
+                d["cos_d"] = d["sin_d"] = 0
+        if wanted & _OFFSET_KEYS:
+            off = obj.lane_offset
+            d["long_off"], d["lat_off"], d["ang_off"] = off[0], off[1], off[2]
+        if origin is not None:  # highway-env: d[key] -= origin_vehicle.to_dict()[key] for x, y, vx, vy
+            if "x" in d:
+                d["x"] -= origin.position[0]
+                d["y"] -= origin.position[1]
+            if "vx" in d:
+                v = origin.velocity
+                d["vx"] -= v[0]
+                d["vy"] -= v[1]
+        return d
+
+    @property
+    def _vehicle_feature_keys(self) -> frozenset:
+        return frozenset(self.features) & _VEHICLE_DICT_KEYS
+
     def _perceived_dict(self, state, obj, origin) -> dict:
         """highway-env's feature dict of ``obj``, with the pose and motion perception reports for it."""
-        d = obj.to_dict(origin, observe_intentions=self.observe_intentions)
+        d = self._feature_dict(obj, origin, self.observe_intentions)
         r = state.row(obj)
         if state.identity or r < 0:
             return d
@@ -116,7 +176,7 @@ class SimvisKinematicObservation(KinematicObservation):
         rows = [o for o in candidates if state.is_listed(o)][: self.vehicles_count - 1]
         self.last_rows = rows
         origin = ego if not self.absolute else None
-        data = [self._row(ego, ego.to_dict())]
+        data = [self._row(ego, self._feature_dict(ego))]
         data += [self._row(o, self._perceived_dict(state, o, origin), state) for o in rows]
         feats = np.array(data, dtype=np.float64)
         if self.normalize:
