@@ -9,10 +9,11 @@ first call in a fresh process (numba, empty cache) and with the cache. Then ``si
 probes (4 lanes x 64, 5 m apart: road visibility's layout) against 10 and 50 occluders of random highway scenes,
 in one call and as a loop over ``visibility`` of one probe each (the issue-25 target: 1 ms at 50 occluders).
 Prints tables and writes ``results/bench_visibility.json``; the machine load (``os.getloadavg``) is recorded
-before and after each row.
+before and after each row. An existing output is refused without ``--overwrite`` (with ``--probes-only``: an
+output that already has a probe section).
 
-    python scripts/bench_visibility.py [--scenes 20] [--sizes 5 20 50 100 200] [--raster-scenes 3]
-    python scripts/bench_visibility.py --probes-only   # only the probe rows, merged into the existing JSON
+    python scripts/bench_visibility.py [--scenes 20] [--sizes 5 20 50 100 200] [--raster-scenes 3] [--overwrite]
+    python scripts/bench_visibility.py --probes-only --overwrite  # only the probe rows, merged into the JSON
 """
 
 from __future__ import annotations
@@ -52,6 +53,16 @@ def _load() -> float | None:
         return None
 
 
+def _existing(path: Path) -> dict | None:
+    """The JSON already at ``path`` (None: no file, or an empty one); a clear error for one that is not JSON."""
+    if not path.exists() or path.stat().st_size == 0:
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        sys.exit(f"{path}: not JSON ({exc}); move it away or pass another --out")
+
+
 def first_call_seconds(cache_dir: str | None) -> float:
     """Seconds from ``import simvis`` to the end of the first ``visibility`` call in a fresh process, with numba's
     cache in ``cache_dir`` (a fresh empty folder: compile from scratch) or the default one (cached)."""
@@ -76,11 +87,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--probes-only", action="store_true",
                     help="run only the probe_visibility rows and replace that section of an existing --out")
     ap.add_argument("--out", type=Path, default=Path("results/bench_visibility.json"), help="the JSON written")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out (or its probe section)")
     args = ap.parse_args(argv)
+    old = _existing(args.out)
+    if old is not None and not args.overwrite and (not args.probes_only or "probe_visibility" in old):
+        ap.error(f"--out {args.out}: exists{' with a probe section' if args.probes_only else ''} (a committed "
+                 "result?); pass --overwrite to replace it")
 
     if args.probes_only:
         probes = bench_probes(np.random.default_rng(args.seed), args.probe_scenes, args.repeat)
-        old = json.loads(args.out.read_text()) if args.out.exists() else {"benchmark": "visibility"}
+        old = old if old is not None else {"benchmark": "visibility"}
         old["probe_visibility"] = probes
         write_json_atomic(args.out, old)
         print(f"wrote the probe_visibility section of {args.out}")
@@ -202,7 +218,7 @@ def bench_probes(rng: np.random.Generator, scenes: int, repeat: int) -> dict:
     print(f"target: 256 probes x 50 occluders <= {PROBE_TARGET_MS} ms (quiet machine): "
           f"{'met' if met else 'NOT met'} ({rows[-1]['probe_ms']:.2f} ms wall, {rows[-1]['probe_cpu_ms']:.2f} ms cpu)")
     return {"target_ms": PROBE_TARGET_MS, "timing": "median over scenes of the median of --repeat calls",
-            "rows": rows}
+            "target_met": met, "machine": machine_info(numba=numba.__version__), "rows": rows}
 
 
 PROBE_COLUMNS = [

@@ -77,9 +77,17 @@ def _clip(su, sv, n, a, b, c, eps, du, dv):
 @njit(**_INNER)
 def _tri(ax, ay, az, bx, by, bz, cx, cy, cz):
     """Signed solid angle of the spherical triangle (a, b, c), Van Oosterom & Strackee (1983)."""
-    la = np.sqrt(ax * ax + ay * ay + az * az)
-    lb = np.sqrt(bx * bx + by * by + bz * bz)
-    lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+    return _tri_n(ax, ay, az, bx, by, bz, cx, cy, cz, _norm(ax, ay, az), _norm(bx, by, bz), _norm(cx, cy, cz))
+
+
+@njit(**_INNER)
+def _norm(x, y, z):
+    return np.sqrt(x * x + y * y + z * z)
+
+
+@njit(**_INNER)
+def _tri_n(ax, ay, az, bx, by, bz, cx, cy, cz, la, lb, lc):
+    """``_tri`` given the vertices' norms (``_norm``): a fan shares them between its triangles."""
     num = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
     den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb \
         + (bx * cx + by * cy + bz * cz) * la
@@ -97,13 +105,15 @@ def _lifted_area(u, v, n, fr):
     b0 = u[1] * fr[0, 0] + v[1] * fr[1, 0] + fr[2, 0]
     b1 = u[1] * fr[0, 1] + v[1] * fr[1, 1] + fr[2, 1]
     b2 = u[1] * fr[0, 2] + v[1] * fr[1, 2] + fr[2, 2]
+    la, lb = _norm(a0, a1, a2), _norm(b0, b1, b2)
     total = 0.0
     for k in range(2, n):
         c0 = u[k] * fr[0, 0] + v[k] * fr[1, 0] + fr[2, 0]
         c1 = u[k] * fr[0, 1] + v[k] * fr[1, 1] + fr[2, 1]
         c2 = u[k] * fr[0, 2] + v[k] * fr[1, 2] + fr[2, 2]
-        total += _tri(a0, a1, a2, b0, b1, b2, c0, c1, c2)
-        b0, b1, b2 = c0, c1, c2
+        lc = _norm(c0, c1, c2)
+        total += _tri_n(a0, a1, a2, b0, b1, b2, c0, c1, c2, la, lb, lc)
+        b0, b1, b2, lb = c0, c1, c2, lc
     return abs(total)
 
 
@@ -200,6 +210,7 @@ def _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_t
     out_n = np.empty(6 * nb, dtype=np.int64)
     out_area = np.empty(6 * nb)
     cor = np.empty((8, 3))
+    cor_tol = np.empty(8)
     loop = np.empty((6, 3))
     planes = np.zeros((6, 3))
     bu, bv, cu, cv = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
@@ -257,21 +268,31 @@ def _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_t
         dist = np.sqrt(cx * cx + cy * cy + cz * cz)
         radius = np.sqrt(hx * hx + hy * hy + hz * hz)
         half = np.arcsin(min(radius / dist, 1.0)) if dist > radius else np.pi
+        reach = half + face_cap + 1e-9  # a cube face is cut only within this angle of the box's centre
+        cos_reach = np.cos(reach) if reach < np.pi else -2.0  # (beyond pi: every angle is within reach)
+        for q in range(8):  # each corner's ahead threshold once, not once per cube face (the same values)
+            cor_tol[q] = ahead_tol * np.sqrt(cor[q, 0] ** 2 + cor[q, 1] ** 2 + cor[q, 2] ** 2)
         for f in range(6):
             ex, ey, ez = frames[f, 2, 0], frames[f, 2, 1], frames[f, 2, 2]
             ahead = True
             anyfront = False
             for q in range(8):
                 al = cor[q, 0] * ex + cor[q, 1] * ey + cor[q, 2] * ez
-                if not (al > ahead_tol * np.sqrt(cor[q, 0] ** 2 + cor[q, 1] ** 2 + cor[q, 2] ** 2)):
+                if not (al > cor_tol[q]):
                     ahead = False
                 if al > 0.0:
                     anyfront = True
+                if anyfront and not ahead:
+                    break  # both answers are final
             project = ahead and (not single or f == f0)
             cut = anyfront and not ahead
             if cut:
                 cosang = min(max((cx * ex + cy * ey + cz * ez) / dist, -1.0), 1.0)
-                if np.arccos(cosang) > half + face_cap + 1e-9:
+                # arccos only near the threshold: clearly beyond it (in cosine, with a margin far above
+                # rounding) the answer is the same
+                if cosang < cos_reach - 1e-12:
+                    cut = False
+                elif cosang <= cos_reach + 1e-12 and np.arccos(cosang) > reach:
                     cut = False
             if not (project or cut):
                 continue
@@ -284,9 +305,12 @@ def _chart_polygons(boxes, origins, sil_table, sil_len, signs, frames, surface_t
                     dz = loop[q, 0] * ex + loop[q, 1] * ey + loop[q, 2] * ez
                     bu[q], bv[q] = dx / dz, dy / dz
                 m = n_loop
+                la, lb = _norm(loop[0, 0], loop[0, 1], loop[0, 2]), _norm(loop[1, 0], loop[1, 1], loop[1, 2])
                 for q in range(1, n_loop - 1):
-                    area += _tri(loop[0, 0], loop[0, 1], loop[0, 2], loop[q, 0], loop[q, 1], loop[q, 2],
-                                 loop[q + 1, 0], loop[q + 1, 1], loop[q + 1, 2])
+                    lc = _norm(loop[q + 1, 0], loop[q + 1, 1], loop[q + 1, 2])
+                    area += _tri_n(loop[0, 0], loop[0, 1], loop[0, 2], loop[q, 0], loop[q, 1], loop[q, 2],
+                                   loop[q + 1, 0], loop[q + 1, 1], loop[q + 1, 2], la, lb, lc)
+                    lb = lc
                 area = abs(area)
             else:
                 if not have_planes:
@@ -685,6 +709,12 @@ def _other_face_rows(corners, normals, faces_tbl, a, fa, b, fb, en, rows):
     edge planes and the entry-depth split ``h_a n_b - h_b n_a``; False where the two faces lie in one plane (equal
     depth on every shared ray: no cone)."""
     _face_edge_planes(corners, b, fb, faces_tbl, en)
+    return _split_rows(corners, normals, faces_tbl, a, fa, b, fb, en, rows)
+
+
+@njit(**_INNER)
+def _split_rows(corners, normals, faces_tbl, a, fa, b, fb, en, rows):
+    """``_other_face_rows`` given ``fb``'s edge planes ``en`` (4, 3) (``_face_edge_planes``, made once per face)."""
     ni, nj = normals[a, fa], normals[b, fb]
     qi, qj = corners[a, faces_tbl[fa, 0]], corners[b, faces_tbl[fb, 0]]
     h_i = ni[0] * qi[0] + ni[1] * qi[1] + ni[2] * qi[2]
@@ -861,31 +891,40 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
     if depth:
         _box_frames(boxes, origin, cos_h, sin_h, surface_tol, signs, corners, normals, front)
 
+    # every polygon in one set of arrays: the chart polygons (rows < n_poly), then room for the interpenetration
+    # cones of the probe polygon at hand (rows n_poly ..), so that _subtract_one reads the occluders where they
+    # are instead of from per-probe copies
+    spare = 64
+    g_uv = np.empty((n_poly + spare, MAXV, 2))
+    g_nv = np.empty(n_poly + spare, dtype=np.int64)
+    for k in range(n_poly):
+        for v in range(MAXV):
+            g_uv[k, v, 0], g_uv[k, v, 1] = uv[k, v, 0], uv[k, v, 1]
+        g_nv[k] = nv[k]
     # each occluder polygon's edge lines as _subtract_one draws them: a probe polygon inside all of them is
     # covered by that occluder alone, and its visible area is 0 whatever else is in front
-    line_a, line_b, line_c = np.empty((n_poly, MAXV)), np.empty((n_poly, MAXV)), np.empty((n_poly, MAXV))
-    n_line = np.zeros(n_poly, dtype=np.int64)
+    line_a, line_b, line_c = np.empty((n_poly + spare, MAXV)), np.empty((n_poly + spare, MAXV)), \
+        np.empty((n_poly + spare, MAXV))
+    n_line = np.zeros(n_poly + spare, dtype=np.int64)
     for q in range(first_occ, n_poly):
         n_line[q] = _edge_lines(uv, nv, q, line_a[q], line_b[q], line_c[q])
+    # the edge planes of each occluder face, made when an interpenetrating probe first needs them
+    face_en = np.empty((nb, 6, 4, 3))
+    face_en_made = np.zeros((nb, 6), dtype=np.bool_)
 
     seen = np.zeros(n_probes)
     total = np.zeros(n_probes)
     cap_occ = 64
-    local_uv = np.empty((cap_occ + 1, MAXV, 2))
-    local_nv = np.empty(cap_occ + 1, dtype=np.int64)
-    local_area = np.empty(cap_occ)
-    local_la, local_lb, local_lc = np.empty((cap_occ + 1, MAXV)), np.empty((cap_occ + 1, MAXV)), \
-        np.empty((cap_occ + 1, MAXV))
-    local_nl = np.empty(cap_occ + 1, dtype=np.int64)
+    sub_row = np.empty(cap_occ, dtype=np.int64)  # the occluders of the probe polygon at hand: rows of g_uv
+    sub_area = np.empty(cap_occ)
     rows = np.zeros((9, 3))
     sq_u, sq_v, sq_n = np.empty((6, MAXV)), np.empty((6, MAXV)), np.empty(6, dtype=np.int64)
-    en_i, en_j = np.empty((4, 3)), np.empty((4, 3))
+    en_i = np.empty((4, 3))
     bu, bv, cu, cv = np.empty(MAXV), np.empty(MAXV), np.empty(MAXV), np.empty(MAXV)
     cand = np.empty(n_occ, dtype=np.int64)
     face_pairs = np.empty((36, 2), dtype=np.int64)
     cand_kind = np.empty(n_occ, dtype=np.int64)
     order_buf = np.empty(cap_occ, dtype=np.int64)
-    face_of = np.empty(1, dtype=np.int64)
     cap = 256
     pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
     ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
@@ -932,6 +971,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
             seen[i] += area[t]
             continue
         m = 0
+        n_cones = 0
         for sq in range(6):
             sq_n[sq] = -1  # the square clipped by each probe face's edge planes: not made yet
         for kind in range(4):
@@ -941,23 +981,17 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                 q = cand[r]
                 if m + 36 > cap_occ:
                     cap_occ *= 2
-                    local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl = _grown(
-                        local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl, cap_occ)
+                    sub_row, sub_area = _grown_rows(sub_row, sub_area, cap_occ)
                 if kind < 2:
-                    # element by element: a slice assignment would copy through a temporary
-                    for v in range(MAXV):
-                        local_uv[m + 1, v, 0], local_uv[m + 1, v, 1] = uv[q, v, 0], uv[q, v, 1]
-                        local_la[m + 1, v], local_lb[m + 1, v], local_lc[m + 1, v] = line_a[q, v], line_b[q, v], \
-                            line_c[q, v]
-                    local_nv[m + 1] = nv[q]
-                    local_area[m] = area[q]
-                    local_nl[m + 1] = n_line[q]
+                    sub_row[m] = q
+                    sub_area[m] = area[q]
                     m += 1
                     continue
                 # interpenetrating: per pair of front faces (fa of the probe, fb of the occluder), the square
                 # clipped by fa's edge planes (kept for every occluder of this probe polygon), then by fb's and
                 # the entry-depth split -- the cones of _pair_planes, clipped as _clip_square clips them
-                for r2 in range(_front_face_pairs(front, i, box[q], face_pairs)):
+                j = box[q]
+                for r2 in range(_front_face_pairs(front, i, j, face_pairs)):
                     fa, fb = face_pairs[r2, 0], face_pairs[r2, 1]
                     if sq_n[fa] < 0:
                         _target_face_rows(corners, front, faces_tbl, neighbour, i, fa, en_i, rows)
@@ -966,38 +1000,45 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
                         sq_n[fa] = _clip_planes(rows, 0, 4, f, frames, sq_u[fa], sq_v[fa], 4, cu, cv)
                     if sq_n[fa] < 3:
                         continue  # the probe face's cone misses this chart face
-                    if not _other_face_rows(corners, normals, faces_tbl, i, fa, box[q], fb, en_j, rows):
+                    if not face_en_made[j, fb]:
+                        _face_edge_planes(corners, j, fb, faces_tbl, face_en[j, fb])
+                        face_en_made[j, fb] = True
+                    if not _split_rows(corners, normals, faces_tbl, i, fa, j, fb, face_en[j, fb], rows):
                         continue
                     for v in range(sq_n[fa]):
                         bu[v], bv[v] = sq_u[fa, v], sq_v[fa, v]
                     n_cone = _clip_planes(rows, 4, 9, f, frames, bu, bv, sq_n[fa], cu, cv)
                     if n_cone < 3:
                         continue
-                    local_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
-                    _store(bu, bv, n_cone, local_uv, m + 1)
-                    local_nv[m + 1] = n_cone
-                    local_nl[m + 1] = _edge_lines(local_uv, local_nv, m + 1, local_la[m + 1], local_lb[m + 1],
-                                                  local_lc[m + 1])
+                    row = n_poly + n_cones
+                    if row >= g_uv.shape[0]:
+                        g_uv, g_nv, line_a, line_b, line_c, n_line = _grown_polygons(g_uv, g_nv, line_a, line_b,
+                                                                                     line_c, n_line,
+                                                                                     2 * g_uv.shape[0])
+                    sub_area[m] = _lifted_area(bu, bv, n_cone, frames[f])
+                    _store(bu, bv, n_cone, g_uv, row)
+                    g_nv[row] = n_cone
+                    n_line[row] = _edge_lines(g_uv, g_nv, row, line_a[row], line_b[row], line_c[row])
+                    sub_row[m] = row
+                    n_cones += 1
                     m += 1
         if m == 0:
             seen[i] += area[t]
             continue
-        for v in range(MAXV):
-            local_uv[0, v, 0], local_uv[0, v, 1] = uv[t, v, 0], uv[t, v, 1]
-        local_nv[0] = nv[t]
         # largest (nearest) first, stable (the one-probe route's lexsort): an insertion sort of a few entries
         if order_buf.shape[0] < m:
             order_buf = np.empty(2 * m, dtype=np.int64)
         for r in range(m):
             g = r
-            while g > 0 and local_area[order_buf[g - 1] - 1] < local_area[r]:
+            while g > 0 and sub_area[order_buf[g - 1]] < sub_area[r]:
                 order_buf[g] = order_buf[g - 1]
                 g -= 1
-            order_buf[g] = r + 1
-        face_of[0] = f
+            order_buf[g] = r
+        for r in range(m):
+            order_buf[r] = sub_row[order_buf[r]]
         while True:
-            got = _subtract_one(local_uv, local_nv, frames, face_of, 0, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc,
-                                local_la, local_lb, local_lc, local_nl, wu, wv, du, dv)
+            got = _subtract_one(g_uv, g_nv, frames, face, t, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc,
+                                line_a, line_b, line_c, n_line, wu, wv, du, dv)
             if got >= 0.0:
                 break
             cap *= 8
@@ -1013,18 +1054,26 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
 
 
 @njit(**_INNER)
-def _grown(local_uv, local_nv, local_area, local_la, local_lb, local_lc, local_nl, cap):
-    """The per-probe occluder buffers with room for ``cap`` occluders, contents kept."""
-    new_uv = np.empty((cap + 1, MAXV, 2))
-    new_nv = np.empty(cap + 1, dtype=np.int64)
+def _grown_rows(sub_row, sub_area, cap):
+    """The per-probe-polygon occluder list with room for ``cap`` entries, contents kept."""
+    new_row = np.empty(cap, dtype=np.int64)
     new_area = np.empty(cap)
-    new_la, new_lb, new_lc = np.empty((cap + 1, MAXV)), np.empty((cap + 1, MAXV)), np.empty((cap + 1, MAXV))
-    new_nl = np.empty(cap + 1, dtype=np.int64)
-    new_uv[: local_uv.shape[0]] = local_uv
-    new_nv[: local_nv.shape[0]] = local_nv
-    new_area[: local_area.shape[0]] = local_area
-    new_la[: local_la.shape[0]] = local_la
-    new_lb[: local_lb.shape[0]] = local_lb
-    new_lc[: local_lc.shape[0]] = local_lc
-    new_nl[: local_nl.shape[0]] = local_nl
-    return new_uv, new_nv, new_area, new_la, new_lb, new_lc, new_nl
+    new_row[: sub_row.shape[0]] = sub_row
+    new_area[: sub_area.shape[0]] = sub_area
+    return new_row, new_area
+
+
+@njit(**_INNER)
+def _grown_polygons(uv, nv, la, lb, lc, n_line, rows):
+    """The polygon arrays and their edge lines with room for ``rows`` polygons, contents kept."""
+    new_uv = np.empty((rows, MAXV, 2))
+    new_nv = np.empty(rows, dtype=np.int64)
+    new_la, new_lb, new_lc = np.empty((rows, MAXV)), np.empty((rows, MAXV)), np.empty((rows, MAXV))
+    new_nl = np.zeros(rows, dtype=np.int64)
+    new_uv[: uv.shape[0]] = uv
+    new_nv[: nv.shape[0]] = nv
+    new_la[: la.shape[0]] = la
+    new_lb[: lb.shape[0]] = lb
+    new_lc[: lc.shape[0]] = lc
+    new_nl[: n_line.shape[0]] = n_line
+    return new_uv, new_nv, new_la, new_lb, new_lc, new_nl
