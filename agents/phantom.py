@@ -22,7 +22,7 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    branches off ahead of it -- and lanes into the start of the ego's lane are not conflicts, lanes merging into
    the route ahead are). Its phantom stands at the hidden probe nearest the conflict zone on that lane or
    upstream of it (through the lanes that lead into it, up to ``lookahead`` m), and drives toward the zone at
-   the lane's speed limit plus ``phantom_speed_margin``. A candidate target speed is kept if the ego can stop
+   the lane's *speed bound* plus ``phantom_speed_margin``. A candidate target speed is kept if the ego can stop
    ``stop_margin`` before the zone (1.'s stopping distance) **or** it has left the zone ``clear_margin_s``
    before the phantom's front can reach it (:func:`clearing_time`). Once the ego cannot stop before the zone any
    more (its footprint is in it, or ``v^2 / (2 comfort_decel)`` exceeds the distance), that conflict is
@@ -31,6 +31,11 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    that could stop before the zone after ``reaction_time`` at ``phantom_decel`` does not restrict. The pure worst
    case (``phantom_decel=0``) never crossed the junction or turned left in tuning: no position from which the ego
    can still stop sees far enough past the corner buildings or the queued left-turners.
+   **Perceived leaders** (``leader_accel``; set-based occlusion reasoning, Orzechowski et al. 2018, Koschi &
+   Althoff): a hidden road user cannot overtake a perceived one ahead of it on its single-lane path to the zone.
+   A phantom behind a perceived road user arrives no sooner than that road user's rear can reach the zone (or
+   the end of its lane, where it may turn off the path), accelerating from its perceived speed at most at
+   ``leader_accel`` up to its lane's speed bound (:func:`reach_time`), plus the phantom's own way from there.
 3. **Approach and creep.** Approaching a zone it may not enter yet is allowed at any speed from which it can stop
    before it (2.); within ``creep_distance`` of such a zone the target speed is at most ``creep_speed`` (at least
    the lowest non-zero target speed: the ego must be able to move). So it creeps toward the point where sight
@@ -38,9 +43,14 @@ traffic; the phantom rules only take options away (an action is never bolder tha
    enough for 2.'s clearing test, it goes.
 4. **Lane changes** (MOBIL's choice, and rule 7's mandatory merge out of a dropping lane): refused unless rule 1
    holds on the target lane at the ego's speed, and a phantom at the nearest hidden probe behind the ego on the
-   target lane (or upstream of it), driving at that lane's speed limit plus the margin, could stop behind the
+   target lane (or upstream of it), driving at that lane's speed bound plus the margin, could stop behind the
    ego after ``reaction_time`` at ``comfort_decel`` (the ego keeping its speed), with ``stop_margin`` to spare.
    A phantom beside the ego refuses it.
+
+**Speed bound.** A lane's speed bound is its speed limit, or the scenario's bound on its road users' speeds where
+that is lower (``env.unwrapped.road_user_speed_bound()``: a fact of what the scenario spawns, not of the episode's
+draws; the occluded merge's traffic cruises at 26-33 m/s on 40 m/s main lanes). highway-env's IDM clips its target
+speed to the lane's limit, so the limit bounds every IDM vehicle where the env knows nothing tighter.
 
 The action is IDM + MOBIL's if it passes the rules; else the fastest longitudinal candidate that passes and is
 not faster than IDM + MOBIL's; else ``SLOWER``.
@@ -72,7 +82,8 @@ class HiddenRoadUserParams:
     #: ``hidden`` flags, i.e. its threshold). Probes the map marks hidden for another reason (beyond perception
     #: range) stay hidden at any threshold.
     visibility_threshold: float | None = None
-    #: A phantom drives at its lane's speed limit plus this (m/s; may be negative, floored at 0). Tuned
+    #: A phantom drives at its lane's speed bound (:meth:`WorstCaseHiddenPlanner.speed_bound`) plus this (m/s; may
+    #: be negative, floored at 0). Tuned
     #: (docs/planners.md): -2 with ``phantom_decel`` 4; +2 with a phantom that never brakes never crossed the
     #: junction (17 of 20 tuning episodes timed out, the other 3 were hit while waiting).
     phantom_speed_margin: float = -2.0
@@ -101,13 +112,19 @@ class HiddenRoadUserParams:
     #: Length of a phantom (m): its rear is half of it before a hidden probe's centre, its front half after.
     #: None: the map's probe length (its reference class).
     phantom_length: float | None = None
+    #: Rule 2's perceived leaders: a phantom cannot overtake a perceived road user ahead of it on its single-lane
+    #: path to the zone, and that road user's rear reaches the zone (or the end of its lane, where it may turn
+    #: off the path) no sooner than from its perceived speed accelerating at most at this (m/s^2) up to its lane's
+    #: speed bound. Default: highway-env's ``IDMVehicle.ACC_MAX`` (6, what its IDM vehicles are clipped to).
+    #: None: perceived road users do not bound the phantoms.
+    leader_accel: float | None = 6.0
 
     #: Fields that must be > 0; the others (but the margin, any finite value) must be >= 0.
-    _POSITIVE = ("comfort_decel", "conflict_distance", "lookahead")
+    _POSITIVE = ("comfort_decel", "conflict_distance", "lookahead", "leader_accel")
 
     def __post_init__(self) -> None:
         check_number_fields(self, positive=self._POSITIVE, signed=("phantom_speed_margin",),
-                            optional=("visibility_threshold", "phantom_length"))
+                            optional=("visibility_threshold", "phantom_length", "leader_accel"))
         if self.visibility_threshold is not None and self.visibility_threshold > 1.0:
             raise ValueError(f"HiddenRoadUserParams.visibility_threshold must be in [0, 1], "
                              f"got {self.visibility_threshold!r}")
@@ -318,21 +335,44 @@ def predecessors(net, lane_index, tol: float = 1.0) -> list[tuple]:
     return out
 
 
-def upstream_lanes(net, lane_index, before: float, lookahead: float):
+def upstream_lanes(net, lane_index, before: float, lookahead: float, with_into: bool = False):
     """``(lane index, lane, distance, first)`` for ``lane_index`` and the lanes leading into it (:func:`predecessors`,
     depth first), each once, while the distance is below ``lookahead``: ``distance`` [m] runs from the lane's start
-    to a reference point on ``lane_index`` at arc ``before`` (for ``lane_index`` itself, ``first``: ``before``)."""
-    todo, seen = [(tuple(lane_index), None)], set()
+    to a reference point on ``lane_index`` at arc ``before`` (for ``lane_index`` itself, ``first``: ``before``).
+    ``with_into``: a fifth item, the lane index it leads into on the way to ``lane_index`` (None for that one)."""
+    todo, seen = [(tuple(lane_index), None, None)], set()
     while todo:
-        li, after = todo.pop()  # after: distance from this lane's end to the reference point (None: lane_index)
+        li, after, into = todo.pop()  # after: distance from this lane's end to the reference point (None: lane_index)
         if li in seen:
             continue
         seen.add(li)
         lane = net.get_lane(li)
         distance = float(before) if after is None else after + float(lane.length)
-        yield li, lane, distance, after is None
+        yield (li, lane, distance, after is None, into) if with_into else (li, lane, distance, after is None)
         if distance < lookahead:
-            todo.extend((p, distance) for p in predecessors(net, li))
+            todo.extend((p, distance, li) for p in predecessors(net, li))
+
+
+def reach_time(distance: float, v: float, accel: float, v_max: float) -> float:
+    """Earliest time [s] to cover ``distance`` [m] from speed ``v`` [m/s], accelerating at most at ``accel``
+    [m/s^2] up to ``v_max`` (a faster ``v`` is kept); 0 for ``distance`` <= 0.
+
+    >>> reach_time(3.0, 0.0, 6.0, 10.0)  # 3 = 6 t^2 / 2
+    1.0
+    >>> reach_time(20.0, 10.0, 6.0, 10.0), reach_time(0.0, 0.0, 6.0, 10.0)
+    (2.0, 0.0)
+    """
+    if distance <= 0:
+        return 0.0
+    v = max(float(v), 0.0)
+    top = max(float(v_max), v)
+    if top <= 0:
+        return float("inf")
+    t1 = (top - v) / accel
+    d1 = v * t1 + 0.5 * accel * t1 * t1
+    if distance <= d1:
+        return float((np.sqrt(v * v + 2.0 * accel * distance) - v) / accel)
+    return float(t1 + (distance - d1) / top)
 
 
 # ------------------------------------------------------------------------------------------------ the planner
@@ -366,6 +406,8 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         self.rule_counts: dict[str, int] = dict.fromkeys(("decisions", *self.RULES), 0)
         #: The road-visibility map of the last decision (the rules' methods read it; None before the first).
         self.map = None
+        #: The perceived road users of the last decision (rule 2's leaders; None: no leaders).
+        self.perceived: Perceived | None = None
         self._fired: set = set()
         self._clear = np.inf
         self._conflicts: list[_ConflictState] = []
@@ -382,6 +424,7 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
         """IDM + MOBIL's action, restricted by the phantom rules (module docstring)."""
         u, per = unwrapped, perceived
         self.map = self.road_visibility(u)
+        self.perceived = per
         self._fired = set()
         try:
             if self.map.constant:  # nothing is hidden: IDM + MOBIL
@@ -415,9 +458,17 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
             return float(self.h.phantom_length)
         return float(self.map.probe_size[0])
 
+    def speed_bound(self, lane) -> float:
+        """The highest speed [m/s] a road user can drive on ``lane``: its speed limit, or the scenario's bound on
+        its road users' speeds where that is lower (``env.unwrapped.road_user_speed_bound()``, a scenario fact:
+        the occluded merge draws its traffic at 26-32 m/s on 40 m/s lanes)."""
+        limit = float(lane.speed_limit)
+        bound = self.env.unwrapped.road_user_speed_bound()
+        return limit if bound is None else min(limit, float(bound))
+
     def phantom_speed(self, lane) -> float:
-        """Speed [m/s] of a phantom on ``lane``: its speed limit plus ``phantom_speed_margin``, at least 0."""
-        return max(float(lane.speed_limit) + self.h.phantom_speed_margin, 0.0)
+        """Speed [m/s] of a phantom on ``lane``: :meth:`speed_bound` plus ``phantom_speed_margin``, at least 0."""
+        return max(self.speed_bound(lane) + self.h.phantom_speed_margin, 0.0)
 
     # -- kinematics --------------------------------------------------------------------------------------
     @staticmethod
@@ -450,13 +501,16 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
     # -- rule 2 -------------------------------------------------------------------------------------------
     def phantom_arrival(self, u, conflict: Conflict) -> float:
         """Rule 2: the earliest time [s] a phantom hidden on the conflicting lane, or upstream of it within
-        ``lookahead``, can reach the conflict zone at its lane's speed limit plus ``phantom_speed_margin``; 0 if a
+        ``lookahead``, can reach the conflict zone at its lane's speed bound plus ``phantom_speed_margin``; 0 if a
         hidden probe lies in the zone, ``inf`` if none. With ``phantom_decel`` > 0 only phantoms that could not
         stop before the zone count."""
         half = 0.5 * self.phantom_length()
         best = np.inf
-        for li, lane, before, first in upstream_lanes(u.road.network, conflict.lane_index, conflict.lane_in,
-                                                      self.h.lookahead):
+        chain = list(upstream_lanes(u.road.network, conflict.lane_index, conflict.lane_in, self.h.lookahead,
+                                    with_into=True))
+        leaders = self.leaders(chain)
+        into = {li: nxt for li, _, _, _, nxt in chain}
+        for li, lane, before, first, _ in chain:
             speed = self.phantom_speed(lane)
             s = self.hidden_s(li, lane)
             if first:
@@ -464,9 +518,47 @@ class WorstCaseHiddenPlanner(IDMMobilPlanner):
             gap = np.maximum(before - (s + half), 0.0)
             if self.h.phantom_decel > 0:  # rule 2's yielding phantom: one that can stop before the zone does not count
                 gap = gap[gap < speed * self.h.reaction_time + speed * speed / (2.0 * self.h.phantom_decel)]
-            if gap.size:
-                best = min(best, float(gap.min()) / speed if speed > 0 else np.inf)
+            if not gap.size or speed <= 0:
+                continue
+            t = gap / speed
+            path, cur = set(), li  # the lanes from this one to the conflict lane: its single-lane path
+            while cur is not None:
+                path.add(cur)
+                cur = into[cur]
+            for lead_li, rear, exit_, t_exit in leaders:
+                if lead_li in path:  # ahead of the phantom on its path: it arrives no sooner than behind it
+                    ahead = (rear <= gap) if lead_li == li else np.ones(gap.shape, bool)
+                    t = np.where(ahead, np.maximum(t, t_exit + exit_ / speed), t)
+            best = min(best, float(t.min()))
         return best
+
+    def leaders(self, chain) -> list[tuple[tuple, float, float, float]]:
+        """Rule 2's perceived leaders on the lanes of ``chain`` (:func:`upstream_lanes` ``with_into``): per perceived
+        road user whose centre lies on one of them (within half a lane width of its centre line, heading within
+        45 degrees of it), ``(lane index, rear, exit, t_exit)``: the distances [m] of its rear and of the point where
+        it may leave the phantoms' path (the zone on the conflict lane, else its lane's end) to the zone, and the
+        earliest time [s] its rear reaches that point (:func:`reach_time` at ``leader_accel`` up to the lane's
+        speed bound). Empty with ``leader_accel=None`` or no perceived road users."""
+        per = self.perceived
+        if self.h.leader_accel is None or per is None or len(per) == 0:
+            return []
+        out = []
+        speeds = per.speed
+        for k in range(len(per)):
+            xy = per.xy[k]
+            for li, lane, before, first, _ in chain:
+                s, lat = (float(x) for x in lane.local_coordinates(xy))
+                if not (0.0 <= s <= float(lane.length) and abs(lat) <= 0.5 * float(lane.width_at(s))):
+                    continue
+                dh = (float(per.heading[k]) - float(lane.heading_at(s)) + np.pi) % (2.0 * np.pi) - np.pi
+                if abs(dh) > np.pi / 4:
+                    continue
+                rear = before - s + 0.5 * float(per.length[k])
+                exit_ = 0.0 if first else before - float(lane.length)
+                t_exit = reach_time(rear - exit_, float(speeds[k]), self.h.leader_accel, self.speed_bound(lane))
+                out.append((li, rear, exit_, t_exit))
+                break
+        return out
 
     def conflict_states(self, u, ego) -> list[_ConflictState]:
         """The conflicts ahead that still restrict (rule 2): not committed, a phantom can reach them."""
@@ -606,5 +698,5 @@ if WorstCaseHiddenPlanner.name not in PLANNERS:
 
 __all__ = [
     "Conflict", "HiddenRoadUserParams", "WorstCaseHiddenPlanner", "clearing_time", "make_worst_case_planner",
-    "predecessors", "route_conflicts", "route_lanes", "stopping_distance", "upstream_lanes",
+    "predecessors", "reach_time", "route_conflicts", "route_lanes", "stopping_distance", "upstream_lanes",
 ]

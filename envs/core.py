@@ -280,6 +280,14 @@ class SimvisEnvMixin:
         return env_road_visibility(self)
 
     # ---------------------------------------------------------------- episode outcome
+    def road_user_speed_bound(self) -> float | None:
+        """The highest speed [m/s] a road user other than the ego can drive in this env's config: a scenario
+        fact (what the scenario spawns: its speed ranges, not the episode's draws), which planners may read.
+        None where the env knows no bound below its lanes' speed limits (highway-env's IDM clips its target
+        speed to the lane's limit, so the limit bounds every IDM vehicle once it has settled). Scenario envs that
+        draw their traffic's speeds override it."""
+        return None
+
     def ego_arrived(self) -> bool:
         """Whether the ego has reached the scenario's goal (never in a scenario without one); crashed or not."""
         return False

@@ -69,6 +69,9 @@ BARRIER_Y = 6.0
 BARRIER_THICKNESS = 0.3
 #: The conflict vehicle's size: a car (a truck would be seen over the barrier).
 CONFLICT_CAR = (4.6, 1.9, 1.5)
+#: Each main-road vehicle but the conflict car cruises at its lane's drawn speed plus a uniform draw in
+#: [-SPEED_JITTER, SPEED_JITTER] m/s (its IDM target speed).
+SPEED_JITTER = 1.0
 
 #: The occluded merge's config keys: defaults, bounds, docs (docs/scenarios.md's table) and checks, in one table.
 MERGE_KEYS: tuple[ConfigKey, ...] = (
@@ -124,6 +127,12 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
 
     def _is_truncated(self) -> bool:
         return self.time >= self.config["duration"]
+
+    def road_user_speed_bound(self) -> float:
+        """The fastest main-road vehicle's IDM target speed: the top of ``main_speed`` plus ``SPEED_JITTER`` (32 + 1
+        m/s by default, below the main lanes' 40 m/s limit). highway-env's IDM accelerates toward its target speed
+        and never past it, and only the ego drives on the ramp."""
+        return float(self.scenario_ranges["main_speed"][1]) + SPEED_JITTER
 
     def ego_arrived(self) -> bool:
         """Past the acceleration lane's end by ``EXIT_AFTER`` m: the ego has merged."""
@@ -236,7 +245,7 @@ class SimvisOccludedMergeEnv(ScenarioMixin, SimvisMergeEnv):
             s = lane.local_coordinates(np.array([x, lane_id * 4.0]))[0]
             is_anchor = anchored and k == 0
             size = ("car", *CONFLICT_CAR) if is_anchor else traffic_size(mix, rng)
-            v_i = speed if is_anchor else max(speed + float(rng.uniform(-1.0, 1.0)), 0.0)
+            v_i = speed if is_anchor else max(speed + float(rng.uniform(-SPEED_JITTER, SPEED_JITTER)), 0.0)
             v = add_lane_vehicle(road, lane, s, v_i, size)
             if is_anchor:
                 anchor = v
