@@ -318,7 +318,7 @@ def _run(script, args, timeout=600):
 
 
 @pytest.mark.usefixtures("one_torch_thread")
-def test_mixed_dataset_and_scenario_evaluation_end_to_end(tmp_path):
+def test_mixed_dataset_and_scenario_evaluation_end_to_end(tmp_path, run_script):
     data = tmp_path / "data"
     base = ["--out", str(data), "--frames", "2", "--workers", "1", "--pattern", "vlp16", "--densities", "2", "3"]
     _run("make_lidar_dataset.py", [*base, "--envs", "simvis/intersection-fast-v0", "simvis/left-turn-v0",
@@ -361,8 +361,11 @@ def test_mixed_dataset_and_scenario_evaluation_end_to_end(tmp_path):
             "upsample_channels": [8, 8, 8], "head_channels": 16, "head_hidden": 8}
     Detector(DetectorConfig.from_dict({**DetectorConfig().to_dict(), **tiny})).save(tmp_path / "m.pt")
     out = tmp_path / "results"
-    _run("evaluate_detector_scenarios.py", ["--model", f"tiny={tmp_path / 'm.pt'}", "--data", str(data),
-                                            "--cache", str(tmp_path / "cache"), "--out", str(out)])
+    # in-process (conftest.run_script: no second interpreter start with torch); the dataset script above stays a
+    # subprocess, its episodes run in forked workers
+    code, stdout, err = run_script("evaluate_detector_scenarios.py", "--model", f"tiny={tmp_path / 'm.pt'}", "--data",
+                                   data, "--cache", tmp_path / "cache", "--out", out)
+    assert code == 0, f"evaluate_detector_scenarios.py failed:\n{stdout[-2000:]}\n{err[-4000:]}"
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"]["test_per_scenario"].keys() == {"intersection-fast-v0", "left-turn-v0",
                                                        "highway-fast-v0+parked20"}

@@ -134,14 +134,36 @@ def test_make_targets_in_pages_exist():
 
 
 @pytest.mark.parametrize("script", sorted(script_flags()), ids=lambda s: Path(s).stem)
-def test_script_commands_in_pages_parse(script):
+def test_script_commands_in_pages_parse(script, run_script):
+    # in-process (conftest.run_script): an interpreter start with torch costs 2-4 CPU-s per script; a real
+    # process start is tested once, test_a_script_runs_the_same_in_its_own_process below
     path = ROOT / script
-    assert path.is_file(), f"the docs run {script}, which does not exist"
-    proc = subprocess.run([sys.executable, str(path), "--help"], cwd=ROOT, capture_output=True, text=True,
+    assert path.is_file() and path.parent == ROOT / "scripts", f"the docs run {script}, which does not exist"
+    code, out, err = run_script(path.name, "--help")
+    assert code == 0, err[-2000:]
+    missing = [f for f in script_flags()[script] if f not in out and f != "--help"]
+    assert not missing, f"the docs pass {missing} to {script}, whose --help does not list them"
+
+
+def test_a_script_runs_the_same_in_its_own_process(run_script):
+    """The --help checks above run the scripts in-process: one script in a real interpreter prints the same
+    help, so the in-process run is faithful."""
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "record_video.py"), "--help"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout == run_script("record_video.py", "--help")[1] and "--steps" in proc.stdout
+
+
+def test_the_console_script_runs_in_its_own_process():
+    """The installed ``simvis`` command (``[project.scripts]``) starts and dispatches; test_cli.py calls its
+    ``main`` in-process."""
+    exe = Path(sys.executable).with_name("simvis")
+    if not exe.is_file():
+        pytest.skip(f"no console script {exe}: this venv predates [project.scripts] (pip install -e . again)")
+    proc = subprocess.run([str(exe), "record-video", "--help"], cwd=ROOT, capture_output=True, text=True,
                           timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 0, proc.stderr[-2000:]
-    missing = [f for f in script_flags()[script] if f not in proc.stdout and f != "--help"]
-    assert not missing, f"the docs pass {missing} to {script}, whose --help does not list them"
+    assert proc.stdout.startswith("usage: simvis record-video") and "--steps" in proc.stdout
 
 
 def test_readme_is_a_front_page():

@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import imageio.v3 as iio
 import pytest
 
 from envs.bench import bench_step
 from envs.video import check_out, record, write_video
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_record_video_writes_gif(tmp_path):
@@ -26,16 +21,15 @@ def test_record_video_writes_gif(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["ep.gif"]  # no temporary left behind
 
 
-def test_record_video_refuses_a_bad_out_before_simulating(tmp_path):
+def test_record_video_refuses_a_bad_out_before_simulating(tmp_path, run_script):
+    # scripts/record_video.py in-process (conftest.run_script): its exit code and stderr as a subprocess gives them
     for bad, message in [("ep.txt", "expected a .gif or .mp4"), ("f/ep.gif", "cannot create the folder")]:
         if bad.startswith("f/"):
             (tmp_path / "f").write_text("a file where a folder should be")
-        proc = subprocess.run(
-            [sys.executable, str(ROOT / "scripts" / "record_video.py"), "--out", str(tmp_path / bad)],
-            capture_output=True, text=True, timeout=120,
-        )
-        assert proc.returncode != 0 and message in proc.stderr
-        assert "Traceback" not in proc.stderr
+        code, _, err = run_script("record_video.py", "--out", tmp_path / bad)
+        assert code != 0 and message in err
+        assert "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["f"]  # nothing written: refused before simulating
 
 
 def test_record_video_says_why_an_episode_ended_early(tmp_path):
@@ -52,14 +46,12 @@ def test_bench_step_row():
     assert row["ratio_mix"] == pytest.approx(row["mix_ms"] / row["bare_ms"])
 
 
-def test_bench_env_script_writes_json(tmp_path):
+def test_bench_env_script_writes_json(tmp_path, run_script):
     out = tmp_path / "bench.json"
-    subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "bench_env.py"), "--ids", "simvis/highway-fast-v0", "--episodes",
-         "1", "--steps", "2", "--occlusion-steps", "0", "--fast-ids", "simvis/highway-fast-v0", "--fast-episodes",
-         "1", "--fast-steps", "2", "--out", str(out)],
-        check=True, capture_output=True, timeout=300,
-    )
+    code, _, err = run_script(
+        "bench_env.py", "--ids", "simvis/highway-fast-v0", "--episodes", "1", "--steps", "2", "--occlusion-steps",
+        "0", "--fast-ids", "simvis/highway-fast-v0", "--fast-episodes", "1", "--fast-steps", "2", "--out", out)
+    assert code == 0, err[-2000:]
     result = json.loads(out.read_text())
     (row,) = result["step"]
     assert row["id"] == "simvis/highway-fast-v0"

@@ -94,11 +94,11 @@ def test_ctrl_c_on_the_command_line_says_how_to_resume(tmp_path):
     ("{bad", r"--env-extra: not JSON"),
     ("[1, 2]", r"PPOConfig.env_extra must be a dict of env config keys"),
 ])
-def test_train_ppo_refuses_a_bad_env_extra_in_one_line(extra, message, tmp_path):
-    repo = Path(__file__).resolve().parents[1]
-    p = subprocess.run([sys.executable, str(repo / "scripts/train_ppo.py"), "--env", "simvis/merge-v0",
-                        "--env-extra", extra, "--root", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert p.returncode != 0 and "Traceback" not in p.stderr
+def test_train_ppo_refuses_a_bad_env_extra_in_one_line(extra, message, tmp_path, run_script):
+    # scripts/train_ppo.py in-process (conftest.run_script): its exit code and stderr as a subprocess gives them
+    code, _, err = run_script("train_ppo.py", "--env", "simvis/merge-v0", "--env-extra", extra, "--root", tmp_path)
+    assert code != 0 and "Traceback" not in err
     import re
 
-    assert re.search(message, p.stderr), p.stderr
+    assert re.search(message, err), err
+    assert not list(tmp_path.iterdir())
