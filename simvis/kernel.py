@@ -381,10 +381,13 @@ def _inside_lines(uv, n, t, la, lb, lc, n_l, eps):
 
 
 @njit(**_INNER)
-def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, n_line, cu, cv, du, dv):
+def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc, pb, qb, la, lb, lc, n_line, cu, cv,
+                  du, dv):
     """Visible solid angle of target polygon ``t`` minus the polygons ``occ``; -1.0 where the buffers are too
     small (the caller retries with larger ones). ``la, lb, lc`` (K, MAXV) and ``n_line`` (K,): each occluder
-    polygon's edge lines (``_edge_lines``), computed once by the caller for every target they cover."""
+    polygon's edge lines (``_edge_lines``), computed once by the caller for every target they cover. The pieces
+    are runs of the pool (``ps`` starts, ``pc`` counts, ``pb`` (P, 4) chart bounds u0, u1, v0, v1, kept from when
+    each piece is made; ``qs, qc, qb``: the next generation's)."""
     cap_pool, cap_pieces, cap_v = pool_u.shape[0], ps.shape[0], cu.shape[0]
     n0 = nv[t]
     if n0 < 3:
@@ -400,6 +403,7 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
     min_area = 1e-14 * abs(_shoelace(pool_u, pool_v, n0))
     pool_n = n0
     ps[0], pc[0] = 0, n0
+    pb[0, 0], pb[0, 1], pb[0, 2], pb[0, 3] = umin, umax, vmin, vmax
     n_p = 1
     for e in range(occ.shape[0]):
         o = occ[e]
@@ -416,15 +420,12 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
         n_q = 0
         for p in range(n_p):
             s0, c0 = ps[p], pc[p]
-            pu0 = pu1 = pool_u[s0]
-            pv0 = pv1 = pool_v[s0]
-            for i in range(s0, s0 + c0):
-                pu0, pu1 = min(pu0, pool_u[i]), max(pu1, pool_u[i])
-                pv0, pv1 = min(pv0, pool_v[i]), max(pv1, pool_v[i])
+            pu0, pu1, pv0, pv1 = pb[p, 0], pb[p, 1], pb[p, 2], pb[p, 3]
             if n_q + n_l + 1 > cap_pieces or pool_n + (c0 + n_l) * (n_l + 1) > cap_pool or c0 + n_l + 2 > cap_v:
                 return -1.0
             if pu0 >= ou1 - eps or ou0 >= pu1 - eps or pv0 >= ov1 - eps or ov0 >= pv1 - eps:
                 qs[n_q], qc[n_q] = s0, c0  # disjoint bounds: the piece stays as it is
+                qb[n_q, 0], qb[n_q, 1], qb[n_q, 2], qb[n_q, 3] = pu0, pu1, pv0, pv1
                 n_q += 1
                 continue
             for i in range(c0):
@@ -451,9 +452,7 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
                 # the part outside this edge is visible (a new piece), the rest goes on to the next edge
                 n_d = _clip(cu, cv, n_c, -a, -b, -c, eps, du, dv)
                 if n_d >= 3 and abs(_shoelace(du, dv, n_d)) > min_area:
-                    for i in range(n_d):
-                        pool_u[pool_n + i] = du[i]
-                        pool_v[pool_n + i] = dv[i]
+                    _keep_piece(du, dv, n_d, pool_u, pool_v, pool_n, qb, n_q)
                     qs[n_q], qc[n_q] = pool_n, n_d
                     n_q += 1
                     pool_n += n_d
@@ -468,15 +467,15 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
                 continue
             if untouched:
                 qs[n_q], qc[n_q] = s0, c0
+                qb[n_q, 0], qb[n_q, 1], qb[n_q, 2], qb[n_q, 3] = pu0, pu1, pv0, pv1
             else:
-                for i in range(n_c):
-                    pool_u[pool_n + i] = cu[i]
-                    pool_v[pool_n + i] = cv[i]
+                _keep_piece(cu, cv, n_c, pool_u, pool_v, pool_n, qb, n_q)
                 qs[n_q], qc[n_q] = pool_n, n_c
                 pool_n += n_c
             n_q += 1
         for p in range(n_q):
             ps[p], pc[p] = qs[p], qc[p]
+            pb[p, 0], pb[p, 1], pb[p, 2], pb[p, 3] = qb[p, 0], qb[p, 1], qb[p, 2], qb[p, 3]
         n_p = n_q
         if n_p == 0:
             return 0.0
@@ -488,12 +487,26 @@ def _subtract_one(uv, nv, frames, faces, t, occ, pool_u, pool_v, ps, pc, qs, qc,
     return total
 
 
+@njit(**_INNER)
+def _keep_piece(u, v, n, pool_u, pool_v, at, bounds, k):
+    """Polygon ``(u, v)[:n]`` into the pool at ``at``, its chart bounds into ``bounds[k]``."""
+    u0 = u1 = u[0]
+    v0 = v1 = v[0]
+    for i in range(n):
+        pool_u[at + i] = u[i]
+        pool_v[at + i] = v[i]
+        u0, u1 = min(u0, u[i]), max(u1, u[i])
+        v0, v1 = min(v0, v[i]), max(v1, v[i])
+    bounds[k, 0], bounds[k, 1], bounds[k, 2], bounds[k, 3] = u0, u1, v0, v1
+
+
 @njit(**_JIT)
 def _subtract_all(uv, nv, faces, frames, targets, occ_start, occ_idx, cap):
     out = np.zeros(targets.shape[0])
     pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
     ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
     qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    pb, qb = np.empty((cap, 4)), np.empty((cap, 4))
     # the edge lines of every polygon used as an occluder, once
     la, lb, lc = np.empty((uv.shape[0], MAXV)), np.empty((uv.shape[0], MAXV)), np.empty((uv.shape[0], MAXV))
     n_line = np.full(uv.shape[0], -1, dtype=np.int64)
@@ -504,7 +517,7 @@ def _subtract_all(uv, nv, faces, frames, targets, occ_start, occ_idx, cap):
     cu, cv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
     for r in range(targets.shape[0]):
         out[r] = _subtract_one(uv, nv, frames, faces, targets[r], occ_idx[occ_start[r] : occ_start[r + 1]],
-                               pool_u, pool_v, ps, pc, qs, qc, la, lb, lc, n_line, cu, cv, du, dv)
+                               pool_u, pool_v, ps, pc, qs, qc, pb, qb, la, lb, lc, n_line, cu, cv, du, dv)
     return out
 
 
@@ -929,6 +942,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
     pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
     ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
     qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    pb, qb = np.empty((cap, 4)), np.empty((cap, 4))
     wu, wv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
     for t in range(first_occ):
         i = box[t]
@@ -944,6 +958,8 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
         for s in range(face_start[f], face_start[f + 1]):
             q = occ_sorted[s]
             later = u0[q] >= u0[t]  # q's index is the larger: on equal bounds it comes after the probe
+            if later and not (u0[q] + key < u1[t] + key):
+                break  # sorted by lower u bound: no later occluder starts before the probe ends either
             a, b = (t, q) if later else (q, t)
             if not (u0[b] + key < u1[a] + key and v0[a] < v1[b] and v0[b] < v1[a] and u0[a] < u1[b]):
                 continue
@@ -1037,7 +1053,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
         for r in range(m):
             order_buf[r] = sub_row[order_buf[r]]
         while True:
-            got = _subtract_one(g_uv, g_nv, frames, face, t, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc,
+            got = _subtract_one(g_uv, g_nv, frames, face, t, order_buf[:m], pool_u, pool_v, ps, pc, qs, qc, pb, qb,
                                 line_a, line_b, line_c, n_line, wu, wv, du, dv)
             if got >= 0.0:
                 break
@@ -1045,6 +1061,7 @@ def probe_visibility(boxes, origin, n_probes, cos_h, sin_h, depth, neither, sil_
             pool_u, pool_v = np.empty(16 * cap), np.empty(16 * cap)
             ps, pc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
             qs, qc = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            pb, qb = np.empty((cap, 4)), np.empty((cap, 4))
             wu, wv, du, dv = np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         seen[i] += got
     out = np.empty(n_probes)
