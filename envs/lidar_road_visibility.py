@@ -15,14 +15,21 @@ share of rays, the lidar's sampling of the solid angle the exact map measures.
 The scan is the detector's pattern (``perception_config["pattern"]``) over the same scene (vehicles, occluders,
 the boxes containing the sensor left out, as ``envs.detector_perception`` scans it), cast without noise or
 drop: the map is the rays' geometry, deterministic for a state, not one draw of the noise.
+
+The per-ray work (the slab test of every candidate ray of every probe, and the count of those that reach it) is
+one compiled pass (:func:`_count_rays`, numba): no (probe, ray) arrays are built. Its arithmetic is
+``simvis.raycast.slab_interval``'s, term by term, on the directions' cosines and sines computed by numpy once per
+call, so its counts equal those of the vectorized slab test (``tests/test_probe_lidar.py`` checks it on recorded
+env states).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from simvis.boxes import contains_origin, wrap_angle
-from simvis.raycast import slab_bounds, slab_interval
+from simvis.raycast import slab_bounds
 
 #: Metres a return may fall short of a probe's entry and still count as reaching it (range rounding of the
 #: float32 points, well below a road user's size).
@@ -109,35 +116,59 @@ def lidar_probe_visibility(probes: np.ndarray, origin: np.ndarray, ranges: np.nd
     offset = float(pattern.azimuths[0])
     c_lo = np.floor(wrap_angle(az_c - az_half - offset) / step).astype(np.int64)
     n_cols = np.minimum(np.ceil(2.0 * az_half / step).astype(np.int64) + 2, pattern.azimuth_steps)
-    rings = np.arange(pattern.num_beams)
-    elev = pattern.elevations
-    probe_of, ring_of, col_of = [], [], []
-    for i in range(k):
-        ring = rings[(elev >= el_lo[i]) & (elev <= el_hi[i])]
-        if len(ring) == 0:
-            continue
-        col = (c_lo[i] + np.arange(n_cols[i])) % pattern.azimuth_steps
-        probe_of.append(np.full(len(ring) * len(col), i))
-        ring_of.append(np.repeat(ring, len(col)))
-        col_of.append(np.tile(col, len(ring)))
-    if not probe_of:
-        return vis, count
-    pi, ri, ci = np.concatenate(probe_of), np.concatenate(ring_of), np.concatenate(col_of)
-    e, a = elev[ri], pattern.azimuths[ci]
-    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
-    # the slab test in each probe's frame (simvis.raycast's arithmetic)
+    elev, azim = pattern.elevations, pattern.azimuths
+    # the directions' factors and the probes' frames by numpy (the values the vectorized slab test used)
+    cos_e, sin_e, cos_a, sin_a = np.cos(elev), np.sin(elev), np.cos(azim), np.sin(azim)
     lo, hi = slab_bounds(o, p)
-    h = p[pi, 6]
-    cos_h, sin_h = np.cos(h), np.sin(h)
-    dl = np.stack([cos_h * d[:, 0] + sin_h * d[:, 1], -sin_h * d[:, 0] + cos_h * d[:, 1], d[:, 2]], axis=1)
-    t_lo, t_hi = slab_interval(lo[pi], hi[pi], dl)
-    t_in, t_out = t_lo.max(axis=1), t_hi.min(axis=1)
-    through = (t_in <= t_out) & (t_out >= 0) & (t_in <= pattern.max_range)
-    reached = ranges[ri, ci] >= np.maximum(t_in, 0.0) - tolerance
-    count = np.bincount(pi[through], minlength=k)
-    clear = np.bincount(pi[through & reached], minlength=k)
+    count, clear = _count_rays(np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.cos(p[:, 6]), np.sin(p[:, 6]),
+                               el_lo, el_hi, c_lo, n_cols, elev, cos_e, sin_e, cos_a, sin_a,
+                               np.ascontiguousarray(ranges, dtype=np.float64), float(pattern.max_range),
+                               float(tolerance))
     vis = np.where(count > 0, clear / np.maximum(count, 1), 0.0)
     return vis, count
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _count_rays(lo, hi, cos_h, sin_h, el_lo, el_hi, c_lo, n_cols, elev, cos_e, sin_e, cos_a, sin_a, ranges,
+                max_range, tolerance):
+    """Per probe ``i``: the rays of rings with ``el_lo[i] <= elevation <= el_hi[i]`` and columns ``c_lo[i] ..
+    c_lo[i] + n_cols[i] - 1`` (mod the columns) that pass through the probe (slab test in its frame: ``lo, hi``
+    (K, 3) from ``slab_bounds``) within ``max_range``, and of those the ones whose range is not shorter than
+    their entry minus ``tolerance``; returns both counts (K,)."""
+    k = lo.shape[0]
+    n_az = cos_a.shape[0]
+    count = np.zeros(k, dtype=np.int64)
+    clear = np.zeros(k, dtype=np.int64)
+    for i in range(k):
+        c, s = cos_h[i], sin_h[i]
+        for r in range(elev.shape[0]):
+            if not (elev[r] >= el_lo[i] and elev[r] <= el_hi[i]):
+                continue
+            for j in range(n_cols[i]):
+                col = (c_lo[i] + j) % n_az
+                d0, d1, d2 = cos_e[r] * cos_a[col], cos_e[r] * sin_a[col], sin_e[r]
+                t_in, t_out = -np.inf, np.inf
+                for ax in range(3):
+                    if ax == 0:
+                        dl = c * d0 + s * d1
+                    elif ax == 1:
+                        dl = -s * d0 + c * d1
+                    else:
+                        dl = d2
+                    if dl == 0.0:  # parallel: inside the slab for every t, or for none (slab_interval's rule)
+                        if lo[i, ax] <= 0.0 and hi[i, ax] >= 0.0:
+                            t_lo, t_hi = -np.inf, np.inf
+                        else:
+                            t_lo, t_hi = np.inf, -np.inf
+                    else:
+                        t1, t2 = lo[i, ax] / dl, hi[i, ax] / dl
+                        t_lo, t_hi = min(t1, t2), max(t1, t2)
+                    t_in, t_out = max(t_in, t_lo), min(t_out, t_hi)
+                if t_in <= t_out and t_out >= 0.0 and t_in <= max_range:
+                    count[i] += 1
+                    if ranges[r, col] >= max(t_in, 0.0) - tolerance:
+                        clear[i] += 1
+    return count, clear
 
 
 def lidar_scorer(scene, origin: np.ndarray, pattern):

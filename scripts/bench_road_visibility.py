@@ -17,6 +17,11 @@ every step of ``--episodes`` IDLE episodes (up to ``--steps`` steps each), the l
 the box map (``shadow="3d"``, the detector's perceived boxes) of the same state, and the share of probes on which
 they agree (hidden or not), over all probes and over the probes in range that neither marks occupied
 (``envs.lidar_road_visibility.map_agreement``); writes ``results/road_visibility_lidar_agreement.json``.
+
+``--lidar-cost``: instead, the per-step cost of the lidar map under ``perception="detector"`` on ``--ids``: at every
+step of IDLE episodes, the step's first ``env_road_visibility(env, "lidar")`` (its noise-free scan and the probes'
+ray counts) and, for scale, the box map's (``"3d"``) of the same state, wall clock and this thread's CPU time,
+medians over all steps; writes ``results/bench_road_visibility_lidar.json``.
 """
 
 from __future__ import annotations
@@ -130,6 +135,41 @@ AGREEMENT_COLUMNS = [
 ]
 
 
+def lidar_cost(env_id: str, episodes: int, steps: int, seed: int) -> dict:
+    """Per-step cost of the lidar map (``shadow="lidar"``) and of the box map under the detector on one id."""
+    from envs.road_visibility import env_road_visibility
+
+    env = gym.make(env_id, config={"perception": "detector"})
+    u = env.unwrapped
+    env.reset(seed=seed)
+    env_road_visibility(u, "lidar")  # warm-up (numba's cache, the lane probes)
+    load_before = _load()
+    times: dict[str, list] = {"lidar": [], "lidar_cpu": [], "boxes": [], "boxes_cpu": []}
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        for _ in range(steps):
+            u.simvis_state()  # computed by every step anyway (the detector's scan among it): not part of the cost
+            for shadow, key in (("lidar", "lidar"), ("3d", "boxes")):
+                w, c, _ = timed(lambda shadow=shadow: env_road_visibility(u, shadow), 1)
+                times[key].append(w)
+                times[f"{key}_cpu"].append(c)
+            _, _, terminated, truncated, _ = env.step(IDLE)
+            if terminated or truncated:
+                break
+    env.close()
+    row = {"id": env_id, "perception": "detector", "steps": len(times["lidar"])}
+    row.update({f"{k}_ms": 1e3 * float(np.median(v)) for k, v in times.items()})
+    row.update({"load_before": load_before, "load_after": _load()})
+    return row
+
+
+LIDAR_COST_COLUMNS = [
+    ("id", "env", "{}"), ("steps", "steps", "{:d}"), ("lidar_ms", "lidar map ms", "{:.2f}"),
+    ("lidar_cpu_ms", "(cpu)", "{:.2f}"), ("boxes_ms", "box map ms", "{:.2f}"), ("boxes_cpu_ms", "(cpu)", "{:.2f}"),
+    ("load_before", "load", "{:.2f}"), ("load_after", "load after", "{:.2f}"),
+]
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--ids", nargs="+", default=list(IDS), help="simvis env ids")
@@ -141,9 +181,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--lidar-agreement", action="store_true",
                     help="the lidar map against the box map under the detector (--ids' first id; default --out "
                          "results/road_visibility_lidar_agreement.json)")
+    ap.add_argument("--lidar-cost", action="store_true",
+                    help="the lidar map's per-step cost under the detector (default --out "
+                         "results/bench_road_visibility_lidar.json)")
     args = ap.parse_args(argv)
+    if args.lidar_agreement and args.lidar_cost:
+        ap.error("--lidar-agreement and --lidar-cost: pick one")
     if args.lidar_agreement and args.out == Path("results/bench_road_visibility.json"):
         args.out = Path("results/road_visibility_lidar_agreement.json")
+    if args.lidar_cost and args.out == Path("results/bench_road_visibility.json"):
+        args.out = Path("results/bench_road_visibility_lidar.json")
     if args.out.exists() and args.out.stat().st_size > 0 and not args.overwrite:
         sys.exit(f"{args.out}: exists and is not empty (pass --overwrite to replace it)")
     if args.lidar_agreement:
@@ -155,6 +202,20 @@ def main(argv: list[str] | None = None) -> dict:
                           "episodes under perception='detector'",
                   "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
                   "machine": machine_info(), "rows": [row]}
+        write_json_atomic(args.out, result)
+        print(f"wrote {args.out}")
+        return result
+    if args.lidar_cost:
+        rows = []
+        for env_id in args.ids:
+            rows.append(lidar_cost(env_id, args.episodes, args.steps, args.seed))
+            print(markdown_table(rows[-1:], LIDAR_COST_COLUMNS, header=len(rows) == 1), flush=True)
+        result = {"benchmark": "road_visibility_lidar_cost",
+                  "timing": "median over every step of the step's first env_road_visibility(env, shadow) "
+                            "(uncached; the state, the detector's own scan among it, computed before), wall clock "
+                            "and this thread's CPU time",
+                  "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+                  "machine": machine_info(), "rows": rows}
         write_json_atomic(args.out, result)
         print(f"wrote {args.out}")
         return result

@@ -113,3 +113,79 @@ def test_lidar_source_needs_the_detector():
         gym.make("simvis/intersection-fast-v0", config={"shadow": "lidar"})
     with pytest.raises(ValueError, match="'3d', '2d' or 'lidar'"):
         gym.make("simvis/intersection-fast-v0", config={"shadow": "radar"})
+
+
+def _vectorized_lidar_probe_visibility(probes, origin, ranges, pattern, tolerance):
+    """The vectorized form the compiled ray count replaced (every candidate (probe, ray) pair as arrays, the slab
+    test of ``simvis.raycast``): the reference its counts must equal."""
+    from simvis.boxes import wrap_angle
+    from simvis.raycast import slab_bounds, slab_interval
+
+    p, o, k = probes, origin, len(probes)
+    rel = p[:, :3] - o
+    dist, half = np.hypot(rel[:, 0], rel[:, 1]), 0.5 * np.hypot(p[:, 3], p[:, 4])
+    az_c = np.arctan2(rel[:, 1], rel[:, 0])
+    az_half = np.where(dist > half, np.arcsin(np.minimum(half / np.maximum(dist, 1e-12), 1.0)), np.pi)
+    r_lo, r_hi = np.maximum(dist - half, 1e-9), dist + half
+    z_lo, z_hi = rel[:, 2] - 0.5 * p[:, 5], rel[:, 2] + 0.5 * p[:, 5]
+    el = np.arctan2(np.stack([z_lo, z_lo, z_hi, z_hi]), np.stack([r_lo, r_hi, r_lo, r_hi]))
+    el_lo, el_hi = el.min(axis=0), el.max(axis=0)
+    step = 2.0 * np.pi / pattern.azimuth_steps
+    c_lo = np.floor(wrap_angle(az_c - az_half - float(pattern.azimuths[0])) / step).astype(np.int64)
+    n_cols = np.minimum(np.ceil(2.0 * az_half / step).astype(np.int64) + 2, pattern.azimuth_steps)
+    elev, pi, ri, ci = pattern.elevations, [], [], []
+    for i in range(k):
+        ring = np.flatnonzero((elev >= el_lo[i]) & (elev <= el_hi[i]))
+        col = (c_lo[i] + np.arange(n_cols[i])) % pattern.azimuth_steps
+        pi.append(np.full(len(ring) * len(col), i))
+        ri.append(np.repeat(ring, len(col)))
+        ci.append(np.tile(col, len(ring)))
+    pi, ri, ci = np.concatenate(pi), np.concatenate(ri), np.concatenate(ci)
+    e, a = elev[ri], pattern.azimuths[ci]
+    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
+    lo, hi = slab_bounds(o, p)
+    cos_h, sin_h = np.cos(p[pi, 6]), np.sin(p[pi, 6])
+    dl = np.stack([cos_h * d[:, 0] + sin_h * d[:, 1], -sin_h * d[:, 0] + cos_h * d[:, 1], d[:, 2]], axis=1)
+    t_lo, t_hi = slab_interval(lo[pi], hi[pi], dl)
+    t_in, t_out = t_lo.max(axis=1), t_hi.min(axis=1)
+    through = (t_in <= t_out) & (t_out >= 0) & (t_in <= pattern.max_range)
+    reached = ranges[ri, ci] >= np.maximum(t_in, 0.0) - tolerance
+    count = np.bincount(pi[through], minlength=k)
+    clear = np.bincount(pi[through & reached], minlength=k)
+    return np.where(count > 0, clear / np.maximum(count, 1), 0.0), count
+
+
+def test_compiled_ray_count_equals_the_vectorized_slab_test_on_recorded_env_states():
+    # the junction's probes and scans at recorded steps (buildings, crossing traffic, probes inside vehicles),
+    # with both patterns: the compiled count must give the same counts and shares, bit for bit
+    from envs.lidar_road_visibility import RANGE_TOLERANCE
+    from envs.road_visibility import env_road_visibility, probe_reference, road_visibility
+    from envs.scene import sensor_origin
+    from simvis.boxes import contains_origin
+
+    env = gym.make("simvis/intersection-fast-v0")
+    env.reset(seed=3)
+    u = env.unwrapped
+    cls, size = probe_reference(u.config)
+    checked = 0
+    for step in range(3):
+        st, o = u.simvis_state(), np.asarray(sensor_origin(u), dtype=float)
+        boxes_map, recorded = env_road_visibility(u), []
+        road_visibility(u, perceived_boxes=st.perceived_boxes[st.listed], static_occluders=st.scene.occluders,
+                        origin=o, perception_range=u.config["perception_range"], spacing=boxes_map.spacing,
+                        probe_size=size, probe_class=cls, threshold=boxes_map.threshold, shadow="lidar",
+                        scorer=lambda p, rec=recorded: rec.append(np.array(p)) or np.ones(len(p)))
+        probes = np.concatenate(recorded)
+        b, occ = st.scene.boxes, st.scene.occluders
+        b, occ = b[~contains_origin(b, o)], occ[~contains_origin(occ, o)]
+        for pattern in (HDL64E, VLP16) if step == 0 else (HDL64E,):
+            g = ray_range_grid(scan(b, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0), pattern)
+            vis, rays = lidar_probe_visibility(probes, o, g, pattern)
+            ref_vis, ref_rays = _vectorized_lidar_probe_visibility(probes, o, g, pattern, RANGE_TOLERANCE)
+            np.testing.assert_array_equal(rays, ref_rays)
+            np.testing.assert_array_equal(vis, ref_vis)
+            assert (rays > 0).sum() > 100 and 0 < (vis < 1).sum() < len(vis)  # reached, and hidden, probes
+            checked += 1
+        env.step(1)
+    assert checked == 4
+    env.close()
