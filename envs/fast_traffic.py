@@ -9,7 +9,9 @@ subclasses that answer the same questions with fewer Python calls:
   ``lane.local_coordinates``; tests/test_fast_traffic.py checks it);
 * **neighbours** (:meth:`FastTrafficMixin.neighbour_vehicles`): during ``Road.act`` (positions do not move while
   vehicles decide) each queried lane's objects are found and sorted along it once, and each query is a
-  bisection with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query;
+  bisection with highway-env's tie rules, instead of ``O(N)`` ``local_coordinates`` calls per query (a straight
+  lane among at most :data:`SCALAR_LANE_OBJECTS` objects is measured in plain floats, :func:`straight_lane_rows`:
+  the same operations, cheaper than numpy's per-call cost on a junction's or a merge's few vehicles);
 * **conflicts** (:meth:`FastTrafficMixin.is_conflict_possible`): at each ``enforce_road_rules`` every vehicle's
   constant-speed route prediction is made once (highway-env's own ``predict_trajectory_constant_speed``), the
   spherical pre-check runs over all pairs and times at once, and so does the rectangle test for the pairs it keeps
@@ -35,6 +37,7 @@ config key ``fast_traffic`` off nothing here runs.
 
 from __future__ import annotations
 
+import math
 import types
 from bisect import bisect_left
 from contextlib import contextmanager
@@ -184,6 +187,36 @@ def lane_on_lane(lane: AbstractLane, s: np.ndarray, r: np.ndarray, margin: float
     return (np.abs(r) <= lane.width / 2 + margin) & (-lane.VEHICLE_LENGTH <= s) & (s < lane.length + lane.VEHICLE_LENGTH)
 
 
+#: Most objects for which :meth:`_ActSnapshot.lane` measures a straight lane with plain floats, not numpy.
+SCALAR_LANE_OBJECTS = 64
+
+
+def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) -> tuple[list, list]:
+    """A straight lane's :func:`lane_coordinates` longitudinals of ``points`` (``[[x, y], ...]``) and the rows on
+    it (:func:`lane_on_lane` with ``margin``) sorted by (longitudinal, row), in plain Python floats.
+
+    The same IEEE operations in the same order as the numpy route (``(x - x0) * u0 + (y - y0) * u1``, highway-env's
+    ``local_coordinates``), so the values are bitwise equal; the sort is stable, as numpy's ``kind="stable"``.
+
+    >>> lane = StraightLane([0.0, 0.0], [100.0, 0.0])
+    >>> straight_lane_rows(lane, [[30.0, 0.5], [10.0, 9.0], [20.0, -1.0]], margin=1)
+    ([30.0, 10.0, 20.0], [2, 0])
+    """
+    x0, y0 = float(lane.start[0]), float(lane.start[1])
+    u0, u1 = float(lane.direction[0]), float(lane.direction[1])
+    w0, w1 = float(lane.direction_lateral[0]), float(lane.direction_lateral[1])
+    half, low, high = lane.width / 2 + margin, -lane.VEHICLE_LENGTH, lane.length + lane.VEHICLE_LENGTH
+    s_all, rows = [], []
+    for k, (x, y) in enumerate(points):
+        dx, dy = x - x0, y - y0
+        s = dx * u0 + dy * u1
+        s_all.append(s)
+        if abs(dx * w0 + dy * w1) <= half and low <= s and s < high:
+            rows.append(k)
+    rows.sort(key=s_all.__getitem__)
+    return s_all, rows
+
+
 # ---------------------------------------------------------------------------------------------- closest lane
 class _LaneTable:
     """The network's lanes grouped by type, as arrays, in the network's iteration order."""
@@ -307,11 +340,21 @@ class _ActSnapshot:
         self.row = {id(o): k for k, o in enumerate(self.objects)}
         self.positions = np.array([o.position for o in self.objects], dtype=np.float64).reshape(-1, 2)
         self.lanes: dict = {}
+        self._points: list | None = None  # the positions as Python floats, for the scalar route
 
-    def lane(self, lane: AbstractLane) -> tuple[np.ndarray, list, list]:
+    def lane(self, lane: AbstractLane) -> tuple[np.ndarray | list, list, list]:
         """Every object's longitudinal coordinate on ``lane`` (N,), and the objects on it (highway-env's
-        ``on_lane`` with margin 1) sorted by (coordinate, row): their coordinates and rows as lists."""
+        ``on_lane`` with margin 1) sorted by (coordinate, row): their coordinates and rows as lists.
+
+        A straight lane and at most :data:`SCALAR_LANE_OBJECTS` objects take :func:`straight_lane_rows` (the same
+        values in plain floats: some 30 numpy calls cost more than the loop); otherwise numpy, for all at once.
+        """
         hit = self.lanes.get(id(lane))
+        if hit is None and type(lane) is StraightLane and len(self.objects) <= SCALAR_LANE_OBJECTS:
+            if self._points is None:
+                self._points = self.positions.tolist()
+            s, rows = straight_lane_rows(lane, self._points, margin=1)
+            hit = self.lanes[id(lane)] = (s, [s[k] for k in rows], rows, lane)
         if hit is None:
             s, r = lane_coordinates(lane, self.positions)
             rows = np.flatnonzero(lane_on_lane(lane, s, r, margin=1))
@@ -603,12 +646,15 @@ def collision_candidates(vehicles: list, objects: list, dt: float) -> list[tuple
 
     A pair is dropped only where highway-env's ``handle_collisions`` returns before any effect: neither checks
     collisions, one is not collidable, or the centres are farther than its spherical pre-check radius
-    ``(diag_i + diag_k) / 2 + speed_i * dt`` (plus :data:`COLLISION_SLACK`).
+    ``(diag_i + diag_k) / 2 + speed_i * dt`` (plus :data:`COLLISION_SLACK`). Up to
+    :data:`SCALAR_COLLISION_PAIRS` pairs are tested in a plain loop, more over all pairs at once (the same answers).
     """
     others = vehicles + objects
     n, m = len(vehicles), len(others)
     if n == 0 or m < 2:
         return []
+    if n * m <= SCALAR_COLLISION_PAIRS:
+        return _collision_candidates_scalar(vehicles, others, dt)
     p = np.array([o.position for o in others], dtype=np.float64).reshape(-1, 2)
     check = np.array([bool(o.check_collisions) for o in others])
     coll = np.array([bool(o.collidable) for o in others])
@@ -622,6 +668,34 @@ def collision_candidates(vehicles: list, objects: list, dt: float) -> list[tuple
     keep |= ~(default[:n, None] & default[None, :])  # overridden collision code: always ask it
     keep &= np.arange(m)[None, :] > np.arange(n)[:, None]
     return list(zip(*(a.tolist() for a in np.nonzero(keep))))
+
+
+#: Most ``vehicles x (vehicles + objects)`` for which :func:`collision_candidates` loops in plain floats (the few
+#: vehicles of a junction or a merge: cheaper than its two dozen numpy calls).
+SCALAR_COLLISION_PAIRS = 1200
+
+
+def _collision_candidates_scalar(vehicles: list, others: list, dt: float) -> list[tuple[int, int]]:
+    """:func:`collision_candidates` by a loop over the pairs: the same tests and the same IEEE operations in the
+    same order (``sqrt(dx * dx + dy * dy) <= (diag_i + diag_k) / 2 + speed_i * dt + slack``), so the same pairs,
+    in the same order."""
+    pts = [(float(o.position[0]), float(o.position[1])) for o in others]
+    check = [bool(o.check_collisions) for o in others]
+    coll = [bool(o.collidable) for o in others]
+    diag = [float(o.diagonal) for o in others]
+    default = [_default_collisions(o) for o in others]
+    out = []
+    for i, v in enumerate(vehicles):
+        xi, yi = pts[i]
+        reach = float(v.speed) * dt
+        for k in range(i + 1, len(others)):
+            if not (default[i] and default[k]):  # overridden collision code: always ask it
+                out.append((i, k))
+            elif (check[i] or check[k]) and coll[i] and coll[k]:
+                dx, dy = pts[k][0] - xi, pts[k][1] - yi
+                if math.sqrt(dx * dx + dy * dy) <= (diag[i] + diag[k]) / 2 + reach + COLLISION_SLACK:
+                    out.append((i, k))
+    return out
 
 
 def _noop() -> None:

@@ -82,7 +82,7 @@ class SimvisKinematicObservation(KinematicObservation):
         properties and combined with the same arithmetic (``x - origin.x``, ...), so each value is bitwise
         to_dict's; entries no feature reads (``destination_direction``, ``lane_offset``, the origin's whole dict
         per row) are not computed. Any other ``to_dict`` (road obstacles, overrides) is called as it is.
-        tests/test_observation_features.py checks both paths give the same observations.
+        tests/test_fast_traffic_observation.py checks both paths give the same observations.
         """
         if type(obj).to_dict is not Vehicle.to_dict or (
             origin is not None and type(origin).to_dict is not Vehicle.to_dict

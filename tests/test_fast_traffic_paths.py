@@ -12,11 +12,19 @@ import itertools
 import gymnasium as gym
 import numpy as np
 import pytest
+from highway_env.road.lane import StraightLane
 from highway_env.vehicle import behavior as hw_behavior
 from highway_env.vehicle import controller as hw_controller
 
 import envs  # noqa: F401  (registers the ids)
-from envs.fast_traffic import scalar_clip, scalar_clips
+from envs import fast_traffic
+from envs.fast_traffic import (
+    lane_coordinates,
+    lane_on_lane,
+    scalar_clip,
+    scalar_clips,
+    straight_lane_rows,
+)
 
 SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.5, -0.5, 1e-300, -1e-300, 5e-324, np.inf, -np.inf, np.nan, 3.0, -7.25, 1e308]
 
@@ -118,3 +126,115 @@ def test_the_road_is_fast_from_its_creation_so_the_reset_warm_up_runs_fast():
     finally:
         type(on)._make_vehicles = make_vehicles
     assert seen == ["FastRegulatedRoad"]
+
+
+# ------------------------------------------------------------------------------- scalar straight-lane route
+def _numpy_lane_rows(lane, points: np.ndarray, margin: float) -> tuple[np.ndarray, list]:
+    """The numpy route of ``_ActSnapshot.lane`` (itself checked bitwise against highway-env's ``local_coordinates``
+    and ``on_lane`` in tests/test_fast_traffic.py)."""
+    s, r = lane_coordinates(lane, points)
+    rows = np.flatnonzero(lane_on_lane(lane, s, r, margin=margin))
+    return s, rows[np.argsort(s[rows], kind="stable")].tolist()
+
+
+def _probe_points(lane, rng) -> np.ndarray:
+    """Points around a lane, with the on-lane boundaries hit exactly and repeated longitudinals (ties)."""
+    s = np.concatenate([rng.uniform(-20, lane.length + 20, 24), [-lane.VEHICLE_LENGTH, lane.length + lane.VEHICLE_LENGTH,
+                                                                  0.0, lane.length]])
+    r = np.concatenate([rng.uniform(-6, 6, 24), [0.0, 0.0, lane.width / 2 + 1, -(lane.width / 2 + 1)]])
+    pts = np.array([lane.position(a, b) for a, b in zip(s, r)])
+    return np.vstack([pts, pts[:6], pts[:3] + [0.0, 1e-9]])  # exact duplicates: ties keep the row order
+
+
+@pytest.mark.parametrize("env_id", ["simvis/cutout-v0", "simvis/intersection-v0", "simvis/merge-v0",
+                                    "simvis/occluded-merge-v0"])
+def test_straight_lane_rows_are_the_numpy_route_bit_for_bit(env_id):
+    env = gym.make(env_id, config={"fast_traffic": False, "perception": "oracle"}).unwrapped
+    env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    objs = [o.position for o in env.road.vehicles + env.road.objects]
+    lanes = [ln for ln in env.road.network.lanes_list() if type(ln) is StraightLane]
+    assert lanes
+    checked = 0
+    for lane in lanes:
+        pts = np.vstack([np.array(objs).reshape(-1, 2), _probe_points(lane, rng)])
+        for margin in (1, 0.0):
+            s_ref, rows_ref = _numpy_lane_rows(lane, pts, margin)
+            s, rows = straight_lane_rows(lane, pts.tolist(), margin=margin)
+            assert np.array(s).tobytes() == s_ref.tobytes() and all(type(x) is float for x in s)
+            assert rows == rows_ref, (env_id, lane)
+            checked += len(rows)
+    assert checked > 50
+
+
+def test_straight_lane_rows_reject_a_wrong_answer():
+    """The comparison above is not vacuous: a lateral test off by one margin, or an unstable tie order, differs."""
+    lane = StraightLane([0.0, 0.0], [100.0, 0.0])
+    pts = [[10.0, 2.9], [10.0, 3.1], [10.0, 0.0], [5.0, 0.0]]
+    s, rows = straight_lane_rows(lane, pts, margin=1)
+    assert rows == [3, 0, 2] and straight_lane_rows(lane, pts, margin=0)[1] == [3, 2]
+    assert _numpy_lane_rows(lane, np.array(pts), 1)[1] == rows
+
+
+@pytest.mark.parametrize("env_id", ["simvis/cutout-v0", "simvis/intersection-v0"])
+def test_act_snapshot_scalar_and_numpy_routes_agree(env_id, monkeypatch):
+    """Every lane of the network through ``_ActSnapshot.lane``, scalar route (the default for these sizes) against
+    the numpy route (forced with ``SCALAR_LANE_OBJECTS = 0``): the same coordinates, sorted values and rows."""
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=2)
+    for _ in range(3):
+        env.step(1)
+    road = env.road
+    assert len(road.vehicles) + len(road.objects) <= fast_traffic.SCALAR_LANE_OBJECTS
+    scalar = fast_traffic._ActSnapshot(road)
+    monkeypatch.setattr(fast_traffic, "SCALAR_LANE_OBJECTS", 0)
+    vector = fast_traffic._ActSnapshot(road)
+    n = 0
+    for lane in road.network.lanes_list():
+        (a, sa, ra), (b, sb, rb) = scalar.lane(lane), vector.lane(lane)
+        assert np.asarray(a, dtype=np.float64).tobytes() == np.asarray(b).tobytes()
+        assert np.array(sa, dtype=np.float64).tobytes() == np.array(sb, dtype=np.float64).tobytes() and ra == rb
+        n += type(lane) is StraightLane
+    assert n > 0
+
+
+# ------------------------------------------------------------------------------- scalar collision candidates
+@pytest.mark.parametrize("env_id", ["simvis/intersection-v0", "simvis/merge-v0", "simvis/left-turn-v0",
+                                    "simvis/cutout-v0"])
+def test_collision_candidates_scalar_and_numpy_routes_agree(env_id, monkeypatch):
+    """On recorded states, plus every pair moved to its pre-check radius (and 1 ulp / 1 nm either side): the loop
+    (``SCALAR_COLLISION_PAIRS`` large) and the all-pairs numpy route (0) keep the same pairs in the same order."""
+    env = gym.make(env_id, config={"fast_traffic": False, "perception": "oracle"}).unwrapped
+    env.reset(seed=4)
+    rng = np.random.default_rng(4)
+    cases = 0
+    for _ in range(3):
+        vs, objs = list(env.road.vehicles), list(env.road.objects)
+        for dt in (1 / 15, 0.2):
+            _agree(vs, objs, dt, monkeypatch)
+            cases += 1
+        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+        if term or trunc:
+            break
+    # boundary cases: the second vehicle placed at the radius of the first, along a random direction
+    v0, v1 = (copy.deepcopy(v) for v in env.road.vehicles[:2])
+    dt = 1 / 15
+    radius = (v0.diagonal + v1.diagonal) / 2 + v0.speed * dt + fast_traffic.COLLISION_SLACK
+    kept = []
+    for eps in (-1e-9, 0.0, 1e-9):
+        for a in rng.uniform(-np.pi, np.pi, 5):
+            v1.position = v0.position + (radius + eps) * np.array([np.cos(a), np.sin(a)])
+            kept.append(_agree([v0, v1], [], dt, monkeypatch))
+            cases += 1
+    assert [(0, 1)] in kept and [] in kept  # both sides of the radius were reached
+    assert cases >= 17
+
+
+def _agree(vehicles, objects, dt, monkeypatch) -> list:
+    monkeypatch.setattr(fast_traffic, "SCALAR_COLLISION_PAIRS", 10**9)
+    scalar = fast_traffic.collision_candidates(vehicles, objects, dt)
+    monkeypatch.setattr(fast_traffic, "SCALAR_COLLISION_PAIRS", 0)
+    vector = fast_traffic.collision_candidates(vehicles, objects, dt)
+    monkeypatch.undo()
+    assert scalar == vector
+    return scalar
