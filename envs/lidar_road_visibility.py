@@ -36,9 +36,13 @@ from simvis.raycast import slab_bounds
 RANGE_TOLERANCE = 0.05
 
 
-def ray_range_grid(scan, pattern) -> np.ndarray:
+def ray_range_grid(scan, pattern, origin=None) -> np.ndarray:
     """The measured range of every ray of ``pattern`` (E, A) from a ``simvis.lidar.LidarScan``: ``inf`` where
     the ray returned nothing (nothing within ``max_range``, or a sky ray).
+
+    With the scan's ``origin`` (3,) given, the ranges are computed from the points in one compiled pass
+    (:func:`_scatter_ranges`: ``LidarScan.ranges``'s float32 arithmetic, the same values); without it they are
+    ``LidarScan.ranges``.
 
     >>> from simvis.lidar import VLP16, scan
     >>> s = scan(np.array([[20.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0]]), (0.0, 0.0, 1.8), pattern=VLP16, noise_std=0,
@@ -51,8 +55,21 @@ def ray_range_grid(scan, pattern) -> np.ndarray:
     >>> # lies at 103 m, beyond the VLP-16's 100 m: no return
     """
     grid = np.full((pattern.num_beams, pattern.azimuth_steps), np.inf)
-    grid[np.asarray(scan.ring, dtype=np.intp), np.asarray(scan.column, dtype=np.intp)] = scan.ranges
+    if origin is None:
+        grid[np.asarray(scan.ring, dtype=np.intp), np.asarray(scan.column, dtype=np.intp)] = scan.ranges
+    else:
+        _scatter_ranges(np.ascontiguousarray(scan.points, dtype=np.float32),
+                        np.asarray(origin, dtype=np.float64).astype(np.float32), scan.ring, scan.column, grid)
     return grid
+
+
+@njit(cache=True, nogil=True)
+def _scatter_ranges(points, origin32, ring, column, grid):
+    """``grid[ring[k], column[k]] = |points[k] - origin32|`` in float32 as ``LidarScan.ranges`` computes it
+    (``np.linalg.norm`` over the row: the squares summed x, y, z in order, then the square root)."""
+    for k in range(points.shape[0]):
+        dx, dy, dz = points[k, 0] - origin32[0], points[k, 1] - origin32[1], points[k, 2] - origin32[2]
+        grid[ring[k], column[k]] = np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 def lidar_probe_visibility(probes: np.ndarray, origin: np.ndarray, ranges: np.ndarray, pattern,
@@ -181,7 +198,7 @@ def lidar_scorer(scene, origin: np.ndarray, pattern):
     boxes, occ = scene.boxes, scene.occluders
     boxes = boxes[~contains_origin(boxes, o)] if len(boxes) else boxes
     occ = occ[~contains_origin(occ, o)] if len(occ) else occ
-    grid = ray_range_grid(scan(boxes, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0), pattern)
+    grid = ray_range_grid(scan(boxes, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0), pattern, o)
     return lambda probes: lidar_probe_visibility(probes, o, grid, pattern)[0]
 
 

@@ -179,7 +179,10 @@ def test_compiled_ray_count_equals_the_vectorized_slab_test_on_recorded_env_stat
         b, occ = st.scene.boxes, st.scene.occluders
         b, occ = b[~contains_origin(b, o)], occ[~contains_origin(occ, o)]
         for pattern in (HDL64E, VLP16) if step == 0 else (HDL64E,):
-            g = ray_range_grid(scan(b, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0), pattern)
+            sc = scan(b, o, occluders=occ, pattern=pattern, noise_std=0.0, drop_prob=0.0)
+            g = ray_range_grid(sc, pattern, o)  # the compiled ranges: LidarScan.ranges, bit for bit
+            np.testing.assert_array_equal(g, ray_range_grid(sc, pattern))
+            assert np.isfinite(g).sum() == len(sc) > 1000
             vis, rays = lidar_probe_visibility(probes, o, g, pattern)
             ref_vis, ref_rays = _vectorized_lidar_probe_visibility(probes, o, g, pattern, RANGE_TOLERANCE)
             np.testing.assert_array_equal(rays, ref_rays)
