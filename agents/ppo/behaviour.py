@@ -199,7 +199,7 @@ def classify_approach(speed: Sequence[float], distance: Sequence[float], dt: flo
         raise ValueError(f"classify_approach: speed and distance must be 1-d of one length >= 1, got shapes "
                          f"{v.shape} and {d.shape}")
     if not np.isfinite(v).all():
-        raise ValueError(f"classify_approach: speed must be finite, got {v[~np.isfinite(v)][0]!r} at state "
+        raise ValueError(f"classify_approach: speed must be finite, got {float(v[~np.isfinite(v)][0])!r} at state "
                          f"{int(np.flatnonzero(~np.isfinite(v))[0])}")
     if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"classify_approach: dt must be a number > 0, got {dt!r}")
@@ -370,6 +370,8 @@ class Behaviour:
         otherwise) or ``"before-zone"`` (the last decision before the zone, in episodes that reach it)."""
         out = []
         for t in self.ppo:
+            if not t.inputs:  # a trace recorded without them
+                continue
             if selection == "disagree":
                 out += [t.inputs[i] for i in t.disagreements]
             elif selection == "before-zone":
@@ -633,14 +635,16 @@ def summaries(b: Behaviour) -> dict:
     for sel in ("disagree", "before-zone"):
         inputs = b.decision_inputs(sel)
         part: dict = {"steps": len(inputs)}
+        out[sel] = part
+        if not inputs:
+            continue
         for name, m in (("ppo", b.ppo_model), ("clone", b.clone_model)):
             try:
                 part[f"attention_{name}"] = attention_summary(m.policy, inputs, has_vis)
             except ValueError as e:  # an MLP policy: no attention
                 part[f"attention_{name}"] = {"error": str(e)}
-            if inputs and isinstance(inputs[0], dict) and ROAD_KEY in inputs[0]:
+            if isinstance(inputs[0], dict) and ROAD_KEY in inputs[0]:
                 part[f"saliency_{name}"] = saliency_summary(m.policy, inputs, b.lane_names)
-        out[sel] = part
     return out
 
 
