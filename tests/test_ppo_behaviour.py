@@ -342,7 +342,10 @@ def test_rows_and_outputs_of_a_hand_built_comparison(tmp_path):
     assert data["summaries"]["disagree"] == {"steps": 0} and data["rows"] == rows
     md = paths["markdown"].read_text()
     assert "| 7 | go | wait | crash | arrival | 2 | 3 | 1 / 3 |" in md
-    assert "| go | 0 | 1 | 0 | 0 | 0 | 1 |" in md and "| all | 1 | 1 | 0 | 0 | 0 | 2 |" in md
+    # the kinds either policy shows: go, wait, never (the JSON has all five)
+    assert "| clone (rows) x PPO (columns) | go | wait | never | all |" in md
+    assert "| go | 0 | 1 | 0 | 1 |" in md and "| never | 1 | 0 | 0 | 1 |" in md and "| all | 1 | 1 | 0 | 2 |" in md
+    assert list(data["crosstab"]) == list(APPROACHES)
 
 
 # ------------------------------------------------------------------------------------------ the script

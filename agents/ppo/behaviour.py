@@ -710,7 +710,8 @@ def markdown(result: dict) -> str:
         lines.append(f"| {r['seed']} | {r['clone']} | {r['ppo']} | {r['clone_outcome']} | {r['ppo_outcome']} | "
                      f"{_fmt(r['clone_entry_step'])} | {_fmt(r['ppo_entry_step'])} | "
                      f"{r['ppo_disagreements']} / {r['ppo_steps']} |")
-    kinds = list(tab)
+    # the kinds either policy shows (behaviour.json keeps the full table)
+    kinds = [k for k in tab if sum(tab[k].values()) or sum(tab[a][k] for a in tab)] or list(tab)
     lines += ["", "| clone (rows) x PPO (columns) | " + " | ".join(kinds) + " | all |", "|---" * (len(kinds) + 2) + "|"]
     for a in kinds:
         lines.append(f"| {a} | " + " | ".join(str(tab[a][b]) for b in kinds) + f" | {sum(tab[a].values())} |")
