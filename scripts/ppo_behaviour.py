@@ -37,18 +37,9 @@ from simvis.outputs import (  # noqa: E402
     run_main,
 )
 
-
-def positive(flag: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number > 0, got {text!r}") from None
-        if not v > 0 or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{flag} must be a number > 0, got {text!r}")
-        return v
-
-    return parse
+#: The approach thresholds' flags (``ApproachThresholds`` fields, its defaults).
+THRESHOLD_HELP = {"stop_speed": "m/s: below it the ego is stopped", "creep_speed": "m/s: the creep band's top",
+                  "creep_s": "s: the shortest creep (consecutive states)"}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -60,24 +51,20 @@ def parser() -> argparse.ArgumentParser:
                     help="first env seed")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--force", action="store_true", help="write into a non-empty --out")
-    ap.add_argument("--clone", type=Path, help=f"the clone's model file (default: RUN/{CLONE_CHECKPOINT})")
+    ap.add_argument("--clone", type=Path, help=f"the clone's model file (None: RUN/{CLONE_CHECKPOINT})")
     ap.add_argument("--model", choices=("auto", "best", "final"), default="auto",
                     help="the run's model: best.zip, model.zip, or best.zip where the run has one")
-    ap.add_argument("--stop-speed", type=positive("--stop-speed"), default=d.stop_speed,
-                    help="m/s: below it the ego is stopped")
-    ap.add_argument("--creep-speed", type=positive("--creep-speed"), default=d.creep_speed,
-                    help="m/s: the creep band's top")
-    ap.add_argument("--creep-s", type=positive("--creep-s"), default=d.creep_s,
-                    help="s: the shortest creep (consecutive states)")
+    for name, help_ in THRESHOLD_HELP.items():  # --stop-speed, --creep-speed, --creep-s
+        ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(d, name), help=help_)
     return ap
 
 
 def main(argv=None) -> int:
     ap = parser()
     a = ap.parse_args(argv)
-    # every check before the models load: a bad value is one line
+    # every check before the models load: a bad value is one line (the thresholds: ApproachThresholds's check)
     try:
-        thresholds = ApproachThresholds(a.stop_speed, a.creep_speed, a.creep_s)
+        thresholds = ApproachThresholds(**{name: getattr(a, name) for name in THRESHOLD_HELP})
         read_run_config(a.run)
         if a.clone is not None and not a.clone.is_file():
             raise ValueError(f"--clone: {a.clone}: no such file")

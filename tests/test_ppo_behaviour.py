@@ -306,6 +306,26 @@ def test_missing_clone_is_one_line(tmp_path):
         bh.compare_behaviour(FIXTURE, [BEHAVIOUR_SEED_BASE], model="newest")
 
 
+@pytest.mark.slow
+def test_the_default_clone_is_the_runs_checkpoint_0(tmp_path, model):
+    """Slow (two models, an env, two episodes: ~5 s at load 3); the fast twin is test_missing_clone_is_one_line."""
+    import shutil
+
+    run = tmp_path / FIXTURE.name
+    shutil.copytree(FIXTURE, run)
+    (run / "checkpoints").mkdir()
+    shutil.copy(run / "model.zip", run / "checkpoints" / "ppo_0.zip")  # the same policy: the same episode
+    b = bh.compare_behaviour(run, [BEHAVIOUR_SEED_BASE])
+    assert b.models == {"ppo": str(run / "model.zip"), "clone": str(run / "checkpoints" / "ppo_0.zip")}
+    (row,) = b.rows()
+    assert row["clone"] == row["ppo"] and row["clone_outcome"] == row["ppo_outcome"]
+    assert row["ppo_disagreements"] == row["clone_disagreements"] == 0
+    assert b.ppo[0].speed == b.clone[0].speed and b.ppo[0].distance == b.clone[0].distance
+    rows = model.observation_space["road_visibility"].shape[1]
+    assert len(b.lane_names) == len(set(b.lane_names)) == rows and b.lane_names[0] == "o0->ir0:0"
+    assert b.kinematics_columns == ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"]  # no visibility column
+
+
 # ------------------------------------------------------------------------------------------ outputs
 def hand_built() -> Behaviour:
     def trace(policy, seed, speed, distance, actions, other, outcome):
@@ -352,7 +372,9 @@ def test_rows_and_outputs_of_a_hand_built_comparison(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
     (["--seed-base", "-3"], "--seed-base must be an integer >= 0, got -3"),
-    (["--stop-speed", "-1"], "--stop-speed must be a number > 0, got '-1'"),
+    (["--stop-speed", "-1"], "stop_speed must be a number > 0, got -1.0"),
+    (["--creep-s", "nan"], "creep_s must be a number > 0, got nan"),
+    (["--creep-s", "x"], "argument --creep-s: invalid float value: 'x'"),
     (["--creep-speed", "0.2"], "creep_speed (0.2) must be above stop_speed (0.5)"),
     (["--model", "newest"], "invalid choice: 'newest'"),
     (["--clone", "/nonexistent/c.zip"], "--clone: /nonexistent/c.zip: no such file"),
