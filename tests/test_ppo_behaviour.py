@@ -255,6 +255,36 @@ def test_saliency_summary_aggregates_the_gradients(model):
     assert s["lanes"][18:] == ["(no lane 18)", "(no lane 19)"]
 
 
+def test_attention_of_a_stacked_box_policy():
+    """A column arm's policy (a Box, no road block) with a 2-frame stack: tokens are frame-major, the older
+    frame's ego row is an "ego" token too, and there is no road saliency."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from agents.ppo.attention import policy_kwargs
+
+    torch.manual_seed(0)
+    space = gym.spaces.Box(-1, 1, (2, 4, 3), np.float32)
+    policy = ActorCriticPolicy(space, gym.spaces.Discrete(3), lambda _: 1e-3,
+                               **policy_kwargs("ego-attention", (8,), 8, 2))
+    obs = np.zeros((2, 4, 3), np.float32)
+    obs[:, :3] = np.random.default_rng(0).uniform(0.1, 1, (2, 3, 3))  # 3 rows in each frame, 1 padding
+    obs[0, 2, -1] = 0.2  # the older frame's rank-2 vehicle is barely visible
+    w, pad = bh.attention_weights(policy, [obs])
+    assert w.shape == (1, 8) and pad[0].tolist() == [False, False, False, True] * 2
+    np.testing.assert_allclose(w.sum(), 1.0, atol=1e-6)
+    kinds = bh.token_kinds(obs[None], pad, has_visibility=True)[0]
+    assert kinds == ["ego", "vehicle rank 1 | visibility >= 0.5", "vehicle rank 2 | visibility < 0.5", "padding",
+                     "ego", "vehicle rank 1 | visibility >= 0.5", "vehicle rank 2 | visibility >= 0.5", "padding"]
+    s = bh.attention_summary(policy, [obs], has_visibility=True)
+    assert s["mean"]["ego"] == pytest.approx(w[0, 0] + w[0, 4])
+    assert sum(s["by_visibility"].values()) == pytest.approx(1 - s["mean"]["ego"])
+    assert s["by_visibility"]["visibility < 0.5"] == pytest.approx(w[0, 2])
+    with pytest.raises(ValueError, match="road saliency needs a road-visibility arm's Dict observation"):
+        bh.road_saliency(policy, [obs])
+
+
 def test_an_mlp_policy_has_no_attention():
     import gymnasium as gym
     from stable_baselines3.common.policies import ActorCriticPolicy
