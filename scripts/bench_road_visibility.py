@@ -21,7 +21,7 @@ they agree (hidden or not), over all probes and over the probes in range that ne
 ``--lidar-cost``: instead, the per-step cost of the lidar map under ``perception="detector"`` on ``--ids``: at every
 step of IDLE episodes, the step's first ``env_road_visibility(env, "lidar")`` (its noise-free scan and the probes'
 ray counts) and, for scale, the box map's (``"3d"``) of the same state, wall clock and this thread's CPU time,
-medians over all steps; writes ``results/bench_road_visibility_lidar.json``.
+medians over all steps; writes ``results/road_visibility_lidar_cost.json``.
 """
 
 from __future__ import annotations
@@ -183,14 +183,14 @@ def main(argv: list[str] | None = None) -> dict:
                          "results/road_visibility_lidar_agreement.json)")
     ap.add_argument("--lidar-cost", action="store_true",
                     help="the lidar map's per-step cost under the detector (default --out "
-                         "results/bench_road_visibility_lidar.json)")
+                         "results/road_visibility_lidar_cost.json)")
     args = ap.parse_args(argv)
     if args.lidar_agreement and args.lidar_cost:
         ap.error("--lidar-agreement and --lidar-cost: pick one")
     if args.lidar_agreement and args.out == Path("results/bench_road_visibility.json"):
         args.out = Path("results/road_visibility_lidar_agreement.json")
     if args.lidar_cost and args.out == Path("results/bench_road_visibility.json"):
-        args.out = Path("results/bench_road_visibility_lidar.json")
+        args.out = Path("results/road_visibility_lidar_cost.json")
     if args.out.exists() and args.out.stat().st_size > 0 and not args.overwrite:
         sys.exit(f"{args.out}: exists and is not empty (pass --overwrite to replace it)")
     if args.lidar_agreement:

@@ -45,6 +45,7 @@ KNOWN_PRODUCERS: tuple[tuple[str, str], ...] = (
     ("results/study/side/fast-traffic-check/README.md", "written by hand: the check's commands and results, "
                                                         "from scripts/bench_fast_traffic.py compare/trace"),
     ("results/road_visibility_lidar_agreement.json", "python scripts/bench_road_visibility.py --lidar-agreement"),
+    ("results/road_visibility_lidar_cost.json", "python scripts/bench_road_visibility.py --lidar-cost"),
     ("results/ppo/bench_ppo*.json", "python scripts/bench_ppo.py"),
     ("results/ppo/*/hazard_*.json", "python scripts/evaluate_ppo.py"),
     ("results/ppo/*/discounted_*.json", "python scripts/evaluate_ppo.py --reference idm-mobil"),
