@@ -145,9 +145,10 @@ def test_script_commands_in_pages_parse(script, run_script):
     assert not missing, f"the docs pass {missing} to {script}, whose --help does not list them"
 
 
-def test_a_script_runs_the_same_in_its_own_process(run_script):
+def test_a_script_runs_the_same_in_its_own_process(run_script, monkeypatch):
     """The --help checks above run the scripts in-process: one script in a real interpreter prints the same
     help, so the in-process run is faithful."""
+    monkeypatch.setenv("COLUMNS", "80")  # argparse's width: the same whether stdout is a terminal (-s) or a pipe
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "record_video.py"), "--help"], cwd=ROOT,
                           capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 0, proc.stderr[-2000:]
