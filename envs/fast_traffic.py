@@ -424,7 +424,8 @@ class FastTrafficMixin:
         """highway-env's ``Road.close_objects_to`` (the observation's query) with every distance in one pass.
 
         Same filters, same stable sort by ``abs(lane_distance_to)``, with the distances and lane coordinates
-        computed as highway-env does (bitwise).
+        computed as highway-env does (bitwise); on a straight lane with at most :data:`SCALAR_LANE_OBJECTS` objects
+        in plain floats (:func:`_close_rows_scalar`, the same operations).
         """
         lane = getattr(vehicle, "lane", None)
         if lane is None:
@@ -433,6 +434,9 @@ class FastTrafficMixin:
         cand = vs + os_
         if not cand:
             return []
+        if type(lane) is StraightLane and len(cand) <= SCALAR_LANE_OBJECTS:
+            rows = _close_rows_scalar(vehicle, lane, cand, len(vs), distance, see_behind, sort)
+            return [cand[k] for k in (rows if count is None else rows[:count])]
         p = np.array([o.position for o in cand], dtype=np.float64).reshape(-1, 2)
         d = p - vehicle.position
         near = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) < distance
@@ -466,6 +470,31 @@ class FastTrafficMixin:
             if i is not None and j is not None:
                 return bool(matrix[i, j])
         return RegulatedRoad.is_conflict_possible(v1, v2, horizon, step)
+
+
+def _close_rows_scalar(vehicle, lane: StraightLane, cand: list, n_vehicles: int, distance, see_behind: bool,
+                       sort: bool) -> list[int]:
+    """:meth:`FastTrafficMixin.close_objects_to`'s rows on a straight lane in plain floats: the numpy route's
+    operations in its order (``sqrt(dx * dx + dy * dy) < distance``, the gap ``s_o - s_vehicle`` on ``lane``,
+    ``-2 * LENGTH < gap`` for obstacles and, unless ``see_behind``, vehicles), the same stable sort by ``|gap|``."""
+    x0, y0 = float(lane.start[0]), float(lane.start[1])
+    u0, u1 = float(lane.direction[0]), float(lane.direction[1])
+    ex, ey = float(vehicle.position[0]), float(vehicle.position[1])
+    s_e = (ex - x0) * u0 + (ey - y0) * u1
+    limit = -2 * vehicle.LENGTH
+    rows, gaps = [], []
+    for k, o in enumerate(cand):
+        x, y = float(o.position[0]), float(o.position[1])
+        dx, dy = x - ex, y - ey
+        if not math.sqrt(dx * dx + dy * dy) < distance or (k < n_vehicles and o is vehicle):
+            continue
+        gap = ((x - x0) * u0 + (y - y0) * u1) - s_e
+        if (k < n_vehicles and see_behind) or limit < gap:
+            rows.append(k)
+            gaps.append(abs(gap))
+    if sort:
+        rows = [rows[i] for i in sorted(range(len(rows)), key=gaps.__getitem__)]
+    return rows
 
 
 def lane_positions(lane: AbstractLane, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -125,10 +125,12 @@ class SimvisKinematicObservation(KinematicObservation):
     def _vehicle_feature_keys(self) -> frozenset:
         return frozenset(self.features) & _VEHICLE_DICT_KEYS
 
-    def _perceived_dict(self, state, obj, origin) -> dict:
-        """highway-env's feature dict of ``obj``, with the pose and motion perception reports for it."""
+    def _perceived_dict(self, state, obj, origin, r: int | None = None) -> dict:
+        """highway-env's feature dict of ``obj``, with the pose and motion perception reports for it (``r``: its
+        state row, looked up when not given)."""
         d = self._feature_dict(obj, origin, self.observe_intentions)
-        r = state.row(obj)
+        if r is None:
+            r = state.row(obj)
         if state.identity or r < 0:
             return d
         x, y = state.perceived_position_world[r]
@@ -140,8 +142,11 @@ class SimvisKinematicObservation(KinematicObservation):
         d.update(x=x, y=y, vx=vx, vy=vy, heading=h, cos_h=np.cos(h), sin_h=np.sin(h))
         return d
 
-    def _row(self, obj, d: dict, state=None) -> list[float]:
-        r = -1 if state is None or state.identity else state.row(obj)
+    def _row(self, obj, d: dict, state=None, r: int | None = None) -> list[float]:
+        if state is None or state.identity:
+            r = -1
+        elif r is None:
+            r = state.row(obj)
         out = []
         for f in self.features:
             if f in d:
@@ -173,11 +178,14 @@ class SimvisKinematicObservation(KinematicObservation):
             sort=self.order == "sorted",
             vehicles_only=not self.include_obstacles,
         )
-        rows = [o for o in candidates if state.is_listed(o)][: self.vehicles_count - 1]
+        # each candidate's state row looked up once (state.is_listed / observed_visibility read it the same way)
+        picked = [(o, r) for o, r in ((o, state.row(o)) for o in candidates) if r < 0 or state.listed[r]]
+        picked = picked[: self.vehicles_count - 1]
+        rows = [o for o, _ in picked]
         self.last_rows = rows
         origin = ego if not self.absolute else None
         data = [self._row(ego, self._feature_dict(ego))]
-        data += [self._row(o, self._perceived_dict(state, o, origin), state) for o in rows]
+        data += [self._row(o, self._perceived_dict(state, o, origin, r), state, r) for o, r in picked]
         feats = np.array(data, dtype=np.float64)
         if self.normalize:
             if not self.features_range:
@@ -193,7 +201,7 @@ class SimvisKinematicObservation(KinematicObservation):
         if self.visibility_feature != "off":
             obs[0, -1] = 1.0
             if self.visibility_feature == "on":
-                obs[1 : len(data), -1] = [state.observed_visibility(o) for o in rows]
+                obs[1 : len(data), -1] = [1.0 if r < 0 else float(state.perceived[r]) for _, r in picked]
             else:
                 obs[1 : len(data), -1] = 1.0
         if self.order == "shuffled":

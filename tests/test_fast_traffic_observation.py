@@ -24,10 +24,17 @@ def _bits(x) -> bytes:
 
 
 class _ToDictObservation(SimvisKinematicObservation):
-    """The old path: highway-env's whole ``to_dict`` for every row."""
+    """The old path: highway-env's whole ``to_dict`` for every row, and each row's state index looked up again
+    (``state.row``) wherever it is read."""
 
     def _feature_dict(self, obj, origin=None, observe_intentions: bool = True) -> dict:
         return obj.to_dict(origin, observe_intentions=observe_intentions)
+
+    def _perceived_dict(self, state, obj, origin, r=None) -> dict:
+        return super()._perceived_dict(state, obj, origin)
+
+    def _row(self, obj, d, state=None, r=None) -> list:
+        return super()._row(obj, d, state)
 
 
 def _states(env_id: str, steps: int, config: dict | None = None):
@@ -93,5 +100,13 @@ def test_observations_equal_the_to_dict_path(env_id, config):
         a, b = kin.observe(), ref.observe()
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), env_id
         assert ref.last_row_index == kin.last_row_index
+        # the rows and the visibility column as the state's own readers define them
+        state = u.simvis_state()
+        cand = u.road.close_objects_to(u.vehicle, u.PERCEPTION_DISTANCE, count=None, see_behind=kin.see_behind,
+                                       sort=kin.order == "sorted", vehicles_only=not kin.include_obstacles)
+        listed = [o for o in cand if state.is_listed(o)][: kin.vehicles_count - 1]
+        assert kin.last_rows == listed
+        if kin.visibility_feature == "on":
+            assert a[1 : 1 + len(listed), -1].tolist() == np.float32([state.observed_visibility(o) for o in listed]).tolist()
         n += 1
     assert n >= 5

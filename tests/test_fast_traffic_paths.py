@@ -238,3 +238,33 @@ def _agree(vehicles, objects, dt, monkeypatch) -> list:
     monkeypatch.undo()
     assert scalar == vector
     return scalar
+
+
+@pytest.mark.parametrize("env_id", ["simvis/cutout-v0", "simvis/occluded-merge-v0", "simvis/merge-v0",
+                                    "simvis/highway-fast-v0"])
+def test_close_objects_scalar_and_numpy_routes_agree(env_id, monkeypatch):
+    """``close_objects_to`` (the observation's query) on recorded states, for every vehicle on a straight lane and
+    the observation's argument sets: the plain-float route (the default at these sizes) gives the numpy route's
+    objects in its order."""
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=6)
+    rng = np.random.default_rng(6)
+    n = 0
+    for _ in range(3):
+        road = env.road
+        assert len(road.vehicles) + len(road.objects) <= fast_traffic.SCALAR_LANE_OBJECTS
+        for v in road.vehicles:
+            if type(getattr(v, "lane", None)) is not StraightLane:
+                continue
+            for kw in ({"distance": 200.0, "count": 9, "see_behind": True}, {"distance": 60.0, "see_behind": False},
+                       {"distance": 120.0, "vehicles_only": True, "sort": False}, {"distance": 35.0}):
+                a = road.close_objects_to(v, **kw)
+                monkeypatch.setattr(fast_traffic, "SCALAR_LANE_OBJECTS", 0)
+                b = road.close_objects_to(v, **kw)
+                monkeypatch.undo()
+                assert a == b, (env_id, kw)
+                n += len(a)
+        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+        if term or trunc:
+            break
+    assert n > 20
