@@ -36,12 +36,12 @@ $(RAY_STAMP): $(STAMP)
 # numba compiles every cached kernel once, into its cache, before the two test workers start (each would
 # otherwise compile them for itself, and so would each docs page's interpreter: in a fresh clone the envs.md page
 # took 25.8 CPU-s and test_record_video_writes_gif 27.7, against 4 and 0.8 with the cache). Two processes, one
-# per core: probe_visibility (~27 CPU-s, the longest) beside visibility, interpenetrating boxes and the KITTI
-# matcher (~17 CPU-s); one process doing all is ~33 s.
+# per core: probe_visibility (~27 CPU-s, the longest) beside visibility, interpenetrating boxes, a one-box scene
+# (its origins reach chart_polygons read-only: a second specialization, ~4 CPU-s) and the KITTI matcher (~20 CPU-s).
 WARM_BOXES := b = np.array([[5., 0, 0, 4, 2, 1.5, 0], [9, 0, 0, 4, 2, 1.5, 0]])
 WARM_NUMBA := $(PY) -c "import numpy as np, simvis; from simvis.detect.kitti import frame_statistics; $(WARM_BOXES); \
 	simvis.visibility(b, np.zeros(3)); simvis.visibility(b + [[0.] * 7, [-3.5, 0.5, 0, 0, 0, 0, 0.5]], np.zeros(3)); \
-	frame_statistics(np.ones((1, 1)), np.ones(1), np.zeros(1, int), 0.5, None)" & warm=$$!; \
+	simvis.visibility(b[:1], np.zeros(3)); frame_statistics(np.ones((1, 1)), np.ones(1), np.zeros(1, int), 0.5, None)" & warm=$$!; \
 	$(PY) -c "import numpy as np, simvis; $(WARM_BOXES); simvis.probe_visibility(b[:1], np.zeros(3), occluders=b[1:])" \
 	&& wait $$warm
 
