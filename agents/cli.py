@@ -4,6 +4,7 @@
     simvis study --episodes 50 --out runs/study/mine
     simvis label --format kitti --root /data/kitti --out kitti.csv
     simvis train-ppo --env simvis/cutout-v0 --arms on:calibrated --steps 50000
+    simvis ppo-behaviour --run results/ppo/intersection-road/<run> --out runs/behaviour   # PPO against its clone
     simvis record-video --env simvis/intersection-v0 --out ep.gif
     simvis calibrate                     # the calibrated perception's table from the shipped detector
     simvis bench --planner mypkg.planners:MyPlanner   # the planner benchmark (study v3)
@@ -50,6 +51,8 @@ COMMANDS: dict[str, Command] = {
                      "(scripts/label_dataset.py)", "interrupted before the first frame; rerun to resume"),
     "train-ppo": Command("agents.commands.train_ppo:main", "train PPO planners: one run or a grid, resumable "
                          "(scripts/train_ppo.py)", "interrupted before training started; rerun with --resume"),
+    "ppo-behaviour": Command("agents.commands.ppo_behaviour:main", "a PPO run against its clone: approaches, "
+                             "attention, saliency (scripts/ppo_behaviour.py)"),
     "record-video": Command("agents.commands.record_video:main", "one episode as a GIF or MP4 "
                             "(scripts/record_video.py)"),
     "calibrate": Command("scripts/calibrate_perception.py", "the calibrated perception's table from the shipped "

@@ -74,13 +74,14 @@ def test_the_console_script_is_declared_and_lists_every_command(capsys):
     assert scripts == {"simvis": "agents.cli:main"}
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
-    for name in ("demo", "study", "label", "train-ppo", "record-video", "calibrate", "bench", "perf"):
+    for name in ("demo", "study", "label", "train-ppo", "ppo-behaviour", "record-video", "calibrate", "bench",
+                 "perf"):
         assert f"\n  {name} " in out, name
     assert cli.main([]) == 2
     assert cli.main(["nope"]) == 2 and "unknown command 'nope'" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["demo", "study", "label", "record-video", "train-ppo"])
+@pytest.mark.parametrize("name", ["demo", "study", "label", "record-video", "train-ppo", "ppo-behaviour"])
 def test_each_packaged_command_has_help_with_defaults(name, capsys):
     assert cli.main([name, "--help"]) == 0
     out = capsys.readouterr().out
@@ -101,6 +102,8 @@ def test_each_packaged_command_has_help_with_defaults(name, capsys):
     (["study", "--episodes", "-1"], "--episodes must be a positive integer, got -1"),
     (["label", "--format", "kitti", "--root", "x", "--out", "a.csv", "--limit", "0"],
      "--limit must be an integer >= 1, got 0"),
+    (["ppo-behaviour", "--run", "r", "--out", "o", "--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+    (["ppo-behaviour", "--run", "nope", "--out", "o"], "nope: no config.json"),
     (["perf", "nope"], "unknown benchmark 'nope'"),
     (["perf", "env", "--episodes", "-1"], "--episodes must be an integer >= 1, got -1"),  # ran 67 s, NaN JSON
     (["perf", "env", "--out", "/proc/simvis-x/b.json"], "/proc/simvis-x/b.json: cannot create its folder"),
@@ -159,12 +162,30 @@ def test_perf_dispatches_to_the_benchmark_scripts(capsys):
 def test_scripts_are_thin_front_ends_over_the_same_mains():
     for script, target in (("demo.py", "agents.commands.demo:main"), ("label_dataset.py", "agents.commands.label:main"),
                            ("record_video.py", "agents.commands.record_video:main"),
-                           ("train_ppo.py", "agents.commands.train_ppo:main")):
+                           ("train_ppo.py", "agents.commands.train_ppo:main"),
+                           ("ppo_behaviour.py", "agents.commands.ppo_behaviour:main")):
         text = (REPO / "scripts" / script).read_text()
         assert f'"{target}"' in text and len(text.splitlines()) < 25, script
         name = {"demo.py": "demo", "label_dataset.py": "label", "record_video.py": "record-video",
-                "train_ppo.py": "train-ppo"}[script]
+                "train_ppo.py": "train-ppo", "ppo_behaviour.py": "ppo-behaviour"}[script]
         assert cli.COMMANDS[name].target == target
+
+
+def test_simvis_ppo_behaviour_help_is_the_scripts(run_script, capsys, monkeypatch):
+    """The same parser behind both: the same help, but for the program's name in the usage (whose wrapping
+    follows the name's length)."""
+    monkeypatch.setenv("COLUMNS", "80")  # argparse's width, whatever the terminal
+
+    def usage_and_rest(text: str, prog: str) -> tuple[str, str]:
+        usage, _, rest = text.partition("\n\n")
+        assert usage.startswith(f"usage: {prog} [-h] --run RUN"), usage
+        return " ".join(usage.removeprefix(f"usage: {prog}").split()), rest
+
+    assert cli.main(["ppo-behaviour", "--help"]) == 0
+    ours = usage_and_rest(capsys.readouterr().out, "simvis ppo-behaviour")
+    code, out, _ = run_script("ppo_behaviour.py", "--help")
+    assert code == 0 and ours == usage_and_rest(out, "ppo_behaviour.py")
+    assert "--creep-s CREEP_S" in ours[0] and "What a PPO run does that its clone does not" in ours[1]
 
 
 def test_python_m_agents_study_runs_the_study_cli(monkeypatch, capsys):

@@ -1,0 +1,67 @@
+"""What a PPO run does that its clone does not: per-seed approach (go / wait / creep / never), outcomes, the
+cross-tab clone x PPO, the ego-attention by row kind and the road-visibility saliency at the decision steps.
+
+    simvis ppo-behaviour --run results/ppo/intersection-road/<run> --episodes 50 --out runs/behaviour
+
+The run's trained policy (``--model``: its ``best.zip`` where it has one) and its clone (``--clone``, default the
+run's ``checkpoints/ppo_0.zip``, saved before PPO's first step) each drive the run's own env on the seeds
+``--seed-base + i`` (default 7,000,000..: held out from training, demonstrations, validation and the study).
+Writes episodes.csv, steps.csv, behaviour.json and behaviour.md under --out (atomically) and prints the
+markdown; a non-empty --out is refused without --force. docs/ppo.md, "What it learned".
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from simvis.outputs import HelpFormatter, int_at_least
+
+#: The approach thresholds' flags (``ApproachThresholds`` fields, its defaults).
+THRESHOLD_HELP = {"stop_speed": "m/s: below it the ego is stopped", "creep_speed": "m/s: the creep band's top",
+                  "creep_s": "s: the shortest creep (consecutive states)"}
+
+
+def parser() -> argparse.ArgumentParser:
+    from agents.ppo.behaviour import BEHAVIOUR_SEED_BASE, CLONE_CHECKPOINT, ApproachThresholds
+
+    d = ApproachThresholds()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--run", type=Path, required=True, help="a PPO run folder (config.json, model.zip)")
+    ap.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=20, help="seeds (episodes per policy)")
+    ap.add_argument("--seed-base", type=int_at_least(0, "--seed-base"), default=BEHAVIOUR_SEED_BASE,
+                    help="first env seed")
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    ap.add_argument("--clone", type=Path, help=f"the clone's model file (None: RUN/{CLONE_CHECKPOINT})")
+    ap.add_argument("--model", choices=("auto", "best", "final"), default="auto",
+                    help="the run's model: best.zip, model.zip, or best.zip where the run has one")
+    for name, help_ in THRESHOLD_HELP.items():  # --stop-speed, --creep-speed, --creep-s
+        ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(d, name), help=help_)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agents.ppo.behaviour import ApproachThresholds, behaviour_seeds, compare_behaviour, write_behaviour
+    from agents.ppo.run import read_run_config
+    from simvis.outputs import OutputError, check_output_dir, refuse_non_empty
+
+    ap = parser()
+    a = ap.parse_args(argv)
+    # every check before the models load: a bad value is one line (the thresholds: ApproachThresholds's check)
+    try:
+        thresholds = ApproachThresholds(**{name: getattr(a, name) for name in THRESHOLD_HELP})
+        read_run_config(a.run)
+        if a.clone is not None and not a.clone.is_file():
+            raise ValueError(f"--clone: {a.clone}: no such file")
+        refuse_non_empty(a.out, allowed=a.force, hint="pass --force to write into it, or another --out")
+        check_output_dir(a.out)
+    except (OutputError, ValueError) as e:
+        ap.error(str(e))
+    b = compare_behaviour(a.run, behaviour_seeds(a.episodes, a.seed_base), clone=a.clone, model=a.model,
+                          thresholds=thresholds)
+    paths = write_behaviour(b, a.out)
+    print(paths["markdown"].read_text(), end="")
+    print(f"wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+    return 0
