@@ -838,7 +838,9 @@ def _kernel_polygons(allb: NDArray[np.float64], origin: NDArray[np.float64]):
     ``simvis.kernel.chart_polygons`` (the geometry of ``chart_plan``)."""
     from . import kernel
 
-    origins = np.ascontiguousarray(np.broadcast_to(origin, (len(allb), 3)), dtype=np.float64)
+    # a fresh writable C array always: np.ascontiguousarray leaves the read-only broadcast view as it is where no
+    # copy is needed (one box, or per-row origins), and numba compiles a second chart_polygons for a read-only one
+    origins = np.array(np.broadcast_to(origin, (len(allb), 3)), dtype=np.float64, order="C")
     box, face, uv, nv, area = kernel.chart_polygons(
         np.ascontiguousarray(allb), origins, _SIL_TABLE_I64, _SIL_LEN_I64, CORNER_SIGNS, FACE_FRAMES, _SURFACE_TOL, _AHEAD_TOL, float(_FACE_CAP))
     return box.astype(np.intp), face.astype(np.intp), uv, nv, area
