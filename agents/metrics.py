@@ -384,23 +384,20 @@ def ttc_2d(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
 
 
 
-def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, NDArray]:
-    """Positions (K, 2) and headings (K,) at arc lengths ``s`` (K,) along the path through the points ``xy`` (N, 2).
-
-    ``heading`` (N,) are the headings at the points; points that do not advance (a standing vehicle) are merged.
-    Beyond the last point the path goes on straight along the last heading; ``s < 0`` is clipped to 0.
-
-    >>> xy = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
-    >>> p, h = path_position(xy, np.array([0.0, 0.0, np.pi / 2]), np.array([5.0, 15.0, 25.0]))
-    >>> p.round(6).tolist(), h.round(6).tolist()
-    ([[5.0, 0.0], [10.0, 5.0], [10.0, 15.0]], [0.0, 0.785398, 1.570796])
-    """
+def _path_table(xy: NDArray, heading: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """The polyline :func:`path_position` interpolates: points that advance (N', 2), unwrapped headings, arc
+    lengths. Built once per path, so that a path evaluated many times (:func:`path_ttc`) is prepared once."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     heading = np.unwrap(np.asarray(heading, float).reshape(-1))
-    s = np.maximum(np.asarray(s, float), 0.0)
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     keep = np.concatenate([[True], np.diff(arc) > 1e-9])
-    xy, heading, arc = xy[keep], heading[keep], arc[keep]
+    return xy[keep], heading[keep], arc[keep]
+
+
+def _path_at(table: tuple[NDArray, NDArray, NDArray], s: NDArray) -> tuple[NDArray, NDArray]:
+    """:func:`path_position` on a prepared :func:`_path_table`."""
+    xy, heading, arc = table
+    s = np.maximum(np.asarray(s, float), 0.0)
     if arc.size == 1:
         pos = xy[0] + s[:, None] * np.stack([np.cos(heading[0]), np.sin(heading[0])])[None]
         return pos, np.full(s.shape, heading[0])
@@ -412,11 +409,27 @@ def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, N
     return pos, head
 
 
-def _overlap(ego_xy, ego_heading, ego_size, xy, heading, size) -> NDArray[np.bool_]:
-    """Whether footprints overlap, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), (M, 2)."""
+def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, NDArray]:
+    """Positions (K, 2) and headings (K,) at arc lengths ``s`` (K,) along the path through the points ``xy`` (N, 2).
+
+    ``heading`` (N,) are the headings at the points; points that do not advance (a standing vehicle) are merged.
+    Beyond the last point the path goes on straight along the last heading; ``s < 0`` is clipped to 0.
+
+    >>> xy = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    >>> p, h = path_position(xy, np.array([0.0, 0.0, np.pi / 2]), np.array([5.0, 15.0, 25.0]))
+    >>> p.round(6).tolist(), h.round(6).tolist()
+    ([[5.0, 0.0], [10.0, 5.0], [10.0, 15.0]], [0.0, 0.785398, 1.570796])
+    """
+    return _path_at(_path_table(xy, heading), s)
+
+
+def _overlap(ego_xy, ego_heading, ego_size, xy, heading, size, per_row: bool = False) -> NDArray[np.bool_]:
+    """Whether footprints overlap, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), and sizes
+    (M, 2) shared by every row, or (K, M, 2) with ``per_row``."""
     zero_e = np.zeros_like(ego_xy)
+    size = np.asarray(size, float)
     return constant_velocity_ttc(ego_xy, zero_e, ego_heading, ego_size, xy, np.zeros_like(xy), heading,
-                                 np.asarray(size, float)[None]) == 0.0
+                                 size if per_row else size[None]) == 0.0
 
 
 def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MAX_TTC,
@@ -439,7 +452,7 @@ def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MA
     out = np.full(frames.size, float(max_ttc))
     for i, t in enumerate(frames):
         ego_v = max(float(np.hypot(*log.ego_vxy[t])), 0.0)
-        ego_path = (log.ego_xy[t:end], log.ego_heading[t:end], ego_v)
+        users, paths, speeds = [], [], []
         for m in np.flatnonzero(log.present[t]):
             v_o = float(np.hypot(*log.vxy[t, m]))
             reach = 0.5 * float(np.hypot(*log.ego_size) + np.hypot(*log.size[m]))
@@ -447,32 +460,48 @@ def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MA
                 continue  # cannot meet within max_ttc along any paths at these speeds
             alive = log.present[t:end, m]
             n = int(np.argmin(alive)) if not alive.all() else alive.size  # contiguous presence from t
-            oth_path = (log.xy[t: t + n, m], log.heading[t: t + n, m], v_o)
-            ttc = _first_contact(ego_path, log.ego_size, oth_path, log.size[m], taus)
-            out[i] = min(out[i], ttc)
+            users.append(m)
+            paths.append(_path_table(log.xy[t: t + n, m], log.heading[t: t + n, m]))
+            speeds.append(v_o)
+        if users:
+            ego_path = _path_table(log.ego_xy[t:end], log.ego_heading[t:end])
+            ttc = _first_contacts(ego_path, ego_v, log.ego_size, paths, np.array(speeds), log.size[users], taus)
+            out[i] = min(out[i], float(ttc.min()))
     return out
 
 
-def _first_contact(ego_path, ego_size, oth_path, oth_size, taus) -> float:
-    def overlap_at(ts):
-        pe, he = path_position(ego_path[0], ego_path[1], ego_path[2] * ts)
-        po, ho = path_position(oth_path[0], oth_path[1], oth_path[2] * ts)
-        return _overlap(pe, he, ego_size, po[:, None], ho[:, None], oth_size[None])[:, 0]
-
-    hit = overlap_at(taus)
-    if not hit.any():
-        return np.inf
-    k = int(np.argmax(hit))
-    if k == 0:
-        return 0.0
-    lo, hi = taus[k - 1], taus[k]
-    while hi - lo > 1e-3:
-        mid = 0.5 * (lo + hi)
-        if overlap_at(np.array([mid]))[0]:
-            hi = mid
-        else:
-            lo = mid
-    return float(hi)
+def _first_contacts(ego_path, ego_v: float, ego_size: NDArray, paths: list, speeds: NDArray, sizes: NDArray,
+                    taus: NDArray) -> NDArray[np.float64]:
+    """First overlap time (J,) of the ego's path with each of ``J`` other paths (prepared :func:`_path_table`\\ s,
+    ``speeds`` (J,), footprint ``sizes`` (J, 2)): the first ``taus`` grid point at which they overlap, refined by
+    bisection to 1e-3 s; 0 if they overlap at once, ``inf`` if never on the grid. Every user's search runs beside
+    the others' (one footprint test per step for all of them); each bisection is the one a user alone would run."""
+    n_j = len(paths)
+    pe, he = _path_at(ego_path, ego_v * taus)  # on the grid the ego's poses are shared by every user
+    poses = [_path_at(p, v * taus) for p, v in zip(paths, speeds)]
+    po, ho = np.stack([q[0] for q in poses], 1), np.stack([q[1] for q in poses], 1)  # (K, J, 2), (K, J)
+    hit = _overlap(pe, he, ego_size, po, ho, sizes)  # (K, J)
+    out = np.full(n_j, np.inf)
+    any_hit = hit.any(0)
+    k = np.argmax(hit, 0)
+    out[any_hit & (k == 0)] = 0.0
+    refine = np.flatnonzero(any_hit & (k > 0))
+    if refine.size:
+        lo, hi = taus[k[refine] - 1], taus[k[refine]]
+        sub_paths, sub_speeds, sub_sizes = [paths[j] for j in refine], speeds[refine], sizes[refine]
+        active = hi - lo > 1e-3
+        while active.any():
+            idx = np.flatnonzero(active)
+            mid = 0.5 * (lo[idx] + hi[idx])
+            pe, he = _path_at(ego_path, ego_v * mid)
+            poses = [_path_at(sub_paths[j], sub_speeds[j] * mid[a:a + 1]) for a, j in enumerate(idx)]
+            po, ho = np.stack([q[0][0] for q in poses]), np.array([q[1][0] for q in poses])
+            got = _overlap(pe, he, ego_size, po[:, None], ho[:, None], sub_sizes[idx][:, None], per_row=True)[:, 0]
+            hi[idx] = np.where(got, mid, hi[idx])
+            lo[idx] = np.where(got, lo[idx], mid)
+            active = hi - lo > 1e-3
+        out[refine] = hi
+    return out
 
 
 def min_ttc(log: EpisodeLog, kind: str = "longitudinal", max_ttc: float = MAX_TTC) -> float:

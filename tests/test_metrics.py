@@ -264,6 +264,67 @@ def test_path_ttc_sees_a_turn_across_the_route():
     assert metrics.path_ttc(straight, frames=[0])[0] == pytest.approx(1.65, abs=2e-3)
 
 
+def _path_ttc_one_pair_at_a_time(log, frame, max_ttc=metrics.MAX_TTC, step=0.1):
+    """path_ttc's definition, one user at a time and with no pruning: each user's path from ``frame`` for as long
+    as it stays present, its ``step`` grid searched for the first overlap, refined by bisection to 1e-3 s."""
+    end = int(metrics.pre_crash_frames(log)[-1]) + 1
+    taus = np.arange(0.0, max_ttc + 0.5 * step, step)
+    ego_v = float(np.hypot(*log.ego_vxy[frame]))
+    best = float(max_ttc)
+    for m in np.flatnonzero(log.present[frame]):
+        alive = log.present[frame:end, m]
+        n = alive.size if alive.all() else int(np.argmin(alive))
+        v_o = float(np.hypot(*log.vxy[frame, m]))
+
+        def overlap(ts, m=m, n=n, v_o=v_o):
+            pe, he = metrics.path_position(log.ego_xy[frame:end], log.ego_heading[frame:end], ego_v * ts)
+            po, ho = metrics.path_position(log.xy[frame:frame + n, m], log.heading[frame:frame + n, m], v_o * ts)
+            z = np.zeros_like(pe)
+            return metrics.constant_velocity_ttc(pe, z, he, log.ego_size, po[:, None], z[:, None], ho[:, None],
+                                                 log.size[m][None])[:, 0] == 0.0
+
+        hit = overlap(taus)
+        if not hit.any():
+            continue
+        k = int(np.argmax(hit))
+        if k == 0:
+            best = 0.0
+            continue
+        lo, hi = taus[k - 1], taus[k]
+        while hi - lo > 1e-3:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if overlap(np.array([mid]))[0] else (mid, hi)
+        best = min(best, float(hi))
+    return best
+
+
+def test_path_ttc_equals_its_definition_one_user_at_a_time():
+    """Many users at once (turning across, crossing, leading, standing, leaving mid-episode, far away): path_ttc,
+    which searches every user's grid in one footprint test and bisects them side by side, gives at every frame
+    exactly what each user searched alone gives."""
+    rng = np.random.default_rng(3)
+    dt = 0.1
+    t = np.round(np.arange(0, 6.0 + 1e-9, dt), 10)
+    turn = t > 1.5
+    others = [
+        {"x": np.where(turn, 25.0, 10 + 10 * t), "y": np.where(turn, -10 + 8 * (t - 1.5), -10.0), "v": 10.0,
+         "heading": np.where(turn, np.pi / 2, 0.0)},                        # turns across the ego's road
+        {"x": 40.0, "y": -30 + 7 * t, "v": 7.0, "heading": np.pi / 2},      # crosses straight
+        {"x": 30 + 6 * t, "v": 6.0},                                        # a slower leader
+        {"x": 55.0, "v": 0.0},                                              # standing in the lane
+        {"x": 300.0 + rng.normal(size=t.size), "v": 0.0},                   # beyond reach
+        {"x": 12 - 4 * t, "y": 3.5, "v": 4.0, "heading": np.pi},            # oncoming, next lane
+    ]
+    log = make_log(t, 9 * t + 0.1 * np.sin(t), 9.0, others, dt=dt)
+    log.present[35:, 1] = False  # the crosser leaves the log mid-episode: its later rows are junk, never read
+    log.xy[35:, 1] = [-500.0, 500.0]
+    frames = np.arange(t.size)
+    got = metrics.path_ttc(log, frames=frames)
+    want = np.array([_path_ttc_one_pair_at_a_time(log, f) for f in frames])
+    assert np.isfinite(got).all() and (got < metrics.MAX_TTC).sum() > 20 and (got == 0.0).any()
+    np.testing.assert_array_equal(got, want)
+
+
 def test_path_position_follows_the_polyline():
     xy = np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 4.0]])  # a repeated point (standing still) is merged
     p, h = metrics.path_position(xy, np.zeros(3), np.array([-1.0, 2.5, 10.0]))
