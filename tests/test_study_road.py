@@ -195,3 +195,20 @@ def test_the_junction_goal_row_against_idm_mobil_under_oracle():
     assert g["difference"]["diff"] == pytest.approx(
         (sum(crash[g["a"]][x] for x in seeds) - sum(crash[g["b"]][x] for x in seeds)) / 204)
     assert g["crash_goal_met"] is False and g["progress_goal_met"] is False
+
+
+def test_a_one_key_scenario_config_keeps_the_study_horizon():
+    """--scenario-config '{"<left turn>": {"shadow": "2d"}}' (docs/study.md's 2D arm) runs at the study's 30 s
+    horizon, paired with the 3D arm, not at highway-env's default; a key given explicitly wins."""
+    from agents.study import runner
+    from agents.study.cli import config_from_args
+
+    lt = "simvis/left-turn-v0"
+    cfg = config_from_args(["--episodes", "1", "--scenarios", f"{lt},simvis/cutout-v0", "--planners",
+                            "worst-case-hidden", "--column-controls", "", "--scenario-config",
+                            json.dumps({lt: {"shadow": "2d"}, "simvis/cutout-v0": {"duration": 12}})])
+    extra = {a.scenario: json.loads(a.env_extra) for a in runner.build_arms(cfg)}
+    assert extra == {lt: {"duration": 30, "shadow": "2d"}, "simvis/cutout-v0": {"duration": 12}}
+    three_d = {a.scenario: json.loads(a.env_extra) for a in runner.build_arms(config_from_args(
+        ["--episodes", "1", "--scenarios", lt, "--planners", "worst-case-hidden", "--column-controls", ""]))}
+    assert three_d[lt] == {"duration": 30}

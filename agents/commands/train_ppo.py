@@ -108,8 +108,8 @@ def parser() -> argparse.ArgumentParser:
                     help="held-out episodes per learning-curve evaluation")
     ap.add_argument("--torch-threads", type=int, default=d.torch_threads, help="torch threads of this process")
     ap.add_argument("--env-extra", default=None,
-                    help="env config merged over the arm's, as JSON; default: the study's SCENARIO_CONFIG entry for "
-                         "--env (agents.study.grid), so that the run serves the study's arm")
+                    help="env config as JSON, on top of the study's SCENARIO_CONFIG entry for --env "
+                         "(agents.study.grid: its keys are kept unless given), so that the run serves the study's arm")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--summarize", action="store_true",
                     help="only write --root's learning-curve table (summary.md/json) and curves-<env>.png")
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         train_grid,
     )
     from agents.reward import RewardConfig
-    from agents.study.grid import SCENARIO_CONFIG
+    from agents.study.grid import scenario_config
 
     logging.basicConfig(format="%(message)s")  # the library logs to the "simvis" tree; warnings go to stderr
     d = PPOConfig()
@@ -157,12 +157,15 @@ def main(argv: list[str] | None = None) -> int:
         a.seeds = str(a.seed)
     seeds = list(parse_ints("--seeds", a.seeds))
     if a.env_extra is None:
-        env_extra = dict(SCENARIO_CONFIG.get(a.env, {}))
+        env_extra = scenario_config(a.env)
     else:
         try:
-            env_extra = json.loads(a.env_extra)
+            given = json.loads(a.env_extra)
         except json.JSONDecodeError as e:
             raise SystemExit(f"--env-extra: not JSON ({e.msg} at column {e.colno}): {a.env_extra!r}") from None
+        if not isinstance(given, dict):
+            raise SystemExit(f"--env-extra: expected a JSON object of env config keys, got {a.env_extra!r}")
+        env_extra = scenario_config(a.env, given)
     try:
         base = PPOConfig(
             env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,

@@ -90,7 +90,8 @@ def parser() -> argparse.ArgumentParser:
                     help="Pareto sweep: planner:param=v1/v2,... (IDMParams / VisibilityParams fields)")
     ap.add_argument("--scenario-config", type=json_object("--scenario-config", "scenario id -> env config"),
                     default={},
-                    help='per-scenario env config as JSON, e.g. \'{"simvis/intersection-v0": {"duration": 40}}\'')
+                    help='per-scenario env config as JSON, on top of the study\'s (agents.study.grid.SCENARIO_CONFIG: '
+                         'its keys are kept unless given), e.g. \'{"simvis/left-turn-v0": {"shadow": "2d"}}\'')
     ap.add_argument("--ppo-scenarios", help="scenarios that get PPO arms")
     ap.add_argument("--ppo-seeds", type=int, help="PPO training seeds per arm")
     ap.add_argument("--ppo-steps", type=int, help="training steps for missing PPO runs (0: do not train)")

@@ -104,6 +104,19 @@ def reads_visibility(planner: str) -> bool:
     return bool(getattr(PLANNERS.get(planner), "reads_visibility", True))
 
 
+def scenario_config(scenario: str, overrides: dict | None = None) -> dict:
+    """The env config an arm of ``scenario`` runs with: :data:`SCENARIO_CONFIG`'s entry, with ``overrides`` (a
+    part's ``--scenario-config`` entry) on top, key by key. A key of the study's config is kept unless given, so
+    an override of one key (a 2D road-visibility arm) keeps the study's horizon and stays paired with its arms.
+
+    >>> scenario_config("simvis/left-turn-v0", {"shadow": "2d"})
+    {'duration': 30, 'shadow': '2d'}
+    >>> scenario_config("simvis/intersection-v0", {"duration": 60})
+    {'duration': 60}
+    """
+    return {**SCENARIO_CONFIG.get(scenario, {}), **(overrides or {})}
+
+
 @dataclass(frozen=True)
 class Arm:
     """One arm of the study.

@@ -62,8 +62,8 @@ class StudyConfig:
     which the study's seeds are not); ``seed_base``: first evaluation seed
     (default the study's; a tuning run uses seeds below it, e.g. 2_000_000); ``chunk``: episodes per job (None: spread over the workers); ``add_to``: earlier results
     directories merged in; ``quick``: a pipeline check, said so in the outputs; ``scenario_config``: per-scenario
-    env config overriding :data:`agents.study.grid.SCENARIO_CONFIG` (e.g. ``{"simvis/intersection-v0":
-    {"duration": 40}}``).
+    env config on top of :data:`agents.study.grid.SCENARIO_CONFIG`, key by key (:func:`agents.study.grid.scenario_config`;
+    e.g. ``{"simvis/left-turn-v0": {"shadow": "2d"}}`` keeps the left turn's 30 s horizon).
 
     ``out``: the results folder. It must be empty unless ``add_to`` names it (this part is merged with what it
     holds), ``force`` (its outputs are overwritten) or ``resume`` (an interrupted run there is continued: the
@@ -214,7 +214,7 @@ def sweep_arms(scenario: str, perceptions, sweep: dict, env_extra: dict | None =
 
 def build_arms(cfg: StudyConfig, train_log: list | None = None) -> list[Arm]:
     """Every arm of this part: rule arms, sweep arms, PPO arms (found or trained)."""
-    extra = {sc: cfg.scenario_config.get(sc, grid.SCENARIO_CONFIG.get(sc, {})) for sc in cfg.scenarios}
+    extra = {sc: grid.scenario_config(sc, cfg.scenario_config.get(sc)) for sc in cfg.scenarios}
     arms = [arm for sc in cfg.scenarios
             for arm in grid.rule_arms(sc, cfg.perceptions, cfg.planners, extra[sc], cfg.column_controls)]
     for sc in cfg.scenarios:
