@@ -37,14 +37,17 @@ $(RAY_STAMP): $(STAMP)
 # otherwise compile them for itself, and so would each docs page's interpreter: in a fresh clone the envs.md page
 # took 25.8 CPU-s and test_record_video_writes_gif 27.7, against 4 and 0.8 with the cache). Two processes, one
 # per core: probe_visibility (~21 CPU-s from an empty cache at load 2.8) beside visibility, interpenetrating boxes,
-# the KITTI matcher and the lidar road-visibility map's two kernels (envs.lidar_road_visibility: ~23 CPU-s).
+# the KITTI matcher, the lidar road-visibility map's two kernels (envs.lidar_road_visibility: ~23 CPU-s) and the
+# fast traffic's closest-lane search (envs.fast_traffic).
 WARM_BOXES := b = np.array([[5., 0, 0, 4, 2, 1.5, 0], [9, 0, 0, 4, 2, 1.5, 0]])
 WARM_LIDAR := from envs.lidar_road_visibility import lidar_probe_visibility as lpv, ray_range_grid; \
 	from simvis.lidar import VLP16, scan; o = np.array([0., 0, 1.8]); \
 	lpv(b, o, ray_range_grid(scan(b, o, pattern=VLP16, noise_std=0, drop_prob=0), VLP16, o), VLP16)
+WARM_TRAFFIC := from envs.fast_traffic import closest_lanes_kernel as clk; \
+	clk(np.zeros((1, 2)), np.zeros(1), True, np.zeros(1, np.int64), np.ones((1, 11)), np.zeros((1, 1)))
 WARM_NUMBA := $(PY) -c "import numpy as np, simvis; from simvis.detect.kitti import frame_statistics; $(WARM_BOXES); \
 	simvis.visibility(b, np.zeros(3)); simvis.visibility(b + [[0.] * 7, [-3.5, 0.5, 0, 0, 0, 0, 0.5]], np.zeros(3)); \
-	frame_statistics(np.ones((1, 1)), np.ones(1), np.zeros(1, int), 0.5, None); $(WARM_LIDAR)" & warm=$$!; \
+	frame_statistics(np.ones((1, 1)), np.ones(1), np.zeros(1, int), 0.5, None); $(WARM_LIDAR); $(WARM_TRAFFIC)" & warm=$$!; \
 	$(PY) -c "import numpy as np, simvis; $(WARM_BOXES); simvis.probe_visibility(b[:1], np.zeros(3), occluders=b[1:])" \
 	&& wait $$warm
 

@@ -22,7 +22,7 @@ from simvis.boxes import validate_boxes
 
 from .config import check_simvis, simvis_defaults, validate_update
 from .episode import JUNCTION_TARGET_SPEEDS, ScenarioFacts, outcome
-from .fast_traffic import install_fast_traffic
+from .fast_traffic import install_fast_traffic, scalar_clips
 from .info import VehicleTable
 from .observation import RoadVisibilityObservation, SimvisKinematicObservation
 from .occluders import build_occluders
@@ -197,7 +197,11 @@ class SimvisEnvMixin:
         # what the policy saw when it chose this action: a collision partner not listed then was hidden
         self._listed_before = self.simvis_state().listed_ids()
         crashed_before = self._crashed_now()
-        super()._simulate(action)
+        if self.config["fast_traffic"]:  # the ego's own action too clips its floats with scalar_clip (same values)
+            with scalar_clips():
+                super()._simulate(action)
+        else:
+            super()._simulate(action)
         self._simvis_steps += 1
         self._simvis_tick += 1
         self._find_collision(crashed_before)

@@ -20,13 +20,18 @@ subclasses that answer the same questions with fewer Python calls:
 * **close objects** (:meth:`FastTrafficMixin.close_objects_to`, the Kinematics observation's query): distances and
   lane gaps of all objects in one pass, highway-env's filters and stable sort;
 * **collisions** (:meth:`_FastStepRoad.step`): highway-env's pre-check over all pairs at once (with 1 um of
-  slack), then highway-env's ``handle_collisions`` for the pairs it keeps, in highway-env's order;
+  slack), then highway-env's ``handle_collisions`` for the pairs it keeps, in highway-env's order, but for pairs
+  of plain rectangles that :func:`surely_apart` proves untouched (an edge normal separating them by more than
+  :data:`SEPARATION_MARGIN`, now and after the substep);
 * **closest lane** (:meth:`FastRoadNetwork.get_closest_lane_index`): highway-env's ``distance_with_heading`` to
-  every lane of the network in one numpy pass per lane type, same ``argmin`` (first minimum);
+  every lane of the network in one compiled pass (:func:`closest_lanes_kernel`; the numpy route per lane type,
+  :meth:`_LaneTable.distances_many`, where a lane is of another type), same ``argmin`` (first minimum);
+* **straight lanes' coordinates** (:class:`StraightCoordinates`): each ``StraightLane`` of a fast road's network
+  answers ``local_coordinates`` in plain floats, highway-env's operations (the lane's class is unchanged);
 * **scalar clips** (:func:`scalar_clip`): highway-env's controllers and IDM clip one float at a time with
   ``np.clip``, about 20 us a call through numpy's dispatch (some 200 calls a step on the cut-out). While the fast
-  road acts and steps, the ``np`` that highway-env's ``vehicle.controller`` and ``vehicle.behavior`` modules
-  see is numpy with ``clip`` answered by :func:`scalar_clip` for float scalars (numpy's own comparisons, NaN
+  road acts (and, from the env, through its whole ``_simulate``), the ``np`` that highway-env's
+  ``vehicle.controller`` and ``vehicle.behavior`` modules see is numpy with ``clip`` answered by :func:`scalar_clip` for float scalars (numpy's own comparisons, NaN
   rule and ``float64`` result; anything else goes to ``np.clip``): :func:`scalar_clips` swaps it in and back.
 
 Lane types other than ``StraightLane``, ``SineLane`` and ``CircularLane`` (or subclasses overriding their
@@ -53,6 +58,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
+from numba import njit
 
 #: The time grid of highway-env's ``RegulatedRoad.is_conflict_possible`` defaults (horizon 3 s, step 0.25 s).
 CONFLICT_HORIZON, CONFLICT_STEP = 3, 0.25
@@ -180,6 +186,54 @@ def lane_coordinates(lane: AbstractLane, positions: np.ndarray) -> tuple[np.ndar
     return sr[:, 0], sr[:, 1]
 
 
+class StraightCoordinates:
+    """A straight lane's ``local_coordinates`` in plain floats, set on the lane instance by
+    :func:`install_fast_traffic` (the lane's class and every other method stay highway-env's).
+
+    highway-env's ``StraightLane.local_coordinates`` is ``delta = position - start`` and two ``np.dot`` of 2-vectors
+    (``delta[0] * u[0] + delta[1] * u[1]``, no fused multiply-add on this machine: tests/test_fast_traffic.py checks
+    the values bit for bit on every straight lane of recorded states): here the same IEEE operations on the lane's
+    start and directions read once as floats, about 0.7 us a call against 4.9 (some 200 calls a step at the merge,
+    from the controllers, IDM's gaps and ``follow_road``). The lane is taken as fixed once built, as highway-env's
+    lanes are (their ``direction`` and ``length`` are computed once too).
+
+    >>> lane = StraightLane([0.0, 4.0], [500.0, 4.0])
+    >>> StraightCoordinates(lane)(np.array([123.4, 5.6])) == lane.local_coordinates(np.array([123.4, 5.6]))
+    True
+    """
+
+    __slots__ = ("x0", "y0", "u0", "u1", "w0", "w1")
+
+    def __init__(self, lane: StraightLane) -> None:
+        self.x0, self.y0 = float(lane.start[0]), float(lane.start[1])
+        self.u0, self.u1 = float(lane.direction[0]), float(lane.direction[1])
+        self.w0, self.w1 = float(lane.direction_lateral[0]), float(lane.direction_lateral[1])
+
+    def __getstate__(self) -> tuple:
+        return self.x0, self.y0, self.u0, self.u1, self.w0, self.w1
+
+    def __setstate__(self, state: tuple) -> None:
+        self.x0, self.y0, self.u0, self.u1, self.w0, self.w1 = state
+
+    def __call__(self, position) -> tuple[float, float]:
+        dx, dy = float(position[0]) - self.x0, float(position[1]) - self.y0
+        return dx * self.u0 + dy * self.u1, dx * self.w0 + dy * self.w1
+
+
+def install_lane_coordinates(network: RoadNetwork) -> int:
+    """Give every ``StraightLane`` (exactly that class) of ``network`` its :class:`StraightCoordinates` as the
+    instance's ``local_coordinates``; returns how many lanes got one. Idempotent."""
+    n = 0
+    for to_dict in network.graph.values():
+        for lanes in to_dict.values():
+            for lane in lanes:
+                if type(lane) is StraightLane and not isinstance(lane.__dict__.get("local_coordinates"),
+                                                                  StraightCoordinates):
+                    lane.local_coordinates = StraightCoordinates(lane)
+                    n += 1
+    return n
+
+
 def lane_on_lane(lane: AbstractLane, s: np.ndarray, r: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """``lane.on_lane(position, s, r, margin)`` for arrays of lane coordinates (highway-env's inequalities)."""
     if _kind(lane) == "other":
@@ -218,6 +272,73 @@ def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) ->
 
 
 # ---------------------------------------------------------------------------------------------- closest lane
+#: Lane kinds of the compiled closest-lane search (:func:`closest_lanes_kernel`).
+KERNEL_STRAIGHT, KERNEL_SINE, KERNEL_CIRCULAR = 0, 1, 2
+_TWO_PI = 2 * np.pi  # highway-env's wrap_to_pi: ((x + np.pi) % (2 * np.pi)) - np.pi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def closest_lanes_kernel(positions, headings, use_heading, kinds, params, out):  # pragma: no cover - compiled
+    """:meth:`_LaneTable.distances_many` and ``np.argmin`` along its rows, compiled: ``out`` (V, L) gets every
+    distance, the return value (V,) the first minimum of each row (the first NaN where a row has one, as
+    ``np.argmin``).
+
+    The same IEEE operations in the same order as the numpy route (no fused multiply-add: numba contracts only
+    under ``fastmath``); ``math.sin``, ``cos``, ``atan``, ``atan2`` and float ``%`` are the C library's, as numpy's
+    float64 loops on this machine (tests/test_fast_traffic.py compares the distances bit for bit). ``params`` rows:
+    straight and sine ``(x0, y0, u0, u1, w0, w1, heading, length, amplitude, pulsation, phase)``, circular
+    ``(cx, cy, radius, start_phase, direction, length, ...)``.
+    """
+    nv, nl = positions.shape[0], kinds.shape[0]
+    best = np.zeros(nv, dtype=np.int64)
+    for v in range(nv):
+        px, py = positions[v, 0], positions[v, 1]
+        for k in range(nl):
+            q = params[k]
+            if kinds[k] == KERNEL_CIRCULAR:
+                dx, dy = px - q[0], py - q[1]
+                phi = math.atan2(dy, dx)
+                phi = q[3] + (((phi - q[3] + np.pi) % _TWO_PI) - np.pi)
+                rad = math.sqrt(dx * dx + dy * dy)
+                s = q[4] * (phi - q[3]) * q[2]
+                r = q[4] * (q[2] - rad)
+                length = q[5]
+            else:
+                dx, dy = px - q[0], py - q[1]
+                s = dx * q[2] + dy * q[3]
+                r = dx * q[4] + dy * q[5]
+                if kinds[k] == KERNEL_SINE:
+                    r = r - q[8] * math.sin(q[9] * s + q[10])
+                length = q[7]
+            after = s - length
+            if after < 0.0:
+                after = 0.0
+            before = 0.0 - s
+            if before < 0.0:
+                before = 0.0
+            d = abs(r) + after + before
+            if use_heading:
+                if kinds[k] == KERNEL_CIRCULAR:
+                    lane_heading = q[4] * s / q[2] + q[3] + np.pi / 2 * q[4]
+                elif kinds[k] == KERNEL_SINE:
+                    lane_heading = q[6] + math.atan(q[8] * q[9] * math.cos(q[9] * s + q[10]))
+                else:
+                    lane_heading = q[6]
+                d = d + 1.0 * abs(((headings[v] - lane_heading + np.pi) % _TWO_PI) - np.pi)
+            out[v, k] = d
+        m = out[v, 0]
+        if m == m:
+            for k in range(1, nl):
+                d = out[v, k]
+                if d < m:
+                    m = d
+                    best[v] = k
+                elif d != d:
+                    best[v] = k
+                    break
+    return best
+
+
 class _LaneTable:
     """The network's lanes grouped by type, as arrays, in the network's iteration order."""
 
@@ -236,6 +357,38 @@ class _LaneTable:
             pos = np.array([i for i, k in enumerate(kinds) if k == kind], dtype=np.intp)
             if pos.size:
                 self.groups.append((kind, pos, self._arrays(kind, [lanes[i] for i in pos])))
+        # the compiled search's rows (:func:`closest_lanes_kernel`), in table order; None with an 'other' lane
+        self.kernel = None if "other" in kinds else self._kernel_arrays(lanes)
+
+    @staticmethod
+    def _kernel_arrays(lanes: list) -> tuple[np.ndarray, np.ndarray]:
+        kinds = np.empty(len(lanes), dtype=np.int64)
+        params = np.zeros((len(lanes), 11), dtype=np.float64)
+        for k, ln in enumerate(lanes):
+            if type(ln) is CircularLane:
+                kinds[k] = KERNEL_CIRCULAR
+                params[k, :6] = (*ln.center, ln.radius, ln.start_phase, ln.direction, ln.length)
+            else:
+                sine = type(ln) is SineLane
+                kinds[k] = KERNEL_SINE if sine else KERNEL_STRAIGHT
+                params[k, :8] = (*ln.start, *ln.direction, *ln.direction_lateral, ln.heading, ln.length)
+                if sine:
+                    params[k, 8:] = (ln.amplitude, ln.pulsation, ln.phase)
+        return kinds, params
+
+    def closest(self, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
+        """The table column of ``get_closest_lane_index`` for V positions (and headings, or ``None``): (V,) ints.
+
+        :func:`closest_lanes_kernel` where every lane is straight, sine or circular, else ``np.argmin`` of
+        :meth:`distances_many` (the same answers: first minimum, first NaN).
+        """
+        p = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2)
+        if self.kernel is None:
+            return np.argmin(self.distances_many(p, headings), axis=1)
+        use = headings is not None
+        h = np.ascontiguousarray(headings if use else np.zeros(len(p)), dtype=np.float64).reshape(-1)
+        out = np.empty((len(p), self.count), dtype=np.float64)
+        return closest_lanes_kernel(p, h, use, self.kernel[0], self.kernel[1], out)
 
     @staticmethod
     def _arrays(kind: str, lanes: list) -> dict:
@@ -319,15 +472,17 @@ class FastRoadNetwork(RoadNetwork):
     def add_lane(self, _from, _to, lane) -> None:
         self.__dict__.pop("_fast_lane_table", None)
         super().add_lane(_from, _to, lane)
+        if type(lane) is StraightLane:
+            lane.local_coordinates = StraightCoordinates(lane)
 
     def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None):
         table = self.lane_table()
-        return table.indexes[int(np.argmin(table.distances(position, heading)))]
+        return table.indexes[int(table.closest(position, None if heading is None else np.array([heading]))[0])]
 
     def closest_lane_indexes(self, positions: np.ndarray, headings: np.ndarray | None) -> list:
         """``get_closest_lane_index`` of many positions (and headings) at once, same answers."""
         table = self.lane_table()
-        return [table.indexes[k] for k in np.argmin(table.distances_many(positions, headings), axis=1)]
+        return [table.indexes[k] for k in table.closest(positions, headings).tolist()]
 
 
 # ---------------------------------------------------------------------------------------------- the road
@@ -727,6 +882,63 @@ def _collision_candidates_scalar(vehicles: list, others: list, dt: float) -> lis
     return out
 
 
+#: Margin of :func:`surely_apart`, m: a separation on an axis counts only above it (the plain-float projections
+#: differ from highway-env's polygon arithmetic by far less, ~1e-10 m at 10 km from the origin).
+SEPARATION_MARGIN = 1e-6
+
+
+def _rectangle_default(o) -> bool:
+    """``o``'s polygon, velocity and collision test are highway-env's own (a rectangle moving at ``speed``)."""
+    t = type(o)
+    return (
+        t.polygon is RoadObject.polygon
+        and t.velocity in (RoadObject.velocity, Vehicle.velocity)
+        and t.direction is RoadObject.direction
+        and _default_collisions(o)
+    )
+
+
+def surely_apart(a, b, dt: float) -> bool:
+    """True only where highway-env's ``a.handle_collisions(b, dt)`` is sure to do nothing: one of the rectangles'
+    4 edge normals separates them, now and after ``dt`` at constant velocity, by more than
+    :data:`SEPARATION_MARGIN` (then ``utils.are_polygons_intersecting`` finds that axis too, and answers
+    ``intersecting = will_intersect = False``). False (ask highway-env) otherwise, or where a size is not
+    positive or a value not finite.
+
+    Plain floats: each rectangle's projection is its centre's +- half length and half width along the axis,
+    the displacement ``speed * dt * direction`` widens ``a``'s interval as highway-env's does.
+
+    >>> from highway_env.road.road import Road
+    >>> from highway_env.vehicle.kinematics import Vehicle
+    >>> road = Road(RoadNetwork.straight_road_network(lanes=2))
+    >>> a, b = Vehicle(road, [0.0, 0.0], 0.0, 20.0), Vehicle(road, [0.0, 4.0], 0.0, 20.0)
+    >>> surely_apart(a, b, 1 / 15), surely_apart(a, Vehicle(road, [4.0, 0.0], 0.0, 10.0), 1 / 15)
+    (True, False)
+    """
+    la, wa, lb, wb = a.LENGTH / 2, a.WIDTH / 2, b.LENGTH / 2, b.WIDTH / 2
+    if not (la > 0 and wa > 0 and lb > 0 and wb > 0):
+        return False
+    ca, sa = math.cos(a.heading), math.sin(a.heading)
+    cb, sb = math.cos(b.heading), math.sin(b.heading)
+    dx, dy = float(b.position[0] - a.position[0]), float(b.position[1] - a.position[1])
+    ra, rb = a.speed * dt, b.speed * dt
+    vx, vy = ra * ca - rb * cb, ra * sa - rb * sb  # displacement_a - displacement_b
+    m = SEPARATION_MARGIN
+    for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        ha = la * abs(nx * ca + ny * sa) + wa * abs(ny * ca - nx * sa)  # a's half extent along the axis
+        hb = lb * abs(nx * cb + ny * sb) + wb * abs(ny * cb - nx * sb)
+        c = nx * dx + ny * dy  # b's centre, a's at 0
+        gap = abs(c) - ha - hb
+        if not gap > m:
+            continue
+        vp = nx * vx + ny * vy  # a's interval grows by vp towards its side
+        min_a, max_a = (-ha + vp, ha) if vp < 0 else (-ha, ha + vp)
+        swept = (c - hb) - max_a if c > 0 else min_a - (c + hb)
+        if swept > m:
+            return True
+    return False
+
+
 def _noop() -> None:
     pass
 
@@ -765,8 +977,19 @@ class _FastStepRoad(Road):
                 v.lane_index = index
                 v.lane = self.network.get_lane(index)
         others = self.vehicles + self.objects
+        plain: dict = {}  # id -> highway-env's own rectangle (surely_apart may decide for it)
         for i, k in collision_candidates(self.vehicles, self.objects, dt):
-            self.vehicles[i].handle_collisions(others[k], dt)
+            v, o = self.vehicles[i], others[k]
+            if _plain_rectangle(plain, v) and _plain_rectangle(plain, o) and surely_apart(v, o, dt):
+                continue  # highway-env's handle_collisions would return without any effect
+            v.handle_collisions(o, dt)
+
+
+def _plain_rectangle(memo: dict, o) -> bool:
+    hit = memo.get(id(o))
+    if hit is None:
+        hit = memo[id(o)] = _rectangle_default(o)
+    return hit
 
 
 class FastRoad(FastTrafficMixin, _FastStepRoad):
@@ -805,4 +1028,5 @@ def install_fast_traffic(road: Road) -> Road:
     road.__class__ = fast_road_class(type(road))
     if type(road.network) is RoadNetwork:
         road.network.__class__ = FastRoadNetwork
+    install_lane_coordinates(road.network)
     return road

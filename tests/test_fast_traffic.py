@@ -18,6 +18,7 @@ import copy
 import gymnasium as gym
 import numpy as np
 import pytest
+from highway_env.road.lane import StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.controller import ControlledVehicle
@@ -28,7 +29,9 @@ from envs.fast_traffic import (
     FastRegulatedRoad,
     FastRoad,
     FastRoadNetwork,
+    StraightCoordinates,
     _ActSnapshot,
+    closest_lanes_kernel,
     collision_candidates,
     conflict_matrix,
     install_fast_traffic,
@@ -36,6 +39,7 @@ from envs.fast_traffic import (
     lane_on_lane,
     rectangles_intersect,
     route_prediction,
+    surely_apart,
 )
 
 IDS = list(envs.ENV_IDS)
@@ -60,7 +64,8 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
     lanes = net.lanes_list()
     objs = [o for o in road.vehicles + road.objects if not isinstance(o, Landmark)]
     pos = np.array([o.position for o in objs]).reshape(-1, 2)
-    counts = {"coords": 0, "closest": 0, "neighbours": 0, "predictions": 0, "conflicts": 0, "collision_pairs": 0}
+    counts = {"coords": 0, "closest": 0, "neighbours": 0, "predictions": 0, "conflicts": 0, "collision_pairs": 0,
+              "apart": 0}
     # lane coordinates and on-lane: bitwise, every lane x every object (plus points around them)
     near = pos[rng.permutation(len(pos))[:12]]
     probe = np.vstack([pos, near + rng.normal(scale=3.0, size=near.shape)])
@@ -69,6 +74,9 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
         ref = np.array([lane.local_coordinates(p) for p in probe], dtype=float).reshape(-1, 2)
         np.testing.assert_array_equal(s, ref[:, 0])
         np.testing.assert_array_equal(r, ref[:, 1])
+        if type(lane) is StraightLane:  # the fast road's per-lane local_coordinates: bitwise highway-env's
+            fast = StraightCoordinates(lane)
+            assert [fast(p) for p in probe] == [StraightLane.local_coordinates(lane, p) for p in probe]
         on = lane_on_lane(lane, s, r, margin=1)
         assert on.tolist() == [bool(lane.on_lane(p, si, ri, margin=1)) for p, si, ri in zip(probe, s, r)]
         counts["coords"] += len(probe)
@@ -84,6 +92,14 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
     for p, h in zip(probe[:5], headings[:5]):
         ref = [lane.distance_with_heading(p, h) for lane in lanes]
         np.testing.assert_allclose(table.distances(p, h), ref, rtol=0, atol=FUNC_TOL)
+    # the compiled search: every distance bitwise the numpy route's, with and without headings
+    assert table.kernel is not None  # every registered id's lanes are straight, sine or circular
+    for hh in (np.array(headings, dtype=float), None):
+        out = np.empty((len(probe), table.count))
+        use = hh is not None
+        best = closest_lanes_kernel(probe, hh if use else np.zeros(len(probe)), use, *table.kernel, out)
+        np.testing.assert_array_equal(out, table.distances_many(probe, hh))
+        assert best.tolist() == np.argmin(table.distances_many(probe, hh), axis=1).tolist()
     # neighbours on the own lane and both side lanes, as highway-env's vehicles ask during act
     fast = copy.copy(road)
     fast.__class__ = FastRoad
@@ -141,6 +157,17 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
             None, None, v.crashed, others[k].crashed, v.hit, others[k].hit,
         ), (i, k)
         counts["collision_pairs"] += 1
+    # the pairs kept that surely_apart skips: highway-env's own polygon test finds them apart, now and after dt
+    from highway_env import utils
+
+    near = [(i, k) for i in range(len(road.vehicles)) for k in range(i + 1, len(others))
+            if np.linalg.norm(others[k].position - road.vehicles[i].position) < 12.0]
+    for i, k in sorted(kept | set(near))[:60]:
+        a, b = road.vehicles[i], others[k]
+        if surely_apart(a, b, dt):
+            hit = utils.are_polygons_intersecting(a.polygon(), b.polygon(), a.velocity * dt, b.velocity * dt)
+            assert hit[:2] == (False, False), (i, k)
+            counts["apart"] += 1
     return counts
 
 
@@ -153,7 +180,7 @@ def check_episode_states(env_id: str, seed: int, steps: int, every: int) -> dict
     env = make(env_id, fast=False, perception="oracle", visibility_feature="off")  # traffic only
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    total = dict.fromkeys(("coords", "closest", "neighbours", "predictions", "conflicts", "collision_pairs"), 0)
+    total = dict.fromkeys(("coords", "closest", "neighbours", "predictions", "conflicts", "collision_pairs", "apart"), 0)
     for t, a in enumerate([None, *actions(env, seed, steps)]):
         if a is not None:
             _, _, term, trunc, _ = env.step(a)
@@ -216,6 +243,104 @@ def test_rectangles_intersect_is_highway_envs_test():
     ref = [utils.rotated_rectangles_intersect((c1[i], l1[i], w1[i], a1[i]), (c2[i], l2[i], w2[i], a2[i])) for i in range(k)]
     assert got.tolist() == [bool(r) for r in ref]
     assert 0 < got.sum() < k
+
+
+def test_closest_lanes_kernel_is_np_argmin_ties_and_nan_included():
+    """Random tables with repeated lanes (exact ties: the first wins) and NaN parameters (the first NaN wins, as
+    ``np.argmin``); the distances bitwise the numpy route's on highway-env lanes of every type it compiles."""
+    from highway_env.road.lane import CircularLane, SineLane
+
+    rng = np.random.default_rng(3)
+    net = RoadNetwork()
+    lanes = [StraightLane([0, 0], [100, 0]), StraightLane([0, 0], [100, 0]), SineLane([0, 4], [200, 4], 2.0, 0.05, 0.3),
+             CircularLane([50, 50], 20.0, -np.pi / 2, 0.0), CircularLane([50, 50], 20.0, 0.0, -np.pi / 2, clockwise=False),
+             StraightLane([0, 4], [100, 4])]
+    for k, lane in enumerate(lanes):
+        net.add_lane(f"n{k}", f"m{k}", lane)
+    net.__class__ = FastRoadNetwork
+    table = net.lane_table()
+    p = np.vstack([rng.uniform(-30, 130, size=(400, 2)), [[50.0, 0.0]] * 3])  # the last on lanes 0 and 1 exactly
+    h = rng.uniform(-4, 4, size=len(p))
+    for hh in (h, None):
+        ref = table.distances_many(p, hh)
+        assert table.closest(p, hh).tolist() == np.argmin(ref, axis=1).tolist()
+        assert [net.get_closest_lane_index(q, None if hh is None else hh[i]) for i, q in enumerate(p)] == [
+            RoadNetwork.get_closest_lane_index(net, q, None if hh is None else hh[i]) for i, q in enumerate(p)]
+    assert table.closest(p[-1:], None).tolist() == [0]  # lanes 0 and 1 tie: the first
+    kinds, params = table.kernel
+    for bad in ([1], [3, 5], [0]):  # NaN lanes: the first NaN column, as np.argmin
+        prm = params.copy()
+        prm[bad, 0] = np.nan
+        out = np.empty((len(p), len(kinds)))
+        best = closest_lanes_kernel(p, h, True, kinds, prm, out)
+        assert best.tolist() == np.argmin(out, axis=1).tolist()
+        assert set(best.tolist()) == {bad[0]}  # the first NaN always wins
+    out = np.empty((1, len(kinds)))
+    assert closest_lanes_kernel(np.array([[np.nan, 0.0]]), h[:1], True, kinds, params, out).tolist() == [0]
+
+
+def test_straight_coordinates_installed_and_copied():
+    """The fast road's straight lanes answer ``local_coordinates`` by :class:`StraightCoordinates` (bitwise
+    highway-env's), through deep copies and pickles; other lane types keep their own method."""
+    import pickle
+
+    env = make("simvis/merge-v0", True, perception="oracle", visibility_feature="off")
+    env.reset(seed=0)
+    lanes = env.road.network.lanes_list()
+    straight = [ln for ln in lanes if type(ln) is StraightLane]
+    assert straight and all(isinstance(ln.__dict__.get("local_coordinates"), StraightCoordinates) for ln in straight)
+    assert all("local_coordinates" not in ln.__dict__ for ln in lanes if type(ln) is not StraightLane)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-100, 900, size=(300, 2))
+    for ln in straight:
+        assert [ln.local_coordinates(q) for q in pts] == [StraightLane.local_coordinates(ln, q) for q in pts]
+    for twin in (copy.deepcopy(env.road.network), pickle.loads(pickle.dumps(env.road.network))):
+        for ln, tw in zip(straight, [ln for ln in twin.lanes_list() if type(ln) is StraightLane]):
+            assert [tw.local_coordinates(q) for q in pts[:20]] == [StraightLane.local_coordinates(ln, q) for q in pts[:20]]
+    off = make("simvis/merge-v0", False)
+    off.reset(seed=0)
+    assert all("local_coordinates" not in ln.__dict__ for ln in off.road.network.lanes_list())
+
+
+def test_surely_apart_only_where_highway_env_finds_no_contact():
+    """Random rectangles near contact (side by side, nose to tail, turned, closing or opening at up to 40 m/s):
+    wherever ``surely_apart`` says so, highway-env's polygon test answers not intersecting and not about to; and it
+    says so for most of the pairs that highway-env finds apart by more than a few cm."""
+    from highway_env import utils
+    from highway_env.vehicle.kinematics import Vehicle
+
+    rng = np.random.default_rng(11)
+    road = Road(RoadNetwork.straight_road_network(lanes=2))
+    dt = 1 / 15
+    skipped = apart = clear = 0
+    for _ in range(6000):
+        a = Vehicle(road, rng.uniform(-5, 5, size=2), rng.uniform(-np.pi, np.pi), rng.uniform(-5, 40))
+        b = Vehicle(road, a.position + rng.normal(scale=4.0, size=2), a.heading + rng.choice([0, rng.normal(scale=0.6)]),
+                    rng.uniform(-5, 40))
+        a.LENGTH, a.WIDTH, b.LENGTH, b.WIDTH = rng.uniform(0.5, 12), rng.uniform(0.5, 3), rng.uniform(0.5, 12), rng.uniform(0.5, 3)
+        hit = utils.are_polygons_intersecting(a.polygon(), b.polygon(), a.velocity * dt, b.velocity * dt)
+        sure = surely_apart(a, b, dt)
+        if sure:
+            assert hit[:2] == (False, False)
+            skipped += 1
+        if hit[:2] == (False, False):
+            apart += 1
+        if sure or hit[0] or hit[1]:
+            continue
+        # apart per highway-env but not skipped: only where the separation is within the margin's reach of zero,
+        # which random pairs rarely are
+        clear += 1
+    assert skipped > 0.9 * apart  # the filter is not vacuous
+    assert clear < 0.1 * apart
+    # exact contact, and contact after dt only: never skipped
+    a = Vehicle(road, [0.0, 0.0], 0.0, 0.0)
+    assert not surely_apart(a, Vehicle(road, [a.LENGTH, 0.0], 0.0, 0.0), dt)  # nose touches tail
+    assert surely_apart(a, Vehicle(road, [a.LENGTH + 1e-3, 0.0], 0.0, 0.0), dt)
+    assert not surely_apart(Vehicle(road, [0.0, 0.0], 0.0, 20.0), Vehicle(road, [a.LENGTH + 1.0, 0.0], 0.0, 0.0), dt)
+    assert not surely_apart(Vehicle(road, [0.0, 0.0], 0.0, 0.0), Vehicle(road, [a.LENGTH + 1.0, 0.0], np.pi, 20.0), dt)
+    zero = Vehicle(road, [0.0, 30.0], 0.0, 0.0)
+    zero.WIDTH = 0.0
+    assert not surely_apart(a, zero, dt)  # a degenerate rectangle is highway-env's to judge
 
 
 def test_neighbour_ties_follow_highway_env():

@@ -65,6 +65,26 @@ def test_scalar_clips_swaps_only_inside_and_restores_on_error():
     assert hw_behavior.np is np and hw_controller.np is np
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_the_egos_action_clips_with_scalar_clip_only_with_the_key_on(fast):
+    """The env's ``_simulate`` (the ego's action, then highway-env's frames) runs inside ``scalar_clips`` with the key
+    on, outside it with the key off; numpy is back in highway-env's modules after the step either way."""
+    env = gym.make("simvis/cutout-v0", config={"fast_traffic": fast}).unwrapped
+    env.reset(seed=0)
+    seen = []
+    act = env.action_type.act
+
+    def recording_act(action):
+        seen.append(hw_controller.np.clip is scalar_clip)
+        return act(action)
+
+    env.action_type.act = recording_act
+    env.add_frame_callback(lambda e: seen.append(hw_behavior.np.clip is scalar_clip))
+    env.step(3)
+    assert seen and set(seen) == {fast}
+    assert hw_behavior.np is np and hw_controller.np is np
+
+
 @pytest.mark.parametrize("env_id", ["simvis/left-turn-v0", "simvis/occluded-merge-v0", "simvis/intersection-fast-v0"])
 def test_vehicle_decisions_with_scalar_clips_are_highway_envs(env_id):
     check_decisions_with_scalar_clips(env_id)
