@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metrics import constant_velocity_ttc
+from .metrics import footprints_overlap
 from .observation import Perceived, decode, kinematics_settings
 from .params import check_number_fields
 
@@ -148,11 +148,10 @@ class IDMLongitudinal:
         path, head = self._route_path(unwrapped, ego, speed, times)
         oth = perceived.xy[None] + times[:, None, None] * perceived.vxy[None]  # (K, N, 2)
         ego_size = np.array([ego.LENGTH + 2 * self.p.conflict_margin, ego.WIDTH + self.p.conflict_margin])
-        overlap = constant_velocity_ttc(
-            path, np.zeros_like(path), head, ego_size,
-            oth, np.zeros_like(oth), np.broadcast_to(perceived.heading, (times.size, len(perceived))),
+        overlap = footprints_overlap(
+            path, head, ego_size, oth, np.broadcast_to(perceived.heading, (times.size, len(perceived))),
             np.stack([perceived.length, perceived.width], -1)[None],
-        ) == 0.0  # (K, N): footprints overlap at that time
+        )  # (K, N): footprints overlap at that time
         # Vehicles behind the ego in its lane are the followers' business (a rear-end from behind is not avoided
         # by braking): ignore objects whose centre is behind the ego's rear and within its lane corridor.
         d = np.array([np.cos(ego.heading), np.sin(ego.heading)])

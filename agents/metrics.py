@@ -329,17 +329,9 @@ def footprints(xy: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndar
     return bev_corners(boxes).reshape(shape + (4, 2))
 
 
-def constant_velocity_ttc(
-    ego_xy: NDArray, ego_vxy: NDArray, ego_heading: NDArray, ego_size: NDArray,
-    xy: NDArray, vxy: NDArray, heading: NDArray, size: NDArray,
-) -> NDArray[np.float64]:
-    """First time at which the ego's footprint and each other footprint overlap at constant velocities [s].
-
-    Shapes: ego ``(T, 2)``, ``(T, 2)``, ``(T,)``, ``(2,)`` (length, width); others ``(T, M, 2)``, ``(T, M, 2)``,
-    ``(T, M)``, ``(T, M, 2)`` or ``(M, 2)``. Returns ``(T, M)``: 0 for overlapping footprints, ``inf`` when they
-    never meet. Exact for translating rectangles (separating-axis theorem on the four edge normals, each giving
-    the time interval in which the projections overlap).
-    """
+def _projections(ego_xy, ego_heading, ego_size, xy, heading, size):
+    """The separating-axis projections of the ego's footprints (T) and the others' (T, M) on the four edge normals
+    of each pair: ``axes`` (T, M, 4, 2) and the intervals ``e_lo, e_hi, o_lo, o_hi`` (T, M, 4)."""
     n_t, n_m = heading.shape
     ego_c = footprints(np.asarray(ego_xy, float), np.asarray(ego_heading, float), np.asarray(ego_size, float))
     size = np.broadcast_to(np.asarray(size, float), (n_t, n_m, 2))
@@ -351,8 +343,22 @@ def constant_velocity_ttc(
     axes = np.concatenate([np.broadcast_to(ego_axes[:, None], (n_t, n_m, 2, 2)), oth_axes], axis=2)
     pe = np.einsum("tcd,tmad->tmac", ego_c, axes)  # (T, M, 4 axes, 4 corners)
     po = np.einsum("tmcd,tmad->tmac", oth_c, axes)
-    e_lo, e_hi = pe.min(-1), pe.max(-1)
-    o_lo, o_hi = po.min(-1), po.max(-1)
+    return axes, pe.min(-1), pe.max(-1), po.min(-1), po.max(-1)
+
+
+def constant_velocity_ttc(
+    ego_xy: NDArray, ego_vxy: NDArray, ego_heading: NDArray, ego_size: NDArray,
+    xy: NDArray, vxy: NDArray, heading: NDArray, size: NDArray,
+) -> NDArray[np.float64]:
+    """First time at which the ego's footprint and each other footprint overlap at constant velocities [s].
+
+    Shapes: ego ``(T, 2)``, ``(T, 2)``, ``(T,)``, ``(2,)`` (length, width); others ``(T, M, 2)``, ``(T, M, 2)``,
+    ``(T, M)``, ``(T, M, 2)`` or ``(M, 2)``. Returns ``(T, M)``: 0 for overlapping footprints, ``inf`` when they
+    never meet. Exact for translating rectangles (separating-axis theorem on the four edge normals, each giving
+    the time interval in which the projections overlap).
+    """
+    heading = np.asarray(heading, float)
+    axes, e_lo, e_hi, o_lo, o_hi = _projections(ego_xy, ego_heading, ego_size, xy, heading, size)
     w = np.einsum("tmd,tmad->tma", np.asarray(vxy, float) - np.asarray(ego_vxy, float)[:, None], axes)
     moving = np.abs(w) > 1e-12
     safe_w = np.where(moving, w, 1.0)
@@ -364,6 +370,21 @@ def constant_velocity_ttc(
     start = np.maximum(lo.max(-1), 0.0)
     end = hi.min(-1)
     return np.where(start <= end, start, np.inf)
+
+
+def footprints_overlap(ego_xy: NDArray, ego_heading: NDArray, ego_size: NDArray, xy: NDArray, heading: NDArray,
+                       size: NDArray) -> NDArray[np.bool_]:
+    """Whether the ego's footprint and each other footprint overlap now, ``(T, M)``: the shapes of
+    :func:`constant_velocity_ttc` without the velocities, and exactly ``constant_velocity_ttc(...) == 0`` at zero
+    relative velocity (the same projections; only the motion is skipped).
+
+    >>> footprints_overlap(np.zeros((1, 2)), np.zeros(1), np.array([4.0, 2.0]),
+    ...                    np.array([[[3.0, 0.0], [5.0, 0.0]]]), np.zeros((1, 2)), np.array([[4.0, 2.0]] * 2))
+    array([[ True, False]])
+    """
+    heading = np.asarray(heading, float)
+    _, e_lo, e_hi, o_lo, o_hi = _projections(ego_xy, ego_heading, ego_size, xy, heading, size)
+    return ((o_lo < e_hi) & (o_hi > e_lo)).all(-1)
 
 
 def ttc_2d(log: EpisodeLog, max_ttc: float = MAX_TTC) -> NDArray[np.float64]:
@@ -424,12 +445,10 @@ def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, N
 
 
 def _overlap(ego_xy, ego_heading, ego_size, xy, heading, size, per_row: bool = False) -> NDArray[np.bool_]:
-    """Whether footprints overlap, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), and sizes
+    """:func:`footprints_overlap`, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), and sizes
     (M, 2) shared by every row, or (K, M, 2) with ``per_row``."""
-    zero_e = np.zeros_like(ego_xy)
     size = np.asarray(size, float)
-    return constant_velocity_ttc(ego_xy, zero_e, ego_heading, ego_size, xy, np.zeros_like(xy), heading,
-                                 size if per_row else size[None]) == 0.0
+    return footprints_overlap(ego_xy, ego_heading, ego_size, xy, heading, size if per_row else size[None])
 
 
 def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MAX_TTC,

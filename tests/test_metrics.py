@@ -401,3 +401,21 @@ def test_outcomes_and_pre_crash_speed():
     assert metrics.outcome(crashed) == "crash"
     assert metrics.mean_speed(crashed) == pytest.approx(20.0)
     np.testing.assert_array_equal(metrics.pre_crash_frames(crashed), np.arange(5))
+
+
+def test_footprints_overlap_is_the_zero_velocity_ttc():
+    """footprints_overlap against constant_velocity_ttc(...) == 0 with every velocity zero, on random rectangles at
+    random headings (about half of the pairs overlapping), and on touching edges (not an overlap for either)."""
+    rng = np.random.default_rng(11)
+    n_t, n_m = 200, 6
+    ego_xy, ego_h = rng.uniform(-3, 3, (n_t, 2)), rng.uniform(-np.pi, np.pi, n_t)
+    xy, h = rng.uniform(-6, 6, (n_t, n_m, 2)), rng.uniform(-np.pi, np.pi, (n_t, n_m))
+    size = rng.uniform(1, 6, (n_m, 2))
+    z_e, z_o = np.zeros((n_t, 2)), np.zeros((n_t, n_m, 2))
+    want = metrics.constant_velocity_ttc(ego_xy, z_e, ego_h, [5.0, 2.0], xy, z_o, h, size) == 0.0
+    got = metrics.footprints_overlap(ego_xy, ego_h, [5.0, 2.0], xy, h, size)
+    assert 0.3 < want.mean() < 0.7
+    np.testing.assert_array_equal(got, want)
+    touching = metrics.footprints_overlap(np.zeros((1, 2)), np.zeros(1), [4.0, 2.0], np.array([[[4.0, 0.0]]]),
+                                          np.zeros((1, 1)), np.array([[4.0, 2.0]]))
+    assert not touching[0, 0]
