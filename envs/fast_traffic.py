@@ -246,11 +246,13 @@ SCALAR_LANE_OBJECTS = 64
 
 
 def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) -> tuple[list, list]:
-    """A straight lane's :func:`lane_coordinates` longitudinals of ``points`` (``[[x, y], ...]``) and the rows on
-    it (:func:`lane_on_lane` with ``margin``) sorted by (longitudinal, row), in plain Python floats.
+    """A straight (or sine) lane's :func:`lane_coordinates` longitudinals of ``points`` (``[[x, y], ...]``) and the
+    rows on it (:func:`lane_on_lane` with ``margin``) sorted by (longitudinal, row), in plain Python floats.
 
     The same IEEE operations in the same order as the numpy route (``(x - x0) * u0 + (y - y0) * u1``, highway-env's
-    ``local_coordinates``), so the values are bitwise equal; the sort is stable, as numpy's ``kind="stable"``.
+    ``local_coordinates``; a ``SineLane``'s lateral less ``amplitude * sin(pulsation * s + phase)``, ``math.sin``
+    being the C library's, as numpy's float64 ``sin`` on this machine), so the values are bitwise equal; the sort
+    is stable, as numpy's ``kind="stable"``.
 
     >>> lane = StraightLane([0.0, 0.0], [100.0, 0.0])
     >>> straight_lane_rows(lane, [[30.0, 0.5], [10.0, 9.0], [20.0, -1.0]], margin=1)
@@ -261,6 +263,16 @@ def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) ->
     w0, w1 = float(lane.direction_lateral[0]), float(lane.direction_lateral[1])
     half, low, high = lane.width / 2 + margin, -lane.VEHICLE_LENGTH, lane.length + lane.VEHICLE_LENGTH
     s_all, rows = [], []
+    if type(lane) is SineLane:
+        amp, puls, phase = float(lane.amplitude), float(lane.pulsation), float(lane.phase)
+        for k, (x, y) in enumerate(points):
+            dx, dy = x - x0, y - y0
+            s = dx * u0 + dy * u1
+            s_all.append(s)
+            if abs((dx * w0 + dy * w1) - amp * math.sin(puls * s + phase)) <= half and low <= s and s < high:
+                rows.append(k)
+        rows.sort(key=s_all.__getitem__)
+        return s_all, rows
     for k, (x, y) in enumerate(points):
         dx, dy = x - x0, y - y0
         s = dx * u0 + dy * u1
@@ -486,12 +498,27 @@ class FastRoadNetwork(RoadNetwork):
 
 
 # ---------------------------------------------------------------------------------------------- the road
+#: Lane classes :func:`straight_lane_rows` measures in plain floats.
+_SCALAR_LANE_TYPES = (StraightLane, SineLane)
+
+_LANDMARK_TYPES: dict = {}
+
+
+def _is_landmark(o) -> bool:
+    """``isinstance(o, Landmark)``, memoized per class (``RoadObject`` is an ABC: its isinstance is slow)."""
+    t = type(o)
+    hit = _LANDMARK_TYPES.get(t)
+    if hit is None:
+        hit = _LANDMARK_TYPES[t] = isinstance(o, Landmark)
+    return hit
+
+
 class _ActSnapshot:
     """Positions of the road's objects while vehicles decide (``Road.act``), and each queried lane's objects
     sorted along it."""
 
     def __init__(self, road: Road) -> None:
-        self.objects = [o for o in road.vehicles + road.objects if not isinstance(o, Landmark)]
+        self.objects = [o for o in road.vehicles + road.objects if not _is_landmark(o)]
         self.row = {id(o): k for k, o in enumerate(self.objects)}
         self.positions = np.array([o.position for o in self.objects], dtype=np.float64).reshape(-1, 2)
         self.lanes: dict = {}
@@ -501,11 +528,11 @@ class _ActSnapshot:
         """Every object's longitudinal coordinate on ``lane`` (N,), and the objects on it (highway-env's
         ``on_lane`` with margin 1) sorted by (coordinate, row): their coordinates and rows as lists.
 
-        A straight lane and at most :data:`SCALAR_LANE_OBJECTS` objects take :func:`straight_lane_rows` (the same
-        values in plain floats: some 30 numpy calls cost more than the loop); otherwise numpy, for all at once.
+        A straight or sine lane and at most :data:`SCALAR_LANE_OBJECTS` objects take :func:`straight_lane_rows` (the
+        same values in plain floats: some 30 numpy calls cost more than the loop); otherwise numpy, for all at once.
         """
         hit = self.lanes.get(id(lane))
-        if hit is None and type(lane) is StraightLane and len(self.objects) <= SCALAR_LANE_OBJECTS:
+        if hit is None and type(lane) in _SCALAR_LANE_TYPES and len(self.objects) <= SCALAR_LANE_OBJECTS:
             if self._points is None:
                 self._points = self.positions.tolist()
             s, rows = straight_lane_rows(lane, self._points, margin=1)

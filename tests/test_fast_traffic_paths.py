@@ -12,7 +12,7 @@ import itertools
 import gymnasium as gym
 import numpy as np
 import pytest
-from highway_env.road.lane import StraightLane
+from highway_env.road.lane import SineLane, StraightLane
 from highway_env.vehicle import behavior as hw_behavior
 from highway_env.vehicle import controller as hw_controller
 
@@ -173,8 +173,10 @@ def test_straight_lane_rows_are_the_numpy_route_bit_for_bit(env_id):
     env.reset(seed=1)
     rng = np.random.default_rng(1)
     objs = [o.position for o in env.road.vehicles + env.road.objects]
-    lanes = [ln for ln in env.road.network.lanes_list() if type(ln) is StraightLane]
+    lanes = [ln for ln in env.road.network.lanes_list() if type(ln) in (StraightLane, SineLane)]
     assert lanes
+    if "merge" in env_id:  # the merges' ramp: the sine branch is checked too
+        assert any(type(ln) is SineLane for ln in lanes)
     checked = 0
     for lane in lanes:
         pts = np.vstack([np.array(objs).reshape(-1, 2), _probe_points(lane, rng)])
@@ -194,6 +196,12 @@ def test_straight_lane_rows_reject_a_wrong_answer():
     s, rows = straight_lane_rows(lane, pts, margin=1)
     assert rows == [3, 0, 2] and straight_lane_rows(lane, pts, margin=0)[1] == [3, 2]
     assert _numpy_lane_rows(lane, np.array(pts), 1)[1] == rows
+    # a sine lane's lateral is measured from its curve: points 2.5 m off the straight line but on the curve are on it
+    sine = SineLane([0.0, 0.0], [100.0, 0.0], 2.5, np.pi / 20, 0.0)
+    on_curve = [[10.0, 2.5], [30.0, -2.5], [50.0, 2.5]]  # sin(pi/2), sin(3pi/2), sin(5pi/2): on the centre line
+    assert straight_lane_rows(sine, on_curve, margin=0)[1] == [0, 1, 2] == _numpy_lane_rows(sine, np.array(on_curve), 0)[1]
+    assert straight_lane_rows(StraightLane([0.0, 0.0], [100.0, 0.0], width=4.0), on_curve, margin=0)[1] == []
+    assert straight_lane_rows(sine, [[10.0, -2.5]], margin=0)[1] == []  # 5 m off the curve
 
 
 @pytest.mark.parametrize("env_id", ["simvis/cutout-v0", "simvis/intersection-v0"])
