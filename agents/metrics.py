@@ -499,7 +499,15 @@ def _first_contacts(ego_path, ego_v: float, ego_size: NDArray, paths: list, spee
     pe, he = _path_at(ego_path, ego_v * taus)  # on the grid the ego's poses are shared by every user
     poses = [_path_at(p, v * taus) for p, v in zip(paths, speeds)]
     po, ho = np.stack([q[0] for q in poses], 1), np.stack([q[1] for q in poses], 1)  # (K, J, 2), (K, J)
-    hit = _overlap(pe, he, ego_size, po, ho, sizes)  # (K, J)
+    # Only where the centres are within the two circumradii can the footprints overlap: the separating-axis test
+    # runs on those (grid step, user) pairs alone (a margin far above rounding keeps every true overlap in).
+    reach = 0.5 * (np.hypot(*np.asarray(ego_size, float)) + np.hypot(sizes[:, 0], sizes[:, 1]))  # (J,)
+    near = np.hypot(po[..., 0] - pe[:, None, 0], po[..., 1] - pe[:, None, 1]) <= reach[None] + 1e-6
+    hit = np.zeros(near.shape, bool)  # (K, J)
+    kk, jj = np.nonzero(near)
+    if kk.size:
+        hit[kk, jj] = _overlap(pe[kk], he[kk], ego_size, po[kk, jj][:, None], ho[kk, jj][:, None],
+                               sizes[jj][:, None], per_row=True)[:, 0]
     out = np.full(n_j, np.inf)
     any_hit = hit.any(0)
     k = np.argmax(hit, 0)
