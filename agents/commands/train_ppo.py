@@ -163,9 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             given = json.loads(a.env_extra)
         except json.JSONDecodeError as e:
             raise SystemExit(f"--env-extra: not JSON ({e.msg} at column {e.colno}): {a.env_extra!r}") from None
-        if not isinstance(given, dict):
-            raise SystemExit(f"--env-extra: expected a JSON object of env config keys, got {a.env_extra!r}")
-        env_extra = scenario_config(a.env, given)
+        # a non-object is PPOConfig's to refuse, in its own words
+        env_extra = scenario_config(a.env, given) if isinstance(given, dict) else given
     try:
         base = PPOConfig(
             env_id=a.env, env_extra=env_extra, steps=a.steps, n_envs=a.n_envs, vec_backend=a.vec_backend,
