@@ -53,6 +53,8 @@ KNOWN_PRODUCERS: tuple[tuple[str, str], ...] = (
     ("results/study-v1/*", "python scripts/compare_planners.py, four parts merged with --add-to (docs/study.md, "
                            "'Results of the first study')"),
     ("results/ppo/*/guard_posthoc.json", "python scripts/evaluate_ppo.py"),
+    ("results/ppo/*-behaviour/*", "python scripts/ppo_behaviour.py --run <the run behaviour.md names> --episodes 100 "
+                                  "--out {parent}"),
     ("results/ppo/*/summary.*", "python scripts/train_ppo.py --summarize --root {parent}"),
     ("results/ppo/*/reference.json", "python scripts/train_ppo.py --summarize --root {parent}"),
     ("results/ppo/*/curves-*.png", "python scripts/train_ppo.py --summarize --root {parent}"),
