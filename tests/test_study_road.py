@@ -101,11 +101,62 @@ def test_a_2d_road_map_arm_is_labelled_not_primary():
     w2 = study.Arm(MERGE, "worst-case-hidden", "on", "calibrated",
                    env_extra={"duration": 30, "shadow": "2d"})
     assert analysis.road_map(w2) == "2d" and analysis.road_map(arms[0]) == "3d"
+    assert w2.name == "worst-case-hidden|vis=on|calibrated|map=2d"
     assert analysis.road_map(study.Arm(MERGE, "worst-case-hidden", "on", "calibrated",
                                        env_extra={"road_visibility_constant": True})) == "constant"
-    s = analysis.summarize(rows, [w2, *arms[1:]], intervals=False)
+    rows2 = rows_of(w2, [21] * 8, crashes_at(0)) + [r for r in rows if r["planner"] != "worst-case-hidden"]
+    s = analysis.summarize(rows2, [w2, *arms[1:]], intervals=False)
+    assert {e["endpoint"] for e in s["road_visibility"]} == {"P2", "goal"}  # P1 is the 3D arm's (MATCHED)
     assert {e["reason"] for e in s["road_visibility"]} == {
         "2d road map (the primary endpoints are the 3D arm's); 8 of the 300 pre-registered seeds"}
+
+
+def test_the_road_maps_sit_in_one_study_and_p3_is_in_the_holm_family():
+    """3D, 2D and the constant map side by side (names ``|map=2d``, ``|map=constant``). Hand-worked: the 3D arm
+    crashes on seed 0; the 2D arm on seeds 0, 1, 2 and times out on 3 (A-only 0, B-only 2 of 8: -2/8); the
+    constant map on seed 5 only (A-only 1, B-only 1: 0)."""
+    rows, arms = hand_table()
+    w2 = study.Arm(MERGE, "worst-case-hidden", "on", "calibrated", env_extra={"duration": 30, "shadow": "2d"})
+    wc = study.Arm(MERGE, "worst-case-hidden", "on", "calibrated",
+                   env_extra={"duration": 30, "road_visibility_constant": True})
+    r2 = rows_of(w2, [21] * 8, crashes_at(0, 1, 2))
+    r2[3].update(arrived=False, outcome="timeout", duration=30.0)
+    rows += r2 + rows_of(wc, [15] * 8, crashes_at(5))
+    s = analysis.summarize(rows, [*arms, w2, wc])
+    road = {(e["endpoint"], e["map"]): e for e in s["road_visibility"]}
+    p3, const = road[("P3", "3d vs 2d")], road[("constant", "3d vs constant")]
+    assert (p3["a_only"], p3["b_only"], p3["n_pairs"]) == (0, 2, 8)
+    assert p3["difference"]["diff"] == pytest.approx(-0.25) and p3["timeouts"] == [0, 1]
+    assert p3["reason"] == "8 of the 300 pre-registered seeds"  # primary: only short of its seeds
+    assert (const["a_only"], const["b_only"], const["difference"]["diff"]) == (1, 1, 0.0)
+    assert const["reason"].startswith("constant road map")
+    tested = {(c["a"], c["b"]): c for c in s["comparisons"]}
+    c3 = tested[("worst-case-hidden|vis=on|calibrated", "worst-case-hidden|vis=on|calibrated|map=2d")]
+    assert c3["family"] == analysis.RULE_FAMILY and p3["p_holm"] == c3["tests"]["collided"]["p_holm"]
+    assert p3["p"] == pytest.approx(0.5)  # exact McNemar, 0 vs 2 discordant
+    # the other maps are not members of the 3D planner's or IDM+MOBIL's sweeps, and get their own P2 / goal
+    p2 = road[("P2", "3d")]
+    assert all("map=" not in f["arm"] for f in p2["front"])
+    assert road[("goal", "2d")]["a"] == w2.name
+    md = "\n".join(output.road_visibility_markdown(s["road_visibility"]))
+    assert "| P3 | simvis/occluded-merge-v0 | 3d vs 2d |" in md and "timeouts 0 / 1" in md
+
+
+def test_episodes_written_before_the_road_map_entered_the_name_read_with_it(tmp_path):
+    w2 = study.Arm(MERGE, "worst-case-hidden", "on", "calibrated", env_extra={"duration": 30, "shadow": "2d"})
+    rows = rows_of(w2, [21] * 3, crashes_at(0, n=3))
+    for r in rows:
+        r.update(arm="worst-case-hidden|vis=on|calibrated", family="worst-case-hidden|vis=on|calibrated",
+                 env_extra=w2.env_extra, params="", ppo_model="final", run="")
+    path = output.write_csv(rows, tmp_path / "episodes.csv")
+    back, arms = output.read_episodes(path)
+    assert [a.name for a in arms] == [w2.name] and {r["arm"] for r in back} == {w2.name}
+    assert {r["family"] for r in back} == {w2.family}
+    # any other mismatch still names the file and line
+    rows[1]["arm"] = "worst-case-hidden|vis=on|oracle"
+    output.write_csv(rows, tmp_path / "episodes.csv")
+    with pytest.raises(ValueError, match=r"episodes.csv, line 3: arm 'worst-case-hidden\|vis=on\|oracle'"):
+        output.read_episodes(tmp_path / "episodes.csv")
 
 
 def brute_front(points):

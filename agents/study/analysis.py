@@ -521,7 +521,7 @@ ROAD_BASELINES = (("idm-mobil|vis=off|{p}", "IDM+MOBIL"), ("idm-creep|vis=off|{p
 ROAD_PERCEPTION = "calibrated"
 #: Evaluation seeds pre-registered per road map: the 3D arm on 600, the 2D and constant-map arms on the first 300.
 #: An endpoint on fewer pairs is labelled exploratory.
-ROAD_PLANNED_SEEDS = {"3d": 600, "2d": 300, "constant": 300}
+ROAD_PLANNED_SEEDS = {"3d": 600, "2d": 300, "constant": 300, "lidar": 300}
 #: The goals (point estimates decide): crash rate at most IDM+MOBIL-under-oracle's plus this, progress (a time)
 #: at most this times its.
 GOAL_CRASH_MARGIN = 0.03
@@ -529,19 +529,19 @@ GOAL_PROGRESS_RATIO = 1.5
 
 
 def road_map(arm: Arm) -> str:
-    """The road visibility map an arm's env gives its planner: ``"3d"`` (the default), ``"2d"`` (footprints of
-    infinite height, ``shadow="2d"``) or ``"constant"`` (nothing hidden,
-    ``road_visibility_constant``), from its env config.
+    """The road visibility map an arm's env gives its planner: :attr:`Arm.road_map` (``"3d"``, ``"2d"``,
+    ``"lidar"`` or ``"constant"``).
 
     >>> road_map(Arm("simvis/cutout-v0", "idm-mobil", "off", "calibrated"))
     '3d'
     """
-    import json
+    return arm.road_map
 
-    cfg = json.loads(arm.env_extra)
-    if cfg.get("road_visibility_constant"):
-        return "constant"
-    return str(cfg.get("shadow", "3d"))
+
+#: The comparisons of the planner's road maps (in the rule-planner Holm family, :func:`agents.study.comparisons`):
+#: (endpoint, the other map). P3 is primary; the constant map (does the map carry the gain, or caution alone?) and
+#: the lidar map (detector perception, item 5) are secondary.
+ROAD_MAP_ENDPOINTS = (("P3", "2d"), ("constant", "constant"), ("lidar", "lidar"))
 
 
 def pareto_front(points: list[tuple[str, float, float]]) -> list[tuple[str, float, float]]:
@@ -645,10 +645,10 @@ def shadow_comparison(rows_3d: list[dict], rows_2d: list[dict], intervals: bool 
             "timeouts": [timeouts([a[s] for s in seeds]), timeouts([b[s] for s in seeds])]}
 
 
-def _road_label(entry: dict, rmap: str) -> dict:
+def _road_label(entry: dict, rmap: str, planned: int | None = None) -> dict:
     """``entry`` with its road ``map`` and ``exploratory`` (with the ``reason``) where it rests on fewer pairs than
-    :data:`ROAD_PLANNED_SEEDS` pre-registered for that map, or on another map than 3D."""
-    planned = ROAD_PLANNED_SEEDS.get(rmap, ROAD_PLANNED_SEEDS["3d"])
+    :data:`ROAD_PLANNED_SEEDS` pre-registered for that map (or ``planned``), or on another map than 3D."""
+    planned = planned or ROAD_PLANNED_SEEDS.get(rmap, ROAD_PLANNED_SEEDS["3d"])
     why = []
     if rmap != "3d":
         why.append(f"{rmap} road map (the primary endpoints are the 3D arm's)")
@@ -672,63 +672,100 @@ def road_visibility_endpoints(comparisons_: list[dict], arm_summaries: list[dict
       Newcombe's interval, and the progress ratio, against :data:`GOAL_CRASH_MARGIN` / :data:`GOAL_PROGRESS_RATIO`.
 
     Every entry carries ``map`` (:func:`road_map`) and ``exploratory`` with its ``reason`` where it rests on fewer
-    pairs than :data:`ROAD_PLANNED_SEEDS` pre-registered, or on another map than 3D. P3 (3D against 2D) compares
-    two parts: :func:`shadow_comparison`."""
+    pairs than :data:`ROAD_PLANNED_SEEDS` pre-registered, or on another map than 3D. The planner's arms on the
+    other maps (``|map=2d``, ``|map=constant``, ``|map=lidar``: :attr:`Arm.road_map`) get P2 and the goal too,
+    labelled exploratory, and each is held against the 3D arm (:data:`ROAD_MAP_ENDPOINTS`; ``P3`` against 2D, the
+    pre-registered endpoint): the comparison of the summary (exact McNemar, Newcombe, Holm), with each arm's
+    timeouts beside it (:func:`shadow_comparison` is the same test on two separate parts' rows)"""
     arm_of = {(a.scenario, a.name): a for a in arms}
     p = ROAD_PERCEPTION
     planner = ROAD_PLANNER.format(p=p)
     summ = {(x["scenario"], x["arm"]): x for x in arm_summaries}
     out = []
+    variants = [planner] + [f"{planner}|map={m}" for _, m in ROAD_MAP_ENDPOINTS]
+    for sc, name in sorted({(x["scenario"], x["arm"]) for x in arm_summaries if x["arm"] in variants},
+                           key=lambda k: (k[0], variants.index(k[1]))):
+        out += _road_endpoints_of(sc, name, comparisons_, arm_summaries, by_arm, arm_of.get((sc, name)), intervals)
     for sc in sorted({x["scenario"] for x in arm_summaries if x["arm"] == planner}):
-        a = summ[(sc, planner)]
-        arm = arm_of.get((sc, planner))
-        rmap = road_map(arm) if arm is not None else "3d"
+        for endpoint, m in ROAD_MAP_ENDPOINTS:
+            other = f"{planner}|map={m}"
+            c = next((c for c in comparisons_ if c["scenario"] == sc and c["a"] == planner and c["b"] == other), None)
+            if c is None:
+                continue
+            col = c["tests"]["collided"]
+            ra, rb = _by_seed(by_arm.get((sc, planner), [])), _by_seed(by_arm.get((sc, other), []))
+            seeds = sorted(set(ra) & set(rb))
+            timeouts = [sum(_outcome(r[s]) == "timeout" for s in seeds) for r in (ra, rb)]
+            entry = {"endpoint": endpoint, "scenario": sc, "a": planner, "b": other, "n_pairs": c["n_pairs"],
+                     "a_only": col["a_only"], "b_only": col["b_only"], "difference": col["difference"],
+                     "p": col["p"], "p_holm": col.get("p_holm"), "timeouts": timeouts,
+                     "progress_a": progress(summ[(sc, planner)]), "progress_b": progress(summ[(sc, other)])}
+            # P3 is pre-registered on the 2D arm's 300 seeds: primary, not a secondary map's endpoint
+            label = (_road_label(entry, "3d", planned=ROAD_PLANNED_SEEDS["2d"]) if endpoint == "P3"
+                     else _road_label(entry, m, planned=ROAD_PLANNED_SEEDS.get(m, ROAD_PLANNED_SEEDS["2d"])))
+            out.append({**label, "map": f"3d vs {m}"})
+    return out
 
-        rows_a = _by_seed(by_arm.get((sc, planner), []))
-        for fam_t, who in ROAD_BASELINES:
-            fam = fam_t.format(p=p)
-            members = [x for x in arm_summaries if x["scenario"] == sc and x["family"] == fam]
-            if not members:
-                continue
-            cands = [c for c in comparisons_ if c["scenario"] == sc and c["a"] == planner
-                     and (c["b"] == fam or c["b"].startswith(fam + "|"))]
-            matched = [c for c in cands if "progress_b" in c]
-            pick = matched[0] if matched else next((c for c in cands if c["b"] == fam), None)
-            if pick is not None:
-                col = pick["tests"]["collided"]
-                out.append(_road_label({"endpoint": "P1", "scenario": sc, "a": planner, "b": pick["b"], "baseline": who,
-                                  "matched": bool(matched), "n_pairs": pick["n_pairs"], "a_only": col["a_only"],
-                                  "b_only": col["b_only"], "difference": col["difference"], "p": col["p"],
-                                  "p_holm": col.get("p_holm"), "progress_a": pick.get("progress_a"),
-                                  "progress_b": pick.get("progress_b")}, rmap))
-            finite = [m for m in members if np.isfinite(progress(m))]
-            if len(members) < 2 or not finite or not np.isfinite(progress(a)) or not rows_a:
-                continue
-            rows = {m["arm"]: _by_seed(by_arm.get((sc, m["arm"]), [])) for m in finite}
-            points = [(m["arm"], progress(m), float(np.mean([bool(r["collided"]) for r in rows[m["arm"]].values()])))
-                      for m in finite]
-            front = pareto_front(points)
-            w = front_weights(front, progress(a))
-            d = front_difference(rows_a, rows, w, intervals)
-            out.append(_road_label({"endpoint": "P2", "scenario": sc, "a": planner, "baseline": who, "family": fam,
-                              "front": [{"arm": n, "progress": x, "crash_rate": r} for n, x, r in front],
-                              "weights": w, "progress_a": progress(a), "n_pairs": d.pop("n"), "difference": d}, rmap))
-        oracle = by_arm.get((sc, "idm-mobil|vis=off|oracle"))
-        if oracle and rows_a:
-            rb = _by_seed(oracle)
-            seeds = sorted(set(rows_a) & set(rb))
-            if seeds:
-                x, y = [bool(rows_a[s]["collided"]) for s in seeds], [bool(rb[s]["collided"]) for s in seeds]
-                diff = stats.paired_rate_difference(x, y)
-                ob = summ[(sc, "idm-mobil|vis=off|oracle")]
-                ratio = (progress(a) / progress(ob) if has_goal(sc) and np.isfinite(progress(a))
-                         and np.isfinite(progress(ob)) and progress(ob) > 0 else None)
-                out.append(_road_label({
-                    "endpoint": "goal", "scenario": sc, "a": planner, "b": "idm-mobil|vis=off|oracle",
-                    "n_pairs": len(seeds), "difference": diff, "progress_a": progress(a), "progress_b": progress(ob),
-                    "progress_ratio": ratio,
-                    "crash_goal_met": bool(diff["diff"] <= GOAL_CRASH_MARGIN),
-                    "progress_goal_met": None if ratio is None else bool(ratio <= GOAL_PROGRESS_RATIO)}, rmap))
+
+def _outcome(r: dict) -> str:
+    return r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
+
+
+def _road_endpoints_of(sc: str, planner: str, comparisons_: list[dict], arm_summaries: list[dict], by_arm: dict,
+                       arm: Arm | None, intervals: bool) -> list[dict]:
+    """P1 (where matched), P2 and the goal of one road-map arm of the planner in scenario ``sc``."""
+    p = ROAD_PERCEPTION
+    summ = {(x["scenario"], x["arm"]): x for x in arm_summaries}
+    out = []
+    a = summ[(sc, planner)]
+    rmap = road_map(arm) if arm is not None else "3d"
+
+    rows_a = _by_seed(by_arm.get((sc, planner), []))
+    for fam_t, who in ROAD_BASELINES:
+        fam = fam_t.format(p=p)
+        members = [x for x in arm_summaries if x["scenario"] == sc and x["family"] == fam]
+        if not members:
+            continue
+        cands = [c for c in comparisons_ if c["scenario"] == sc and c["a"] == planner
+                 and (c["b"] == fam or c["b"].startswith(fam + "|"))]
+        matched = [c for c in cands if "progress_b" in c]
+        pick = matched[0] if matched else next((c for c in cands if c["b"] == fam), None)
+        if pick is not None:
+            col = pick["tests"]["collided"]
+            out.append(_road_label({"endpoint": "P1", "scenario": sc, "a": planner, "b": pick["b"], "baseline": who,
+                                    "matched": bool(matched), "n_pairs": pick["n_pairs"], "a_only": col["a_only"],
+                                    "b_only": col["b_only"], "difference": col["difference"], "p": col["p"],
+                                    "p_holm": col.get("p_holm"), "progress_a": pick.get("progress_a"),
+                                    "progress_b": pick.get("progress_b")}, rmap))
+        finite = [m for m in members if np.isfinite(progress(m))]
+        if len(members) < 2 or not finite or not np.isfinite(progress(a)) or not rows_a:
+            continue
+        rows = {m["arm"]: _by_seed(by_arm.get((sc, m["arm"]), [])) for m in finite}
+        points = [(m["arm"], progress(m), float(np.mean([bool(r["collided"]) for r in rows[m["arm"]].values()])))
+                  for m in finite]
+        front = pareto_front(points)
+        w = front_weights(front, progress(a))
+        d = front_difference(rows_a, rows, w, intervals)
+        out.append(_road_label({"endpoint": "P2", "scenario": sc, "a": planner, "baseline": who, "family": fam,
+                                "front": [{"arm": n, "progress": x, "crash_rate": r} for n, x, r in front],
+                                "weights": w, "progress_a": progress(a), "n_pairs": d.pop("n"), "difference": d},
+                               rmap))
+    oracle = by_arm.get((sc, "idm-mobil|vis=off|oracle"))
+    if oracle and rows_a:
+        rb = _by_seed(oracle)
+        seeds = sorted(set(rows_a) & set(rb))
+        if seeds:
+            x, y = [bool(rows_a[s]["collided"]) for s in seeds], [bool(rb[s]["collided"]) for s in seeds]
+            diff = stats.paired_rate_difference(x, y)
+            ob = summ[(sc, "idm-mobil|vis=off|oracle")]
+            ratio = (progress(a) / progress(ob) if has_goal(sc) and np.isfinite(progress(a))
+                     and np.isfinite(progress(ob)) and progress(ob) > 0 else None)
+            out.append(_road_label({
+                "endpoint": "goal", "scenario": sc, "a": planner, "b": "idm-mobil|vis=off|oracle",
+                "n_pairs": len(seeds), "difference": diff, "progress_a": progress(a), "progress_b": progress(ob),
+                "progress_ratio": ratio,
+                "crash_goal_met": bool(diff["diff"] <= GOAL_CRASH_MARGIN),
+                "progress_goal_met": None if ratio is None else bool(ratio <= GOAL_PROGRESS_RATIO)}, rmap))
     return out
 
 

@@ -143,6 +143,16 @@ class Arm:
 
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
+        # env_extra first: the name (in the errors below) carries its road map
+        extra = SCENARIO_CONFIG.get(self.scenario, {}) if self.env_extra in (None, "") else self.env_extra
+        if not isinstance(extra, str):
+            extra = json.dumps(extra, sort_keys=True)
+        try:
+            if not isinstance(json.loads(extra), dict):
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"arm env_extra must be a JSON object, got {self.env_extra!r}") from None
+        object.__setattr__(self, "env_extra", extra)
         if self.planner not in PLANNER_NAMES and self.planner not in known_planners():
             raise ValueError(f"arm planner must be one of {known_planners()} (or registered with "
                              f"agents.rule_based.register_planner), got {self.planner!r}")
@@ -162,15 +172,6 @@ class Arm:
             raise ValueError(f"PPO arm {self.name} on {self.scenario} needs at least one trained run")
         object.__setattr__(self, "ppo_runs", tuple(str(r) for r in self.ppo_runs))
         object.__setattr__(self, "params", tuple(sorted((str(k), float(v)) for k, v in self.params)))
-        extra = SCENARIO_CONFIG.get(self.scenario, {}) if self.env_extra in (None, "") else self.env_extra
-        if not isinstance(extra, str):
-            extra = json.dumps(extra, sort_keys=True)
-        try:
-            if not isinstance(json.loads(extra), dict):
-                raise ValueError
-        except ValueError:
-            raise ValueError(f"arm env_extra must be a JSON object, got {self.env_extra!r}") from None
-        object.__setattr__(self, "env_extra", extra)
 
     @property
     def name(self) -> str:
@@ -179,14 +180,36 @@ class Arm:
     @property
     def family(self) -> str:
         """The arm without its parameters: the Pareto sweep a parameterised arm belongs to (the best-model arms of
-        a PPO planner are a sweep of their own)."""
+        a PPO planner are a sweep of their own, and so are the arms on another road map than 3D: ``|map=2d``).
+
+        >>> Arm("simvis/cutout-v0", "worst-case-hidden", "on", "calibrated", env_extra={"shadow": "2d"}).family
+        'worst-case-hidden|vis=on|calibrated|map=2d'
+        """
         model = "" if self.ppo_model == "final" else f"|model={self.ppo_model}"
-        return f"{self.planner}|vis={self.visibility}|{self.perception}{model}"
+        road = "" if self.road_map == "3d" else f"|map={self.road_map}"
+        return f"{self.planner}|vis={self.visibility}|{self.perception}{model}{road}"
+
+    @property
+    def road_map(self) -> str:
+        """The road visibility map the arm's env gives its planner, from ``env_extra``: ``"3d"`` (the default),
+        ``"2d"`` (footprints of infinite height, ``shadow="2d"``), ``"lidar"`` (the detector's rays,
+        ``shadow="lidar"``) or ``"constant"`` (nothing hidden, ``road_visibility_constant``). An arm on another
+        map than 3D carries it in its name, so that it sits beside the 3D arm in one study.
+
+        >>> Arm("simvis/cutout-v0", "idm-mobil", "off", "calibrated").road_map
+        '3d'
+        >>> Arm("simvis/cutout-v0", "idm-mobil", "off", "calibrated", env_extra={"road_visibility_constant": True}).name
+        'idm-mobil|vis=off|calibrated|map=constant'
+        """
+        cfg = json.loads(self.env_extra)
+        if cfg.get("road_visibility_constant"):
+            return "constant"
+        return str(cfg.get("shadow", "3d"))
 
     @property
     def variant(self) -> str:
-        """What the name adds to planner, visibility and perception (``|model=best``, parameters), ``""`` for
-        neither: arms of one variant are compared with each other."""
+        """What the name adds to planner, visibility and perception (``|model=best``, ``|map=2d``, parameters),
+        ``""`` for none: arms of one variant are compared with each other."""
         return self.name[len(f"{self.planner}|vis={self.visibility}|{self.perception}"):]
 
     def env_config(self) -> dict:
@@ -341,6 +364,14 @@ def comparisons(arms: list[Arm]) -> list[tuple[str, str, str, str]]:
                  "visibility column vs constant column (calibrated margins)"),
                 (f"visibility-calibrated|vis=on|{p}", f"visibility-calibrated|vis=shuffled|{p}",
                  "visibility column vs shuffled column (calibrated margins)"),
+                # the road maps of the worst-case-hidden planner (issue 25): P3, the constant-map control, and
+                # the box map against the lidar's own under detector perception
+                (f"worst-case-hidden|vis=on|{p}", f"worst-case-hidden|vis=on|{p}|map=2d",
+                 "3D vs 2D road visibility (worst-case-hidden)"),
+                (f"worst-case-hidden|vis=on|{p}", f"worst-case-hidden|vis=on|{p}|map=constant",
+                 "road visibility vs the all-visible map (worst-case-hidden)"),
+                (f"worst-case-hidden|vis=on|{p}", f"worst-case-hidden|vis=on|{p}|map=lidar",
+                 "box-based vs lidar road visibility (worst-case-hidden)"),
             ]
             # PPO arms trained with a non-default collision penalty carry it (|collision_penalty=3): compare
             # them with each other at the same penalty, and with the rule planners.

@@ -110,7 +110,9 @@ def road_visibility_markdown(entries: list[dict]) -> list[str]:
              "P1: crash rate against the baseline sweep's member nearest in progress (exact McNemar, Newcombe; in "
              "the rule-planner Holm family). P2: the mean paired crash difference from the sweep's Pareto front at "
              "the planner's progress (BCa bootstrap over seeds; an estimate, not a test). Goal: against IDM+MOBIL "
-             "under oracle (crash at most +3 points, progress at most 1.5 times).", "",
+             "under oracle (crash at most +3 points, progress at most 1.5 times). P3: the 3D map against the 2D "
+             "map, and beside it the constant (all-visible) and lidar maps against the 3D one (exact McNemar, "
+             "Newcombe, Holm; timeouts A / B).", "",
              "| endpoint | scenario | map | B | pairs | progress A / B | crash A-B [95% CI] | p / Holm | verdict | "
              "label |", "|" + "---|" * 10]
     for e in entries:
@@ -125,8 +127,8 @@ def road_visibility_markdown(entries: list[dict]) -> list[str]:
             b = e["b"] + ("" if e.get("matched", True) else " (defaults: its sweep has not run)")
             prog = ("-" if e.get("progress_a") is None or e.get("progress_b") is None
                     else f"{abs(e['progress_a']):.2f} / {abs(e['progress_b']):.2f}")
-            p = f"{e['p']:.2g} / {e['p_holm']:.2g}" if e["endpoint"] == "P1" and e.get("p_holm") is not None else "-"
-            verdict = "-"
+            p = f"{e['p']:.2g} / {e['p_holm']:.2g}" if "p" in e and e.get("p_holm") is not None else "-"
+            verdict = f"timeouts {e['timeouts'][0]} / {e['timeouts'][1]}" if "timeouts" in e else "-"
             if e["endpoint"] == "goal":
                 ratio = "-" if e["progress_ratio"] is None else f"{e['progress_ratio']:.2f}x"
                 verdict = (f"crash {'met' if e['crash_goal_met'] else 'NOT met'}; progress {ratio} "
@@ -284,7 +286,8 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
 
     A file from before a column existed reads with its default (no ``ppo_model``: ``"final"``). Each row's arm is
     rebuilt from its columns; a row whose ``arm`` is not the name so rebuilt raises ``ValueError`` naming the file
-    and line (a merge would otherwise drop its episodes)."""
+    and line (a merge would otherwise drop its episodes). A row of an arm on another road map than 3D written
+    before the map entered the arm's name reads with the name of today (``|map=2d``)."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{path}: no such episodes.csv")
@@ -309,10 +312,19 @@ def read_episodes(path: Path) -> tuple[list[dict], list[Arm]]:
         arms[key] = Arm(sc, pl, vis, per, tuple(v for _, v in sorted(rr.items()) if v), _parse_params(params),
                         extra or "{}", model)
     for i, (r, key) in enumerate(zip(rows, keys)):
-        if arms[key].name != r["arm"]:
+        arm = arms[key]
+        if arm.name != r["arm"] and r["arm"] == _name_without_road_map(arm):
+            r["arm"], r["family"] = arm.name, arm.family  # written before the road map entered the name
+        if arm.name != r["arm"]:
             raise ValueError(f"{path}, line {i + 2}: arm {r['arm']!r}, but its columns make {arms[key].name!r} "
                              "(a ppo_model, params or planner column missing or changed)")
     return rows, list(arms.values())
+
+
+def _name_without_road_map(arm: Arm) -> str:
+    """The arm's name as episodes.csv wrote it before an arm on another road map than 3D carried ``|map=...``
+    (2026-12-24): such rows read with the name of today."""
+    return arm.name.replace(f"|map={arm.road_map}", "", 1)
 
 
 def jsonable(obj):
