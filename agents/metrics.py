@@ -444,11 +444,11 @@ def path_position(xy: NDArray, heading: NDArray, s: NDArray) -> tuple[NDArray, N
     return _path_at(_path_table(xy, heading), s)
 
 
-def _overlap(ego_xy, ego_heading, ego_size, xy, heading, size, per_row: bool = False) -> NDArray[np.bool_]:
-    """:func:`footprints_overlap`, pairwise per row: ego (K, 2), (K,), (2,); others (K, M, 2), (K, M), and sizes
-    (M, 2) shared by every row, or (K, M, 2) with ``per_row``."""
+def _contact_reach(ego_size: NDArray, size: NDArray) -> NDArray[np.float64]:
+    """The centre distance beyond which two footprints cannot overlap: the sum of their circumradii, per row of
+    ``size`` (..., 2)."""
     size = np.asarray(size, float)
-    return footprints_overlap(ego_xy, ego_heading, ego_size, xy, heading, size if per_row else size[None])
+    return 0.5 * (np.hypot(*np.asarray(ego_size, float)) + np.hypot(size[..., 0], size[..., 1]))
 
 
 def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MAX_TTC,
@@ -474,7 +474,7 @@ def path_ttc(log: EpisodeLog, frames: NDArray | None = None, max_ttc: float = MA
         users, paths, speeds = [], [], []
         for m in np.flatnonzero(log.present[t]):
             v_o = float(np.hypot(*log.vxy[t, m]))
-            reach = 0.5 * float(np.hypot(*log.ego_size) + np.hypot(*log.size[m]))
+            reach = float(_contact_reach(log.ego_size, log.size[m]))
             if np.hypot(*(log.xy[t, m] - log.ego_xy[t])) > (ego_v + v_o) * max_ttc + reach:
                 continue  # cannot meet within max_ttc along any paths at these speeds
             alive = log.present[t:end, m]
@@ -501,13 +501,13 @@ def _first_contacts(ego_path, ego_v: float, ego_size: NDArray, paths: list, spee
     po, ho = np.stack([q[0] for q in poses], 1), np.stack([q[1] for q in poses], 1)  # (K, J, 2), (K, J)
     # Only where the centres are within the two circumradii can the footprints overlap: the separating-axis test
     # runs on those (grid step, user) pairs alone (a margin far above rounding keeps every true overlap in).
-    reach = 0.5 * (np.hypot(*np.asarray(ego_size, float)) + np.hypot(sizes[:, 0], sizes[:, 1]))  # (J,)
+    reach = _contact_reach(ego_size, sizes)  # (J,)
     near = np.hypot(po[..., 0] - pe[:, None, 0], po[..., 1] - pe[:, None, 1]) <= reach[None] + 1e-6
     hit = np.zeros(near.shape, bool)  # (K, J)
     kk, jj = np.nonzero(near)
     if kk.size:
-        hit[kk, jj] = _overlap(pe[kk], he[kk], ego_size, po[kk, jj][:, None], ho[kk, jj][:, None],
-                               sizes[jj][:, None], per_row=True)[:, 0]
+        hit[kk, jj] = footprints_overlap(pe[kk], he[kk], ego_size, po[kk, jj][:, None], ho[kk, jj][:, None],
+                                         sizes[jj][:, None])[:, 0]
     out = np.full(n_j, np.inf)
     any_hit = hit.any(0)
     k = np.argmax(hit, 0)
@@ -523,7 +523,7 @@ def _first_contacts(ego_path, ego_v: float, ego_size: NDArray, paths: list, spee
             pe, he = _path_at(ego_path, ego_v * mid)
             poses = [_path_at(sub_paths[j], sub_speeds[j] * mid[a:a + 1]) for a, j in enumerate(idx)]
             po, ho = np.stack([q[0][0] for q in poses]), np.array([q[1][0] for q in poses])
-            got = _overlap(pe, he, ego_size, po[:, None], ho[:, None], sub_sizes[idx][:, None], per_row=True)[:, 0]
+            got = footprints_overlap(pe, he, ego_size, po[:, None], ho[:, None], sub_sizes[idx][:, None])[:, 0]
             hi[idx] = np.where(got, mid, hi[idx])
             lo[idx] = np.where(got, lo[idx], mid)
             active = hi - lo > 1e-3
@@ -577,22 +577,21 @@ def post_encroachment_time(log: EpisodeLog, min_angle_deg: float = 30.0, max_pet
     """
     pre = pre_crash_frames(log)
     t = log.t
-    half_e = 0.5 * float(np.hypot(*log.ego_size))
     cos_min = np.cos(np.radians(min_angle_deg))
     per_user: dict[int, float] = {}
     for m in range(log.ids.size):
         jo = pre[log.present[pre, m]]
         if jo.size == 0:
             continue
-        reach = half_e + 0.5 * float(np.hypot(*log.size[m]))
+        reach = float(_contact_reach(log.ego_size, log.size[m]))
         d = np.linalg.norm(log.ego_xy[pre][:, None] - log.xy[jo, m][None], axis=-1)  # (Te, To)
         dh = np.cos(log.ego_heading[pre][:, None] - log.heading[jo, m][None])
         ie, io = np.nonzero((d < reach) & (np.abs(dh) < cos_min))
         if ie.size == 0:
             continue
         fe, fo = pre[ie], jo[io]
-        hit = _overlap(log.ego_xy[fe], log.ego_heading[fe], log.ego_size, log.xy[fo, m][:, None],
-                       log.heading[fo, m][:, None], log.size[m][None])[:, 0]
+        hit = footprints_overlap(log.ego_xy[fe], log.ego_heading[fe], log.ego_size, log.xy[fo, m][:, None],
+                                 log.heading[fo, m][:, None], log.size[m][None, None])[:, 0]
         if hit.any():
             per_user[int(log.ids[m])] = float(min(np.abs(t[fe[hit]] - t[fo[hit]]).min(), max_pet))
     if not per_user:
@@ -627,7 +626,7 @@ def braking_avoids(log: EpisodeLog, frame: int, partner: int, deceleration: floa
     po = log.xy[rec, m] + np.clip(f - last, 0, None)[:, None] * log.dt * log.vxy[last, m]
     ho = log.heading[rec, m]
     present = log.present[rec, m]
-    hit = _overlap(pe, he, log.ego_size, po[:, None], ho[:, None], log.size[m][None])[:, 0]
+    hit = footprints_overlap(pe, he, log.ego_size, po[:, None], ho[:, None], log.size[m][None, None])[:, 0]
     return not bool(np.any(hit & present))
 
 

@@ -105,8 +105,7 @@ def behaviour(scenario: str, env_extra: dict | None = None, calibration_sha256: 
     """What sets the behaviour of an arm of ``scenario`` under the benchmark's perception, but the planner and its
     visibility column (:func:`agents.study.parts.behaviour`: the env config the env runs with, the calibration's
     sha256, the highway-env version), with the benchmark's version."""
-    cfg = env_config(scenario, "off", PERCEPTION, grid.SCENARIO_CONFIG.get(scenario, {}) if env_extra is None
-                     else env_extra)
+    cfg = env_config(scenario, "off", PERCEPTION, grid.scenario_config(scenario) if env_extra is None else env_extra)
     return {"benchmark": f"{NAME} v{VERSION}",
             **parts.behaviour(scenario, PERCEPTION, cfg, calibration_sha256, highway_env)}
 

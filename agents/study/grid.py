@@ -144,7 +144,7 @@ class Arm:
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
         # env_extra first: the name (in the errors below) carries its road map
-        extra = SCENARIO_CONFIG.get(self.scenario, {}) if self.env_extra in (None, "") else self.env_extra
+        extra = scenario_config(self.scenario) if self.env_extra in (None, "") else self.env_extra
         if not isinstance(extra, str):
             extra = json.dumps(extra, sort_keys=True)
         try:

@@ -22,7 +22,7 @@ from pathlib import Path
 from agents.ppo import BEST_MODEL, read_run_config, run_name
 
 from .backends import run_collision_penalty, run_serves_arm
-from .grid import PPO_PLANNER_POLICY, SCENARIO_CONFIG, Arm
+from .grid import PPO_PLANNER_POLICY, Arm, scenario_config
 
 
 def ppo_run_dir(root: Path, scenario: str, visibility: str, perception: str, seed: int,
@@ -62,11 +62,11 @@ def find_or_train(root: Path, scenario: str, visibility: str, perception: str, s
     A missing run is trained for ``steps`` env steps (``steps <= 0``: left out); a run that exists but does not
     serve the arm raises ``ValueError`` with the reason. None when no run is found or trained. ``overrides``:
     further ``PPOConfig`` fields of the runs trained here (the quick size evaluates the curve on 1 episode);
-    ``env_extra``: the scenario's study-wide env config (default :data:`SCENARIO_CONFIG`'s entry).
+    ``env_extra``: the scenario's study-wide env config (default :func:`agents.study.grid.scenario_config`).
     """
     from agents.ppo import PPOConfig, PPORun
 
-    extra = dict(SCENARIO_CONFIG.get(scenario, {}) if env_extra is None else env_extra)
+    extra = dict(scenario_config(scenario) if env_extra is None else env_extra)
     planner = planner or ("ppo-guard" if guard else "ppo")
     if (planner == "ppo-guard") != bool(guard):
         raise ValueError(f"{planner}: a lane-change guard's veto goes with the ppo-guard arms only, got guard={guard!r}")
