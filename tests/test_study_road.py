@@ -142,6 +142,22 @@ def test_the_road_maps_sit_in_one_study_and_p3_is_in_the_holm_family():
     assert "| P3 | simvis/occluded-merge-v0 | 3d vs 2d |" in md and "timeouts 0 / 1" in md
 
 
+def test_the_lidar_map_is_held_against_the_box_map_under_detector_perception():
+    """Issue 25 item 5: the box-based map (3D) against the lidar's own, both under ``detector``; the box map
+    crashes on seeds 0-3, the lidar map on 0 and 7: 3 vs 1 discordant, +2/8. No goal at the cut-out: no timeouts."""
+    cut = "simvis/cutout-v0"
+    boxes = study.Arm(cut, "worst-case-hidden", "on", "detector", env_extra={"shadow": "3d"})
+    lidar = study.Arm(cut, "worst-case-hidden", "on", "detector", env_extra={"shadow": "lidar"})
+    assert (boxes.name, lidar.name) == ("worst-case-hidden|vis=on|detector",
+                                        "worst-case-hidden|vis=on|detector|map=lidar")
+    rows = rows_of(boxes, [10] * 8, crashes_at(0, 1, 2, 3)) + rows_of(lidar, [10] * 8, crashes_at(0, 7))
+    s = analysis.summarize(rows, [boxes, lidar], intervals=False)
+    (e,) = s["road_visibility"]
+    assert (e["endpoint"], e["map"], e["a"], e["b"]) == ("lidar", "3d vs lidar", boxes.name, lidar.name)
+    assert (e["a_only"], e["b_only"], e["difference"]["diff"], e["timeouts"]) == (3, 1, 0.25, None)
+    assert e["exploratory"] and e["reason"].startswith("lidar road map")
+
+
 def test_episodes_written_before_the_road_map_entered_the_name_read_with_it(tmp_path):
     w2 = study.Arm(MERGE, "worst-case-hidden", "on", "calibrated", env_extra={"duration": 30, "shadow": "2d"})
     rows = rows_of(w2, [21] * 3, crashes_at(0, n=3))

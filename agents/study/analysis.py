@@ -539,9 +539,10 @@ def road_map(arm: Arm) -> str:
 
 
 #: The comparisons of the planner's road maps (in the rule-planner Holm family, :func:`agents.study.comparisons`):
-#: (endpoint, the other map). P3 is primary; the constant map (does the map carry the gain, or caution alone?) and
-#: the lidar map (detector perception, item 5) are secondary.
-ROAD_MAP_ENDPOINTS = (("P3", "2d"), ("constant", "constant"), ("lidar", "lidar"))
+#: (endpoint, the other map, perception). P3 is primary; the constant map (does the map carry the gain, or caution
+#: alone?) and the lidar's own map under detector perception (issue 25 item 5) are secondary.
+ROAD_MAP_ENDPOINTS = (("P3", "2d", ROAD_PERCEPTION), ("constant", "constant", ROAD_PERCEPTION),
+                      ("lidar", "lidar", "detector"))
 
 
 def pareto_front(points: list[tuple[str, float, float]]) -> list[tuple[str, float, float]]:
@@ -682,24 +683,27 @@ def road_visibility_endpoints(comparisons_: list[dict], arm_summaries: list[dict
     planner = ROAD_PLANNER.format(p=p)
     summ = {(x["scenario"], x["arm"]): x for x in arm_summaries}
     out = []
-    variants = [planner] + [f"{planner}|map={m}" for _, m in ROAD_MAP_ENDPOINTS]
+    variants = [planner] + [f"{planner}|map={m}" for _, m, q in ROAD_MAP_ENDPOINTS if q == p]
     for sc, name in sorted({(x["scenario"], x["arm"]) for x in arm_summaries if x["arm"] in variants},
                            key=lambda k: (k[0], variants.index(k[1]))):
         out += _road_endpoints_of(sc, name, comparisons_, arm_summaries, by_arm, arm_of.get((sc, name)), intervals)
-    for sc in sorted({x["scenario"] for x in arm_summaries if x["arm"] == planner}):
-        for endpoint, m in ROAD_MAP_ENDPOINTS:
-            other = f"{planner}|map={m}"
-            c = next((c for c in comparisons_ if c["scenario"] == sc and c["a"] == planner and c["b"] == other), None)
+    for sc in sorted({x["scenario"] for x in arm_summaries if x["planner"] == "worst-case-hidden"}):
+        for endpoint, m, q in ROAD_MAP_ENDPOINTS:
+            a_name = ROAD_PLANNER.format(p=q)
+            other = f"{a_name}|map={m}"
+            c = next((c for c in comparisons_ if c["scenario"] == sc and c["a"] == a_name and c["b"] == other), None)
             if c is None:
                 continue
             col = c["tests"]["collided"]
-            ra, rb = _by_seed(by_arm.get((sc, planner), [])), _by_seed(by_arm.get((sc, other), []))
+            ra, rb = _by_seed(by_arm.get((sc, a_name), [])), _by_seed(by_arm.get((sc, other), []))
             seeds = sorted(set(ra) & set(rb))
-            timeouts = [sum(_outcome(r[s]) == "timeout" for s in seeds) for r in (ra, rb)]
-            entry = {"endpoint": endpoint, "scenario": sc, "a": planner, "b": other, "n_pairs": c["n_pairs"],
+            # without a goal (the cut-out) every episode runs to the horizon: no timeouts to count
+            timeouts = ([sum(_outcome(r[s]) == "timeout" for s in seeds) for r in (ra, rb)] if has_goal(sc)
+                        else None)
+            entry = {"endpoint": endpoint, "scenario": sc, "a": a_name, "b": other, "n_pairs": c["n_pairs"],
                      "a_only": col["a_only"], "b_only": col["b_only"], "difference": col["difference"],
                      "p": col["p"], "p_holm": col.get("p_holm"), "timeouts": timeouts,
-                     "progress_a": progress(summ[(sc, planner)]), "progress_b": progress(summ[(sc, other)])}
+                     "progress_a": progress(summ[(sc, a_name)]), "progress_b": progress(summ[(sc, other)])}
             # P3 is pre-registered on the 2D arm's 300 seeds: primary, not a secondary map's endpoint
             label = (_road_label(entry, "3d", planned=ROAD_PLANNED_SEEDS["2d"]) if endpoint == "P3"
                      else _road_label(entry, m, planned=ROAD_PLANNED_SEEDS.get(m, ROAD_PLANNED_SEEDS["2d"])))

@@ -128,7 +128,7 @@ def road_visibility_markdown(entries: list[dict]) -> list[str]:
             prog = ("-" if e.get("progress_a") is None or e.get("progress_b") is None
                     else f"{abs(e['progress_a']):.2f} / {abs(e['progress_b']):.2f}")
             p = f"{e['p']:.2g} / {e['p_holm']:.2g}" if "p" in e and e.get("p_holm") is not None else "-"
-            verdict = f"timeouts {e['timeouts'][0]} / {e['timeouts'][1]}" if "timeouts" in e else "-"
+            verdict = f"timeouts {e['timeouts'][0]} / {e['timeouts'][1]}" if e.get("timeouts") else "-"
             if e["endpoint"] == "goal":
                 ratio = "-" if e["progress_ratio"] is None else f"{e['progress_ratio']:.2f}x"
                 verdict = (f"crash {'met' if e['crash_goal_met'] else 'NOT met'}; progress {ratio} "
