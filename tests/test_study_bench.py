@@ -42,10 +42,11 @@ def test_the_committed_baseline_digests_are_todays():
     for key, rec in recorded["arms"].items():
         sc = key.split(" ")[0]
         assert sc in bench.SCENARIOS.values()
-        # written (backfilled) with fast_traffic in the env config, before it left the digest: the record is
-        # its items' digest, and its items without the key are today's
+        # the first records were backfilled with fast_traffic in the env config, before it left the digest (the
+        # arms that joined the merged study later were recorded without it): the record is its items' digest,
+        # and its items without the key are today's
         assert rec["digest"] == bench.digest(rec["items"]), key
-        assert json.loads(rec["items"]["env_config"])["fast_traffic"] is True, key
+        assert json.loads(rec["items"]["env_config"]).get("fast_traffic", True) is True, key
         assert bench.digest(parts.as_current_items(rec["items"])) == bench.digest(bench.behaviour(sc)), key
     assert {k.split(" ")[0] for k in recorded["arms"]} == set(bench.SCENARIOS.values())
     _, arms = output.read_episodes(bench.BASELINES / "episodes.csv")

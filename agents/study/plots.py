@@ -23,6 +23,7 @@ the process's backend.
 
 from __future__ import annotations
 
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -41,12 +42,15 @@ PLANNER_LABELS = {
     "ppo": "PPO",
     "ppo-guard": "PPO behind the lane-change guard",
     "ppo-attn": "PPO, ego-attention",
+    "worst-case-hidden": "worst-case-hidden road user",
 }
 #: Words for the visibility column's arms.
 COLUMN_LABELS = {"on": "column on", "off": "column off", "constant": "column constant",
                  "shuffled": "column shuffled"}
 #: Planners that never read the column: their (always "off") column is not named.
 NO_COLUMN = {"idm-mobil", "idm-creep"}
+#: Planners that read the road's visibility from the env, not the column: their column is not named either.
+ROAD_MAP_PLANNERS = {"worst-case-hidden"}
 #: Words for the parameters of the Pareto sweeps.
 PARAM_LABELS = {"time_gap": "time gap {} s", "approach_distance": "approach {} m"}
 #: One fixed colour and marker per perception mode (the same in every figure).
@@ -104,9 +108,13 @@ def planner_label(planner: str, visibility: str) -> str:
     'IDM+MOBIL'
     """
     name = PLANNER_LABELS.get(planner, planner)
-    if planner in NO_COLUMN and visibility == "off":
+    if planner in NO_COLUMN and visibility == "off" or planner in ROAD_MAP_PLANNERS:
         return name
     return f"{name}, {COLUMN_LABELS.get(visibility, 'column ' + visibility)}"
+
+
+#: The road maps other than 3D in words (an arm's ``|map=...``, :attr:`agents.study.grid.Arm.road_map`).
+ROAD_MAP_LABELS = {"2d": "2D road map", "constant": "all-visible road map", "lidar": "lidar road map"}
 
 
 def arm_label(arm: dict, perception: bool = True) -> str:
@@ -117,6 +125,9 @@ def arm_label(arm: dict, perception: bool = True) -> str:
     >>> arm_label({"planner": "ppo", "visibility": "on", "perception": "oracle", "params": {},
     ...            "arm": "ppo|vis=on|oracle|model=best"})
     'PPO, column on (best model) · oracle'
+    >>> arm_label({"planner": "worst-case-hidden", "visibility": "on", "perception": "calibrated", "params": {},
+    ...            "arm": "worst-case-hidden|vis=on|calibrated|map=2d"})
+    'worst-case-hidden road user, 2D road map · calibrated'
     >>> arm_label({"planner": "idm-creep", "visibility": "off", "perception": "occluded",
     ...            "params": {"approach_distance": 15.0}}, perception=False)
     'IDM+creep, approach 15 m'
@@ -124,6 +135,9 @@ def arm_label(arm: dict, perception: bool = True) -> str:
     text = planner_label(arm["planner"], arm["visibility"])
     if "|model=best" in arm.get("arm", ""):
         text += " (best model)"
+    road = re.search(r"\|map=([a-z0-9]+)", arm.get("arm", ""))
+    if road:
+        text += f", {ROAD_MAP_LABELS.get(road.group(1), road.group(1) + ' road map')}"
     p = params_label(arm.get("params"))
     if p:
         text += f", {p}"
