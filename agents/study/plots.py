@@ -163,11 +163,12 @@ def distinct_colors(n: int) -> list[str]:
 
 
 def _colour_key(arm: dict) -> tuple[str, str]:
-    return arm["planner"], arm["visibility"]
+    road = re.search(r"\|map=([a-z0-9]+)", arm.get("arm", ""))  # another road map: another colour
+    return arm["planner"], arm["visibility"] + (f"|map={road.group(1)}" if road else "")
 
 
 def planner_colors(arms: list[dict]) -> dict[tuple[str, str], str]:
-    """One distinct colour per (planner, visibility column) of ``arms``, in the order of
+    """One distinct colour per (planner, visibility column, road map) of ``arms``, in the order of
     :data:`PLANNER_LABELS` (so a planner keeps its colour across panels and files of one summary)."""
     order = list(PLANNER_LABELS)
     keys = sorted({_colour_key(a) for a in arms},
