@@ -686,7 +686,8 @@ def road_visibility_endpoints(comparisons_: list[dict], arm_summaries: list[dict
     variants = [planner] + [f"{planner}|map={m}" for _, m, q in ROAD_MAP_ENDPOINTS if q == p]
     for sc, name in sorted({(x["scenario"], x["arm"]) for x in arm_summaries if x["arm"] in variants},
                            key=lambda k: (k[0], variants.index(k[1]))):
-        out += _road_endpoints_of(sc, name, comparisons_, arm_summaries, by_arm, arm_of.get((sc, name)), intervals)
+        out += _road_endpoints_of(sc, name, comparisons_, arm_summaries, summ, by_arm, arm_of.get((sc, name)),
+                                  intervals)
     for sc in sorted({x["scenario"] for x in arm_summaries if x["planner"] == "worst-case-hidden"}):
         for endpoint, m, q in ROAD_MAP_ENDPOINTS:
             a_name = ROAD_PLANNER.format(p=q)
@@ -715,11 +716,11 @@ def _outcome(r: dict) -> str:
     return r.get("outcome") or ("crash" if r["collided"] else "arrival" if r["arrived"] else "timeout")
 
 
-def _road_endpoints_of(sc: str, planner: str, comparisons_: list[dict], arm_summaries: list[dict], by_arm: dict,
-                       arm: Arm | None, intervals: bool) -> list[dict]:
-    """P1 (where matched), P2 and the goal of one road-map arm of the planner in scenario ``sc``."""
+def _road_endpoints_of(sc: str, planner: str, comparisons_: list[dict], arm_summaries: list[dict], summ: dict,
+                       by_arm: dict, arm: Arm | None, intervals: bool) -> list[dict]:
+    """P1 (where matched), P2 and the goal of one road-map arm of the planner in scenario ``sc`` (``summ``: the arm
+    summaries keyed by scenario and arm)."""
     p = ROAD_PERCEPTION
-    summ = {(x["scenario"], x["arm"]): x for x in arm_summaries}
     out = []
     a = summ[(sc, planner)]
     rmap = road_map(arm) if arm is not None else "3d"

@@ -117,6 +117,13 @@ def planner_label(planner: str, visibility: str) -> str:
 ROAD_MAP_LABELS = {"2d": "2D road map", "constant": "all-visible road map", "lidar": "lidar road map"}
 
 
+def _road_map(arm: dict) -> str | None:
+    """The road map an arm summary's name carries (``|map=2d``: :attr:`agents.study.grid.Arm.road_map`), None for
+    the 3D default."""
+    road = re.search(r"\|map=([a-z0-9]+)", arm.get("arm", ""))
+    return road.group(1) if road else None
+
+
 def arm_label(arm: dict, perception: bool = True) -> str:
     """An arm of a summary in words, instead of its key (``idm-mobil|vis=off|calibrated``).
 
@@ -135,9 +142,9 @@ def arm_label(arm: dict, perception: bool = True) -> str:
     text = planner_label(arm["planner"], arm["visibility"])
     if "|model=best" in arm.get("arm", ""):
         text += " (best model)"
-    road = re.search(r"\|map=([a-z0-9]+)", arm.get("arm", ""))
+    road = _road_map(arm)
     if road:
-        text += f", {ROAD_MAP_LABELS.get(road.group(1), road.group(1) + ' road map')}"
+        text += f", {ROAD_MAP_LABELS.get(road, road + ' road map')}"
     p = params_label(arm.get("params"))
     if p:
         text += f", {p}"
@@ -163,8 +170,8 @@ def distinct_colors(n: int) -> list[str]:
 
 
 def _colour_key(arm: dict) -> tuple[str, str]:
-    road = re.search(r"\|map=([a-z0-9]+)", arm.get("arm", ""))  # another road map: another colour
-    return arm["planner"], arm["visibility"] + (f"|map={road.group(1)}" if road else "")
+    road = _road_map(arm)  # another road map: another colour
+    return arm["planner"], arm["visibility"] + (f"|map={road}" if road else "")
 
 
 def planner_colors(arms: list[dict]) -> dict[tuple[str, str], str]:
