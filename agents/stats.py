@@ -19,7 +19,9 @@ Trained policies, where the training seed is the unit (a PPO arm is one run per 
   interval over training seeds and the shared evaluation seeds;
 * :func:`seed_permutation_test` -- exact permutation test over the training seeds of two trained arms;
 * :func:`sign_flip_test` -- exact sign-flip test of per-training-seed differences against a rule planner;
-* :func:`permutation_floor`, :func:`sign_flip_floor` -- the smallest p-value each test can give.
+* :func:`permutation_floor`, :func:`sign_flip_floor` -- the smallest p-value each test can give;
+* :func:`seed_mean_interval` -- mean over training seeds of one value per seed with a Student t interval (the
+  learning-curve tables).
 
 All take plain sequences and return plain Python floats / dicts; bad input raises ``ValueError``.
 """
@@ -465,3 +467,26 @@ def sign_flip_test(d: Sequence[float]) -> dict:
     res = stats.permutation_test((x,), lambda u, axis: u.mean(axis=axis), permutation_type="samples",
                                  n_resamples=np.inf, vectorized=True)
     return {**out, "p": float(min(1.0, res.pvalue))}
+
+
+def seed_mean_interval(x: Sequence[float], confidence: float = 0.95) -> dict:
+    """Mean of one value per training seed (e.g. each run's validation crash rate at one step) with a Student t
+    interval over the seeds (``scipy.stats.ttest_1samp(...).confidence_interval``): the training seed is the unit,
+    so the interval says how far another seed's run may land, not how well one run's rate is measured.
+
+    Returns ``{"mean", "lo", "hi", "sd", "n"}``. At least two seeds; equal values give ``[mean, mean]``.
+
+    >>> r = seed_mean_interval([0.2, 0.3, 0.4])      # sd 0.1, t(0.975, 2 df) = 4.303: 0.3 +- 0.248
+    >>> round(r["mean"], 3), round(r["lo"], 4), round(r["hi"], 4)
+    (0.3, 0.0516, 0.5484)
+    """
+    a = _as_1d("x", x)
+    if a.size < 2:
+        raise ValueError(f"x has {a.size} value(s): an interval over training seeds needs at least two")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    m, sd = float(a.mean()), float(a.std(ddof=1))
+    if np.all(a == a[0]):
+        return {"mean": m, "lo": m, "hi": m, "sd": 0.0, "n": int(a.size)}
+    ci = stats.ttest_1samp(a, 0.0).confidence_interval(confidence)
+    return {"mean": m, "lo": float(ci.low), "hi": float(ci.high), "sd": sd, "n": int(a.size)}

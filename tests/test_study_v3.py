@@ -54,6 +54,41 @@ def test_sign_flip_test_and_its_floor_by_hand():
     assert stats.sign_flip_test([0.0, 0.0])["p"] == 1.0
 
 
+def test_seed_mean_interval_is_the_t_interval_by_hand():
+    # 5 seeds: mean 0.25, sd by hand, t quantile of 4 df (2.7764) from the table
+    x = [0.39, 0.295, 0.27, 0.185, 0.21]
+    m = sum(x) / 5
+    sd = (sum((v - m) ** 2 for v in x) / 4) ** 0.5
+    r = stats.seed_mean_interval(x)
+    assert r["mean"] == pytest.approx(m) and r["sd"] == pytest.approx(sd) and r["n"] == 5
+    assert r["lo"] == pytest.approx(m - 2.7764 * sd / 5 ** 0.5, abs=1e-4)
+    assert r["hi"] == pytest.approx(m + 2.7764 * sd / 5 ** 0.5, abs=1e-4)
+    flat = stats.seed_mean_interval([0.2, 0.2, 0.2])
+    assert flat["lo"] == flat["mean"] == flat["hi"] == pytest.approx(0.2) and flat["sd"] == 0.0
+    with pytest.raises(ValueError, match="at least two"):
+        stats.seed_mean_interval([0.3])
+    with pytest.raises(ValueError, match=r"x\[1\]"):
+        stats.seed_mean_interval([0.3, float("nan")])
+
+
+def test_learning_curve_per_arm_takes_the_training_seed_as_the_unit():
+    from agents.ppo.report import seed_level_curve
+
+    curves = {2: [{"step": 0, "collision_rate": 0.30}, {"step": 5, "collision_rate": 0.20},
+                  {"step": 10, "collision_rate": 0.10}],
+              0: [{"step": 0, "collision_rate": 0.40}, {"step": 5, "collision_rate": 0.30}],  # cut at step 5
+              1: [{"step": 0, "collision_rate": 0.35}, {"step": 5, "collision_rate": 0.35}]}
+    rows = seed_level_curve(curves)
+    assert [q["step"] for q in rows] == [0, 5]  # only the steps every run has evaluated
+    q = rows[1]
+    assert q["seeds"] == [0, 1, 2] and q["values"] == [0.30, 0.35, 0.20]
+    assert q["mean"] == pytest.approx(0.85 / 3)
+    changes = [0.30 - 0.40, 0.35 - 0.35, 0.20 - 0.30]  # paired by run: each run's step 5 minus its own step 0
+    ci = stats.seed_mean_interval(changes)
+    assert q["change"] == pytest.approx(-0.2 / 3) and (q["change_lo"], q["change_hi"]) == pytest.approx((ci["lo"], ci["hi"]))
+    assert seed_level_curve({0: curves[0]}) == []
+
+
 def test_cluster_bootstrap_carries_the_training_seed_spread():
     # Constant over evaluation seeds within each training seed: only the training-seed draw matters, so the
     # interval is the bootstrap of the mean of 5 seed values 0..4 (normal approximation +-1.96 sd / sqrt(5)).

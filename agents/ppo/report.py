@@ -13,13 +13,15 @@ import numpy as np
 from simvis.io import write_atomic, write_json_atomic
 
 from ..frame_stack import newest_frame
+from ..stats import seed_mean_interval
 from .config import PPOConfig
 from .curve import evaluate, plot_curves, read_curve, validation_seeds
 from .plateau import PLATEAU_MARGIN, PLATEAU_WINDOW, plateau_check
 from .run import PPORun, read_run_config
 from .train_env import make_train_env
 
-__all__ = ["evaluate_run", "find_runs", "planner_reference", "reference_config", "reference_key", "summarize_runs"]
+__all__ = ["evaluate_run", "find_runs", "planner_reference", "reference_config", "reference_key", "seed_level_curve",
+           "summarize_runs"]
 
 
 def _evaluate_in(config: PPOConfig, build, episodes: int) -> dict:
@@ -82,6 +84,38 @@ def evaluate_run(run_dir: str | os.PathLike, episodes: int, lane_change_guard: s
             "env_extra": extra, **res}
 
 
+def seed_level_curve(curves: dict[int, list[dict]], key: str = "collision_rate") -> list[dict]:
+    """An arm's learning curve with the training seed as the unit: at each step that every run of the arm has
+    evaluated, the runs' values of ``key`` (one per seed), their mean with a t interval over the seeds
+    (:func:`agents.stats.seed_mean_interval`), and the change from each run's first evaluation (step 0: the
+    warm-started clone before PPO's first update, or the untrained policy), paired by run, with its interval.
+
+    ``curves``: seed -> that run's curve rows (``step`` and ``key`` per row). Arms of one run get no rows.
+
+    >>> rows = seed_level_curve({0: [{"step": 0, "collision_rate": 0.3}, {"step": 10, "collision_rate": 0.2}],
+    ...                          1: [{"step": 0, "collision_rate": 0.4}, {"step": 10, "collision_rate": 0.2}]})
+    >>> [(r["step"], r["values"], round(r["mean"], 2), round(r["change"], 2)) for r in rows]
+    [(0, [0.3, 0.4], 0.35, 0.0), (10, [0.2, 0.2], 0.2, -0.15)]
+    """
+    if len(curves) < 2:
+        return []
+    seeds = sorted(curves)
+    by_step = [{row["step"]: float(row[key]) for row in curves[s]} for s in seeds]
+    steps = sorted(set.intersection(*(set(d) for d in by_step)))
+    if not steps:
+        return []
+    first = steps[0]
+    out = []
+    for step in steps:
+        values = [d[step] for d in by_step]
+        ci = seed_mean_interval(values)
+        change = seed_mean_interval([d[step] - d[first] for d in by_step])
+        out.append({"step": step, "seeds": seeds, "values": values, "mean": ci["mean"], "lo": ci["lo"],
+                    "hi": ci["hi"], "from_step": first, "change": change["mean"], "change_lo": change["lo"],
+                    "change_hi": change["hi"]})
+    return out
+
+
 def find_runs(root: str | os.PathLike) -> list[Path]:
     """Every PPO run directory (a ``config.json`` with ``ppo_config``) under ``root``, sorted."""
     root = Path(root)
@@ -134,8 +168,25 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
               f"Evaluation: {episodes} held-out episodes per point (seeds 5,000,000...; the count of each point in "
               "its row)."]
     arms: dict[tuple[str, str], list[list[dict]]] = defaultdict(list)
+    arm_seeds: dict[tuple[str, str], dict[int, list[dict]]] = defaultdict(dict)
     for r in runs:
         arms[(r["env_id"], r["arm"])].append(r["curve"])
+        arm_seeds[(r["env_id"], r["arm"])][int(r["seed"])] = r["curve"]
+    seed_level = {key: seed_level_curve(c) for key, c in sorted(arm_seeds.items())}
+    if any(seed_level.values()):
+        lines += ["", "Per arm with the training seed as the unit (arms of two or more runs; the steps every run of "
+                  "the arm has evaluated): the runs' validation collision rates, their mean with a 95 % t interval "
+                  "over the seeds, and the change from each run's first evaluation (the clone before PPO's first "
+                  "update, where the run was warm-started), paired by run:", "",
+                  "| env | arm | step | seeds | collision rate by seed | mean [95 %, seeds as the unit] | "
+                  "change from step 0 [95 %] |", "|---|---|---|---|---|---|---|"]
+        for (env_id, arm), rows in seed_level.items():
+            for q in rows:
+                lines.append(f"| {env_id.split('/')[-1]} | {arm} | {q['step']} | {len(q['seeds'])} | "
+                             + ", ".join(f"{v:.3f}" for v in q["values"])
+                             + f" | {q['mean']:.3f} [{q['lo']:.3f}, {q['hi']:.3f}] | "
+                             + (f"{q['change']:+.3f} [{q['change_lo']:+.3f}, {q['change_hi']:+.3f}]"
+                                if q["step"] != q["from_step"] else "-") + " |")
     plateaus = {key: plateau_check(curves) for key, curves in sorted(arms.items())}
     lines += ["", f"Plateau check per arm (`agents.ppo.plateau`): per run the newest {PLATEAU_WINDOW} evaluations "
               f"against the {PLATEAU_WINDOW} before them, seeds pooled; flat when the 95 % interval of the change in "
@@ -169,6 +220,7 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
                          f"{r['collision_rate']:.2f} | {r['arrival_rate']:.2f} | {r['timeout_rate']:.2f} | "
                          f"{r['mean_speed']:.1f} | {r['mean_return']:.2f} |")
     summary = {"runs": runs, "compute_s": total, "reference": refs,
+               "seed_level": {f"{env_id}|{arm}": rows for (env_id, arm), rows in seed_level.items() if rows},
                "plateau": {f"{env_id}|{arm}": p for (env_id, arm), p in plateaus.items()}}
     write_atomic(out / "summary.md", lambda f: f.write("\n".join(lines) + "\n"))
     write_json_atomic(out / "summary.json", summary)
