@@ -474,7 +474,8 @@ def seed_mean_interval(x: Sequence[float], confidence: float = 0.95) -> dict:
     interval over the seeds (``scipy.stats.ttest_1samp(...).confidence_interval``): the training seed is the unit,
     so the interval says how far another seed's run may land, not how well one run's rate is measured.
 
-    Returns ``{"mean", "lo", "hi", "sd", "n"}``. At least two seeds; equal values give ``[mean, mean]``.
+    Returns ``{"mean", "lo", "hi", "sd", "n"}``. At least two seeds; equal values (to float round-off) give
+    ``[mean, mean]``.
 
     >>> r = seed_mean_interval([0.2, 0.3, 0.4])      # sd 0.1, t(0.975, 2 df) = 4.303: 0.3 +- 0.248
     >>> round(r["mean"], 3), round(r["lo"], 4), round(r["hi"], 4)
@@ -486,7 +487,7 @@ def seed_mean_interval(x: Sequence[float], confidence: float = 0.95) -> dict:
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     m, sd = float(a.mean()), float(a.std(ddof=1))
-    if np.all(a == a[0]):
+    if np.ptp(a) <= 1e-12 * max(1.0, abs(m)):  # equal up to float round-off (e.g. differences of rates)
         return {"mean": m, "lo": m, "hi": m, "sd": 0.0, "n": int(a.size)}
     ci = stats.ttest_1samp(a, 0.0).confidence_interval(confidence)
     return {"mean": m, "lo": float(ci.low), "hi": float(ci.high), "sd": sd, "n": int(a.size)}

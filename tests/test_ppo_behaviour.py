@@ -450,3 +450,68 @@ def test_script_end_to_end_on_the_fixture(run_script, tmp_path, model):
     code, _, err = run_script("ppo_behaviour.py", "--run", FIXTURE, "--episodes", 1, "--clone",
                               tmp_path / "clone.zip", "--out", tmp_path / "o", "--force")
     assert code == 0, err
+
+
+# ------------------------------------------------------------------------------------------ pooling runs
+def _comparison_folder(path: Path, run: str, rows: list[tuple[str, str, str, str]]) -> Path:
+    path.mkdir(parents=True)
+    (path / "behaviour.json").write_text(json.dumps({"run": run}))
+    with (path / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["seed", "clone", "ppo", "clone_outcome", "ppo_outcome", "ppo_steps"])
+        for i, r in enumerate(rows):
+            w.writerow([7_000_000 + i, *r, 10])
+    return path
+
+
+def test_pooled_runs_by_hand(tmp_path):
+    from agents import stats
+    from agents.ppo.behaviour_pool import pool_behaviour, pool_markdown
+
+    a = _comparison_folder(tmp_path / "a", "runs/x-s0", [("go", "wait", "crash", "arrival"),
+                                                         ("go", "go", "crash", "crash"),
+                                                         ("wait", "wait", "arrival", "arrival"),
+                                                         ("go", "never", "arrival", "timeout")])
+    b = _comparison_folder(tmp_path / "b", "runs/x-s1", [("wait", "wait", "arrival", "arrival"),
+                                                         ("go", "go", "arrival", "crash")])
+    r = pool_behaviour([a, b])
+    ra, rb = r["runs"]
+    # run a: the clone goes in 3 of 4 and crashes in 2; PPO goes in 1, waits in 2, never reaches the zone in 1
+    assert (ra["clone"]["go"], ra["ppo"]["go"], ra["ppo"]["wait"], ra["ppo"]["never"]) == (0.75, 0.25, 0.5, 0.25)
+    assert (ra["clone_crash"], ra["ppo_crash"], ra["changed"]) == (0.5, 0.25, 0.5)
+    assert (rb["clone_crash"], rb["ppo_crash"], rb["changed"]) == (0.0, 0.5, 0.0)
+    crash = r["differences"]["crash"]
+    assert crash["values"] == [-0.25, 0.5] and crash["mean"] == pytest.approx(0.125)
+    ci = stats.seed_mean_interval([-0.25, 0.5])  # the runs are the unit: two values, not six episodes
+    assert (crash["lo"], crash["hi"]) == pytest.approx((ci["lo"], ci["hi"]))
+    assert r["crosstab"]["go"] == {"go": 2, "wait": 1, "creep": 0, "never": 1, "none": 0}
+    assert r["episodes"] == 6
+    md = pool_markdown(r)
+    assert "| x-s0 | 4 | 50 / 25 | 75 / 25 | 25 / 50 | 0 / 25 | 50 |" in md
+    assert "| crash rate | -25, +50 | +12.5 [" in md and "| all | 2 | 3 | 1 | 6 |" in md
+
+
+def test_pooling_refuses_bad_folders_naming_file_and_line(tmp_path):
+    from agents.ppo.behaviour_pool import pool_behaviour
+
+    good = _comparison_folder(tmp_path / "good", "r0", [("go", "go", "arrival", "arrival")])
+    bad = _comparison_folder(tmp_path / "bad", "r1", [("go", "go", "arrival", "arrival"),
+                                                      ("go", "stop", "arrival", "arrival")])
+    with pytest.raises(ValueError, match=r"bad/episodes.csv, line 3: ppo = 'stop', not one of"):
+        pool_behaviour([good, bad])
+    with pytest.raises(ValueError, match="give two or more"):
+        pool_behaviour([good])
+    with pytest.raises(ValueError, match=r"nope/behaviour.json: no such file"):
+        pool_behaviour([good, tmp_path / "nope"])
+
+
+def test_script_pools_folders_and_refuses_run_with_pool(run_script, tmp_path):
+    a = _comparison_folder(tmp_path / "a", "runs/x-s0", [("go", "wait", "crash", "arrival")])
+    b = _comparison_folder(tmp_path / "b", "runs/x-s1", [("go", "go", "arrival", "arrival")])
+    code, out, err = run_script("ppo_behaviour.py", "--pool", a, b, "--out", tmp_path / "p")
+    assert code == 0, err
+    assert "| crash rate | -100, +0 |" in out and (tmp_path / "p" / "pooled.json").is_file()
+    code, _, err = run_script("ppo_behaviour.py", "--pool", a, b, "--run", FIXTURE, "--out", tmp_path / "q")
+    assert code == 2 and "give --run (compare a run with its clone) or --pool" in err
+    code, _, err = run_script("ppo_behaviour.py", "--pool", a, "--out", tmp_path / "q")
+    assert code == 2 and "give two or more" in err

@@ -65,6 +65,8 @@ def test_seed_mean_interval_is_the_t_interval_by_hand():
     assert r["hi"] == pytest.approx(m + 2.7764 * sd / 5 ** 0.5, abs=1e-4)
     flat = stats.seed_mean_interval([0.2, 0.2, 0.2])
     assert flat["lo"] == flat["mean"] == flat["hi"] == pytest.approx(0.2) and flat["sd"] == 0.0
+    rounded = stats.seed_mean_interval([0.09 - 0.04, 0.08 - 0.03])  # 0.05 twice, up to round-off: no scipy warning
+    assert rounded["lo"] == rounded["hi"] == pytest.approx(0.05) and rounded["sd"] == 0.0
     with pytest.raises(ValueError, match="at least two"):
         stats.seed_mean_interval([0.3])
     with pytest.raises(ValueError, match=r"x\[1\]"):

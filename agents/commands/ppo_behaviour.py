@@ -8,6 +8,12 @@ run's ``checkpoints/ppo_0.zip``, saved before PPO's first step) each drive the r
 ``--seed-base + i`` (default 7,000,000..: held out from training, demonstrations, validation and the study).
 Writes episodes.csv, steps.csv, behaviour.json and behaviour.md under --out (atomically) and prints the
 markdown; a non-empty --out is refused without --force. docs/ppo.md, "What it learned".
+
+    simvis ppo-behaviour --pool runs/behaviour/road-s0 runs/behaviour/road-s1 --out runs/behaviour/road-pooled
+
+``--pool`` pools such folders, one per training seed (:mod:`agents.ppo.behaviour_pool`): per run the share of
+go / wait / creep / never and the crash rate of the policy and its clone, their differences with a t interval
+over the runs, and the cross-tab of all episodes; writes pooled.md and pooled.json under --out.
 """
 
 from __future__ import annotations
@@ -28,7 +34,9 @@ def parser() -> argparse.ArgumentParser:
 
     d = ApproachThresholds()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
-    ap.add_argument("--run", type=Path, required=True, help="a PPO run folder (config.json, model.zip)")
+    ap.add_argument("--run", type=Path, help="a PPO run folder (config.json, model.zip); or --pool")
+    ap.add_argument("--pool", type=Path, nargs="+", metavar="DIR",
+                    help="pool these comparison folders (one per training seed) instead of running one")
     ap.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=20, help="seeds (episodes per policy)")
     ap.add_argument("--seed-base", type=int_at_least(0, "--seed-base"), default=BEHAVIOUR_SEED_BASE,
                     help="first env seed")
@@ -49,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = parser()
     a = ap.parse_args(argv)
+    if (a.run is None) == (a.pool is None):
+        ap.error("give --run (compare a run with its clone) or --pool (pool comparison folders), not both")
+    if a.pool is not None:
+        return pool(ap, a)
     # every check before the models load: a bad value is one line (the thresholds: ApproachThresholds's check)
     try:
         thresholds = ApproachThresholds(**{name: getattr(a, name) for name in THRESHOLD_HELP})
@@ -64,4 +76,24 @@ def main(argv: list[str] | None = None) -> int:
     paths = write_behaviour(b, a.out)
     print(paths["markdown"].read_text(), end="")
     print(f"wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+    return 0
+
+
+def pool(ap: argparse.ArgumentParser, a: argparse.Namespace) -> int:
+    """``--pool``: read every folder first (a bad one is one line), then write pooled.md and pooled.json."""
+    from agents.ppo.behaviour_pool import pool_behaviour, pool_markdown
+    from simvis.io import write_atomic, write_json_atomic
+    from simvis.outputs import OutputError, check_output_dir, refuse_non_empty
+
+    try:
+        refuse_non_empty(a.out, allowed=a.force, hint="pass --force to write into it, or another --out")
+        check_output_dir(a.out)
+        result = pool_behaviour(a.pool)
+    except (OutputError, ValueError) as e:
+        ap.error(str(e))
+    text = pool_markdown(result)
+    write_json_atomic(a.out / "pooled.json", result)
+    write_atomic(a.out / "pooled.md", lambda f: f.write(text))
+    print(text, end="")
+    print(f"wrote {a.out / 'pooled.md'}, {a.out / 'pooled.json'}", file=sys.stderr)
     return 0
