@@ -178,7 +178,7 @@ def test_simvis_ppo_behaviour_help_is_the_scripts(run_script, capsys, monkeypatc
 
     def usage_and_rest(text: str, prog: str) -> tuple[str, str]:
         usage, _, rest = text.partition("\n\n")
-        assert usage.startswith(f"usage: {prog} [-h] --run RUN"), usage
+        assert usage.startswith(f"usage: {prog} [-h] [--run RUN] [--pool DIR [DIR ...]]"), usage
         return " ".join(usage.removeprefix(f"usage: {prog}").split()), rest
 
     assert cli.main(["ppo-behaviour", "--help"]) == 0
