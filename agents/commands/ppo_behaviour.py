@@ -53,7 +53,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from agents.ppo.behaviour import ApproachThresholds, behaviour_seeds, compare_behaviour, write_behaviour
     from agents.ppo.run import read_run_config
-    from simvis.outputs import OutputError, check_output_dir, refuse_non_empty
+    from simvis.outputs import OutputError
 
     ap = parser()
     a = ap.parse_args(argv)
@@ -67,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         read_run_config(a.run)
         if a.clone is not None and not a.clone.is_file():
             raise ValueError(f"--clone: {a.clone}: no such file")
-        refuse_non_empty(a.out, allowed=a.force, hint="pass --force to write into it, or another --out")
-        check_output_dir(a.out)
+        check_out(a)
     except (OutputError, ValueError) as e:
         ap.error(str(e))
     b = compare_behaviour(a.run, behaviour_seeds(a.episodes, a.seed_base), clone=a.clone, model=a.model,
@@ -79,15 +78,22 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def check_out(a: argparse.Namespace) -> None:
+    """Both modes: --out must be empty (or --force) and writable; raises ``OutputError``."""
+    from simvis.outputs import check_output_dir, refuse_non_empty
+
+    refuse_non_empty(a.out, allowed=a.force, hint="pass --force to write into it, or another --out")
+    check_output_dir(a.out)
+
+
 def pool(ap: argparse.ArgumentParser, a: argparse.Namespace) -> int:
     """``--pool``: read every folder first (a bad one is one line), then write pooled.md and pooled.json."""
     from agents.ppo.behaviour_pool import pool_behaviour, pool_markdown
     from simvis.io import write_atomic, write_json_atomic
-    from simvis.outputs import OutputError, check_output_dir, refuse_non_empty
+    from simvis.outputs import OutputError
 
     try:
-        refuse_non_empty(a.out, allowed=a.force, hint="pass --force to write into it, or another --out")
-        check_output_dir(a.out)
+        check_out(a)
         result = pool_behaviour(a.pool)
     except (OutputError, ValueError) as e:
         ap.error(str(e))

@@ -167,10 +167,8 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
               f"{total / 3600:.2f} h of training wall time; training steps/s per session: {speed}. "
               f"Evaluation: {episodes} held-out episodes per point (seeds 5,000,000...; the count of each point in "
               "its row)."]
-    arms: dict[tuple[str, str], list[list[dict]]] = defaultdict(list)
-    arm_seeds: dict[tuple[str, str], dict[int, list[dict]]] = defaultdict(dict)
+    arm_seeds: dict[tuple[str, str], dict[int, list[dict]]] = defaultdict(dict)  # (env, arm) -> seed -> curve
     for r in runs:
-        arms[(r["env_id"], r["arm"])].append(r["curve"])
         arm_seeds[(r["env_id"], r["arm"])][int(r["seed"])] = r["curve"]
     seed_level = {key: seed_level_curve(c) for key, c in sorted(arm_seeds.items())}
     if any(seed_level.values()):
@@ -187,7 +185,7 @@ def summarize_runs(root: str | os.PathLike, out: str | os.PathLike | None = None
                              + f" | {q['mean']:.3f} [{q['lo']:.3f}, {q['hi']:.3f}] | "
                              + (f"{q['change']:+.3f} [{q['change_lo']:+.3f}, {q['change_hi']:+.3f}]"
                                 if q["step"] != q["from_step"] else "-") + " |")
-    plateaus = {key: plateau_check(curves) for key, curves in sorted(arms.items())}
+    plateaus = {key: plateau_check(list(curves.values())) for key, curves in sorted(arm_seeds.items())}
     lines += ["", f"Plateau check per arm (`agents.ppo.plateau`): per run the newest {PLATEAU_WINDOW} evaluations "
               f"against the {PLATEAU_WINDOW} before them, seeds pooled; flat when the 95 % interval of the change in "
               f"collision rate (Newcombe) lies inside +-{PLATEAU_MARGIN:.2f}:", "",
