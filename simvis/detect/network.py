@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .config import DetectorConfig
 from .decode import frame_detections, select_peaks
@@ -20,7 +22,64 @@ def _conv_bn_relu(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
     ]
 
 
-class BEVBackbone(nn.Module):
+def fold_batchnorm(layers: nn.Sequential) -> nn.Sequential:
+    """A copy of ``layers`` for eval mode with each (transposed) convolution and the BatchNorm after it as one
+    convolution (``torch.nn.utils.fusion.fuse_conv_bn_eval``); the other layers are shared, not copied.
+
+    With its running statistics a BatchNorm is a fixed per-channel affine map, ``s * y + t``, so a convolution
+    followed by it is the convolution with its weights scaled by ``s`` per output channel and bias ``t`` (plus
+    ``s`` times its own bias): one pass over the map instead of two. Equal to ``layers`` in eval mode to float32
+    round-off (``tests/test_detect_speed.py``). The folded weights are stored channels-last.
+    """
+    mods, out, i = list(layers), [], 0
+    with torch.inference_mode(False), torch.no_grad():  # ordinary tensors, usable outside inference mode too
+        while i < len(mods):
+            m, bn = mods[i], mods[i + 1] if i + 1 < len(mods) else None
+            if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(bn, nn.BatchNorm2d):
+                fused = fuse_conv_bn_eval(copy.deepcopy(m).eval(), bn, transpose=isinstance(m, nn.ConvTranspose2d))
+                # channels-last like the inference canvas: torch would otherwise convert the weight on every call
+                fused.weight.data = fused.weight.data.contiguous(memory_format=torch.channels_last)
+                out.append(fused.requires_grad_(False))
+                i += 2
+            else:
+                out.append(m)
+                i += 1
+    return nn.Sequential(*out)
+
+
+class FoldedInference(nn.Module):
+    """Base of the modules whose eval-mode pass uses :func:`fold_batchnorm` copies of some of their layers.
+
+    The copies are made on the first eval-mode pass and kept (building them per call costs as much as folding
+    saves: measured ~0.9 ms a frame either way) until the weights may change: a switch to training mode, a
+    ``load_state_dict``, or a change of the weights' device or dtype. Weights edited in place in eval mode are
+    not seen: call ``.train()`` and ``.eval()`` after such an edit. The copies are not submodules (no
+    ``state_dict`` entries).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.folded_cache: tuple | None = None
+        self.register_load_state_dict_post_hook(lambda module, incompatible: module.clear_folded())
+
+    def clear_folded(self) -> None:
+        self.folded_cache = None
+
+    def train(self, mode: bool = True) -> FoldedInference:
+        if mode:
+            self.clear_folded()
+        return super().train(mode)
+
+    def folded(self, build) -> tuple:
+        """The cached folded layers, ``build()`` (a tuple of them) when there are none for the current weights."""
+        w = next(self.parameters())
+        key = (w.device, w.dtype)
+        if self.folded_cache is None or self.folded_cache[0] != key:
+            self.folded_cache = (key, build())
+        return self.folded_cache[1]
+
+
+class BEVBackbone(FoldedInference):
     """Strided 3x3 conv blocks; each block's output is resampled to ``out_stride`` and all are concatenated.
 
     Input (B, vfe_channels, ny, nx); output (B, sum(upsample_channels), ny / out_stride, nx / out_stride).
@@ -49,14 +108,16 @@ class BEVBackbone(nn.Module):
         self.out_channels = sum(config.upsample_channels)
 
     def forward(self, x: Tensor) -> Tensor:
+        blocks, ups = (self.blocks, self.ups) if self.training else self.folded(
+            lambda: ([fold_batchnorm(b) for b in self.blocks], [fold_batchnorm(u) for u in self.ups]))
         outs = []
-        for block, up in zip(self.blocks, self.ups):
+        for block, up in zip(blocks, ups):
             x = block(x)
             outs.append(up(x))
         return torch.cat(outs, 1)
 
 
-class CenterHead(nn.Module):
+class CenterHead(FoldedInference):
     """A shared 3x3 conv, then the class heatmap and one small per-cell MLP (Linear -> ReLU -> Linear) per head.
 
     The heads come from ``config.all_heads`` (name -> channels): a new head is one more entry there plus a
@@ -85,7 +146,8 @@ class CenterHead(nn.Module):
         """:func:`~simvis.detect.decode.decode` of :meth:`forward` without the maps nobody reads: the heatmap
         on every cell, the other heads only on the cells of its detections (at most ``top_k`` of the
         ``ny * nx / 4`` cells; the per-cell MLPs give the same values there)."""
-        feats = self.shared(x).permute(0, 2, 3, 1).contiguous()  # (B, H, W, C), one copy for every head
+        shared = (self.shared if self.training else self.folded(lambda: (fold_batchnorm(self.shared),))[0])(x)
+        feats = shared.permute(0, 2, 3, 1).contiguous()  # (B, H, W, C), one copy for every head
         b, h, w, c = feats.shape
         hm = self.heads["hm"](feats).permute(0, 3, 1, 2).contiguous()  # max-pooling a channels-last map: slower
         out = []

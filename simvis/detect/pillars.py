@@ -5,8 +5,10 @@ Per point the features are ``[x, y, z, offsets to the pillar's point mean (3), o
 keeps the channel-wise maximum over its points. Pillars are found by counting the points' pillar keys
 (:func:`unique_keys`, what ``torch.unique(return_inverse=True)`` gives, without its sort), means with
 ``index_add_`` and maxima with ``scatter_reduce(reduce="amax")``: no CUDA ops, no fixed points-per-pillar tensor.
-At inference the maximum is taken before the (then fixed, affine) normalisation and the canvas is handed over
-channels-last; ``simvis.detect.reference`` is the plain pass it reproduces (the same canvas to the bit).
+At inference the layer is computed from the points' offsets to their pillar's centre without forming the
+features, the maximum is taken before the (then fixed, affine) normalisation and the canvas is handed over
+channels-last (:meth:`PillarEncoder.pillar_features_eval`); ``simvis.detect.reference`` is the plain pass it
+reproduces (the same pillars and point subset to the bit, the canvas to float32 round-off).
 """
 
 from __future__ import annotations
@@ -97,27 +99,56 @@ class PillarEncoder(nn.Module):
                 keep = keep.squeeze(1)
                 pts, inverse = pts.index_select(0, keep), inverse.index_select(0, keep)
                 counts = counts.clamp(max=cfg.max_points_per_pillar)
-            feats = pillar_point_features(pts, inverse, counts, uniq, cfg)
-            weight = nn.functional.pad(self.linear.weight, (0, feats.shape[1] - self.linear.weight.shape[1]))
             index = inverse[:, None].expand(-1, c)
             if self.training:  # batch statistics: the normalisation needs every point
+                feats = pillar_point_features(pts, inverse, counts, uniq, cfg)
+                weight = nn.functional.pad(self.linear.weight, (0, feats.shape[1] - self.linear.weight.shape[1]))
                 h = torch.relu(self.norm(nn.functional.linear(feats, weight)))
                 pillars = h.new_zeros(len(uniq), c).scatter_reduce(0, index, h, reduce="amax", include_self=False)
             else:
-                # with its running statistics BN is a fixed per-channel affine map and ReLU is monotone, so the max
-                # over a pillar's points can be taken first -- of the negated outputs for channels of negative
-                # scale, whose max is the min -- and the pillars (~6k) normalised instead of the points (~50k);
-                # the rounded affine map is monotone too, so the result is the same to the bit
-                sign = torch.where(self.norm.weight < 0, -1.0, 1.0)
-                h = nn.functional.linear(feats, weight * sign[:, None])
-                top = h.new_zeros(len(uniq), c).scatter_reduce(0, index, h, reduce="amax", include_self=False)
-                pillars = torch.relu(self.norm(top * sign))
+                pillars = self.pillar_features_eval(pts, inverse, counts, uniq, index)
             canvas.index_copy_(0, uniq, pillars)
         canvas = canvas.view(batch, ny, nx, c).permute(0, 3, 1, 2)
         # at inference the canvas goes to the backbone as it is, channels-last (no copy): torch's CPU convolutions
         # are ~20 % faster on it here, and the values differ only by float32 round-off; training keeps the
         # contiguous channels-first layout its models were trained with
         return canvas.contiguous() if self.training else canvas
+
+    def pillar_features_eval(self, pts: Tensor, inverse: Tensor, counts: Tensor, uniq: Tensor,
+                             index: Tensor) -> Tensor:
+        """The pillars' features (U, C) at inference, with the running statistics: the layer's value on the 9
+        point features without forming them.
+
+        With ``q = p - centre`` (the point's offset from its pillar's centre) the features are ``[q + centre,
+        q - (mean - centre), q]``, so ``W @ f = A @ q + (W1 @ centre - W2 @ (mean - centre))`` with ``A = W1 + W2
+        + W3``: one 3-column product per point plus a term per pillar, which is constant over the pillar's
+        points and so leaves the max. BN with its running statistics is a fixed per-channel affine map and ReLU
+        is monotone, so the max is taken before them -- of the negated values for channels of negative scale,
+        whose max is the min -- and the ~6k pillars are normalised instead of the ~50k points. Working with
+        offsets of a few decimetres rather than coordinates of tens of metres, this is as close to the float64
+        value as the plain pass (``tests/test_detect_speed.py``).
+        """
+        cfg = self.config
+        x0, y0, z0, _, _, z1 = cfg.point_range
+        vx, vy = cfg.pillar_size
+        nx, ny = cfg.grid_size
+        cell = uniq % (nx * ny)
+        centre = torch.stack(
+            [
+                ((cell % nx).to(pts.dtype) + 0.5) * vx + x0,
+                ((cell // nx).to(pts.dtype) + 0.5) * vy + y0,
+                torch.full((len(uniq),), 0.5 * (z0 + z1), dtype=pts.dtype, device=pts.device),
+            ],
+            1,
+        )
+        q = pts - centre.index_select(0, inverse)
+        mean_q = torch.zeros_like(centre).index_add_(0, inverse, q) / counts.to(pts.dtype)[:, None]
+        sign = torch.where(self.norm.weight < 0, -1.0, 1.0)
+        w = self.linear.weight * sign[:, None]  # (C, 9): [W1 | W2 | W3], the columns of p, p - mean, p - centre
+        h = q @ (w[:, 0:3] + w[:, 3:6] + w[:, 6:9]).T
+        top = h.new_zeros(len(uniq), h.shape[1]).scatter_reduce(0, index, h, reduce="amax", include_self=False)
+        top += centre @ w[:, 0:3].T - mean_q @ w[:, 3:6].T
+        return torch.relu(self.norm(top * sign))
 
 
 def pillar_keys(points: Sequence[Tensor], config: DetectorConfig) -> tuple[Tensor, Tensor]:
@@ -191,17 +222,33 @@ def pillar_point_features(pts: Tensor, inverse: Tensor, counts: Tensor, uniq: Te
 CAP_SEED = 0
 
 
+_priority_stream = torch.empty(0)
+
+
+def inference_priority(n: int) -> Tensor:
+    """``torch.rand(n, generator=torch.Generator().manual_seed(CAP_SEED))``, the priorities of :func:`cap_points`
+    at inference, without drawing them for every frame: torch's CPU generator fills the vector element by
+    element, so the first ``n`` of a longer draw are the draw of ``n`` (``tests/test_detect_speed.py`` checks
+    it for this torch). The longest draw so far is kept (4 bytes a point) and grown by doubling.
+
+    >>> torch.equal(inference_priority(5), torch.rand(5, generator=torch.Generator().manual_seed(CAP_SEED)))
+    True
+    """
+    global _priority_stream
+    if n > len(_priority_stream):
+        _priority_stream = torch.rand(max(n, 2 * len(_priority_stream), 1 << 17),
+                                      generator=torch.Generator().manual_seed(CAP_SEED))
+    return _priority_stream[:n]
+
+
 def cap_points(inverse: Tensor, counts: Tensor, cap: int, shuffle: bool = False) -> Tensor:
     """Mask (P,) keeping at most ``cap`` points per pillar: those ranking first in a random order of the points.
 
     The order is drawn from the global torch RNG when ``shuffle`` (training), else from a generator seeded with
-    ``CAP_SEED`` (inference: the same points give the same subset).
+    ``CAP_SEED`` (inference: the same points give the same subset; :func:`inference_priority`).
     """
     n = len(inverse)
-    if shuffle:
-        prio = torch.rand(n)
-    else:
-        prio = torch.rand(n, generator=torch.Generator().manual_seed(CAP_SEED))
+    prio = torch.rand(n) if shuffle else inference_priority(n)
     # rank of each point within its pillar by (pillar, priority); only the points of pillars over the cap need
     # one, and sorting just those gives them the same ranks as sorting all points (pillars do not interleave)
     over = counts > cap

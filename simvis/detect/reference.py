@@ -3,11 +3,12 @@ optimisations and the baseline of ``scripts/bench_detector.py``.
 
 :func:`reference_encode` is PointPillars' scatter written out directly -- pillars by ``torch.unique`` (a sort),
 the 9 point features by concatenation, Linear -> BatchNorm -> ReLU on every point, the channel-wise max per
-pillar, a contiguous channels-first canvas -- and :func:`reference_detect` runs the backbone on it, every head on
-every cell, then :func:`simvis.detect.decode.decode`. The model's own path (``PillarNet.detect``) finds pillars by
-counting, normalises pillars instead of points, hands the backbone a channels-last canvas and runs the
-regression heads only at the detections: the same pillars and canvas to the bit, boxes equal to float32
-round-off (``tests/test_detect_speed.py``).
+pillar, a contiguous channels-first canvas -- and :func:`reference_detect` runs the backbone on it (each
+convolution, then its BatchNorm), every head on every cell, then :func:`simvis.detect.decode.decode`. The model's
+own path (``PillarNet.detect``) finds pillars by counting, computes the pillar layer from offsets without forming
+the features and normalises pillars instead of points, hands the backbone a channels-last canvas, folds each
+BatchNorm into its convolution and runs the regression heads only at the detections: the same pillars and point
+subset to the bit, the canvas and boxes equal to float32 round-off (``tests/test_detect_speed.py``).
 
 Examples
 --------
@@ -16,8 +17,8 @@ Examples
 >>> det = Detector(DetectorConfig())
 >>> pts = torch.from_numpy(np.random.default_rng(0).uniform([0, -10, -1], [60, 10, 3], (5000, 3)).astype(np.float32))
 >>> with torch.inference_mode():
-...     same = torch.equal(reference_encode(det.model.encoder, [pts]), det.model.encoder([pts]))
->>> same
+...     diff = (reference_encode(det.model.encoder, [pts]) - det.model.encoder([pts])).abs().max()
+>>> bool(diff < 1e-5)
 True
 """
 
@@ -31,7 +32,7 @@ from torch import Tensor
 
 from .decode import decode
 from .detector import Detector, validate_points
-from .network import PillarNet
+from .network import BEVBackbone, PillarNet
 from .pillars import PillarEncoder, cap_points, pillar_indices, point_features
 
 
@@ -67,8 +68,18 @@ def reference_encode(encoder: PillarEncoder, points: Sequence[Tensor]) -> Tensor
 def reference_detect(model: PillarNet, points: Sequence[Tensor], skip: Sequence[str] = ()) -> list[dict[str, NDArray]]:
     """Per frame the decoded detections of ``model`` (eval mode) the plain way: :func:`reference_encode`, the
     backbone on the channels-first canvas, every head on every cell, :func:`~simvis.detect.decode.decode`."""
-    maps = model.head(model.backbone(reference_encode(model.encoder, points)), skip)
+    maps = model.head(reference_backbone(model.backbone, reference_encode(model.encoder, points)), skip)
     return decode(maps, model.config)
+
+
+@torch.no_grad()
+def reference_backbone(backbone: BEVBackbone, x: Tensor) -> Tensor:
+    """The BEV backbone's output the plain way: every convolution, then its BatchNorm (running statistics)."""
+    outs = []
+    for block, up in zip(backbone.blocks, backbone.ups):
+        x = block(x)
+        outs.append(up(x))
+    return torch.cat(outs, 1)
 
 
 def reference_predict(det: Detector, points: ArrayLike, visibility: str = "head") -> dict[str, NDArray]:

@@ -65,10 +65,10 @@ def stage_times(det: Detector, clouds: Sequence[ArrayLike], plain: bool = False)
     """Median thread-CPU milliseconds per frame of the stages of ``det``'s inference with the head: ``input
     check`` (validation, to torch), ``encoder`` (pillars, point features, scatter), ``backbone``, ``heads and
     decode`` (shared conv, heads, peaks, boxes, circle NMS), and ``total``. ``plain``: the stages of the plain
-    pass (``simvis.detect.reference``: its encoder, the backbone on a channels-first canvas, every head on
-    every cell, ``decode``) instead of the model's own."""
+    pass (``simvis.detect.reference``: its encoder, the backbone on a channels-first canvas with each BatchNorm
+    after its convolution, every head on every cell, ``decode``) instead of the model's own."""
     from .decode import decode
-    from .reference import reference_encode
+    from .reference import reference_backbone, reference_encode
 
     m = det.model.eval()
     acc: dict[str, list[float]] = {k: [] for k in ("input check", "encoder", "backbone", "heads and decode", "total")}
@@ -79,7 +79,7 @@ def stage_times(det: Detector, clouds: Sequence[ArrayLike], plain: bool = False)
             t1 = time.thread_time()
             canvas = reference_encode(m.encoder, x) if plain else m.encoder(x)
             t2 = time.thread_time()
-            feats = m.backbone(canvas)
+            feats = reference_backbone(m.backbone, canvas) if plain else m.backbone(canvas)
             t3 = time.thread_time()
             if plain:
                 decode(m.head(feats), det.config)

@@ -6,4 +6,5 @@ OMP_NUM_THREADS=1 nice -n 12 .venv/bin/python scripts/evaluate_detector_scenario
     --model "Pillars + Visibility, seed 1=models/detector_mixed_seed1.pt" \
     --model "Pillars=models/detector_mixed_no_head.pt" \
     --model "Pillars, seed 1=models/detector_mixed_no_head_seed1.pt" \
-    --model "Pillars + Visibility, highway only (models/detector.pt)=models/detector.pt"
+    --model "Pillars + Visibility, highway only (models/detector.pt)=simvis/data/detector.pt" \
+    --model "Pillars + Visibility, occlusion-weighted (w 4)=models/detector_mixed_w4.pt"
