@@ -104,7 +104,9 @@ def test_publishing_keeps_best_zip_only_where_it_belongs_to_the_published_curve(
     script_returns(monkeypatch, [0.1, 0.5, 0.3])
     PPORun.train(PPOConfig(**SMALL, steps=128, n_envs=1), d, progress=False)
     assert copy_run(d, tmp_path / "pub") == 128 and best_model_step(tmp_path / "pub") == 64
-    assert (tmp_path / "pub" / BEST_MODEL).read_bytes() == (d / BEST_MODEL).read_bytes()
+    # the published best model is its evaluation copy: the same policy, no optimiser state, a third of the size
+    pub, orig = tmp_path / "pub" / BEST_MODEL, d / BEST_MODEL
+    assert same_params(params(pub), params(orig)) and pub.stat().st_size < 0.6 * orig.stat().st_size
     # a run published before runs kept a best model gets it on the next copy, though its step did not move
     from agents.ppo import copy_finished
 
@@ -125,3 +127,34 @@ def test_publishing_keeps_best_zip_only_where_it_belongs_to_the_published_curve(
     (d / "config.json").write_text(json.dumps({**cfg, "trained_steps": 192}))
     assert copy_run(d, tmp_path / "pub2") == 128
     assert not (tmp_path / "pub2" / BEST_MODEL).exists()
+
+
+def test_an_evaluation_copy_acts_like_the_model_and_keeps_only_the_optimiser_settings(tmp_path, monkeypatch):
+    import io
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    from agents.ppo.publish import OPTIMIZER_MEMBER, evaluation_copy
+
+    d = tmp_path / "run"
+    script_returns(monkeypatch, [0.1, 0.5, 0.3])
+    PPORun.train(PPOConfig(**SMALL, steps=128, n_envs=1), d, progress=False)
+    orig = (d / "model.zip").read_bytes()
+    (tmp_path / "copy.zip").write_bytes(evaluation_copy(orig))
+    a, b = PPO.load(d / "model.zip", device="cpu"), PPO.load(tmp_path / "copy.zip", device="cpu")
+    assert same_params(a.policy.state_dict(), b.policy.state_dict())
+    obs = np.stack([a.observation_space.sample() for _ in range(16)])
+    assert np.array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
+    assert a.policy.optimizer.state_dict()["state"] and not b.policy.optimizer.state_dict()["state"]
+    assert b.policy.optimizer.param_groups[0]["lr"] == a.policy.optimizer.param_groups[0]["lr"]
+    with zipfile.ZipFile(io.BytesIO(orig)) as z1, zipfile.ZipFile(tmp_path / "copy.zip") as z2:  # the rest as it was
+        assert z1.namelist() == z2.namelist()
+        assert all(z1.read(n) == z2.read(n) for n in z1.namelist() if n != OPTIMIZER_MEMBER)
+    with pytest.raises(ValueError, match=r"^m.zip: not an SB3 model file"):
+        evaluation_copy(b"not a zip", name="m.zip")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("policy.pth", b"")
+    with pytest.raises(ValueError, match=r"^m.zip: no policy.optimizer.pth member \(members: policy.pth\)"):
+        evaluation_copy(buf.getvalue(), name="m.zip")

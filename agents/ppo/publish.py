@@ -4,7 +4,8 @@ Long grids train in a separate working tree (the code they started with) while t
 finished parts are committed from the main tree. A run that is mid-session has a ``config.json`` and a
 ``curve.csv`` ahead of its ``model.zip`` (the last finished session's model): :func:`copy_run` writes the
 published files (``config.json``, ``model.zip``, ``curve.csv``, ``curve.png``, and ``best.zip`` where it is the best
-evaluation of the cut curve) cut back to the model's step, so a published run is always one consistent run.
+evaluation of the cut curve) cut back to the model's step, so a published run is always one consistent run. The
+published ``best.zip`` is an :func:`evaluation_copy` (no optimiser state: a third of the size).
 
 What git gets (results/MANIFEST.json, scripts/make_manifest.py): the config and curves of every run, and a model
 only where a published study table evaluates it, one file per run. The .gitignore keeps ``results/**/*.zip`` out,
@@ -31,9 +32,46 @@ from .curve import best_row, plot_curves, read_curve, write_curve
 from .report import find_runs
 from .run import BEST_MODEL, read_run_config, saved_steps
 
-__all__ = ["PUBLISHED_FILES", "copy_finished", "copy_run", "run_as_saved"]
+__all__ = ["OPTIMIZER_MEMBER", "PUBLISHED_FILES", "copy_finished", "copy_run", "evaluation_copy", "run_as_saved"]
 
 PUBLISHED_FILES = ("config.json", "model.zip", "curve.csv", "curve.png", "best.zip")
+
+
+#: The member of an SB3 model file that holds the optimiser's state (Adam's two moments per weight).
+OPTIMIZER_MEMBER = "policy.optimizer.pth"
+
+
+def evaluation_copy(model_zip: bytes, name: str = "model") -> bytes:
+    """An SB3 model file's bytes with the optimiser's state emptied: what evaluating the model needs, at about a
+    third of the size (the Adam moments are two more copies of every weight).
+
+    The parameter groups (learning rate, betas) stay, so ``PPO.load`` reads the copy as it reads the original;
+    the policy's weights and every other member are the original's bytes, so its actions are the same (tested).
+    Training on from a copy starts Adam afresh: resuming uses ``model.zip``, which keeps its state. ``name``
+    names the file in errors (one line: not a zip, or no optimiser member).
+    """
+    import io
+    import zipfile
+
+    import torch
+
+    try:
+        src = zipfile.ZipFile(io.BytesIO(model_zip))
+    except zipfile.BadZipFile as e:
+        raise ValueError(f"{name}: not an SB3 model file ({e})") from None
+    if OPTIMIZER_MEMBER not in src.namelist():
+        raise ValueError(f"{name}: no {OPTIMIZER_MEMBER} member (members: {', '.join(src.namelist())})")
+    out = io.BytesIO()
+    with src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == OPTIMIZER_MEMBER:
+                state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+                buf = io.BytesIO()
+                torch.save({**state, "state": {}}, buf)
+                data = buf.getvalue()
+            dst.writestr(info, data)
+    return out.getvalue()
 
 
 def run_as_saved(run_dir: str | os.PathLike) -> tuple[bytes, dict, list[dict], bytes | None]:
@@ -85,7 +123,8 @@ def _replace_run(dst: Path, model: bytes, cfg: dict, rows: list[dict], best: byt
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     write_atomic(tmp / "model.zip", lambda f: f.write(model), mode="wb")
-    if best is not None:
+    if best is not None:  # the published best model is for evaluation: no optimiser state (evaluation_copy)
+        best = evaluation_copy(best, name=str(dst / BEST_MODEL))
         write_atomic(tmp / BEST_MODEL, lambda f: f.write(best), mode="wb")
     write_json_atomic(tmp / "config.json", cfg)
     write_curve(tmp / "curve.csv", rows)
