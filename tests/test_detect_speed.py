@@ -132,6 +132,13 @@ def test_the_folded_copies_follow_new_weights(clouds):
         for p in a.model.backbone.parameters():
             p.mul_(0.5)
     assert not np.array_equal(a.predict(c)["scores"], want_b)
+    import pickle  # the model still pickles (the hook is a module-level function), and its copy predicts alike
+
+    a.model.eval()
+    again = pickle.loads(pickle.dumps(a.model))
+    from simvis.detect import Detector as D
+
+    np.testing.assert_array_equal(D(a.config, again).predict(c)["scores"], a.predict(c)["scores"])
 
 
 def test_inference_priority_is_the_seeded_draw_of_every_length():

@@ -47,6 +47,10 @@ def fold_batchnorm(layers: nn.Sequential) -> nn.Sequential:
     return nn.Sequential(*out)
 
 
+def _clear_folded_after_load(module: FoldedInference, incompatible_keys) -> None:
+    module.clear_folded()
+
+
 class FoldedInference(nn.Module):
     """Base of the modules whose eval-mode pass uses :func:`fold_batchnorm` copies of some of their layers.
 
@@ -60,7 +64,7 @@ class FoldedInference(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.folded_cache: tuple | None = None
-        self.register_load_state_dict_post_hook(lambda module, incompatible: module.clear_folded())
+        self.register_load_state_dict_post_hook(_clear_folded_after_load)  # a module-level function: picklable
 
     def clear_folded(self) -> None:
         self.folded_cache = None
