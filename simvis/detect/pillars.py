@@ -128,19 +128,7 @@ class PillarEncoder(nn.Module):
         offsets of a few decimetres rather than coordinates of tens of metres, this is as close to the float64
         value as the plain pass (``tests/test_detect_speed.py``).
         """
-        cfg = self.config
-        x0, y0, z0, _, _, z1 = cfg.point_range
-        vx, vy = cfg.pillar_size
-        nx, ny = cfg.grid_size
-        cell = uniq % (nx * ny)
-        centre = torch.stack(
-            [
-                ((cell % nx).to(pts.dtype) + 0.5) * vx + x0,
-                ((cell // nx).to(pts.dtype) + 0.5) * vy + y0,
-                torch.full((len(uniq),), 0.5 * (z0 + z1), dtype=pts.dtype, device=pts.device),
-            ],
-            1,
-        )
+        centre = pillar_centres(uniq, self.config, pts.dtype)
         q = pts - centre.index_select(0, inverse)
         mean_q = torch.zeros_like(centre).index_add_(0, inverse, q) / counts.to(pts.dtype)[:, None]
         sign = torch.where(self.norm.weight < 0, -1.0, 1.0)
@@ -192,25 +180,31 @@ def unique_keys(keys: Tensor, n_keys: int) -> tuple[Tensor, Tensor, Tensor]:
     return uniq, lookup.index_select(0, keys), all_counts.index_select(0, uniq)
 
 
+def pillar_centres(uniq: Tensor, config: DetectorConfig, dtype: torch.dtype) -> Tensor:
+    """The centres (U, 3) of the pillars with flat keys ``uniq`` (``b * ny * nx + iy * nx + ix``): x and y of the
+    cell's middle, z the middle of ``point_range``'s height."""
+    x0, y0, z0, _, _, z1 = config.point_range
+    vx, vy = config.pillar_size
+    nx, ny = config.grid_size
+    cell = uniq % (nx * ny)
+    return torch.stack(
+        [
+            ((cell % nx).to(dtype) + 0.5) * vx + x0,
+            ((cell // nx).to(dtype) + 0.5) * vy + y0,
+            torch.full((len(uniq),), 0.5 * (z0 + z1), dtype=dtype, device=uniq.device),
+        ],
+        1,
+    )
+
+
 def pillar_point_features(pts: Tensor, inverse: Tensor, counts: Tensor, uniq: Tensor,
                           config: DetectorConfig) -> Tensor:
     """:func:`point_features` zero-padded to 16 columns (P, 16), the pillar centres taken from the pillars' keys
     ``uniq`` (one per pillar, not per point). The padding is for MKL's GEMM: with an inner size of 9 it took
     2-3x longer here (forward and backward); written in place, without the concatenation and the pad copies."""
-    x0, y0, z0, _, _, z1 = config.point_range
-    vx, vy = config.pillar_size
-    nx, ny = config.grid_size
     sums = torch.zeros(len(counts), 3, dtype=pts.dtype, device=pts.device).index_add_(0, inverse, pts)
     mean = sums / counts.to(pts.dtype)[:, None]
-    cell = uniq % (nx * ny)
-    centre = torch.stack(
-        [
-            ((cell % nx).to(pts.dtype) + 0.5) * vx + x0,
-            ((cell // nx).to(pts.dtype) + 0.5) * vy + y0,
-            torch.full((len(uniq),), 0.5 * (z0 + z1), dtype=pts.dtype, device=pts.device),
-        ],
-        1,
-    )
+    centre = pillar_centres(uniq, config, pts.dtype)
     feats = pts.new_zeros(len(pts), 16)
     feats[:, :3] = pts
     torch.sub(pts, mean.index_select(0, inverse), out=feats[:, 3:6])
