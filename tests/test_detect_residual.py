@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import simvis
 from simvis.detect import DetectorConfig
@@ -18,6 +19,7 @@ from simvis.detect.residual import (
     POINT_KINDS,
     ResidualConfig,
     ResidualHead,
+    clear_in_front,
     compare_estimates,
     detection_features,
     feature_names,
@@ -141,6 +143,57 @@ def test_learns_a_planted_correction(one_torch_thread):  # tiny nets train faste
     test = _planted_set(2, 20)
     out = np.array([head.refine(p, pr)[0] for p, pr, _ in test])
     truth = np.array([g["visibility"][0] for *_, g in test])
+    assert np.abs(out - truth).mean() < 0.05
+
+
+def _constant_head(value, **config):
+    """A head whose net outputs ``value`` for every detection (last layer: zero weights, bias ``value``)."""
+    head = ResidualHead(CFG, ResidualConfig(**config))
+    with torch.no_grad():
+        head.net.mlp[-1].bias.fill_(value)
+    return head
+
+
+def test_keep_clear_keeps_the_algorithm_only_with_nothing_in_front():
+    """The gate by hand: a lone car (algorithm 1, only its own returns) keeps exactly 1; a car behind an
+    unlabelled wall of points (algorithm 1, unexplained points in front), and a car partly behind a detected car
+    (algorithm < 1), get the correction."""
+    lone = np.array([car(25.0)])
+    walled = np.array([car(30.0, 0.3)])
+    pair = np.array([car(15.0), car(30.0, 0.6)])
+    cases = {
+        "lone": (face_points(lone[0]), lone),
+        "walled": (np.vstack([face_points(walled[0]), wall_points(12.0, -0.2, 0.6, 40)]), walled),
+        "pair": (np.vstack([face_points(b) for b in pair]), pair),
+    }
+    gated, plain = _constant_head(-0.3, keep_clear=True), _constant_head(-0.3)
+    for name, (pts, boxes) in cases.items():
+        n = len(boxes)
+        pred = {"boxes": boxes, "labels": np.zeros(n, int), "scores": np.full(n, 0.9), "visibility": np.full(n, 0.5)}
+        alg = simvis.visibility(boxes, ORIGIN)
+        g, p = gated.refine(pts, pred), plain.refine(pts, pred)
+        assert p == pytest.approx(np.clip(alg - 0.3, 0, 1)), name  # the correction applies everywhere ungated
+        if name == "lone":
+            assert g[0] == 1.0 and alg[0] == 1.0
+        else:
+            assert g[-1] == pytest.approx(p[-1]) and g[-1] < alg[-1], name
+    assert simvis.visibility(pair, ORIGIN)[1] < 1.0  # the pair's far car really is partly hidden
+
+
+def test_keep_clear_fits_only_what_the_gate_leaves(one_torch_thread):
+    """With the gate the clear frames (truth 1) are not training samples and predict exactly 1; the walled ones
+    (truth 0.5) are learned as without it."""
+    head = ResidualHead(CFG, ResidualConfig(hidden=(32,), keep_clear=True))
+    train, val = _samples(head, _planted_set(0, 60)), _samples(head, _planted_set(1, 20))
+    names = feature_names(CFG, head.config)
+    clear = clear_in_front(train["x"], train["algorithm"], names)
+    assert clear.sum() == 30 and np.all(train["truth"][clear] == 1.0)  # every frame without the wall
+    fit(head, train, val, steps=150, batch_size=64, lr=1e-2, eval_every=50)
+    assert head.net.mean.numpy() == pytest.approx(train["x"][~clear].mean(0), abs=1e-5)  # fitted on the rest
+    test = _planted_set(2, 20)
+    out = np.array([head.refine(p, pr)[0] for p, pr, _ in test])
+    truth = np.array([g["visibility"][0] for *_, g in test])
+    assert np.all(out[truth == 1.0] == 1.0)
     assert np.abs(out - truth).mean() < 0.05
 
 

@@ -81,6 +81,12 @@ class ResidualConfig(PlainDictConfig):
     ``hidden``: the MLP's hidden widths. Training: ``match_iou`` (BEV IoU to call a detection matched),
     ``min_matches`` (fewer matches than this: add ``jitter_copies`` jittered ground-truth frames per frame, with
     ``jitter_xy`` m, ``jitter_heading`` rad and ``jitter_size`` relative standard deviations).
+    ``keep_clear``: a detection with nothing in front -- the algorithm's visibility is 1 (no other kept
+    detection covers it) and no unexplained point lies in front of it in any sector cell -- keeps the
+    algorithm's 1 instead of the corrected value (:func:`clear_in_front`). There nothing the lidar saw hides
+    it, so a correction can only add error; without the gate a fit lowered such cars by up to 0.16
+    (docs/detector.md, "Where seed 0's miss comes from"). Off by default, so earlier checkpoints predict as
+    they did.
     """
 
     score_threshold: float = 0.3
@@ -96,6 +102,7 @@ class ResidualConfig(PlainDictConfig):
     jitter_xy: float = 0.25
     jitter_heading: float = 0.05
     jitter_size: float = 0.05
+    keep_clear: bool = False
 
     def __post_init__(self) -> None:
         if not 0 <= self.score_threshold < 1:
@@ -124,6 +131,20 @@ def feature_names(det_config: DetectorConfig, config: ResidualConfig) -> list[st
         for band in ("low", "high"):
             names += [f"sector{b}_{band}_{k}" for k in (*POINT_KINDS, "empty")]
     return names
+
+
+def clear_in_front(x: ArrayLike, algorithm: ArrayLike, names: Sequence[str]) -> NDArray[np.bool_]:
+    """Which detections have nothing in front (K,) bool: the algorithm's visibility is 1 and no sector cell,
+    low or high band, holds an unexplained point in front (the ``cells_with_front_unexplained_*`` columns of
+    the features ``x``, whose column names are ``names``, are 0).
+
+    >>> names = ["cells_with_front_unexplained_low", "cells_with_front_unexplained_high"]
+    >>> clear_in_front([[0.0, 0.0], [0.0, 0.25], [0.0, 0.0]], [1.0, 1.0, 0.7], names).tolist()
+    [True, False, False]
+    """
+    cols = [names.index(f"cells_with_front_unexplained_{band}") for band in ("low", "high")]
+    x = np.asarray(x, np.float64).reshape(len(np.asarray(algorithm).reshape(-1)), -1)
+    return (np.asarray(algorithm, np.float64).reshape(-1) >= 1.0) & np.all(x[:, cols] == 0.0, axis=1)
 
 
 def sector_counts(points: ArrayLike, boxes: ArrayLike, occluders: ArrayLike, origin: ArrayLike,
@@ -290,12 +311,18 @@ class ResidualHead:
 
     @torch.no_grad()
     def predict_features(self, x: NDArray[np.float32], algorithm: NDArray) -> NDArray[np.float64]:
-        """``clip(algorithm + residual(x), 0, 1)``."""
+        """``clip(algorithm + residual(x), 0, 1)``; with ``config.keep_clear`` the algorithm's value where
+        :func:`clear_in_front`."""
         if len(x) == 0:
             return np.zeros(0)
         self.net.eval()
         r = self.net(torch.from_numpy(np.ascontiguousarray(x, np.float32))).double().numpy()
-        return np.clip(np.asarray(algorithm, np.float64) + r, 0.0, 1.0)
+        a = np.asarray(algorithm, np.float64)
+        out = np.clip(a + r, 0.0, 1.0)
+        if self.config.keep_clear:
+            clear = clear_in_front(x, a, feature_names(self.det_config, self.config))
+            out[clear] = a[clear]
+        return out
 
     def refine(self, points: ArrayLike, pred: Mapping[str, NDArray], origin: ArrayLike | None = None
                ) -> NDArray[np.float64]:
@@ -436,10 +463,15 @@ def fit(head: ResidualHead, train: Mapping[str, NDArray], val: Mapping[str, NDAr
     """Train the residual net: AdamW on the L1 error of ``algorithm + residual`` against ``truth``, mini-batches
     drawn by a seeded generator; the features are standardised by the training set's mean and spread. With
     ``val``, the weights of the lowest validation error (checked every ``eval_every`` steps) are kept.
-    Returns the history (``step``, ``train_l1``, ``val_l1``) and the best step."""
-    x = torch.from_numpy(np.ascontiguousarray(train["x"], np.float32))
-    a = torch.from_numpy(np.asarray(train["algorithm"], np.float32))
-    t = torch.from_numpy(np.asarray(train["truth"], np.float32))
+    With ``head.config.keep_clear`` the net is fitted to the samples the gate leaves to it (those not
+    :func:`clear_in_front`), and validated with the gate. Returns the history (``step``, ``train_l1``,
+    ``val_l1``) and the best step."""
+    use = np.ones(len(train["truth"]), bool)
+    if head.config.keep_clear:
+        use = ~clear_in_front(train["x"], train["algorithm"], feature_names(head.det_config, head.config))
+    x = torch.from_numpy(np.ascontiguousarray(np.asarray(train["x"])[use], np.float32))
+    a = torch.from_numpy(np.asarray(train["algorithm"], np.float32)[use])
+    t = torch.from_numpy(np.asarray(train["truth"], np.float32)[use])
     if len(x) == 0:
         raise ValueError("fit: no training samples")
     torch.manual_seed(seed)
