@@ -83,10 +83,9 @@ class ResidualConfig(PlainDictConfig):
     ``jitter_xy`` m, ``jitter_heading`` rad and ``jitter_size`` relative standard deviations).
     ``keep_clear``: a detection with nothing in front -- the algorithm's visibility is 1 (no other kept
     detection covers it) and no unexplained point lies in front of it in any sector cell -- keeps the
-    algorithm's 1 instead of the corrected value (:func:`clear_in_front`). There nothing the lidar saw hides
-    it, so a correction can only add error; without the gate a fit lowered such cars by up to 0.16
-    (docs/detector.md, "Where seed 0's miss comes from"). Off by default, so earlier checkpoints predict as
-    they did.
+    algorithm's 1 instead of the corrected value (:func:`clear_in_front`): nothing the lidar saw hides it.
+    Tried against the fully visible cars a fit lowered (docs/detector.md, "A gate against that fragility"),
+    and rejected by validation there; off by default, so earlier checkpoints predict as they did.
     """
 
     score_threshold: float = 0.3
@@ -285,7 +284,8 @@ class ResidualHead:
                  net: ResidualNet | None = None, meta: dict[str, Any] | None = None) -> None:
         self.det_config = det_config
         self.config = config or ResidualConfig()
-        self.n_features = len(feature_names(det_config, self.config))
+        self.feature_names = feature_names(det_config, self.config)
+        self.n_features = len(self.feature_names)
         self.net = net if net is not None else ResidualNet(self.n_features, self.config.hidden)
         self.net.eval()
         self.meta: dict[str, Any] = dict(meta or {})
@@ -320,7 +320,7 @@ class ResidualHead:
         a = np.asarray(algorithm, np.float64)
         out = np.clip(a + r, 0.0, 1.0)
         if self.config.keep_clear:
-            clear = clear_in_front(x, a, feature_names(self.det_config, self.config))
+            clear = clear_in_front(x, a, self.feature_names)
             out[clear] = a[clear]
         return out
 
@@ -468,7 +468,7 @@ def fit(head: ResidualHead, train: Mapping[str, NDArray], val: Mapping[str, NDAr
     ``val_l1``) and the best step."""
     use = np.ones(len(train["truth"]), bool)
     if head.config.keep_clear:
-        use = ~clear_in_front(train["x"], train["algorithm"], feature_names(head.det_config, head.config))
+        use = ~clear_in_front(train["x"], train["algorithm"], head.feature_names)
     x = torch.from_numpy(np.ascontiguousarray(np.asarray(train["x"])[use], np.float32))
     a = torch.from_numpy(np.asarray(train["algorithm"], np.float32)[use])
     t = torch.from_numpy(np.asarray(train["truth"], np.float32)[use])
