@@ -50,6 +50,9 @@ def test_table_costs_spreads_and_ae_by_hand():
     assert p["cost_mean"]["r40_bev"] == 4.5 and p["cost_mean"]["r40_3d"] == 7.0
     assert p["spread_bev"] == {"with": 1.0, "without": 2.0} and p["seeds_agree"]  # within 2 points
     assert p["cost_bev_range"] == [3.0, 6.0] and "spread_bev" not in t["backbones"]["voxel"]
+    # the paired interval of the mean cost by hand: costs 6 and 3, mean 4.5, s.e. 1.5, t(0.975, 1 d.f.) = 12.7062
+    assert p["cost_bev_interval"] == pytest.approx([4.5 - 12.7062 * 1.5, 4.5 + 12.7062 * 1.5], abs=1e-3)
+    assert not p["interval_narrow"]
     # AE: the head and the algorithm of the with-head model, the algorithm of the no-head model
     a = r0["ae"]
     assert a["head"]["car"] == 0.02 and a["algorithm"]["car"] == 0.01 and a["algorithm, no-head model"]["car"] == 0.03
@@ -58,7 +61,8 @@ def test_table_costs_spreads_and_ae_by_hand():
     assert math.isnan(a["head"]["truck"]) and a["head"]["n_truck"] == 0  # an empty class is "-"
     text = table_markdown(t)
     assert "| pillar | 0 | **head's cost** (without - with) | +6.0 / +9.0 | +6.0 / +8.0 |" in text
-    assert "| pillar | mean of 2 | head's cost; seeds' spread BEV R40: with 1.0, without 2.0 (within 2) |" in text
+    assert ("| pillar | mean of 2 | head's cost; seeds' spread BEV R40: with 1.0, without 2.0 (within 2); the cost's "
+            "paired 95 % interval BEV R40 [-14.6, +23.6] (NOT narrower than 2) |") in text
     assert "| voxel | 0 | head | 0.020 (30) | - (0) |" in text
 
 
@@ -79,6 +83,18 @@ def test_seeds_further_apart_than_two_points_are_flagged():
     p = backbone_table(e, CLASSES)["backbones"]["pillar"]
     assert not p["seeds_agree"] and p["spread_bev"]["without"] == pytest.approx(12.7)
     assert "(NOT within 2)" in table_markdown(backbone_table(e, CLASSES))
+
+
+def test_the_cost_interval_narrows_with_seeds_that_agree_on_it():
+    # four seeds whose costs are 3.0, 3.2, 2.9, 3.1: mean 3.05, s.d. 0.1291, s.e. 0.06455, t(0.975, 3) = 3.1824
+    e = _entries()[:2] * 2
+    e = [dict(x, seed=str(i), without=json.loads(json.dumps(x["without"]))) for i, x in enumerate(e)]
+    for x, cost in zip(e, (3.0, 3.2, 2.9, 3.1)):
+        x["without"]["ap"]["test"]["all"]["map"]["bev"] = x["with"]["ap"]["test"]["all"]["map"]["bev"] + cost
+    p = backbone_table(e, CLASSES)["backbones"]["pillar"]
+    half = 3.1824 * 0.1291 / 2
+    assert p["cost_bev_interval"] == pytest.approx([3.05 - half, 3.05 + half], abs=1e-3)
+    assert p["interval_narrow"] and p["cost_mean"]["r40_bev"] == pytest.approx(3.05)
 
 
 def _main(script, args, capsys):

@@ -8,8 +8,9 @@ It reads what the evaluation already wrote: the ``metrics.json`` of ``scripts/ev
 in it (with the head, without it). Nothing is recomputed here.
 
 * mAP: the test part, all scenarios, AP|R40 and AP|R11, BEV and 3D; the head's cost is ``without - with`` per
-  seed (positive: the head costs mAP), then the mean over seeds, and the spread of the two seeds of a variant
-  (the issue's rule: seeds within 2 mAP BEV, else more seeds).
+  seed (positive: the head costs mAP), then the mean over seeds, the spread of the seeds of a variant and the
+  paired 95 % t interval of the mean cost (AP|R40 BEV; ``scipy.stats.ttest_1samp``). The issue's rule: the seeds
+  within 2 mAP BEV, or seeds added until that interval is narrower than 2 points.
 * AE: the operating point (score >= 0.3, official KITTI matching), on the true positives of each model: the
   head and the exact algorithm on the with-head model's detections, the algorithm on the no-head model's
   (the post-prediction workflow), by class and by visibility level.
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from .scenario_report import LEVELS, fmt
 
@@ -37,7 +39,8 @@ MAP_COLUMNS = {"r40_bev": ("map", "bev"), "r40_3d": ("map", "3d"), "r11_bev": ("
                "r11_3d": ("map_r11", "3d")}
 #: The visibility setting of the AE columns: the operating point with the official matching.
 AE_SETTING = "operating_official"
-#: The issue's agreement rule for two seeds of one variant (mAP BEV points).
+#: The issue's rule (mAP BEV points): the seeds of a variant within this of each other, or the paired interval of
+#: the head's cost narrower than this.
 SEED_AGREEMENT = 2.0
 
 
@@ -102,6 +105,9 @@ def backbone_table(entries: Sequence[Mapping[str, Any]], classes: Sequence[str],
             s["seeds_agree"] = all(x <= SEED_AGREEMENT for x in s["spread_bev"].values())
             s["cost_bev_range"] = [float(min(r["cost"]["r40_bev"] for r in rs)),
                                    float(max(r["cost"]["r40_bev"] for r in rs))]
+            ci = stats.ttest_1samp([r["cost"]["r40_bev"] for r in rs], 0.0).confidence_interval(0.95)
+            s["cost_bev_interval"] = [float(ci.low), float(ci.high)]
+            s["interval_narrow"] = bool(ci.high - ci.low < SEED_AGREEMENT)
         if bench and b in bench.get("models", {}):
             t = bench["models"][b]
             s["timing"] = {"head_cpu_ms": t["head_cpu_ms"], "head_cpu_ms_iqr": t["head_cpu_ms_iqr"],
@@ -133,6 +139,8 @@ def table_markdown(table: Mapping[str, Any]) -> str:
         c = s["cost_mean"]
         spread = (f"; seeds' spread BEV R40: with {s['spread_bev']['with']:.1f}, without "
                   f"{s['spread_bev']['without']:.1f} ({'within' if s['seeds_agree'] else 'NOT within'} "
+                  f"{SEED_AGREEMENT:g}); the cost's paired 95 % interval BEV R40 [{s['cost_bev_interval'][0]:+.1f}, "
+                  f"{s['cost_bev_interval'][1]:+.1f}] ({'narrower' if s['interval_narrow'] else 'NOT narrower'} than "
                   f"{SEED_AGREEMENT:g})") if "spread_bev" in s else " (one seed)"
         out.append(f"| {b} | mean of {len(s['seeds'])} | head's cost{spread} | {c['r40_bev']:+.1f} / "
                    f"{c['r40_3d']:+.1f} | {c['r11_bev']:+.1f} / {c['r11_3d']:+.1f} |")
