@@ -42,6 +42,7 @@ config key ``fast_traffic`` off nothing here runs.
 
 from __future__ import annotations
 
+import functools
 import math
 import types
 from bisect import bisect_left
@@ -289,6 +290,32 @@ KERNEL_STRAIGHT, KERNEL_SINE, KERNEL_CIRCULAR = 0, 1, 2
 _TWO_PI = 2 * np.pi  # highway-env's wrap_to_pi: ((x + np.pi) % (2 * np.pi)) - np.pi
 
 
+@functools.lru_cache(maxsize=1)
+def libm_matches_numpy(n: int = 4096) -> bool:
+    """Whether numpy's float64 ``arctan2``, ``arctan``, ``sin`` and ``cos`` give the C library's values on this
+    machine, bit for bit, on ``n`` fixed probes per function (cached: the answer is the CPU's and numpy's build's).
+
+    :func:`closest_lanes_kernel` calls the C library (numba's ``math``), highway-env and the numpy route call
+    numpy's loops. They agree where numpy runs its baseline loops (x86-64-v3); with AVX-512, numpy dispatches
+    ``arctan2`` and the trigonometric loops to its SIMD (SVML) versions, which differ from the C library in the
+    last bit on some inputs -- enough to flip the closest of two coincident circular lanes. Where this is False
+    the lane table does not use the kernel (:attr:`_LaneTable.kernel` is None) and takes the numpy route,
+    bitwise highway-env's, at its speed.
+
+    >>> isinstance(libm_matches_numpy(), bool)
+    True
+    """
+    rng = np.random.default_rng(20261224)
+    y, x = rng.uniform(-300.0, 300.0, size=(2, n))
+    a = rng.uniform(-60.0, 60.0, size=n)
+    t = rng.uniform(-6.0, 6.0, size=n)
+    checks = ((np.arctan2(y, x), [math.atan2(u, v) for u, v in zip(y.tolist(), x.tolist())]),
+              (np.arctan(t), [math.atan(u) for u in t.tolist()]),
+              (np.sin(a), [math.sin(u) for u in a.tolist()]),
+              (np.cos(a), [math.cos(u) for u in a.tolist()]))
+    return all(np.array_equal(got, np.array(ref, dtype=np.float64)) for got, ref in checks)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def closest_lanes_kernel(positions, headings, use_heading, kinds, params, out):  # pragma: no cover - compiled
     """:meth:`_LaneTable.distances_many` and ``np.argmin`` along its rows, compiled: ``out`` (V, L) gets every
@@ -297,7 +324,8 @@ def closest_lanes_kernel(positions, headings, use_heading, kinds, params, out): 
 
     The same IEEE operations in the same order as the numpy route (no fused multiply-add: numba contracts only
     under ``fastmath``); ``math.sin``, ``cos``, ``atan``, ``atan2`` and float ``%`` are the C library's, as numpy's
-    float64 loops on this machine (tests/test_fast_traffic.py compares the distances bit for bit). ``params`` rows:
+    float64 loops where :func:`libm_matches_numpy` (tests/test_fast_traffic.py compares the distances bit for bit;
+    elsewhere the lane table does not call it). ``params`` rows:
     straight and sine ``(x0, y0, u0, u1, w0, w1, heading, length, amplitude, pulsation, phase)``, circular
     ``(cx, cy, radius, start_phase, direction, length, ...)``.
     """
@@ -370,7 +398,9 @@ class _LaneTable:
             if pos.size:
                 self.groups.append((kind, pos, self._arrays(kind, [lanes[i] for i in pos])))
         # the compiled search's rows (:func:`closest_lanes_kernel`), in table order; None with an 'other' lane
-        self.kernel = None if "other" in kinds else self._kernel_arrays(lanes)
+        self.kernel_rows = None if "other" in kinds else self._kernel_arrays(lanes)
+        # the rows the search uses: only where the C library's functions are numpy's (libm_matches_numpy)
+        self.kernel = self.kernel_rows if libm_matches_numpy() else None
 
     @staticmethod
     def _kernel_arrays(lanes: list) -> tuple[np.ndarray, np.ndarray]:
@@ -391,8 +421,9 @@ class _LaneTable:
     def closest(self, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
         """The table column of ``get_closest_lane_index`` for V positions (and headings, or ``None``): (V,) ints.
 
-        :func:`closest_lanes_kernel` where every lane is straight, sine or circular, else ``np.argmin`` of
-        :meth:`distances_many` (the same answers: first minimum, first NaN).
+        :func:`closest_lanes_kernel` where every lane is straight, sine or circular and
+        :func:`libm_matches_numpy`, else ``np.argmin`` of :meth:`distances_many` (the same answers: first minimum,
+        first NaN).
         """
         p = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2)
         if self.kernel is None:

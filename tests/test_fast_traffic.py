@@ -37,6 +37,7 @@ from envs.fast_traffic import (
     install_fast_traffic,
     lane_coordinates,
     lane_on_lane,
+    libm_matches_numpy,
     rectangles_intersect,
     route_prediction,
     surely_apart,
@@ -92,12 +93,17 @@ def check_state(road: Road, rng: np.random.Generator) -> dict:
     for p, h in zip(probe[:5], headings[:5]):
         ref = [lane.distance_with_heading(p, h) for lane in lanes]
         np.testing.assert_allclose(table.distances(p, h), ref, rtol=0, atol=FUNC_TOL)
-    # the compiled search: every distance bitwise the numpy route's, with and without headings
-    assert table.kernel is not None  # every registered id's lanes are straight, sine or circular
+    # the compiled search: every distance bitwise the numpy route's, with and without headings, on a machine where
+    # the C library's functions are numpy's; elsewhere the table must not use it (the numpy route, checked above)
+    assert table.kernel_rows is not None  # every registered id's lanes are straight, sine or circular
+    assert (table.kernel is not None) == libm_matches_numpy()
     for hh in (np.array(headings, dtype=float), None):
         out = np.empty((len(probe), table.count))
         use = hh is not None
-        best = closest_lanes_kernel(probe, hh if use else np.zeros(len(probe)), use, *table.kernel, out)
+        best = closest_lanes_kernel(probe, hh if use else np.zeros(len(probe)), use, *table.kernel_rows, out)
+        if table.kernel is None:
+            np.testing.assert_allclose(out, table.distances_many(probe, hh), rtol=0, atol=FUNC_TOL)
+            continue
         np.testing.assert_array_equal(out, table.distances_many(probe, hh))
         assert best.tolist() == np.argmin(table.distances_many(probe, hh), axis=1).tolist()
     # neighbours on the own lane and both side lanes, as highway-env's vehicles ask during act
@@ -267,7 +273,7 @@ def test_closest_lanes_kernel_is_np_argmin_ties_and_nan_included():
         assert [net.get_closest_lane_index(q, None if hh is None else hh[i]) for i, q in enumerate(p)] == [
             RoadNetwork.get_closest_lane_index(net, q, None if hh is None else hh[i]) for i, q in enumerate(p)]
     assert table.closest(p[-1:], None).tolist() == [0]  # lanes 0 and 1 tie: the first
-    kinds, params = table.kernel
+    kinds, params = table.kernel_rows
     for bad in ([1], [3, 5], [0]):  # NaN lanes: the first NaN column, as np.argmin
         prm = params.copy()
         prm[bad, 0] = np.nan
@@ -277,6 +283,46 @@ def test_closest_lanes_kernel_is_np_argmin_ties_and_nan_included():
         assert set(best.tolist()) == {bad[0]}  # the first NaN always wins
     out = np.empty((1, len(kinds)))
     assert closest_lanes_kernel(np.array([[np.nan, 0.0]]), h[:1], True, kinds, params, out).tolist() == [0]
+
+
+def test_libm_check_sees_a_planted_difference(monkeypatch):
+    """``libm_matches_numpy`` compares every probe: numpy functions replaced by the C library's make it True; one
+    last-bit change in one ``arctan2`` value (what AVX-512's SIMD loops do to some inputs) makes it False, and the
+    lane table then leaves the kernel unused and answers by the numpy route."""
+    import math
+
+    import envs.fast_traffic as ft
+
+    def by_libm(f):  # element by element, any shape (highway-env's lanes call these on scalars too)
+        def g(*args):
+            b = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+            flat = [f(*v) for v in zip(*(a.ravel().tolist() for a in b))]
+            return np.array(flat, dtype=np.float64).reshape(b[0].shape)
+        return g
+
+    def off_by_one_ulp(y, x):
+        out = by_libm(math.atan2)(y, x)
+        out[17] = np.nextafter(out[17], np.inf)
+        return out
+
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [100, 0]))
+    net.__class__ = FastRoadNetwork
+    for name, f in (("arctan", math.atan), ("sin", math.sin), ("cos", math.cos)):
+        monkeypatch.setattr(ft.np, name, by_libm(f))
+    try:
+        ft.libm_matches_numpy.cache_clear()
+        monkeypatch.setattr(ft.np, "arctan2", by_libm(math.atan2))
+        assert ft.libm_matches_numpy() is True
+        ft.libm_matches_numpy.cache_clear()
+        monkeypatch.setattr(ft.np, "arctan2", off_by_one_ulp)
+        assert ft.libm_matches_numpy() is False
+        table = net.lane_table()
+        assert table.kernel is None and table.kernel_rows is not None
+    finally:
+        monkeypatch.undo()
+        ft.libm_matches_numpy.cache_clear()
+    assert table.closest(np.array([[10.0, 1.0], [50.0, 3.0]]), None).tolist() == [0, 0]
 
 
 def test_straight_coordinates_installed_and_copied():
