@@ -252,7 +252,7 @@ def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) ->
 
     The same IEEE operations in the same order as the numpy route (``(x - x0) * u0 + (y - y0) * u1``, highway-env's
     ``local_coordinates``; a ``SineLane``'s lateral less ``amplitude * sin(pulsation * s + phase)``, ``math.sin``
-    being the C library's, as numpy's float64 ``sin`` on this machine), so the values are bitwise equal; the sort
+    where :func:`libm_matches_numpy`, else ``np.sin``), so the values are bitwise equal; the sort
     is stable, as numpy's ``kind="stable"``.
 
     >>> lane = StraightLane([0.0, 0.0], [100.0, 0.0])
@@ -266,11 +266,12 @@ def straight_lane_rows(lane: StraightLane, points: list, margin: float = 0.0) ->
     s_all, rows = [], []
     if type(lane) is SineLane:
         amp, puls, phase = float(lane.amplitude), float(lane.pulsation), float(lane.phase)
+        sin = math.sin if libm_matches_numpy() else np.sin  # numpy's own value where the C library's differs
         for k, (x, y) in enumerate(points):
             dx, dy = x - x0, y - y0
             s = dx * u0 + dy * u1
             s_all.append(s)
-            if abs((dx * w0 + dy * w1) - amp * math.sin(puls * s + phase)) <= half and low <= s and s < high:
+            if abs((dx * w0 + dy * w1) - amp * sin(puls * s + phase)) <= half and low <= s and s < high:
                 rows.append(k)
         rows.sort(key=s_all.__getitem__)
         return s_all, rows
