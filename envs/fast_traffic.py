@@ -291,10 +291,10 @@ KERNEL_STRAIGHT, KERNEL_SINE, KERNEL_CIRCULAR = 0, 1, 2
 _TWO_PI = 2 * np.pi  # highway-env's wrap_to_pi: ((x + np.pi) % (2 * np.pi)) - np.pi
 
 
-@functools.lru_cache(maxsize=1)
-def libm_matches_numpy(n: int = 4096) -> bool:
+@functools.cache
+def libm_matches_numpy() -> bool:
     """Whether numpy's float64 ``arctan2``, ``arctan``, ``sin`` and ``cos`` give the C library's values on this
-    machine, bit for bit, on ``n`` fixed probes per function (cached: the answer is the CPU's and numpy's build's).
+    machine, bit for bit, on 4096 fixed probes per function (cached: the answer is the CPU's and numpy's build's).
 
     :func:`closest_lanes_kernel` calls the C library (numba's ``math``), highway-env and the numpy route call
     numpy's loops. They agree where numpy runs its baseline loops (x86-64-v3); with AVX-512, numpy dispatches
@@ -306,6 +306,7 @@ def libm_matches_numpy(n: int = 4096) -> bool:
     >>> isinstance(libm_matches_numpy(), bool)
     True
     """
+    n = 4096
     rng = np.random.default_rng(20261224)
     y, x = rng.uniform(-300.0, 300.0, size=(2, n))
     a = rng.uniform(-60.0, 60.0, size=n)
@@ -400,8 +401,12 @@ class _LaneTable:
                 self.groups.append((kind, pos, self._arrays(kind, [lanes[i] for i in pos])))
         # the compiled search's rows (:func:`closest_lanes_kernel`), in table order; None with an 'other' lane
         self.kernel_rows = None if "other" in kinds else self._kernel_arrays(lanes)
-        # the rows the search uses: only where the C library's functions are numpy's (libm_matches_numpy)
-        self.kernel = self.kernel_rows if libm_matches_numpy() else None
+
+    @property
+    def kernel(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows the compiled search uses: :attr:`kernel_rows` where the C library's functions are numpy's
+        (:func:`libm_matches_numpy`), else None (the numpy route)."""
+        return self.kernel_rows if libm_matches_numpy() else None
 
     @staticmethod
     def _kernel_arrays(lanes: list) -> tuple[np.ndarray, np.ndarray]:
@@ -427,12 +432,13 @@ class _LaneTable:
         first NaN).
         """
         p = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2)
-        if self.kernel is None:
+        kernel = self.kernel
+        if kernel is None:
             return np.argmin(self.distances_many(p, headings), axis=1)
         use = headings is not None
         h = np.ascontiguousarray(headings if use else np.zeros(len(p)), dtype=np.float64).reshape(-1)
         out = np.empty((len(p), self.count), dtype=np.float64)
-        return closest_lanes_kernel(p, h, use, self.kernel[0], self.kernel[1], out)
+        return closest_lanes_kernel(p, h, use, kernel[0], kernel[1], out)
 
     @staticmethod
     def _arrays(kind: str, lanes: list) -> dict:

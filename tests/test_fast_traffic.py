@@ -14,6 +14,7 @@ allows no divergence at all, stricter than the issue's 2 % of traced near-ties.
 from __future__ import annotations
 
 import copy
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -289,8 +290,6 @@ def test_libm_check_sees_a_planted_difference(monkeypatch):
     """``libm_matches_numpy`` compares every probe: numpy functions replaced by the C library's make it True; one
     last-bit change in one ``arctan2`` value (what AVX-512's SIMD loops do to some inputs) makes it False, and the
     lane table then leaves the kernel unused and answers by the numpy route."""
-    import math
-
     import envs.fast_traffic as ft
 
     def by_libm(f):  # element by element, any shape (highway-env's lanes call these on scalars too)
