@@ -12,6 +12,7 @@ P53=results/detector/mixed_5k_h32_seed3/metrics.json
 P54=results/detector/mixed_5k_h32_seed4/metrics.json
 P55=results/detector/mixed_5k_h32_seed5/metrics.json
 P56=results/detector/mixed_5k_h32_seed6/metrics.json
+P57=results/detector/mixed_5k_h32_seed7/metrics.json
 V=results/detector/voxel_3k/metrics.json
 V1=results/detector/voxel_3k_seed1/metrics.json
 .venv/bin/python scripts/evaluate_detector_backbones.py \
@@ -24,6 +25,7 @@ V1=results/detector/voxel_3k_seed1/metrics.json
     --entry "pillar, 5000 steps, head 32" 4 $P54 "Pillars + Visibility, 5000 steps, head 32, seed 4" "Pillars, 5000 steps, head 32, seed 4" \
     --entry "pillar, 5000 steps, head 32" 5 $P55 "Pillars + Visibility, 5000 steps, head 32, seed 5" "Pillars, 5000 steps, head 32, seed 5" \
     --entry "pillar, 5000 steps, head 32" 6 $P56 "Pillars + Visibility, 5000 steps, head 32, seed 6" "Pillars, 5000 steps, head 32, seed 6" \
+    --entry "pillar, 5000 steps, head 32" 7 $P57 "Pillars + Visibility, 5000 steps, head 32, seed 7" "Pillars, 5000 steps, head 32, seed 7" \
     --entry "voxel, 3000 steps" 0 $V "Voxel + Visibility, 3000 steps" "Voxel, 3000 steps" \
     --entry "voxel, 3000 steps" 1 $V1 "Voxel + Visibility, 3000 steps, seed 1" "Voxel, 3000 steps, seed 1" \
     --out results/detector/mixed_5k_h32/backbones "$@"
