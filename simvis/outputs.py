@@ -179,12 +179,26 @@ def check_outputs_or_exit(parser: argparse.ArgumentParser, files: Iterable[Any] 
         parser.error(str(e))
 
 
+def _is_content(name: str) -> bool:
+    """Whether a file named ``name`` in an output folder is a result: not a stale ``*.tmp`` write, and not a run
+    script (``*.sh``: the ``evaluate.sh`` / ``train.sh`` that sit in a results folder to say how it is made, written
+    before the run and never by it)."""
+    return not name.endswith((".tmp", ".sh"))
+
+
 def is_empty_dir(path: str | os.PathLike) -> bool:
-    """True where ``path`` is missing or a folder with nothing in it but stale ``*.tmp`` files."""
+    """True where ``path`` is missing or a folder with nothing in it but stale ``*.tmp`` files and run scripts
+    (``*.sh``).
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp()); _ = (d / "train.sh").write_text("#!/bin/bash")
+    >>> is_empty_dir(d), (d / "metrics.json").write_text("{}") and is_empty_dir(d)
+    (True, False)
+    """
     path = Path(path)
     if not path.exists():
         return True
-    return path.is_dir() and all(p.name.endswith(".tmp") for p in path.iterdir())
+    return path.is_dir() and not any(_is_content(p.name) for p in path.iterdir())
 
 
 def refuse_non_empty(path: str | os.PathLike, *, allowed: bool, hint: str) -> None:
@@ -203,7 +217,7 @@ def refuse_non_empty(path: str | os.PathLike, *, allowed: bool, hint: str) -> No
     path = Path(path)
     if allowed or is_empty_dir(path):
         return
-    names = sorted(p.name for p in path.iterdir() if not p.name.endswith(".tmp"))
+    names = sorted(p.name for p in path.iterdir() if _is_content(p.name))
     raise OutputError(f"{path} is not empty ({len(names)} file(s), e.g. {names[0]}): {hint}")
 
 

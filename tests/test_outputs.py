@@ -71,6 +71,18 @@ def test_stale_tmp_files_are_removed_and_do_not_count_as_content(tmp_path):
     assert outputs.clean_stale_tmp(tmp_path, older_than_s=3600) == [] and (tmp_path / "new.tmp").exists()
 
 
+def test_a_run_script_alone_does_not_make_a_folder_non_empty(tmp_path):
+    """A results folder holds its own ``evaluate.sh`` / ``train.sh`` before the run: that is no result to protect,
+    so no ``--force`` is needed; a result beside it is refused, and named."""
+    (tmp_path / "train.sh").write_text("#!/bin/bash\n")
+    assert outputs.is_empty_dir(tmp_path)
+    outputs.refuse_non_empty(tmp_path, allowed=False, hint="pass --force")
+    (tmp_path / "metrics.json").write_text("{}")
+    assert not outputs.is_empty_dir(tmp_path)
+    with pytest.raises(outputs.OutputError, match=r"\(1 file\(s\), e\.g\. metrics\.json\)"):
+        outputs.refuse_non_empty(tmp_path, allowed=False, hint="pass --force")
+
+
 def test_the_journal_keeps_whole_chunks_and_drops_a_torn_last_one(tmp_path):
     j = tmp_path / "j.jsonl"
     outputs.append_chunk(j, [{"seed": 1, "x": float("nan")}, {"seed": 2, "x": None}])
